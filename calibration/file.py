@@ -1,0 +1,104 @@
+"""The EM range-model calibration file (docs/calibration-format.md), format version 1.
+
+One table per beacon with the URSM parameters (eq. 3.18) and the range-dependent noise model
+sigma(R) = noise_sigma0_db + noise_slope_db_per_m * R.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import tomli_w
+
+from ..atomic import write_text_atomic
+from ..errors import HippolocError
+from ..tomlcheck import TableReader, load_toml
+
+FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class BeaconRangeModel:
+    id: str
+    alpha_np_per_m: float
+    gamma_db: float
+    noise_sigma0_db: float
+    noise_slope_db_per_m: float = 0.0
+
+    def __post_init__(self):
+        if self.alpha_np_per_m < 0:
+            raise ValueError("alpha_np_per_m must be >= 0")
+        if self.noise_sigma0_db <= 0:
+            raise ValueError("noise_sigma0_db must be > 0")
+        if self.noise_slope_db_per_m < 0:
+            raise ValueError("noise_slope_db_per_m must be >= 0")
+
+
+@dataclass(frozen=True)
+class RangeCalibration:
+    beacons: tuple[BeaconRangeModel, ...]
+    provenance: dict = field(default_factory=dict, compare=False)
+
+    def for_ids(self, ids, path: Path | None = None) -> tuple[BeaconRangeModel, ...]:
+        """The beacon models in the order of ``ids``; a missing beacon is an error."""
+        by_id = {b.id: b for b in self.beacons}
+        missing = [i for i in ids if i not in by_id]
+        if missing:
+            raise HippolocError(f"no calibration for beacon(s) {', '.join(missing)}", path)
+        return tuple(by_id[i] for i in ids)
+
+
+def load_calibration(path: str | Path) -> RangeCalibration:
+    path = Path(path)
+    top = TableReader(load_toml(path, "calibration file"), path)
+    version = top.get("format_version", "int")
+    if version != FORMAT_VERSION:
+        raise top.error("format_version", f"version {version} is not supported (expected {FORMAT_VERSION})")
+    prov = top.table("provenance", required=False)
+    provenance = dict(prov.data) if prov is not None else {}
+    beacons = []
+    seen = set()
+    for b in top.tables("beacons"):
+        bid = b.get("id", "str")
+        if bid in seen:
+            raise b.error("id", f"duplicate beacon id {bid!r}")
+        seen.add(bid)
+        try:
+            beacons.append(BeaconRangeModel(
+                id=bid,
+                alpha_np_per_m=b.get("alpha_np_per_m", "float"),
+                gamma_db=b.get("gamma_db", "float"),
+                noise_sigma0_db=b.get("noise_sigma0_db", "float"),
+                noise_slope_db_per_m=b.get("noise_slope_db_per_m", "float", 0.0),
+            ))
+        except ValueError as exc:
+            raise HippolocError(f"{b.where}: {exc}", path) from None
+        # Fit statistics (standard errors etc.) may be recorded beside the parameters.
+        for k in list(b.data):
+            if k.startswith("fit_"):
+                b._used.add(k)
+        b.finish()
+    top.finish()
+    if not beacons:
+        raise HippolocError("no [[beacons]] in calibration file", path)
+    return RangeCalibration(beacons=tuple(beacons), provenance=provenance)
+
+
+def calibration_to_toml(cal: RangeCalibration, extra: dict[str, dict] | None = None) -> str:
+    """TOML text for ``cal``; ``extra[id]`` adds ``fit_*`` statistics to a beacon's table."""
+    doc: dict = {"format_version": FORMAT_VERSION}
+    if cal.provenance:
+        doc["provenance"] = dict(cal.provenance)
+    doc["beacons"] = []
+    for b in cal.beacons:
+        table = {"id": b.id, "alpha_np_per_m": b.alpha_np_per_m, "gamma_db": b.gamma_db,
+                 "noise_sigma0_db": b.noise_sigma0_db,
+                 "noise_slope_db_per_m": b.noise_slope_db_per_m}
+        table.update({f"fit_{k}": v for k, v in (extra or {}).get(b.id, {}).items()})
+        doc["beacons"].append(table)
+    return tomli_w.dumps(doc)
+
+
+def write_calibration(path: str | Path, cal: RangeCalibration, extra=None) -> None:
+    write_text_atomic(path, calibration_to_toml(cal, extra))

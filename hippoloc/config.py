@@ -1,0 +1,329 @@
+"""Tank configuration: geometry, water, EM beacons and receiver, acoustic beacons.
+
+Loaded from TOML (docs/tank-config.md) into frozen dataclasses that validate themselves in
+``__post_init__``. Tank frame (DESIGN.md): x along the tank, y across, z positive down from the
+water surface; the tank occupies ``[0, size_x] x [0, size_y] x [0, depth]``.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import HippolocError
+from .tomlcheck import ConfigValueError, TableReader, load_toml
+
+
+@dataclass(frozen=True)
+class Tank:
+    size_m: tuple[float, float, float]
+    name: str = ""
+
+    def __post_init__(self):
+        if any(s <= 0 for s in self.size_m):
+            raise ConfigValueError("tank.size_m", "every side must be > 0")
+
+    def contains(self, p, margin_m: float = 0.0) -> bool:
+        p = np.asarray(p, float)
+        return bool(np.all(p >= -margin_m) and np.all(p <= np.asarray(self.size_m) + margin_m))
+
+
+@dataclass(frozen=True)
+class Water:
+    temperature_c: float = 20.0
+    salinity_psu: float = 0.0
+    conductivity_s_per_m: float = 0.031
+    relative_permittivity: float = 80.0
+
+    def __post_init__(self):
+        if not -2.0 <= self.temperature_c <= 40.0:
+            raise ConfigValueError("water.temperature_c", "expected -2 to 40 degC")
+        if not 0.0 <= self.salinity_psu <= 42.0:
+            raise ConfigValueError("water.salinity_psu", "expected 0 to 42 PSU")
+        if self.conductivity_s_per_m < 0:
+            raise ConfigValueError("water.conductivity_s_per_m", "must be >= 0")
+        if self.relative_permittivity < 1:
+            raise ConfigValueError("water.relative_permittivity", "must be >= 1")
+
+
+@dataclass(frozen=True)
+class EMBeacon:
+    id: str
+    position_m: tuple[float, float, float]
+    frequency_hz: float
+
+
+@dataclass(frozen=True)
+class EMReceiver:
+    center_frequency_hz: float
+    sample_rate_hz: float = 2.048e6
+    gain_db: float = 20.0
+    ppm_correction: float = 0.0
+
+    def __post_init__(self):
+        if not 0.2e6 <= self.sample_rate_hz <= 3.2e6:
+            raise ConfigValueError("em.receiver.sample_rate_hz",
+                                   "expected 0.2 to 3.2 MS/s (RTL-SDR range)")
+        if not 24e6 <= self.center_frequency_hz <= 1.766e9:
+            raise ConfigValueError("em.receiver.center_frequency_hz",
+                                   "expected 24 MHz to 1766 MHz (R820T tuner range)")
+
+
+@dataclass(frozen=True)
+class RssProcessing:
+    """How RSS readings are made from I/Q (see hippoloc.em.rss)."""
+
+    measurement_rate_hz: float = 20.0
+    fft_size: int = 1024
+    search_window_hz: float = 50e3
+    snr_threshold_db: float = 6.0
+    dc_exclusion_hz: float = 10e3
+
+    def __post_init__(self):
+        if self.measurement_rate_hz <= 0:
+            raise ConfigValueError("em.processing.measurement_rate_hz", "must be > 0")
+        if self.fft_size < 64 or self.fft_size & (self.fft_size - 1):
+            raise ConfigValueError("em.processing.fft_size", "expected a power of two >= 64")
+        if self.search_window_hz <= 0:
+            raise ConfigValueError("em.processing.search_window_hz", "must be > 0")
+
+
+@dataclass(frozen=True)
+class RangeModelPrior:
+    """Range-model parameters used when no calibration file is given.
+
+    alpha comes from the plane-wave attenuation of the water (hippoloc.em.ursm); Gamma and the
+    noise model sigma(R) = noise_sigma0_db + noise_slope_db_per_m * R have no physical prior and
+    are set here.
+    """
+
+    gamma_db: float = -28.0
+    noise_sigma0_db: float = 1.0
+    noise_slope_db_per_m: float = 0.5
+
+    def __post_init__(self):
+        if self.noise_sigma0_db <= 0:
+            raise ConfigValueError("em.prior.noise_sigma0_db", "must be > 0")
+        if self.noise_slope_db_per_m < 0:
+            raise ConfigValueError("em.prior.noise_slope_db_per_m", "must be >= 0")
+
+
+@dataclass(frozen=True)
+class EMConfig:
+    receiver: EMReceiver
+    beacons: tuple[EMBeacon, ...]
+    processing: RssProcessing = field(default_factory=RssProcessing)
+    prior: RangeModelPrior = field(default_factory=RangeModelPrior)
+
+    def __post_init__(self):
+        if len(self.beacons) < 3:
+            raise ConfigValueError("em.beacons", "at least 3 beacons are needed to localize")
+        check_unique_ids("em.beacons", [b.id for b in self.beacons])
+        fc, fs = self.receiver.center_frequency_hz, self.receiver.sample_rate_hz
+        win = self.processing.search_window_hz
+        guard = 2 * fs / self.processing.fft_size  # Hann main lobe half-width
+        for i, b in enumerate(self.beacons):
+            key = f"em.beacons[{i}].frequency_hz"
+            off = b.frequency_hz - fc
+            # The outer ~10 % of an RTL-SDR band roll off in its anti-alias filter.
+            if abs(off) + win > 0.45 * fs:
+                raise ConfigValueError(key, (
+                    f"{b.frequency_hz / 1e6:.3f} MHz (+ search window {win / 1e3:g} kHz) is "
+                    f"outside the sampled band {(fc - 0.45 * fs) / 1e6:.3f}-"
+                    f"{(fc + 0.45 * fs) / 1e6:.3f} MHz"))
+            if abs(off) < win + self.processing.dc_exclusion_hz:
+                raise ConfigValueError(key, (
+                    f"{b.frequency_hz / 1e6:.3f} MHz is within the search window of the DC spike "
+                    f"at the centre frequency {fc / 1e6:.3f} MHz"))
+        for (i, a), (j, b) in itertools.combinations(enumerate(self.beacons), 2):
+            key = f"em.beacons[{j}].frequency_hz"
+            if a.frequency_hz == b.frequency_hz:
+                raise ConfigValueError(key, f"duplicate frequency {b.frequency_hz / 1e6:.3f} MHz "
+                                            f"(also em.beacons[{i}])")
+            if abs(a.frequency_hz - b.frequency_hz) < 2 * win:
+                raise ConfigValueError(key, (
+                    f"{b.frequency_hz / 1e6:.3f} MHz is closer than two search windows "
+                    f"({2 * win / 1e3:g} kHz) to em.beacons[{i}]"))
+            # The I/Q image of a at 2 fc - fa must not land in b's search window (FACTS.md).
+            if abs(2 * fc - a.frequency_hz - b.frequency_hz) <= win + guard:
+                raise ConfigValueError("em.receiver.center_frequency_hz", (
+                    f"{fc / 1e6:.3f} MHz puts the I/Q image of beacon {a.id} "
+                    f"({a.frequency_hz / 1e6:.3f} MHz) on beacon {b.id} "
+                    f"({b.frequency_hz / 1e6:.3f} MHz); move the centre frequency"))
+
+    @property
+    def positions(self) -> np.ndarray:
+        return np.array([b.position_m for b in self.beacons], float)
+
+    @property
+    def ids(self) -> tuple[str, ...]:
+        return tuple(b.id for b in self.beacons)
+
+
+@dataclass(frozen=True)
+class AcousticBeacon:
+    id: str
+    position_m: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class AcousticSchedule:
+    """Beacons send one after another in ``order``, each in a slot of ``slot_s`` seconds."""
+
+    slot_s: float
+    order: tuple[str, ...]
+    burst: str = "wideband"
+    burst_s: float | None = None
+
+    def __post_init__(self):
+        if self.slot_s <= 0:
+            raise ConfigValueError("acoustic.schedule.slot_s", "must be > 0")
+        if self.burst not in ("thesis", "wideband"):
+            raise ConfigValueError("acoustic.schedule.burst", "expected 'thesis' or 'wideband'")
+        if self.burst_s is not None and not 0 < self.burst_s <= self.slot_s:
+            raise ConfigValueError("acoustic.schedule.burst_s", "must be > 0 and <= slot_s")
+
+
+@dataclass(frozen=True)
+class AcousticConfig:
+    beacons: tuple[AcousticBeacon, ...]
+    schedule: AcousticSchedule
+    channel: int = 0
+
+    def __post_init__(self):
+        if len(self.beacons) < 3:
+            raise ConfigValueError("acoustic.beacons", "at least 3 beacons are needed")
+        check_unique_ids("acoustic.beacons", [b.id for b in self.beacons])
+        ids = {b.id for b in self.beacons}
+        for k, bid in enumerate(self.schedule.order):
+            if bid not in ids:
+                raise ConfigValueError(f"acoustic.schedule.order[{k}]", f"unknown beacon id {bid!r}")
+        if len(set(self.schedule.order)) != len(self.schedule.order):
+            raise ConfigValueError("acoustic.schedule.order", "a beacon appears twice")
+        if self.channel < 0:
+            raise ConfigValueError("acoustic.channel", "must be >= 0")
+
+
+@dataclass(frozen=True)
+class TankConfig:
+    tank: Tank
+    water: Water = field(default_factory=Water)
+    em: EMConfig | None = None
+    acoustic: AcousticConfig | None = None
+    path: Path | None = field(default=None, compare=False)
+
+    def __post_init__(self):
+        groups = []
+        if self.em is not None:
+            groups.append(("em.beacons", self.em.beacons))
+        if self.acoustic is not None:
+            groups.append(("acoustic.beacons", self.acoustic.beacons))
+        for key, beacons in groups:
+            for i, b in enumerate(beacons):
+                if not self.tank.contains(b.position_m):
+                    raise ConfigValueError(f"{key}[{i}].position_m", (
+                        f"beacon {b.id} at {list(b.position_m)} is outside the tank "
+                        f"[0..{self.tank.size_m[0]}, 0..{self.tank.size_m[1]}, "
+                        f"0..{self.tank.size_m[2]}] m"))
+
+
+def check_unique_ids(key: str, ids: list[str]) -> None:
+    seen: dict[str, int] = {}
+    for i, bid in enumerate(ids):
+        if not bid:
+            raise ConfigValueError(f"{key}[{i}].id", "must not be empty")
+        if bid in seen:
+            raise ConfigValueError(f"{key}[{i}].id", f"duplicate id {bid!r} (also {key}[{seen[bid]}])")
+        seen[bid] = i
+
+
+def load_tank_config(path: str | Path) -> TankConfig:
+    """Load and validate a tank configuration; any problem is one HippolocError line."""
+    path = Path(path)
+    top = TableReader(load_toml(path, "tank config"), path)
+    try:
+        return _build(top, path)
+    except ConfigValueError as exc:
+        raise HippolocError(str(exc), path) from None
+
+
+def _build(top: TableReader, path: Path) -> TankConfig:
+    t = top.table("tank")
+    tank = Tank(size_m=t.get("size_m", "vec3"), name=t.get("name", "str", ""))
+    t.finish()
+    water = Water()
+    w = top.table("water", required=False)
+    if w is not None:
+        water = Water(
+            temperature_c=w.get("temperature_c", "float", 20.0),
+            salinity_psu=w.get("salinity_psu", "float", 0.0),
+            conductivity_s_per_m=w.get("conductivity_s_per_m", "float", 0.031),
+            relative_permittivity=w.get("relative_permittivity", "float", 80.0),
+        )
+        w.finish()
+    em = _build_em(top.table("em", required=False))
+    acoustic = _build_acoustic(top.table("acoustic", required=False))
+    top.finish()
+    if em is None and acoustic is None:
+        raise HippolocError("neither an [em] nor an [acoustic] section: nothing to localize with", path)
+    return TankConfig(tank=tank, water=water, em=em, acoustic=acoustic, path=path)
+
+
+def _build_em(e: TableReader | None) -> EMConfig | None:
+    if e is None:
+        return None
+    r = e.table("receiver")
+    receiver = EMReceiver(
+        center_frequency_hz=r.get("center_frequency_hz", "float"),
+        sample_rate_hz=r.get("sample_rate_hz", "float", 2.048e6),
+        gain_db=r.get("gain_db", "float", 20.0),
+        ppm_correction=r.get("ppm_correction", "float", 0.0),
+    )
+    r.finish()
+    processing = RssProcessing()
+    p = e.table("processing", required=False)
+    if p is not None:
+        processing = RssProcessing(
+            measurement_rate_hz=p.get("measurement_rate_hz", "float", 20.0),
+            fft_size=p.get("fft_size", "int", 1024),
+            search_window_hz=p.get("search_window_hz", "float", 50e3),
+            snr_threshold_db=p.get("snr_threshold_db", "float", 6.0),
+            dc_exclusion_hz=p.get("dc_exclusion_hz", "float", 10e3),
+        )
+        p.finish()
+    prior = RangeModelPrior()
+    q = e.table("prior", required=False)
+    if q is not None:
+        prior = RangeModelPrior(
+            gamma_db=q.get("gamma_db", "float", -28.0),
+            noise_sigma0_db=q.get("noise_sigma0_db", "float", 1.0),
+            noise_slope_db_per_m=q.get("noise_slope_db_per_m", "float", 0.5),
+        )
+        q.finish()
+    beacons = []
+    for b in e.tables("beacons"):
+        beacons.append(EMBeacon(id=b.get("id", "str"), position_m=b.get("position_m", "vec3"),
+                                frequency_hz=b.get("frequency_hz", "float")))
+        b.finish()
+    e.finish()
+    return EMConfig(receiver=receiver, beacons=tuple(beacons), processing=processing, prior=prior)
+
+
+def _build_acoustic(a: TableReader | None) -> AcousticConfig | None:
+    if a is None:
+        return None
+    beacons = []
+    for b in a.tables("beacons"):
+        beacons.append(AcousticBeacon(id=b.get("id", "str"), position_m=b.get("position_m", "vec3")))
+        b.finish()
+    s = a.table("schedule")
+    schedule = AcousticSchedule(slot_s=s.get("slot_s", "float"), order=s.get("order", "strlist"),
+                                burst=s.get("burst", "str", "wideband"),
+                                burst_s=s.get("burst_s", "float", None))
+    s.finish()
+    channel = a.get("channel", "int", 0)
+    a.finish()
+    return AcousticConfig(beacons=tuple(beacons), schedule=schedule, channel=channel)

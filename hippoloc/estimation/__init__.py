@@ -1,0 +1,1 @@
+"""Estimators (EKF, particle filter) and accuracy bounds (CRLB) shared by every sensor."""

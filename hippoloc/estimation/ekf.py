@@ -1,0 +1,76 @@
+"""Extended Kalman filter for a position with a random-walk process model, thesis eqs. 3.7-3.16.
+
+Notation follows the thesis and filterpy: state x, covariance P, process noise Q, measurement
+Jacobian H, measurement noise R, innovation y with covariance S, gain K.
+
+Written here rather than with filterpy's ExtendedKalmanFilter because every update has a
+different subset of beacons (missing readings), a range-dependent R, and per-component
+chi-square gating; bench/bench_ekf.py compares the two on the same problem.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.stats import chi2
+
+
+@dataclass
+class UpdateResult:
+    used: int      # measurement components fused
+    gated: int     # components rejected by the innovation gate
+    missing: int   # components that were missing (NaN) on arrival
+
+
+class PositionEKF:
+    """Random-walk EKF: x(k) = x(k-1) + w, w ~ N(0, q dt I) (eq. 3.7)."""
+
+    def __init__(self, x0, P0, q_m2_per_s: float, gate_probability: float = 0.999):
+        self.x = np.array(x0, float)
+        self.P = np.array(P0, float)
+        self.q = float(q_m2_per_s)
+        self.dims = self.x.size
+        self._gates = chi2.ppf(gate_probability, np.arange(1, 65))
+        self.last_nis: float | None = None
+
+    def predict(self, dt_s: float) -> None:
+        """Eqs. 3.10-3.11 (the prediction of a random walk keeps the mean)."""
+        self.P = self.P + self.q * max(dt_s, 0.0) * np.eye(self.dims)
+
+    def update(self, model, z) -> UpdateResult:
+        """Fuse one reading ``z`` (NaN = missing) with ``model`` (h, H, sigma); eqs. 3.12-3.16.
+
+        Gating: if the joint normalized innovation squared exceeds the chi-square gate for its
+        degrees of freedom, the component with the largest normalized innovation is dropped and
+        the test repeated.
+        """
+        z = np.asarray(z, float)
+        valid = ~np.isnan(z)
+        missing = int(z.size - valid.sum())
+        if not valid.any():
+            return UpdateResult(0, 0, missing)
+        idx = np.flatnonzero(valid)
+        h_all = model.h(self.x)
+        H_all = model.H(self.x)
+        r_all = model.sigma(self.x) ** 2
+        gated = 0
+        while idx.size:
+            H = H_all[idx]
+            y = z[idx] - h_all[idx]                       # eq. 3.12
+            S = H @ self.P @ H.T + np.diag(r_all[idx])    # eq. 3.13
+            Sinv_y = np.linalg.solve(S, y)
+            nis = float(y @ Sinv_y)
+            if nis <= self._gates[idx.size - 1]:
+                break
+            worst = np.argmax(y**2 / np.diag(S))
+            idx = np.delete(idx, worst)
+            gated += 1
+        if not idx.size:
+            return UpdateResult(0, gated, missing)
+        self.last_nis = nis
+        K = np.linalg.solve(S, H @ self.P).T              # eq. 3.14, P H^T S^-1 (S, P symmetric)
+        self.x = self.x + K @ y                           # eq. 3.15
+        I_KH = np.eye(self.dims) - K @ H                  # eq. 3.16 in Joseph form, which stays
+        self.P = I_KH @ self.P @ I_KH.T + (K * r_all[idx]) @ K.T   # symmetric positive definite
+        return UpdateResult(int(idx.size), gated, missing)

@@ -1,0 +1,141 @@
+"""Strict reading of TOML tables: unknown keys, wrong types and missing keys become one error
+line naming the file, the key and what was expected."""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - exercised on Python 3.10 only
+    import tomli as tomllib
+
+from .errors import HippolocError
+
+_MISSING = object()
+
+
+class ConfigValueError(ValueError):
+    """Raised by dataclass validation; ``key`` is the dotted key the problem belongs to."""
+
+    def __init__(self, key: str, message: str):
+        self.key = key
+        super().__init__(f"{key}: {message}")
+
+
+def load_toml(path: str | Path, what: str = "file") -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise HippolocError(f"{what} not found", path)
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except tomllib.TOMLDecodeError as exc:
+        raise HippolocError(f"not valid TOML: {exc}", path) from None
+    except UnicodeDecodeError:
+        raise HippolocError("not valid TOML: not UTF-8 text", path) from None
+
+
+class TableReader:
+    """Reads one TOML table, remembering which keys were used so that leftovers are errors."""
+
+    def __init__(self, data: dict, file: Path, where: str = ""):
+        if not isinstance(data, dict):
+            raise HippolocError(f"{where or 'top level'}: expected a table", file)
+        self.data = data
+        self.file = Path(file)
+        self.where = where
+        self._used: set[str] = set()
+
+    def key(self, key: str) -> str:
+        return f"{self.where}.{key}" if self.where else key
+
+    def error(self, key: str, message: str) -> HippolocError:
+        return HippolocError(f"{self.key(key)}: {message}", self.file)
+
+    def has(self, key: str) -> bool:
+        return key in self.data
+
+    def get(self, key: str, kind: str, default: Any = _MISSING) -> Any:
+        """Return ``data[key]`` checked against ``kind``.
+
+        kinds: 'float' (int accepted, finite), 'int', 'str', 'bool', 'vec3' (3 finite numbers),
+        'vec2', 'strlist', 'floatlist'.
+        """
+        self._used.add(key)
+        if key not in self.data:
+            if default is _MISSING:
+                raise self.error(key, "missing (required)")
+            return default
+        value = self.data[key]
+        return _check(value, kind, lambda msg: self.error(key, msg))
+
+    def table(self, key: str, required: bool = True) -> TableReader | None:
+        self._used.add(key)
+        if key not in self.data:
+            if required:
+                raise self.error(key, "missing table (required)")
+            return None
+        if not isinstance(self.data[key], dict):
+            raise self.error(key, f"expected a table, got {_typename(self.data[key])}")
+        return TableReader(self.data[key], self.file, self.key(key))
+
+    def tables(self, key: str, required: bool = True) -> list[TableReader]:
+        self._used.add(key)
+        if key not in self.data:
+            if required:
+                raise self.error(key, "missing array of tables (required)")
+            return []
+        value = self.data[key]
+        if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
+            raise self.error(key, f"expected an array of tables ([[{self.key(key)}]])")
+        return [TableReader(v, self.file, f"{self.key(key)}[{i}]") for i, v in enumerate(value)]
+
+    def finish(self) -> None:
+        unknown = sorted(set(self.data) - self._used)
+        if unknown:
+            raise self.error(unknown[0], "unknown key" + (
+                f" (also unknown: {', '.join(unknown[1:])})" if len(unknown) > 1 else ""))
+
+
+def _typename(v: Any) -> str:
+    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string",
+            list: "an array", dict: "a table"}.get(type(v), type(v).__name__)
+
+
+def _check(value: Any, kind: str, err) -> Any:
+    if kind == "float":
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise err(f"expected a number, got {_typename(value)}")
+        if not math.isfinite(value):
+            raise err("expected a finite number")
+        return float(value)
+    if kind == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise err(f"expected an integer, got {_typename(value)}")
+        return value
+    if kind == "str":
+        if not isinstance(value, str):
+            raise err(f"expected a string, got {_typename(value)}")
+        return value
+    if kind == "bool":
+        if not isinstance(value, bool):
+            raise err(f"expected true or false, got {_typename(value)}")
+        return value
+    if kind in ("vec3", "vec2"):
+        n = int(kind[-1])
+        if not isinstance(value, list) or len(value) != n:
+            raise err(f"expected an array of {n} numbers")
+        return tuple(_check(v, "float", err) for v in value)
+    if kind == "strlist":
+        if not isinstance(value, list):
+            raise err(f"expected an array of strings, got {_typename(value)}")
+        return tuple(_check(v, "str", err) for v in value)
+    if kind == "floatlist":
+        if not isinstance(value, list):
+            raise err(f"expected an array of numbers, got {_typename(value)}")
+        return tuple(_check(v, "float", err) for v in value)
+    raise AssertionError(kind)
