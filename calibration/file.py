@@ -43,6 +43,10 @@ class RangeCalibration:
     def for_ids(self, ids, path: Path | None = None) -> tuple[BeaconRangeModel, ...]:
         """The beacon models in the order of ``ids``; a missing beacon is an error."""
         by_id = {b.id: b for b in self.beacons}
+        unknown = [b for b in by_id if b not in ids]
+        if unknown:
+            raise HippolocError(f"unknown beacon id(s) {', '.join(unknown)} (the tank has "
+                                f"{', '.join(ids)})", path)
         missing = [i for i in ids if i not in by_id]
         if missing:
             raise HippolocError(f"no calibration for beacon(s) {', '.join(missing)}", path)

@@ -1,0 +1,78 @@
+"""Strict CSV input (ground truth, depth) and atomic CSV output (estimates)."""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+import numpy as np
+
+from .atomic import atomic_path
+from .errors import HippolocError
+
+
+def read_numeric_csv(path: str | Path, columns: list[str], what: str = "CSV") -> dict[str, np.ndarray]:
+    """Read the named columns of a CSV with a header line; every value must be a finite number
+    and ``t_s`` (if present) must not decrease. Errors name the file, line and column."""
+    path = Path(path)
+    if not path.is_file():
+        raise HippolocError(f"{what} file not found", path)
+    try:
+        with open(path, newline="") as f:
+            rows = list(csv.reader(f))
+    except UnicodeDecodeError:
+        raise HippolocError(f"{what}: not UTF-8 text", path) from None
+    if not rows:
+        raise HippolocError(f"{what}: empty file (expected a header {','.join(columns)})", path)
+    header = [h.strip() for h in rows[0]]
+    missing = [c for c in columns if c not in header]
+    if missing:
+        raise HippolocError(f"{what}: header lacks column(s) {', '.join(missing)} "
+                            f"(expected {','.join(columns)})", path)
+    pos = [header.index(c) for c in columns]
+    data = np.empty((len(rows) - 1, len(columns)))
+    n = 0
+    for lineno, row in enumerate(rows[1:], start=2):
+        if not row or all(not c.strip() for c in row):
+            continue
+        if len(row) != len(header):
+            raise HippolocError(f"line {lineno}: {len(row)} fields, header has {len(header)}", path)
+        for j, (c, p) in enumerate(zip(columns, pos)):
+            text = row[p].strip()
+            try:
+                v = float(text)
+            except ValueError:
+                raise HippolocError(f"line {lineno}: {c} is {text!r}, not a number", path) from None
+            if not math.isfinite(v):
+                raise HippolocError(f"line {lineno}: {c} is {text}, expected a finite number", path)
+            data[n, j] = v
+        n += 1
+    data = data[:n]
+    if n == 0:
+        raise HippolocError(f"{what}: no data rows", path)
+    if "t_s" in columns:
+        t = data[:, columns.index("t_s")]
+        bad = np.flatnonzero(np.diff(t) < 0)
+        if bad.size:
+            raise HippolocError(f"line {bad[0] + 3}: t_s goes backwards", path)
+    return {c: data[:, j].copy() for j, c in enumerate(columns)}
+
+
+def write_csv_atomic(path: str | Path, header: list[str], rows: np.ndarray, fmt: str = "%.6f") -> None:
+    """Write a numeric table; NaN is written as an empty field (a missing value)."""
+    with atomic_path(path) as tmp:
+        with open(tmp, "w", newline="") as f:
+            f.write(",".join(header) + "\n")
+            for row in np.asarray(rows, float):
+                f.write(",".join("" if math.isnan(v) else fmt % v for v in row) + "\n")
+
+
+ESTIMATE_COLUMNS = ["t_s", "x_m", "y_m", "z_m", "pxx_m2", "pxy_m2", "pxz_m2", "pyy_m2", "pyz_m2", "pzz_m2"]
+
+
+def write_estimates(path: str | Path, t_s: np.ndarray, p_m: np.ndarray, P_m2: np.ndarray) -> None:
+    """Estimates CSV: time, position and the upper triangle of the 3x3 covariance."""
+    iu = np.triu_indices(3)
+    rows = np.column_stack([t_s, p_m, P_m2[:, iu[0], iu[1]]])
+    write_csv_atomic(path, ESTIMATE_COLUMNS, rows, "%.7g")

@@ -1,0 +1,136 @@
+"""Datasets: a directory with a TOML manifest (docs/dataset-format.md, format version 1)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .calibration.file import RangeCalibration, load_calibration
+from .config import TankConfig, load_tank_config
+from .csvio import read_numeric_csv
+from .errors import HippolocError
+from .iq.readers import IQRecording, open_cu8, open_sigmf
+from .tomlcheck import TableReader, load_toml
+
+FORMAT_VERSION = 1
+MANIFEST_NAME = "dataset.toml"
+
+
+@dataclass(frozen=True)
+class IQEntry:
+    path: Path
+    format: str                     # "sigmf" or "cu8"
+    sample_rate_hz: float | None = None
+    center_frequency_hz: float | None = None
+    start_s: float = 0.0
+
+    def open(self) -> IQRecording:
+        if self.format == "sigmf":
+            return open_sigmf(self.path)
+        return open_cu8(self.path, self.sample_rate_hz, self.center_frequency_hz, self.start_s)
+
+
+@dataclass(frozen=True)
+class Dataset:
+    root: Path
+    manifest_path: Path
+    name: str
+    tank: TankConfig
+    iq: IQEntry | None
+    truth_path: Path | None
+    depth_path: Path | None
+    depth_sigma_m: float
+    dimensions: int
+    plane_depth_m: float | None
+    calibration_path: Path | None
+    true_model_path: Path | None
+    provenance: dict
+
+    def truth(self) -> dict[str, np.ndarray] | None:
+        if self.truth_path is None:
+            return None
+        return read_numeric_csv(self.truth_path, ["t_s", "x_m", "y_m", "z_m"], "ground truth")
+
+    def depth(self) -> dict[str, np.ndarray] | None:
+        if self.depth_path is None:
+            return None
+        return read_numeric_csv(self.depth_path, ["t_s", "depth_m"], "depth")
+
+    def calibration(self) -> RangeCalibration | None:
+        return None if self.calibration_path is None else load_calibration(self.calibration_path)
+
+
+def _existing(root: Path, rel: str, key: str, manifest: Path) -> Path:
+    p = (root / rel)
+    if not p.exists():
+        raise HippolocError(f"{key}: names {rel!r}, which does not exist in {root}", manifest)
+    return p
+
+
+def load_dataset(directory: str | Path) -> Dataset:
+    root = Path(directory)
+    if not root.is_dir():
+        raise HippolocError("dataset directory not found", root)
+    manifest = root / MANIFEST_NAME
+    top = TableReader(load_toml(manifest, "dataset manifest"), manifest)
+    version = top.get("format_version", "int")
+    if version != FORMAT_VERSION:
+        raise top.error("format_version", f"version {version} is not supported (expected {FORMAT_VERSION})")
+    name = top.get("name", "str", root.name)
+    top.get("description", "str", "")
+    tank = load_tank_config(_existing(root, top.get("tank", "str"), "tank", manifest))
+    calibration = top.get("calibration", "str", None)
+    calibration_path = _existing(root, calibration, "calibration", manifest) if calibration else None
+
+    iq = None
+    t = top.table("iq", required=False)
+    if t is not None:
+        rel = t.get("path", "str")
+        path = _existing(root, rel, "iq.path", manifest)
+        fmt = t.get("format", "str", "cu8" if rel.endswith(".cu8") else "sigmf")
+        if fmt == "cu8":
+            iq = IQEntry(path, "cu8", t.get("sample_rate_hz", "float"),
+                         t.get("center_frequency_hz", "float"), t.get("start_s", "float", 0.0))
+        elif fmt == "sigmf":
+            iq = IQEntry(path, "sigmf")
+        else:
+            raise t.error("format", f"{fmt!r} is not a known I/Q format (expected 'sigmf' or 'cu8')")
+        t.finish()
+        if tank.em is None:
+            raise HippolocError("the dataset has I/Q but its tank config has no [em] section", manifest)
+
+    truth_path = None
+    g = top.table("ground_truth", required=False)
+    if g is not None:
+        truth_path = _existing(root, g.get("path", "str"), "ground_truth.path", manifest)
+        g.finish()
+    depth_path, depth_sigma = None, 0.01
+    d = top.table("depth", required=False)
+    if d is not None:
+        depth_path = _existing(root, d.get("path", "str"), "depth.path", manifest)
+        depth_sigma = d.get("sigma_m", "float", 0.01)
+        if depth_sigma <= 0:
+            raise d.error("sigma_m", "must be > 0")
+        d.finish()
+    dims, plane = 3, None
+    e = top.table("estimation", required=False)
+    if e is not None:
+        dims = e.get("dimensions", "int", 3)
+        if dims not in (2, 3):
+            raise e.error("dimensions", "expected 2 or 3")
+        plane = e.get("plane_depth_m", "float", None)
+        if dims == 2 and plane is None:
+            raise e.error("plane_depth_m", "required when dimensions = 2")
+        e.finish()
+    prov = top.table("provenance", required=False)
+    provenance = dict(prov.data) if prov is not None else {}
+    true_model = None
+    if prov is not None and "true_model" in prov.data:
+        true_model = _existing(root, prov.get("true_model", "str"), "provenance.true_model", manifest)
+    top.finish()
+    if iq is None:
+        raise HippolocError("the manifest names no recording ([iq])", manifest)
+    return Dataset(root, manifest, name, tank, iq, truth_path, depth_path, depth_sigma, dims,
+                   plane, calibration_path, true_model, provenance)

@@ -1,0 +1,182 @@
+"""Streaming readers for SigMF (``cu8``) and raw rtl_sdr ``.cu8`` recordings.
+
+A recording is a list of captures (contiguous runs of samples at a start time); blocks never
+straddle two captures, so gaps between bursts keep correct timestamps. Data is read with plain
+file reads of one block at a time, so a multi-gigabyte recording is never loaded whole.
+
+The sigmf package parses and validates the metadata (schema, non-conforming datasets); the
+samples are read here because sigmf memory-maps the whole data file and converts every sample
+to complex64 on read, and RSS extraction works on the raw bytes (hippoloc.em.rss).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+
+from ..errors import HippolocError
+from .blocks import IQBlock
+
+BYTES_PER_SAMPLE = 2  # cu8: one byte I, one byte Q
+
+
+@dataclass(frozen=True)
+class Capture:
+    sample_start: int      # index of the first sample in the data file
+    n_samples: int
+    t0_s: float            # seconds from the start of the recording
+    center_frequency_hz: float
+
+
+@dataclass(frozen=True)
+class IQRecording:
+    """A cu8 data file described by its captures."""
+
+    data_path: Path
+    sample_rate_hz: float
+    captures: tuple[Capture, ...]
+    header_bytes: int = 0
+
+    @property
+    def n_samples(self) -> int:
+        return sum(c.n_samples for c in self.captures)
+
+    @property
+    def duration_s(self) -> float:
+        last = self.captures[-1]
+        return last.t0_s + last.n_samples / self.sample_rate_hz
+
+    def count_blocks(self, block_samples: int) -> int:
+        return sum(-(-c.n_samples // block_samples) for c in self.captures)
+
+    def iter_blocks(self, block_samples: int) -> Iterator[IQBlock]:
+        """Yield blocks of ``block_samples`` samples (the last one of a capture may be shorter)."""
+        if block_samples <= 0:
+            raise ValueError("block_samples must be > 0")
+        with open(self.data_path, "rb") as f:
+            for cap in self.captures:
+                f.seek(self.header_bytes + cap.sample_start * BYTES_PER_SAMPLE)
+                done = 0
+                while done < cap.n_samples:
+                    n = min(block_samples, cap.n_samples - done)
+                    data = np.fromfile(f, dtype=np.uint8, count=n * BYTES_PER_SAMPLE)
+                    if data.size != n * BYTES_PER_SAMPLE:
+                        raise HippolocError(
+                            f"truncated: data ends inside capture at sample {cap.sample_start + done}",
+                            self.data_path)
+                    yield IQBlock(cap.t0_s + done / self.sample_rate_hz, self.sample_rate_hz,
+                                  cap.center_frequency_hz, data)
+                    done += n
+
+
+def _sample_count(path: Path, header_bytes: int = 0) -> int:
+    if not path.is_file():
+        raise HippolocError("I/Q data file not found", path)
+    size = os.path.getsize(path) - header_bytes
+    if size % BYTES_PER_SAMPLE:
+        raise HippolocError(f"truncated: {size} bytes is not a whole number of cu8 samples", path)
+    if size <= 0:
+        raise HippolocError("empty recording: no samples", path)
+    return size // BYTES_PER_SAMPLE
+
+
+def open_cu8(path: str | Path, sample_rate_hz: float, center_frequency_hz: float,
+             start_s: float = 0.0) -> IQRecording:
+    """A raw ``rtl_sdr`` dump: one continuous capture starting at ``start_s``."""
+    path = Path(path)
+    n = _sample_count(path)
+    return IQRecording(path, float(sample_rate_hz), (Capture(0, n, float(start_s), float(center_frequency_hz)),))
+
+
+def _parse_datetime(text: str, where: str, path: Path) -> _dt.datetime:
+    try:
+        return _dt.datetime.fromisoformat(text.replace("Z", "+00:00"))
+    except (ValueError, AttributeError):
+        raise HippolocError(f"{where}: core:datetime {text!r} is not an ISO-8601 time", path) from None
+
+
+def sigmf_meta_path(path: str | Path) -> Path:
+    path = Path(path)
+    if path.suffix == ".sigmf-data":
+        return path.with_suffix(".sigmf-meta")
+    if path.suffix != ".sigmf-meta":
+        return path.with_name(path.name + ".sigmf-meta")
+    return path
+
+
+def open_sigmf(path: str | Path) -> IQRecording:
+    """Open a SigMF recording (``.sigmf-meta``, its ``.sigmf-data``, or the common stem).
+
+    Capture times: when every capture carries ``core:datetime`` the times are taken from it
+    (relative to the first capture), so gaps between bursts are kept; otherwise a capture starts
+    at ``core:sample_start / core:sample_rate``.
+    """
+    import sigmf
+    from sigmf.sigmffile import get_dataset_filename_from_metadata
+
+    meta_path = sigmf_meta_path(path)
+    if not meta_path.is_file():
+        raise HippolocError("SigMF metadata file not found", meta_path)
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise HippolocError(f"corrupt SigMF metadata: not valid JSON ({exc})", meta_path) from None
+    try:
+        sf = sigmf.SigMFFile(metadata=meta)
+        sf.validate()
+    except Exception as exc:  # sigmf raises jsonschema and its own errors here
+        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise HippolocError(f"not valid SigMF metadata: {msg}", meta_path) from None
+    glob = meta["global"]
+    datatype = glob.get("core:datatype")
+    if datatype != "cu8":
+        raise HippolocError(
+            f"core:datatype is {datatype!r}; hippoloc reads RTL-SDR recordings, datatype 'cu8'",
+            meta_path)
+    if glob.get("core:num_channels", 1) != 1:
+        raise HippolocError("core:num_channels must be 1", meta_path)
+    fs = glob.get("core:sample_rate")
+    if not isinstance(fs, (int, float)) or fs <= 0:
+        raise HippolocError("core:sample_rate is missing or not > 0", meta_path)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            data_path = get_dataset_filename_from_metadata(meta_path, meta)
+    except Exception as exc:
+        raise HippolocError(str(exc), meta_path) from None
+    if data_path is None:
+        raise HippolocError(f"data file {meta_path.with_suffix('.sigmf-data').name} not found", meta_path)
+    caps = meta.get("captures") or []
+    if not caps:
+        raise HippolocError("no captures", meta_path)
+    header = int(caps[0].get("core:header_bytes", 0)) if glob.get("core:dataset") else 0
+    total = _sample_count(Path(data_path), header)
+    starts = [c.get("core:sample_start", 0) for c in caps]
+    if starts != sorted(starts) or len(set(starts)) != len(starts):
+        raise HippolocError("captures are not in increasing core:sample_start order", meta_path)
+    use_datetime = all("core:datetime" in c for c in caps)
+    t_first = _parse_datetime(caps[0]["core:datetime"], "captures[0]", meta_path) if use_datetime else None
+    captures = []
+    for i, c in enumerate(caps):
+        where = f"captures[{i}]"
+        start = starts[i]
+        end = starts[i + 1] if i + 1 < len(caps) else total
+        if start >= total:
+            raise HippolocError(
+                f"truncated: {where} starts at sample {start} but the data has {total} samples",
+                data_path)
+        if "core:frequency" not in c:
+            raise HippolocError(f"{where}: core:frequency missing", meta_path)
+        if use_datetime:
+            t0 = (_parse_datetime(c["core:datetime"], where, meta_path) - t_first).total_seconds()
+        else:
+            t0 = start / fs
+        captures.append(Capture(start, end - start, t0, float(c["core:frequency"])))
+    return IQRecording(Path(data_path), float(fs), tuple(captures), header)
