@@ -25,6 +25,7 @@ class ReplayResult:
     model: RssModel
     duration_s: float
     clipped_readings: int
+    depth_sigma_m: float | None = None   # set when depth was fused (3-D)
 
     def arrays(self):
         t = np.array([e.t_s for e in self.estimates])
@@ -75,7 +76,8 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
             estimates.append(est)
     if loc.counters.readings == 0:
         raise HippolocError("empty recording: no block long enough for one RSS reading", ds.iq.path)
-    return ReplayResult(estimates, loc.counters, model, rec.duration_s, clipped)
+    return ReplayResult(estimates, loc.counters, model, rec.duration_s, clipped,
+                        ds.depth_sigma_m if depth is not None else None)
 
 
 def summarize(result: ReplayResult, truth: dict | None) -> dict:
@@ -102,7 +104,10 @@ def summarize(result: ReplayResult, truth: dict | None) -> dict:
     err = x - true
     dist = np.linalg.norm(err, axis=1)
     nees = np.einsum("ki,ki->k", err, np.linalg.solve(P, err[..., None])[..., 0])
-    crlb = np.linalg.inv(result.model.fisher(true))
+    fisher = result.model.fisher(true)
+    if result.depth_sigma_m is not None:
+        fisher[:, 2, 2] += result.depth_sigma_m**-2   # the depth sensor's information on z
+    crlb = np.linalg.pinv(fisher)
     s.update({
         "rmse_m": float(np.sqrt(np.mean(dist**2))),
         "median_m": float(np.median(dist)),

@@ -1,0 +1,232 @@
+"""The ``hippoloc`` command."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .errors import HippolocError
+
+EXAMPLES = {
+    "simulate": "example:\n  hippoloc simulate em out/rect --scenario rectangle-inside --seed 1",
+    "replay": ("example:\n  hippoloc replay datasets/em-rectangle-inside --method pf "
+               "--out estimates.csv --plot replay.png --summary-json summary.json"),
+    "crlb": "example:\n  hippoloc crlb datasets/em-rectangle-inside/tank.toml --plot crlb.png",
+    "check": "example:\n  hippoloc check my-tank.toml\n  hippoloc check datasets/em-rectangle-inside",
+}
+
+
+def _parser() -> argparse.ArgumentParser:
+    fmt = argparse.RawDescriptionHelpFormatter
+    p = argparse.ArgumentParser(
+        prog="hippoloc", formatter_class=fmt,
+        description="Localization toolkit for micro underwater vehicles: simulate, replay and "
+                    "bound EM (RSS) localization in a tank.",
+        epilog="quickstart:\n  hippoloc replay datasets/em-rectangle-inside --plot replay.png\n\n"
+               "Run 'hippoloc COMMAND --help' for each command. Formats: docs/.")
+    p.add_argument("--version", action="version", version=f"hippoloc {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    sim = sub.add_parser("simulate", help="write a simulated dataset",
+                         description="Write a simulated dataset (recording, ground truth, depth, "
+                                     "manifest) into a new directory.",
+                         epilog=EXAMPLES["simulate"], formatter_class=fmt)
+    simsub = sim.add_subparsers(dest="sensor", required=True, metavar="SENSOR")
+    em = simsub.add_parser("em", help="EM beacons: RSS turned into RTL-SDR cu8 I/Q (SigMF)",
+                           description="Simulate EM beacons received by an RTL-SDR: RSS from the "
+                                       "URSM with range-dependent noise, as 8-bit I/Q bursts.",
+                           epilog=EXAMPLES["simulate"], formatter_class=fmt)
+    from .em.simulate import SCENARIOS, EMSimSettings
+    d = EMSimSettings()
+    em.add_argument("dir", type=Path, help="output directory (must not exist or be empty)")
+    em.add_argument("--seed", type=int, default=d.seed, help="random seed (default %(default)s)")
+    em.add_argument("--scenario", choices=SCENARIOS, default=d.scenario,
+                    help="receiver path (default %(default)s)")
+    em.add_argument("--tank", type=Path, help="tank config (default: the bundled example tank)")
+    em.add_argument("--rate-hz", type=float, default=d.reading_rate_hz,
+                    help="bursts per second (default %(default)s)")
+    em.add_argument("--burst-samples", type=int, default=d.burst_samples,
+                    help="samples per burst (default %(default)s)")
+    em.add_argument("--ppm", type=float, default=d.ppm_error,
+                    help="tuner crystal error in ppm (default %(default)s)")
+    em.add_argument("--wall-bias-db", type=float, default=d.wall_bias_db,
+                    help="RSS bias from wall reflections at a wall, dB (default %(default)s)")
+    em.add_argument("--noise-dbfs", type=float, default=d.noise_dbfs,
+                    help="receiver noise over the band, dB full scale (default %(default)s)")
+
+    rp = sub.add_parser("replay", help="localize from a dataset and compare with its ground truth",
+                        description="Run RSS extraction and estimation on a dataset, write the "
+                                    "estimates and print a summary (against ground truth when "
+                                    "the dataset has it).",
+                        epilog=EXAMPLES["replay"], formatter_class=fmt)
+    rp.add_argument("dataset", type=Path, help="dataset directory (with dataset.toml)")
+    rp.add_argument("--method", choices=("ekf", "pf"), default="ekf", help="estimator (default ekf)")
+    rp.add_argument("--out", type=Path, help="estimates CSV to write")
+    rp.add_argument("--plot", type=Path, help="figure of truth and estimates (PNG, PDF, SVG)")
+    rp.add_argument("--summary-json", type=Path, help="write the summary figures as JSON")
+    rp.add_argument("--calibration", type=Path,
+                    help="calibration file (default: the dataset's, else the config prior)")
+    rp.add_argument("--dims", type=int, choices=(2, 3), help="estimate in 2-D or 3-D (default: manifest)")
+    rp.add_argument("--particles", type=int, default=2000, help="particles for --method pf (default 2000)")
+    rp.add_argument("--process-noise", type=float, default=0.01,
+                    help="random-walk intensity q in m^2/s (default 0.01, ~0.2 m/s at 5 Hz)")
+    rp.add_argument("--seed", type=int, default=0, help="particle filter seed (default 0)")
+    rp.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                    help="show a progress bar (default: on a terminal)")
+
+    cr = sub.add_parser("crlb", help="map the Cramer-Rao bound of EM localization over the tank",
+                        description="Cramer-Rao lower bound of one RSS reading (eq. 3.21) over "
+                                    "the horizontal plane of the tank, like thesis Fig. 3.8.",
+                        epilog=EXAMPLES["crlb"], formatter_class=fmt)
+    cr.add_argument("tank", type=Path, help="tank config (TOML)")
+    cr.add_argument("--calibration", type=Path, help="calibration file (default: the config prior)")
+    cr.add_argument("--depth", type=float, help="plane depth in m (default: mean beacon depth)")
+    cr.add_argument("--resolution", type=float, default=0.05, help="grid step in m (default 0.05)")
+    cr.add_argument("--plot", type=Path, help="map figure to write")
+
+    ck = sub.add_parser("check", help="validate a tank config or a dataset",
+                        description="Load and validate a tank config (TOML) or a dataset "
+                                    "directory and print what it holds.",
+                        epilog=EXAMPLES["check"], formatter_class=fmt)
+    ck.add_argument("path", type=Path, help="tank config file or dataset directory")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        return {"simulate": _simulate, "replay": _replay, "crlb": _crlb, "check": _check}[args.command](args)
+    except HippolocError as exc:
+        print(f"hippoloc: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("hippoloc: interrupted", file=sys.stderr)
+        return 130
+
+
+def _simulate(args) -> int:
+    from .em.simulate import EMSimSettings, simulate_em
+    from .progress import Progress
+
+    settings = EMSimSettings(scenario=args.scenario, seed=args.seed, reading_rate_hz=args.rate_hz,
+                             burst_samples=args.burst_samples, ppm_error=args.ppm,
+                             noise_dbfs=args.noise_dbfs, wall_bias_db=args.wall_bias_db)
+    bar = Progress("simulate")
+    out = simulate_em(args.dir, settings, args.tank, progress=bar)
+    bar.close()
+    print(f"wrote {out} (scenario {args.scenario}, seed {args.seed})")
+    return 0
+
+
+def _fmt(v) -> str:
+    return f"{v:.4f}" if isinstance(v, float) else str(v)
+
+
+def _replay(args) -> int:
+    from .atomic import write_text_atomic
+    from .csvio import write_estimates
+    from .dataset import load_dataset
+    from .progress import Progress
+    from .replay import replay, summarize
+
+    if args.particles <= 0:
+        raise HippolocError(f"--particles must be > 0, got {args.particles}")
+    if args.process_noise <= 0:
+        raise HippolocError(f"--process-noise must be > 0, got {args.process_noise}")
+    ds = load_dataset(args.dataset)
+    truth = ds.truth()
+    bar = Progress(f"replay {ds.name}", args.progress)
+    result = replay(ds, args.method, args.dims, args.calibration, args.process_noise,
+                    args.particles, args.seed, progress=bar)
+    bar.close()
+    summary = {"dataset": ds.name, "method": args.method, **summarize(result, truth)}
+    if result.estimates:
+        t, x, P = result.arrays()
+        p3 = result.model.positions(x)
+        P3 = np.zeros((len(t), 3, 3))
+        d = result.model.dims
+        P3[:, :d, :d] = P
+        if args.out:
+            write_estimates(args.out, t, p3, P3)
+        if args.plot:
+            from .plots import plot_replay
+
+            plot_replay(args.plot, ds.tank.tank.size_m, ds.tank.em.positions, t, p3, truth,
+                        f"{ds.name}, {args.method.upper()}"
+                        + (f", RMSE {summary['rmse_m'] * 100:.1f} cm" if "rmse_m" in summary else ""))
+    elif args.out or args.plot:
+        raise HippolocError("no estimates: no reading had enough beacons above the SNR threshold",
+                            ds.iq.path)
+    if args.summary_json:
+        write_text_atomic(args.summary_json, json.dumps(summary, indent=2) + "\n")
+    width = max(len(k) for k in summary)
+    for k, v in summary.items():
+        print(f"{k:<{width}}  {_fmt(v)}")
+    return 0
+
+
+def _crlb(args) -> int:
+    from .calibration.file import load_calibration
+    from .config import load_tank_config
+    from .em.model import RssModel
+    from .estimation.crlb import crlb_map
+
+    tank = load_tank_config(args.tank)
+    if tank.em is None:
+        raise HippolocError("no [em] section: the CRLB map is for EM beacons", args.tank)
+    if args.resolution <= 0:
+        raise HippolocError(f"--resolution must be > 0, got {args.resolution}")
+    cal = load_calibration(args.calibration) if args.calibration else None
+    z = args.depth if args.depth is not None else float(tank.em.positions[:, 2].mean())
+    model = RssModel.from_config(tank.em, tank.water, cal, dims=2, plane_z_m=z,
+                                 calibration_path=args.calibration)
+    xs, ys, m = crlb_map(model, tank.tank.size_m[:2], args.resolution)
+    hull = model.beacons_m[:, :2]
+    inside = ((xs[:, None] >= hull[:, 0].min()) & (xs[:, None] <= hull[:, 0].max())
+              & (ys[None, :] >= hull[:, 1].min()) & (ys[None, :] <= hull[:, 1].max()))
+    print(f"sqrt(trace CRLB) of one reading at depth {z:g} m, grid {args.resolution:g} m")
+    print(f"  minimum {m.min() * 100:.1f} cm, median {np.median(m) * 100:.1f} cm, "
+          f"maximum {m.max() * 100:.1f} cm")
+    print(f"  median inside the beacons' bounding box {np.median(m[inside]) * 100:.1f} cm, "
+          f"outside {np.median(m[~inside]) * 100:.1f} cm")
+    if args.plot:
+        from .plots import plot_crlb_map
+
+        plot_crlb_map(args.plot, tank.tank.size_m, model.beacons_m, xs, ys, m,
+                      f"CRLB of one RSS reading, depth {z:g} m")
+        print(f"wrote {args.plot}")
+    return 0
+
+
+def _check(args) -> int:
+    from .config import load_tank_config
+    from .dataset import load_dataset
+
+    if args.path.is_dir():
+        ds = load_dataset(args.path)
+        rec = ds.iq.open()
+        truth = ds.truth()
+        ds.depth()
+        if ds.calibration_path:
+            ds.calibration().for_ids(ds.tank.em.ids, ds.calibration_path)
+        print(f"dataset {ds.name}: {len(rec.captures)} capture(s), {rec.n_samples} samples at "
+              f"{rec.sample_rate_hz / 1e6:g} MS/s over {rec.duration_s:.1f} s"
+              + (f", {truth['t_s'].size} ground-truth rows" if truth else ""))
+        return 0
+    cfg = load_tank_config(args.path)
+    parts = [f"tank {cfg.tank.name or args.path.name} {cfg.tank.size_m} m"]
+    if cfg.em:
+        parts.append(f"{len(cfg.em.beacons)} EM beacons")
+    if cfg.acoustic:
+        parts.append(f"{len(cfg.acoustic.beacons)} acoustic beacons")
+    print(f"{args.path}: ok: " + ", ".join(parts))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
