@@ -33,6 +33,7 @@ class Counters:
     missing: int = 0               # below the SNR threshold
     gated: int = 0                 # rejected by the innovation gate
     depth_updates: int = 0
+    restarts: int = 0              # filter re-initialisations after losing track
 
 
 def grid_initial_guess(model: RssModel, z: np.ndarray, low, high, step_m: float = 0.05) -> np.ndarray:
@@ -60,6 +61,9 @@ class EMLocalizer:
     seed: int = 0
     depth_model: DepthModel | None = None
     counters: Counters = field(default_factory=Counters)
+    # After this many consecutive readings whose every component the gate rejected, the EKF is
+    # taken to have lost track (or locked onto a wrong mode) and restarts from a grid search.
+    restart_after_rejected: int = 5
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -68,6 +72,7 @@ class EMLocalizer:
         self.high = np.asarray(self.high, float)
         self._filter = None
         self._t = None
+        self._rejected_in_row = 0
         if self.method == "pf":
             self._filter = ParticleFilter(self.n_particles, self.low, self.high, self.q_m2_per_s,
                                           np.random.default_rng(self.seed),
@@ -86,18 +91,32 @@ class EMLocalizer:
         valid = ~np.isnan(rss_db)
         c.missing += int((~valid).sum())
         if self._filter is None:
-            if valid.sum() < self.model.dims:
-                return None   # not enough beacons to start the EKF anywhere sensible
-            x0 = grid_initial_guess(self.model, rss_db, self.low, self.high)
-            self._filter = PositionEKF(x0, np.eye(self.model.dims) * 0.3**2, self.q_m2_per_s)
-            self._t = t_s
+            # One beacon more than the state has dimensions leaves no mirror ambiguity.
+            if valid.sum() < self.model.dims + 1:
+                return None
+            self._start_ekf(t_s, rss_db)
         else:
             self._advance(t_s)
         result = self._filter.update(self.model, rss_db)
         c.gated += result.gated
+        c.restarts += int(result.restarted)
         if result.used:
             c.readings_used += 1
+            self._rejected_in_row = 0
+        elif result.gated:
+            self._rejected_in_row += 1
+            if (self.method == "ekf" and self._rejected_in_row >= self.restart_after_rejected
+                    and valid.sum() >= self.model.dims + 1):
+                self._start_ekf(t_s, rss_db)
+                self._filter.update(self.model, rss_db)
+                c.restarts += 1
+                self._rejected_in_row = 0
         return self.estimate(t_s)
+
+    def _start_ekf(self, t_s: float, rss_db: np.ndarray) -> None:
+        x0 = grid_initial_guess(self.model, rss_db, self.low, self.high)
+        self._filter = PositionEKF(x0, np.eye(self.model.dims) * 0.3**2, self.q_m2_per_s)
+        self._t = t_s
 
     def add_depth(self, t_s: float, depth_m: float) -> None:
         if self.depth_model is None or self._filter is None or self.model.dims != 3:

@@ -90,6 +90,7 @@ def summarize(result: ReplayResult, truth: dict | None) -> dict:
         "beacon_readings": c.beacon_readings,
         "rejected_missing": c.missing,
         "rejected_gated": c.gated,
+        "filter_restarts": c.restarts,
         "clipped_readings": result.clipped_readings,
     }
     if truth is None or not result.estimates:

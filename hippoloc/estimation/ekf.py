@@ -21,6 +21,14 @@ class UpdateResult:
     used: int      # measurement components fused
     gated: int     # components rejected by the innovation gate
     missing: int   # components that were missing (NaN) on arrival
+    restarted: bool = False  # the filter re-initialised itself (particle filter only)
+
+
+def max_outliers(k: int) -> int:
+    """How many of k components the gate may drop from one reading: a minority. When more
+    disagree with the prediction, the filter, not the reading, is the likely culprit (a wrong
+    mode or a lost track); dropping them would lock the filter onto its error."""
+    return (k - 1) // 2
 
 
 class PositionEKF:
@@ -43,7 +51,8 @@ class PositionEKF:
 
         Gating: if the joint normalized innovation squared exceeds the chi-square gate for its
         degrees of freedom, the component with the largest normalized innovation is dropped and
-        the test repeated.
+        the test repeated, for at most ``max_outliers`` components; past that the whole reading
+        is rejected.
         """
         z = np.asarray(z, float)
         valid = ~np.isnan(z)
@@ -55,6 +64,7 @@ class PositionEKF:
         H_all = model.H(self.x)
         r_all = model.sigma(self.x) ** 2
         gated = 0
+        allowed = max_outliers(idx.size)
         while idx.size:
             H = H_all[idx]
             y = z[idx] - h_all[idx]                       # eq. 3.12
@@ -63,6 +73,8 @@ class PositionEKF:
             nis = float(y @ Sinv_y)
             if nis <= self._gates[idx.size - 1]:
                 break
+            if gated == allowed:
+                return UpdateResult(0, int(valid.sum()), missing)
             worst = np.argmax(y**2 / np.diag(S))
             idx = np.delete(idx, worst)
             gated += 1

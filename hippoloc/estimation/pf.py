@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.stats import chi2
 
-from .ekf import UpdateResult
+from .ekf import UpdateResult, max_outliers
 
 
 def systematic_counts(weights: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -95,7 +95,9 @@ class ParticleFilter:
 
         Gating: a component whose residual is improbable (chi-square, 1 dof, at the gate
         probability) for every particle is rejected, so one corrupted reading cannot collapse
-        the particle cloud.
+        the particle cloud. When more than a minority (``max_outliers``) of the components are
+        improbable for every particle, the cloud has lost the vehicle: it is drawn anew over the
+        whole box and weighted by the full reading (a sensor reset).
         """
         z = np.asarray(z, float)
         valid = ~np.isnan(z)
@@ -108,9 +110,15 @@ class ParticleFilter:
         model.particle_residuals(self.particles, z, idx, e2, sig)
         keep = e2.min(axis=1) <= self._gate
         gated = int(k - keep.sum())
-        if not keep.any():
-            return UpdateResult(0, gated, missing)
-        if not keep.all():
+        restarted = False
+        if gated > max_outliers(k):
+            self.particles = self.rng.uniform(self._low32, self._high32,
+                                              size=(self.dims, self.m)).astype(np.float32)
+            self.log_w.fill(-np.log(self.m))
+            model.particle_residuals(self.particles, z, idx, e2, sig)
+            keep[:] = True
+            gated, restarted = 0, True
+        elif not keep.all():
             e2, sig = e2[keep], sig[keep]
         # log N(z | h, sigma^2) = -1/2 e^2 - ln sigma (+ const); ln prod sigma costs one log.
         ll = e2.sum(axis=0)
@@ -123,7 +131,7 @@ class ParticleFilter:
         outside = ((self.particles < self._low32) | (self.particles > self._high32)).any(axis=0)
         self.log_w[outside] = -np.inf
         self._normalize_and_resample()
-        return UpdateResult(int(keep.sum()), gated, missing)
+        return UpdateResult(int(keep.sum()), gated, missing, restarted)
 
     def _normalize_and_resample(self) -> None:
         top = self.log_w.max()

@@ -1,0 +1,103 @@
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hippoloc.config import load_tank_config
+from hippoloc.em.model import RssModel
+from hippoloc.estimation.depth import DepthModel
+from hippoloc.estimation.ekf import PositionEKF
+from hippoloc.estimation.pf import ParticleFilter, systematic_counts, systematic_resample
+from hippoloc.pipeline import EMLocalizer
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "studies"))
+from nees_consistency import consistency  # noqa: E402
+
+
+@pytest.fixture
+def model2(example_tank):
+    cfg = load_tank_config(example_tank)
+    return RssModel.from_config(cfg.em, cfg.water, dims=2, plane_z_m=0.4)
+
+
+def test_systematic_resampling_counts():
+    rng = np.random.default_rng(0)
+    w = rng.random(1000)
+    w /= w.sum()
+    counts = systematic_counts(w, rng)
+    assert counts.sum() == 1000 and counts.min() >= 0
+    # Systematic resampling keeps each count within one of M w_i.
+    assert np.all(np.abs(counts - 1000 * w) < 1.0 + 1e-9)
+    u = np.random.default_rng(5).random()
+    ref = np.searchsorted(np.cumsum(w), (u + np.arange(1000)) / 1000)
+    np.testing.assert_array_equal(systematic_resample(w, np.random.default_rng(5)), ref)
+
+
+@pytest.mark.parametrize("method", ["ekf", "pf"])
+def test_static_position_converges(model2, method):
+    rng = np.random.default_rng(4)
+    truth = np.array([2.3, 1.0])
+    loc = EMLocalizer(model2, [0, 0], [4.0, 2.4], method, 1e-4, 3000, seed=1)
+    for k in range(100):
+        est = loc.add_rss(0.2 * k, model2.sample(truth, rng))
+    assert np.linalg.norm(est.x - truth) < 0.03
+    assert np.sqrt(np.trace(est.P)) < 0.05
+
+
+def test_pf_is_reproducible_with_a_seed(model2):
+    rng = np.random.default_rng(0)
+    zs = [model2.sample(np.array([1.5, 1.5]), rng) for _ in range(20)]
+    out = []
+    for _ in range(2):
+        loc = EMLocalizer(model2, [0, 0], [4.0, 2.4], "pf", 1e-3, 1000, seed=7)
+        for k, z in enumerate(zs):
+            est = loc.add_rss(0.2 * k, z)
+        out.append(est.x)
+    np.testing.assert_array_equal(out[0], out[1])
+
+
+@pytest.mark.parametrize("method", ["ekf", "pf"])
+def test_outlier_is_gated_and_missing_beacons_skipped(model2, method):
+    rng = np.random.default_rng(1)
+    truth = np.array([2.0, 1.2])
+    loc = EMLocalizer(model2, [0, 0], [4.0, 2.4], method, 1e-4, 2000, seed=1)
+    for k in range(40):
+        loc.add_rss(0.2 * k, model2.sample(truth, rng))
+    z = model2.sample(truth, rng)
+    z[1] += 40.0          # a reflection spike on B2
+    z[3] = np.nan         # B4 missing
+    before = loc.counters.gated
+    est = loc.add_rss(8.2, z)
+    assert loc.counters.gated == before + 1
+    assert np.linalg.norm(est.x - truth) < 0.05
+
+
+def test_ekf_with_all_components_missing_keeps_state(model2):
+    ekf = PositionEKF([2.0, 1.0], np.eye(2) * 0.01, 1e-3)
+    r = ekf.update(model2, np.full(4, np.nan))
+    assert (r.used, r.missing) == (0, 4)
+    np.testing.assert_array_equal(ekf.x, [2.0, 1.0])
+
+
+@pytest.mark.parametrize("make", ["ekf", "pf"])
+def test_depth_fusion_pins_z_in_3d(example_tank, make):
+    cfg = load_tank_config(example_tank)
+    model = RssModel.from_config(cfg.em, cfg.water, dims=3)
+    rng = np.random.default_rng(2)
+    truth = np.array([2.0, 1.2, 0.8])
+    loc = EMLocalizer(model, [0, 0, 0], [4.0, 2.4, 1.2], make, 1e-4, 4000, seed=3,
+                      depth_model=DepthModel(0.01))
+    for k in range(60):
+        loc.add_depth(0.2 * k - 0.1, truth[2] + 0.01 * rng.standard_normal())
+        est = loc.add_rss(0.2 * k, model.sample(truth, rng))
+    assert abs(est.x[2] - truth[2]) < 0.02
+    assert np.linalg.norm(est.x[:2] - truth[:2]) < 0.06
+
+
+@pytest.mark.parametrize("method", ["ekf", "pf"])
+def test_filters_are_consistent_small_monte_carlo(method):
+    # The seeded, small version of studies/nees_consistency.py: 8 runs of 60 s.
+    r = consistency(method, runs=8, duration_s=60.0, n_particles=1000)
+    assert 1.6 < r["grand_mean"] < 2.5, r
+    assert r["share_inside"] > 0.85, r

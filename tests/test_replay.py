@@ -1,0 +1,70 @@
+import filecmp
+
+import numpy as np
+import pytest
+
+from hippoloc.dataset import load_dataset
+from hippoloc.em.simulate import EMSimSettings, simulate_em
+from hippoloc.replay import replay, summarize
+
+
+@pytest.mark.parametrize("method", ["ekf", "pf"])
+def test_rectangle_inside_reaches_the_crlb(sim_inside, method):
+    ds = load_dataset(sim_inside)
+    s = summarize(replay(ds, method), ds.truth())
+    assert s["rmse_m"] <= 1.5 * s["crlb_rms_m"], s
+    assert s["update_rate_hz"] == pytest.approx(5.0, rel=0.02)
+    assert s["within_2sigma"] > 0.75
+
+
+def test_rectangle_outside_is_worse(sim_inside, sim_outside):
+    inside = load_dataset(sim_inside)
+    outside = load_dataset(sim_outside)
+    a = summarize(replay(inside, "pf"), inside.truth())
+    b = summarize(replay(outside, "pf"), outside.truth())
+    assert b["rmse_m"] > 1.5 * a["rmse_m"]
+    assert b["crlb_rms_m"] > a["crlb_rms_m"]
+    assert b["rejected_missing"] > 50 and a["rejected_missing"] == 0
+
+
+def test_3d_replay_fuses_depth(sim_inside):
+    ds = load_dataset(sim_inside)
+    r = replay(ds, "ekf", dims=3)
+    s = summarize(r, ds.truth())
+    t, x, P = r.arrays()
+    assert s["dims"] == 3 and r.counters.depth_updates > 100
+    assert np.sqrt(np.mean((x[t > 1, 2] - 0.4) ** 2)) < 0.02
+    assert s["rmse_m"] <= 1.5 * s["crlb_rms_m"], s
+
+
+def test_prior_calibration_is_worse_than_true_model(sim_inside, tmp_path):
+    # Without the dataset's calibration the prior Gamma is off by the simulated spread.
+    ds = load_dataset(sim_inside)
+    text = (sim_inside / "dataset.toml").read_text().replace('calibration = "true-model.toml"\n', "")
+    import shutil
+    dst = tmp_path / "nocal"
+    shutil.copytree(sim_inside, dst)
+    (dst / "dataset.toml").write_text(text)
+    prior = load_dataset(dst)
+    assert prior.calibration_path is None
+    a = summarize(replay(ds, "ekf"), ds.truth())
+    b = summarize(replay(prior, "ekf"), prior.truth())
+    assert b["rmse_m"] > a["rmse_m"]
+
+
+def test_simulation_is_reproducible(tmp_path):
+    a = simulate_em(tmp_path / "a", EMSimSettings("static", seed=5, reading_rate_hz=2.0))
+    b = simulate_em(tmp_path / "b", EMSimSettings("static", seed=5, reading_rate_hz=2.0))
+    names = sorted(p.name for p in a.iterdir())
+    match, mismatch, errors = filecmp.cmpfiles(a, b, names, shallow=False)
+    assert not mismatch and not errors and len(match) == 7
+
+
+def test_every_scenario_simulates_and_replays(tmp_path):
+    # The particle filter: the calibration grid passes over beacons B1 and B4, which share
+    # x = 1 m, where the EKF can follow the mirror image x -> 2 - x (docs/replay.md).
+    for name in ("static", "calibration-grid", "random-walk"):
+        d = simulate_em(tmp_path / name, EMSimSettings(name, seed=1))
+        ds = load_dataset(d)
+        s = summarize(replay(ds, "pf"), ds.truth())
+        assert s["readings"] > 100 and s["rmse_m"] < 0.15, (name, s)
