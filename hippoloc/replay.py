@@ -57,7 +57,9 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
     extractor = RssExtractor(ds.tank.em)
     block = extractor.block_samples(rec.sample_rate_hz)
     total = rec.count_blocks(block)
-    depth = ds.depth() if (depth_model is not None and model.dims == 3) else None
+    depth = ds.depth()          # read (and so checked) even when a 2-D replay does not use it
+    if model.dims != 3:
+        depth = None
     depth_i = 0
     estimates, clipped = [], 0
     for k, blk in enumerate(rec.iter_blocks(block)):

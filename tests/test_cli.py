@@ -1,0 +1,142 @@
+"""The command line end to end, and every bad-input path: one line naming the file and the
+problem, a non-zero exit, and no output left half-written."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from hippoloc.cli import main
+
+
+def run(*args, cwd=None):
+    # Run outside the checkout: 'python -m' puts the working directory on sys.path.
+    return subprocess.run([sys.executable, "-m", "hippoloc", *map(str, args)],
+                          capture_output=True, text=True, cwd=cwd or "/")
+
+
+def test_help_on_every_command_shows_an_example():
+    for cmd in (["replay"], ["simulate", "em"], ["crlb"], ["check"]):
+        r = run(*cmd, "--help")
+        assert r.returncode == 0 and "example:" in r.stdout, cmd
+    r = run("--help")
+    assert "simulate" in r.stdout and "replay" in r.stdout and "crlb" in r.stdout
+
+
+def test_replay_writes_outputs(sim_inside, tmp_path, capsys):
+    out, plot, summ = tmp_path / "e.csv", tmp_path / "fig.png", tmp_path / "s.json"
+    assert main(["replay", str(sim_inside), "--method", "pf", "--out", str(out), "--plot", str(plot),
+                 "--summary-json", str(summ), "--no-progress"]) == 0
+    s = json.loads(summ.read_text())
+    for key in ("rmse_m", "median_m", "p95_m", "crlb_rms_m", "update_rate_hz", "within_2sigma"):
+        assert isinstance(s[key], float), key
+    lines = out.read_text().splitlines()
+    assert lines[0] == "t_s,x_m,y_m,z_m,pxx_m2,pxy_m2,pxz_m2,pyy_m2,pyz_m2,pzz_m2"
+    assert len(lines) == s["readings_used"] + 1
+    assert plot.read_bytes()[:4] == b"\x89PNG"
+    assert "rmse_m" in capsys.readouterr().out
+    assert not list(tmp_path.glob(".*tmp"))
+
+
+def test_simulate_and_crlb_commands(tmp_path, example_tank):
+    r = run("simulate", "em", tmp_path / "d", "--scenario", "static", "--rate-hz", "1", "--seed", "2")
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "d" / "dataset.toml").is_file()
+    r = run("crlb", example_tank, "--plot", tmp_path / "map.png")
+    assert r.returncode == 0, r.stderr
+    assert "median inside" in r.stdout and (tmp_path / "map.png").is_file()
+    r = run("check", tmp_path / "d")
+    assert r.returncode == 0 and "capture(s)" in r.stdout
+
+
+def _expect_error(args, pattern, capsys, outputs=()):
+    code = main([str(a) for a in args])
+    err = capsys.readouterr().err.strip()
+    assert code == 2
+    assert len(err.splitlines()) == 1 and err.startswith("hippoloc: error: "), err
+    assert pattern in err, err
+    for o in outputs:
+        assert not o.exists(), o
+        assert not list(o.parent.glob(f".{o.name}*")), "temporary file left behind"
+
+
+def _replay_args(ds, tmp_path):
+    outs = (tmp_path / "out" / "e.csv", tmp_path / "out" / "f.png", tmp_path / "out" / "s.json")
+    return (["replay", ds, "--out", outs[0], "--plot", outs[1], "--summary-json", outs[2]], outs)
+
+
+DAMAGE = {
+    "missing iq file": (lambda d: (d / "em.sigmf-data").unlink(), "data file em.sigmf-data not found"),
+    "truncated iq": (lambda d: _truncate(d / "em.sigmf-data", 1001), "truncated"),
+    "corrupt sigmf meta": (lambda d: (d / "em.sigmf-meta").write_text("{not json"), "corrupt SigMF metadata"),
+    "wrong datatype": (lambda d: _edit(d / "em.sigmf-meta", '"cu8"', '"cf32_le"'), "core:datatype is 'cf32_le'"),
+    "empty recording": (lambda d: (d / "em.sigmf-data").write_bytes(b""), "empty recording"),
+    "nan in truth": (lambda d: _edit_line(d / "truth.csv", 5, "0.2,nan,1.0,0.4"), "truth.csv: line 5: x_m is nan"),
+    "text in truth": (lambda d: _edit_line(d / "truth.csv", 3, "0.1,abc,1.0,0.4"), "line 3: x_m is 'abc', not a number"),
+    "text in depth": (lambda d: _edit_line(d / "depth.csv", 2, "0.0,deep"), "depth.csv: line 2: depth_m is 'deep'"),
+    "unknown beacon id": (lambda d: _edit(d / "true-model.toml", 'id = "B3"', 'id = "B9"'), "unknown beacon id(s) B9"),
+    "manifest names missing file": (lambda d: (d / "truth.csv").unlink(), "ground_truth.path: names 'truth.csv', which does not exist"),
+    "no manifest": (lambda d: (d / "dataset.toml").unlink(), "dataset manifest not found"),
+    "manifest unknown key": (lambda d: _edit(d / "dataset.toml", 'tank = "tank.toml"', 'tank = "tank.toml"\ncolour = 1'), "dataset.toml: colour: unknown key"),
+    "config error": (lambda d: _edit(d / "tank.toml", 'id = "B2"', 'id = "B1"'), "tank.toml: em.beacons[1].id: duplicate id 'B1'"),
+    "calibration wrong version": (lambda d: _edit(d / "true-model.toml", "format_version = 1", "format_version = 7"), "true-model.toml: format_version: version 7 is not supported"),
+    "calibration missing beacon": (lambda d: _drop_last_beacon(d / "true-model.toml"), "no calibration for beacon(s) B4"),
+}
+
+
+def _truncate(p, n):
+    with open(p, "r+b") as f:
+        f.truncate(p.stat().st_size - n)
+
+
+def _edit(p, old, new):
+    text = p.read_text()
+    assert old in text
+    p.write_text(text.replace(old, new, 1))
+
+
+def _edit_line(p, lineno, new):
+    lines = p.read_text().splitlines()
+    lines[lineno - 1] = new
+    p.write_text("\n".join(lines) + "\n")
+
+
+def _drop_last_beacon(p):
+    text = p.read_text()
+    p.write_text(text[: text.rindex("[[beacons]]")])
+
+
+@pytest.mark.parametrize("case", list(DAMAGE), ids=list(DAMAGE))
+def test_bad_dataset_gives_one_line_and_no_output(dataset_copy, tmp_path, capsys, case):
+    damage, pattern = DAMAGE[case]
+    damage(dataset_copy)
+    args, outs = _replay_args(dataset_copy, tmp_path)
+    _expect_error(args, pattern, capsys, outs)
+
+
+def test_existing_output_survives_a_failed_replay(dataset_copy, tmp_path, capsys):
+    out = tmp_path / "e.csv"
+    out.write_text("previous results\n")
+    _truncate(dataset_copy / "em.sigmf-data", 1001)
+    _expect_error(["replay", dataset_copy, "--out", out], "truncated", capsys)
+    assert out.read_text() == "previous results\n"
+
+
+def test_bad_arguments(sim_inside, tmp_path, capsys, example_tank):
+    _expect_error(["replay", tmp_path / "nothing"], "dataset directory not found", capsys)
+    _expect_error(["replay", sim_inside, "--particles", "0"], "--particles must be > 0", capsys)
+    _expect_error(["replay", sim_inside, "--calibration", tmp_path / "none.toml"], "calibration file not found", capsys)
+    (tmp_path / "full").mkdir()
+    (tmp_path / "full" / "x").write_text("keep")
+    _expect_error(["simulate", "em", tmp_path / "full"], "output directory exists and is not empty", capsys)
+    assert (tmp_path / "full" / "x").read_text() == "keep"
+    _expect_error(["crlb", tmp_path / "none.toml"], "tank config not found", capsys)
+    _expect_error(["check", tmp_path / "none.toml"], "tank config not found", capsys)
+
+
+def test_recording_with_no_usable_reading(dataset_copy, tmp_path, capsys):
+    # Every beacon below the SNR threshold: no estimate can be made, and no output is written.
+    _edit(dataset_copy / "tank.toml", "snr_threshold_db = 6.0", "snr_threshold_db = 90.0")
+    out = tmp_path / "e.csv"
+    _expect_error(["replay", dataset_copy, "--out", out], "no estimates", capsys, [out])
