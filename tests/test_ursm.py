@@ -58,3 +58,14 @@ def test_particle_residuals_match_model(model3):
     expect = ((z[idx] - model3.h(X)[:, idx]) / model3.sigma(X)[:, idx]) ** 2
     np.testing.assert_allclose(e2.T, expect, rtol=1e-9)
     np.testing.assert_allclose(sig.T, model3.sigma(X)[:, idx], rtol=1e-12)
+
+
+@pytest.mark.parametrize("dims", [2, 3])
+def test_linearize_agrees_with_h_H_sigma(example_tank, dims):
+    cfg = load_tank_config(example_tank)
+    m = RssModel.from_config(cfg.em, cfg.water, dims=dims, plane_z_m=0.4 if dims == 2 else None)
+    x = np.array([1.3, 0.7, 0.9])[:dims]
+    h, H, sig = m.linearize(x)
+    np.testing.assert_allclose(h, m.h(x))
+    np.testing.assert_allclose(H, m.H(x))
+    np.testing.assert_allclose(sig, m.sigma(x))

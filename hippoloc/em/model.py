@@ -90,6 +90,19 @@ class RssModel:
         r = self.ranges(x)
         return ursm.drss_drange(r, self.alpha_np_per_m)[:, None] * self.unit_vectors(x)
 
+    def linearize(self, x) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """h(x) (N,), H(x) (N, dims) and sigma(x) (N,) at one state with one range
+        computation: what an EKF update needs, in one call (bench/bench_ekf.py)."""
+        x = np.asarray(x, float)
+        p = x if self.dims == 3 else np.append(x, self.plane_z_m)
+        d = p - self.beacons_m
+        r_true = np.sqrt((d * d).sum(axis=1))
+        r = np.maximum(r_true, ursm.MIN_RANGE_M)
+        h = -20.0 * np.log10(r) - ursm.DB_PER_NP * self.alpha_np_per_m * r + self.gamma_db
+        g = ursm.drss_drange(r, self.alpha_np_per_m)
+        H = (g / r)[:, None] * d[:, : self.dims]
+        return h, H, self.sigma0_db + self.slope_db_per_m * r_true
+
     def fisher(self, x) -> np.ndarray:
         """Fisher information (..., dims, dims) of one reading of all beacons, eq. 3.21.
 

@@ -11,9 +11,9 @@ number. The DC spike of the dongle never enters a search window: the tank config
 beacons whose window would reach it.
 
 Power is in dB relative to full scale (a full-scale complex tone is 0 dB), the unit of Gamma.
-Speed (bench/bench_rss.py): bytes are converted with one ufunc pass, 64 segments at a time so
-that the work stays in cache, transformed in single precision, and only search-window bins
-are squared and summed.
+Speed (bench/bench_rss.py): bytes are converted and windowed in one ufunc pass, 64 segments
+at a time so that the work stays in cache, transformed in single precision, and only the bins
+of the search windows are squared and summed; the per-beacon statistics are vectorised.
 """
 
 from __future__ import annotations
@@ -51,6 +51,18 @@ def _median_to_mean(n_segments: int) -> float:
     return float(n_segments / gamma_dist.ppf(0.5, n_segments))
 
 
+def _merge_runs(windows: list[tuple[int, int]], max_gap: int = 64) -> list[tuple[int, int]]:
+    """Contiguous FFT-bin runs [lo, hi) covering every search window; windows less than
+    ``max_gap`` bins apart share a run, so that a few large slices replace many small ones."""
+    runs: list[list[int]] = []
+    for lo, hi in sorted(windows):
+        if runs and lo - runs[-1][1] < max_gap:
+            runs[-1][1] = max(runs[-1][1], hi)
+        else:
+            runs.append([lo, hi])
+    return [(a, b) for a, b in runs]
+
+
 class RssExtractor:
     """Turns I/Q blocks into :class:`RssReading` for the beacons of ``em``."""
 
@@ -61,78 +73,87 @@ class RssExtractor:
         self._window_iq = np.repeat(self.window, 2)   # interleaved I, Q
         self._win_power = float(np.sum(self.window.astype(np.float64) ** 2))
         self._buf = np.empty((SEGMENTS_PER_CHUNK, 2 * self.nfft), np.float32)
-        self._layout_cache: dict[tuple[float, float], list[tuple[int, int, int]]] = {}
+        self._layout_cache: dict = {}
 
     def block_samples(self, sample_rate_hz: float) -> int:
         """Samples per reading at the configured measurement rate (whole segments)."""
         n = int(round(sample_rate_hz / self.em.processing.measurement_rate_hz))
         return max(self.nfft, n - n % self.nfft)
 
-    def _layout(self, fs: float, fc: float) -> list[tuple[int, int, int]]:
-        """For each beacon: (first FFT bin of its search window, number of bins, nominal bin)."""
+    def _layout(self, fs: float, fc: float):
+        """FFT-bin runs to accumulate, and for each beacon (run, offset in the run) of the start
+        of its search window; every window is ``width`` bins with the nominal bin in the middle."""
         key = (fs, fc)
         if key not in self._layout_cache:
             bin_hz = fs / self.nfft
             half = int(np.ceil(self.em.processing.search_window_hz / bin_hz))
-            layout = []
+            width = 2 * half + 1
+            windows = []
             for b in self.em.beacons:
                 k0 = int(round((b.frequency_hz - fc) / bin_hz))
-                lo = (k0 - half) % self.nfft
-                if lo + 2 * half + 1 > self.nfft or abs(k0) + half >= self.nfft // 2:
+                if abs(k0) + half >= self.nfft // 2:
                     raise ValueError(f"beacon {b.id} search window leaves the band")
-                layout.append((lo, 2 * half + 1, k0))
-            self._layout_cache[key] = layout
+                lo = (k0 - half) % self.nfft   # in FFT order; windows never straddle DC
+                windows.append((lo, lo + width))
+            runs = _merge_runs(windows)
+            where = []
+            for lo, _ in windows:
+                r = next(i for i, (a, b) in enumerate(runs) if a <= lo < b)
+                where.append((r, lo - runs[r][0]))
+            self._layout_cache[key] = (runs, where, width)
         return self._layout_cache[key]
 
-    def window_power(self, block: IQBlock) -> tuple[list[np.ndarray], int]:
-        """Mean power per bin (full-scale units) in each beacon's search window, and the number
-        of segments averaged."""
-        layout = self._layout(block.sample_rate_hz, block.center_frequency_hz)
+    def window_power(self, block: IQBlock) -> tuple[np.ndarray, int]:
+        """Mean power per bin (full-scale units) in each beacon's search window, (N, width),
+        and the number of segments averaged."""
+        runs, where, width = self._layout(block.sample_rate_hz, block.center_frequency_hz)
         n_seg = block.n_samples // self.nfft
         raw = block.data[: n_seg * 2 * self.nfft].reshape(n_seg, 2 * self.nfft)
-        acc = [np.zeros(n, np.float64) for _, n, _ in layout]
+        acc = [np.zeros(b - a, np.float64) for a, b in runs]
         for s in range(0, n_seg, SEGMENTS_PER_CHUNK):
             chunk = raw[s:s + SEGMENTS_PER_CHUNK]
             buf = self._buf[: chunk.shape[0]]
-            np.subtract(chunk, np.float32(127.5), out=buf)
-            buf *= self._window_iq
+            # The 127.5 offset of the bytes is not removed: it only adds to the DC bin and its
+            # two Hann neighbours, which no search window reaches, and one pass is saved.
+            np.multiply(chunk, self._window_iq, out=buf)
             spec = scipy.fft.fft(buf.view(np.complex64), axis=1, overwrite_x=True, workers=1)
-            for (lo, n, _), a in zip(layout, acc):
-                part = spec[:, lo:lo + n]
+            for (lo, hi), a in zip(runs, acc):
+                part = spec[:, lo:hi]
                 a += np.einsum("ij,ij->j", part.real, part.real)
                 a += np.einsum("ij,ij->j", part.imag, part.imag)
         scale = 1.0 / (max(n_seg, 1) * self.nfft * self._win_power * 127.5**2)
-        return [a * scale for a in acc], n_seg
+        powers = np.array([acc[r][o:o + width] for r, o in where]) * scale
+        return powers, n_seg
 
     def process(self, block: IQBlock) -> RssReading | None:
         """One reading from one block; None if the block is shorter than one segment."""
         n_seg = block.n_samples // self.nfft
         if n_seg == 0:
             return None
-        powers, n_seg = self.window_power(block)
-        layout = self._layout(block.sample_rate_hz, block.center_frequency_hz)
+        p, n_seg = self.window_power(block)          # (N, width)
+        n, width = p.shape
+        half = (width - 1) // 2
         bin_hz = block.sample_rate_hz / self.nfft
-        n = len(powers)
-        rss = np.full(n, np.nan)
-        snr = np.full(n, -np.inf)
-        offset = np.full(n, np.nan)
-        correction = _median_to_mean(n_seg)
-        threshold = 10 ** (self.em.processing.snr_threshold_db / 10)
-        for i, (p, (_, nb, _)) in enumerate(zip(powers, layout)):
-            half = (nb - 1) // 2
-            peak = int(np.argmax(p))
-            lo, hi = max(0, peak - CHANNEL_HALF_BINS), min(nb, peak + CHANNEL_HALF_BINS + 1)
-            outside = np.concatenate([p[:lo], p[hi:]])
-            noise_per_bin = float(np.median(outside)) * correction
-            channel_noise = noise_per_bin * (hi - lo)
-            signal = float(p[lo:hi].sum()) - channel_noise
-            offset[i] = (peak - half) * bin_hz
-            if signal > 0 and channel_noise > 0:
-                ratio = signal / channel_noise
-                snr[i] = 10 * np.log10(ratio)
-                if ratio >= threshold:
-                    rss[i] = 10 * np.log10(signal)
+        rows = np.arange(n)
+        peak = np.argmax(p, axis=1)
+        cols = np.arange(width)
+        in_channel = np.abs(cols[None, :] - peak[:, None]) <= CHANNEL_HALF_BINS
+        n_channel = in_channel.sum(axis=1)
+        # Median of the bins outside the channel: channel bins sort to the end as +inf.
+        outside = np.sort(np.where(in_channel, np.inf, p), axis=1)
+        n_out = width - n_channel
+        lo_i, hi_i = (n_out - 1) // 2, n_out // 2
+        median = 0.5 * (outside[rows, lo_i] + outside[rows, hi_i])
+        channel_noise = median * _median_to_mean(n_seg) * n_channel
+        signal = np.where(in_channel, p, 0.0).sum(axis=1) - channel_noise
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.where((signal > 0) & (channel_noise > 0), signal / channel_noise, 0.0)
+            snr = 10 * np.log10(ratio)
+            ok = ratio >= 10 ** (self.em.processing.snr_threshold_db / 10)
+            rss = np.where(ok, 10 * np.log10(np.where(ok, signal, 1.0)), np.nan)
         used = block.data[: n_seg * 2 * self.nfft]
-        clipped = (np.count_nonzero(used == 0) + np.count_nonzero(used == 255)) / used.size
+        clipped = 0.0
+        if used.min() == 0 or used.max() == 255:   # count only when there is something to count
+            clipped = (np.count_nonzero(used == 0) + np.count_nonzero(used == 255)) / used.size
         t_mid = block.t0_s + 0.5 * n_seg * self.nfft / block.sample_rate_hz
-        return RssReading(t_mid, rss, snr, offset, clipped)
+        return RssReading(t_mid, rss, snr, (peak - half) * bin_hz, clipped)

@@ -20,6 +20,9 @@ class DepthModel:
     def sigma(self, x) -> np.ndarray:
         return np.full(np.shape(x)[:-1] + (1,), self.sigma_m)
 
+    def linearize(self, x):
+        return self.h(x), self.H(x), self.sigma(x)
+
     def particle_residuals(self, X, z, idx, e2, sig) -> None:
         np.subtract(X[2], X.dtype.type(z[0]), out=e2[0])
         e2[0] /= X.dtype.type(self.sigma_m)

@@ -56,33 +56,32 @@ class PositionEKF:
         """
         z = np.asarray(z, float)
         valid = ~np.isnan(z)
-        missing = int(z.size - valid.sum())
-        if not valid.any():
+        n_valid = int(valid.sum())
+        missing = z.size - n_valid
+        if not n_valid:
             return UpdateResult(0, 0, missing)
+        h_all, H_all, sig_all = model.linearize(self.x)
         idx = np.flatnonzero(valid)
-        h_all = model.h(self.x)
-        H_all = model.H(self.x)
-        r_all = model.sigma(self.x) ** 2
         gated = 0
-        allowed = max_outliers(idx.size)
-        while idx.size:
+        allowed = max_outliers(n_valid)
+        while True:
             H = H_all[idx]
+            R = sig_all[idx] ** 2
             y = z[idx] - h_all[idx]                       # eq. 3.12
-            S = H @ self.P @ H.T + np.diag(r_all[idx])    # eq. 3.13
-            Sinv_y = np.linalg.solve(S, y)
-            nis = float(y @ Sinv_y)
+            PHt = self.P @ H.T
+            S = H @ PHt
+            S[np.diag_indices_from(S)] += R               # eq. 3.13
+            S_inv = np.linalg.inv(S)
+            nis = float(y @ S_inv @ y)
             if nis <= self._gates[idx.size - 1]:
                 break
             if gated == allowed:
-                return UpdateResult(0, int(valid.sum()), missing)
-            worst = np.argmax(y**2 / np.diag(S))
-            idx = np.delete(idx, worst)
+                return UpdateResult(0, n_valid, missing)
+            idx = np.delete(idx, np.argmax(y * y / np.diag(S)))
             gated += 1
-        if not idx.size:
-            return UpdateResult(0, gated, missing)
         self.last_nis = nis
-        K = np.linalg.solve(S, H @ self.P).T              # eq. 3.14, P H^T S^-1 (S, P symmetric)
+        K = PHt @ S_inv                                   # eq. 3.14
         self.x = self.x + K @ y                           # eq. 3.15
         I_KH = np.eye(self.dims) - K @ H                  # eq. 3.16 in Joseph form, which stays
-        self.P = I_KH @ self.P @ I_KH.T + (K * r_all[idx]) @ K.T   # symmetric positive definite
+        self.P = I_KH @ self.P @ I_KH.T + (K * R) @ K.T   # symmetric positive definite
         return UpdateResult(int(idx.size), gated, missing)

@@ -1,0 +1,16 @@
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_tank_config_doc_shows_the_real_example(example_tank):
+    assert example_tank.read_text() in (REPO / "docs" / "tank-config.md").read_text()
+
+
+def test_readme_quickstart_commands_match_ci():
+    readme = (REPO / "README.md").read_text()
+    ci = (REPO / ".ci" / "run").read_text()
+    test_cmd = "python3 -m venv .venv && .venv/bin/pip install -e '.[test]' && .venv/bin/python -m pytest -q"
+    assert test_cmd in readme and test_cmd in ci
+    assert "hippoloc replay datasets/em-rectangle-inside" in readme
+    assert (REPO / "datasets" / "em-rectangle-inside" / "dataset.toml").is_file()
