@@ -10,26 +10,19 @@ import sys
 from pathlib import Path
 
 import _common  # noqa: F401
-from _common import best_time
+from _common import best_time, example_problem
 
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from hippoloc.config import load_tank_config  # noqa: E402
-from hippoloc.em.model import RssModel  # noqa: E402
-from hippoloc.em.simulate import example_tank_path  # noqa: E402
 from hippoloc.estimation.ekf import PositionEKF  # noqa: E402
 
 DT, Q, STEPS = 0.05, 2e-3, 2000
 
 
 def main():
-    tank = load_tank_config(example_tank_path())
-    model = RssModel.from_config(tank.em, tank.water, dims=2, plane_z_m=0.4)
-    rng = np.random.default_rng(0)
-    truth = np.array([2.0, 1.2])
-    readings = [model.sample(truth, rng) for _ in range(STEPS)]
+    model, truth, readings = example_problem(STEPS)
     x0 = np.array([1.9, 1.1])
 
     def run_filterpy():

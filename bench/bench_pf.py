@@ -13,15 +13,12 @@ import sys
 from pathlib import Path
 
 import _common  # noqa: F401
-from _common import best_time
+from _common import best_time, example_problem
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from hippoloc.config import load_tank_config  # noqa: E402
 from hippoloc.em import ursm  # noqa: E402
-from hippoloc.em.model import RssModel  # noqa: E402
-from hippoloc.em.simulate import example_tank_path  # noqa: E402
 from hippoloc.estimation.pf import ParticleFilter  # noqa: E402
 
 DT, Q, STEPS = 0.05, 2e-3, 200
@@ -48,11 +45,7 @@ class PlainSIR:
 
 
 def main():
-    tank = load_tank_config(example_tank_path())
-    model = RssModel.from_config(tank.em, tank.water, dims=2, plane_z_m=0.4)
-    rng = np.random.default_rng(0)
-    truth = np.array([2.0, 1.2])
-    readings = [model.sample(truth, rng) for _ in range(STEPS)]
+    model, truth, readings = example_problem(STEPS)
     print(f"particle filter update (predict + weight + resample), 4 beacons, 2-D, one core")
     print(f"{'M':>8} {'plain ms':>10} {'hippoloc ms':>12} {'speed-up':>9}")
     per = {}
