@@ -130,3 +130,11 @@ def test_bad_recordings_are_one_line_errors(tmp_path):
     (tmp_path / "empty.cu8").write_bytes(b"")
     with pytest.raises(HippolocError, match="empty recording"):
         open_cu8(tmp_path / "empty.cu8", FS, FC)
+
+
+def test_truncated_raw_cu8(tmp_path):
+    (tmp_path / "odd.cu8").write_bytes(bytes(4097))
+    with pytest.raises(HippolocError, match="truncated: 4097 bytes is not a whole number of cu8 samples"):
+        open_cu8(tmp_path / "odd.cu8", FS, FC)
+    with pytest.raises(HippolocError, match="I/Q data file not found"):
+        open_cu8(tmp_path / "none.cu8", FS, FC)
