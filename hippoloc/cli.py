@@ -17,6 +17,8 @@ EXAMPLES = {
     "replay": ("example:\n  hippoloc replay datasets/em-rectangle-inside --method pf "
                "--out estimates.csv --plot replay.png --summary-json summary.json"),
     "crlb": "example:\n  hippoloc crlb datasets/em-rectangle-inside/tank.toml --plot crlb.png",
+    "calibrate": ("example:\n  hippoloc simulate em cal --scenario calibration-grid\n"
+                  "  hippoloc calibrate cal --out calibration.toml --plot fit.png"),
     "check": "example:\n  hippoloc check my-tank.toml\n  hippoloc check datasets/em-rectangle-inside",
 }
 
@@ -58,6 +60,12 @@ def _parser() -> argparse.ArgumentParser:
                     help="RSS bias from wall reflections at a wall, dB (default %(default)s)")
     em.add_argument("--noise-dbfs", type=float, default=d.noise_dbfs,
                     help="receiver noise over the band, dB full scale (default %(default)s)")
+    em.add_argument("--reflection-fraction", type=float, default=d.reflection_fraction,
+                    help="share of the path's waypoints biased by a reflection (default %(default)s)")
+    em.add_argument("--reflection-bias-db", type=float, default=d.reflection_bias_db,
+                    help="RSS bias at those waypoints, dB (default %(default)s)")
+    em.add_argument("--true-model", type=Path,
+                    help="calibration file to use as the true range model (default: drawn from the seed)")
 
     rp = sub.add_parser("replay", help="localize from a dataset and compare with its ground truth",
                         description="Run RSS extraction and estimation on a dataset, write the "
@@ -89,6 +97,20 @@ def _parser() -> argparse.ArgumentParser:
     cr.add_argument("--resolution", type=float, default=0.05, help="grid step in m (default 0.05)")
     cr.add_argument("--plot", type=Path, help="map figure to write")
 
+    ca = sub.add_parser("calibrate", help="fit the tank's EM range model from a calibration dataset",
+                        description="Fit alpha, Gamma and the noise model sigma(R) of every EM "
+                                    "beacon from RSS readings at known positions (a gantry grid or "
+                                    "static points with ground truth) and write a calibration file.",
+                        epilog=EXAMPLES["calibrate"], formatter_class=fmt)
+    ca.add_argument("dataset", type=Path, help="calibration dataset (with ground truth)")
+    ca.add_argument("--out", type=Path, required=True, help="calibration file to write (TOML)")
+    ca.add_argument("--plot", type=Path, help="fit figure (RSS and residuals against range, bias map)")
+    ca.add_argument("--summary-json", type=Path, help="write the fit figures as JSON")
+    ca.add_argument("--method", choices=("robust", "plain"), default="robust",
+                    help="robust (default) or plain least squares, for comparison")
+    ca.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                    help="show a progress bar (default: on a terminal)")
+
     ck = sub.add_parser("check", help="validate a tank config or a dataset",
                         description="Load and validate a tank config (TOML) or a dataset "
                                     "directory and print what it holds.",
@@ -100,7 +122,8 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
-        return {"simulate": _simulate, "replay": _replay, "crlb": _crlb, "check": _check}[args.command](args)
+        return {"simulate": _simulate, "replay": _replay, "crlb": _crlb, "check": _check,
+                "calibrate": _calibrate}[args.command](args)
     except HippolocError as exc:
         print(f"hippoloc: error: {exc}", file=sys.stderr)
         return 2
@@ -115,7 +138,10 @@ def _simulate(args) -> int:
 
     settings = EMSimSettings(scenario=args.scenario, seed=args.seed, reading_rate_hz=args.rate_hz,
                              burst_samples=args.burst_samples, ppm_error=args.ppm,
-                             noise_dbfs=args.noise_dbfs, wall_bias_db=args.wall_bias_db)
+                             noise_dbfs=args.noise_dbfs, wall_bias_db=args.wall_bias_db,
+                             reflection_fraction=args.reflection_fraction,
+                             reflection_bias_db=args.reflection_bias_db,
+                             true_model_path=str(args.true_model) if args.true_model else None)
     bar = Progress("simulate")
     out = simulate_em(args.dir, settings, args.tank, progress=bar)
     bar.close()
@@ -167,6 +193,47 @@ def _replay(args) -> int:
     width = max(len(k) for k in summary)
     for k, v in summary.items():
         print(f"{k:<{width}}  {_fmt(v)}")
+    return 0
+
+
+def _calibrate(args) -> int:
+    from .atomic import write_text_atomic
+    from .calibration.file import write_calibration
+    from .calibration.run import calibrate, z_scores
+    from .dataset import load_dataset
+    from .progress import Progress
+
+    ds = load_dataset(args.dataset)
+    bar = Progress(f"calibrate {ds.name}", args.progress)
+    result = calibrate(ds, args.method, progress=bar)
+    bar.close()
+    stats = result.fit_statistics()
+    summary = {"dataset": ds.name, "method": args.method, "readings": result.n_readings,
+               "beacons": {f.id: {"alpha_np_per_m": f.alpha_np_per_m, "gamma_db": f.gamma_db,
+                                  "noise_sigma0_db": f.noise_sigma0_db,
+                                  "noise_slope_db_per_m": f.noise_slope_db_per_m, **stats[f.id]}
+                           for f in result.fits}}
+    if ds.true_model_path is not None:
+        summary.update(z_scores(result, ds.true_model_path))
+    write_calibration(args.out, result.range_calibration(ds.name), stats)
+    if args.plot:
+        from .plots import plot_calibration
+
+        plot_calibration(args.plot, result, ds.tank)
+    if args.summary_json:
+        write_text_atomic(args.summary_json, json.dumps(summary, indent=2) + "\n")
+    print(f"{'beacon':<7} {'alpha Np/m':>16} {'Gamma dB':>15} {'corr':>6} {'sigma(R) dB':>16} "
+          f"{'resid dB':>9} {'CV range m':>10} {'pos':>5} {'flag':>5}")
+    for f in result.fits:
+        print(f"{f.id:<7} {f.alpha_np_per_m:8.3f} +-{f.alpha_se:6.3f} {f.gamma_db:7.2f} +-{f.gamma_se:5.2f} "
+              f"{f.correlation:6.2f} {f.noise_sigma0_db:5.2f} + {f.noise_slope_db_per_m:4.2f} R "
+              f"{f.residual_rms_db:9.2f} {f.cv_range_error_m:10.3f} {f.n_positions:5d} "
+              f"{len(f.flagged_positions):5d}")
+    for key in ("alpha_z", "gamma_z"):
+        if key in summary:
+            print(f"{key} (error against the true model, in standard errors): "
+                  + ", ".join(f"{k} {v:+.2f}" for k, v in summary[key].items()))
+    print(f"wrote {args.out}")
     return 0
 
 

@@ -62,3 +62,51 @@ def plot_crlb_map(path, tank_size_m, beacons_m, xs, ys, root_trace_m, title: str
     ax.set_title(title)
     _save(fig, path)
     plt.close(fig)
+
+
+def plot_calibration(path, result, tank) -> None:
+    """Per beacon: RSS against range with the fitted URSM (thesis Fig. 3.11), residuals against
+    range, and the map of the mean residual per position (wall reflections show as a bias)."""
+    from .em import ursm
+
+    plt = _pyplot()
+    n = len(result.fits)
+    fig, axes = plt.subplots(3, n, figsize=(3.6 * n, 9.5), squeeze=False)
+    pos = result.positions_m
+    for j, f in enumerate(result.fits):
+        ax = axes[0, j]
+        ax.plot(f.ranges_m, f.rss_db, ".", ms=2, color="0.4", label="readings")
+        r = np.linspace(max(f.range_min_m, 0.05), f.range_max_m, 200)
+        ax.plot(r, ursm.rss_db(r, f.alpha_np_per_m, f.gamma_db), "r-",
+                label=f"alpha {f.alpha_np_per_m:.2f} Np/m\nGamma {f.gamma_db:.1f} dB")
+        ax.set_title(f"beacon {f.id}")
+        ax.set_xlabel("range [m]")
+        ax.set_ylabel("RSS [dBFS]")
+        ax.legend(fontsize=7)
+        ax = axes[1, j]
+        ax.plot(f.ranges_m, f.residual_db, ".", ms=2, color="0.4")
+        ax.plot(r, 2 * (f.noise_sigma0_db + f.noise_slope_db_per_m * r), "b--", lw=1, label="+-2 sigma(R)")
+        ax.plot(r, -2 * (f.noise_sigma0_db + f.noise_slope_db_per_m * r), "b--", lw=1)
+        ax.axhline(0, color="k", lw=0.5)
+        ax.set_xlabel("range [m]")
+        ax.set_ylabel("residual [dB]")
+        ax.legend(fontsize=7)
+        ax = axes[2, j]
+        if f.position_bias_db is not None:
+            still = f.position_counts >= 2          # stationary positions (a moving reading is alone)
+            if still.any():
+                bias = f.position_bias_db[still]
+                p = pos[f.position_ids[still]]
+                lim = max(1.0, float(np.max(np.abs(bias))))
+                sc = ax.scatter(p[:, 0], p[:, 1], c=bias, cmap="coolwarm", vmin=-lim, vmax=lim, s=16)
+                fig.colorbar(sc, ax=ax, label="mean residual [dB]")
+            ax.set_title("bias per position", fontsize=9)
+        ax.plot(tank.em.positions[j, 0], tank.em.positions[j, 1], "k^")
+        ax.set_xlim(0, tank.tank.size_m[0])
+        ax.set_ylim(0, tank.tank.size_m[1])
+        ax.set_aspect("equal")
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
+    fig.tight_layout()
+    _save(fig, path)
+    plt.close(fig)

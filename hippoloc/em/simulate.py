@@ -48,12 +48,17 @@ class EMSimSettings:
     wall_bias_db: float = 0.0         # reflection bias at a wall, decaying over 0.3 m
     gamma_spread_db: float = 1.5      # per-beacon spread of the true Gamma around the prior
     alpha_spread: float = 0.05        # relative per-beacon spread of the true alpha
+    reflection_fraction: float = 0.0  # share of the path's waypoints corrupted by a reflection
+    reflection_bias_db: float = 6.0   # RSS bias at those waypoints, every beacon
+    true_model_path: str | None = None  # use this calibration file as the truth instead of drawing one
 
     def __post_init__(self):
         if self.scenario not in SCENARIOS:
             raise HippolocError(f"unknown scenario {self.scenario!r} (choose from {', '.join(SCENARIOS)})")
         if self.reading_rate_hz <= 0 or self.burst_samples <= 0:
             raise HippolocError("reading rate and burst length must be > 0")
+        if not 0.0 <= self.reflection_fraction <= 1.0:
+            raise HippolocError(f"reflection fraction must be in [0, 1], got {self.reflection_fraction}")
 
 
 def example_tank_path() -> Path:
@@ -101,6 +106,21 @@ def scenario_path(tank: TankConfig, name: str, rng: np.random.Generator) -> tupl
     raise HippolocError(f"unknown scenario {name!r}")
 
 
+def reflection_waypoints(path: TrajPath, fraction: float, rng: np.random.Generator) -> np.ndarray:
+    """A random share ``fraction`` of the path's distinct waypoints (M, 3)."""
+    pts = np.unique(np.round(path.points_m, 6), axis=0)
+    n = int(round(fraction * len(pts)))
+    return pts[rng.choice(len(pts), n, replace=False)] if n else np.empty((0, 3))
+
+
+def reflection_bias(p: np.ndarray, corrupted: np.ndarray, bias_db: float) -> np.ndarray:
+    """bias_db for readings within 1 cm of a corrupted waypoint, else 0 (K,)."""
+    if not len(corrupted):
+        return np.zeros(len(p))
+    d = np.linalg.norm(p[:, None, :] - corrupted[None], axis=2).min(axis=1)
+    return np.where(d < 0.01, bias_db, 0.0)
+
+
 def wall_bias_db(p: np.ndarray, tank: TankConfig, bias_db: float) -> np.ndarray:
     """Extra RSS (dB) near the side walls from reflections, largest at the wall (Fig. 3.12)."""
     if bias_db == 0:
@@ -136,7 +156,14 @@ def simulate_em(out_dir: str | Path, settings: EMSimSettings, tank_path: str | P
         raise HippolocError("the tank config has no [em] section to simulate", tank_path)
     rng = np.random.default_rng(settings.seed)
     truth_model = true_range_model(tank, settings, rng)
+    if settings.true_model_path:
+        from ..calibration.file import load_calibration
+
+        given = load_calibration(settings.true_model_path)
+        given.for_ids(tank.em.ids, settings.true_model_path)
+        truth_model = RangeCalibration(given.beacons, {"source": str(settings.true_model_path)})
     path, z_plane = scenario_path(tank, settings.scenario, rng)
+    corrupted = reflection_waypoints(path, settings.reflection_fraction, rng)
     model = RssModel.from_config(tank.em, tank.water, truth_model, dims=3)
     fs = tank.em.receiver.sample_rate_hz
     fc = tank.em.receiver.center_frequency_hz
@@ -146,7 +173,9 @@ def simulate_em(out_dir: str | Path, settings: EMSimSettings, tank_path: str | P
     burst_s = settings.burst_samples / fs
     starts = np.arange(0.0, path.duration_s - burst_s, 1.0 / settings.reading_rate_hz)
     positions = path.position(starts + burst_s / 2)
-    rss = model.sample(positions, rng) + wall_bias_db(positions, tank, settings.wall_bias_db)[:, None]
+    rss = (model.sample(positions, rng)
+           + wall_bias_db(positions, tank, settings.wall_bias_db)[:, None]
+           + reflection_bias(positions, corrupted, settings.reflection_bias_db)[:, None])
 
     with atomic_path(out_dir) as tmp:
         tmp.mkdir()
@@ -190,6 +219,8 @@ def simulate_em(out_dir: str | Path, settings: EMSimSettings, tank_path: str | P
                 "noise_dbfs": settings.noise_dbfs,
                 "dc_offset": [settings.dc_offset.real, settings.dc_offset.imag],
                 "wall_bias_db": settings.wall_bias_db,
+                "reflection_bias_db": settings.reflection_bias_db if len(corrupted) else 0.0,
+                "reflection_waypoints": corrupted.round(4).tolist(),
                 "reading_rate_hz": settings.reading_rate_hz,
                 "burst_samples": settings.burst_samples,
             },

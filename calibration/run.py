@@ -1,0 +1,108 @@
+"""``hippoloc calibrate DIR``: RSS readings at known positions -> per-beacon range models."""
+
+from __future__ import annotations
+
+import datetime as _dt
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import __version__
+from ..dataset import Dataset
+from ..em.rss import RssExtractor
+from ..errors import HippolocError
+from .file import BeaconRangeModel, RangeCalibration, load_calibration
+from .fit import BeaconFit, cluster_positions, cross_validated_range_error, fit_beacon
+
+STATIONARY_M_PER_S = 0.005
+
+
+@dataclass
+class CalibrationResult:
+    fits: list[BeaconFit]
+    positions_m: np.ndarray      # (P, 3) of the position clusters (first reading of each)
+    clusters: np.ndarray         # (K,) cluster id per reading
+    n_readings: int
+    method: str
+
+    def range_calibration(self, dataset_name: str) -> RangeCalibration:
+        beacons = tuple(BeaconRangeModel(f.id, max(f.alpha_np_per_m, 0.0), f.gamma_db,
+                                         f.noise_sigma0_db, f.noise_slope_db_per_m) for f in self.fits)
+        prov = {"source": f"hippoloc calibrate {dataset_name}", "method": self.method,
+                "hippoloc_version": __version__,
+                "date": _dt.date.today().isoformat(), "readings": self.n_readings}
+        return RangeCalibration(beacons, prov)
+
+    def fit_statistics(self) -> dict[str, dict]:
+        return {f.id: {"alpha_se": f.alpha_se, "gamma_se": f.gamma_se, "correlation": f.correlation,
+                       "residual_rms_db": f.residual_rms_db, "cv_range_error_m": f.cv_range_error_m,
+                       "readings": f.n_readings, "positions": f.n_positions,
+                       "range_min_m": f.range_min_m, "range_max_m": f.range_max_m,
+                       "flagged_positions": len(f.flagged_positions)} for f in self.fits}
+
+
+def readings_at_known_positions(ds: Dataset, progress=None):
+    """RSS readings (K, N), their noise level in the channel (K, N, dB), times and the true
+    positions (K, 3) interpolated from the ground truth, and whether the receiver stood still."""
+    truth = ds.truth()
+    if truth is None:
+        raise HippolocError("calibration needs ground truth (the receiver's known positions): "
+                            "the manifest has no [ground_truth]", ds.manifest_path)
+    pts = np.column_stack([truth["x_m"], truth["y_m"], truth["z_m"]])
+    size = np.asarray(ds.tank.tank.size_m)
+    outside = np.flatnonzero(np.any((pts < 0) | (pts > size), axis=1))
+    if outside.size:
+        k = outside[0]
+        raise HippolocError(f"line {k + 2}: position {pts[k].round(3).tolist()} is outside the tank "
+                            f"[0..{size[0]}, 0..{size[1]}, 0..{size[2]}] m", ds.truth_path)
+    rec = ds.iq.open()
+    ex = RssExtractor(ds.tank.em)
+    block = ex.block_samples(rec.sample_rate_hz)
+    total = rec.count_blocks(block)
+    t, rss, noise = [], [], []
+    for k, b in enumerate(rec.iter_blocks(block)):
+        r = ex.process(b)
+        if progress:
+            progress(k + 1, total)
+        if r is None:
+            continue
+        t.append(r.t_s)
+        rss.append(r.rss_db)
+        noise.append(r.rss_db - r.snr_db)
+    if not t:
+        raise HippolocError("empty recording: no block long enough for one RSS reading", ds.iq.path)
+    t = np.array(t)
+    pos = np.column_stack([np.interp(t, truth["t_s"], c) for c in pts.T])
+    dt = 0.05
+    ahead = np.column_stack([np.interp(t + dt, truth["t_s"], c) for c in pts.T])
+    behind = np.column_stack([np.interp(t - dt, truth["t_s"], c) for c in pts.T])
+    speed = np.linalg.norm(ahead - behind, axis=1) / (2 * dt)
+    return t, np.array(rss), np.array(noise), pos, speed < STATIONARY_M_PER_S
+
+
+def calibrate(ds: Dataset, method: str = "robust", progress=None) -> CalibrationResult:
+    t, rss, noise, pos, still = readings_at_known_positions(ds, progress)
+    clusters = cluster_positions(pos, still)
+    em = ds.tank.em
+    ranges = np.linalg.norm(pos[:, None, :] - em.positions[None, :, :], axis=2)
+    fits = []
+    for i, b in enumerate(em.beacons):
+        heard = ~np.isnan(rss[:, i])
+        floor = float(np.median(noise[heard, i])) if heard.any() else None
+        fit = fit_beacon(b.id, ranges[:, i], rss[:, i], clusters, floor,
+                         em.processing.snr_threshold_db, method, where=f"{ds.root}: ")
+        fit.cv_range_error_m = cross_validated_range_error(fit)
+        fits.append(fit)
+    first = np.unique(clusters, return_index=True)[1]
+    return CalibrationResult(fits, pos[first], clusters, len(t), method)
+
+
+def z_scores(result: CalibrationResult, true_path) -> dict[str, dict[str, float]]:
+    """Error of each fitted value in standard errors against the dataset's true model."""
+    true = {b.id: b for b in load_calibration(true_path).beacons}
+    out = {"alpha_z": {}, "gamma_z": {}}
+    for f in result.fits:
+        if f.id in true:
+            out["alpha_z"][f.id] = (f.alpha_np_per_m - true[f.id].alpha_np_per_m) / f.alpha_se
+            out["gamma_z"][f.id] = (f.gamma_db - true[f.id].gamma_db) / f.gamma_se
+    return out
