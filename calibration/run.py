@@ -55,29 +55,33 @@ def readings_at_known_positions(ds: Dataset, progress=None):
         k = outside[0]
         raise HippolocError(f"line {k + 2}: position {pts[k].round(3).tolist()} is outside the tank "
                             f"[0..{size[0]}, 0..{size[1]}, 0..{size[2]}] m", ds.truth_path)
-    rec = ds.iq.open()
-    ex = RssExtractor(ds.tank.em)
-    block = ex.block_samples(rec.sample_rate_hz)
-    total = rec.count_blocks(block)
-    t, rss, noise = [], [], []
-    for k, b in enumerate(rec.iter_blocks(block)):
-        r = ex.process(b)
-        if progress:
-            progress(k + 1, total)
-        if r is None:
-            continue
-        t.append(r.t_s)
-        rss.append(r.rss_db)
-        noise.append(r.rss_db - r.snr_db)
-    if not t:
-        raise HippolocError("empty recording: no block long enough for one RSS reading", ds.iq.path)
+    if ds.iq is not None:
+        rec = ds.iq.open()
+        ex = RssExtractor(ds.tank.em)
+        block = ex.block_samples(rec.sample_rate_hz)
+        total = rec.count_blocks(block)
+        t, rss, noise = [], [], []
+        for k, b in enumerate(rec.iter_blocks(block)):
+            r = ex.process(b)
+            if progress:
+                progress(k + 1, total)
+            if r is None:
+                continue
+            t.append(r.t_s)
+            rss.append(r.rss_db)
+            noise.append(r.rss_db - r.snr_db)   # the noise in the channel, dB full scale
+        if not t:
+            raise HippolocError("empty recording: no block long enough for one RSS reading", ds.iq.path)
+    else:
+        t, rss, snr = ds.rss()
+        noise = rss - snr if snr is not None else np.full_like(rss, np.nan)
     t = np.array(t)
     pos = np.column_stack([np.interp(t, truth["t_s"], c) for c in pts.T])
     dt = 0.05
     ahead = np.column_stack([np.interp(t + dt, truth["t_s"], c) for c in pts.T])
     behind = np.column_stack([np.interp(t - dt, truth["t_s"], c) for c in pts.T])
     speed = np.linalg.norm(ahead - behind, axis=1) / (2 * dt)
-    return t, np.array(rss), np.array(noise), pos, speed < STATIONARY_M_PER_S
+    return t, np.asarray(rss), np.asarray(noise), pos, speed < STATIONARY_M_PER_S
 
 
 def calibrate(ds: Dataset, method: str = "robust", progress=None) -> CalibrationResult:
@@ -87,7 +91,7 @@ def calibrate(ds: Dataset, method: str = "robust", progress=None) -> Calibration
     ranges = np.linalg.norm(pos[:, None, :] - em.positions[None, :, :], axis=2)
     fits = []
     for i, b in enumerate(em.beacons):
-        heard = ~np.isnan(rss[:, i])
+        heard = ~np.isnan(rss[:, i]) & ~np.isnan(noise[:, i])
         floor = float(np.median(noise[heard, i])) if heard.any() else None
         fit = fit_beacon(b.id, ranges[:, i], rss[:, i], clusters, floor,
                          em.processing.snr_threshold_db, method, where=f"{ds.root}: ")

@@ -187,7 +187,7 @@ def _replay(args) -> int:
                         + (f", RMSE {summary['rmse_m'] * 100:.1f} cm" if "rmse_m" in summary else ""))
     elif args.out or args.plot:
         raise HippolocError("no estimates: no reading had enough beacons above the SNR threshold",
-                            ds.iq.path)
+                            ds.iq.path if ds.iq else ds.rss_path)
     if args.summary_json:
         write_text_atomic(args.summary_json, json.dumps(summary, indent=2) + "\n")
     width = max(len(k) for k in summary)
@@ -276,14 +276,20 @@ def _check(args) -> int:
 
     if args.path.is_dir():
         ds = load_dataset(args.path)
-        rec = ds.iq.open()
         truth = ds.truth()
         ds.depth()
         if ds.calibration_path:
             ds.calibration().for_ids(ds.tank.em.ids, ds.calibration_path)
-        print(f"dataset {ds.name}: {len(rec.captures)} capture(s), {rec.n_samples} samples at "
-              f"{rec.sample_rate_hz / 1e6:g} MS/s over {rec.duration_s:.1f} s"
-              + (f", {truth['t_s'].size} ground-truth rows" if truth else ""))
+        parts = []
+        if ds.iq is not None:
+            rec = ds.iq.open()
+            parts.append(f"{len(rec.captures)} capture(s), {rec.n_samples} samples at "
+                         f"{rec.sample_rate_hz / 1e6:g} MS/s over {rec.duration_s:.1f} s")
+        if ds.rss_path is not None:
+            parts.append(f"{ds.rss()[0].size} RSS readings")
+        if truth:
+            parts.append(f"{truth['t_s'].size} ground-truth rows")
+        print(f"dataset {ds.name}: " + ", ".join(parts))
         return 0
     cfg = load_tank_config(args.path)
     parts = [f"tank {cfg.tank.name or args.path.name} {cfg.tank.size_m} m"]

@@ -208,11 +208,47 @@ class AcousticConfig:
 
 
 @dataclass(frozen=True)
+class GantryConfig:
+    """A two-axis (x, y) gantry on a CAN bus, carrying the receiver at ``mount_depth_m``.
+
+    Frames (docs/gantry-can.md): the host sends ``command_id`` with the target x and y as two
+    signed 32-bit integers in ``position_scale_m`` units; the gantry reports its encoder
+    position the same way in ``status_id`` frames.
+    """
+
+    interface: str = "socketcan"
+    command_id: int = 0x100
+    status_id: int = 0x101
+    position_scale_m: float = 1e-4
+    byte_order: str = "little"
+    mount_depth_m: float = 0.4
+    settle_tolerance_m: float = 0.002
+    settle_timeout_s: float = 30.0
+    response_timeout_s: float = 2.0
+
+    def __post_init__(self):
+        for key in ("command_id", "status_id"):
+            v = getattr(self, key)
+            if not 0 <= v < 0x800:
+                raise ConfigValueError(f"gantry.{key}", "expected an 11-bit CAN id (0 to 0x7FF)")
+        if self.command_id == self.status_id:
+            raise ConfigValueError("gantry.status_id", "must differ from gantry.command_id")
+        if self.byte_order not in ("little", "big"):
+            raise ConfigValueError("gantry.byte_order", "expected 'little' or 'big'")
+        if self.position_scale_m <= 0:
+            raise ConfigValueError("gantry.position_scale_m", "must be > 0")
+        for key in ("settle_tolerance_m", "settle_timeout_s", "response_timeout_s"):
+            if getattr(self, key) <= 0:
+                raise ConfigValueError(f"gantry.{key}", "must be > 0")
+
+
+@dataclass(frozen=True)
 class TankConfig:
     tank: Tank
     water: Water = field(default_factory=Water)
     em: EMConfig | None = None
     acoustic: AcousticConfig | None = None
+    gantry: GantryConfig | None = None
     path: Path | None = field(default=None, compare=False)
 
     def __post_init__(self):
@@ -266,10 +302,26 @@ def _build(top: TableReader, path: Path) -> TankConfig:
         w.finish()
     em = _build_em(top.table("em", required=False))
     acoustic = _build_acoustic(top.table("acoustic", required=False))
+    gantry = _build_gantry(top.table("gantry", required=False))
     top.finish()
     if em is None and acoustic is None:
         raise HippolocError("neither an [em] nor an [acoustic] section: nothing to localize with", path)
-    return TankConfig(tank=tank, water=water, em=em, acoustic=acoustic, path=path)
+    if gantry is not None and not tank.contains([0, 0, gantry.mount_depth_m]):
+        raise HippolocError("gantry.mount_depth_m: outside the tank depth", path)
+    return TankConfig(tank=tank, water=water, em=em, acoustic=acoustic, gantry=gantry, path=path)
+
+
+def _build_gantry(g: TableReader | None) -> GantryConfig | None:
+    if g is None:
+        return None
+    d = GantryConfig()
+    cfg = GantryConfig(**{k: g.get(k, kind, getattr(d, k)) for k, kind in (
+        ("interface", "str"), ("command_id", "int"), ("status_id", "int"),
+        ("position_scale_m", "float"), ("byte_order", "str"), ("mount_depth_m", "float"),
+        ("settle_tolerance_m", "float"), ("settle_timeout_s", "float"),
+        ("response_timeout_s", "float"))})
+    g.finish()
+    return cfg
 
 
 def _build_em(e: TableReader | None) -> EMConfig | None:

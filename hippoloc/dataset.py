@@ -39,6 +39,7 @@ class Dataset:
     name: str
     tank: TankConfig
     iq: IQEntry | None
+    rss_path: Path | None
     truth_path: Path | None
     depth_path: Path | None
     depth_sigma_m: float
@@ -57,6 +58,12 @@ class Dataset:
         if self.depth_path is None:
             return None
         return read_numeric_csv(self.depth_path, ["t_s", "depth_m"], "depth")
+
+    def rss(self):
+        """Recorded RSS readings ([rss]): times (K,), RSS (K, N), SNR (K, N) or None."""
+        from .rsscsv import read_rss_csv
+
+        return read_rss_csv(self.rss_path, self.tank.em.ids)
 
     def calibration(self) -> RangeCalibration | None:
         return None if self.calibration_path is None else load_calibration(self.calibration_path)
@@ -101,6 +108,14 @@ def load_dataset(directory: str | Path) -> Dataset:
         if tank.em is None:
             raise HippolocError("the dataset has I/Q but its tank config has no [em] section", manifest)
 
+    rss_path = None
+    r = top.table("rss", required=False)
+    if r is not None:
+        rss_path = _existing(root, r.get("path", "str"), "rss.path", manifest)
+        r.finish()
+        if tank.em is None:
+            raise HippolocError("the dataset has RSS readings but its tank config has no [em] section", manifest)
+
     truth_path = None
     g = top.table("ground_truth", required=False)
     if g is not None:
@@ -130,7 +145,7 @@ def load_dataset(directory: str | Path) -> Dataset:
     if prov is not None and "true_model" in prov.data:
         true_model = _existing(root, prov.get("true_model", "str"), "provenance.true_model", manifest)
     top.finish()
-    if iq is None:
-        raise HippolocError("the manifest names no recording ([iq])", manifest)
-    return Dataset(root, manifest, name, tank, iq, truth_path, depth_path, depth_sigma, dims,
+    if iq is None and rss_path is None:
+        raise HippolocError("the manifest names no recording ([iq] or [rss])", manifest)
+    return Dataset(root, manifest, name, tank, iq, rss_path, truth_path, depth_path, depth_sigma, dims,
                    plane, calibration_path, true_model, provenance)

@@ -45,6 +45,29 @@ def build_model(ds: Dataset, dims: int | None, calibration_path=None) -> RssMode
                                 calibration_path=cal_path)
 
 
+def iter_readings(ds: Dataset, progress=None):
+    """(t_s, rss_db, clipped_fraction) per reading: extracted from the I/Q, or read from the
+    dataset's RSS file; and a function giving the recording's duration once iterated."""
+    if ds.iq is None:
+        t, rss, _ = ds.rss()
+        span = float(t[-1] - t[0]) + (float(np.median(np.diff(t))) if t.size > 1 else 0.0)
+        return ((float(a), b, 0.0) for a, b in zip(t, rss)), (lambda: span)
+    rec = ds.iq.open()
+    extractor = RssExtractor(ds.tank.em)
+    block = extractor.block_samples(rec.sample_rate_hz)
+    total = rec.count_blocks(block)
+
+    def gen():
+        for k, blk in enumerate(rec.iter_blocks(block)):
+            reading = extractor.process(blk)
+            if progress:
+                progress(k + 1, total)
+            if reading is not None:
+                yield reading.t_s, reading.rss_db, reading.clipped_fraction
+
+    return gen(), (lambda: rec.duration_s)
+
+
 def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibration_path=None,
            q_m2_per_s: float = 0.01, n_particles: int = 2000, seed: int = 0,
            progress=None) -> ReplayResult:
@@ -53,32 +76,26 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
     low, high = np.zeros(model.dims), size[: model.dims]
     depth_model = DepthModel(ds.depth_sigma_m) if ds.depth_path is not None else None
     loc = EMLocalizer(model, low, high, method, q_m2_per_s, n_particles, seed, depth_model)
-    rec = ds.iq.open()
-    extractor = RssExtractor(ds.tank.em)
-    block = extractor.block_samples(rec.sample_rate_hz)
-    total = rec.count_blocks(block)
     depth = ds.depth()          # read (and so checked) even when a 2-D replay does not use it
     if model.dims != 3:
         depth = None
     depth_i = 0
     estimates, clipped = [], 0
-    for k, blk in enumerate(rec.iter_blocks(block)):
-        reading = extractor.process(blk)
-        if progress:
-            progress(k + 1, total)
-        if reading is None:
-            continue
-        clipped += int(reading.clipped_fraction > 1e-3)
+    readings, duration_s = iter_readings(ds, progress)
+    for t_s, rss_db, clip in readings:
+        clipped += int(clip > 1e-3)
         if depth is not None:   # fuse depth samples that came before this reading
-            while depth_i < depth["t_s"].size and depth["t_s"][depth_i] <= reading.t_s:
+            while depth_i < depth["t_s"].size and depth["t_s"][depth_i] <= t_s:
                 loc.add_depth(depth["t_s"][depth_i], depth["depth_m"][depth_i])
                 depth_i += 1
-        est = loc.add_rss(reading.t_s, reading.rss_db)
+        est = loc.add_rss(t_s, rss_db)
         if est is not None:
             estimates.append(est)
     if loc.counters.readings == 0:
-        raise HippolocError("empty recording: no block long enough for one RSS reading", ds.iq.path)
-    return ReplayResult(estimates, loc.counters, model, rec.duration_s, clipped,
+        raise HippolocError("empty recording: no block long enough for one RSS reading",
+                            ds.iq.path if ds.iq else ds.rss_path)
+    duration_s = duration_s()
+    return ReplayResult(estimates, loc.counters, model, duration_s, clipped,
                         ds.depth_sigma_m if depth is not None else None)
 
 
