@@ -70,23 +70,12 @@ class BeaconFit:
     position_counts: np.ndarray | None = None    # readings per such position
 
 
-def cluster_positions(positions: np.ndarray, stationary: np.ndarray, grid_m: float = 0.01) -> np.ndarray:
-    """Cluster ids (K,): stationary readings on the same ``grid_m`` cell share a cluster, every
-    moving reading is a cluster of its own."""
-    ids = np.empty(len(positions), int)
-    keys: dict[tuple, int] = {}
-    nxt = 0
-    for k, (p, still) in enumerate(zip(positions, stationary)):
-        if still:
-            key = tuple(np.round(p / grid_m).astype(int))
-            if key not in keys:
-                keys[key] = nxt
-                nxt += 1
-            ids[k] = keys[key]
-        else:
-            ids[k] = nxt
-            nxt += 1
-    return ids
+def cluster_positions(positions: np.ndarray, grid_m: float = 0.001) -> np.ndarray:
+    """Cluster ids (K,): readings at the same position (to ``grid_m``) share a cluster. A
+    stationary receiver (a gantry point, a static position) gives one cluster of many readings;
+    a moving one never returns to the same millimetre, so its readings stand alone."""
+    keys = np.round(np.asarray(positions) / grid_m).astype(np.int64)
+    return np.unique(keys, axis=0, return_inverse=True)[1].ravel()
 
 
 def _wls(R, y, w):

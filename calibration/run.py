@@ -14,8 +14,6 @@ from ..errors import HippolocError
 from .file import BeaconRangeModel, RangeCalibration, load_calibration
 from .fit import BeaconFit, cluster_positions, cross_validated_range_error, fit_beacon
 
-STATIONARY_M_PER_S = 0.005
-
 
 @dataclass
 class CalibrationResult:
@@ -42,8 +40,8 @@ class CalibrationResult:
 
 
 def readings_at_known_positions(ds: Dataset, progress=None):
-    """RSS readings (K, N), their noise level in the channel (K, N, dB), times and the true
-    positions (K, 3) interpolated from the ground truth, and whether the receiver stood still."""
+    """Times (K,), RSS readings (K, N), their noise level in the channel (K, N, dB) and the
+    true positions (K, 3) interpolated from the ground truth."""
     truth = ds.truth()
     if truth is None:
         raise HippolocError("calibration needs ground truth (the receiver's known positions): "
@@ -77,16 +75,12 @@ def readings_at_known_positions(ds: Dataset, progress=None):
         noise = rss - snr if snr is not None else np.full_like(rss, np.nan)
     t = np.array(t)
     pos = np.column_stack([np.interp(t, truth["t_s"], c) for c in pts.T])
-    dt = 0.05
-    ahead = np.column_stack([np.interp(t + dt, truth["t_s"], c) for c in pts.T])
-    behind = np.column_stack([np.interp(t - dt, truth["t_s"], c) for c in pts.T])
-    speed = np.linalg.norm(ahead - behind, axis=1) / (2 * dt)
-    return t, np.asarray(rss), np.asarray(noise), pos, speed < STATIONARY_M_PER_S
+    return t, np.asarray(rss), np.asarray(noise), pos
 
 
 def calibrate(ds: Dataset, method: str = "robust", progress=None) -> CalibrationResult:
-    t, rss, noise, pos, still = readings_at_known_positions(ds, progress)
-    clusters = cluster_positions(pos, still)
+    t, rss, noise, pos = readings_at_known_positions(ds, progress)
+    clusters = cluster_positions(pos)
     em = ds.tank.em
     ranges = np.linalg.norm(pos[:, None, :] - em.positions[None, :, :], axis=2)
     fits = []

@@ -19,7 +19,7 @@ from .can_gantry import decode_xy, encode_xy
 
 
 class SimulatedGantry:
-    def __init__(self, channel: str, cfg: GantryConfig, speed_m_per_s: float = 2.0,
+    def __init__(self, channel: str, cfg: GantryConfig, speed_m_per_s: float = 4.0,
                  report_hz: float = 50.0, start_xy=(0.0, 0.0), stop_after_moves: int | None = None,
                  offset_m: float = 0.0, interface: str = "virtual"):
         import can

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -102,14 +103,27 @@ def _parser() -> argparse.ArgumentParser:
                                     "beacon from RSS readings at known positions (a gantry grid or "
                                     "static points with ground truth) and write a calibration file.",
                         epilog=EXAMPLES["calibrate"], formatter_class=fmt)
-    ca.add_argument("dataset", type=Path, help="calibration dataset (with ground truth)")
-    ca.add_argument("--out", type=Path, required=True, help="calibration file to write (TOML)")
+    ca.add_argument("dataset", type=Path, nargs="?", help="calibration dataset (with ground truth)")
+    ca.add_argument("--out", type=Path, required=True,
+                    help="calibration file to write (TOML); with --sweep, the dataset directory")
     ca.add_argument("--plot", type=Path, help="fit figure (RSS and residuals against range, bias map)")
     ca.add_argument("--summary-json", type=Path, help="write the fit figures as JSON")
     ca.add_argument("--method", choices=("robust", "plain"), default="robust",
                     help="robust (default) or plain least squares, for comparison")
     ca.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                     help="show a progress bar (default: on a terminal)")
+    sw = ca.add_argument_group("live sweep (docs/calibration-sweep.md)")
+    sw.add_argument("--sweep", type=Path, metavar="GRID.toml",
+                    help="move the receiver through this grid and record a calibration dataset "
+                         "into --out; run again to resume an interrupted sweep")
+    sw.add_argument("--gantry", metavar="CAN_CHANNEL",
+                    help="CAN channel of the gantry (interface from the tank config); 'sim' runs "
+                         "a simulated gantry in-process")
+    sw.add_argument("--simulate-rf", action="store_true",
+                    help="record from the RF simulator instead of a receiver (a rehearsal)")
+    sw.add_argument("--record-iq", action="store_true", help="also keep the raw I/Q of every point")
+    sw.add_argument("--seed", type=int, default=0, help="RF simulator seed (default 0)")
+    sw.add_argument("--true-model", type=Path, help="RF simulator: true range model (calibration file)")
 
     ck = sub.add_parser("check", help="validate a tank config or a dataset",
                         description="Load and validate a tank config (TOML) or a dataset "
@@ -196,7 +210,50 @@ def _replay(args) -> int:
     return 0
 
 
+def _sweep(args) -> int:
+    from .calibration.file import load_calibration
+    from .calibration.sweep import SimulatedRfReceiver, load_sweep_plan, run_sweep
+    from .drivers.can_gantry import CanGantry
+
+    if not args.gantry:
+        raise HippolocError("--sweep needs --gantry CAN_CHANNEL (or --gantry sim)")
+    plan = load_sweep_plan(args.sweep)
+    if not args.simulate_rf:
+        raise HippolocError("recording from a live RTL-SDR is not available yet (it comes with live "
+                            "localization); use --simulate-rf to rehearse the sweep")
+    true_model = load_calibration(args.true_model) if args.true_model else None
+    if true_model is not None:
+        true_model.for_ids(plan.tank.em.ids, args.true_model)
+    receiver = SimulatedRfReceiver(plan.tank, args.seed, true_model)
+    sim = None
+    cfg = plan.tank.gantry
+    channel = args.gantry
+    if args.gantry == "sim":
+        from dataclasses import replace
+
+        from .drivers.simulated_gantry import SimulatedGantry
+
+        channel = f"hippoloc-sim-{os.getpid()}"
+        cfg = replace(cfg, interface="virtual")
+        sim = SimulatedGantry(channel, cfg, start_xy=plan.points_xy[0]).start()
+    gantry = CanGantry(channel, cfg)
+    try:
+        counts = run_sweep(plan, gantry, receiver, args.out, args.gantry, args.record_iq)
+    finally:
+        gantry.close()
+        if sim is not None:
+            sim.stop()
+    print(f"sweep complete: {counts['points']} points in {args.out} "
+          f"({counts['recorded_now']} recorded now, {counts['resumed_from']} before); "
+          f"fit it with: hippoloc calibrate {args.out} --out calibration.toml")
+    return 0
+
+
 def _calibrate(args) -> int:
+    if args.sweep:
+        return _sweep(args)
+    if args.dataset is None:
+        raise HippolocError("calibrate needs a DATASET (or --sweep GRID.toml)")
     from .atomic import write_text_atomic
     from .calibration.file import write_calibration
     from .calibration.run import calibrate, z_scores
