@@ -176,7 +176,12 @@ class AcousticSchedule:
     slot_s: float
     order: tuple[str, ...]
     burst: str = "wideband"
-    burst_s: float | None = None
+    burst_s: float | None = None      # default 0.8 slot_s: a guard gap for reverberation tails
+    burst_seed: int = 0               # the burst is generated from this seed (hippoloc.acoustic.bursts)
+
+    @property
+    def burst_duration_s(self) -> float:
+        return self.burst_s if self.burst_s is not None else 0.8 * self.slot_s
 
     def __post_init__(self):
         if self.slot_s <= 0:
@@ -374,7 +379,8 @@ def _build_acoustic(a: TableReader | None) -> AcousticConfig | None:
     s = a.table("schedule")
     schedule = AcousticSchedule(slot_s=s.get("slot_s", "float"), order=s.get("order", "strlist"),
                                 burst=s.get("burst", "str", "wideband"),
-                                burst_s=s.get("burst_s", "float", None))
+                                burst_s=s.get("burst_s", "float", None),
+                                burst_seed=s.get("burst_seed", "int", 0))
     s.finish()
     channel = a.get("channel", "int", 0)
     a.finish()

@@ -1,0 +1,93 @@
+"""Beacon burst designs and their autocorrelation (``hippoloc burst``).
+
+- ``thesis``: colored noise with a JONSWAP-shaped spectrum peaking at 10 kHz (thesis 3.2.2),
+  about 2 kHz wide. Its autocorrelation main lobe is ~0.5 ms wide, ~0.7 m of path in water,
+  so a surface echo a few tens of centimetres longer, with inverted sign, merges with the
+  direct path and partly cancels it.
+- ``wideband``: flat-spectrum noise over 5 kHz to min(40 kHz, 0.4 fs). Its main lobe is a few
+  tens of microseconds: the direct path and the surface echo stay apart.
+
+Both are generated from a seed, so a receiver that knows the seed knows the burst (the
+known-burst mode of hippoloc.acoustic.tdoa).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+DESIGNS = ("thesis", "wideband")
+
+
+def _shape_noise(n: int, fs: float, amplitude_of_f, rng: np.random.Generator) -> np.ndarray:
+    spec = np.fft.rfft(rng.standard_normal(n))
+    f = np.fft.rfftfreq(n, 1 / fs)
+    x = np.fft.irfft(spec * amplitude_of_f(f), n)
+    taper = min(n // 10, int(0.001 * fs))          # 1 ms raised-cosine edges: no clicks
+    if taper > 1:
+        ramp = 0.5 - 0.5 * np.cos(np.pi * np.arange(taper) / taper)
+        x[:taper] *= ramp
+        x[-taper:] *= ramp[::-1]
+    return x / np.sqrt(np.mean(x**2))
+
+
+def jonswap(f: np.ndarray, peak_hz: float, gamma: float = 3.3) -> np.ndarray:
+    """JONSWAP spectral shape (unnormalized): f^-5 exp(-5/4 (fp/f)^4) gamma^r."""
+    f = np.maximum(f, 1e-9)
+    sigma = np.where(f <= peak_hz, 0.07, 0.09)
+    r = np.exp(-((f - peak_hz) ** 2) / (2 * sigma**2 * peak_hz**2))
+    return f**-5.0 * np.exp(-1.25 * (peak_hz / f) ** 4) * gamma**r
+
+
+def make_burst(design: str, fs: float, duration_s: float, seed: int = 0) -> np.ndarray:
+    """The burst samples (unit RMS) of a design at sample rate fs."""
+    n = int(round(duration_s * fs))
+    rng = np.random.default_rng(seed)
+    if design == "thesis":
+        peak = 10e3
+        return _shape_noise(n, fs, lambda f: np.sqrt(jonswap(f, peak) / jonswap(np.array([peak]), peak)), rng)
+    if design == "wideband":
+        lo, hi = 5e3, min(40e3, 0.4 * fs)
+
+        def amp(f):
+            edge = 0.05 * (hi - lo)                 # smooth band edges: low sidelobes
+            up = np.clip((f - lo) / edge + 0.5, 0, 1)
+            down = np.clip((hi - f) / edge + 0.5, 0, 1)
+            return np.sin(0.5 * np.pi * up) * np.sin(0.5 * np.pi * down)
+
+        return _shape_noise(n, fs, amp, rng)
+    raise ValueError(f"unknown burst design {design!r} (expected one of {DESIGNS})")
+
+
+@dataclass(frozen=True)
+class AutocorrelationStats:
+    mainlobe_s: float            # full width at half maximum of |autocorrelation|
+    sidelobe_db: float           # highest |autocorrelation| outside the main lobe, dB re peak
+    bandwidth_hz: float          # RMS bandwidth about the mean frequency
+
+
+def autocorrelation_stats(burst: np.ndarray, fs: float) -> AutocorrelationStats:
+    n = burst.size
+    spec = np.fft.rfft(burst, 2 * n)
+    ac = np.fft.irfft(np.abs(spec) ** 2)[:n]
+    env = np.abs(ac / ac[0])
+    # |autocorrelation| of a bandpass burst oscillates at its carrier; its envelope (via the
+    # analytic signal) gives the main-lobe width that matters for path separation.
+    from scipy.signal import hilbert
+
+    full = np.concatenate([ac[:0:-1], ac])
+    envelope = np.abs(hilbert(full))
+    envelope /= envelope.max()
+    centre = n - 1
+    half = np.flatnonzero(envelope[centre:] < 0.5)
+    width = 2 * (half[0] if half.size else n) / fs
+    first_null = np.flatnonzero(np.diff(envelope[centre:]) > 0)
+    start = first_null[0] if first_null.size else n - 1
+    side = envelope[centre + start:].max() if start < n - 1 else 1e-6
+    f = np.fft.rfftfreq(2 * n, 1 / fs)
+    p = np.abs(spec) ** 2
+    fm = (f * p).sum() / p.sum()
+    bw = np.sqrt(((f - fm) ** 2 * p).sum() / p.sum())
+    del env
+    return AutocorrelationStats(width, 20 * np.log10(max(side, 1e-12)), float(bw))

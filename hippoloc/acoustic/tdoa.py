@@ -1,0 +1,337 @@
+"""From audio to TDOAs (thesis 3.2, eq. 3.17), with the slot schedule tracked over time.
+
+The beacons send the same burst one after another, beacon ``order[(k + shift) % N]`` in slot k
+of length T (the schedule). The receiver cuts one window per slot, at the tracked slot start
+minus a margin for the propagation delays, and gets the TDOA of the two beacons of
+consecutive slots (or of the next slot that was heard) from
+
+    tau = (arrival in window k') - (arrival in window k) + (window spacing) - (k' - k) T'
+
+where T' is the slot period in the receiver's clock. T' differs from T by the relative clock
+drift; it is tracked from the cycle closure (over a full cycle the TDOAs sum to zero for a
+receiver that stands still), so drift never accumulates into the windows or the TDOAs.
+
+Two ways to get the arrival difference:
+
+- ``xcorr`` (the thesis): cross-correlation of consecutive windows with real FFTs (eq. 3.17),
+  each window's FFT computed once and used for both of its pairs; optionally PHAT-weighted
+  over the burst band. The peak is sought only where the geometry allows,
+  |tau| <= d_ij / c + clock tolerance. With ``direct_path`` the earliest peak above half the
+  highest is taken instead of the highest.
+- ``known`` (beyond the thesis): the burst is known (generated from the schedule's seed), so
+  each window is matched-filtered into an estimate of its impulse response and the earliest
+  arrival above half the strongest, i.e. the direct path, gives the arrival time.
+  Reverberation only ever comes later, so it cannot move it. With an echo model (the
+  surface echo's extra delay and gain from the geometry and the depth sensor), the direct
+  path and the echo are fitted jointly: the matched filter output is combined with itself
+  shifted by the echo delay.
+
+Sub-sample peak positions come from a parabola through the three samples at the peak.
+Every TDOA carries a quality figure (normalized correlation peak, 0..1); TDOAs that are poor,
+outside the recent confidence interval of their pair, from clipped or silent slots, are
+flagged and not used.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Callable, Iterator
+
+import numpy as np
+import scipy.fft
+
+from .audio import AudioRecording
+
+MODES = ("xcorr", "known")
+
+
+@dataclass(frozen=True)
+class TdoaSettings:
+    mode: str = "known"
+    phat: bool = False
+    direct_path: bool = True
+    clock_tolerance_s: float = 2e-4       # added to d_ij / c in the lag search
+    margin_s: float = 1e-3                # window margin beyond the largest delay spread
+    min_quality: float = 0.15             # below: the TDOA is flagged poor and not used
+    sigma_floor_s: float = 1e-6           # smallest noise the filter is told a TDOA has
+    history: int = 9                      # TDOAs per pair in the confidence interval
+    reject_sigmas: float = 5.0
+    max_speed_m_per_s: float = 1.0        # receiver speed allowed for in the interval
+    peak_fraction: float = 0.5            # direct path: earliest peak above this share of the highest
+    clip_fraction: float = 1e-3           # share of samples at full scale that marks a slot clipped
+    drift_gain: float = 0.01              # per-cycle gain of the slot-period tracker (slow: the
+                                          # closure also carries the receiver's motion, which averages out)
+
+    def __post_init__(self):
+        if self.mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}")
+
+
+@dataclass
+class TdoaMeasurement:
+    t_s: float          # time of the later arrival (receiver clock, recording time)
+    slot: int           # slot index of the later burst
+    prev_slot: int
+    i: int              # beacon index of the earlier slot
+    j: int              # beacon index of the later slot: tau = t_j - t_i
+    tau_s: float
+    sigma_s: float
+    quality: float
+    flag: str = "ok"    # ok, poor, outlier, clipped, silent
+
+
+@dataclass
+class ExtractorStats:
+    slots: int = 0
+    silent_slots: int = 0
+    clipped_slots: int = 0
+    tdoas: int = 0
+    poor: int = 0
+    outliers: int = 0
+    period_s: list = field(default_factory=list)
+
+
+def envelope_phase(x: np.ndarray, fs: float, slot_s: float, burst_s: float) -> float:
+    """Start of the bursts within a slot (s), from the signal energy folded modulo the slot:
+    the burst_s-long stretch of most energy."""
+    n_slot = int(round(slot_s * fs))
+    k = x.size // n_slot
+    if k < 2:
+        raise ValueError("need at least two slots of audio to find the schedule")
+    e = (x[: k * n_slot].astype(np.float64) ** 2).reshape(k, n_slot).sum(0)
+    nb = int(round(burst_s * fs))
+    c = np.concatenate([[0.0], np.cumsum(np.concatenate([e, e]))])
+    energy = c[nb: nb + n_slot] - c[:n_slot]
+    return float(np.argmax(energy) / fs)
+
+
+class TdoaExtractor:
+    """Streams TDOAs out of an audio recording (see the module docstring)."""
+
+    def __init__(self, rec: AudioRecording, slot_s: float, burst_s: float, n_beacons: int,
+                 beacons_m: np.ndarray, sound_speed: float, settings: TdoaSettings,
+                 burst: np.ndarray | None = None, schedule_start_s: float | None = None,
+                 shift: int = 0, burst_band_hz: tuple[float, float] | None = None,
+                 echo_model: Callable[[int, float], tuple[float, float]] | None = None):
+        self.rec = rec
+        self.fs = rec.sample_rate_hz
+        self.T = slot_s
+        self.period = slot_s                    # T', tracked
+        self.burst_s = burst_s
+        self.n = n_beacons
+        self.beacons = np.asarray(beacons_m, float)
+        self.c = sound_speed
+        self.s = settings
+        self.shift = shift
+        self.echo_model = echo_model
+        d = np.linalg.norm(self.beacons[:, None] - self.beacons[None], axis=2)
+        self.max_lag_s = d / self.c + settings.clock_tolerance_s     # per pair
+        spread = float(d.max()) / self.c
+        self.margin = spread + settings.margin_s
+        self.win = int(scipy.fft.next_fast_len(int(np.ceil((burst_s + 2 * self.margin) * self.fs)), real=True))
+        self.phase = schedule_start_s
+        self.stats = ExtractorStats()
+        if settings.mode == "known":
+            if burst is None:
+                raise ValueError("known-burst mode needs the burst")
+            self.burst_spec = np.conj(scipy.fft.rfft(burst.astype(np.float32), self.win))
+            self.burst_norm = float(np.sqrt(np.sum(burst.astype(np.float64) ** 2)))
+        f = np.fft.rfftfreq(self.win, 1 / self.fs)
+        lo, hi = burst_band_hz or (0.0, self.fs / 2)
+        self.band = ((f >= lo) & (f <= hi)).astype(np.float32)
+        self._hist: dict[tuple[int, int], deque] = {}
+        self._pending: dict[tuple[int, int], list] = {}
+        self._recent: deque = deque(maxlen=n_beacons)   # consecutive TDOAs for the cycle closure
+
+    def beacon_of(self, slot: int) -> int:
+        return (slot + self.shift) % self.n
+
+    # -- windows -----------------------------------------------------------------------
+    def _windows(self, block_frames: int = 1 << 16) -> Iterator[tuple[int, int, np.ndarray]]:
+        """(slot k, first sample, window samples) for every slot fully inside the recording.
+        Slot starts advance by the tracked period one slot at a time, so a change of the
+        period estimate moves later windows gradually, never by a jump."""
+        buf = np.empty(0, np.float32)
+        buf_start = 0
+        k = 0
+        slot_t = None
+        for blk in self.rec.iter_blocks(block_frames):
+            buf = np.concatenate([buf, blk.samples])
+            if self.phase is None:
+                if buf.size < 4 * self.n * self.T * self.fs:
+                    continue
+                self.phase = envelope_phase(buf, self.fs, self.T, self.burst_s)
+            if slot_t is None:
+                slot_t = self.phase
+            while True:
+                start = int(round((slot_t - self.margin) * self.fs))
+                if start < buf_start:           # before the recording began
+                    k += 1
+                    slot_t += self.period
+                    continue
+                if start + self.win > buf_start + buf.size:
+                    break
+                off = start - buf_start
+                yield k, start, buf[off:off + self.win]
+                k += 1
+                slot_t += self.period
+            # keep a slot of slack: the period estimate may still shrink a little
+            keep_from = int(round((slot_t - self.margin - self.T) * self.fs)) - buf_start
+            if keep_from > 0:
+                buf = buf[keep_from:]
+                buf_start += keep_from
+
+    # -- per window --------------------------------------------------------------------
+    def _peak(self, r: np.ndarray, lo: int, hi: int) -> tuple[float, float] | None:
+        """Sub-sample position (in samples, relative index) and height of the chosen peak of
+        r over lags lo..hi (inclusive; negative lags wrap)."""
+        lags = np.arange(lo, hi + 1)
+        vals = r[lags % r.size]
+        top = int(np.argmax(vals))
+        if self.s.direct_path:
+            # earliest local maximum above the share of the highest
+            thresh = self.s.peak_fraction * vals[top]
+            cand = np.flatnonzero((vals[1:-1] >= thresh) & (vals[1:-1] >= vals[:-2]) & (vals[1:-1] >= vals[2:])) + 1
+            if cand.size:
+                top = int(cand[0])
+        if top == 0 or top == vals.size - 1:
+            return None
+        y0, y1, y2 = vals[top - 1], vals[top], vals[top + 1]
+        den = y0 - 2 * y1 + y2
+        frac = 0.5 * (y0 - y2) / den if den < 0 else 0.0
+        return float(lags[top] + frac), float(y1 + 0.25 * (y0 - y2) * frac)
+
+    def _arrival(self, spec: np.ndarray, k: int, t_window: float) -> tuple[float, float] | None:
+        """Known-burst mode: direct-path arrival (samples into the window) and its quality."""
+        m = scipy.fft.irfft(spec * self.burst_spec, self.win, workers=1)
+        if self.echo_model is not None:
+            delay_s, gain = self.echo_model(self.beacon_of(k), t_window)
+            if delay_s > 0 and gain != 0:
+                shift = delay_s * self.fs
+                idx = np.arange(m.size) + shift
+                m = m - gain * np.interp(idx, np.arange(m.size), m, right=0.0)
+        valid = self.win - int(round(self.burst_s * self.fs)) + 1   # lags where the burst fits
+        peak = self._peak(m, 0, max(valid - 1, 2))
+        if peak is None:
+            return None
+        return peak[0], peak[1]
+
+    def run(self) -> Iterator[TdoaMeasurement]:
+        s = self.s
+        prev = None        # (k, start, spec, energy, arrival or None)
+        rms_hist: deque = deque(maxlen=4 * self.n)
+        for k, start, x in self._windows():
+            self.stats.slots += 1
+            energy = float(np.dot(x, x))
+            rms = np.sqrt(energy / x.size)
+            med = float(np.median(rms_hist)) if len(rms_hist) >= self.n else rms
+            rms_hist.append(rms)
+            if rms < 0.25 * med:
+                self.stats.silent_slots += 1
+                continue
+            if np.count_nonzero(np.abs(x) >= 0.999) > s.clip_fraction * x.size:
+                self.stats.clipped_slots += 1
+                prev = None
+                continue
+            spec = scipy.fft.rfft(x, workers=1)
+            arrival = None
+            if s.mode == "known":
+                a = self._arrival(spec, k, start / self.fs)
+                if a is None:
+                    continue
+                arrival = (a[0], a[1] / (self.burst_norm * np.sqrt(energy)))
+            if prev is not None and k - prev[0] <= self.n - 1:
+                meas = self._pair(prev, (k, start, spec, energy, arrival))
+                if meas is not None:
+                    yield meas
+            prev = (k, start, spec, energy, arrival)
+
+    def _pair(self, a, b) -> TdoaMeasurement | None:
+        s = self.s
+        ka, start_a, spec_a, en_a, arr_a = a
+        kb, start_b, spec_b, en_b, arr_b = b
+        i, j = self.beacon_of(ka), self.beacon_of(kb)
+        if i == j:
+            return None
+        spacing = (start_b - start_a) / self.fs - (kb - ka) * self.period
+        limit = self.max_lag_s[i, j]
+        if s.mode == "known":
+            lag = (arr_b[0] - arr_a[0]) / self.fs
+            quality = min(arr_a[1], arr_b[1])
+            tau = lag + spacing
+            if abs(tau) > limit:
+                quality = 0.0
+        else:
+            cross = np.conj(spec_a) * spec_b
+            if s.phat:
+                cross = cross / (np.abs(cross) + 1e-20) * self.band
+            r = scipy.fft.irfft(cross, self.win, workers=1)
+            lo = int(np.floor((-limit - spacing) * self.fs)) - 1
+            hi = int(np.ceil((limit - spacing) * self.fs)) + 1
+            if s.phat:
+                # the un-weighted peak height gives the quality
+                plain = scipy.fft.irfft(np.conj(spec_a) * spec_b, self.win, workers=1)
+                peak = self._peak(r, lo, hi)
+                height = plain[int(round(peak[0])) % self.win] if peak else 0.0
+            else:
+                peak = self._peak(r, lo, hi)
+                height = peak[1] if peak else 0.0
+            if peak is None:
+                return None
+            tau = peak[0] / self.fs + spacing
+            quality = float(height / np.sqrt(en_a * en_b))
+        self.stats.tdoas += 1
+        t = (start_b / self.fs) + self.margin
+        m = TdoaMeasurement(t, kb, ka, i, j, float(tau), s.sigma_floor_s, float(quality))
+        self._track_period(m)
+        if quality < s.min_quality:
+            m.flag = "poor"
+            self.stats.poor += 1
+            return m
+        self._confidence(m)
+        return m
+
+    def _track_period(self, m: TdoaMeasurement) -> None:
+        """Cycle closure: N consecutive TDOAs of a still receiver sum to zero; what is left is
+        N times the error of the tracked slot period."""
+        if m.slot - m.prev_slot != 1 or m.quality < self.s.min_quality:
+            self._recent.clear()
+            return
+        self._recent.append(m.tau_s)
+        if len(self._recent) == self.n:
+            closure = sum(self._recent)
+            self.period += self.s.drift_gain * closure / self.n
+            # the TDOAs just measured carry the old period's error; nothing to undo for later ones
+            self._recent.clear()
+        self.stats.period_s.append(self.period)
+
+    def _confidence(self, m: TdoaMeasurement) -> None:
+        """Reject a TDOA far outside the recent TDOAs of its pair (a line fitted to them allows
+        for motion); their residual scatter is also the noise the filter is told. A run of
+        three mutually consistent outliers is taken as a real jump and restarts the history."""
+        s = self.s
+        key = (m.i, m.j)
+        hist = self._hist.setdefault(key, deque(maxlen=s.history))
+        pending = self._pending.setdefault(key, [])
+        if len(hist) >= 5:
+            t = np.array([h[0] for h in hist])
+            v = np.array([h[1] for h in hist])
+            A = np.column_stack([np.ones_like(t), t - t[-1]])
+            coef, *_ = np.linalg.lstsq(A, v, rcond=None)
+            res = v - A @ coef
+            sigma = max(1.4826 * float(np.median(np.abs(res))) * np.sqrt(len(v) / (len(v) - 2)),
+                        s.sigma_floor_s)
+            m.sigma_s = sigma
+            pred = coef[0] + coef[1] * (m.t_s - t[-1])
+            if abs(m.tau_s - pred) > s.reject_sigmas * sigma + 3 * s.sigma_floor_s:
+                m.flag = "outlier"
+                self.stats.outliers += 1
+                pending.append((m.t_s, m.tau_s))
+                if len(pending) >= 3 and np.ptp([p[1] for p in pending[-3:]]) < 10 * sigma:
+                    hist.clear()
+                    hist.extend(pending[-3:])
+                    pending.clear()
+                return
+        pending.clear()
+        hist.append((m.t_s, m.tau_s))
