@@ -82,8 +82,17 @@ def _parser() -> argparse.ArgumentParser:
                     help="calibration file (default: the dataset's, else the config prior)")
     rp.add_argument("--dims", type=int, choices=(2, 3), help="estimate in 2-D or 3-D (default: manifest)")
     rp.add_argument("--particles", type=int, default=2000, help="particles for --method pf (default 2000)")
-    rp.add_argument("--process-noise", type=float, default=0.01,
-                    help="random-walk intensity q in m^2/s (default 0.01, ~0.2 m/s at 5 Hz)")
+    rp.add_argument("--process-noise", type=float, default=None,
+                    help="random-walk intensity q in m^2/s (default 0.01 with EM data, ~0.2 m/s "
+                         "at 5 Hz; 1e-3 for acoustic data)")
+    rp.add_argument("--tdoa-mode", choices=("known", "xcorr"), default="known",
+                    help="acoustic: matched filter with the known burst (default) or the thesis' "
+                         "cross-correlation of consecutive slots")
+    rp.add_argument("--phat", action="store_true", help="acoustic xcorr: PHAT weighting")
+    rp.add_argument("--no-direct-path", action="store_true",
+                    help="acoustic: take the highest correlation peak, not the earliest significant one")
+    rp.add_argument("--surface-echo", choices=("auto", "on", "off"), default="auto",
+                    help="acoustic known mode: fit the surface echo jointly (auto: in water)")
     rp.add_argument("--seed", type=int, default=0, help="particle filter seed (default 0)")
     rp.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                     help="show a progress bar (default: on a terminal)")
@@ -176,27 +185,32 @@ def _replay(args) -> int:
 
     if args.particles <= 0:
         raise HippolocError(f"--particles must be > 0, got {args.particles}")
-    if args.process_noise <= 0:
+    if args.process_noise is not None and args.process_noise <= 0:
         raise HippolocError(f"--process-noise must be > 0, got {args.process_noise}")
     ds = load_dataset(args.dataset)
     truth = ds.truth()
     bar = Progress(f"replay {ds.name}", args.progress)
+    from .acoustic.tdoa import TdoaSettings
+
+    tdoa = TdoaSettings(mode=args.tdoa_mode, phat=args.phat, direct_path=not args.no_direct_path)
     result = replay(ds, args.method, args.dims, args.calibration, args.process_noise,
-                    args.particles, args.seed, progress=bar)
+                    args.particles, args.seed, progress=bar, tdoa_settings=tdoa,
+                    surface_echo=args.surface_echo)
     bar.close()
     summary = {"dataset": ds.name, "method": args.method, **summarize(result, truth)}
     if result.estimates:
         t, x, P = result.arrays()
-        p3 = result.model.positions(x)
+        p3 = result.positions(x)
         P3 = np.zeros((len(t), 3, 3))
-        d = result.model.dims
+        d = result.dims
         P3[:, :d, :d] = P
         if args.out:
             write_estimates(args.out, t, p3, P3)
         if args.plot:
             from .plots import plot_replay
 
-            plot_replay(args.plot, ds.tank.tank.size_m, ds.tank.em.positions, t, p3, truth,
+            beacons = ds.tank.em.positions if result.rss_model is not None else result.tdoa_model.beacons_m
+            plot_replay(args.plot, ds.tank.tank.size_m, beacons, t, p3, truth,
                         f"{ds.name}, {args.method.upper()}"
                         + (f", RMSE {summary['rmse_m'] * 100:.1f} cm" if "rmse_m" in summary else ""))
     elif args.out or args.plot:

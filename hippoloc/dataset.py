@@ -33,6 +33,21 @@ class IQEntry:
 
 
 @dataclass(frozen=True)
+class AudioEntry:
+    path: Path
+    sample_rate_hz: float
+    medium: str = "water"                 # "water" or "air": which speed of sound applies
+    start_s: float = 0.0
+    schedule_start_s: float | None = None  # when slot 0 began (receiver clock); else found
+    first_beacon: str | None = None       # who sent in slot 0; else found from consistency
+
+    def open(self, channel: int):
+        from .acoustic.audio import open_wav
+
+        return open_wav(self.path, channel, self.sample_rate_hz, self.start_s)
+
+
+@dataclass(frozen=True)
 class Dataset:
     root: Path
     manifest_path: Path
@@ -40,6 +55,7 @@ class Dataset:
     tank: TankConfig
     iq: IQEntry | None
     rss_path: Path | None
+    audio: AudioEntry | None
     truth_path: Path | None
     depth_path: Path | None
     depth_sigma_m: float
@@ -116,6 +132,25 @@ def load_dataset(directory: str | Path) -> Dataset:
         if tank.em is None:
             raise HippolocError("the dataset has RSS readings but its tank config has no [em] section", manifest)
 
+    audio = None
+    a = top.table("audio", required=False)
+    if a is not None:
+        if tank.acoustic is None:
+            raise HippolocError("the dataset has audio but its tank config has no [acoustic] section", manifest)
+        path = _existing(root, a.get("path", "str"), "audio.path", manifest)
+        fs = a.get("sample_rate_hz", "float")
+        if fs <= 0:
+            raise a.error("sample_rate_hz", "must be > 0")
+        medium = a.get("medium", "str", "water")
+        if medium not in ("water", "air"):
+            raise a.error("medium", f"expected 'water' or 'air', got {medium!r}")
+        first = a.get("first_beacon", "str", None)
+        if first is not None and first not in tank.acoustic.schedule.order:
+            raise a.error("first_beacon", f"{first!r} is not in the schedule {list(tank.acoustic.schedule.order)}")
+        audio = AudioEntry(path, fs, medium, a.get("start_s", "float", 0.0),
+                           a.get("schedule_start_s", "float", None), first)
+        a.finish()
+
     truth_path = None
     g = top.table("ground_truth", required=False)
     if g is not None:
@@ -145,7 +180,7 @@ def load_dataset(directory: str | Path) -> Dataset:
     if prov is not None and "true_model" in prov.data:
         true_model = _existing(root, prov.get("true_model", "str"), "provenance.true_model", manifest)
     top.finish()
-    if iq is None and rss_path is None:
-        raise HippolocError("the manifest names no recording ([iq] or [rss])", manifest)
-    return Dataset(root, manifest, name, tank, iq, rss_path, truth_path, depth_path, depth_sigma, dims,
+    if iq is None and rss_path is None and audio is None:
+        raise HippolocError("the manifest names no recording ([iq], [rss] or [audio])", manifest)
+    return Dataset(root, manifest, name, tank, iq, rss_path, audio, truth_path, depth_path, depth_sigma, dims,
                    plane, calibration_path, true_model, provenance)

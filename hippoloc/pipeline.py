@@ -1,16 +1,18 @@
 """The localization pipeline after extraction: measurements in, estimates out.
 
-Replay and live localization both feed an :class:`EMLocalizer` with RSS readings (and depth
-samples) in time order; only the source and the clock differ (DESIGN.md).
+Replay and live localization both feed a :class:`Localizer` with measurements in time order
+(RSS readings, TDOAs, depth samples); only the source and the clock differ (DESIGN.md). Every
+measurement comes with its measurement model (h, H, sigma), so the same EKF or particle filter
+fuses EM, acoustic and depth data.
 """
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from .em.model import RssModel
 from .estimation.depth import DepthModel
 from .estimation.ekf import PositionEKF
 from .estimation.pf import ParticleFilter
@@ -30,29 +32,32 @@ class Counters:
     readings: int = 0
     readings_used: int = 0         # readings that updated the filter
     beacon_readings: int = 0
-    missing: int = 0               # below the SNR threshold
+    missing: int = 0               # below the SNR threshold / flagged by the extractor
     gated: int = 0                 # rejected by the innovation gate
     depth_updates: int = 0
     restarts: int = 0              # filter re-initialisations after losing track
 
 
-def grid_initial_guess(model: RssModel, z: np.ndarray, low, high, step_m: float = 0.05) -> np.ndarray:
-    """The grid point of highest likelihood for one reading: a global start for the EKF, which
-    would otherwise converge locally from wherever it starts."""
+def grid_initial_guess(pairs, low, high, step_m: float = 0.05) -> np.ndarray:
+    """The grid point of highest likelihood for a set of (model, z) measurements: a global
+    start for the EKF, which would otherwise converge locally from wherever it starts."""
     axes = [np.arange(lo, hi + 1e-9, step_m) for lo, hi in zip(low, high)]
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(axes))
-    valid = ~np.isnan(z)
-    pred = model.h(grid)[:, valid]
-    sig = model.sigma(grid)[:, valid]
-    ll = -0.5 * (((z[valid] - pred) / sig) ** 2).sum(1) - np.log(sig).sum(1)
+    ll = np.zeros(len(grid))
+    for model, z in pairs:
+        z = np.asarray(z, float)
+        valid = ~np.isnan(z)
+        pred = model.h(grid)[:, valid]
+        sig = model.sigma(grid)[:, valid]
+        ll += -0.5 * (((z[valid] - pred) / sig) ** 2).sum(1) - np.log(sig).sum(1)
     return grid[np.argmax(ll)]
 
 
 @dataclass
-class EMLocalizer:
-    """Random-walk EKF or particle filter over RSS readings, with optional depth fusion."""
+class Localizer:
+    """Random-walk EKF or particle filter over any mix of measurements."""
 
-    model: RssModel
+    dims: int
     low: np.ndarray
     high: np.ndarray
     method: str = "ekf"
@@ -61,9 +66,10 @@ class EMLocalizer:
     seed: int = 0
     depth_model: DepthModel | None = None
     counters: Counters = field(default_factory=Counters)
-    # After this many consecutive readings whose every component the gate rejected, the EKF is
-    # taken to have lost track (or locked onto a wrong mode) and restarts from a grid search.
+    # After this many consecutive measurements rejected whole by the gate, the EKF is taken
+    # to have lost track (or locked onto a wrong mode) and restarts from a grid search.
     restart_after_rejected: int = 5
+    max_components: int = 16
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -73,31 +79,45 @@ class EMLocalizer:
         self._filter = None
         self._t = None
         self._rejected_in_row = 0
+        self._recent: deque = deque(maxlen=8)   # (model, z) for a grid start from TDOAs
         if self.method == "pf":
             self._filter = ParticleFilter(self.n_particles, self.low, self.high, self.q_m2_per_s,
                                           np.random.default_rng(self.seed),
-                                          n_components=max(self.model.n_beacons, 1))
+                                          n_components=self.max_components)
+
+    @property
+    def started(self) -> bool:
+        return self._filter is not None
 
     def _advance(self, t_s: float) -> None:
         if self._t is not None:
             self._filter.predict(t_s - self._t)
         self._t = t_s
 
-    def add_rss(self, t_s: float, rss_db: np.ndarray) -> Estimate | None:
-        """Fuse one reading; returns the estimate after it (None before the filter starts)."""
+    def _start_ekf(self, t_s: float, pairs) -> None:
+        x0 = grid_initial_guess(pairs, self.low, self.high)
+        self._filter = PositionEKF(x0, np.eye(self.dims) * 0.3**2, self.q_m2_per_s)
+        self._t = t_s
+
+    def update(self, t_s: float, model, z, start_set=None) -> Estimate | None:
+        """Fuse one measurement ``z`` (NaN = missing components) with ``model``.
+
+        ``start_set``: the (model, z) pairs an EKF would start or restart from; None when
+        this measurement alone cannot fix a position yet (the EKF then waits).
+        """
         c = self.counters
+        z = np.asarray(z, float)
+        valid = ~np.isnan(z)
         c.readings += 1
-        c.beacon_readings += rss_db.size
-        valid = ~np.isnan(rss_db)
+        c.beacon_readings += z.size
         c.missing += int((~valid).sum())
         if self._filter is None:
-            # One beacon more than the state has dimensions leaves no mirror ambiguity.
-            if valid.sum() < self.model.dims + 1:
+            if start_set is None:
                 return None
-            self._start_ekf(t_s, rss_db)
+            self._start_ekf(t_s, start_set)
         else:
             self._advance(t_s)
-        result = self._filter.update(self.model, rss_db)
+        result = self._filter.update(model, z)
         c.gated += result.gated
         c.restarts += int(result.restarted)
         if result.used:
@@ -106,20 +126,29 @@ class EMLocalizer:
         elif result.gated:
             self._rejected_in_row += 1
             if (self.method == "ekf" and self._rejected_in_row >= self.restart_after_rejected
-                    and valid.sum() >= self.model.dims + 1):
-                self._start_ekf(t_s, rss_db)
-                self._filter.update(self.model, rss_db)
+                    and start_set is not None):
+                self._start_ekf(t_s, start_set)
+                self._filter.update(model, z)
                 c.restarts += 1
                 self._rejected_in_row = 0
         return self.estimate(t_s)
 
-    def _start_ekf(self, t_s: float, rss_db: np.ndarray) -> None:
-        x0 = grid_initial_guess(self.model, rss_db, self.low, self.high)
-        self._filter = PositionEKF(x0, np.eye(self.model.dims) * 0.3**2, self.q_m2_per_s)
-        self._t = t_s
+    def add_rss(self, t_s: float, model, rss_db) -> Estimate | None:
+        rss_db = np.asarray(rss_db, float)
+        # One beacon more than the state has dimensions leaves no mirror ambiguity.
+        enough = (~np.isnan(rss_db)).sum() >= self.dims + 1
+        return self.update(t_s, model, rss_db, [(model, rss_db)] if enough else None)
+
+    def add_tdoa(self, t_s: float, pair_model, tau_s: float) -> Estimate | None:
+        z = np.array([tau_s])
+        self._recent.append((pair_model, z, t_s))
+        recent = [(m, zz) for m, zz, tt in self._recent if t_s - tt < 1.0]
+        distinct = {(m.i, m.j) for m, _ in recent}
+        enough = len(distinct) >= self.dims + 1
+        return self.update(t_s, pair_model, z, recent if enough else None)
 
     def add_depth(self, t_s: float, depth_m: float) -> None:
-        if self.depth_model is None or self._filter is None or self.model.dims != 3:
+        if self.depth_model is None or self._filter is None or self.dims != 3:
             return
         self._advance(t_s)
         r = self._filter.update(self.depth_model, np.array([depth_m]))
@@ -130,3 +159,16 @@ class EMLocalizer:
             return Estimate(t_s, self._filter.x.copy(), self._filter.P.copy())
         x, P = self._filter.estimate()
         return Estimate(t_s, x, P)
+
+
+class EMLocalizer(Localizer):
+    """A :class:`Localizer` bound to one RSS model (the EM-only pipeline)."""
+
+    def __init__(self, model, low, high, method="ekf", q_m2_per_s=0.01, n_particles=2000,
+                 seed=0, depth_model=None):
+        self.model = model
+        super().__init__(model.dims, low, high, method, q_m2_per_s, n_particles, seed,
+                         depth_model, max_components=max(model.n_beacons, 1))
+
+    def add_rss(self, t_s: float, rss_db) -> Estimate | None:  # type: ignore[override]
+        return super().add_rss(t_s, self.model, rss_db)

@@ -1,19 +1,25 @@
-"""Replay a recorded or simulated dataset: extraction, estimation, summary against truth."""
+"""Replay a recorded or simulated dataset: extraction, estimation, summary against truth.
+
+EM readings (from I/Q or an RSS file), TDOAs (from audio) and depth samples are merged in time
+order into one :class:`~hippoloc.pipeline.Localizer`; a dataset with both audio and I/Q fuses
+both.
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import heapq
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.stats import chi2
 
-from .dataset import Dataset
 from .calibration.file import load_calibration
+from .dataset import Dataset
 from .em.model import RssModel
 from .em.rss import RssExtractor
 from .errors import HippolocError
 from .estimation.depth import DepthModel
-from .pipeline import Counters, EMLocalizer, Estimate
+from .pipeline import Counters, Estimate, Localizer
 
 WARMUP_S = 1.0  # estimates before this time after the first one are left out of the error figures
 
@@ -22,10 +28,15 @@ WARMUP_S = 1.0  # estimates before this time after the first one are left out of
 class ReplayResult:
     estimates: list[Estimate]
     counters: Counters
-    model: RssModel
+    dims: int
     duration_s: float
     clipped_readings: int
+    rss_model: RssModel | None = None
+    tdoa_model: object = None
+    tdoa_pairs: list = field(default_factory=list)
+    tdoa_sigma_s: float | None = None
     depth_sigma_m: float | None = None   # set when depth was fused (3-D)
+    acoustic: dict | None = None
 
     def arrays(self):
         t = np.array([e.t_s for e in self.estimates])
@@ -33,12 +44,20 @@ class ReplayResult:
         P = np.array([e.P for e in self.estimates])
         return t, x, P
 
+    def positions(self, x) -> np.ndarray:
+        m = self.rss_model or self.tdoa_model
+        return m.positions(x)
+
+
+def _dims_and_plane(ds: Dataset, dims: int | None):
+    dims = dims or ds.dimensions
+    if dims == 2 and ds.plane_depth_m is None:
+        raise HippolocError("2-D estimation needs estimation.plane_depth_m in the manifest", ds.manifest_path)
+    return dims, ds.plane_depth_m
+
 
 def build_model(ds: Dataset, dims: int | None, calibration_path=None) -> RssModel:
-    dims = dims or ds.dimensions
-    plane = ds.plane_depth_m
-    if dims == 2 and plane is None:
-        raise HippolocError("2-D estimation needs estimation.plane_depth_m in the manifest", ds.manifest_path)
+    dims, plane = _dims_and_plane(ds, dims)
     cal_path = calibration_path or ds.calibration_path
     cal = load_calibration(cal_path) if cal_path else None
     return RssModel.from_config(ds.tank.em, ds.tank.water, cal, dims=dims, plane_z_m=plane,
@@ -69,34 +88,153 @@ def iter_readings(ds: Dataset, progress=None):
 
 
 def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibration_path=None,
-           q_m2_per_s: float = 0.01, n_particles: int = 2000, seed: int = 0,
-           progress=None) -> ReplayResult:
-    model = build_model(ds, dims, calibration_path)
+           q_m2_per_s: float | None = None, n_particles: int = 2000, seed: int = 0,
+           progress=None, tdoa_settings=None, surface_echo: str = "auto") -> ReplayResult:
+    """Run every chain the dataset has; ``q_m2_per_s`` defaults to 0.01 with EM data
+    (~0.2 m/s at 5 Hz) and 1e-3 for acoustic-only data (a gantry or a slow vehicle at 13 Hz)."""
+    from .acoustic.tdoa import TdoaSettings
+
+    dims, plane = _dims_and_plane(ds, dims)
+    has_em = ds.iq is not None or ds.rss_path is not None
+    if q_m2_per_s is None:
+        q_m2_per_s = 0.01 if has_em else 1e-3
     size = np.asarray(ds.tank.tank.size_m)
-    low, high = np.zeros(model.dims), size[: model.dims]
+    low, high = np.zeros(dims), size[:dims]
     depth_model = DepthModel(ds.depth_sigma_m) if ds.depth_path is not None else None
-    loc = EMLocalizer(model, low, high, method, q_m2_per_s, n_particles, seed, depth_model)
+    n_em = len(ds.tank.em.beacons) if (has_em and ds.tank.em) else 1
+    loc = Localizer(dims, low, high, method, q_m2_per_s, n_particles, seed, depth_model,
+                    max_components=max(n_em, 1))
+    cal_path = calibration_path or ds.calibration_path
+    cal = load_calibration(cal_path) if cal_path else None
     depth = ds.depth()          # read (and so checked) even when a 2-D replay does not use it
-    if model.dims != 3:
-        depth = None
-    depth_i = 0
+    sources, durations = [], []
+    rss_model = None
+    if has_em:
+        rss_model = RssModel.from_config(ds.tank.em, ds.tank.water, cal, dims=dims, plane_z_m=plane,
+                                         calibration_path=cal_path)
+        readings, dur = iter_readings(ds, progress if ds.audio is None else None)
+        sources.append(((t, 0, "rss", (z, clip)) for t, z, clip in readings))
+        durations.append(dur)
+    acoustic = None
+    tdoa_model, pairs_seen, sigmas = None, set(), []
+    if ds.audio is not None:
+        from .acoustic import chain
+        from .acoustic.model import TdoaModel
+
+        settings = tdoa_settings or TdoaSettings()
+        c = chain.sound_speed(ds, cal)
+        order = chain.schedule_order(ds)
+        beacons = np.array([b.position_m for b in ds.tank.acoustic.beacons])
+        tdoa_model = TdoaModel(beacons, c, dims, plane, tuple(b.id for b in ds.tank.acoustic.beacons))
+        shift = None if ds.audio.first_beacon else chain.find_shift(ds, settings, c, tdoa_model)
+
+        def position_of(t_s):
+            if not loc.started:
+                return None
+            x = loc.estimate(t_s).x
+            p = tdoa_model.positions(x)
+            if dims == 2 or depth is None:
+                return p
+            return np.array([p[0], p[1], np.interp(t_s, depth["t_s"], depth["depth_m"])])
+
+        history: list = []   # (t, position) of past estimates, for the slot-period tracker
+
+        def range_of(k: int, t_s: float):
+            """Range from the estimated position at t_s to the k-th beacon of the schedule."""
+            if len(history) < 2 or t_s < history[0][0]:
+                return None
+            ts = [h[0] for h in history[-64:]]
+            ps = np.array([h[1] for h in history[-64:]])
+            p = np.array([np.interp(t_s, ts, ps[:, a]) for a in range(3)])
+            return float(np.linalg.norm(p - beacons[order[k]]))
+
+        def velocity():
+            """The receiver's velocity over the last second of estimates (least squares)."""
+            recent = [h for h in history[-40:] if h[0] >= history[-1][0] - 1.0] if history else []
+            if len(recent) < 4:
+                return None
+            ts = np.array([h[0] for h in recent])
+            ps = np.array([h[1] for h in recent])
+            A = np.column_stack([np.ones_like(ts), ts - ts[-1]])
+            return np.linalg.lstsq(A, ps, rcond=None)[0][1]
+
+        def skew(m):
+            """A TDOA compares arrivals one or more slots apart, while the receiver moves: the
+            earlier beacon's range is brought forward to the later arrival's time, so that the
+            model's single position applies (a correction the thesis does not make)."""
+            v = velocity()
+            if v is None:
+                return 0.0
+            p = history[-1][1]
+            b = beacons[order[m.i]]
+            u = (p - b) / max(np.linalg.norm(p - b), 1e-6)
+            dt = (m.slot - m.prev_slot) * extractor.period
+            return -float(u @ v) * dt / c     # tau + (R_i(t_i) - R_i(t_j)) / c
+
+        use_echo = surface_echo == "on" or (surface_echo == "auto" and ds.audio.medium == "water")
+        echo = (chain.surface_echo(beacons[order], c, position_of)
+                if use_echo and settings.mode == "known" else None)
+        extractor = chain.make_extractor(ds, settings, c, shift, echo, range_of)
+        rec = extractor.rec
+        n_slots = int(rec.duration_s / ds.tank.acoustic.schedule.slot_s)
+
+        def tdoas():
+            for m in extractor.run():
+                if progress:
+                    progress(min(m.slot, n_slots), n_slots)
+                yield m.t_s, 1, "tdoa", m
+
+        sources.append(tdoas())
+        durations.append(lambda: rec.duration_s)
+        acoustic = {"extractor": extractor, "order": order, "sound_speed_m_per_s": c}
+    if depth is not None and dims == 3 and depth_model is not None:
+        sources.append(((float(t), 2, "depth", d) for t, d in zip(depth["t_s"], depth["depth_m"])))
+
     estimates, clipped = [], 0
-    readings, duration_s = iter_readings(ds, progress)
-    for t_s, rss_db, clip in readings:
-        clipped += int(clip > 1e-3)
-        if depth is not None:   # fuse depth samples that came before this reading
-            while depth_i < depth["t_s"].size and depth["t_s"][depth_i] <= t_s:
-                loc.add_depth(depth["t_s"][depth_i], depth["depth_m"][depth_i])
-                depth_i += 1
-        est = loc.add_rss(t_s, rss_db)
+    for t_s, _, kind, payload in heapq.merge(*sources, key=lambda e: (e[0], e[1])):
+        if kind == "depth":
+            loc.add_depth(t_s, payload)
+            continue
+        if kind == "rss":
+            z, clip = payload
+            clipped += int(clip > 1e-3)
+            est = loc.add_rss(t_s, rss_model, z)
+        else:
+            m = payload
+            if m.flag != "ok":
+                loc.counters.readings += 1
+                loc.counters.beacon_readings += 1
+                loc.counters.missing += 1
+                continue
+            i, j = acoustic["order"][m.i], acoustic["order"][m.j]
+            pairs_seen.add((i, j))
+            sigmas.append(m.sigma_s)
+            est = loc.add_tdoa(t_s, tdoa_model.pair(i, j, m.sigma_s), m.tau_s + skew(m))
         if est is not None:
             estimates.append(est)
+            if acoustic is not None:
+                history.append((est.t_s, (rss_model or tdoa_model).positions(est.x)))
+                if len(history) > 256:
+                    del history[:128]
     if loc.counters.readings == 0:
-        raise HippolocError("empty recording: no block long enough for one RSS reading",
-                            ds.iq.path if ds.iq else ds.rss_path)
-    duration_s = duration_s()
-    return ReplayResult(estimates, loc.counters, model, duration_s, clipped,
-                        ds.depth_sigma_m if depth is not None else None)
+        src = ds.iq.path if ds.iq else (ds.rss_path or ds.audio.path)
+        raise HippolocError("empty recording: no block long enough for one reading", src)
+    if acoustic is not None:
+        ex = acoustic["extractor"]
+        st = ex.stats
+        if st.tdoas == 0 or st.slots == st.clipped_slots:
+            why = "every slot is clipped" if st.slots and st.slots == st.clipped_slots else "no TDOA could be formed"
+            raise HippolocError(f"no usable TDOAs: {why} ({st.slots} slots, {st.silent_slots} silent, "
+                                f"{st.clipped_slots} clipped)", ds.audio.path)
+        acoustic = {"slots": st.slots, "slots_silent": st.silent_slots, "slots_clipped": st.clipped_slots,
+                    "tdoas": st.tdoas, "tdoas_poor": st.poor, "tdoas_outlier": st.outliers,
+                    "slot_period_s": ex.period,
+                    "clock_drift_ppm": (ex.period / ds.tank.acoustic.schedule.slot_s - 1) * 1e6,
+                    "sound_speed_m_per_s": acoustic["sound_speed_m_per_s"]}
+    return ReplayResult(estimates, loc.counters, dims, max(d() for d in durations), clipped,
+                        rss_model, tdoa_model, sorted(pairs_seen),
+                        float(np.median(sigmas)) if sigmas else None,
+                        ds.depth_sigma_m if (depth is not None and dims == 3) else None, acoustic)
 
 
 def summarize(result: ReplayResult, truth: dict | None) -> dict:
@@ -112,6 +250,8 @@ def summarize(result: ReplayResult, truth: dict | None) -> dict:
         "filter_restarts": c.restarts,
         "clipped_readings": result.clipped_readings,
     }
+    if result.acoustic:
+        s.update(result.acoustic)
     if truth is None or not result.estimates:
         return s
     t, x, P = result.arrays()
@@ -119,12 +259,17 @@ def summarize(result: ReplayResult, truth: dict | None) -> dict:
     t, x, P = t[keep], x[keep], P[keep]
     if t.size == 0:
         return s
-    d = result.model.dims
+    d = result.dims
     true = np.column_stack([np.interp(t, truth["t_s"], truth[c]) for c in ("x_m", "y_m", "z_m")])[:, :d]
     err = x - true
     dist = np.linalg.norm(err, axis=1)
     nees = np.einsum("ki,ki->k", err, np.linalg.solve(P, err[..., None])[..., 0])
-    fisher = result.model.fisher(true)
+    fisher = np.zeros((len(t), d, d))
+    if result.rss_model is not None:
+        fisher += result.rss_model.fisher(true)
+    if result.tdoa_model is not None and result.tdoa_pairs:
+        # one schedule cycle of TDOAs, at the median noise the extractor reported
+        fisher += result.tdoa_model.fisher(true, result.tdoa_pairs, result.tdoa_sigma_s)
     if result.depth_sigma_m is not None:
         fisher[:, 2, 2] += result.depth_sigma_m**-2   # the depth sensor's information on z
     crlb = np.linalg.pinv(fisher)

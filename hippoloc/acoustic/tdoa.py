@@ -60,7 +60,7 @@ class TdoaSettings:
     max_speed_m_per_s: float = 1.0        # receiver speed allowed for in the interval
     peak_fraction: float = 0.5            # direct path: earliest peak above this share of the highest
     clip_fraction: float = 1e-3           # share of samples at full scale that marks a slot clipped
-    drift_gain: float = 0.01              # per-cycle gain of the slot-period tracker (slow: the
+    drift_gain: float = 0.03              # per-cycle gain of the slot-period tracker (slow: the
                                           # closure also carries the receiver's motion, which averages out)
 
     def __post_init__(self):
@@ -113,7 +113,8 @@ class TdoaExtractor:
                  beacons_m: np.ndarray, sound_speed: float, settings: TdoaSettings,
                  burst: np.ndarray | None = None, schedule_start_s: float | None = None,
                  shift: int = 0, burst_band_hz: tuple[float, float] | None = None,
-                 echo_model: Callable[[int, float], tuple[float, float]] | None = None):
+                 echo_model: Callable[[int, float], tuple[float, float]] | None = None,
+                 range_of: Callable[[int, float], float | None] | None = None):
         self.rec = rec
         self.fs = rec.sample_rate_hz
         self.T = slot_s
@@ -125,6 +126,7 @@ class TdoaExtractor:
         self.s = settings
         self.shift = shift
         self.echo_model = echo_model
+        self.range_of = range_of
         d = np.linalg.norm(self.beacons[:, None] - self.beacons[None], axis=2)
         self.max_lag_s = d / self.c + settings.clock_tolerance_s     # per pair
         spread = float(d.max()) / self.c
@@ -137,6 +139,7 @@ class TdoaExtractor:
                 raise ValueError("known-burst mode needs the burst")
             self.burst_spec = np.conj(scipy.fft.rfft(burst.astype(np.float32), self.win))
             self.burst_norm = float(np.sqrt(np.sum(burst.astype(np.float64) ** 2)))
+            self.burst_ac = scipy.fft.irfft(np.abs(self.burst_spec.astype(np.complex128)) ** 2, self.win)
         f = np.fft.rfftfreq(self.win, 1 / self.fs)
         lo, hi = burst_band_hz or (0.0, self.fs / 2)
         self.band = ((f >= lo) & (f <= hi)).astype(np.float32)
@@ -203,19 +206,26 @@ class TdoaExtractor:
         return float(lags[top] + frac), float(y1 + 0.25 * (y0 - y2) * frac)
 
     def _arrival(self, spec: np.ndarray, k: int, t_window: float) -> tuple[float, float] | None:
-        """Known-burst mode: direct-path arrival (samples into the window) and its quality."""
+        """Known-burst mode: direct-path arrival (samples into the window) and its normalized
+        peak height. With an echo model, the two-path template (direct path, then the surface
+        echo ``delay`` later with relative pressure ``-gain``) is tried as well, and kept when
+        its normalized peak is higher: where there is no echo the single path wins."""
         m = scipy.fft.irfft(spec * self.burst_spec, self.win, workers=1)
+        valid = max(self.win - int(round(self.burst_s * self.fs)) + 1, 3)  # lags where the burst fits
+        best = self._peak(m, 0, valid - 1)
+        best = None if best is None else (best[0], best[1] / self.burst_norm)
         if self.echo_model is not None:
             delay_s, gain = self.echo_model(self.beacon_of(k), t_window)
             if delay_s > 0 and gain != 0:
                 shift = delay_s * self.fs
-                idx = np.arange(m.size) + shift
-                m = m - gain * np.interp(idx, np.arange(m.size), m, right=0.0)
-        valid = self.win - int(round(self.burst_s * self.fs)) + 1   # lags where the burst fits
-        peak = self._peak(m, 0, max(valid - 1, 2))
-        if peak is None:
-            return None
-        return peak[0], peak[1]
+                n = np.arange(m.size, dtype=np.float64)
+                m2 = m - gain * np.interp(n + shift, n, m, right=0.0)
+                ac_d = float(np.interp(shift, n, self.burst_ac))
+                norm = np.sqrt(max(self.burst_ac[0] * (1 + gain**2) - 2 * gain * ac_d, 1e-30))
+                two = self._peak(m2, 0, valid - 1)
+                if two is not None and (best is None or two[1] / norm > best[1]):
+                    best = (two[0], two[1] / norm)
+        return best
 
     def run(self) -> Iterator[TdoaMeasurement]:
         s = self.s
@@ -240,7 +250,7 @@ class TdoaExtractor:
                 a = self._arrival(spec, k, start / self.fs)
                 if a is None:
                     continue
-                arrival = (a[0], a[1] / (self.burst_norm * np.sqrt(energy)))
+                arrival = (a[0], a[1] / np.sqrt(energy))
             if prev is not None and k - prev[0] <= self.n - 1:
                 meas = self._pair(prev, (k, start, spec, energy, arrival))
                 if meas is not None:
@@ -293,16 +303,25 @@ class TdoaExtractor:
         return m
 
     def _track_period(self, m: TdoaMeasurement) -> None:
-        """Cycle closure: N consecutive TDOAs of a still receiver sum to zero; what is left is
-        N times the error of the tracked slot period."""
+        """Cycle closure: over N consecutive TDOAs the ranges cancel but for the range change
+        of the first beacon over one cycle, so the sum is N times the error of the tracked slot
+        period plus that motion term; ``range_of`` (the localizer's estimate) removes the
+        latter, else the slow gain averages it out."""
         if m.slot - m.prev_slot != 1 or m.quality < self.s.min_quality:
             self._recent.clear()
             return
-        self._recent.append(m.tau_s)
+        self._recent.append(m)
         if len(self._recent) == self.n:
-            closure = sum(self._recent)
+            closure = sum(r.tau_s for r in self._recent)
+            first = self._recent[0]
+            if self.range_of is not None:
+                r0 = self.range_of(first.i, first.t_s - self.period)
+                r1 = self.range_of(first.i, m.t_s)
+                if r0 is None or r1 is None:
+                    self._recent.clear()
+                    return
+                closure -= (r1 - r0) / self.c
             self.period += self.s.drift_gain * closure / self.n
-            # the TDOAs just measured carry the old period's error; nothing to undo for later ones
             self._recent.clear()
         self.stats.period_s.append(self.period)
 
