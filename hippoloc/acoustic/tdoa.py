@@ -59,6 +59,7 @@ class TdoaSettings:
     reject_sigmas: float = 5.0
     max_speed_m_per_s: float = 1.0        # receiver speed allowed for in the interval
     peak_fraction: float = 0.5            # direct path: earliest peak above this share of the highest
+    known_peak_fraction: float = 0.5      # the same in the known-burst mode's envelope
     clip_fraction: float = 1e-3           # share of samples at full scale that marks a slot clipped
     drift_gain: float = 0.03              # per-cycle gain of the slot-period tracker (slow: the
                                           # closure also carries the receiver's motion, which averages out)
@@ -130,6 +131,7 @@ class TdoaExtractor:
         d = np.linalg.norm(self.beacons[:, None] - self.beacons[None], axis=2)
         self.max_lag_s = d / self.c + settings.clock_tolerance_s     # per pair
         spread = float(d.max()) / self.c
+        self.max_spread_s = spread
         self.margin = spread + settings.margin_s
         self.win = int(scipy.fft.next_fast_len(int(np.ceil((burst_s + 2 * self.margin) * self.fs)), real=True))
         self.phase = schedule_start_s
@@ -140,6 +142,8 @@ class TdoaExtractor:
             self.burst_spec = np.conj(scipy.fft.rfft(burst.astype(np.float32), self.win))
             self.burst_norm = float(np.sqrt(np.sum(burst.astype(np.float64) ** 2)))
             self.burst_ac = scipy.fft.irfft(np.abs(self.burst_spec.astype(np.complex128)) ** 2, self.win)
+            power = np.abs(self.burst_spec) ** 2
+            self.carrier_hz = float((np.fft.rfftfreq(self.win, 1 / self.fs) * power).sum() / power.sum())
         f = np.fft.rfftfreq(self.win, 1 / self.fs)
         lo, hi = burst_band_hz or (0.0, self.fs / 2)
         self.band = ((f >= lo) & (f <= hi)).astype(np.float32)
@@ -207,25 +211,76 @@ class TdoaExtractor:
 
     def _arrival(self, spec: np.ndarray, k: int, t_window: float) -> tuple[float, float] | None:
         """Known-burst mode: direct-path arrival (samples into the window) and its normalized
-        peak height. With an echo model, the two-path template (direct path, then the surface
-        echo ``delay`` later with relative pressure ``-gain``) is tried as well, and kept when
-        its normalized peak is higher: where there is no echo the single path wins."""
-        m = scipy.fft.irfft(spec * self.burst_spec, self.win, workers=1)
+        peak height.
+
+        The matched filter output is formed as an analytic signal: its envelope finds the
+        direct path (the earliest envelope peak above ``peak_fraction`` of the strongest, at
+        most the largest delay spread before it), free of the carrier's cycle ambiguity that
+        makes a narrow-band burst's correlation peaks one period apart; the carrier peak nearest
+        to the envelope peak then gives the fine time. With an echo model, the two-path
+        template (direct path, then the surface echo ``delay`` later with relative pressure
+        ``-gain``) is tried too and kept when its normalized peak is higher: where there is no
+        echo the single path wins.
+        """
+        z = self._analytic(spec * self.burst_spec)
         valid = max(self.win - int(round(self.burst_s * self.fs)) + 1, 3)  # lags where the burst fits
-        best = self._peak(m, 0, valid - 1)
-        best = None if best is None else (best[0], best[1] / self.burst_norm)
+        best = self._envelope_arrival(z, valid)
+        if best is not None:
+            best = (best[0], best[1] / self.burst_norm)
         if self.echo_model is not None:
             delay_s, gain = self.echo_model(self.beacon_of(k), t_window)
             if delay_s > 0 and gain != 0:
                 shift = delay_s * self.fs
-                n = np.arange(m.size, dtype=np.float64)
-                m2 = m - gain * np.interp(n + shift, n, m, right=0.0)
+                n = np.arange(z.size, dtype=np.float64)
+                later = np.interp(n + shift, n, z.real, right=0.0) + 1j * np.interp(n + shift, n, z.imag, right=0.0)
+                z2 = z - gain * later
                 ac_d = float(np.interp(shift, n, self.burst_ac))
                 norm = np.sqrt(max(self.burst_ac[0] * (1 + gain**2) - 2 * gain * ac_d, 1e-30))
-                two = self._peak(m2, 0, valid - 1)
+                two = self._envelope_arrival(z2, valid)
                 if two is not None and (best is None or two[1] / norm > best[1]):
                     best = (two[0], two[1] / norm)
         return best
+
+    def _analytic(self, half_spectrum: np.ndarray) -> np.ndarray:
+        full = np.zeros(self.win, np.complex64)
+        n = half_spectrum.size
+        full[0] = half_spectrum[0]
+        full[1:n] = 2 * half_spectrum[1:n]
+        if self.win % 2 == 0:
+            full[n - 1] = half_spectrum[n - 1]
+        return scipy.fft.ifft(full, workers=1)
+
+    def _envelope_arrival(self, z: np.ndarray, valid: int) -> tuple[float, float] | None:
+        env = np.abs(z[:valid])
+        top = int(np.argmax(env))
+        pick = top
+        if self.s.direct_path:
+            lo = max(0, top - int(np.ceil(self.margin * self.fs)))
+            seg = env[lo:top + 1]
+            thresh = self.s.known_peak_fraction * env[top]
+            cand = np.flatnonzero((seg[1:-1] >= thresh) & (seg[1:-1] >= seg[:-2]) & (seg[1:-1] >= seg[2:])) + 1
+            if cand.size:
+                pick = lo + int(cand[0])
+        if pick == 0 or pick >= valid - 1:
+            return None
+        t_env = pick + self._parabola(env[pick - 1], env[pick], env[pick + 1])
+        # fine time: the carrier (real part) peak nearest to the envelope peak
+        real = z.real
+        c0 = int(round(t_env))
+        half = max(2, int(round(0.5 * self.fs / max(self.carrier_hz, 1.0))))
+        lo, hi = max(1, c0 - half), min(valid - 2, c0 + half)
+        if hi > lo:
+            local = lo + int(np.argmax(real[lo:hi + 1]))
+            if 0 < local < valid - 1 and real[local] > 0:
+                t = local + self._parabola(real[local - 1], real[local], real[local + 1])
+                if abs(t - t_env) <= half:
+                    return t, float(env[pick])
+        return t_env, float(env[pick])
+
+    @staticmethod
+    def _parabola(y0: float, y1: float, y2: float) -> float:
+        den = y0 - 2 * y1 + y2
+        return 0.5 * (y0 - y2) / den if den < 0 else 0.0
 
     def run(self) -> Iterator[TdoaMeasurement]:
         s = self.s
