@@ -57,7 +57,7 @@ class TdoaSettings:
     sigma_floor_s: float = 1e-6           # smallest noise the filter is told a TDOA has
     history: int = 9                      # TDOAs per pair in the confidence interval
     reject_sigmas: float = 5.0
-    max_speed_m_per_s: float = 1.0        # receiver speed allowed for in the interval
+    max_speed_m_per_s: float = 0.25       # receiver speed allowed for in the interval
     peak_fraction: float = 0.5            # direct path: earliest peak above this share of the highest
     known_peak_fraction: float = 0.5      # the same in the known-burst mode's envelope
     clip_fraction: float = 1e-3           # share of samples at full scale that marks a slot clipped
@@ -381,9 +381,13 @@ class TdoaExtractor:
         self.stats.period_s.append(self.period)
 
     def _confidence(self, m: TdoaMeasurement) -> None:
-        """Reject a TDOA far outside the recent TDOAs of its pair (a line fitted to them allows
-        for motion); their residual scatter is also the noise the filter is told. A run of
-        three mutually consistent outliers is taken as a real jump and restarts the history."""
+        """The thesis' confidence interval: a TDOA far from what the recent TDOAs of its pair
+        predict (a line through them, for motion) is an outlier. The interval is the scatter
+        about that line (``reject_sigmas`` of it) plus what a receiver turning at
+        ``max_speed_m_per_s`` can change in the meantime; the scatter is also the noise the
+        filter is told. Three outliers in a row that agree with each other are a real change
+        (a fast turn, a wrong start) and restart the pair's history, so it never locks out.
+        """
         s = self.s
         key = (m.i, m.j)
         hist = self._hist.setdefault(key, deque(maxlen=s.history))
@@ -397,15 +401,19 @@ class TdoaExtractor:
             sigma = max(1.4826 * float(np.median(np.abs(res))) * np.sqrt(len(v) / (len(v) - 2)),
                         s.sigma_floor_s)
             m.sigma_s = sigma
-            pred = coef[0] + coef[1] * (m.t_s - t[-1])
-            if abs(m.tau_s - pred) > s.reject_sigmas * sigma + 3 * s.sigma_floor_s:
+            horizon = m.t_s - t[-1]
+            tol = s.reject_sigmas * sigma + 4 * s.max_speed_m_per_s * horizon / self.c
+            if abs(m.tau_s - (coef[0] + coef[1] * horizon)) > tol:
                 m.flag = "outlier"
                 self.stats.outliers += 1
                 pending.append((m.t_s, m.tau_s))
-                if len(pending) >= 3 and np.ptp([p[1] for p in pending[-3:]]) < 10 * sigma:
-                    hist.clear()
-                    hist.extend(pending[-3:])
-                    pending.clear()
+                if len(pending) >= 3:
+                    (ta, va), (tb, vb), (tc, vc) = pending[-3:]
+                    step = 4 * s.max_speed_m_per_s * (tc - ta) / self.c + s.reject_sigmas * sigma
+                    if abs(vb - (va + (vc - va) * (tb - ta) / max(tc - ta, 1e-9))) < step:
+                        hist.clear()
+                        hist.extend(pending[-3:])
+                        pending.clear()
                 return
         pending.clear()
         hist.append((m.t_s, m.tau_s))
