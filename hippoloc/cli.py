@@ -20,6 +20,9 @@ EXAMPLES = {
     "crlb": "example:\n  hippoloc crlb datasets/em-rectangle-inside/tank.toml --plot crlb.png",
     "calibrate": ("example:\n  hippoloc simulate em cal --scenario calibration-grid\n"
                   "  hippoloc calibrate cal --out calibration.toml --plot fit.png"),
+    "burst": "example:\n  hippoloc burst --fs 117000\n  hippoloc burst --design thesis --fs 50000 --duration 0.075",
+    "acoustic": ("example:\n  hippoloc simulate acoustic out/tank --reverb --seed 1 --duration 20\n"
+                 "  hippoloc simulate acoustic out/air --medium air --burst thesis"),
     "check": "example:\n  hippoloc check my-tank.toml\n  hippoloc check datasets/em-rectangle-inside",
 }
 
@@ -67,6 +70,40 @@ def _parser() -> argparse.ArgumentParser:
                     help="RSS bias at those waypoints, dB (default %(default)s)")
     em.add_argument("--true-model", type=Path,
                     help="calibration file to use as the true range model (default: drawn from the seed)")
+
+    from .acoustic.simulate import SCENARIOS as AC_SCENARIOS, AcousticSimSettings
+    a = AcousticSimSettings()
+    ac = simsub.add_parser("acoustic", help="acoustic beacons: bursts in their schedule, recorded as WAV",
+                           description="Simulate acoustic beacons sending bursts in their schedule to a "
+                                       "moving receiver: fractional delays, spreading, noise at an SNR, "
+                                       "clock drift, and with --reverb the tank's walls, floor and surface.",
+                           epilog=EXAMPLES["acoustic"], formatter_class=fmt)
+    ac.add_argument("dir", type=Path, help="output directory (must not exist or be empty)")
+    ac.add_argument("--seed", type=int, default=a.seed, help="random seed (default %(default)s)")
+    ac.add_argument("--scenario", choices=AC_SCENARIOS, default=a.scenario,
+                    help="receiver path (default %(default)s)")
+    ac.add_argument("--tank", type=Path, help="tank config (default: the bundled example tank)")
+    ac.add_argument("--medium", choices=("water", "air"), default=a.medium, help="default %(default)s")
+    ac.add_argument("--reverb", action="store_true", help="reflections from walls, floor and surface")
+    ac.add_argument("--burst", choices=("thesis", "wideband"),
+                    help="burst design (default: the tank config's, the recommended wideband)")
+    ac.add_argument("--fs", type=float, help="sample rate in Hz (default 117000 in water, 47000 in air)")
+    ac.add_argument("--snr-db", type=float, default=a.snr_db, help="default %(default)s")
+    ac.add_argument("--drift-ppm", type=float, default=a.drift_ppm,
+                    help="beacon clock against receiver clock (default %(default)s)")
+    ac.add_argument("--duration", type=float, help="seconds (default: one lap of the path)")
+
+    bu = sub.add_parser("burst", help="autocorrelation width and sidelobes of the burst designs",
+                        description="Report the autocorrelation main-lobe width (as time and as path "
+                                    "length), peak sidelobe and bandwidth of each burst design, the "
+                                    "figures that decide whether a surface echo can be told from the "
+                                    "direct path (docs/acoustic.md).",
+                        epilog=EXAMPLES["burst"], formatter_class=fmt)
+    bu.add_argument("--design", choices=("thesis", "wideband"), help="one design (default: both)")
+    bu.add_argument("--fs", type=float, default=117e3, help="sample rate in Hz (default 117000)")
+    bu.add_argument("--duration", type=float, default=0.06, help="burst length in s (default 0.06)")
+    bu.add_argument("--seed", type=int, default=0, help="burst seed (default 0)")
+    bu.add_argument("--sound-speed", type=float, default=1482.0, help="m/s, for the path length (default 1482)")
 
     rp = sub.add_parser("replay", help="localize from a dataset and compare with its ground truth",
                         description="Run RSS extraction and estimation on a dataset, write the "
@@ -146,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         return {"simulate": _simulate, "replay": _replay, "crlb": _crlb, "check": _check,
-                "calibrate": _calibrate}[args.command](args)
+                "calibrate": _calibrate, "burst": _burst}[args.command](args)
     except HippolocError as exc:
         print(f"hippoloc: error: {exc}", file=sys.stderr)
         return 2
@@ -158,6 +195,23 @@ def main(argv: list[str] | None = None) -> int:
 def _simulate(args) -> int:
     from .em.simulate import EMSimSettings, simulate_em
     from .progress import Progress
+
+    if args.sensor == "acoustic":
+        from .acoustic.simulate import AcousticSimSettings, simulate_acoustic
+
+        if args.fs is not None and args.fs <= 0:
+            raise HippolocError(f"--fs must be > 0, got {args.fs}")
+        if args.duration is not None and args.duration <= 0:
+            raise HippolocError(f"--duration must be > 0, got {args.duration}")
+        settings = AcousticSimSettings(scenario=args.scenario, seed=args.seed, medium=args.medium,
+                                       reverb=args.reverb, burst=args.burst, sample_rate_hz=args.fs,
+                                       snr_db=args.snr_db, drift_ppm=args.drift_ppm,
+                                       duration_s=args.duration)
+        bar = Progress("simulate")
+        out = simulate_acoustic(args.dir, settings, args.tank, progress=bar)
+        bar.close()
+        print(f"wrote {out} (acoustic, {args.medium}, scenario {args.scenario}, seed {args.seed})")
+        return 0
 
     settings = EMSimSettings(scenario=args.scenario, seed=args.seed, reading_rate_hz=args.rate_hz,
                              burst_samples=args.burst_samples, ppm_error=args.ppm,
@@ -305,6 +359,20 @@ def _calibrate(args) -> int:
             print(f"{key} (error against the true model, in standard errors): "
                   + ", ".join(f"{k} {v:+.2f}" for k, v in summary[key].items()))
     print(f"wrote {args.out}")
+    return 0
+
+
+def _burst(args) -> int:
+    from .acoustic.bursts import DESIGNS, autocorrelation_stats, make_burst
+
+    if args.fs <= 0 or args.duration <= 0:
+        raise HippolocError("--fs and --duration must be > 0")
+    print(f"bursts of {args.duration * 1e3:g} ms at {args.fs / 1e3:g} kHz (path lengths at {args.sound_speed:g} m/s)")
+    print(f"{'design':<9} {'main lobe':>10} {'as path':>9} {'sidelobe':>9} {'RMS bandwidth':>14}")
+    for d in ([args.design] if args.design else DESIGNS):
+        st = autocorrelation_stats(make_burst(d, args.fs, args.duration, args.seed), args.fs)
+        print(f"{d:<9} {st.mainlobe_s * 1e3:8.3f} ms {st.mainlobe_s * args.sound_speed:7.3f} m "
+              f"{st.sidelobe_db:6.1f} dB {st.bandwidth_hz / 1e3:11.2f} kHz")
     return 0
 
 

@@ -52,7 +52,7 @@ class TdoaSettings:
     phat: bool = False
     direct_path: bool = True
     clock_tolerance_s: float = 2e-4       # added to d_ij / c in the lag search
-    margin_s: float = 1e-3                # window margin beyond the largest delay spread
+    margin_s: float = 5e-4                # window guard beyond the largest delay spread
     min_quality: float = 0.15             # below: the TDOA is flagged poor and not used
     sigma_floor_s: float = 1e-6           # smallest noise the filter is told a TDOA has
     history: int = 9                      # TDOAs per pair in the confidence interval
@@ -91,6 +91,13 @@ class ExtractorStats:
     poor: int = 0
     outliers: int = 0
     period_s: list = field(default_factory=list)
+
+
+def fft_size(n: int) -> int:
+    """The smallest 2^k or 3 * 2^k >= n: pocketfft's fastest lengths (a 5-smooth length such as
+    8000 takes about twice as long as 8192 here)."""
+    p = 1 << max(int(np.ceil(np.log2(n))), 1)
+    return min(p, 3 * p // 4) if 3 * p // 4 >= n else p
 
 
 def envelope_phase(x: np.ndarray, fs: float, slot_s: float, burst_s: float) -> float:
@@ -132,8 +139,13 @@ class TdoaExtractor:
         self.max_lag_s = d / self.c + settings.clock_tolerance_s     # per pair
         spread = float(d.max()) / self.c
         self.max_spread_s = spread
-        self.margin = spread + settings.margin_s
-        self.win = int(scipy.fft.next_fast_len(int(np.ceil((burst_s + 2 * self.margin) * self.fs)), real=True))
+        # Window = [slot start - margin, slot start + burst + post]. With the schedule's start
+        # known, arrivals come 0 .. spread after the slot start and a small guard suffices
+        # before it; with the start found from the envelope (about the mean arrival), the
+        # spread must be allowed on both sides.
+        self.margin = settings.margin_s if schedule_start_s is not None else spread + settings.margin_s
+        post = spread + settings.margin_s
+        self.win = fft_size(int(np.ceil((burst_s + self.margin + post) * self.fs)))
         self.phase = schedule_start_s
         self.stats = ExtractorStats()
         if settings.mode == "known":
@@ -143,7 +155,14 @@ class TdoaExtractor:
             self.burst_norm = float(np.sqrt(np.sum(burst.astype(np.float64) ** 2)))
             self.burst_ac = scipy.fft.irfft(np.abs(self.burst_spec.astype(np.complex128)) ** 2, self.win)
             power = np.abs(self.burst_spec) ** 2
-            self.carrier_hz = float((np.fft.rfftfreq(self.win, 1 / self.fs) * power).sum() / power.sum())
+            f = np.fft.rfftfreq(self.win, 1 / self.fs)
+            self.carrier_hz = float((f * power).sum() / power.sum())
+            bandwidth = float(np.sqrt(((f - self.carrier_hz) ** 2 * power).sum() / power.sum()))
+            # A narrow-band burst's correlation has carrier-period peaks of nearly equal height:
+            # its direct path must be found on the envelope. A wide-band burst's peak is sharp,
+            # and the real matched filter output (half the cost) suffices.
+            self.narrowband = bandwidth < 0.35 * self.carrier_hz
+            self.bandwidth_hz = bandwidth
         f = np.fft.rfftfreq(self.win, 1 / self.fs)
         lo, hi = burst_band_hz or (0.0, self.fs / 2)
         self.band = ((f >= lo) & (f <= hi)).astype(np.float32)
@@ -194,7 +213,7 @@ class TdoaExtractor:
         """Sub-sample position (in samples, relative index) and height of the chosen peak of
         r over lags lo..hi (inclusive; negative lags wrap)."""
         lags = np.arange(lo, hi + 1)
-        vals = r[lags % r.size]
+        vals = np.concatenate([r[lo:], r[:hi + 1]]) if lo < 0 else r[lo:hi + 1]
         top = int(np.argmax(vals))
         if self.s.direct_path:
             # earliest local maximum above the share of the highest
@@ -222,21 +241,28 @@ class TdoaExtractor:
         ``-gain``) is tried too and kept when its normalized peak is higher: where there is no
         echo the single path wins.
         """
-        z = self._analytic(spec * self.burst_spec)
+        product = spec * self.burst_spec
+        if self.narrowband:
+            z = self._analytic(product)
+        else:
+            z = scipy.fft.irfft(product, self.win, workers=1)
         valid = max(self.win - int(round(self.burst_s * self.fs)) + 1, 3)  # lags where the burst fits
-        best = self._envelope_arrival(z, valid)
+        best = self._envelope_arrival(z, valid) if self.narrowband else self._peak(z, 0, valid - 1)
         if best is not None:
             best = (best[0], best[1] / self.burst_norm)
         if self.echo_model is not None:
             delay_s, gain = self.echo_model(self.beacon_of(k), t_window)
-            if delay_s > 0 and gain != 0:
+            # an echo further behind than a few correlation widths cannot move the direct peak
+            if 0 < delay_s < 1.5 / self.bandwidth_hz and gain != 0:
                 shift = delay_s * self.fs
                 n = np.arange(z.size, dtype=np.float64)
-                later = np.interp(n + shift, n, z.real, right=0.0) + 1j * np.interp(n + shift, n, z.imag, right=0.0)
+                later = np.interp(n + shift, n, z.real, right=0.0)
+                if self.narrowband:
+                    later = later + 1j * np.interp(n + shift, n, z.imag, right=0.0)
                 z2 = z - gain * later
                 ac_d = float(np.interp(shift, n, self.burst_ac))
                 norm = np.sqrt(max(self.burst_ac[0] * (1 + gain**2) - 2 * gain * ac_d, 1e-30))
-                two = self._envelope_arrival(z2, valid)
+                two = self._envelope_arrival(z2, valid) if self.narrowband else self._peak(z2, 0, valid - 1)
                 if two is not None and (best is None or two[1] / norm > best[1]):
                     best = (two[0], two[1] / norm)
         return best
@@ -255,7 +281,7 @@ class TdoaExtractor:
         top = int(np.argmax(env))
         pick = top
         if self.s.direct_path:
-            lo = max(0, top - int(np.ceil(self.margin * self.fs)))
+            lo = max(0, top - int(np.ceil((self.max_spread_s + self.s.margin_s) * self.fs)))
             seg = env[lo:top + 1]
             thresh = self.s.known_peak_fraction * env[top]
             cand = np.flatnonzero((seg[1:-1] >= thresh) & (seg[1:-1] >= seg[:-2]) & (seg[1:-1] >= seg[2:])) + 1
@@ -289,13 +315,14 @@ class TdoaExtractor:
         for k, start, x in self._windows():
             self.stats.slots += 1
             energy = float(np.dot(x, x))
-            rms = np.sqrt(energy / x.size)
-            med = float(np.median(rms_hist)) if len(rms_hist) >= self.n else rms
+            rms = (energy / x.size) ** 0.5
+            med = sorted(rms_hist)[len(rms_hist) // 2] if len(rms_hist) >= self.n else rms
             rms_hist.append(rms)
             if rms < 0.25 * med:
                 self.stats.silent_slots += 1
                 continue
-            if np.count_nonzero(np.abs(x) >= 0.999) > s.clip_fraction * x.size:
+            if (x.max() >= 0.999 or x.min() <= -0.999) and \
+                    np.count_nonzero(np.abs(x) >= 0.999) > s.clip_fraction * x.size:
                 self.stats.clipped_slots += 1
                 prev = None
                 continue
@@ -393,14 +420,21 @@ class TdoaExtractor:
         hist = self._hist.setdefault(key, deque(maxlen=s.history))
         pending = self._pending.setdefault(key, [])
         if len(hist) >= 5:
-            t = np.array([h[0] for h in hist])
-            v = np.array([h[1] for h in hist])
-            A = np.column_stack([np.ones_like(t), t - t[-1]])
-            coef, *_ = np.linalg.lstsq(A, v, rcond=None)
-            res = v - A @ coef
-            sigma = max(1.4826 * float(np.median(np.abs(res))) * np.sqrt(len(v) / (len(v) - 2)),
-                        s.sigma_floor_s)
+            # least-squares line through the history, in plain Python: nine points, and numpy's
+            # per-call overhead would be most of this function's cost
+            t_last = hist[-1][0]
+            n = len(hist)
+            ts = [h[0] - t_last for h in hist]
+            vs = [h[1] for h in hist]
+            mt, mv = sum(ts) / n, sum(vs) / n
+            stt = sum((a - mt) ** 2 for a in ts)
+            slope = sum((a - mt) * (b - mv) for a, b in zip(ts, vs)) / stt if stt > 0 else 0.0
+            icpt = mv - slope * mt
+            res = sorted(abs(b - icpt - slope * a) for a, b in zip(ts, vs))
+            sigma = max(1.4826 * res[n // 2] * (n / (n - 2)) ** 0.5, s.sigma_floor_s)
             m.sigma_s = sigma
+            t = [t_last]
+            coef = (icpt, slope)
             horizon = m.t_s - t[-1]
             tol = s.reject_sigmas * sigma + 4 * s.max_speed_m_per_s * horizon / self.c
             if abs(m.tau_s - (coef[0] + coef[1] * horizon)) > tol:
