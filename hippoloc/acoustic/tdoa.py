@@ -44,6 +44,7 @@ import scipy.fft
 from .audio import AudioRecording
 
 MODES = ("xcorr", "known")
+BATCH = 16   # windows per batched FFT
 
 
 @dataclass(frozen=True)
@@ -309,73 +310,176 @@ class TdoaExtractor:
         return 0.5 * (y0 - y2) / den if den < 0 else 0.0
 
     def run(self) -> Iterator[TdoaMeasurement]:
+        """TDOAs in slot order. Windows are processed in batches of ``BATCH``: one batched FFT
+        per step instead of one call per window (the per-call overhead was a third of the
+        time); the slot-period tracker then acts a batch later, which its slow gain allows."""
+        self._prev = None          # (k, start, spectrum, energy, arrival) of the last good window
+        self._rms_hist = deque(maxlen=4 * self.n)
+        batch = []
+        for item in self._windows():
+            batch.append(item)
+            if len(batch) == BATCH:
+                yield from self._process(batch)
+                batch = []
+        if batch:
+            yield from self._process(batch)
+
+    def _process(self, batch) -> Iterator[TdoaMeasurement]:
         s = self.s
-        prev = None        # (k, start, spec, energy, arrival or None)
-        rms_hist: deque = deque(maxlen=4 * self.n)
-        for k, start, x in self._windows():
+        X = np.stack([x for _, _, x in batch])
+        energy = np.einsum("ij,ij->i", X, X, dtype=np.float64)
+        hi_, lo_ = X.max(axis=1), X.min(axis=1)
+        keep = []
+        for r, (k, start, _) in enumerate(batch):
             self.stats.slots += 1
-            energy = float(np.dot(x, x))
-            rms = (energy / x.size) ** 0.5
-            med = sorted(rms_hist)[len(rms_hist) // 2] if len(rms_hist) >= self.n else rms
-            rms_hist.append(rms)
+            rms = (energy[r] / X.shape[1]) ** 0.5
+            hist = self._rms_hist
+            med = sorted(hist)[len(hist) // 2] if len(hist) >= self.n else rms
+            hist.append(rms)
             if rms < 0.25 * med:
                 self.stats.silent_slots += 1
                 continue
-            if (x.max() >= 0.999 or x.min() <= -0.999) and \
-                    np.count_nonzero(np.abs(x) >= 0.999) > s.clip_fraction * x.size:
+            if (hi_[r] >= 0.999 or lo_[r] <= -0.999) and \
+                    np.count_nonzero(np.abs(X[r]) >= 0.999) > s.clip_fraction * X.shape[1]:
                 self.stats.clipped_slots += 1
+                keep.append(None)           # a clipped slot breaks the chain of pairs
+                continue
+            keep.append(r)
+        rows = [r for r in keep if r is not None]
+        if not rows:
+            if None in keep:
+                self._prev = None
+            return
+        specs = scipy.fft.rfft(X[rows], axis=1, workers=1)
+        spec_of = {r: specs[i] for i, r in enumerate(rows)}
+        arrivals = {}
+        if s.mode == "known":
+            arrivals = self._arrivals(batch, rows, specs, energy)
+        # the chain of windows: each good window pairs with the last good one before it
+        pairs = []
+        prev = self._prev
+        for r in keep:
+            if r is None:
                 prev = None
                 continue
-            spec = scipy.fft.rfft(x, workers=1)
-            arrival = None
-            if s.mode == "known":
-                a = self._arrival(spec, k, start / self.fs)
-                if a is None:
-                    continue
-                arrival = (a[0], a[1] / np.sqrt(energy))
-            if prev is not None and k - prev[0] <= self.n - 1:
-                meas = self._pair(prev, (k, start, spec, energy, arrival))
-                if meas is not None:
-                    yield meas
-            prev = (k, start, spec, energy, arrival)
-
-    def _pair(self, a, b) -> TdoaMeasurement | None:
-        s = self.s
-        ka, start_a, spec_a, en_a, arr_a = a
-        kb, start_b, spec_b, en_b, arr_b = b
-        i, j = self.beacon_of(ka), self.beacon_of(kb)
-        if i == j:
-            return None
-        spacing = (start_b - start_a) / self.fs - (kb - ka) * self.period
-        limit = self.max_lag_s[i, j]
+            k, start, _ = batch[r]
+            if s.mode == "known" and arrivals.get(r) is None:
+                continue
+            cur = (k, start, spec_of[r], float(energy[r]), arrivals.get(r))
+            if prev is not None and k - prev[0] <= self.n - 1 and \
+                    self.beacon_of(k) != self.beacon_of(prev[0]):
+                pairs.append((prev, cur))
+            prev = cur
+        self._prev = prev
         if s.mode == "known":
-            lag = (arr_b[0] - arr_a[0]) / self.fs
-            quality = min(arr_a[1], arr_b[1])
-            tau = lag + spacing
-            if abs(tau) > limit:
-                quality = 0.0
+            for a, b in pairs:
+                m = self._pair_known(a, b)
+                if m is not None:
+                    yield m
+        elif pairs:
+            yield from self._pairs_xcorr(pairs)
+
+    def _arrivals(self, batch, rows, specs, energy) -> dict:
+        """Known-burst mode: direct-path arrival (samples, normalized peak) of every window."""
+        out = {}
+        valid = max(self.win - int(round(self.burst_s * self.fs)) + 1, 3)
+        if self.narrowband or self.echo_model is not None:
+            for i, r in enumerate(rows):
+                k, start, _ = batch[r]
+                a = self._arrival(specs[i], k, start / self.fs)
+                out[r] = None if a is None else (a[0], a[1] / np.sqrt(energy[r]))
+            return out
+        M = scipy.fft.irfft(specs * self.burst_spec, self.win, axis=1, workers=1)[:, :valid]
+        picks, heights = self._peaks_rows(M)
+        for i, r in enumerate(rows):
+            if picks[i] is not None:
+                out[r] = (picks[i], heights[i] / (self.burst_norm * np.sqrt(energy[r])))
+        return out
+
+    def _peaks_rows(self, V: np.ndarray, allowed: np.ndarray | None = None):
+        """Row-wise ``_peak``: sub-sample position and height of the chosen peak of each row
+        (the highest, or with ``direct_path`` the earliest local maximum above the share of
+        the highest within the largest delay spread before it); ``allowed`` masks lags."""
+        s = self.s
+        W = V if allowed is None else np.where(allowed, V, -np.inf)
+        top = np.argmax(W, axis=1)
+        n_rows, n = W.shape
+        rows = np.arange(n_rows)
+        pick = top.copy()
+        if s.direct_path:
+            frac = s.known_peak_fraction if s.mode == "known" else s.peak_fraction
+            thresh = frac * W[rows, top]
+            mid = W[:, 1:-1]
+            local = (mid >= thresh[:, None]) & (mid >= W[:, :-2]) & (mid >= W[:, 2:])
+            span = int(np.ceil((self.max_spread_s + s.margin_s) * self.fs))
+            idx = np.arange(1, n - 1)[None, :]
+            local &= (idx >= (top - span)[:, None]) & (idx <= top[:, None])
+            has = local.any(axis=1)
+            first = np.argmax(local, axis=1) + 1
+            pick = np.where(has, first, top)
+        ok = (pick > 0) & (pick < n - 1)
+        p = np.clip(pick, 1, n - 2)
+        y0, y1, y2 = V[rows, p - 1], V[rows, p], V[rows, p + 1]   # unmasked: finite
+        with np.errstate(invalid="ignore", divide="ignore"):
+            den = y0 - 2 * y1 + y2
+            frac_ = np.where((den < 0) & np.isfinite(den), 0.5 * (y0 - y2) / den, 0.0)
+        pos = p + frac_
+        height = y1 + 0.25 * (y0 - y2) * frac_
+        return ([float(pos[i]) if ok[i] else None for i in range(n_rows)],
+                [float(height[i]) for i in range(n_rows)])
+
+    def _pair_known(self, a, b) -> TdoaMeasurement | None:
+        ka, start_a, _, _, arr_a = a
+        kb, start_b, _, _, arr_b = b
+        i, j = self.beacon_of(ka), self.beacon_of(kb)
+        spacing = (start_b - start_a) / self.fs - (kb - ka) * self.period
+        tau = (arr_b[0] - arr_a[0]) / self.fs + spacing
+        quality = min(arr_a[1], arr_b[1])
+        if abs(tau) > self.max_lag_s[i, j]:
+            quality = 0.0
+        return self._finish(ka, kb, i, j, start_b, tau, quality)
+
+    def _pairs_xcorr(self, pairs) -> Iterator[TdoaMeasurement]:
+        s = self.s
+        A = np.stack([a[2] for a, _ in pairs])
+        B = np.stack([b[2] for _, b in pairs])
+        cross = np.conj(A) * B
+        plain = scipy.fft.irfft(cross, self.win, axis=1, workers=1)
+        if s.phat:
+            weighted = cross / (np.abs(cross) + 1e-20) * self.band
+            R = scipy.fft.irfft(weighted, self.win, axis=1, workers=1)
         else:
-            cross = np.conj(spec_a) * spec_b
-            if s.phat:
-                cross = cross / (np.abs(cross) + 1e-20) * self.band
-            r = scipy.fft.irfft(cross, self.win, workers=1)
-            lo = int(np.floor((-limit - spacing) * self.fs)) - 1
-            hi = int(np.ceil((limit - spacing) * self.fs)) + 1
-            if s.phat:
-                # the un-weighted peak height gives the quality
-                plain = scipy.fft.irfft(np.conj(spec_a) * spec_b, self.win, workers=1)
-                peak = self._peak(r, lo, hi)
-                height = plain[int(round(peak[0])) % self.win] if peak else 0.0
-            else:
-                peak = self._peak(r, lo, hi)
-                height = peak[1] if peak else 0.0
-            if peak is None:
-                return None
-            tau = peak[0] / self.fs + spacing
-            quality = float(height / np.sqrt(en_a * en_b))
+            R = plain
+        L = int(np.ceil((self.max_lag_s.max()) * self.fs)) + 3
+        slab = np.concatenate([R[:, -L:], R[:, :L + 1]], axis=1)       # lags -L .. L
+        lags = np.arange(-L, L + 1)
+        info = []
+        allowed = np.zeros(slab.shape, bool)
+        for r, (a, b) in enumerate(pairs):
+            i, j = self.beacon_of(a[0]), self.beacon_of(b[0])
+            spacing = (b[1] - a[1]) / self.fs - (b[0] - a[0]) * self.period
+            limit = self.max_lag_s[i, j]
+            lo = (-limit - spacing) * self.fs - 1
+            hi = (limit - spacing) * self.fs + 1
+            allowed[r] = (lags >= lo) & (lags <= hi)
+            info.append((i, j, spacing))
+        picks, heights = self._peaks_rows(slab, allowed)
+        for r, (a, b) in enumerate(pairs):
+            i, j, spacing = info[r]
+            if picks[r] is None:
+                continue
+            lag = picks[r] - L
+            height = heights[r] if not s.phat else float(plain[r, int(round(lag)) % self.win])
+            quality = float(height / np.sqrt(a[3] * b[3]))
+            m = self._finish(a[0], b[0], i, j, b[1], lag / self.fs + spacing, quality)
+            if m is not None:
+                yield m
+
+    def _finish(self, ka, kb, i, j, start_b, tau, quality) -> TdoaMeasurement:
+        s = self.s
         self.stats.tdoas += 1
-        t = (start_b / self.fs) + self.margin
-        m = TdoaMeasurement(t, kb, ka, i, j, float(tau), s.sigma_floor_s, float(quality))
+        m = TdoaMeasurement(start_b / self.fs + self.margin, kb, ka, i, j, float(tau),
+                            s.sigma_floor_s, float(quality))
         self._track_period(m)
         if quality < s.min_quality:
             m.flag = "poor"
