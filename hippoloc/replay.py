@@ -216,9 +216,6 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
                 history.append((est.t_s, (rss_model or tdoa_model).positions(est.x)))
                 if len(history) > 256:
                     del history[:128]
-    if loc.counters.readings == 0:
-        src = ds.iq.path if ds.iq else (ds.rss_path or ds.audio.path)
-        raise HippolocError("empty recording: no block long enough for one reading", src)
     if acoustic is not None:
         ex = acoustic["extractor"]
         st = ex.stats
@@ -231,6 +228,9 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
                     "slot_period_s": ex.period,
                     "clock_drift_ppm": (ex.period / ds.tank.acoustic.schedule.slot_s - 1) * 1e6,
                     "sound_speed_m_per_s": acoustic["sound_speed_m_per_s"]}
+    if loc.counters.readings == 0:
+        src = ds.iq.path if ds.iq else (ds.rss_path or ds.audio.path)
+        raise HippolocError("empty recording: no block long enough for one reading", src)
     return ReplayResult(estimates, loc.counters, dims, max(d() for d in durations), clipped,
                         rss_model, tdoa_model, sorted(pairs_seen),
                         float(np.median(sigmas)) if sigmas else None,

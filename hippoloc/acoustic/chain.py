@@ -71,7 +71,7 @@ def find_shift(ds, settings: TdoaSettings, c: float, model: TdoaModel, cycles: i
         pairs = [(model.pair(order[(m.prev_slot + s) % len(order)], order[(m.slot + s) % len(order)],
                              max(m.sigma_s, 5e-6)), np.array([m.tau_s])) for m in raw]
         x = grid_initial_guess(pairs, low, high, step_m=0.1)
-        cost = sum(float(((z - p.h(x)) / p.sigma_s) ** 2) for p, z in pairs)
+        cost = sum(float(np.sum(((z - p.h(x)) / p.sigma_s) ** 2)) for p, z in pairs)
         if cost < best_cost:
             best, best_cost = s, cost
     return best

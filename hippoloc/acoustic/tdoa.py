@@ -336,7 +336,7 @@ class TdoaExtractor:
             hist = self._rms_hist
             med = sorted(hist)[len(hist) // 2] if len(hist) >= self.n else rms
             hist.append(rms)
-            if rms < 0.25 * med:
+            if rms < 0.25 * med or rms < 1e-6:     # quieter than the others, or no signal at all
                 self.stats.silent_slots += 1
                 continue
             if (hi_[r] >= 0.999 or lo_[r] <= -0.999) and \
