@@ -110,10 +110,11 @@ def scenario_path(tank: TankConfig, name: str, z: float, duration_s: float | Non
     lo, hi = pos[:, :2].min(0), pos[:, :2].max(0)
     mid, span = (lo + hi) / 2, hi - lo
     if name == "rectangle":
-        a, b = mid - 0.2 * span, mid + 0.2 * span
+        # small-scale rectangles like thesis Figs. 3.4/3.6 (O(0.1 m)), 0.06 m/s
+        a, b = mid - 0.05 * span, mid + 0.05 * span
         lap = 2 * ((b - a).sum())
-        laps = max(1.0, (duration_s or 0) * 0.05 / lap)
-        return waypoint_path(rectangle(a[0], a[1], b[0], b[1], z, laps=laps), 0.05, start_dwell_s=1.0)
+        laps = max(1.0, (duration_s or 0) * 0.06 / lap)
+        return waypoint_path(rectangle(a[0], a[1], b[0], b[1], z, laps=laps), 0.06, start_dwell_s=1.0)
     if name == "static":
         frac = np.array([[0.5, 0.5], [0.3, 0.35], [0.7, 0.35], [0.7, 0.65], [0.3, 0.65]])
         pts = np.column_stack([lo + frac * span, np.full(len(frac), z)])
