@@ -121,7 +121,7 @@ def _parser() -> argparse.ArgumentParser:
     rp.add_argument("--particles", type=int, default=2000, help="particles for --method pf (default 2000)")
     rp.add_argument("--process-noise", type=float, default=None,
                     help="random-walk intensity q in m^2/s (default 0.01 with EM data, ~0.2 m/s "
-                         "at 5 Hz; 1e-3 for acoustic data)")
+                         "at 5 Hz; 3e-3 for acoustic data)")
     rp.add_argument("--tdoa-mode", choices=("known", "xcorr"), default="known",
                     help="acoustic: matched filter with the known burst (default) or the thesis' "
                          "cross-correlation of consecutive slots")

@@ -91,13 +91,13 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
            q_m2_per_s: float | None = None, n_particles: int = 2000, seed: int = 0,
            progress=None, tdoa_settings=None, surface_echo: str = "auto") -> ReplayResult:
     """Run every chain the dataset has; ``q_m2_per_s`` defaults to 0.01 with EM data
-    (~0.2 m/s at 5 Hz) and 1e-3 for acoustic-only data (a gantry or a slow vehicle at 13 Hz)."""
+    (~0.2 m/s at 5 Hz) and 3e-3 for acoustic-only data (a gantry or a slow vehicle at 13 Hz)."""
     from .acoustic.tdoa import TdoaSettings
 
     dims, plane = _dims_and_plane(ds, dims)
     has_em = ds.iq is not None or ds.rss_path is not None
     if q_m2_per_s is None:
-        q_m2_per_s = 0.01 if has_em else 1e-3
+        q_m2_per_s = 0.01 if has_em else 3e-3
     size = np.asarray(ds.tank.tank.size_m)
     low, high = np.zeros(dims), size[:dims]
     depth_model = DepthModel(ds.depth_sigma_m) if ds.depth_path is not None else None

@@ -108,6 +108,7 @@ class ParticleFilter:
         k = idx.size
         e2, sig = self._e2[:k], self._sig[:k]
         model.particle_residuals(self.particles, z, idx, e2, sig)
+        self._inflate(e2, sig)
         keep = e2.min(axis=1) <= self._gate
         gated = int(k - keep.sum())
         restarted = False
@@ -116,6 +117,7 @@ class ParticleFilter:
                                               size=(self.dims, self.m)).astype(np.float32)
             self.log_w.fill(-np.log(self.m))
             model.particle_residuals(self.particles, z, idx, e2, sig)
+            self._inflate(e2, sig)
             keep[:] = True
             gated, restarted = 0, True
         elif not keep.all():
@@ -132,6 +134,19 @@ class ParticleFilter:
         self.log_w[outside] = -np.inf
         self._normalize_and_resample()
         return UpdateResult(int(keep.sum()), gated, missing, restarted)
+
+    def _inflate(self, e2: np.ndarray, sig: np.ndarray) -> None:
+        """Widen each likelihood to the particle cloud's resolution: sigma_eff^2 = sigma^2 +
+        (RMS residual over the particles / M^(1/dims))^2. A measurement far sharper than the
+        spacing of the particles (a TDOA known to a millimetre against a cloud spread over the
+        tank) would otherwise leave no particle with weight; the widening shrinks with the cloud,
+        so a converged filter sees the sensor's own noise (progressive correction)."""
+        spacing = self.m ** (-1.0 / self.dims)
+        r2 = e2 * (sig * sig)                                   # squared residuals
+        extra = r2.mean(axis=1, keepdims=True) * np.float32(spacing * spacing)
+        sig_eff2 = sig * sig + extra
+        np.divide(r2, sig_eff2, out=e2)
+        np.sqrt(sig_eff2, out=sig)
 
     def _normalize_and_resample(self) -> None:
         top = self.log_w.max()
