@@ -114,15 +114,19 @@ def test_clock_drift_does_not_accumulate(tmp_path):
     assert np.sqrt(np.mean(last**2)) < max(1.5 * np.sqrt(np.mean(first**2)), 0.006)
 
 
-def test_schedule_found_without_the_controller_log(tmp_path):
+def test_schedule_found_without_the_controller_log(tmp_path, capsys):
     d = _sim(tmp_path, "auto", sample_rate_hz=50e3, duration_s=10, seed=8)
     text = (d / "dataset.toml").read_text()
-    lines = [l for l in text.splitlines() if not l.startswith(("schedule_start_s", "first_beacon"))]
+    lines = [l for l in text.splitlines() if not l.startswith("schedule_start_s")]
     (d / "dataset.toml").write_text("\n".join(lines) + "\n")
     ds = load_dataset(d)
-    assert ds.audio.first_beacon is None and ds.audio.schedule_start_s is None
+    assert ds.audio.schedule_start_s is None           # found from the signal envelope
     s = summarize(replay(ds), ds.truth())
     assert s["rmse_m"] < 0.01, s
+    # Without who sent first, a rectangle of beacons seen from its centre is ambiguous (a
+    # half-cycle shift mirrors the receiver): a clear error, not a mirrored track.
+    (d / "dataset.toml").write_text("\n".join(l for l in lines if not l.startswith("first_beacon")) + "\n")
+    _err(["replay", d], "cannot tell from the recording which beacon sends first", capsys)
 
 
 def test_a_beacon_that_never_sends(tmp_path):

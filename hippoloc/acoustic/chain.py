@@ -66,15 +66,20 @@ def find_shift(ds, settings: TdoaSettings, c: float, model: TdoaModel, cycles: i
                             "beacon sends first; give audio.first_beacon in the manifest", ds.audio.path)
     size = np.asarray(ds.tank.tank.size_m)
     low, high = np.zeros(model.dims), size[: model.dims]
-    best, best_cost = 0, np.inf
+    costs = []
     for s in range(len(order)):
         pairs = [(model.pair(order[(m.prev_slot + s) % len(order)], order[(m.slot + s) % len(order)],
-                             max(m.sigma_s, 5e-6)), np.array([m.tau_s])) for m in raw]
-        x = grid_initial_guess(pairs, low, high, step_m=0.1)
-        cost = sum(float(np.sum(((z - p.h(x)) / p.sigma_s) ** 2)) for p, z in pairs)
-        if cost < best_cost:
-            best, best_cost = s, cost
-    return best
+                             max(m.sigma_s, 2e-5)), np.array([m.tau_s])) for m in raw]
+        x = grid_initial_guess(pairs, low, high, step_m=0.05)
+        costs.append(sum(float(np.sum(((z - p.h(x)) / p.sigma_s) ** 2)) for p, z in pairs))
+    ranked = np.argsort(costs)
+    if costs[ranked[1]] < 2.0 * costs[ranked[0]] + len(raw):
+        # e.g. a rectangle of beacons with the receiver near its centre: shifting the schedule
+        # by half a cycle is the same as mirroring the receiver, and both fit
+        raise HippolocError("cannot tell from the recording which beacon sends first (the beacon "
+                            "layout looks the same from the receiver under another assignment); "
+                            "give audio.first_beacon in the manifest", ds.audio.path)
+    return int(ranked[0])
 
 
 def surface_echo(beacons_m: np.ndarray, c: float, position_of):

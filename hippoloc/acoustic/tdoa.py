@@ -54,7 +54,8 @@ class TdoaSettings:
     direct_path: bool = True
     clock_tolerance_s: float = 2e-4       # added to d_ij / c in the lag search
     margin_s: float = 5e-4                # window guard beyond the largest delay spread
-    min_quality: float = 0.15             # below: the TDOA is flagged poor and not used
+    min_quality: float = 0.15             # below: the TDOA is flagged poor and not used (xcorr)
+    min_quality_known: float = 0.05       # the same for the known-burst mode's normalized peak
     sigma_floor_s: float = 1e-6           # smallest noise the filter is told a TDOA has
     history: int = 9                      # TDOAs per pair in the confidence interval
     reject_sigmas: float = 5.0
@@ -481,7 +482,7 @@ class TdoaExtractor:
         m = TdoaMeasurement(start_b / self.fs + self.margin, kb, ka, i, j, float(tau),
                             s.sigma_floor_s, float(quality))
         self._track_period(m)
-        if quality < s.min_quality:
+        if quality < (s.min_quality_known if s.mode == "known" else s.min_quality):
             m.flag = "poor"
             self.stats.poor += 1
             return m
@@ -493,7 +494,8 @@ class TdoaExtractor:
         of the first beacon over one cycle, so the sum is N times the error of the tracked slot
         period plus that motion term; ``range_of`` (the localizer's estimate) removes the
         latter, else the slow gain averages it out."""
-        if m.slot - m.prev_slot != 1 or m.quality < self.s.min_quality:
+        floor = self.s.min_quality_known if self.s.mode == "known" else self.s.min_quality
+        if m.slot - m.prev_slot != 1 or m.quality < floor:
             self._recent.clear()
             return
         self._recent.append(m)
