@@ -37,11 +37,18 @@ class BeaconRangeModel:
 
 @dataclass(frozen=True)
 class RangeCalibration:
+    """A tank's calibration: the EM range model per beacon and, optionally, the measured speed
+    of sound for the acoustic chain."""
+
     beacons: tuple[BeaconRangeModel, ...]
     provenance: dict = field(default_factory=dict, compare=False)
+    sound_speed_m_per_s: float | None = None
+    sound_speed_se_m_per_s: float | None = None
 
     def for_ids(self, ids, path: Path | None = None) -> tuple[BeaconRangeModel, ...]:
         """The beacon models in the order of ``ids``; a missing beacon is an error."""
+        if not self.beacons:
+            raise HippolocError("the calibration has no EM range model ([[beacons]])", path)
         by_id = {b.id: b for b in self.beacons}
         unknown = [b for b in by_id if b not in ids]
         if unknown:
@@ -61,9 +68,18 @@ def load_calibration(path: str | Path) -> RangeCalibration:
         raise top.error("format_version", f"version {version} is not supported (expected {FORMAT_VERSION})")
     prov = top.table("provenance", required=False)
     provenance = dict(prov.data) if prov is not None else {}
+    speed = speed_se = None
+    ac = top.table("acoustic", required=False)
+    if ac is not None:
+        speed = ac.get("sound_speed_m_per_s", "float")
+        speed_se = ac.get("sound_speed_se_m_per_s", "float", None)
+        ac.get("formula_sound_speed_m_per_s", "float", None)
+        if not 100 < speed < 2500:
+            raise ac.error("sound_speed_m_per_s", f"{speed} m/s is not a speed of sound in air or water")
+        ac.finish()
     beacons = []
     seen = set()
-    for b in top.tables("beacons"):
+    for b in top.tables("beacons", required=speed is None):
         bid = b.get("id", "str")
         if bid in seen:
             raise b.error("id", f"duplicate beacon id {bid!r}")
@@ -84,9 +100,9 @@ def load_calibration(path: str | Path) -> RangeCalibration:
                 b._used.add(k)
         b.finish()
     top.finish()
-    if not beacons:
+    if not beacons and speed is None:
         raise HippolocError("no [[beacons]] in calibration file", path)
-    return RangeCalibration(beacons=tuple(beacons), provenance=provenance)
+    return RangeCalibration(tuple(beacons), provenance, speed, speed_se)
 
 
 def calibration_to_toml(cal: RangeCalibration, extra: dict[str, dict] | None = None) -> str:
@@ -94,6 +110,11 @@ def calibration_to_toml(cal: RangeCalibration, extra: dict[str, dict] | None = N
     doc: dict = {"format_version": FORMAT_VERSION}
     if cal.provenance:
         doc["provenance"] = dict(cal.provenance)
+    if cal.sound_speed_m_per_s is not None:
+        doc["acoustic"] = {"sound_speed_m_per_s": cal.sound_speed_m_per_s}
+        if cal.sound_speed_se_m_per_s is not None:
+            doc["acoustic"]["sound_speed_se_m_per_s"] = cal.sound_speed_se_m_per_s
+        doc["acoustic"].update((extra or {}).get("acoustic", {}))
     doc["beacons"] = []
     for b in cal.beacons:
         table = {"id": b.id, "alpha_np_per_m": b.alpha_np_per_m, "gamma_db": b.gamma_db,

@@ -104,3 +104,57 @@ def z_scores(result: CalibrationResult, true_path) -> dict[str, dict[str, float]
             out["alpha_z"][f.id] = (f.alpha_np_per_m - true[f.id].alpha_np_per_m) / f.alpha_se
             out["gamma_z"][f.id] = (f.gamma_db - true[f.id].gamma_db) / f.gamma_se
     return out
+
+
+@dataclass
+class SoundSpeedFit:
+    sound_speed_m_per_s: float
+    se_m_per_s: float
+    formula_m_per_s: float
+    tdoas: int
+    residual_rms_s: float
+
+
+def calibrate_sound_speed(ds: Dataset, progress=None) -> SoundSpeedFit:
+    """The speed of sound from TDOAs at known positions (thesis 3.2): each TDOA is
+    (R_j(t_j) - R_i(t_i)) / c plus a small constant (what is left of the clock drift), with
+    the ranges from the ground truth at each burst's arrival, fitted by least squares."""
+    from ..acoustic import chain
+    from ..acoustic.tdoa import TdoaSettings
+
+    truth = ds.truth()
+    if truth is None:
+        raise HippolocError("calibration needs ground truth (the receiver's known positions): "
+                            "the manifest has no [ground_truth]", ds.manifest_path)
+    formula = chain.sound_speed(ds)
+    order = chain.schedule_order(ds)
+    beacons = np.array([b.position_m for b in ds.tank.acoustic.beacons])
+    ex = chain.make_extractor(ds, TdoaSettings(), formula)
+    pts = np.column_stack([truth["t_s"], truth["x_m"], truth["y_m"], truth["z_m"]])
+
+    def at(t):
+        return np.array([np.interp(t, pts[:, 0], pts[:, k]) for k in (1, 2, 3)])
+
+    dd, tau = [], []
+    for m in ex.run():
+        if m.flag != "ok":
+            continue
+        t_j = m.t_s
+        t_i = t_j - (m.slot - m.prev_slot) * ex.period
+        i, j = order[m.i], order[m.j]
+        dd.append(np.linalg.norm(at(t_j) - beacons[j]) - np.linalg.norm(at(t_i) - beacons[i]))
+        tau.append(m.tau_s)
+    dd, tau = np.array(dd), np.array(tau)
+    if dd.size < 10 or np.ptp(dd) < 0.2:
+        raise HippolocError(f"too few good TDOAs ({dd.size}) or too small a spread of path "
+                            "differences to fit the speed of sound", ds.audio.path)
+    X = np.column_stack([dd, np.ones_like(dd)])
+    coef, *_ = np.linalg.lstsq(X, tau, rcond=None)
+    res = tau - X @ coef
+    keep = np.abs(res) <= 5 * 1.4826 * np.median(np.abs(res)) + 1e-9   # drop gross outliers
+    coef, *_ = np.linalg.lstsq(X[keep], tau[keep], rcond=None)
+    res = tau[keep] - X[keep] @ coef
+    cov = np.linalg.inv(X[keep].T @ X[keep]) * (res @ res) / max(keep.sum() - 2, 1)
+    slowness, se_slow = coef[0], np.sqrt(cov[0, 0])
+    return SoundSpeedFit(1.0 / slowness, se_slow / slowness**2, formula, int(keep.sum()),
+                         float(np.sqrt(np.mean(res**2))))

@@ -329,35 +329,65 @@ def _calibrate(args) -> int:
     from .progress import Progress
 
     ds = load_dataset(args.dataset)
-    bar = Progress(f"calibrate {ds.name}", args.progress)
-    result = calibrate(ds, args.method, progress=bar)
-    bar.close()
-    stats = result.fit_statistics()
-    summary = {"dataset": ds.name, "method": args.method, "readings": result.n_readings,
-               "beacons": {f.id: {"alpha_np_per_m": f.alpha_np_per_m, "gamma_db": f.gamma_db,
-                                  "noise_sigma0_db": f.noise_sigma0_db,
-                                  "noise_slope_db_per_m": f.noise_slope_db_per_m, **stats[f.id]}
-                           for f in result.fits}}
-    if ds.true_model_path is not None:
-        summary.update(z_scores(result, ds.true_model_path))
-    write_calibration(args.out, result.range_calibration(ds.name), stats)
-    if args.plot:
+    has_em = ds.iq is not None or ds.rss_path is not None
+    if not has_em and ds.audio is None:
+        raise HippolocError("nothing to calibrate: the dataset has neither EM nor audio recordings",
+                            ds.manifest_path)
+    summary = {"dataset": ds.name, "method": args.method}
+    stats, cal, result = {}, None, None
+    if has_em:
+        bar = Progress(f"calibrate {ds.name}", args.progress)
+        result = calibrate(ds, args.method, progress=bar)
+        bar.close()
+        stats = result.fit_statistics()
+        summary.update({"readings": result.n_readings,
+                        "beacons": {f.id: {"alpha_np_per_m": f.alpha_np_per_m, "gamma_db": f.gamma_db,
+                                           "noise_sigma0_db": f.noise_sigma0_db,
+                                           "noise_slope_db_per_m": f.noise_slope_db_per_m, **stats[f.id]}
+                                    for f in result.fits}})
+        if ds.true_model_path is not None:
+            summary.update(z_scores(result, ds.true_model_path))
+        cal = result.range_calibration(ds.name)
+    if ds.audio is not None:
+        from dataclasses import replace
+
+        from .calibration.file import RangeCalibration
+        from .calibration.run import calibrate_sound_speed
+
+        sp = calibrate_sound_speed(ds)
+        summary["acoustic"] = {"sound_speed_m_per_s": sp.sound_speed_m_per_s,
+                               "sound_speed_se_m_per_s": sp.se_m_per_s,
+                               "formula_sound_speed_m_per_s": sp.formula_m_per_s,
+                               "tdoas": sp.tdoas, "residual_rms_s": sp.residual_rms_s}
+        stats["acoustic"] = {"formula_sound_speed_m_per_s": sp.formula_m_per_s}
+        base = cal or RangeCalibration((), {"source": f"hippoloc calibrate {ds.name}"})
+        cal = replace(base, sound_speed_m_per_s=sp.sound_speed_m_per_s,
+                      sound_speed_se_m_per_s=sp.se_m_per_s)
+    write_calibration(args.out, cal, stats)
+    if args.plot and result is not None:
         from .plots import plot_calibration
 
         plot_calibration(args.plot, result, ds.tank)
     if args.summary_json:
         write_text_atomic(args.summary_json, json.dumps(summary, indent=2) + "\n")
-    print(f"{'beacon':<7} {'alpha Np/m':>16} {'Gamma dB':>15} {'corr':>6} {'sigma(R) dB':>16} "
-          f"{'resid dB':>9} {'CV range m':>10} {'pos':>5} {'flag':>5}")
-    for f in result.fits:
-        print(f"{f.id:<7} {f.alpha_np_per_m:8.3f} +-{f.alpha_se:6.3f} {f.gamma_db:7.2f} +-{f.gamma_se:5.2f} "
-              f"{f.correlation:6.2f} {f.noise_sigma0_db:5.2f} + {f.noise_slope_db_per_m:4.2f} R "
-              f"{f.residual_rms_db:9.2f} {f.cv_range_error_m:10.3f} {f.n_positions:5d} "
-              f"{len(f.flagged_positions):5d}")
-    for key in ("alpha_z", "gamma_z"):
-        if key in summary:
-            print(f"{key} (error against the true model, in standard errors): "
-                  + ", ".join(f"{k} {v:+.2f}" for k, v in summary[key].items()))
+    if result is not None:
+        print(f"{'beacon':<7} {'alpha Np/m':>16} {'Gamma dB':>15} {'corr':>6} {'sigma(R) dB':>16} "
+              f"{'resid dB':>9} {'CV range m':>10} {'pos':>5} {'flag':>5}")
+        for f in result.fits:
+            print(f"{f.id:<7} {f.alpha_np_per_m:8.3f} +-{f.alpha_se:6.3f} {f.gamma_db:7.2f} +-{f.gamma_se:5.2f} "
+                  f"{f.correlation:6.2f} {f.noise_sigma0_db:5.2f} + {f.noise_slope_db_per_m:4.2f} R "
+                  f"{f.residual_rms_db:9.2f} {f.cv_range_error_m:10.3f} {f.n_positions:5d} "
+                  f"{len(f.flagged_positions):5d}")
+        for key in ("alpha_z", "gamma_z"):
+            if key in summary:
+                print(f"{key} (error against the true model, in standard errors): "
+                      + ", ".join(f"{k} {v:+.2f}" for k, v in summary[key].items()))
+    if "acoustic" in summary:
+        a = summary["acoustic"]
+        print(f"speed of sound from {a['tdoas']} TDOAs: {a['sound_speed_m_per_s']:.2f} +- "
+              f"{a['sound_speed_se_m_per_s']:.2f} m/s; from temperature and salinity "
+              f"{a['formula_sound_speed_m_per_s']:.2f} m/s "
+              f"(difference {a['sound_speed_m_per_s'] - a['formula_sound_speed_m_per_s']:+.2f} m/s)")
     print(f"wrote {args.out}")
     return 0
 

@@ -113,3 +113,25 @@ def test_fit_rejects_data_that_cannot_determine_the_parameters():
     y = ursm.rss_db(R, 1.2, -28) + rng.standard_normal(R.size)
     with pytest.raises(HippolocError, match="ranges span only 0.15 m"):
         fit_beacon("B1", R, y, np.repeat([0, 1, 2, 3], 5), None, 6.0)
+
+
+def test_speed_of_sound_calibration_corrects_a_wrong_temperature(tmp_path, capsys):
+    from hippoloc.acoustic.simulate import AcousticSimSettings, simulate_acoustic
+
+    d = simulate_acoustic(tmp_path / "ac", AcousticSimSettings(scenario="static", sample_rate_hz=50e3,
+                                                              duration_s=40, seed=3))
+    tank = (d / "tank.toml").read_text()
+    assert "temperature_c = 20.0" in tank
+    (d / "tank.toml").write_text(tank.replace("temperature_c = 20.0", "temperature_c = 12.0"))
+    wrong = load_dataset(d)
+    before = summarize(replay(wrong), wrong.truth())           # formula c at 12 degC: 1456 m/s
+    cal = tmp_path / "cal.toml"
+    js = tmp_path / "s.json"
+    assert main(["calibrate", str(d), "--out", str(cal), "--summary-json", str(js)]) == 0
+    a = json.loads(js.read_text())["acoustic"]
+    assert abs(a["sound_speed_m_per_s"] - 1482.36) < max(4 * a["sound_speed_se_m_per_s"], 1.0), a
+    assert a["formula_sound_speed_m_per_s"] < 1460
+    assert "speed of sound from" in capsys.readouterr().out
+    after = summarize(replay(wrong, calibration_path=cal), wrong.truth())
+    assert after["sound_speed_m_per_s"] == pytest.approx(a["sound_speed_m_per_s"])
+    assert after["rmse_m"] < 0.5 * before["rmse_m"], (before["rmse_m"], after["rmse_m"])
