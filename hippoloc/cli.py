@@ -143,6 +143,10 @@ def _parser() -> argparse.ArgumentParser:
     cr.add_argument("--depth", type=float, help="plane depth in m (default: mean beacon depth)")
     cr.add_argument("--resolution", type=float, default=0.05, help="grid step in m (default 0.05)")
     cr.add_argument("--plot", type=Path, help="map figure to write")
+    cr.add_argument("--sensor", choices=("em", "acoustic"), default="em",
+                    help="em: one RSS reading; acoustic: one schedule cycle of TDOAs (default em)")
+    cr.add_argument("--tdoa-sigma-us", type=float, default=2.0,
+                    help="acoustic: TDOA noise in microseconds (default 2)")
 
     ca = sub.add_parser("calibrate", help="fit the tank's EM range model from a calibration dataset",
                         description="Fit alpha, Gamma and the noise model sigma(R) of every EM "
@@ -413,28 +417,52 @@ def _crlb(args) -> int:
     from .estimation.crlb import crlb_map
 
     tank = load_tank_config(args.tank)
-    if tank.em is None:
-        raise HippolocError("no [em] section: the CRLB map is for EM beacons", args.tank)
     if args.resolution <= 0:
         raise HippolocError(f"--resolution must be > 0, got {args.resolution}")
     cal = load_calibration(args.calibration) if args.calibration else None
-    z = args.depth if args.depth is not None else float(tank.em.positions[:, 2].mean())
-    model = RssModel.from_config(tank.em, tank.water, cal, dims=2, plane_z_m=z,
-                                 calibration_path=args.calibration)
-    xs, ys, m = crlb_map(model, tank.tank.size_m[:2], args.resolution)
-    hull = model.beacons_m[:, :2]
+    if args.sensor == "acoustic":
+        from .acoustic.model import TdoaModel
+        from .acoustic.simulate import sound_speed_for
+        from .estimation.crlb import root_trace
+
+        if tank.acoustic is None:
+            raise HippolocError("no [acoustic] section to map the TDOA bound for", args.tank)
+        if args.tdoa_sigma_us <= 0:
+            raise HippolocError(f"--tdoa-sigma-us must be > 0, got {args.tdoa_sigma_us}")
+        ids = [b.id for b in tank.acoustic.beacons]
+        beacons = np.array([b.position_m for b in tank.acoustic.beacons])
+        z = args.depth if args.depth is not None else float(beacons[:, 2].mean()) + 0.2
+        c = cal.sound_speed_m_per_s if (cal and cal.sound_speed_m_per_s) else sound_speed_for(tank, "water", z)
+        model = TdoaModel(beacons, c, 2, z)
+        order = [ids.index(b) for b in tank.acoustic.schedule.order]
+        pairs = list(zip(order, order[1:] + order[:1]))
+        xs = np.arange(args.resolution / 2, tank.tank.size_m[0], args.resolution)
+        ys = np.arange(args.resolution / 2, tank.tank.size_m[1], args.resolution)
+        g = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1)
+        m = root_trace(np.linalg.pinv(model.fisher(g, pairs, args.tdoa_sigma_us * 1e-6)))
+        hull = beacons[:, :2]
+        what = f"one cycle of TDOAs at {args.tdoa_sigma_us:g} us"
+    else:
+        if tank.em is None:
+            raise HippolocError("no [em] section: the CRLB map is for EM beacons", args.tank)
+        z = args.depth if args.depth is not None else float(tank.em.positions[:, 2].mean())
+        model = RssModel.from_config(tank.em, tank.water, cal, dims=2, plane_z_m=z,
+                                     calibration_path=args.calibration)
+        xs, ys, m = crlb_map(model, tank.tank.size_m[:2], args.resolution)
+        hull = model.beacons_m[:, :2]
+        what = "one RSS reading"
     inside = ((xs[:, None] >= hull[:, 0].min()) & (xs[:, None] <= hull[:, 0].max())
               & (ys[None, :] >= hull[:, 1].min()) & (ys[None, :] <= hull[:, 1].max()))
-    print(f"sqrt(trace CRLB) of one reading at depth {z:g} m, grid {args.resolution:g} m")
-    print(f"  minimum {m.min() * 100:.1f} cm, median {np.median(m) * 100:.1f} cm, "
-          f"maximum {m.max() * 100:.1f} cm")
-    print(f"  median inside the beacons' bounding box {np.median(m[inside]) * 100:.1f} cm, "
-          f"outside {np.median(m[~inside]) * 100:.1f} cm")
+    print(f"sqrt(trace CRLB) of {what} at depth {z:g} m, grid {args.resolution:g} m")
+    print(f"  minimum {m.min() * 100:.2f} cm, median {np.median(m) * 100:.2f} cm, "
+          f"maximum {m.max() * 100:.2f} cm")
+    print(f"  median inside the beacons' bounding box {np.median(m[inside]) * 100:.2f} cm, "
+          f"outside {np.median(m[~inside]) * 100:.2f} cm")
     if args.plot:
         from .plots import plot_crlb_map
 
-        plot_crlb_map(args.plot, tank.tank.size_m, model.beacons_m, xs, ys, m,
-                      f"CRLB of one RSS reading, depth {z:g} m")
+        plot_crlb_map(args.plot, tank.tank.size_m, np.column_stack([hull, np.zeros(len(hull))]), xs, ys, m,
+                      f"CRLB of {what}, depth {z:g} m")
         print(f"wrote {args.plot}")
     return 0
 

@@ -189,3 +189,44 @@ def test_bad_audio_inputs(small, tmp_path, capsys):
     wav.unlink()
     _err(["replay", small, "--out", out], "audio.path: names 'audio.wav', which does not exist", capsys)
     assert not out.exists()
+
+
+def test_a_dataset_with_audio_and_em_fuses_both(tmp_path):
+    from hippoloc.em.model import RssModel
+    from hippoloc.rsscsv import format_row, rss_header
+
+    d = _sim(tmp_path, "fused", sample_rate_hz=50e3, duration_s=10, seed=12)
+    ds = load_dataset(d)
+    truth = ds.truth()
+    rss_model = RssModel.from_config(ds.tank.em, ds.tank.water, dims=3)
+    rng = np.random.default_rng(0)
+    t = np.arange(0.1, 9.9, 0.2)
+    p = np.column_stack([np.interp(t, truth["t_s"], truth[c]) for c in ("x_m", "y_m", "z_m")])
+    rss = rss_model.sample(p, rng)
+    lines = [",".join(rss_header(ds.tank.em.ids))]
+    lines += [format_row([tt, *r, *([30.0] * len(r))]) for tt, r in zip(t, rss)]
+    (d / "rss.csv").write_text("\n".join(lines) + "\n")
+    manifest = (d / "dataset.toml").read_text()
+    (d / "dataset.toml").write_text(manifest.replace("[ground_truth]", '[rss]\npath = "rss.csv"\n\n[ground_truth]'))
+    fused = load_dataset(d)
+    r = replay(fused)
+    s = summarize(r, fused.truth())
+    assert r.rss_model is not None and r.tdoa_model is not None
+    assert s["readings"] >= s["tdoas"] + len(t) - 1      # both kinds went into the filter
+    assert s["rmse_m"] < 0.01, s
+
+
+@pytest.mark.parametrize("subtype", ["PCM_16", "PCM_24", "FLOAT"])
+def test_wav_reader_streams_any_channel_and_format(tmp_path, subtype):
+    from hippoloc.acoustic.audio import open_wav
+
+    x = (np.random.default_rng(1).standard_normal((30000, 3)) * 0.1).astype(np.float32)
+    soundfile.write(tmp_path / "m.wav", x, 48000, subtype=subtype)
+    rec = open_wav(tmp_path / "m.wav", channel=2, expected_rate_hz=48000)
+    blocks = list(rec.iter_blocks(7000))
+    assert [b.samples.size for b in blocks] == [7000] * 4 + [2000]
+    assert blocks[1].t0_s == pytest.approx(7000 / 48000)
+    tol = {"PCM_16": 1e-4, "PCM_24": 1e-6, "FLOAT": 0}[subtype]
+    np.testing.assert_allclose(np.concatenate([b.samples for b in blocks]), x[:, 2], atol=tol)
+    with pytest.raises(Exception, match="channel 3 does not exist"):
+        open_wav(tmp_path / "m.wav", channel=3)

@@ -140,3 +140,9 @@ def test_recording_with_no_usable_reading(dataset_copy, tmp_path, capsys):
     _edit(dataset_copy / "tank.toml", "snr_threshold_db = 6.0", "snr_threshold_db = 90.0")
     out = tmp_path / "e.csv"
     _expect_error(["replay", dataset_copy, "--out", out], "no estimates", capsys, [out])
+
+
+def test_crlb_for_acoustic_geometry(example_tank, tmp_path):
+    r = run("crlb", example_tank, "--sensor", "acoustic", "--tdoa-sigma-us", "2", "--plot", tmp_path / "a.png")
+    assert r.returncode == 0, r.stderr
+    assert "one cycle of TDOAs" in r.stdout and (tmp_path / "a.png").is_file()
