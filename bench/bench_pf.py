@@ -46,7 +46,7 @@ class PlainSIR:
 
 def main():
     model, truth, readings = example_problem(STEPS)
-    print(f"particle filter update (predict + weight + resample), 4 beacons, 2-D, one core")
+    print("particle filter update (predict + weight + resample), 4 beacons, 2-D, one core")
     print(f"{'M':>8} {'plain ms':>10} {'hippoloc ms':>12} {'speed-up':>9}")
     per = {}
     for m in (1_000, 10_000, 100_000):

@@ -12,9 +12,11 @@ from .atomic import atomic_path
 from .errors import HippolocError
 
 
-def read_numeric_csv(path: str | Path, columns: list[str], what: str = "CSV") -> dict[str, np.ndarray]:
+def read_numeric_csv(path: str | Path, columns: list[str], what: str = "CSV",
+                     may_be_empty=(), nonfinite_hint: str = "expected a finite number") -> dict[str, np.ndarray]:
     """Read the named columns of a CSV with a header line; every value must be a finite number
-    and ``t_s`` (if present) must not decrease. Errors name the file, line and column."""
+    (an empty field in a column of ``may_be_empty`` is NaN, a missing value) and ``t_s`` (if
+    present) must not decrease. Errors name the file, line and column."""
     path = Path(path)
     if not path.is_file():
         raise HippolocError(f"{what} file not found", path)
@@ -40,12 +42,15 @@ def read_numeric_csv(path: str | Path, columns: list[str], what: str = "CSV") ->
             raise HippolocError(f"line {lineno}: {len(row)} fields, header has {len(header)}", path)
         for j, (c, p) in enumerate(zip(columns, pos)):
             text = row[p].strip()
+            if text == "" and c in may_be_empty:
+                data[n, j] = np.nan
+                continue
             try:
                 v = float(text)
             except ValueError:
                 raise HippolocError(f"line {lineno}: {c} is {text!r}, not a number", path) from None
             if not math.isfinite(v):
-                raise HippolocError(f"line {lineno}: {c} is {text}, expected a finite number", path)
+                raise HippolocError(f"line {lineno}: {c} is {text}, {nonfinite_hint}", path)
             data[n, j] = v
         n += 1
     data = data[:n]

@@ -1,7 +1,6 @@
 """The acoustic chain: sound speed, bursts, the TDOA model, the simulator, extraction and
 replay, and its bad inputs."""
 
-import shutil
 
 import numpy as np
 import pytest

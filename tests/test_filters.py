@@ -8,7 +8,7 @@ from hippoloc.config import load_tank_config
 from hippoloc.em.model import RssModel
 from hippoloc.estimation.depth import DepthModel
 from hippoloc.estimation.ekf import PositionEKF
-from hippoloc.estimation.pf import ParticleFilter, systematic_counts, systematic_resample
+from hippoloc.estimation.pf import systematic_counts, systematic_resample
 from hippoloc.pipeline import EMLocalizer
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "studies"))

@@ -12,8 +12,6 @@ one burst reaches into the next slot as it does in a real tank.
 
 from __future__ import annotations
 
-import shutil
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,7 +20,7 @@ import tomli_w
 
 from .. import __version__
 from ..atomic import atomic_path
-from ..config import TankConfig, load_tank_config
+from ..config import TankConfig
 from ..csvio import write_csv_atomic
 from ..errors import HippolocError
 from ..tomlcheck import load_toml
@@ -125,15 +123,9 @@ def scenario_path(tank: TankConfig, name: str, z: float, duration_s: float | Non
 
 def simulate_acoustic(out_dir: str | Path, settings: AcousticSimSettings, tank_path=None,
                       progress=None) -> Path:
-    from ..em.simulate import example_tank_path
+    from ..simoutput import prepare
 
-    out_dir = Path(out_dir)
-    if out_dir.exists() and (not out_dir.is_dir() or any(out_dir.iterdir())):
-        raise HippolocError("output directory exists and is not empty", out_dir)
-    tank_path = Path(tank_path) if tank_path else example_tank_path()
-    tank = load_tank_config(tank_path)
-    if tank.acoustic is None:
-        raise HippolocError("the tank config has no [acoustic] section to simulate", tank_path)
+    out_dir, tank_path, tank = prepare(out_dir, tank_path, "acoustic")
     ac = tank.acoustic
     sched = ac.schedule
     design = settings.burst or sched.burst

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import shutil
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
@@ -21,7 +21,7 @@ import tomli_w
 from .. import __version__
 from ..atomic import atomic_path
 from ..calibration.file import BeaconRangeModel, RangeCalibration, write_calibration
-from ..config import TankConfig, load_tank_config
+from ..config import TankConfig
 from ..csvio import write_csv_atomic
 from ..errors import HippolocError
 from ..iq.writer import SigmfWriter
@@ -147,13 +147,9 @@ def synthesize_burst(rss_db: np.ndarray, offsets_hz: np.ndarray, fs: float, n: i
 def simulate_em(out_dir: str | Path, settings: EMSimSettings, tank_path: str | Path | None = None,
                 progress=None) -> Path:
     """Write a simulated EM dataset to ``out_dir`` (which must not exist or be empty)."""
-    out_dir = Path(out_dir)
-    if out_dir.exists() and (not out_dir.is_dir() or any(out_dir.iterdir())):
-        raise HippolocError("output directory exists and is not empty", out_dir)
-    tank_path = Path(tank_path) if tank_path else example_tank_path()
-    tank = load_tank_config(tank_path)
-    if tank.em is None:
-        raise HippolocError("the tank config has no [em] section to simulate", tank_path)
+    from ..simoutput import prepare
+
+    out_dir, tank_path, tank = prepare(out_dir, tank_path, "em")
     rng = np.random.default_rng(settings.seed)
     truth_model = true_range_model(tank, settings, rng)
     if settings.true_model_path:
