@@ -38,9 +38,11 @@ class Counters:
     restarts: int = 0              # filter re-initialisations after losing track
 
 
-def grid_initial_guess(pairs, low, high, step_m: float = 0.05) -> np.ndarray:
+def grid_initial_guess(pairs, low, high, step_m: float = 0.05, robust: float | None = None) -> np.ndarray:
     """The grid point of highest likelihood for a set of (model, z) measurements: a global
-    start for the EKF, which would otherwise converge locally from wherever it starts."""
+    start for the EKF, which would otherwise converge locally from wherever it starts. With
+    ``robust`` (in sigmas), each measurement's squared residual is capped there, so that a
+    minority of wrong measurements cannot pull the start (a consensus, as in RANSAC)."""
     axes = [np.arange(lo, hi + 1e-9, step_m) for lo, hi in zip(low, high)]
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(axes))
     ll = np.zeros(len(grid))
@@ -49,7 +51,10 @@ def grid_initial_guess(pairs, low, high, step_m: float = 0.05) -> np.ndarray:
         valid = ~np.isnan(z)
         pred = model.h(grid)[:, valid]
         sig = model.sigma(grid)[:, valid]
-        ll += -0.5 * (((z[valid] - pred) / sig) ** 2).sum(1) - np.log(sig).sum(1)
+        r2 = ((z[valid] - pred) / sig) ** 2
+        if robust is not None:
+            r2 = np.minimum(r2, robust**2)
+        ll += -0.5 * r2.sum(1) - np.log(sig).sum(1)
     return grid[np.argmax(ll)]
 
 
@@ -79,7 +84,7 @@ class Localizer:
         self._filter = None
         self._t = None
         self._rejected_in_row = 0
-        self._recent: deque = deque(maxlen=8)   # (model, z) for a grid start from TDOAs
+        self._recent: deque = deque(maxlen=32)  # (model, z, t) for a grid start from TDOAs
         if self.method == "pf":
             self._filter = ParticleFilter(self.n_particles, self.low, self.high, self.q_m2_per_s,
                                           np.random.default_rng(self.seed),
@@ -94,12 +99,12 @@ class Localizer:
             self._filter.predict(t_s - self._t)
         self._t = t_s
 
-    def _start_ekf(self, t_s: float, pairs) -> None:
-        x0 = grid_initial_guess(pairs, self.low, self.high)
+    def _start_ekf(self, t_s: float, pairs, robust=None) -> None:
+        x0 = grid_initial_guess(pairs, self.low, self.high, robust=robust)
         self._filter = PositionEKF(x0, np.eye(self.dims) * 0.3**2, self.q_m2_per_s)
         self._t = t_s
 
-    def update(self, t_s: float, model, z, start_set=None) -> Estimate | None:
+    def update(self, t_s: float, model, z, start_set=None, robust_start=None) -> Estimate | None:
         """Fuse one measurement ``z`` (NaN = missing components) with ``model``.
 
         ``start_set``: the (model, z) pairs an EKF would start or restart from; None when
@@ -114,7 +119,7 @@ class Localizer:
         if self._filter is None:
             if start_set is None:
                 return None
-            self._start_ekf(t_s, start_set)
+            self._start_ekf(t_s, start_set, robust_start)
         else:
             self._advance(t_s)
         result = self._filter.update(model, z)
@@ -127,7 +132,7 @@ class Localizer:
             self._rejected_in_row += 1
             if (self.method == "ekf" and self._rejected_in_row >= self.restart_after_rejected
                     and start_set is not None):
-                self._start_ekf(t_s, start_set)
+                self._start_ekf(t_s, start_set, robust_start)
                 self._filter.update(model, z)
                 c.restarts += 1
                 self._rejected_in_row = 0
@@ -142,10 +147,13 @@ class Localizer:
     def add_tdoa(self, t_s: float, pair_model, tau_s: float) -> Estimate | None:
         z = np.array([tau_s])
         self._recent.append((pair_model, z, t_s))
-        recent = [(m, zz) for m, zz, tt in self._recent if t_s - tt < 1.0]
+        # Start from the TDOAs of the last two seconds with a robust cost: in a reverberant tank
+        # some of them are reflections, and the start must follow the consensus of the rest.
+        recent = [(m.pair_with_sigma(max(m.sigma_s, 3e-5)) if hasattr(m, "pair_with_sigma") else m, zz)
+                  for m, zz, tt in self._recent if t_s - tt < 2.0]
         distinct = {(m.i, m.j) for m, _ in recent}
-        enough = len(distinct) >= self.dims + 1
-        return self.update(t_s, pair_model, z, recent if enough else None)
+        enough = len(distinct) >= self.dims + 1 and len(recent) >= 3 * (self.dims + 1)
+        return self.update(t_s, pair_model, z, recent if enough else None, robust_start=2.0)
 
     def add_depth(self, t_s: float, depth_m: float) -> None:
         if self.depth_model is None or self._filter is None or self.dims != 3:

@@ -64,6 +64,9 @@ class TdoaPair:
     def dims(self) -> int:
         return self.model.dims
 
+    def pair_with_sigma(self, sigma_s: float) -> "TdoaPair":
+        return TdoaPair(self.model, self.i, self.j, float(sigma_s))
+
     def h(self, x) -> np.ndarray:
         return np.atleast_1d(self.model.tdoa(x, self.i, self.j))[..., None] if np.ndim(x) > 1 else \
             np.array([float(self.model.tdoa(x, self.i, self.j))])

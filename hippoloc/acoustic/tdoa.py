@@ -63,6 +63,8 @@ class TdoaSettings:
     peak_fraction: float = 0.5            # direct path: earliest peak above this share of the highest
     known_peak_fraction: float = 0.5      # the same in the known-burst mode's envelope
     clip_fraction: float = 1e-3           # share of samples at full scale that marks a slot clipped
+    track_arrivals: bool = True           # known mode: gate the direct path by the prediction
+    gate_s: float = 1.5e-4                # half width of that gate (22 cm of path in water)
     drift_gain: float = 0.03              # per-cycle gain of the slot-period tracker (slow: the
                                           # closure also carries the receiver's motion, which averages out)
 
@@ -170,6 +172,7 @@ class TdoaExtractor:
         self.band = ((f >= lo) & (f <= hi)).astype(np.float32)
         self._hist: dict[tuple[int, int], deque] = {}
         self._pending: dict[tuple[int, int], list] = {}
+        self._offsets: deque = deque(maxlen=4 * n_beacons)   # emission offsets for the gate
         self._recent: deque = deque(maxlen=n_beacons)   # consecutive TDOAs for the cycle closure
 
     def beacon_of(self, slot: int) -> int:
@@ -249,7 +252,8 @@ class TdoaExtractor:
         else:
             z = scipy.fft.irfft(product, self.win, workers=1)
         valid = max(self.win - int(round(self.burst_s * self.fs)) + 1, 3)  # lags where the burst fits
-        best = self._envelope_arrival(z, valid) if self.narrowband else self._peak(z, 0, valid - 1)
+        gate = self._gate(k, t_window, valid)
+        best = self._envelope_arrival(z, valid, gate) if self.narrowband else self._peak(z, *(gate or (0, valid - 1)))
         if best is not None:
             best = (best[0], best[1] / self.burst_norm)
         if self.echo_model is not None:
@@ -264,10 +268,31 @@ class TdoaExtractor:
                 z2 = z - gain * later
                 ac_d = float(np.interp(shift, n, self.burst_ac))
                 norm = np.sqrt(max(self.burst_ac[0] * (1 + gain**2) - 2 * gain * ac_d, 1e-30))
-                two = self._envelope_arrival(z2, valid) if self.narrowband else self._peak(z2, 0, valid - 1)
+                two = self._envelope_arrival(z2, valid, gate) if self.narrowband else self._peak(z2, *(gate or (0, valid - 1)))
                 if two is not None and (best is None or two[1] / norm > best[1]):
                     best = (two[0], two[1] / norm)
+        if best is not None and self.range_of is not None:
+            r = self.range_of(self.beacon_of(k), t_window)
+            if r is not None and best[1] * self.burst_norm > 0:
+                # where this slot's emission sat in the window: tracked for the gate
+                self._offsets.append(best[0] / self.fs - self.margin - r / self.c)
         return best
+
+    def _gate(self, k: int, t_window: float, valid: int):
+        """Once the localizer has a position, the direct path of slot k is expected at the
+        tracked emission offset plus the predicted range over c: search only within
+        ``gate_s`` of that (a tracking gate), so that a reflection stronger than a direct
+        path weakened by the surface echo cannot be taken for it."""
+        if not self.s.track_arrivals or self.range_of is None or len(self._offsets) < 2 * self.n:
+            return None
+        r = self.range_of(self.beacon_of(k), t_window)
+        if r is None:
+            return None
+        offset = float(np.median(self._offsets))
+        centre = (self.margin + offset + r / self.c) * self.fs
+        half = self.s.gate_s * self.fs
+        lo, hi = int(max(1, centre - half)), int(min(valid - 2, centre + half))
+        return (lo, hi) if hi - lo >= 4 else None
 
     def _analytic(self, half_spectrum: np.ndarray) -> np.ndarray:
         full = np.zeros(self.win, np.complex64)
@@ -278,9 +303,13 @@ class TdoaExtractor:
             full[n - 1] = half_spectrum[n - 1]
         return scipy.fft.ifft(full, workers=1)
 
-    def _envelope_arrival(self, z: np.ndarray, valid: int) -> tuple[float, float] | None:
+    def _envelope_arrival(self, z: np.ndarray, valid: int, gate=None) -> tuple[float, float] | None:
         env = np.abs(z[:valid])
-        top = int(np.argmax(env))
+        if gate is not None:
+            lo_g, hi_g = gate
+            top = lo_g + int(np.argmax(env[lo_g:hi_g + 1]))
+        else:
+            top = int(np.argmax(env))
         pick = top
         if self.s.direct_path:
             lo = max(0, top - int(np.ceil((self.max_spread_s + self.s.margin_s) * self.fs)))
