@@ -48,9 +48,9 @@ def main():
                     pass
             return f
 
-        res = {"correlate": duration / best_time(baseline, repeat=3),
-               "xcorr": duration / best_time(run("xcorr"), repeat=3),
-               "known": duration / best_time(run("known"), repeat=3)}
+        res = {"correlate": duration / best_time(baseline, repeat=7),
+               "xcorr": duration / best_time(run("xcorr"), repeat=7),
+               "known": duration / best_time(run("known"), repeat=7)}
     print(f"TDOA extraction, {duration:g} s at {ex.fs / 1e3:g} kHz, {len(windows)} slots, one core")
     for k, v in res.items():
         print(f"  {k:<10} {v:8.0f} x real time")

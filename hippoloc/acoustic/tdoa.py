@@ -44,7 +44,7 @@ import scipy.fft
 from .audio import AudioRecording
 
 MODES = ("xcorr", "known")
-BATCH = 16   # windows per batched FFT
+BATCH = 32   # windows per batched FFT
 
 
 @dataclass(frozen=True)
@@ -345,10 +345,15 @@ class TdoaExtractor:
         time); the slot-period tracker then acts a batch later, which its slow gain allows."""
         self._prev = None          # (k, start, spectrum, energy, arrival) of the last good window
         self._rms_hist = deque(maxlen=4 * self.n)
+        # The tracking gate and the echo model need the localizer's latest estimate: with them
+        # the batches are small, so that the estimate they use is at most a few slots old.
+        per_window = self.s.mode == "known" and (self.narrowband or self.echo_model is not None) \
+            and self.range_of is not None
+        size = 4 if per_window else BATCH
         batch = []
         for item in self._windows():
             batch.append(item)
-            if len(batch) == BATCH:
+            if len(batch) == size:
                 yield from self._process(batch)
                 batch = []
         if batch:
