@@ -128,8 +128,9 @@ def _parser() -> argparse.ArgumentParser:
     rp.add_argument("--phat", action="store_true", help="acoustic xcorr: PHAT weighting")
     rp.add_argument("--no-direct-path", action="store_true",
                     help="acoustic: take the highest correlation peak, not the earliest significant one")
-    rp.add_argument("--surface-echo", choices=("auto", "on", "off"), default="auto",
-                    help="acoustic known mode: fit the surface echo jointly (auto: in water)")
+    rp.add_argument("--surface-echo", choices=("auto", "on", "off"), default="off",
+                    help="acoustic known mode: fit the surface echo jointly (auto: in water); off "
+                         "by default, since it measured worse with the thesis burst (docs/acoustic.md)")
     rp.add_argument("--seed", type=int, default=0, help="particle filter seed (default 0)")
     rp.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                     help="show a progress bar (default: on a terminal)")

@@ -89,7 +89,7 @@ def iter_readings(ds: Dataset, progress=None):
 
 def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibration_path=None,
            q_m2_per_s: float | None = None, n_particles: int = 2000, seed: int = 0,
-           progress=None, tdoa_settings=None, surface_echo: str = "auto") -> ReplayResult:
+           progress=None, tdoa_settings=None, surface_echo: str = "off") -> ReplayResult:
     """Run every chain the dataset has; ``q_m2_per_s`` defaults to 0.01 with EM data
     (~0.2 m/s at 5 Hz) and 3e-3 for acoustic-only data (a gantry or a slow vehicle at 13 Hz)."""
     from .acoustic.tdoa import TdoaSettings
