@@ -56,14 +56,6 @@ def _dims_and_plane(ds: Dataset, dims: int | None):
     return dims, ds.plane_depth_m
 
 
-def build_model(ds: Dataset, dims: int | None, calibration_path=None) -> RssModel:
-    dims, plane = _dims_and_plane(ds, dims)
-    cal_path = calibration_path or ds.calibration_path
-    cal = load_calibration(cal_path) if cal_path else None
-    return RssModel.from_config(ds.tank.em, ds.tank.water, cal, dims=dims, plane_z_m=plane,
-                                calibration_path=cal_path)
-
-
 def iter_readings(ds: Dataset, progress=None):
     """(t_s, rss_db, clipped_fraction) per reading: extracted from the I/Q, or read from the
     dataset's RSS file; and a function giving the recording's duration once iterated."""

@@ -35,7 +35,7 @@ flagged and not used.
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable, Iterator
 
 import numpy as np
@@ -94,7 +94,6 @@ class ExtractorStats:
     tdoas: int = 0
     poor: int = 0
     outliers: int = 0
-    period_s: list = field(default_factory=list)
 
 
 def fft_size(n: int) -> int:
@@ -545,7 +544,6 @@ class TdoaExtractor:
                 closure -= (r1 - r0) / self.c
             self.period += self.s.drift_gain * closure / self.n
             self._recent.clear()
-        self.stats.period_s.append(self.period)
 
     def _confidence(self, m: TdoaMeasurement) -> None:
         """The thesis' confidence interval: a TDOA far from what the recent TDOAs of its pair
