@@ -65,7 +65,7 @@ def test_sweep_records_a_calibration_dataset(grid, tmp_path):
     sim, gantry = _rig(plan, "t-sweep")
     try:
         counts = run_sweep(plan, gantry, SimulatedRfReceiver(plan.tank, seed=3), tmp_path / "out",
-                           log=lambda *_: None)
+                           record_iq=True, log=lambda *_: None)
     finally:
         gantry.close()
         sim.stop()
@@ -75,6 +75,12 @@ def test_sweep_records_a_calibration_dataset(grid, tmp_path):
     assert t.size == 15 * 2 and np.all(np.diff(t) > 0)
     result = calibrate(ds)
     assert all(f.n_positions >= 4 for f in result.fits)
+    from hippoloc.iq import open_sigmf
+
+    raw = sorted((tmp_path / "out" / "iq").glob("point-*.sigmf-meta"))
+    assert len(raw) == 15
+    rec = open_sigmf(raw[3])
+    assert len(rec.captures) == 2 and rec.n_samples == 2 * 8192     # two bursts kept raw
 
 
 def test_gantry_that_stops_answering_ends_the_sweep_and_keeps_the_points(grid, tmp_path):
