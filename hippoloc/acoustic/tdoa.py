@@ -56,7 +56,9 @@ class TdoaSettings:
     margin_s: float = 5e-4                # window guard beyond the largest delay spread
     min_quality: float = 0.15             # below: the TDOA is flagged poor and not used (xcorr)
     min_quality_known: float = 0.05       # the same for the known-burst mode's normalized peak
-    sigma_floor_s: float = 1e-6           # smallest noise the filter is told a TDOA has
+    sigma_floor_s: float = 1e-6           # smallest noise the filter is told a TDOA has ...
+    sigma_floor_m: float = 8e-4           # ... and as path length (motion and skew errors scale
+                                          # with 1 / c, so in air this floor is the larger)
     history: int = 9                      # TDOAs per pair in the confidence interval
     reject_sigmas: float = 5.0
     max_speed_m_per_s: float = 0.25       # receiver speed allowed for in the interval
@@ -138,6 +140,7 @@ class TdoaExtractor:
         self.shift = shift
         self.echo_model = echo_model
         self.range_of = range_of
+        self.sigma_floor_s = max(settings.sigma_floor_s, settings.sigma_floor_m / sound_speed)
         d = np.linalg.norm(self.beacons[:, None] - self.beacons[None], axis=2)
         self.max_lag_s = d / self.c + settings.clock_tolerance_s     # per pair
         spread = float(d.max()) / self.c
@@ -513,7 +516,7 @@ class TdoaExtractor:
         s = self.s
         self.stats.tdoas += 1
         m = TdoaMeasurement(start_b / self.fs + self.margin, kb, ka, i, j, float(tau),
-                            s.sigma_floor_s, float(quality))
+                            self.sigma_floor_s, float(quality))
         self._track_period(m)
         if quality < (s.min_quality_known if s.mode == "known" else s.min_quality):
             m.flag = "poor"
@@ -569,7 +572,7 @@ class TdoaExtractor:
             slope = sum((a - mt) * (b - mv) for a, b in zip(ts, vs)) / stt if stt > 0 else 0.0
             icpt = mv - slope * mt
             res = sorted(abs(b - icpt - slope * a) for a, b in zip(ts, vs))
-            sigma = max(1.4826 * res[n // 2] * (n / (n - 2)) ** 0.5, s.sigma_floor_s)
+            sigma = max(1.4826 * res[n // 2] * (n / (n - 2)) ** 0.5, self.sigma_floor_s)
             m.sigma_s = sigma
             t = [t_last]
             coef = (icpt, slope)
