@@ -23,6 +23,10 @@ EXAMPLES = {
     "burst": "example:\n  hippoloc burst --fs 117000\n  hippoloc burst --design thesis --fs 50000 --duration 0.075",
     "acoustic": ("example:\n  hippoloc simulate acoustic out/tank --reverb --seed 1 --duration 20\n"
                  "  hippoloc simulate acoustic out/air --medium air --burst thesis"),
+    "localize": ("example:\n  hippoloc vehicle-sim --listen udpin:127.0.0.1:14550 &\n"
+                 "  hippoloc localize --source datasets/em-rectangle-inside --realtime "
+                 "--mavlink udpout:127.0.0.1:14550 --out estimates.csv"),
+    "vehicle-sim": "example:\n  hippoloc vehicle-sim --listen udpin:127.0.0.1:14550 --autopilot ardusub",
     "check": "example:\n  hippoloc check my-tank.toml\n  hippoloc check datasets/em-rectangle-inside",
 }
 
@@ -176,6 +180,30 @@ def _parser() -> argparse.ArgumentParser:
     sw.add_argument("--seed", type=int, default=0, help="RF simulator seed (default 0)")
     sw.add_argument("--true-model", type=Path, help="RF simulator: true range model (calibration file)")
 
+    lo = sub.add_parser("localize", help="localize live, or play a dataset through the live path",
+                        description="Run the localization pipeline as it runs live and stream the "
+                                    "estimates (CSV, and VISION_POSITION_ESTIMATE over MAVLink). "
+                                    "--source plays a recorded dataset; live receivers are not "
+                                    "available yet.",
+                        epilog=EXAMPLES["localize"], formatter_class=fmt)
+    src = lo.add_mutually_exclusive_group(required=True)
+    src.add_argument("--source", type=Path, metavar="DATASET", help="play this dataset")
+    src.add_argument("--live", action="store_true", help="live RTL-SDR / microphone (not available yet)")
+    lo.add_argument("--realtime", action="store_true", help="at recording speed (default: as fast as possible)")
+    lo.add_argument("--speed", type=float, default=1.0, help="with --realtime: times recording speed (default 1)")
+    lo.add_argument("--mavlink", metavar="URL", help="send positions to an autopilot (pymavlink URL, "
+                                                      "e.g. udpout:127.0.0.1:14550)")
+    lo.add_argument("--out", default="-", help="estimates CSV (default: standard output)")
+    lo.add_argument("--method", choices=("ekf", "pf"), default="ekf", help="estimator (default ekf)")
+
+    vs = sub.add_parser("vehicle-sim", help="a MAVLink vehicle to test against",
+                        description="A MAVLink vehicle in pure Python: heartbeats as ArduSub or PX4, and a "
+                                    "count of the positions it receives. Commands, failsafes and "
+                                    "signing are not simulated yet.",
+                        epilog=EXAMPLES["vehicle-sim"], formatter_class=fmt)
+    vs.add_argument("--listen", default="udpin:127.0.0.1:14550", help="pymavlink URL (default %(default)s)")
+    vs.add_argument("--autopilot", choices=("ardusub", "px4"), default="ardusub")
+
     ck = sub.add_parser("check", help="validate a tank config or a dataset",
                         description="Load and validate a tank config (TOML) or a dataset "
                                     "directory and print what it holds.",
@@ -188,7 +216,8 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         return {"simulate": _simulate, "replay": _replay, "crlb": _crlb, "check": _check,
-                "calibrate": _calibrate, "burst": _burst}[args.command](args)
+                "calibrate": _calibrate, "burst": _burst, "localize": _localize,
+                "vehicle-sim": _vehicle_sim}[args.command](args)
     except HippolocError as exc:
         print(f"hippoloc: error: {exc}", file=sys.stderr)
         return 2
@@ -409,6 +438,36 @@ def _burst(args) -> int:
         print(f"{d:<9} {st.mainlobe_s * 1e3:8.3f} ms {st.mainlobe_s * args.sound_speed:7.3f} m "
               f"{st.sidelobe_db:6.1f} dB {st.bandwidth_hz / 1e3:11.2f} kHz")
     return 0
+
+
+def _localize(args) -> int:
+    from .dataset import load_dataset
+    from .live import localize_dataset
+
+    if args.live:
+        raise HippolocError("live localization from an RTL-SDR or a microphone is not available yet; "
+                            "rehearse with --source DATASET --realtime")
+    ds = load_dataset(args.source)
+    localize_dataset(ds, args.realtime, args.speed, args.mavlink, args.out, args.method)
+    return 0
+
+
+def _vehicle_sim(args) -> int:
+    import time
+
+    from .drivers.mavlink_vehicle_sim import VehicleSim
+
+    try:
+        sim = VehicleSim(args.listen, args.autopilot).start()
+    except Exception as exc:
+        raise HippolocError(f"cannot listen on {args.listen!r}: {exc}") from None
+    print(f"vehicle-sim ({args.autopilot}) on {args.listen}; Ctrl-C to stop", file=sys.stderr)
+    try:
+        while True:
+            time.sleep(5)
+            print(f"{len(sim.positions)} positions, {sim.gcs_heartbeats} GCS heartbeats", file=sys.stderr)
+    finally:
+        sim.stop()
 
 
 def _crlb(args) -> int:

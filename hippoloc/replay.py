@@ -81,8 +81,11 @@ def iter_readings(ds: Dataset, progress=None):
 
 def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibration_path=None,
            q_m2_per_s: float | None = None, n_particles: int = 2000, seed: int = 0,
-           progress=None, tdoa_settings=None, surface_echo: str = "off") -> ReplayResult:
-    """Run every chain the dataset has; ``q_m2_per_s`` defaults to 0.01 with EM data
+           progress=None, tdoa_settings=None, surface_echo: str = "off", pace=None,
+           on_estimate=None) -> ReplayResult:
+    """Run every chain the dataset has. ``pace(t_s)`` is called before each measurement (the
+    live path plays a dataset at recording speed with it) and ``on_estimate(estimate)`` after
+    each estimate (the live path's sinks). ``q_m2_per_s`` defaults to 0.01 with EM data
     (~0.2 m/s at 5 Hz) and 3e-3 for acoustic-only data (a gantry or a slow vehicle at 13 Hz)."""
     from .acoustic.tdoa import TdoaSettings
 
@@ -184,6 +187,8 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
 
     estimates, clipped = [], 0
     for t_s, _, kind, payload in heapq.merge(*sources, key=lambda e: (e[0], e[1])):
+        if pace is not None:
+            pace(t_s)
         if kind == "depth":
             loc.add_depth(t_s, payload)
             continue
@@ -204,6 +209,8 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
             est = loc.add_tdoa(t_s, tdoa_model.pair(i, j, m.sigma_s), m.tau_s + skew(m))
         if est is not None:
             estimates.append(est)
+            if on_estimate is not None:
+                on_estimate(est)
             if acoustic is not None:
                 history.append((est.t_s, (rss_model or tdoa_model).positions(est.x)))
                 if len(history) > 256:

@@ -1,0 +1,114 @@
+"""The MAVLink link to a vehicle's autopilot (pymavlink, imported lazily).
+
+Connects over serial, UDP or TCP (pymavlink connection strings: ``udpout:127.0.0.1:14550``,
+``udpin:127.0.0.1:14551``, ``tcp:127.0.0.1:5760``, ``/dev/ttyACM0``), sends a GCS heartbeat
+at 1 Hz from a background thread, waits for the autopilot's heartbeat and tells PX4 from
+ArduPilot (ArduSub). Positions go out as VISION_POSITION_ESTIMATE in the local frame (the tank
+frame is LOCAL_NED up to a yaw offset, DESIGN.md), time-stamped with the measurement time and
+rate-limited.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+import numpy as np
+
+from ..errors import HippolocError
+
+GCS_SYSTEM_ID = 255     # ArduSub only takes pilot input and GCS contact from sysid 255
+GCS_COMPONENT_ID = 190  # MAV_COMP_ID_MISSIONPLANNER
+
+
+def _mavutil():
+    import os
+
+    # MAVLink 2 (extensions such as VISION_POSITION_ESTIMATE.covariance, and signing); pymavlink
+    # reads this before its first import.
+    os.environ.setdefault("MAVLINK20", "1")
+    try:
+        from pymavlink import mavutil
+    except ImportError:
+        raise HippolocError("pymavlink is not installed: pip install 'hippoloc[mavlink]'") from None
+    return mavutil
+
+
+def covariance_21(P_xyz: np.ndarray) -> list[float]:
+    """Upper triangle (row-major, 21 values) of the 6x6 pose covariance (x, y, z, roll, pitch,
+    yaw) of VISION_POSITION_ESTIMATE: the position block from the estimate, NaN for the
+    attitude, which hippoloc does not estimate. (A NaN in the first element would mark the whole
+    matrix unknown; the first element is the x variance, so the position part stays valid.)"""
+    C = np.full((6, 6), np.nan)
+    C[:3, :3] = P_xyz
+    iu = np.triu_indices(6)
+    return [float(v) for v in C[iu]]
+
+
+class MavlinkLink:
+    def __init__(self, url: str, source_system: int = GCS_SYSTEM_ID, rate_limit_hz: float = 30.0,
+                 heartbeat_hz: float = 1.0):
+        mavutil = _mavutil()
+        self.url = url
+        try:
+            self.conn = mavutil.mavlink_connection(url, source_system=source_system,
+                                                   source_component=GCS_COMPONENT_ID,
+                                                   dialect="ardupilotmega", autoreconnect=True)
+        except Exception as exc:  # pymavlink raises OSError, SerialException, ValueError...
+            raise HippolocError(f"cannot open MAVLink connection {url!r}: {exc}") from None
+        self.autopilot: str | None = None
+        self.min_interval_s = 1.0 / rate_limit_hz if rate_limit_hz > 0 else 0.0
+        self._last_sent = -math.inf
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._hb_period = 1.0 / heartbeat_hz
+        self._hb = threading.Thread(target=self._heartbeats, name="gcs-heartbeat", daemon=True)
+        self._hb.start()
+        self.sent = 0
+
+    def _heartbeats(self) -> None:
+        mavutil = _mavutil()
+        while not self._stop.is_set():
+            with self._lock:
+                try:
+                    self.conn.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS,
+                                                 mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                                 mavutil.mavlink.MAV_STATE_ACTIVE)
+                except OSError:
+                    pass   # the peer is gone for now; the next beat tries again
+            self._stop.wait(self._hb_period)
+
+    def wait_autopilot(self, timeout_s: float = 10.0) -> str:
+        """Wait for the autopilot's heartbeat; returns 'px4', 'ardupilot' or 'other'."""
+        mavutil = _mavutil()
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            msg = self.conn.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
+            if msg is None or msg.get_srcSystem() == GCS_SYSTEM_ID:
+                continue
+            if msg.type == mavutil.mavlink.MAV_TYPE_GCS:
+                continue
+            self.autopilot = {mavutil.mavlink.MAV_AUTOPILOT_PX4: "px4",
+                              mavutil.mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot"}.get(msg.autopilot, "other")
+            self.target_system = msg.get_srcSystem()
+            return self.autopilot
+        raise HippolocError(f"no autopilot heartbeat on {self.url} within {timeout_s:g} s")
+
+    def send_position(self, t_usec: int, p_xyz, P_xyz, force: bool = False) -> bool:
+        """VISION_POSITION_ESTIMATE with the measurement time; False when rate-limited."""
+        now = time.monotonic()
+        if not force and now - self._last_sent < self.min_interval_s:
+            return False
+        x, y, z = (float(v) for v in p_xyz)
+        with self._lock:
+            self.conn.mav.vision_position_estimate_send(int(t_usec), x, y, z, 0.0, 0.0, 0.0,
+                                                        covariance_21(np.asarray(P_xyz, float)))
+        self._last_sent = now
+        self.sent += 1
+        return True
+
+    def close(self) -> None:
+        self._stop.set()
+        self._hb.join(timeout=2)
+        self.conn.close()

@@ -1,0 +1,77 @@
+"""A MAVLink vehicle in pure Python for tests and rehearsals (``hippoloc vehicle-sim``).
+
+This first version plays the autopilot's side of the position link: it sends heartbeats as
+ArduSub (MAV_TYPE_SUBMARINE, MAV_AUTOPILOT_ARDUPILOTMEGA) or PX4, and records every
+VISION_POSITION_ESTIMATE and GCS heartbeat it receives, with the time it received it.
+Commands, failsafes and signing are not simulated yet.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field
+
+
+@dataclass
+class Received:
+    t_wall: float
+    usec: int
+    xyz: tuple[float, float, float]
+    covariance: tuple[float, ...]
+
+
+@dataclass
+class VehicleSim:
+    url: str = "udpin:127.0.0.1:14550"
+    autopilot: str = "ardusub"          # or "px4"
+    system_id: int = 1
+    positions: list = field(default_factory=list)
+    gcs_heartbeats: int = 0
+
+    def __post_init__(self):
+        from .mavlink_link import _mavutil
+
+        mavutil = _mavutil()
+
+        self._mavutil = mavutil
+        self.conn = mavutil.mavlink_connection(self.url, source_system=self.system_id,
+                                               source_component=1, dialect="ardupilotmega")
+        self._stop = threading.Event()
+        self._threads = [threading.Thread(target=self._receive, daemon=True),
+                         threading.Thread(target=self._beat, daemon=True)]
+
+    def start(self) -> "VehicleSim":
+        for t in self._threads:
+            t.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        for t in self._threads:
+            t.join(timeout=2)
+        self.conn.close()
+
+    def _beat(self) -> None:
+        m = self._mavutil.mavlink
+        ap = m.MAV_AUTOPILOT_PX4 if self.autopilot == "px4" else m.MAV_AUTOPILOT_ARDUPILOTMEGA
+        kind = m.MAV_TYPE_SUBMARINE
+        while not self._stop.is_set():
+            try:
+                self.conn.mav.heartbeat_send(kind, ap, 0, 0, m.MAV_STATE_STANDBY)
+            except OSError:
+                pass   # no peer has spoken yet on udpin: nowhere to send
+            self._stop.wait(1.0)
+
+    def _receive(self) -> None:
+        while not self._stop.is_set():
+            msg = self.conn.recv_match(blocking=True, timeout=0.2)
+            if msg is None:
+                continue
+            kind = msg.get_type()
+            if kind == "VISION_POSITION_ESTIMATE":
+                self.positions.append(Received(time.monotonic(), int(msg.usec),
+                                               (msg.x, msg.y, msg.z),
+                                               tuple(getattr(msg, "covariance", ()))))
+            elif kind == "HEARTBEAT" and msg.get_srcSystem() == 255:
+                self.gcs_heartbeats += 1

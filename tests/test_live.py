@@ -1,0 +1,79 @@
+"""The live path, rehearsed: a dataset played --realtime through localize, positions over real
+UDP sockets to the pure-Python vehicle."""
+
+import socket
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pymavlink", reason="pymavlink is part of the test extras")
+
+from hippoloc.dataset import load_dataset  # noqa: E402
+from hippoloc.drivers.mavlink_vehicle_sim import VehicleSim  # noqa: E402
+from hippoloc.live import localize_dataset  # noqa: E402
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_realtime_dataset_to_vehicle_over_udp(sim_inside, tmp_path):
+    port = _free_udp_port()
+    sim = VehicleSim(f"udpin:127.0.0.1:{port}", "ardusub").start()
+    out = tmp_path / "live.csv"
+    speed = 20.0
+    try:
+        start = time.monotonic()
+        result, (t0_wall, first_t) = localize_dataset(
+            load_dataset(sim_inside), realtime=True, speed=speed, out=out,
+            mavlink_url=f"udpout:127.0.0.1:{port}", rate_limit_hz=0.0, log=lambda *a: None)
+        elapsed = time.monotonic() - start
+        time.sleep(0.5)
+    finally:
+        sim.stop()
+    rows = np.loadtxt(out, delimiter=",", skiprows=1)
+    got = sim.positions
+    assert len(got) == len(rows) > 100                      # every estimate arrived, in order
+    assert elapsed >= 0.9 * (rows[-1, 0] - first_t) / speed  # paced at 20x recording speed
+    xyz = np.array([g.xyz for g in got])
+    np.testing.assert_allclose(xyz, rows[:, 1:4], rtol=2e-6, atol=1e-6)   # float32 on the wire
+    assert np.allclose(xyz[:, 2], 0.4)                      # tank frame = LOCAL_NED: z down, plane depth
+    cov = np.array([g.covariance for g in got])
+    np.testing.assert_allclose(cov[:, [0, 1, 2, 6, 7, 11]], rows[:, 4:10], rtol=2e-6, atol=1e-12)
+    assert np.all(np.isnan(cov[:, 15:]))                    # attitude unknown
+    # stamped with the measurement time, not the send time
+    t_meas = (np.array([g.usec for g in got]) / 1e6 - t0_wall) * speed + first_t
+    np.testing.assert_allclose(t_meas, rows[:, 0], atol=1e-3 * speed)
+    # the rate follows the estimates: 5 Hz of readings at 20x
+    rate = (len(got) - 1) / (got[-1].t_wall - got[0].t_wall)
+    assert 0.7 * 5 * speed < rate < 1.3 * 5 * speed
+    assert sim.gcs_heartbeats >= 1                          # from sysid 255, at 1 Hz
+    assert result is not None
+
+
+def test_localize_live_is_refused_with_one_line(capsys):
+    from hippoloc.cli import main
+
+    assert main(["localize", "--live"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "not available yet" in err
+
+
+def test_positions_are_rate_limited():
+    from hippoloc.drivers.mavlink_link import MavlinkLink
+
+    port = _free_udp_port()
+    sim = VehicleSim(f"udpin:127.0.0.1:{port}", "px4").start()
+    link = MavlinkLink(f"udpout:127.0.0.1:{port}", rate_limit_hz=10.0)
+    try:
+        assert link.wait_autopilot(5.0) == "px4"
+        sent = sum(link.send_position(int(time.time() * 1e6), [1, 1, 0.5], np.eye(3) * 1e-4)
+                   for _ in range(50))                      # 50 in well under 0.1 s
+        time.sleep(0.3)
+    finally:
+        link.close()
+        sim.stop()
+    assert sent == 1 and len(sim.positions) == 1
