@@ -46,17 +46,63 @@ def covariance_21(P_xyz: np.ndarray) -> list[float]:
     return [float(v) for v in C[iu]]
 
 
+def load_signing_key(path) -> bytes:
+    """A MAVLink 2 signing key: a file of 32 raw bytes or 64 hex digits that only its owner
+    may read (like an ssh key)."""
+    import stat
+    from pathlib import Path
+
+    path = Path(path)
+    if not path.is_file():
+        raise HippolocError("signing key file not found", path)
+    mode = path.stat().st_mode
+    if mode & (stat.S_IRWXG | stat.S_IRWXO):
+        raise HippolocError(f"signing key file is accessible to others (mode {oct(mode & 0o777)}); "
+                            f"chmod 600 it", path)
+    data = path.read_bytes()
+    text = data.strip()
+    if len(text) == 64:
+        try:
+            return bytes.fromhex(text.decode("ascii"))
+        except (ValueError, UnicodeDecodeError):
+            pass
+    if len(data) == 32:
+        return data
+    raise HippolocError("signing key must be 32 bytes (raw) or 64 hex digits", path)
+
+
+def is_loopback(url: str) -> bool:
+    """True for serial links and for UDP/TCP links to or on 127.0.0.0/8, localhost or ::1."""
+    if ":" not in url or url.startswith("/dev/") or url.upper().startswith("COM"):
+        return True          # a serial port: a cable, not a network
+    host = url.split(":")[1] if url.count(":") >= 2 else url.split(":")[0]
+    return host in ("localhost", "::1") or host.startswith("127.")
+
+
+def commanding_allowed(url: str, signed: bool, allow_unsigned: bool = False) -> bool:
+    """Commands go out signed, or over a loopback or serial link, or when explicitly allowed."""
+    return signed or is_loopback(url) or allow_unsigned
+
+
 class MavlinkLink:
     def __init__(self, url: str, source_system: int = GCS_SYSTEM_ID, rate_limit_hz: float = 30.0,
-                 heartbeat_hz: float = 1.0):
+                 heartbeat_hz: float = 1.0, signing_key: bytes | None = None,
+                 allow_unsigned_commands: bool = False, allow_remote_listen: bool = False):
         mavutil = _mavutil()
         self.url = url
+        if url.startswith("udpin:") and not is_loopback(url) and not allow_remote_listen:
+            raise HippolocError(f"refusing to listen on {url!r}, beyond this machine: listen on "
+                                "127.0.0.1, or allow it explicitly")
+        self.signed = signing_key is not None
+        self.may_command = commanding_allowed(url, self.signed, allow_unsigned_commands)
         try:
             self.conn = mavutil.mavlink_connection(url, source_system=source_system,
                                                    source_component=GCS_COMPONENT_ID,
                                                    dialect="ardupilotmega", autoreconnect=True)
         except Exception as exc:  # pymavlink raises OSError, SerialException, ValueError...
             raise HippolocError(f"cannot open MAVLink connection {url!r}: {exc}") from None
+        if signing_key is not None:
+            self.conn.setup_signing(signing_key, sign_outgoing=True)
         self.autopilot: str | None = None
         self.min_interval_s = 1.0 / rate_limit_hz if rate_limit_hz > 0 else 0.0
         self._last_sent = -math.inf
@@ -107,6 +153,24 @@ class MavlinkLink:
         self._last_sent = now
         self.sent += 1
         return True
+
+    def arm(self, arm: bool = True, timeout_s: float = 3.0) -> bool:
+        """MAV_CMD_COMPONENT_ARM_DISARM; True when the autopilot acknowledges it as accepted.
+        Refused, with one line, over a network link without signing unless allowed."""
+        mavutil = _mavutil()
+        if not self.may_command:
+            raise HippolocError(f"refusing to command over {self.url!r} without MAVLink signing: "
+                                "give a signing key, or allow unsigned commands explicitly")
+        target = getattr(self, "target_system", 1)
+        cmd = mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+        with self._lock:
+            self.conn.mav.command_long_send(target, 1, cmd, 0, 1.0 if arm else 0.0, 0, 0, 0, 0, 0, 0)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            ack = self.conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.2)
+            if ack is not None and ack.command == cmd:
+                return ack.result == mavutil.mavlink.MAV_RESULT_ACCEPTED
+        return False
 
     def close(self) -> None:
         self._stop.set()

@@ -1,9 +1,10 @@
 """A MAVLink vehicle in pure Python for tests and rehearsals (``hippoloc vehicle-sim``).
 
 This first version plays the autopilot's side of the position link: it sends heartbeats as
-ArduSub (MAV_TYPE_SUBMARINE, MAV_AUTOPILOT_ARDUPILOTMEGA) or PX4, and records every
-VISION_POSITION_ESTIMATE and GCS heartbeat it receives, with the time it received it.
-Commands, failsafes and signing are not simulated yet.
+ArduSub (MAV_TYPE_SUBMARINE, MAV_AUTOPILOT_ARDUPILOTMEGA) or PX4, records every
+VISION_POSITION_ESTIMATE and GCS heartbeat it receives (with the time it received it), takes
+arm/disarm commands, and with a signing key accepts commands only when signed with it.
+Motion, modes, setpoints and the autopilots' failsafes are not simulated yet.
 """
 
 from __future__ import annotations
@@ -28,6 +29,9 @@ class VehicleSim:
     system_id: int = 1
     positions: list = field(default_factory=list)
     gcs_heartbeats: int = 0
+    signing_key: bytes | None = None    # with a key, commands must be signed with it
+    armed: bool = False
+    rejected_commands: int = 0
 
     def __post_init__(self):
         from .mavlink_link import _mavutil
@@ -37,6 +41,21 @@ class VehicleSim:
         self._mavutil = mavutil
         self.conn = mavutil.mavlink_connection(self.url, source_system=self.system_id,
                                                source_component=1, dialect="ardupilotmega")
+        if self.signing_key is not None:
+            # Unsigned heartbeats and positions pass (ArduPilot, too, accepts some traffic
+            # unsigned); an unsigned or wrongly signed command is dropped. pymavlink drops
+            # messages with a bad signature before they reach us; unsigned ones come to this
+            # callback.
+            m = mavutil.mavlink
+
+            def allow_unsigned(mav, msg_id):
+                ok = msg_id in (m.MAVLINK_MSG_ID_HEARTBEAT, m.MAVLINK_MSG_ID_VISION_POSITION_ESTIMATE)
+                if not ok:
+                    self.rejected_commands += 1
+                return ok
+
+            self.conn.setup_signing(self.signing_key, sign_outgoing=True,
+                                    allow_unsigned_callback=allow_unsigned)
         self._stop = threading.Event()
         self._threads = [threading.Thread(target=self._receive, daemon=True),
                          threading.Thread(target=self._beat, daemon=True)]
@@ -75,3 +94,10 @@ class VehicleSim:
                                                tuple(getattr(msg, "covariance", ()))))
             elif kind == "HEARTBEAT" and msg.get_srcSystem() == 255:
                 self.gcs_heartbeats += 1
+            elif kind == "COMMAND_LONG":
+                m = self._mavutil.mavlink
+                if msg.command == m.MAV_CMD_COMPONENT_ARM_DISARM:
+                    self.armed = msg.param1 > 0.5
+                    self.conn.mav.command_ack_send(msg.command, m.MAV_RESULT_ACCEPTED)
+            elif kind == "BAD_DATA":
+                pass

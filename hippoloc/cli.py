@@ -195,6 +195,7 @@ def _parser() -> argparse.ArgumentParser:
                                                       "e.g. udpout:127.0.0.1:14550)")
     lo.add_argument("--out", default="-", help="estimates CSV (default: standard output)")
     lo.add_argument("--method", choices=("ekf", "pf"), default="ekf", help="estimator (default ekf)")
+    lo.add_argument("--signing-key", type=Path, help="MAVLink 2 signing key file (32 bytes, mode 600)")
 
     vs = sub.add_parser("vehicle-sim", help="a MAVLink vehicle to test against",
                         description="A MAVLink vehicle in pure Python: heartbeats as ArduSub or PX4, and a "
@@ -203,6 +204,7 @@ def _parser() -> argparse.ArgumentParser:
                         epilog=EXAMPLES["vehicle-sim"], formatter_class=fmt)
     vs.add_argument("--listen", default="udpin:127.0.0.1:14550", help="pymavlink URL (default %(default)s)")
     vs.add_argument("--autopilot", choices=("ardusub", "px4"), default="ardusub")
+    vs.add_argument("--signing-key", type=Path, help="accept commands only when signed with this key")
 
     ck = sub.add_parser("check", help="validate a tank config or a dataset",
                         description="Load and validate a tank config (TOML) or a dataset "
@@ -447,18 +449,25 @@ def _localize(args) -> int:
     if args.live:
         raise HippolocError("live localization from an RTL-SDR or a microphone is not available yet; "
                             "rehearse with --source DATASET --realtime")
+    key = None
+    if args.signing_key:
+        from .drivers.mavlink_link import load_signing_key
+
+        key = load_signing_key(args.signing_key)
     ds = load_dataset(args.source)
-    localize_dataset(ds, args.realtime, args.speed, args.mavlink, args.out, args.method)
+    localize_dataset(ds, args.realtime, args.speed, args.mavlink, args.out, args.method, signing_key=key)
     return 0
 
 
 def _vehicle_sim(args) -> int:
     import time
 
+    from .drivers.mavlink_link import load_signing_key
     from .drivers.mavlink_vehicle_sim import VehicleSim
 
+    key = load_signing_key(args.signing_key) if args.signing_key else None
     try:
-        sim = VehicleSim(args.listen, args.autopilot).start()
+        sim = VehicleSim(args.listen, args.autopilot, signing_key=key).start()
     except Exception as exc:
         raise HippolocError(f"cannot listen on {args.listen!r}: {exc}") from None
     print(f"vehicle-sim ({args.autopilot}) on {args.listen}; Ctrl-C to stop", file=sys.stderr)

@@ -25,7 +25,8 @@ class _Stop(Exception):
 
 def localize_dataset(ds, realtime: bool = True, speed: float = 1.0, mavlink_url: str | None = None,
                      out: str | Path | None = None, method: str = "ekf", wait_autopilot_s: float = 10.0,
-                     rate_limit_hz: float = 30.0, log=lambda *a: print(*a, file=sys.stderr)):
+                     rate_limit_hz: float = 30.0, signing_key: bytes | None = None,
+                     log=lambda *a: print(*a, file=sys.stderr)):
     from .replay import replay
 
     if speed <= 0:
@@ -34,7 +35,7 @@ def localize_dataset(ds, realtime: bool = True, speed: float = 1.0, mavlink_url:
     if mavlink_url:
         from .drivers.mavlink_link import MavlinkLink
 
-        link = MavlinkLink(mavlink_url, rate_limit_hz=rate_limit_hz)
+        link = MavlinkLink(mavlink_url, rate_limit_hz=rate_limit_hz, signing_key=signing_key)
         kind = link.wait_autopilot(wait_autopilot_s)
         log(f"autopilot: {kind} on {mavlink_url}")
     stream = sys.stdout if out in (None, "-") else open(out, "w", buffering=1)

@@ -77,3 +77,53 @@ def test_positions_are_rate_limited():
         link.close()
         sim.stop()
     assert sent == 1 and len(sim.positions) == 1
+
+
+def _key(tmp_path, name, data, mode=0o600):
+    p = tmp_path / name
+    p.write_bytes(data)
+    p.chmod(mode)
+    return p
+
+
+def test_signing_unsigned_and_wrong_key_commands_are_rejected(tmp_path):
+    from hippoloc.drivers.mavlink_link import MavlinkLink, load_signing_key
+
+    key = load_signing_key(_key(tmp_path, "key", bytes(range(32))))
+    wrong = load_signing_key(_key(tmp_path, "wrong", (bytes(range(1, 33)).hex() + "\n").encode()))
+    port = _free_udp_port()
+    sim = VehicleSim(f"udpin:127.0.0.1:{port}", "ardusub", signing_key=key).start()
+    try:
+        results = {}
+        for name, k in (("unsigned", None), ("wrong", wrong), ("signed", key)):
+            link = MavlinkLink(f"udpout:127.0.0.1:{port}", signing_key=k)
+            if k is not wrong:
+                link.wait_autopilot(5.0)   # with the wrong key even the vehicle's heartbeats fail the check
+            link.target_system = 1
+            results[name] = link.arm(True, timeout_s=1.0)
+            results[name + "_armed"] = sim.armed
+            link.close()
+    finally:
+        sim.stop()
+    assert results == {"unsigned": False, "unsigned_armed": False, "wrong": False,
+                       "wrong_armed": False, "signed": True, "signed_armed": True}
+    assert sim.rejected_commands >= 1
+
+
+def test_signing_key_file_and_network_rules(tmp_path):
+    from hippoloc.drivers.mavlink_link import MavlinkLink, commanding_allowed, is_loopback, load_signing_key
+    from hippoloc.errors import HippolocError
+
+    with pytest.raises(HippolocError, match="accessible to others"):
+        load_signing_key(_key(tmp_path, "open", bytes(32), 0o644))
+    with pytest.raises(HippolocError, match="32 bytes"):
+        load_signing_key(_key(tmp_path, "short", bytes(16)))
+    assert is_loopback("udpout:127.0.0.1:14550") and is_loopback("/dev/ttyACM0")
+    assert not is_loopback("udpout:192.0.2.7:14550")
+    with pytest.raises(HippolocError, match="refusing to listen"):
+        MavlinkLink("udpin:0.0.0.0:14599")
+    # (checked without opening a link: no test sends anything beyond this machine)
+    assert not commanding_allowed("udpout:192.0.2.7:14550", signed=False)
+    assert commanding_allowed("udpout:192.0.2.7:14550", signed=True)
+    assert commanding_allowed("udpout:192.0.2.7:14550", signed=False, allow_unsigned=True)
+    assert commanding_allowed("udpout:127.0.0.1:14550", signed=False)
