@@ -157,7 +157,18 @@ def open_sigmf(path: str | Path) -> IQRecording:
     if not caps:
         raise HippolocError("no captures", meta_path)
     header = int(caps[0].get("core:header_bytes", 0)) if glob.get("core:dataset") else 0
-    total = _sample_count(Path(data_path), header)
+    flushed = glob.get("hippoloc:flushed_samples")
+    if isinstance(flushed, int) and flushed >= 0:
+        # a recording by hippoloc.recording: valid up to its last flush, whatever follows
+        size = os.path.getsize(data_path) - header
+        if size < flushed * BYTES_PER_SAMPLE:
+            raise HippolocError(f"truncated: the metadata declares {flushed} flushed samples, "
+                                f"{size // BYTES_PER_SAMPLE} are present", data_path)
+        if flushed == 0:
+            raise HippolocError("empty recording: no samples", data_path)
+        total = flushed
+    else:
+        total = _sample_count(Path(data_path), header)
     starts = [c.get("core:sample_start", 0) for c in caps]
     if starts != sorted(starts) or len(set(starts)) != len(starts):
         raise HippolocError("captures are not in increasing core:sample_start order", meta_path)
