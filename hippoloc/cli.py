@@ -183,12 +183,12 @@ def _parser() -> argparse.ArgumentParser:
     lo = sub.add_parser("localize", help="localize live, or play a dataset through the live path",
                         description="Run the localization pipeline as it runs live and stream the "
                                     "estimates (CSV, and VISION_POSITION_ESTIMATE over MAVLink). "
-                                    "--source plays a recorded dataset; live receivers are not "
-                                    "available yet.",
+                                    "--source plays a recorded dataset; --live reads an RTL-SDR "
+                                    "(or --fake-sdr DATASET); the live microphone is not available yet.",
                         epilog=EXAMPLES["localize"], formatter_class=fmt)
     src = lo.add_mutually_exclusive_group(required=True)
     src.add_argument("--source", type=Path, metavar="DATASET", help="play this dataset")
-    src.add_argument("--live", action="store_true", help="live RTL-SDR / microphone (not available yet)")
+    src.add_argument("--live", action="store_true", help="live EM from an RTL-SDR (needs --tank)")
     lo.add_argument("--realtime", action="store_true", help="at recording speed (default: as fast as possible)")
     lo.add_argument("--speed", type=float, default=1.0, help="with --realtime: times recording speed (default 1)")
     lo.add_argument("--mavlink", metavar="URL", help="send positions to an autopilot (pymavlink URL, "
@@ -196,6 +196,11 @@ def _parser() -> argparse.ArgumentParser:
     lo.add_argument("--out", default="-", help="estimates CSV (default: standard output)")
     lo.add_argument("--method", choices=("ekf", "pf"), default="ekf", help="estimator (default ekf)")
     lo.add_argument("--signing-key", type=Path, help="MAVLink 2 signing key file (32 bytes, mode 600)")
+    lo.add_argument("--tank", type=Path, help="--live: the tank config (receiver settings, beacons)")
+    lo.add_argument("--calibration", type=Path, help="--live: calibration file (default: the config prior)")
+    lo.add_argument("--fake-sdr", type=Path, metavar="DATASET",
+                    help="--live: play this dataset's I/Q through a fake dongle at real-time pace")
+    lo.add_argument("--duration", type=float, help="--live: stop after this many seconds")
 
     vs = sub.add_parser("vehicle-sim", help="a MAVLink vehicle to test against",
                         description="A MAVLink vehicle in pure Python: heartbeats as ArduSub or PX4, and a "
@@ -447,8 +452,7 @@ def _localize(args) -> int:
     from .live import localize_dataset
 
     if args.live:
-        raise HippolocError("live localization from an RTL-SDR or a microphone is not available yet; "
-                            "rehearse with --source DATASET --realtime")
+        return _localize_live(args)
     key = None
     if args.signing_key:
         from .drivers.mavlink_link import load_signing_key
@@ -456,6 +460,61 @@ def _localize(args) -> int:
         key = load_signing_key(args.signing_key)
     ds = load_dataset(args.source)
     localize_dataset(ds, args.realtime, args.speed, args.mavlink, args.out, args.method, signing_key=key)
+    return 0
+
+
+def _localize_live(args) -> int:
+    """EM from an RTL-SDR (or a fake one playing a dataset); the microphone comes later."""
+    import time
+
+    import numpy as np
+
+    from .calibration.file import load_calibration
+    from .config import load_tank_config
+    from .drivers.rtlsdr_source import RtlSdrSource
+    from .live import Sinks, localize_live_em
+
+    if args.tank is None:
+        raise HippolocError("--live needs --tank TANK.toml (the receiver settings and the beacons)")
+    tank = load_tank_config(args.tank)
+    if tank.em is None:
+        raise HippolocError("--live: the tank config has no [em] section (live acoustic input is "
+                            "not available yet)", args.tank)
+    cal = load_calibration(args.calibration) if args.calibration else None
+    from .em.rss import RssExtractor
+
+    block = RssExtractor(tank.em).block_samples(tank.em.receiver.sample_rate_hz)
+    factory = None
+    if args.fake_sdr is not None:
+        from .dataset import load_dataset
+        from .drivers.fake_rtlsdr import FakeRtlSdr
+
+        ds = load_dataset(args.fake_sdr)
+        if ds.iq is None:
+            raise HippolocError("--fake-sdr needs a dataset with I/Q", ds.manifest_path)
+        rec = ds.iq.open()
+        data = np.concatenate([b.data for b in rec.iter_blocks(1 << 20)])
+        factory = lambda: FakeRtlSdr(data, rec.sample_rate_hz)  # noqa: E731
+    key = None
+    if args.signing_key:
+        from .drivers.mavlink_link import load_signing_key
+
+        key = load_signing_key(args.signing_key)
+    source = RtlSdrSource(tank.em.receiver, block, device_factory=factory,
+                          log=lambda m: print(m, file=sys.stderr))
+    t0 = time.time()
+    sinks = Sinks(args.out, args.mavlink, lambda t: t0 + t, float(tank.em.positions[:, 2].mean()),
+                  signing_key=key, log=lambda m: print(m, file=sys.stderr))
+    max_blocks = None if args.duration is None else int(args.duration * tank.em.receiver.sample_rate_hz / block)
+    try:
+        localize_live_em(tank, source, cal, method=args.method, on_estimate=sinks, max_blocks=max_blocks)
+    except KeyboardInterrupt:
+        print("stopped", file=sys.stderr)
+    finally:
+        source.stop()
+        sinks.close()
+        print(f"{source.stats.blocks} blocks, {source.stats.dropped_blocks} dropped, "
+              f"{source.stats.reconnects} reconnects", file=sys.stderr)
     return 0
 
 

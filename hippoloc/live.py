@@ -31,21 +31,14 @@ def localize_dataset(ds, realtime: bool = True, speed: float = 1.0, mavlink_url:
 
     if speed <= 0:
         raise HippolocError(f"--speed must be > 0, got {speed}")
-    link = None
-    if mavlink_url:
-        from .drivers.mavlink_link import MavlinkLink
-
-        link = MavlinkLink(mavlink_url, rate_limit_hz=rate_limit_hz, signing_key=signing_key)
-        kind = link.wait_autopilot(wait_autopilot_s)
-        log(f"autopilot: {kind} on {mavlink_url}")
-    stream = sys.stdout if out in (None, "-") else open(out, "w", buffering=1)
-    stream.write(",".join(ESTIMATE_COLUMNS) + "\n")
     t0_wall, t0_mono = time.time(), time.monotonic()
     first: list[float] = []
-    iu = np.triu_indices(3)
 
     def wall_time(t_s: float) -> float:
         return t0_wall + (t_s - first[0]) / speed
+
+    sinks = Sinks(out, mavlink_url, wall_time, ds.plane_depth_m, rate_limit_hz, signing_key,
+                  wait_autopilot_s, log)
 
     def pace(t_s: float) -> None:
         if not first:
@@ -55,29 +48,81 @@ def localize_dataset(ds, realtime: bool = True, speed: float = 1.0, mavlink_url:
             if delay > 0:
                 time.sleep(delay)
 
-    def on_estimate(est) -> None:
-        dims = est.x.size
-        p = np.append(est.x, ds.plane_depth_m) if dims == 2 else est.x
-        P = np.zeros((3, 3))
-        P[:dims, :dims] = est.P
-        stream.write(",".join(f"{v:.7g}" for v in (est.t_s, *p, *P[iu])) + "\n")
-        if link is not None:
-            # stamped with when the measurement was made, not when it is sent
-            link.send_position(int(round(wall_time(est.t_s) * 1e6)), p, P)
-
     def on_term(signum, frame):
         raise _Stop()
 
     previous = signal.signal(signal.SIGTERM, on_term)
     try:
-        result = replay(ds, method, pace=pace, on_estimate=on_estimate)
+        result = replay(ds, method, pace=pace, on_estimate=sinks)
         return result, (t0_wall, first[0] if first else 0.0)
     except (KeyboardInterrupt, _Stop):
         log("stopped")
         return None, (t0_wall, first[0] if first else 0.0)
     finally:
         signal.signal(signal.SIGTERM, previous)
-        if stream is not sys.stdout:
-            stream.close()
-        if link is not None:
-            link.close()
+        sinks.close()
+
+
+class Sinks:
+    """Where estimates go: a CSV stream (a file, line-buffered, or standard output) and
+    optionally the autopilot (VISION_POSITION_ESTIMATE stamped with the measurement time)."""
+
+    def __init__(self, out, mavlink_url, wall_time, plane_depth_m, rate_limit_hz=30.0,
+                 signing_key=None, wait_autopilot_s=10.0, log=print):
+        self.wall_time = wall_time
+        self.plane = plane_depth_m
+        self.link = None
+        if mavlink_url:
+            from .drivers.mavlink_link import MavlinkLink
+
+            self.link = MavlinkLink(mavlink_url, rate_limit_hz=rate_limit_hz, signing_key=signing_key)
+            log(f"autopilot: {self.link.wait_autopilot(wait_autopilot_s)} on {mavlink_url}")
+        self.stream = sys.stdout if out in (None, "-") else open(out, "w", buffering=1)
+        self.stream.write(",".join(ESTIMATE_COLUMNS) + "\n")
+        self._iu = np.triu_indices(3)
+
+    def __call__(self, est) -> None:
+        dims = est.x.size
+        p = np.append(est.x, self.plane) if dims == 2 else est.x
+        P = np.zeros((3, 3))
+        P[:dims, :dims] = est.P
+        self.stream.write(",".join(f"{v:.7g}" for v in (est.t_s, *p, *P[self._iu])) + "\n")
+        if self.link is not None:
+            # stamped with when the measurement was made, not when it is sent
+            self.link.send_position(int(round(self.wall_time(est.t_s) * 1e6)), p, P)
+
+    def close(self) -> None:
+        if self.stream is not sys.stdout:
+            self.stream.close()
+        if self.link is not None:
+            self.link.close()
+
+
+def localize_live_em(tank, source, calibration=None, dims: int = 2, plane_depth_m: float | None = None,
+                     method: str = "ekf", q_m2_per_s: float = 0.01, on_estimate=None,
+                     max_blocks: int | None = None):
+    """Live EM localization: IQBlocks from ``source`` (an RtlSdrSource, real or fake) through
+    the RSS extractor into the localizer, estimates to ``on_estimate`` as they come."""
+    from .em.model import RssModel
+    from .em.rss import RssExtractor
+    from .pipeline import Localizer
+
+    if dims == 2 and plane_depth_m is None:
+        plane_depth_m = float(tank.em.positions[:, 2].mean())
+    model = RssModel.from_config(tank.em, tank.water, calibration, dims=dims, plane_z_m=plane_depth_m)
+    size = np.asarray(tank.tank.size_m)
+    loc = Localizer(dims, np.zeros(dims), size[:dims], method, q_m2_per_s,
+                    max_components=model.n_beacons)
+    extractor = RssExtractor(tank.em)
+    n = 0
+    for block in source.blocks():
+        reading = extractor.process(block)
+        if reading is not None:
+            est = loc.add_rss(reading.t_s, model, reading.rss_db)
+            if est is not None and on_estimate is not None:
+                on_estimate(est)
+        n += 1
+        if max_blocks is not None and n >= max_blocks:
+            source.stop()
+            break
+    return loc

@@ -54,12 +54,24 @@ def test_realtime_dataset_to_vehicle_over_udp(sim_inside, tmp_path):
     assert result is not None
 
 
-def test_localize_live_is_refused_with_one_line(capsys):
+def test_localize_live_without_a_tank_is_refused_with_one_line(capsys):
     from hippoloc.cli import main
 
     assert main(["localize", "--live"]) == 2
     err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "not available yet" in err
+    assert len(err.splitlines()) == 1 and "--live needs --tank" in err
+
+
+def test_localize_live_with_a_fake_dongle(sim_inside, tmp_path, capsys):
+    from hippoloc.cli import main
+
+    out = tmp_path / "live.csv"
+    assert main(["localize", "--live", "--tank", str(sim_inside / "tank.toml"), "--calibration",
+                 str(sim_inside / "true-model.toml"), "--fake-sdr", str(sim_inside), "--duration", "1.0",
+                 "--out", str(out)]) == 0
+    rows = np.loadtxt(out, delimiter=",", skiprows=1, ndmin=2)
+    assert len(rows) >= 15                      # 20 readings a second from a continuous stream
+    assert "blocks" in capsys.readouterr().err
 
 
 def test_positions_are_rate_limited():

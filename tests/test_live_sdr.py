@@ -1,0 +1,49 @@
+"""The live SDR path against a fake device that plays recorded buffers at real-time pace, with
+dropped buffers and an unplug."""
+
+import numpy as np
+
+from hippoloc.config import load_tank_config
+from hippoloc.drivers.fake_rtlsdr import FakeRtlSdr
+from hippoloc.drivers.rtlsdr_source import RtlSdrSource
+from hippoloc.em.simulate import synthesize_burst
+from hippoloc.live import localize_live_em
+
+
+def _recording(tank, seconds=0.6, seed=0):
+    """A static receiver at (2.0, 1.2, 0.4): continuous cu8 at 2.048 MS/s."""
+    from hippoloc.em.model import RssModel
+
+    em = tank.em
+    fs, fc = em.receiver.sample_rate_hz, em.receiver.center_frequency_hz
+    model = RssModel.from_config(em, tank.water, dims=3)
+    rng = np.random.default_rng(seed)
+    offsets = np.array([b.frequency_hz for b in em.beacons]) - fc
+    n_block = 102400
+    chunks = [synthesize_burst(model.sample(np.array([2.0, 1.2, 0.4]), rng), offsets, fs, n_block,
+                               rng, -50.0, 0j) for _ in range(int(seconds * fs / n_block))]
+    return np.concatenate(chunks)
+
+
+def test_fake_dongle_with_drops_and_an_unplug(example_tank):
+    tank = load_tank_config(example_tank)
+    data = _recording(tank)
+    state = {"pos": 0, "reads": 0, "unplugged": False}
+    opened = []
+
+    def factory():
+        opened.append(1)
+        return FakeRtlSdr(data, tank.em.receiver.sample_rate_hz, drop_every=7, unplug_after=12, state=state)
+
+    logs = []
+    src = RtlSdrSource(tank.em.receiver, 102400, device_factory=factory, backoff_s=(0.05,), log=logs.append)
+    estimates = []
+    loc = localize_live_em(tank, src, on_estimate=estimates.append, max_blocks=30)
+    # 30 blocks delivered; the fake lost every 7th read (5 of the first ~35) and was unplugged once
+    assert src.stats.blocks == 30
+    assert 3 <= src.stats.dropped_blocks <= 9, src.stats      # 5 lost by the fake, a few more on a busy machine
+    assert src.stats.reconnects == 1 and len(opened) == 2
+    assert any("stopped answering" in m for m in logs)
+    assert len(estimates) >= 25
+    assert np.linalg.norm(estimates[-1].x - [2.0, 1.2]) < 0.1
+    assert loc.counters.readings == 30
