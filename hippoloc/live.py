@@ -31,20 +31,22 @@ def localize_dataset(ds, realtime: bool = True, speed: float = 1.0, mavlink_url:
 
     if speed <= 0:
         raise HippolocError(f"--speed must be > 0, got {speed}")
-    t0_wall, t0_mono = time.time(), time.monotonic()
+    clock = {"wall": time.time(), "mono": time.monotonic()}
     first: list[float] = []
 
     def wall_time(t_s: float) -> float:
-        return t0_wall + (t_s - first[0]) / speed
+        return clock["wall"] + (t_s - first[0]) / speed
 
     sinks = Sinks(out, mavlink_url, wall_time, ds.plane_depth_m, rate_limit_hz, signing_key,
                   wait_autopilot_s, log)
 
     def pace(t_s: float) -> None:
         if not first:
+            # the clock starts with the first measurement, not with the setup before it
             first.append(t_s)
+            clock["wall"], clock["mono"] = time.time(), time.monotonic()
         if realtime:
-            delay = t0_mono + (t_s - first[0]) / speed - time.monotonic()
+            delay = clock["mono"] + (t_s - first[0]) / speed - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
 
@@ -54,10 +56,10 @@ def localize_dataset(ds, realtime: bool = True, speed: float = 1.0, mavlink_url:
     previous = signal.signal(signal.SIGTERM, on_term)
     try:
         result = replay(ds, method, pace=pace, on_estimate=sinks)
-        return result, (t0_wall, first[0] if first else 0.0)
+        return result, (clock["wall"], first[0] if first else 0.0)
     except (KeyboardInterrupt, _Stop):
         log("stopped")
-        return None, (t0_wall, first[0] if first else 0.0)
+        return None, (clock["wall"], first[0] if first else 0.0)
     finally:
         signal.signal(signal.SIGTERM, previous)
         sinks.close()
