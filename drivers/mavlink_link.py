@@ -154,6 +154,21 @@ class MavlinkLink:
         self.sent += 1
         return True
 
+    def send_neutral(self) -> None:
+        """A neutral hold: for ArduSub a centred MANUAL_CONTROL (which also keeps its 3 s
+        pilot-input failsafe fed), for PX4 a zero-velocity setpoint in the local frame."""
+        mavutil = _mavutil()
+        target = getattr(self, "target_system", 1)
+        with self._lock:
+            if self.autopilot == "px4":
+                # type_mask: use velocity only (ignore position, acceleration, yaw, yaw rate)
+                mask = 0b0000_1101_1100_0111
+                self.conn.mav.set_position_target_local_ned_send(
+                    0, target, 1, mavutil.mavlink.MAV_FRAME_LOCAL_NED, mask,
+                    0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+            else:
+                self.conn.mav.manual_control_send(target, 0, 0, 500, 0, 0)   # z 500: neutral thrust
+
     def arm(self, arm: bool = True, timeout_s: float = 3.0) -> bool:
         """MAV_CMD_COMPONENT_ARM_DISARM; True when the autopilot acknowledges it as accepted.
         Refused, with one line, over a network link without signing unless allowed."""

@@ -32,6 +32,7 @@ class VehicleSim:
     signing_key: bytes | None = None    # with a key, commands must be signed with it
     armed: bool = False
     rejected_commands: int = 0
+    manual_controls: list = field(default_factory=list)   # (t_wall, x, y, z, r)
 
     def __post_init__(self):
         from .mavlink_link import _mavutil
@@ -94,6 +95,8 @@ class VehicleSim:
                                                tuple(getattr(msg, "covariance", ()))))
             elif kind == "HEARTBEAT" and msg.get_srcSystem() == 255:
                 self.gcs_heartbeats += 1
+            elif kind == "MANUAL_CONTROL":
+                self.manual_controls.append((time.monotonic(), msg.x, msg.y, msg.z, msg.r))
             elif kind == "COMMAND_LONG":
                 m = self._mavutil.mavlink
                 if msg.command == m.MAV_CMD_COMPONENT_ARM_DISARM:

@@ -67,23 +67,49 @@ def localize_dataset(ds, realtime: bool = True, speed: float = 1.0, mavlink_url:
 
 class Sinks:
     """Where estimates go: a CSV stream (a file, line-buffered, or standard output) and
-    optionally the autopilot (VISION_POSITION_ESTIMATE stamped with the measurement time)."""
+    optionally the autopilot (VISION_POSITION_ESTIMATE stamped with the measurement time).
+
+    Failsafe: when no estimate has come for ``lost_after_s`` (the source stopped, or
+    localization failed), no position is sent and a neutral hold is commanded at 5 Hz until
+    estimates return; closing commands neutral once more."""
 
     def __init__(self, out, mavlink_url, wall_time, plane_depth_m, rate_limit_hz=30.0,
-                 signing_key=None, wait_autopilot_s=10.0, log=print):
+                 signing_key=None, wait_autopilot_s=10.0, log=print, lost_after_s: float = 0.5):
+        import threading
+
         self.wall_time = wall_time
         self.plane = plane_depth_m
+        self.log = log
         self.link = None
+        self.lost_after_s = lost_after_s
+        self.failsafe = False
+        self._last = time.monotonic()
+        self._stop = threading.Event()
         if mavlink_url:
             from .drivers.mavlink_link import MavlinkLink
 
             self.link = MavlinkLink(mavlink_url, rate_limit_hz=rate_limit_hz, signing_key=signing_key)
             log(f"autopilot: {self.link.wait_autopilot(wait_autopilot_s)} on {mavlink_url}")
+            self._watch = threading.Thread(target=self._watchdog, name="localization-watchdog", daemon=True)
+            self._watch.start()
         self.stream = sys.stdout if out in (None, "-") else open(out, "w", buffering=1)
         self.stream.write(",".join(ESTIMATE_COLUMNS) + "\n")
         self._iu = np.triu_indices(3)
 
+    def _watchdog(self) -> None:
+        while not self._stop.wait(0.1):
+            if time.monotonic() - self._last > self.lost_after_s:
+                if not self.failsafe:
+                    self.failsafe = True
+                    self.log(f"localization lost (no estimate for {self.lost_after_s:g} s): neutral hold")
+                self.link.send_neutral()
+                self._stop.wait(0.1)          # 5 Hz with the loop's own 0.1 s
+
     def __call__(self, est) -> None:
+        self._last = time.monotonic()
+        if self.failsafe:
+            self.failsafe = False
+            self.log("localization back")
         dims = est.x.size
         p = np.append(est.x, self.plane) if dims == 2 else est.x
         P = np.zeros((3, 3))
@@ -94,9 +120,12 @@ class Sinks:
             self.link.send_position(int(round(self.wall_time(est.t_s) * 1e6)), p, P)
 
     def close(self) -> None:
+        self._stop.set()
         if self.stream is not sys.stdout:
             self.stream.close()
         if self.link is not None:
+            self._watch.join(timeout=1)
+            self.link.send_neutral()       # our own shutdown leaves the vehicle neutral
             self.link.close()
 
 

@@ -139,3 +139,27 @@ def test_signing_key_file_and_network_rules(tmp_path):
     assert commanding_allowed("udpout:192.0.2.7:14550", signed=True)
     assert commanding_allowed("udpout:192.0.2.7:14550", signed=False, allow_unsigned=True)
     assert commanding_allowed("udpout:127.0.0.1:14550", signed=False)
+
+
+def test_stopping_the_source_commands_neutral_within_a_second():
+    from hippoloc.live import Sinks
+    from hippoloc.pipeline import Estimate
+
+    port = _free_udp_port()
+    sim = VehicleSim(f"udpin:127.0.0.1:{port}", "ardusub").start()
+    sinks = Sinks(None, f"udpout:127.0.0.1:{port}", lambda t: time.time(), 0.4, rate_limit_hz=0.0,
+                  log=lambda *a: None)
+    try:
+        for k in range(10):                                  # estimates at 20 Hz, then the source stops
+            sinks(Estimate(0.05 * k, np.array([1.0, 1.0]), np.eye(2) * 1e-4))
+            time.sleep(0.05)
+        stopped = time.monotonic()
+        time.sleep(1.2)
+        assert sinks.failsafe
+    finally:
+        sinks.close()
+        time.sleep(0.3)
+        sim.stop()
+    neutral = [m for m in sim.manual_controls if m[3] == 500 and m[1] == m[2] == m[4] == 0]
+    assert neutral and neutral[0][0] - stopped < 1.0
+    assert len(sim.positions) == 10                          # no positions once localization is lost
