@@ -112,6 +112,11 @@ class MavlinkLink:
         self._hb = threading.Thread(target=self._heartbeats, name="gcs-heartbeat", daemon=True)
         self._hb.start()
         self.sent = 0
+        self.heartbeat_timeout_s = 3.0
+        self._last_heartbeat = -math.inf
+        import queue
+
+        self._acks: queue.Queue = queue.Queue()
 
     def _heartbeats(self) -> None:
         mavutil = _mavutil()
@@ -138,6 +143,9 @@ class MavlinkLink:
             self.autopilot = {mavutil.mavlink.MAV_AUTOPILOT_PX4: "px4",
                               mavutil.mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot"}.get(msg.autopilot, "other")
             self.target_system = msg.get_srcSystem()
+            self._last_heartbeat = time.monotonic()
+            self._reader = threading.Thread(target=self._read, name="mavlink-reader", daemon=True)
+            self._reader.start()
             return self.autopilot
         raise HippolocError(f"no autopilot heartbeat on {self.url} within {timeout_s:g} s")
 
@@ -146,6 +154,8 @@ class MavlinkLink:
         now = time.monotonic()
         if not force and now - self._last_sent < self.min_interval_s:
             return False
+        if not self.autopilot_alive:
+            return False            # the autopilot is gone: wait for its heartbeat to return
         x, y, z = (float(v) for v in p_xyz)
         with self._lock:
             self.conn.mav.vision_position_estimate_send(int(t_usec), x, y, z, 0.0, 0.0, 0.0,
@@ -153,6 +163,28 @@ class MavlinkLink:
         self._last_sent = now
         self.sent += 1
         return True
+
+    def _read(self) -> None:
+        """The one reader of the connection once the autopilot is known: heartbeats keep
+        ``autopilot_alive`` up, acknowledgements go to ``arm``."""
+        while not self._stop.is_set():
+            try:
+                msg = self.conn.recv_match(blocking=True, timeout=0.2)
+            except OSError:
+                msg = None
+            if msg is None:
+                continue
+            kind = msg.get_type()
+            if kind == "HEARTBEAT" and msg.get_srcSystem() == getattr(self, "target_system", None):
+                self._last_heartbeat = time.monotonic()
+            elif kind == "COMMAND_ACK":
+                self._acks.put(msg)
+
+    @property
+    def autopilot_alive(self) -> bool:
+        """The autopilot's heartbeat came within ``heartbeat_timeout_s``: while it does not,
+        nothing but our heartbeat is sent, and everything resumes when it returns."""
+        return time.monotonic() - self._last_heartbeat <= self.heartbeat_timeout_s
 
     def send_neutral(self) -> None:
         """A neutral hold: for ArduSub a centred MANUAL_CONTROL (which also keeps its 3 s
@@ -180,14 +212,21 @@ class MavlinkLink:
         cmd = mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM
         with self._lock:
             self.conn.mav.command_long_send(target, 1, cmd, 0, 1.0 if arm else 0.0, 0, 0, 0, 0, 0, 0)
+        import queue
+
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
-            ack = self.conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.2)
-            if ack is not None and ack.command == cmd:
+            try:
+                ack = self._acks.get(timeout=max(deadline - time.monotonic(), 0.01))
+            except queue.Empty:
+                break
+            if ack.command == cmd:
                 return ack.result == mavutil.mavlink.MAV_RESULT_ACCEPTED
         return False
 
     def close(self) -> None:
         self._stop.set()
         self._hb.join(timeout=2)
+        if getattr(self, "_reader", None) is not None:
+            self._reader.join(timeout=2)
         self.conn.close()

@@ -102,7 +102,8 @@ class Sinks:
                 if not self.failsafe:
                     self.failsafe = True
                     self.log(f"localization lost (no estimate for {self.lost_after_s:g} s): neutral hold")
-                self.link.send_neutral()
+                if self.link.autopilot_alive:
+                    self.link.send_neutral()
                 self._stop.wait(0.1)          # 5 Hz with the loop's own 0.1 s
 
     def __call__(self, est) -> None:
@@ -125,7 +126,8 @@ class Sinks:
             self.stream.close()
         if self.link is not None:
             self._watch.join(timeout=1)
-            self.link.send_neutral()       # our own shutdown leaves the vehicle neutral
+            if self.link.autopilot_alive:
+                self.link.send_neutral()   # our own shutdown leaves the vehicle neutral
             self.link.close()
 
 

@@ -163,3 +163,31 @@ def test_stopping_the_source_commands_neutral_within_a_second():
     neutral = [m for m in sim.manual_controls if m[3] == 500 and m[1] == m[2] == m[4] == 0]
     assert neutral and neutral[0][0] - stopped < 1.0
     assert len(sim.positions) == 10                          # no positions once localization is lost
+
+
+def test_a_vanished_vehicle_stops_the_link_until_it_returns():
+    from hippoloc.drivers.mavlink_link import MavlinkLink
+
+    port = _free_udp_port()
+    url = f"udpin:127.0.0.1:{port}"
+    sim = VehicleSim(url, "ardusub").start()
+    link = MavlinkLink(f"udpout:127.0.0.1:{port}", rate_limit_hz=0.0)
+    link.heartbeat_timeout_s = 1.5
+    try:
+        link.wait_autopilot(5.0)
+        assert link.send_position(1, [1, 1, 0.4], np.eye(3))
+        sim.stop()                                       # the vehicle goes away
+        time.sleep(2.0)
+        assert not link.autopilot_alive
+        assert not link.send_position(2, [1, 1, 0.4], np.eye(3))      # nothing is sent to it
+        sim = VehicleSim(url, "ardusub").start()         # ... and comes back on the same port
+        deadline = time.monotonic() + 5
+        while not link.autopilot_alive and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert link.autopilot_alive
+        assert link.send_position(3, [1, 1, 0.4], np.eye(3))
+        time.sleep(0.3)
+        assert [p.usec for p in sim.positions] == [3]
+    finally:
+        link.close()
+        sim.stop()
