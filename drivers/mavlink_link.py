@@ -164,6 +164,32 @@ class MavlinkLink:
         self.sent += 1
         return True
 
+    def send_gps(self, t_usec: int, lat_deg: float, lon_deg: float, alt_m: float, P_xyz,
+                 force: bool = False) -> bool:
+        """GPS_INPUT, as a Water Linked underwater GPS sends it: position only (velocities
+        ignored), accuracies from the covariance; rate-limited like send_position."""
+        mavutil = _mavutil()
+        now = time.monotonic()
+        if not force and now - self._last_sent < self.min_interval_s:
+            return False
+        if not self.autopilot_alive:
+            return False
+        P = np.asarray(P_xyz, float)
+        horiz = float(np.sqrt(max(np.linalg.eigvalsh(P[:2, :2]).max(), 0.0)))
+        vert = float(np.sqrt(max(P[2, 2], 0.0)))
+        m = mavutil.mavlink
+        ignore = (m.GPS_INPUT_IGNORE_FLAG_VEL_HORIZ | m.GPS_INPUT_IGNORE_FLAG_VEL_VERT
+                  | m.GPS_INPUT_IGNORE_FLAG_SPEED_ACCURACY)
+        gps_s = t_usec / 1e6 - 315964800 + 18          # GPS epoch and leap seconds
+        week, week_ms = int(gps_s // 604800), int((gps_s % 604800) * 1000)
+        with self._lock:
+            self.conn.mav.gps_input_send(int(t_usec), 0, ignore, week_ms, week, 3,
+                                         int(round(lat_deg * 1e7)), int(round(lon_deg * 1e7)), float(alt_m),
+                                         1.0, 1.0, 0, 0, 0, 0, horiz, vert, 10)
+        self._last_sent = now
+        self.sent += 1
+        return True
+
     def _read(self) -> None:
         """The one reader of the connection once the autopilot is known: heartbeats keep
         ``autopilot_alive`` up, acknowledgements go to ``arm``."""

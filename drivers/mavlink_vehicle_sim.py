@@ -33,6 +33,7 @@ class VehicleSim:
     armed: bool = False
     rejected_commands: int = 0
     manual_controls: list = field(default_factory=list)   # (t_wall, x, y, z, r)
+    gps_inputs: list = field(default_factory=list)        # (t_wall, usec, lat_deg, lon_deg, alt_m, h_acc)
 
     def __post_init__(self):
         from .mavlink_link import _mavutil
@@ -50,7 +51,8 @@ class VehicleSim:
             m = mavutil.mavlink
 
             def allow_unsigned(mav, msg_id):
-                ok = msg_id in (m.MAVLINK_MSG_ID_HEARTBEAT, m.MAVLINK_MSG_ID_VISION_POSITION_ESTIMATE)
+                ok = msg_id in (m.MAVLINK_MSG_ID_HEARTBEAT, m.MAVLINK_MSG_ID_VISION_POSITION_ESTIMATE,
+                                m.MAVLINK_MSG_ID_GPS_INPUT)
                 if not ok:
                     self.rejected_commands += 1
                 return ok
@@ -95,6 +97,9 @@ class VehicleSim:
                                                tuple(getattr(msg, "covariance", ()))))
             elif kind == "HEARTBEAT" and msg.get_srcSystem() == 255:
                 self.gcs_heartbeats += 1
+            elif kind == "GPS_INPUT":
+                self.gps_inputs.append((time.monotonic(), int(msg.time_usec), msg.lat / 1e7,
+                                        msg.lon / 1e7, msg.alt, msg.horiz_accuracy))
             elif kind == "MANUAL_CONTROL":
                 self.manual_controls.append((time.monotonic(), msg.x, msg.y, msg.z, msg.r))
             elif kind == "COMMAND_LONG":

@@ -196,6 +196,9 @@ def _parser() -> argparse.ArgumentParser:
     lo.add_argument("--out", default="-", help="estimates CSV (default: standard output)")
     lo.add_argument("--method", choices=("ekf", "pf"), default="ekf", help="estimator (default ekf)")
     lo.add_argument("--signing-key", type=Path, help="MAVLink 2 signing key file (32 bytes, mode 600)")
+    lo.add_argument("--position-message", choices=("vision", "gps"), default="vision",
+                    help="VISION_POSITION_ESTIMATE (local frame, default) or GPS_INPUT from the tank "
+                         "config's [geodetic] origin, as an underwater GPS sends it")
     lo.add_argument("--tank", type=Path, help="--live: the tank config (receiver settings, beacons)")
     lo.add_argument("--calibration", type=Path, help="--live: calibration file (default: the config prior)")
     lo.add_argument("--fake-sdr", type=Path, metavar="DATASET",
@@ -459,8 +462,19 @@ def _localize(args) -> int:
 
         key = load_signing_key(args.signing_key)
     ds = load_dataset(args.source)
-    localize_dataset(ds, args.realtime, args.speed, args.mavlink, args.out, args.method, signing_key=key)
+    geodetic = _geodetic(args, ds.tank)
+    localize_dataset(ds, args.realtime, args.speed, args.mavlink, args.out, args.method, signing_key=key,
+                     geodetic=geodetic)
     return 0
+
+
+def _geodetic(args, tank):
+    if args.position_message != "gps":
+        return None
+    if tank.geodetic is None:
+        raise HippolocError("--position-message gps needs a [geodetic] origin in the tank config "
+                            "(docs/tank-config.md)", tank.path)
+    return tank.geodetic
 
 
 def _localize_live(args) -> int:
@@ -504,7 +518,7 @@ def _localize_live(args) -> int:
                           log=lambda m: print(m, file=sys.stderr))
     t0 = time.time()
     sinks = Sinks(args.out, args.mavlink, lambda t: t0 + t, float(tank.em.positions[:, 2].mean()),
-                  signing_key=key, log=lambda m: print(m, file=sys.stderr))
+                  signing_key=key, log=lambda m: print(m, file=sys.stderr), geodetic=_geodetic(args, tank))
     max_blocks = None if args.duration is None else int(args.duration * tank.em.receiver.sample_rate_hz / block)
     try:
         localize_live_em(tank, source, cal, method=args.method, on_estimate=sinks, max_blocks=max_blocks)

@@ -248,12 +248,46 @@ class GantryConfig:
 
 
 @dataclass(frozen=True)
+class GeodeticOrigin:
+    """Where the tank frame's origin is on Earth, for GPS_INPUT: the tank's x axis points
+    ``heading_deg`` clockwise from true north, z is down."""
+
+    latitude_deg: float
+    longitude_deg: float
+    altitude_m: float = 0.0
+    heading_deg: float = 0.0
+
+    def __post_init__(self):
+        if not -90 <= self.latitude_deg <= 90:
+            raise ConfigValueError("geodetic.latitude_deg", "expected -90 to 90")
+        if not -180 <= self.longitude_deg <= 180:
+            raise ConfigValueError("geodetic.longitude_deg", "expected -180 to 180")
+        if not 0 <= self.heading_deg < 360:
+            raise ConfigValueError("geodetic.heading_deg", "expected 0 to 360")
+
+    def to_geodetic(self, p_tank):
+        """(latitude deg, longitude deg, altitude m) of a tank-frame position (small-area
+        approximation: a tank is metres, not kilometres)."""
+        import math
+
+        x, y, z = (float(v) for v in p_tank)
+        h = math.radians(self.heading_deg)
+        north = x * math.cos(h) - y * math.sin(h)
+        east = x * math.sin(h) + y * math.cos(h)
+        r = 6378137.0
+        lat = self.latitude_deg + math.degrees(north / r)
+        lon = self.longitude_deg + math.degrees(east / (r * math.cos(math.radians(self.latitude_deg))))
+        return lat, lon, self.altitude_m - z
+
+
+@dataclass(frozen=True)
 class TankConfig:
     tank: Tank
     water: Water = field(default_factory=Water)
     em: EMConfig | None = None
     acoustic: AcousticConfig | None = None
     gantry: GantryConfig | None = None
+    geodetic: GeodeticOrigin | None = None
     path: Path | None = field(default=None, compare=False)
 
     def __post_init__(self):
@@ -308,12 +342,19 @@ def _build(top: TableReader, path: Path) -> TankConfig:
     em = _build_em(top.table("em", required=False))
     acoustic = _build_acoustic(top.table("acoustic", required=False))
     gantry = _build_gantry(top.table("gantry", required=False))
+    geodetic = None
+    g = top.table("geodetic", required=False)
+    if g is not None:
+        geodetic = GeodeticOrigin(g.get("latitude_deg", "float"), g.get("longitude_deg", "float"),
+                                  g.get("altitude_m", "float", 0.0), g.get("heading_deg", "float", 0.0))
+        g.finish()
     top.finish()
     if em is None and acoustic is None:
         raise HippolocError("neither an [em] nor an [acoustic] section: nothing to localize with", path)
     if gantry is not None and not tank.contains([0, 0, gantry.mount_depth_m]):
         raise HippolocError("gantry.mount_depth_m: outside the tank depth", path)
-    return TankConfig(tank=tank, water=water, em=em, acoustic=acoustic, gantry=gantry, path=path)
+    return TankConfig(tank=tank, water=water, em=em, acoustic=acoustic, gantry=gantry,
+                      geodetic=geodetic, path=path)
 
 
 def _build_gantry(g: TableReader | None) -> GantryConfig | None:

@@ -26,7 +26,7 @@ class _Stop(Exception):
 def localize_dataset(ds, realtime: bool = True, speed: float = 1.0, mavlink_url: str | None = None,
                      out: str | Path | None = None, method: str = "ekf", wait_autopilot_s: float = 10.0,
                      rate_limit_hz: float = 30.0, signing_key: bytes | None = None,
-                     log=lambda *a: print(*a, file=sys.stderr)):
+                     geodetic=None, log=lambda *a: print(*a, file=sys.stderr)):
     from .replay import replay
 
     if speed <= 0:
@@ -38,7 +38,7 @@ def localize_dataset(ds, realtime: bool = True, speed: float = 1.0, mavlink_url:
         return clock["wall"] + (t_s - first[0]) / speed
 
     sinks = Sinks(out, mavlink_url, wall_time, ds.plane_depth_m, rate_limit_hz, signing_key,
-                  wait_autopilot_s, log)
+                  wait_autopilot_s, log, geodetic=geodetic)
 
     def pace(t_s: float) -> None:
         if not first:
@@ -74,11 +74,13 @@ class Sinks:
     estimates return; closing commands neutral once more."""
 
     def __init__(self, out, mavlink_url, wall_time, plane_depth_m, rate_limit_hz=30.0,
-                 signing_key=None, wait_autopilot_s=10.0, log=print, lost_after_s: float = 0.5):
+                 signing_key=None, wait_autopilot_s=10.0, log=print, lost_after_s: float = 0.5,
+                 geodetic=None):
         import threading
 
         self.wall_time = wall_time
         self.plane = plane_depth_m
+        self.geodetic = geodetic          # set: positions go out as GPS_INPUT from this origin
         self.log = log
         self.link = None
         self.lost_after_s = lost_after_s
@@ -118,7 +120,11 @@ class Sinks:
         self.stream.write(",".join(f"{v:.7g}" for v in (est.t_s, *p, *P[self._iu])) + "\n")
         if self.link is not None:
             # stamped with when the measurement was made, not when it is sent
-            self.link.send_position(int(round(self.wall_time(est.t_s) * 1e6)), p, P)
+            usec = int(round(self.wall_time(est.t_s) * 1e6))
+            if self.geodetic is not None:
+                self.link.send_gps(usec, *self.geodetic.to_geodetic(p), P)
+            else:
+                self.link.send_position(usec, p, P)
 
     def close(self) -> None:
         self._stop.set()

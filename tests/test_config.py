@@ -62,3 +62,11 @@ def test_invalid_toml_and_missing_file(tmp_path):
         _load(tmp_path, "[tank\nsize_m = 1")
     with pytest.raises(HippolocError, match="tank config not found"):
         load_tank_config(tmp_path / "nope.toml")
+
+
+def test_geodetic_origin(tmp_path, tank_text):
+    cfg = _load(tmp_path, tank_text + "\n[geodetic]\nlatitude_deg = 53.5\nlongitude_deg = 9.9\nheading_deg = 0.0\n")
+    lat, lon, alt = cfg.geodetic.to_geodetic((111.32, 0.0, 0.5))        # ~0.001 deg north
+    assert lat == pytest.approx(53.501, abs=2e-6) and lon == pytest.approx(9.9) and alt == -0.5
+    with pytest.raises(HippolocError, match=r"geodetic\.latitude_deg: expected -90 to 90"):
+        _load(tmp_path, tank_text + "\n[geodetic]\nlatitude_deg = 95.0\nlongitude_deg = 9.9\n")

@@ -191,3 +191,29 @@ def test_a_vanished_vehicle_stops_the_link_until_it_returns():
     finally:
         link.close()
         sim.stop()
+
+
+def test_gps_input_from_the_tank_origin():
+    from hippoloc.config import GeodeticOrigin
+    from hippoloc.live import Sinks
+    from hippoloc.pipeline import Estimate
+
+    origin = GeodeticOrigin(53.5, 9.9, 2.0, heading_deg=90.0)     # tank x points east
+    port = _free_udp_port()
+    sim = VehicleSim(f"udpin:127.0.0.1:{port}", "ardusub").start()
+    sinks = Sinks(None, f"udpout:127.0.0.1:{port}", lambda t: 1.7e9 + t, 0.4, rate_limit_hz=0.0,
+                  log=lambda *a: None, geodetic=origin)
+    try:
+        sinks(Estimate(1.0, np.array([3.0, 1.0]), np.diag([0.04, 0.01])))
+        time.sleep(0.3)
+    finally:
+        sinks.close()
+        sim.stop()
+    (_, usec, lat, lon, alt, h_acc), = sim.gps_inputs
+    assert usec == int(1.7e9 + 1.0) * 10**6
+    r = 6378137.0
+    north = np.radians(lat - 53.5) * r
+    east = np.radians(lon - 9.9) * r * np.cos(np.radians(53.5))
+    assert abs(east - 3.0) < 0.02 and abs(north - (-1.0)) < 0.02   # x east, y south (heading 90)
+    assert alt == pytest.approx(2.0 - 0.4)
+    assert h_acc == pytest.approx(0.2, rel=1e-6)
