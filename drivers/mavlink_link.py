@@ -227,13 +227,53 @@ class MavlinkLink:
             else:
                 self.conn.mav.manual_control_send(target, 0, 0, 500, 0, 0)   # z 500: neutral thrust
 
+    def set_box(self, size_m, margin_m: float = 0.1) -> None:
+        """Setpoints must lie in the tank box [0, size] shrunk by ``margin_m``."""
+        self._box = (np.full(3, margin_m), np.asarray(size_m, float) - margin_m)
+
+    def _check_command(self) -> None:
+        if not self.may_command:
+            raise HippolocError(f"refusing to command over {self.url!r} without MAVLink signing: "
+                                "give a signing key, or allow unsigned commands explicitly")
+
+    def send_position_target(self, xyz) -> bool:
+        """A position setpoint (SET_POSITION_TARGET_LOCAL_NED), sent once per new target:
+        ArduSub restarts its trajectory on every repeat, so repeating one stalls the vehicle.
+        A target outside the tank box (minus the margin) is refused."""
+        mavutil = _mavutil()
+        self._check_command()
+        p = np.asarray(xyz, float)
+        box = getattr(self, "_box", None)
+        if box is not None and (np.any(p < box[0]) or np.any(p > box[1])):
+            raise HippolocError(f"setpoint {p.round(3).tolist()} is outside the tank box less its "
+                                f"margin [{box[0].round(2).tolist()} .. {box[1].round(2).tolist()}] m")
+        if getattr(self, "_last_target", None) is not None and np.array_equal(p, self._last_target):
+            return False
+        mask = 0b0000_1111_1111_1000        # position only
+        with self._lock:
+            self.conn.mav.set_position_target_local_ned_send(
+                0, getattr(self, "target_system", 1), 1, mavutil.mavlink.MAV_FRAME_LOCAL_NED, mask,
+                float(p[0]), float(p[1]), float(p[2]), 0, 0, 0, 0, 0, 0, 0, 0)
+        self._last_target = p
+        return True
+
+    def send_velocity(self, vxyz) -> None:
+        """A velocity setpoint; velocities are streamed (ArduSub drops one after 3 s)."""
+        mavutil = _mavutil()
+        self._check_command()
+        v = np.asarray(vxyz, float)
+        mask = 0b0000_1111_1100_0111        # velocity only
+        with self._lock:
+            self.conn.mav.set_position_target_local_ned_send(
+                0, getattr(self, "target_system", 1), 1, mavutil.mavlink.MAV_FRAME_LOCAL_NED, mask,
+                0, 0, 0, float(v[0]), float(v[1]), float(v[2]), 0, 0, 0, 0, 0)
+        self._last_target = None            # after a velocity, a position target is new again
+
     def arm(self, arm: bool = True, timeout_s: float = 3.0) -> bool:
         """MAV_CMD_COMPONENT_ARM_DISARM; True when the autopilot acknowledges it as accepted.
         Refused, with one line, over a network link without signing unless allowed."""
         mavutil = _mavutil()
-        if not self.may_command:
-            raise HippolocError(f"refusing to command over {self.url!r} without MAVLink signing: "
-                                "give a signing key, or allow unsigned commands explicitly")
+        self._check_command()
         target = getattr(self, "target_system", 1)
         cmd = mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM
         with self._lock:

@@ -34,6 +34,7 @@ class VehicleSim:
     rejected_commands: int = 0
     manual_controls: list = field(default_factory=list)   # (t_wall, x, y, z, r)
     gps_inputs: list = field(default_factory=list)        # (t_wall, usec, lat_deg, lon_deg, alt_m, h_acc)
+    targets: list = field(default_factory=list)           # (t_wall, type_mask, x, y, z, vx, vy, vz)
 
     def __post_init__(self):
         from .mavlink_link import _mavutil
@@ -97,6 +98,9 @@ class VehicleSim:
                                                tuple(getattr(msg, "covariance", ()))))
             elif kind == "HEARTBEAT" and msg.get_srcSystem() == 255:
                 self.gcs_heartbeats += 1
+            elif kind == "SET_POSITION_TARGET_LOCAL_NED":
+                self.targets.append((time.monotonic(), msg.type_mask, msg.x, msg.y, msg.z,
+                                     msg.vx, msg.vy, msg.vz))
             elif kind == "GPS_INPUT":
                 self.gps_inputs.append((time.monotonic(), int(msg.time_usec), msg.lat / 1e7,
                                         msg.lon / 1e7, msg.alt, msg.horiz_accuracy))

@@ -217,3 +217,29 @@ def test_gps_input_from_the_tank_origin():
     assert abs(east - 3.0) < 0.02 and abs(north - (-1.0)) < 0.02   # x east, y south (heading 90)
     assert alt == pytest.approx(2.0 - 0.4)
     assert h_acc == pytest.approx(0.2, rel=1e-6)
+
+
+def test_setpoints_once_per_target_and_inside_the_tank():
+    from hippoloc.drivers.mavlink_link import MavlinkLink
+    from hippoloc.errors import HippolocError
+
+    port = _free_udp_port()
+    sim = VehicleSim(f"udpin:127.0.0.1:{port}", "ardusub").start()
+    link = MavlinkLink(f"udpout:127.0.0.1:{port}")
+    link.set_box((4.0, 2.4, 1.2), margin_m=0.2)
+    try:
+        link.wait_autopilot(5.0)
+        assert link.send_position_target([1.0, 1.0, 0.5])
+        assert not link.send_position_target([1.0, 1.0, 0.5])   # the same target is not repeated
+        for _ in range(3):
+            link.send_velocity([0.1, 0.0, 0.0])                 # velocities stream
+        assert link.send_position_target([1.0, 1.0, 0.5])       # new again after a velocity
+        with pytest.raises(HippolocError, match="outside the tank box"):
+            link.send_position_target([3.9, 1.0, 0.5])          # beyond 4.0 - 0.2
+        time.sleep(0.3)
+    finally:
+        link.close()
+        sim.stop()
+    kinds = ["pos" if t[1] & 0b111 == 0 else "vel" for t in sim.targets]
+    assert kinds == ["pos", "vel", "vel", "vel", "pos"]
+    assert sim.targets[0][2:5] == pytest.approx((1.0, 1.0, 0.5))
