@@ -204,6 +204,9 @@ def _parser() -> argparse.ArgumentParser:
     lo.add_argument("--fake-sdr", type=Path, metavar="DATASET",
                     help="--live: play this dataset's I/Q through a fake dongle at real-time pace")
     lo.add_argument("--duration", type=float, help="--live: stop after this many seconds")
+    lo.add_argument("--record", type=Path, metavar="DIR",
+                    help="--live: record the I/Q as SigMF into DIR while localizing (readable up to "
+                         "its last flush after a crash)")
 
     vs = sub.add_parser("vehicle-sim", help="a MAVLink vehicle to test against",
                         description="A MAVLink vehicle in pure Python: heartbeats as ArduSub or PX4, and a "
@@ -520,13 +523,34 @@ def _localize_live(args) -> int:
     sinks = Sinks(args.out, args.mavlink, lambda t: t0 + t, float(tank.em.positions[:, 2].mean()),
                   signing_key=key, log=lambda m: print(m, file=sys.stderr), geodetic=_geodetic(args, tank))
     max_blocks = None if args.duration is None else int(args.duration * tank.em.receiver.sample_rate_hz / block)
+    recorder = None
+    if args.record is not None:
+        import shutil
+
+        from .recording.sigmf import SigmfRecorder
+
+        args.record.mkdir(parents=True, exist_ok=True)
+        if (args.record / "em.sigmf-data").exists():
+            raise HippolocError("a recording is already there; choose another --record directory", args.record)
+        shutil.copyfile(args.tank, args.record / "tank.toml")
+        recorder = SigmfRecorder(args.record / "em", tank.em.receiver.sample_rate_hz)
+    import signal
+
+    def on_term(signum, frame):
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, on_term)
     try:
-        localize_live_em(tank, source, cal, method=args.method, on_estimate=sinks, max_blocks=max_blocks)
+        localize_live_em(tank, source, cal, method=args.method, on_estimate=sinks, max_blocks=max_blocks,
+                         recorder=recorder)
     except KeyboardInterrupt:
         print("stopped", file=sys.stderr)
     finally:
+        signal.signal(signal.SIGTERM, previous)
         source.stop()
         sinks.close()
+        if recorder is not None:
+            recorder.close()
         print(f"{source.stats.blocks} blocks, {source.stats.dropped_blocks} dropped, "
               f"{source.stats.reconnects} reconnects", file=sys.stderr)
     return 0

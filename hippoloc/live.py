@@ -139,7 +139,7 @@ class Sinks:
 
 def localize_live_em(tank, source, calibration=None, dims: int = 2, plane_depth_m: float | None = None,
                      method: str = "ekf", q_m2_per_s: float = 0.01, on_estimate=None,
-                     max_blocks: int | None = None):
+                     max_blocks: int | None = None, recorder=None):
     """Live EM localization: IQBlocks from ``source`` (an RtlSdrSource, real or fake) through
     the RSS extractor into the localizer, estimates to ``on_estimate`` as they come."""
     from .em.model import RssModel
@@ -155,6 +155,8 @@ def localize_live_em(tank, source, calibration=None, dims: int = 2, plane_depth_
     extractor = RssExtractor(tank.em)
     n = 0
     for block in source.blocks():
+        if recorder is not None:
+            recorder.append(block.t0_s, block.data, block.center_frequency_hz)
         reading = extractor.process(block)
         if reading is not None:
             est = loc.add_rss(reading.t_s, model, reading.rss_db)

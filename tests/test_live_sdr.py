@@ -47,3 +47,32 @@ def test_fake_dongle_with_drops_and_an_unplug(example_tank):
     assert len(estimates) >= 25
     assert np.linalg.norm(estimates[-1].x - [2.0, 1.2]) < 0.1
     assert loc.counters.readings == 30
+
+
+def test_a_killed_live_recording_is_readable(sim_inside, tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from hippoloc.iq import open_sigmf
+
+    rec = tmp_path / "rec"
+    proc = subprocess.Popen([sys.executable, "-m", "hippoloc", "localize", "--live", "--tank",
+                             str(sim_inside / "tank.toml"), "--fake-sdr", str(sim_inside), "--record", str(rec),
+                             "--out", str(tmp_path / "e.csv")], cwd="/", stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        meta = rec / "em.sigmf-meta"
+        if meta.exists() and b'"hippoloc:flushed_samples": 0' not in meta.read_bytes():
+            break
+        time.sleep(0.1)
+    time.sleep(1.5)
+    os.kill(proc.pid, signal.SIGKILL)              # no chance to finalize anything
+    proc.wait()
+    r = open_sigmf(rec / "em.sigmf-meta")
+    assert r.n_samples >= 2.048e6                  # at least the first second's flush
+    assert r.sample_rate_hz == 2.048e6 and r.captures[0].center_frequency_hz == 433.75e6
+    n = sum(b.n_samples for b in r.iter_blocks(1 << 20))
+    assert n == r.n_samples
