@@ -190,6 +190,24 @@ class MavlinkLink:
         self.sent += 1
         return True
 
+    def keep_alive(self, on: bool = True, rate_hz: float = 2.0) -> None:
+        """Neutral MANUAL_CONTROL at ``rate_hz`` while on: ArduSub disarms 3 s after the last
+        pilot input, so a vehicle commanded by setpoints needs it."""
+        self._keepalive_period = 1.0 / rate_hz if on else None
+        if on and getattr(self, "_ka", None) is None:
+            def loop():
+                while not self._stop.is_set():
+                    period = self._keepalive_period
+                    if period is None:
+                        self._stop.wait(0.1)
+                        continue
+                    if self.autopilot_alive:
+                        self.send_neutral()
+                    self._stop.wait(period)
+
+            self._ka = threading.Thread(target=loop, name="manual-control-keepalive", daemon=True)
+            self._ka.start()
+
     def _read(self) -> None:
         """The one reader of the connection once the autopilot is known: heartbeats keep
         ``autopilot_alive`` up, acknowledgements go to ``arm``."""
@@ -293,6 +311,7 @@ class MavlinkLink:
     def close(self) -> None:
         self._stop.set()
         self._hb.join(timeout=2)
-        if getattr(self, "_reader", None) is not None:
-            self._reader.join(timeout=2)
+        for t in (getattr(self, "_reader", None), getattr(self, "_ka", None)):
+            if t is not None:
+                t.join(timeout=2)
         self.conn.close()

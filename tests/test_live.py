@@ -243,3 +243,45 @@ def test_setpoints_once_per_target_and_inside_the_tank():
     kinds = ["pos" if t[1] & 0b111 == 0 else "vel" for t in sim.targets]
     assert kinds == ["pos", "vel", "vel", "vel", "pos"]
     assert sim.targets[0][2:5] == pytest.approx((1.0, 1.0, 0.5))
+
+
+def test_ardusub_pilot_input_failsafe_and_the_keep_alive():
+    from hippoloc.drivers.mavlink_link import MavlinkLink
+
+    port = _free_udp_port()
+    sim = VehicleSim(f"udpin:127.0.0.1:{port}", "ardusub", pilot_input_timeout_s=1.0).start()
+    link = MavlinkLink(f"udpout:127.0.0.1:{port}")
+    try:
+        link.wait_autopilot(5.0)
+        assert link.arm(True)
+        time.sleep(1.6)                                  # no pilot input: the vehicle disarms
+        assert not sim.armed and sim.failsafes[-1][1] == "pilot input"
+        link.keep_alive(True)
+        assert link.arm(True)
+        time.sleep(1.6)                                  # neutral MANUAL_CONTROL at 2 Hz keeps it armed
+        assert sim.armed
+        link.keep_alive(False)
+        time.sleep(1.6)
+        assert not sim.armed and len(sim.failsafes) == 2
+    finally:
+        link.close()
+        sim.stop()
+
+
+def test_ardusub_gcs_heartbeat_failsafe():
+    from hippoloc.drivers.mavlink_link import MavlinkLink
+
+    port = _free_udp_port()
+    sim = VehicleSim(f"udpin:127.0.0.1:{port}", "ardusub", pilot_input_timeout_s=30.0,
+                     gcs_timeout_s=1.5).start()
+    link = MavlinkLink(f"udpout:127.0.0.1:{port}")
+    try:
+        link.wait_autopilot(5.0)
+        assert link.arm(True)
+        time.sleep(2.5)                                  # our heartbeat at 1 Hz keeps it armed
+        assert sim.armed
+        link.close()                                     # the GCS goes silent
+        time.sleep(2.2)
+        assert not sim.armed and sim.failsafes[-1][1] == "GCS heartbeat"
+    finally:
+        sim.stop()
