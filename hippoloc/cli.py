@@ -517,6 +517,8 @@ def _localize_live(args) -> int:
         from .drivers.mavlink_link import load_signing_key
 
         key = load_signing_key(args.signing_key)
+    if args.record is not None and (args.record / "em.sigmf-data").exists():
+        raise HippolocError("a recording is already there; choose another --record directory", args.record)
     source = RtlSdrSource(tank.em.receiver, block, device_factory=factory,
                           log=lambda m: print(m, file=sys.stderr))
     t0 = time.time()
@@ -530,8 +532,6 @@ def _localize_live(args) -> int:
         from .recording.sigmf import SigmfRecorder
 
         args.record.mkdir(parents=True, exist_ok=True)
-        if (args.record / "em.sigmf-data").exists():
-            raise HippolocError("a recording is already there; choose another --record directory", args.record)
         shutil.copyfile(args.tank, args.record / "tank.toml")
         recorder = SigmfRecorder(args.record / "em", tank.em.receiver.sample_rate_hz)
     import signal

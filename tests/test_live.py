@@ -285,3 +285,25 @@ def test_ardusub_gcs_heartbeat_failsafe():
         assert not sim.armed and sim.failsafes[-1][1] == "GCS heartbeat"
     finally:
         sim.stop()
+
+
+def test_localize_bad_inputs(sim_inside, tmp_path, capsys):
+    from hippoloc.cli import main
+
+    def err(args, pattern):
+        assert main([str(a) for a in args]) == 2
+        e = capsys.readouterr().err.strip()
+        assert len(e.splitlines()) == 1 and pattern in e, e
+
+    err(["localize", "--source", tmp_path / "none"], "dataset directory not found")
+    err(["localize", "--source", sim_inside, "--realtime", "--speed", "0"], "--speed must be > 0")
+    err(["localize", "--source", sim_inside, "--position-message", "gps"], "needs a [geodetic] origin")
+    key = tmp_path / "key"
+    key.write_bytes(bytes(32))
+    key.chmod(0o644)
+    err(["localize", "--source", sim_inside, "--signing-key", key], "accessible to others")
+    rec = tmp_path / "rec"
+    rec.mkdir()
+    (rec / "em.sigmf-data").write_bytes(b"")
+    err(["localize", "--live", "--tank", sim_inside / "tank.toml", "--fake-sdr", sim_inside,
+         "--record", rec, "--duration", "0.2"], "a recording is already there")
