@@ -9,7 +9,6 @@ import numpy as np
 
 from .. import __version__
 from ..dataset import Dataset
-from ..em.rss import RssExtractor
 from ..errors import HippolocError
 from .file import BeaconRangeModel, RangeCalibration, load_calibration
 from .fit import BeaconFit, cluster_positions, cross_validated_range_error, fit_beacon
@@ -53,26 +52,15 @@ def readings_at_known_positions(ds: Dataset, progress=None):
         k = outside[0]
         raise HippolocError(f"line {k + 2}: position {pts[k].round(3).tolist()} is outside the tank "
                             f"[0..{size[0]}, 0..{size[1]}, 0..{size[2]}] m", ds.truth_path)
-    if ds.iq is not None:
-        rec = ds.iq.open()
-        ex = RssExtractor(ds.tank.em)
-        block = ex.block_samples(rec.sample_rate_hz)
-        total = rec.count_blocks(block)
-        t, rss, noise = [], [], []
-        for k, b in enumerate(rec.iter_blocks(block)):
-            r = ex.process(b)
-            if progress:
-                progress(k + 1, total)
-            if r is None:
-                continue
-            t.append(r.t_s)
-            rss.append(r.rss_db)
-            noise.append(r.rss_db - r.snr_db)   # the noise in the channel, dB full scale
-        if not t:
-            raise HippolocError("empty recording: no block long enough for one RSS reading", ds.iq.path)
-    else:
-        t, rss, snr = ds.rss()
-        noise = rss - snr if snr is not None else np.full_like(rss, np.nan)
+    t, rss, noise = [], [], []
+    readings, _ = ds.iter_rss(progress)
+    for t_s, rss_db, snr_db, _ in readings:
+        t.append(t_s)
+        rss.append(rss_db)
+        noise.append(rss_db - snr_db)   # the noise in the channel, dB full scale (NaN: unknown)
+    if not t:
+        raise HippolocError("empty recording: no block long enough for one RSS reading",
+                            ds.iq.path if ds.iq else ds.rss_path)
     t = np.array(t)
     pos = np.column_stack([np.interp(t, truth["t_s"], c) for c in pts.T])
     return t, np.asarray(rss), np.asarray(noise), pos

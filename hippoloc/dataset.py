@@ -81,6 +81,32 @@ class Dataset:
 
         return read_rss_csv(self.rss_path, self.tank.em.ids)
 
+    def iter_rss(self, progress=None):
+        """RSS readings as (t_s, rss_db, snr_db, clipped_fraction), extracted from the I/Q or
+        read from the RSS file (SNR NaN when the file has none), and a function giving the
+        recording's duration once they have been read."""
+        if self.iq is None:
+            t, rss, snr = self.rss()
+            snr = np.full_like(rss, np.nan) if snr is None else snr
+            span = float(t[-1] - t[0]) + (float(np.median(np.diff(t))) if t.size > 1 else 0.0)
+            return ((float(a), b, c, 0.0) for a, b, c in zip(t, rss, snr)), (lambda: span)
+        from .em.rss import RssExtractor
+
+        rec = self.iq.open()
+        extractor = RssExtractor(self.tank.em)
+        block = extractor.block_samples(rec.sample_rate_hz)
+        total = rec.count_blocks(block)
+
+        def gen():
+            for k, blk in enumerate(rec.iter_blocks(block)):
+                reading = extractor.process(blk)
+                if progress:
+                    progress(k + 1, total)
+                if reading is not None:
+                    yield reading.t_s, reading.rss_db, reading.snr_db, reading.clipped_fraction
+
+        return gen(), (lambda: rec.duration_s)
+
     def calibration(self) -> RangeCalibration | None:
         return None if self.calibration_path is None else load_calibration(self.calibration_path)
 

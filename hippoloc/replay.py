@@ -16,7 +16,6 @@ from scipy.stats import chi2
 from .calibration.file import load_calibration
 from .dataset import Dataset
 from .em.model import RssModel
-from .em.rss import RssExtractor
 from .errors import HippolocError
 from .estimation.depth import DepthModel
 from .pipeline import Counters, Estimate, Localizer
@@ -56,29 +55,6 @@ def _dims_and_plane(ds: Dataset, dims: int | None):
     return dims, ds.plane_depth_m
 
 
-def iter_readings(ds: Dataset, progress=None):
-    """(t_s, rss_db, clipped_fraction) per reading: extracted from the I/Q, or read from the
-    dataset's RSS file; and a function giving the recording's duration once iterated."""
-    if ds.iq is None:
-        t, rss, _ = ds.rss()
-        span = float(t[-1] - t[0]) + (float(np.median(np.diff(t))) if t.size > 1 else 0.0)
-        return ((float(a), b, 0.0) for a, b in zip(t, rss)), (lambda: span)
-    rec = ds.iq.open()
-    extractor = RssExtractor(ds.tank.em)
-    block = extractor.block_samples(rec.sample_rate_hz)
-    total = rec.count_blocks(block)
-
-    def gen():
-        for k, blk in enumerate(rec.iter_blocks(block)):
-            reading = extractor.process(blk)
-            if progress:
-                progress(k + 1, total)
-            if reading is not None:
-                yield reading.t_s, reading.rss_db, reading.clipped_fraction
-
-    return gen(), (lambda: rec.duration_s)
-
-
 def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibration_path=None,
            q_m2_per_s: float | None = None, n_particles: int = 2000, seed: int = 0,
            progress=None, tdoa_settings=None, surface_echo: str = "off", pace=None,
@@ -107,8 +83,8 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
     if has_em:
         rss_model = RssModel.from_config(ds.tank.em, ds.tank.water, cal, dims=dims, plane_z_m=plane,
                                          calibration_path=cal_path)
-        readings, dur = iter_readings(ds, progress if ds.audio is None else None)
-        sources.append(((t, 0, "rss", (z, clip)) for t, z, clip in readings))
+        readings, dur = ds.iter_rss(progress if ds.audio is None else None)
+        sources.append(((t, 0, "rss", (z, clip)) for t, z, _, clip in readings))
         durations.append(dur)
     acoustic = None
     tdoa_model, pairs_seen, sigmas = None, set(), []
