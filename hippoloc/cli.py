@@ -279,7 +279,7 @@ def _fmt(v) -> str:
 
 def _replay(args) -> int:
     from .atomic import write_text_atomic
-    from .csvio import write_estimates
+    from .csvio import estimate_rows, tank_frame, write_estimates
     from .dataset import load_dataset
     from .progress import Progress
     from .replay import replay, summarize
@@ -301,12 +301,9 @@ def _replay(args) -> int:
     summary = {"dataset": ds.name, "method": args.method, **summarize(result, truth)}
     if result.estimates:
         t, x, P = result.arrays()
-        p3 = result.positions(x)
-        P3 = np.zeros((len(t), 3, 3))
-        d = result.dims
-        P3[:, :d, :d] = P
+        p3, P3 = tank_frame(x, P, ds.plane_depth_m)
         if args.out:
-            write_estimates(args.out, t, p3, P3)
+            write_estimates(args.out, estimate_rows(t, p3, P3))
         if args.plot:
             from .plots import plot_replay
 

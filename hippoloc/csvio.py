@@ -76,8 +76,23 @@ def write_csv_atomic(path: str | Path, header: list[str], rows: np.ndarray, fmt:
 ESTIMATE_COLUMNS = ["t_s", "x_m", "y_m", "z_m", "pxx_m2", "pxy_m2", "pxz_m2", "pyy_m2", "pyz_m2", "pzz_m2"]
 
 
-def write_estimates(path: str | Path, t_s: np.ndarray, p_m: np.ndarray, P_m2: np.ndarray) -> None:
-    """Estimates CSV: time, position and the upper triangle of the 3x3 covariance."""
+def tank_frame(x, P, plane_z_m: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """States x (K, dims) and covariances (K, dims, dims) as tank-frame positions (K, 3) and 3x3
+    covariances: a 2-D state sits at depth ``plane_z_m``, with zero variance in z."""
+    x = np.atleast_2d(np.asarray(x, float))
+    k, d = x.shape
+    p3 = x if d == 3 else np.column_stack([x, np.full(k, plane_z_m)])
+    P3 = np.zeros((k, 3, 3))
+    P3[:, :d, :d] = np.asarray(P, float).reshape(k, d, d)
+    return p3, P3
+
+
+def estimate_rows(t_s, p3: np.ndarray, P3: np.ndarray) -> np.ndarray:
+    """Rows (K, 10) of the estimates CSV: time, position, upper triangle of the covariance."""
     iu = np.triu_indices(3)
-    rows = np.column_stack([t_s, p_m, P_m2[:, iu[0], iu[1]]])
+    return np.column_stack([np.atleast_1d(t_s), p3, P3[:, iu[0], iu[1]]])
+
+
+def write_estimates(path: str | Path, rows: np.ndarray) -> None:
+    """Estimates CSV from ``estimate_rows``, written atomically."""
     write_csv_atomic(path, ESTIMATE_COLUMNS, rows, "%.7g")

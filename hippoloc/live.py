@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .csvio import ESTIMATE_COLUMNS
+from .csvio import ESTIMATE_COLUMNS, estimate_rows, tank_frame
 from .errors import HippolocError
 
 
@@ -96,7 +96,6 @@ class Sinks:
             self._watch.start()
         self.stream = sys.stdout if out in (None, "-") else open(out, "w", buffering=1)
         self.stream.write(",".join(ESTIMATE_COLUMNS) + "\n")
-        self._iu = np.triu_indices(3)
 
     def _watchdog(self) -> None:
         while not self._stop.wait(0.1):
@@ -113,11 +112,9 @@ class Sinks:
         if self.failsafe:
             self.failsafe = False
             self.log("localization back")
-        dims = est.x.size
-        p = np.append(est.x, self.plane) if dims == 2 else est.x
-        P = np.zeros((3, 3))
-        P[:dims, :dims] = est.P
-        self.stream.write(",".join(f"{v:.7g}" for v in (est.t_s, *p, *P[self._iu])) + "\n")
+        p3, P3 = tank_frame(est.x, est.P, self.plane)
+        self.stream.write(",".join(f"{v:.7g}" for v in estimate_rows(est.t_s, p3, P3)[0]) + "\n")
+        p, P = p3[0], P3[0]
         if self.link is not None:
             # stamped with when the measurement was made, not when it is sent
             usec = int(round(self.wall_time(est.t_s) * 1e6))

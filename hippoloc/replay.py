@@ -43,10 +43,6 @@ class ReplayResult:
         P = np.array([e.P for e in self.estimates])
         return t, x, P
 
-    def positions(self, x) -> np.ndarray:
-        m = self.rss_model or self.tdoa_model
-        return m.positions(x)
-
 
 def _dims_and_plane(ds: Dataset, dims: int | None):
     dims = dims or ds.dimensions
