@@ -107,8 +107,9 @@ class Localizer:
     def update(self, t_s: float, model, z, start_set=None, robust_start=None) -> Estimate | None:
         """Fuse one measurement ``z`` (NaN = missing components) with ``model``.
 
-        ``start_set``: the (model, z) pairs an EKF would start or restart from; None when
-        this measurement alone cannot fix a position yet (the EKF then waits).
+        ``start_set()``: the (model, z) pairs an EKF would start or restart from, or None when
+        they cannot fix a position yet (the EKF then waits); called only when a start or a
+        restart is due, so that building it costs nothing on the usual update.
         """
         c = self.counters
         z = np.asarray(z, float)
@@ -117,9 +118,10 @@ class Localizer:
         c.beacon_readings += z.size
         c.missing += int((~valid).sum())
         if self._filter is None:
-            if start_set is None:
+            pairs = start_set() if start_set is not None else None
+            if pairs is None:
                 return None
-            self._start_ekf(t_s, start_set, robust_start)
+            self._start_ekf(t_s, pairs, robust_start)
         else:
             self._advance(t_s)
         result = self._filter.update(model, z)
@@ -130,9 +132,10 @@ class Localizer:
             self._rejected_in_row = 0
         elif result.gated:
             self._rejected_in_row += 1
-            if (self.method == "ekf" and self._rejected_in_row >= self.restart_after_rejected
-                    and start_set is not None):
-                self._start_ekf(t_s, start_set, robust_start)
+            pairs = (start_set() if self.method == "ekf" and start_set is not None
+                     and self._rejected_in_row >= self.restart_after_rejected else None)
+            if pairs is not None:
+                self._start_ekf(t_s, pairs, robust_start)
                 self._filter.update(model, z)
                 c.restarts += 1
                 self._rejected_in_row = 0
@@ -142,18 +145,22 @@ class Localizer:
         rss_db = np.asarray(rss_db, float)
         # One beacon more than the state has dimensions leaves no mirror ambiguity.
         enough = (~np.isnan(rss_db)).sum() >= self.dims + 1
-        return self.update(t_s, model, rss_db, [(model, rss_db)] if enough else None)
+        return self.update(t_s, model, rss_db, lambda: [(model, rss_db)] if enough else None)
 
     def add_tdoa(self, t_s: float, pair_model, tau_s: float) -> Estimate | None:
         z = np.array([tau_s])
         self._recent.append((pair_model, z, t_s))
-        # Start from the TDOAs of the last two seconds with a robust cost: in a reverberant tank
-        # some of them are reflections, and the start must follow the consensus of the rest.
-        recent = [(m.pair_with_sigma(max(m.sigma_s, 3e-5)) if hasattr(m, "pair_with_sigma") else m, zz)
-                  for m, zz, tt in self._recent if t_s - tt < 2.0]
-        distinct = {(m.i, m.j) for m, _ in recent}
-        enough = len(distinct) >= self.dims + 1 and len(recent) >= 3 * (self.dims + 1)
-        return self.update(t_s, pair_model, z, recent if enough else None, robust_start=2.0)
+
+        def start_set():
+            # The TDOAs of the last two seconds with a robust cost: in a reverberant tank some
+            # of them are reflections, and the start must follow the consensus of the rest.
+            recent = [(m.pair_with_sigma(max(m.sigma_s, 3e-5)), zz)
+                      for m, zz, tt in self._recent if t_s - tt < 2.0]
+            distinct = {(m.i, m.j) for m, _ in recent}
+            enough = len(distinct) >= self.dims + 1 and len(recent) >= 3 * (self.dims + 1)
+            return recent if enough else None
+
+        return self.update(t_s, pair_model, z, start_set, robust_start=2.0)
 
     def add_depth(self, t_s: float, depth_m: float) -> None:
         if self.depth_model is None or self._filter is None or self.dims != 3:
