@@ -63,9 +63,7 @@ class RangeCalibration:
 def load_calibration(path: str | Path) -> RangeCalibration:
     path = Path(path)
     top = TableReader(load_toml(path, "calibration file"), path)
-    version = top.get("format_version", "int")
-    if version != FORMAT_VERSION:
-        raise top.error("format_version", f"version {version} is not supported (expected {FORMAT_VERSION})")
+    top.check_version(FORMAT_VERSION)
     prov = top.table("provenance", required=False)
     provenance = dict(prov.data) if prov is not None else {}
     speed = speed_se = None

@@ -44,9 +44,7 @@ def load_sweep_plan(path: str | Path) -> SweepPlan:
     """Read a sweep grid file; points outside the tank are errors."""
     path = Path(path)
     top = TableReader(load_toml(path, "sweep grid file"), path)
-    version = top.get("format_version", "int")
-    if version != GRID_FORMAT_VERSION:
-        raise top.error("format_version", f"version {version} is not supported (expected {GRID_FORMAT_VERSION})")
+    top.check_version(GRID_FORMAT_VERSION)
     tank_rel = top.get("tank", "str")
     tank_path = (path.parent / tank_rel)
     tank = load_tank_config(tank_path)

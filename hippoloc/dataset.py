@@ -124,9 +124,7 @@ def load_dataset(directory: str | Path) -> Dataset:
         raise HippolocError("dataset directory not found", root)
     manifest = root / MANIFEST_NAME
     top = TableReader(load_toml(manifest, "dataset manifest"), manifest)
-    version = top.get("format_version", "int")
-    if version != FORMAT_VERSION:
-        raise top.error("format_version", f"version {version} is not supported (expected {FORMAT_VERSION})")
+    top.check_version(FORMAT_VERSION)
     name = top.get("name", "str", root.name)
     top.get("description", "str", "")
     tank = load_tank_config(_existing(root, top.get("tank", "str"), "tank", manifest))

@@ -73,6 +73,12 @@ class TableReader:
         value = self.data[key]
         return _check(value, kind, lambda msg: self.error(key, msg))
 
+    def check_version(self, expected: int) -> None:
+        """The file's ``format_version`` must be ``expected``."""
+        version = self.get("format_version", "int")
+        if version != expected:
+            raise self.error("format_version", f"version {version} is not supported (expected {expected})")
+
     def table(self, key: str, required: bool = True) -> TableReader | None:
         self._used.add(key)
         if key not in self.data:
