@@ -38,7 +38,8 @@ class FakeRtlSdr:
             st["pos"] = (start + n) % max(self.data.size - n, 1)
             if self.drop_every and st["reads"] % self.drop_every == 0:
                 continue                       # lost on the way: time passed, no data
-            return self.data[start:start + n].tobytes()
+            return self.data[start:start + n]   # a view: the recording is never modified, and
+                                                # the source copies what it keeps
 
     def close(self) -> None:
         pass

@@ -456,16 +456,20 @@ def _localize(args) -> int:
 
     if args.live:
         return _localize_live(args)
-    key = None
-    if args.signing_key:
-        from .drivers.mavlink_link import load_signing_key
-
-        key = load_signing_key(args.signing_key)
+    key = _signing_key(args)
     ds = load_dataset(args.source)
     geodetic = _geodetic(args, ds.tank)
     localize_dataset(ds, args.realtime, args.speed, args.mavlink, args.out, args.method, signing_key=key,
                      geodetic=geodetic)
     return 0
+
+
+def _signing_key(args) -> bytes | None:
+    if not args.signing_key:
+        return None
+    from .drivers.mavlink_link import load_signing_key
+
+    return load_signing_key(args.signing_key)
 
 
 def _geodetic(args, tank):
@@ -509,11 +513,7 @@ def _localize_live(args) -> int:
         rec = ds.iq.open()
         data = np.concatenate([b.data for b in rec.iter_blocks(1 << 20)])
         factory = lambda: FakeRtlSdr(data, rec.sample_rate_hz)  # noqa: E731
-    key = None
-    if args.signing_key:
-        from .drivers.mavlink_link import load_signing_key
-
-        key = load_signing_key(args.signing_key)
+    key = _signing_key(args)
     if args.record is not None and (args.record / "em.sigmf-data").exists():
         raise HippolocError("a recording is already there; choose another --record directory", args.record)
     source = RtlSdrSource(tank.em.receiver, block, device_factory=factory,
@@ -556,10 +556,9 @@ def _localize_live(args) -> int:
 def _vehicle_sim(args) -> int:
     import time
 
-    from .drivers.mavlink_link import load_signing_key
     from .drivers.mavlink_vehicle_sim import VehicleSim
 
-    key = load_signing_key(args.signing_key) if args.signing_key else None
+    key = _signing_key(args)
     try:
         sim = VehicleSim(args.listen, args.autopilot, signing_key=key).start()
     except Exception as exc:
