@@ -26,7 +26,8 @@ from hippoloc.drivers.fake_rtlsdr import FakeRtlSdr  # noqa: E402
 from hippoloc.drivers.rtlsdr_source import RtlSdrSource  # noqa: E402
 from hippoloc.em.model import RssModel  # noqa: E402
 from hippoloc.em.simulate import example_tank_path, synthesize_burst  # noqa: E402
-from hippoloc.live import Sinks, localize_live_em  # noqa: E402
+from hippoloc.live import Sinks, localize_live  # noqa: E402
+from hippoloc.live_inputs import LiveIQRecording  # noqa: E402
 
 
 def main():
@@ -69,7 +70,7 @@ def main():
     source = RtlSdrSource(em.receiver, block, device_factory=lambda: TimedFake(data, fs), log=lambda *x: None)
     n_blocks = int(a.seconds * fs / block)
     cpu0, wall0 = time.process_time(), time.perf_counter()
-    localize_live_em(tank, source, on_estimate=sink, max_blocks=n_blocks)
+    localize_live(tank, LiveIQRecording(source, stop_after_s=n_blocks * block / fs), on_estimate=sink)
     cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
     sinks.close()
     vehicle.terminate()

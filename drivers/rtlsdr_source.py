@@ -54,6 +54,7 @@ class RtlSdrSource:
     max_retries: int = 8
     queue_blocks: int = 64
     log: object = print
+    clock_origin: float | None = None     # time.monotonic() that t = 0 refers to (shared with audio)
     stats: SourceStats = field(default_factory=SourceStats)
 
     def __post_init__(self):
@@ -103,13 +104,14 @@ class RtlSdrSource:
             now = time.monotonic()
             if t_start is None:
                 t_start = now - block_s
+                offset = 0.0 if self.clock_origin is None else t_start - self.clock_origin
             # samples that should have arrived by now, against those that did: whole blocks
             # missing beyond one block of slack were lost on the way
             lost = int((now - t_start) * self.fs - received - self.block_samples) // self.block_samples
             if lost >= 1:
                 self.stats.dropped_blocks += lost
                 received += lost * self.block_samples
-            block = IQBlock(received / self.fs, self.fs, self.fc, np.frombuffer(bytes(data), dtype=np.uint8))
+            block = IQBlock(offset + received / self.fs, self.fs, self.fc, np.frombuffer(bytes(data), dtype=np.uint8))
             received += len(data) // 2
             try:
                 self._q.put_nowait(block)

@@ -184,11 +184,12 @@ def _parser() -> argparse.ArgumentParser:
                         description="Run the localization pipeline as it runs live and stream the "
                                     "estimates (CSV, and VISION_POSITION_ESTIMATE over MAVLink). "
                                     "--source plays a recorded dataset; --live reads an RTL-SDR "
-                                    "(or --fake-sdr DATASET); the live microphone is not available yet.",
+                                    "and/or a microphone (or --fake-sdr / --fake-mic DATASET).",
                         epilog=EXAMPLES["localize"], formatter_class=fmt)
     src = lo.add_mutually_exclusive_group(required=True)
     src.add_argument("--source", type=Path, metavar="DATASET", help="play this dataset")
-    src.add_argument("--live", action="store_true", help="live EM from an RTL-SDR (needs --tank)")
+    src.add_argument("--live", action="store_true", help="live input (needs --tank): EM from an RTL-SDR "
+                                                          "and/or TDOAs from a microphone")
     lo.add_argument("--realtime", action="store_true", help="at recording speed (default: as fast as possible)")
     lo.add_argument("--speed", type=float, default=1.0, help="with --realtime: times recording speed (default 1)")
     lo.add_argument("--mavlink", metavar="URL", help="send positions to an autopilot (pymavlink URL, "
@@ -199,14 +200,33 @@ def _parser() -> argparse.ArgumentParser:
     lo.add_argument("--position-message", choices=("vision", "gps"), default="vision",
                     help="VISION_POSITION_ESTIMATE (local frame, default) or GPS_INPUT from the tank "
                          "config's [geodetic] origin, as an underwater GPS sends it")
+    lo.add_argument("--lost-after", type=float, default=0.5, metavar="S",
+                    help="failsafe: no estimate for S seconds -> neutral hold (default 0.5)")
+    lo.add_argument("--max-sigma", type=float, metavar="M",
+                    help="failsafe: position sigma above M metres -> no positions, neutral hold")
+    lo.add_argument("--disarm-on-exit", action="store_true",
+                    help="disarm the vehicle when localize stops (after the neutral command)")
+    lo.add_argument("--allow-unsigned", action="store_true",
+                    help="allow commands (neutral hold, disarm) over a network link without signing")
     lo.add_argument("--tank", type=Path, help="--live: the tank config (receiver settings, beacons)")
     lo.add_argument("--calibration", type=Path, help="--live: calibration file (default: the config prior)")
     lo.add_argument("--fake-sdr", type=Path, metavar="DATASET",
                     help="--live: play this dataset's I/Q through a fake dongle at real-time pace")
+    lo.add_argument("--em", action="store_true", help="--live: EM from the RTL-SDR (default when the "
+                                                       "config has [em])")
+    lo.add_argument("--acoustic", action="store_true", help="--live: TDOAs from the microphone "
+                                                             "([acoustic.receiver]; default without [em])")
+    lo.add_argument("--fake-mic", type=Path, metavar="DATASET",
+                    help="--live: play this dataset's audio through a fake input stream at real-time pace")
+    lo.add_argument("--start-near", type=float, nargs=2, metavar=("X", "Y"),
+                    help="--live --acoustic: roughly where the receiver starts (m), to tell which "
+                         "beacon sends first when the layout is symmetric (a rectangle)")
+    lo.add_argument("--depth", type=float, metavar="M",
+                    help="--live: the receiver's depth for 2-D estimation (default: the beacons' mean depth)")
     lo.add_argument("--duration", type=float, help="--live: stop after this many seconds")
     lo.add_argument("--record", type=Path, metavar="DIR",
-                    help="--live: record the I/Q as SigMF into DIR while localizing (readable up to "
-                         "its last flush after a crash)")
+                    help="--live: record into DIR while localizing, as a dataset (I/Q as SigMF, audio "
+                         "as WAV; readable up to the last flush after a crash)")
 
     vs = sub.add_parser("vehicle-sim", help="a MAVLink vehicle to test against",
                         description="A MAVLink vehicle in pure Python: heartbeats as ArduSub or PX4, and a "
@@ -460,8 +480,17 @@ def _localize(args) -> int:
     ds = load_dataset(args.source)
     geodetic = _geodetic(args, ds.tank)
     localize_dataset(ds, args.realtime, args.speed, args.mavlink, args.out, args.method, signing_key=key,
-                     geodetic=geodetic)
+                     geodetic=geodetic, **_failsafe_options(args))
     return 0
+
+
+def _failsafe_options(args) -> dict:
+    if args.lost_after <= 0:
+        raise HippolocError(f"--lost-after must be > 0, got {args.lost_after}")
+    if args.max_sigma is not None and args.max_sigma <= 0:
+        raise HippolocError(f"--max-sigma must be > 0, got {args.max_sigma}")
+    return {"lost_after_s": args.lost_after, "max_sigma_m": args.max_sigma,
+            "disarm_on_exit": args.disarm_on_exit, "allow_unsigned_commands": args.allow_unsigned}
 
 
 def _signing_key(args) -> bytes | None:
@@ -482,23 +511,94 @@ def _geodetic(args, tank):
 
 
 def _localize_live(args) -> int:
-    """EM from an RTL-SDR (or a fake one playing a dataset); the microphone comes later."""
+    """EM from an RTL-SDR and/or TDOAs from a microphone (or fakes playing a dataset's I/Q and
+    audio), through replay's pipeline; estimates to CSV and MAVLink as they come."""
     import time
 
-    import numpy as np
-
-    from .calibration.file import load_calibration
     from .config import load_tank_config
-    from .drivers.rtlsdr_source import RtlSdrSource
-    from .live import Sinks, localize_live_em
+    from .live import Sinks, localize_live
+    from .live_inputs import LiveAudioRecording, LiveIQRecording
 
     if args.tank is None:
         raise HippolocError("--live needs --tank TANK.toml (the receiver settings and the beacons)")
     tank = load_tank_config(args.tank)
-    if tank.em is None:
-        raise HippolocError("--live: the tank config has no [em] section (live acoustic input is "
-                            "not available yet)", args.tank)
-    cal = load_calibration(args.calibration) if args.calibration else None
+    use_em = args.em or args.fake_sdr is not None
+    use_ac = args.acoustic or args.fake_mic is not None
+    if not (use_em or use_ac):
+        use_em, use_ac = tank.em is not None, tank.em is None
+    if use_em and tank.em is None:
+        raise HippolocError("--live --em: the tank config has no [em] section", args.tank)
+    if use_ac and tank.acoustic is None:
+        raise HippolocError("--live --acoustic: the tank config has no [acoustic] section", args.tank)
+    if args.duration is not None and args.duration <= 0:
+        raise HippolocError(f"--duration must be > 0, got {args.duration}")
+    if args.calibration is not None:
+        from .calibration.file import load_calibration
+
+        load_calibration(args.calibration)          # checked before any device is opened
+    if args.record is not None and any((args.record / name).exists()
+                                       for name in ("dataset.toml", "em.sigmf-data", "audio.wav")):
+        raise HippolocError("a recording is already there; choose another --record directory", args.record)
+    key = _signing_key(args)
+    log = lambda m: print(m, file=sys.stderr)  # noqa: E731
+    origin = time.monotonic()          # t = 0 of every source's time stamps
+    wall0 = time.time()
+    iq = audio = None
+    recorders = []
+    if args.record is not None:
+        args.record.mkdir(parents=True, exist_ok=True)
+    if use_em:
+        iq = LiveIQRecording(_sdr_source(args, tank, origin, log), stop_after_s=args.duration)
+        if args.record is not None:
+            from .recording.sigmf import SigmfRecorder
+
+            iq.recorder = SigmfRecorder(args.record / "em", tank.em.receiver.sample_rate_hz)
+            recorders.append(iq.recorder)
+    if use_ac:
+        audio = LiveAudioRecording(_mic_source(args, tank, origin, log), stop_after_s=args.duration)
+        if args.record is not None:
+            from .recording.wav import WavRecorder
+
+            audio.recorder = WavRecorder(args.record / "audio.wav", int(audio.sample_rate_hz))
+            recorders.append(audio.recorder)
+    plane = args.depth if args.depth is not None else (
+        float(tank.em.positions[:, 2].mean()) if use_em else
+        float(np.mean([b.position_m[2] for b in tank.acoustic.beacons])))
+    if args.record is not None:
+        _write_live_manifest(args.record, args.tank, iq, audio, plane, tank)
+    sinks = Sinks(args.out, args.mavlink, lambda t: wall0 + t, plane, signing_key=key, log=log,
+                  geodetic=_geodetic(args, tank), **_failsafe_options(args))
+    import signal
+
+    def on_term(signum, frame):
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, on_term)
+    try:
+        localize_live(tank, iq, audio, args.calibration, plane, args.method, on_estimate=sinks,
+                      start_near=args.start_near)
+    except KeyboardInterrupt:
+        log("stopped")
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        for rec in (iq, audio):
+            if rec is not None:
+                rec.source.stop()
+        sinks.close()
+        for r in recorders:
+            r.close()
+        if iq is not None and iq.source.stats.blocks:
+            st = iq.source.stats
+            log(f"RTL-SDR: {st.blocks} blocks, {st.dropped_blocks} dropped, {st.reconnects} reconnects")
+        if audio is not None and audio.source.stats.blocks:
+            st = audio.source.stats
+            log(f"audio: {st.blocks} blocks, {st.overflows} overflows, "
+                f"{st.lost_frames / audio.sample_rate_hz:.3f} s lost (filled with silence)")
+    return 0
+
+
+def _sdr_source(args, tank, origin, log):
+    from .drivers.rtlsdr_source import RtlSdrSource
     from .em.rss import RssExtractor
 
     block = RssExtractor(tank.em).block_samples(tank.em.receiver.sample_rate_hz)
@@ -513,44 +613,60 @@ def _localize_live(args) -> int:
         rec = ds.iq.open()
         data = np.concatenate([b.data for b in rec.iter_blocks(1 << 20)])
         factory = lambda: FakeRtlSdr(data, rec.sample_rate_hz)  # noqa: E731
-    key = _signing_key(args)
-    if args.record is not None and (args.record / "em.sigmf-data").exists():
-        raise HippolocError("a recording is already there; choose another --record directory", args.record)
-    source = RtlSdrSource(tank.em.receiver, block, device_factory=factory,
-                          log=lambda m: print(m, file=sys.stderr))
-    t0 = time.time()
-    sinks = Sinks(args.out, args.mavlink, lambda t: t0 + t, float(tank.em.positions[:, 2].mean()),
-                  signing_key=key, log=lambda m: print(m, file=sys.stderr), geodetic=_geodetic(args, tank))
-    max_blocks = None if args.duration is None else int(args.duration * tank.em.receiver.sample_rate_hz / block)
-    recorder = None
-    if args.record is not None:
-        import shutil
+    return RtlSdrSource(tank.em.receiver, block, device_factory=factory, log=log, clock_origin=origin)
 
-        from .recording.sigmf import SigmfRecorder
 
-        args.record.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(args.tank, args.record / "tank.toml")
-        recorder = SigmfRecorder(args.record / "em", tank.em.receiver.sample_rate_hz)
-    import signal
+def _mic_source(args, tank, origin, log):
+    from dataclasses import replace
 
-    def on_term(signum, frame):
-        raise KeyboardInterrupt
+    from .drivers.microphone_source import MicrophoneSource
 
-    previous = signal.signal(signal.SIGTERM, on_term)
-    try:
-        localize_live_em(tank, source, cal, method=args.method, on_estimate=sinks, max_blocks=max_blocks,
-                         recorder=recorder)
-    except KeyboardInterrupt:
-        print("stopped", file=sys.stderr)
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-        source.stop()
-        sinks.close()
-        if recorder is not None:
-            recorder.close()
-        print(f"{source.stats.blocks} blocks, {source.stats.dropped_blocks} dropped, "
-              f"{source.stats.reconnects} reconnects", file=sys.stderr)
-    return 0
+    receiver = tank.acoustic.receiver
+    factory = None
+    if args.fake_mic is not None:
+        from .dataset import load_dataset
+        from .drivers.fake_microphone import FakeInputStream
+
+        ds = load_dataset(args.fake_mic)
+        if ds.audio is None:
+            raise HippolocError("--fake-mic needs a dataset with audio", ds.manifest_path)
+        rec = ds.audio.open(tank.acoustic.channel)
+        samples = rec.read_all()
+        if rec.sample_rate_hz != receiver.sample_rate_hz:
+            log(f"fake microphone at the dataset's {rec.sample_rate_hz:g} Hz "
+                f"(acoustic.receiver.sample_rate_hz is {receiver.sample_rate_hz:g})")
+            receiver = replace(receiver, sample_rate_hz=rec.sample_rate_hz, channels=1)
+        factory = lambda cb, n: FakeInputStream(samples, rec.sample_rate_hz, cb, n)  # noqa: E731
+        return MicrophoneSource(receiver, 0, stream_factory=factory, clock_origin=origin)
+    from .drivers.microphone_source import sounddevice_module
+
+    sounddevice_module()           # fails now, in one line, rather than after connecting
+    return MicrophoneSource(receiver, tank.acoustic.channel, clock_origin=origin)
+
+
+def _write_live_manifest(directory, tank_path, iq, audio, plane, tank) -> None:
+    """The recording directory is a dataset from the start (docs/dataset-format.md): a crash
+    leaves something `hippoloc replay` reads up to the recorders' last flush."""
+    import shutil
+
+    import tomli_w
+
+    from .atomic import atomic_path
+
+    shutil.copyfile(tank_path, directory / "tank.toml")
+    manifest = {"format_version": 1, "name": f"live-{directory.name}",
+                "description": "recorded by hippoloc localize --live", "tank": "tank.toml"}
+    if iq is not None:
+        manifest["iq"] = {"path": "em.sigmf-meta", "format": "sigmf"}
+    if audio is not None:
+        manifest["audio"] = {"path": "audio.wav", "sample_rate_hz": float(audio.sample_rate_hz),
+                             "medium": tank.acoustic.receiver.medium}
+    manifest["estimation"] = {"dimensions": 2, "plane_depth_m": plane}
+    from . import __version__
+
+    manifest["provenance"] = {"made_by": "hippoloc localize --live", "hippoloc_version": __version__}
+    with atomic_path(directory / "dataset.toml") as tmp:
+        tmp.write_text(tomli_w.dumps(manifest))
 
 
 def _vehicle_sim(args) -> int:

@@ -193,10 +193,31 @@ class AcousticSchedule:
 
 
 @dataclass(frozen=True)
+class AcousticReceiver:
+    """The live microphone/hydrophone input (sounddevice): which device, at what rate, with how
+    many channels (``acoustic.channel`` picks one of them), in which medium (the speed of sound
+    follows it: water from [water], or air for rehearsals on a desk)."""
+
+    device: str = ""                 # sounddevice name or index; "" is the system default input
+    sample_rate_hz: float = 96000.0
+    channels: int = 1
+    medium: str = "water"
+
+    def __post_init__(self):
+        if not 8000 <= self.sample_rate_hz <= 384000:
+            raise ConfigValueError("acoustic.receiver.sample_rate_hz", "expected 8 kHz to 384 kHz")
+        if not 1 <= self.channels <= 32:
+            raise ConfigValueError("acoustic.receiver.channels", "expected 1 to 32")
+        if self.medium not in ("water", "air"):
+            raise ConfigValueError("acoustic.receiver.medium", "expected 'water' or 'air'")
+
+
+@dataclass(frozen=True)
 class AcousticConfig:
     beacons: tuple[AcousticBeacon, ...]
     schedule: AcousticSchedule
     channel: int = 0
+    receiver: AcousticReceiver = AcousticReceiver()
 
     def __post_init__(self):
         if len(self.beacons) < 3:
@@ -210,6 +231,9 @@ class AcousticConfig:
             raise ConfigValueError("acoustic.schedule.order", "a beacon appears twice")
         if self.channel < 0:
             raise ConfigValueError("acoustic.channel", "must be >= 0")
+        if self.channel >= self.receiver.channels:
+            raise ConfigValueError("acoustic.channel", f"channel {self.channel} does not exist: "
+                                   f"acoustic.receiver.channels is {self.receiver.channels}")
 
 
 @dataclass(frozen=True)
@@ -424,5 +448,19 @@ def _build_acoustic(a: TableReader | None) -> AcousticConfig | None:
                                 burst_seed=s.get("burst_seed", "int", 0))
     s.finish()
     channel = a.get("channel", "int", 0)
+    r = a.table("receiver", required=False)
+    receiver = AcousticReceiver()
+    if r is not None:
+        device = r.data.get("device", "")
+        if isinstance(device, int) and not isinstance(device, bool):
+            r.get("device", "int")
+            device = str(device)
+        else:
+            device = r.get("device", "str", "")
+        receiver = AcousticReceiver(device=device,
+                                    sample_rate_hz=r.get("sample_rate_hz", "float", 96000.0),
+                                    channels=r.get("channels", "int", 1),
+                                    medium=r.get("medium", "str", "water"))
+        r.finish()
     a.finish()
-    return AcousticConfig(beacons=tuple(beacons), schedule=schedule, channel=channel)
+    return AcousticConfig(beacons=tuple(beacons), schedule=schedule, channel=channel, receiver=receiver)

@@ -26,7 +26,7 @@ class _Stop(Exception):
 def localize_dataset(ds, realtime: bool = True, speed: float = 1.0, mavlink_url: str | None = None,
                      out: str | Path | None = None, method: str = "ekf", wait_autopilot_s: float = 10.0,
                      rate_limit_hz: float = 30.0, signing_key: bytes | None = None,
-                     geodetic=None, log=lambda *a: print(*a, file=sys.stderr)):
+                     geodetic=None, log=lambda *a: print(*a, file=sys.stderr), **failsafe):
     from .replay import replay
 
     if speed <= 0:
@@ -38,7 +38,7 @@ def localize_dataset(ds, realtime: bool = True, speed: float = 1.0, mavlink_url:
         return clock["wall"] + (t_s - first[0]) / speed
 
     sinks = Sinks(out, mavlink_url, wall_time, ds.plane_depth_m, rate_limit_hz, signing_key,
-                  wait_autopilot_s, log, geodetic=geodetic)
+                  wait_autopilot_s, log, geodetic=geodetic, **failsafe)
 
     def pace(t_s: float) -> None:
         if not first:
@@ -67,15 +67,20 @@ def localize_dataset(ds, realtime: bool = True, speed: float = 1.0, mavlink_url:
 
 class Sinks:
     """Where estimates go: a CSV stream (a file, line-buffered, or standard output) and
-    optionally the autopilot (VISION_POSITION_ESTIMATE stamped with the measurement time).
+    optionally the autopilot (VISION_POSITION_ESTIMATE or GPS_INPUT, stamped with the
+    measurement time).
 
-    Failsafe: when no estimate has come for ``lost_after_s`` (the source stopped, or
-    localization failed), no position is sent and a neutral hold is commanded at 5 Hz until
-    estimates return; closing commands neutral once more."""
+    Failsafe: localization counts as lost when no estimate has come for ``lost_after_s`` (the
+    source stopped, or localization failed) or the latest estimate's position standard
+    deviation (the square root of the largest eigenvalue of its covariance) is above
+    ``max_sigma_m``. While lost, no position is sent and a neutral hold is commanded at 5 Hz;
+    positions resume with the next good estimate. Closing commands neutral once more, then
+    disarms when ``disarm_on_exit``."""
 
     def __init__(self, out, mavlink_url, wall_time, plane_depth_m, rate_limit_hz=30.0,
                  signing_key=None, wait_autopilot_s=10.0, log=print, lost_after_s: float = 0.5,
-                 geodetic=None):
+                 geodetic=None, max_sigma_m: float | None = None, disarm_on_exit: bool = False,
+                 allow_unsigned_commands: bool = False):
         import threading
 
         self.wall_time = wall_time
@@ -84,37 +89,55 @@ class Sinks:
         self.log = log
         self.link = None
         self.lost_after_s = lost_after_s
+        self.max_sigma_m = max_sigma_m
+        self.disarm_on_exit = disarm_on_exit
         self.failsafe = False
+        self.uncertain = False            # the latest estimate was above max_sigma_m
         self._last = time.monotonic()
         self._stop = threading.Event()
         if mavlink_url:
             from .drivers.mavlink_link import MavlinkLink
 
-            self.link = MavlinkLink(mavlink_url, rate_limit_hz=rate_limit_hz, signing_key=signing_key)
+            self.link = MavlinkLink(mavlink_url, rate_limit_hz=rate_limit_hz, signing_key=signing_key,
+                                    allow_unsigned_commands=allow_unsigned_commands)
             log(f"autopilot: {self.link.wait_autopilot(wait_autopilot_s)} on {mavlink_url}")
             self._watch = threading.Thread(target=self._watchdog, name="localization-watchdog", daemon=True)
             self._watch.start()
         self.stream = sys.stdout if out in (None, "-") else open(out, "w", buffering=1)
         self.stream.write(",".join(ESTIMATE_COLUMNS) + "\n")
 
+    def _lost_reason(self) -> str | None:
+        if self.uncertain:
+            return f"position sigma above {self.max_sigma_m:g} m"
+        if time.monotonic() - self._last > self.lost_after_s:
+            return f"no estimate for {self.lost_after_s:g} s"
+        return None
+
     def _watchdog(self) -> None:
         while not self._stop.wait(0.1):
-            if time.monotonic() - self._last > self.lost_after_s:
-                if not self.failsafe:
-                    self.failsafe = True
-                    self.log(f"localization lost (no estimate for {self.lost_after_s:g} s): neutral hold")
-                if self.link.autopilot_alive:
-                    self.link.send_neutral()
-                self._stop.wait(0.1)          # 5 Hz with the loop's own 0.1 s
+            why = self._lost_reason()
+            if why is None:
+                continue
+            if not self.failsafe:
+                self.failsafe = True
+                self.log(f"localization lost ({why}): neutral hold")
+            if self.link.autopilot_alive:
+                self.link.send_neutral()
+            self._stop.wait(0.1)          # 5 Hz with the loop's own 0.1 s
 
     def __call__(self, est) -> None:
+        p3, P3 = tank_frame(est.x, est.P, self.plane)
+        self.stream.write(",".join(f"{v:.7g}" for v in estimate_rows(est.t_s, p3, P3)[0]) + "\n")
+        p, P = p3[0], P3[0]
+        if self.max_sigma_m is not None:
+            sigma = float(np.sqrt(max(np.linalg.eigvalsh(P).max(), 0.0)))
+            self.uncertain = sigma > self.max_sigma_m
+            if self.uncertain:
+                return                    # not sent; the watchdog holds the vehicle
         self._last = time.monotonic()
         if self.failsafe:
             self.failsafe = False
             self.log("localization back")
-        p3, P3 = tank_frame(est.x, est.P, self.plane)
-        self.stream.write(",".join(f"{v:.7g}" for v in estimate_rows(est.t_s, p3, P3)[0]) + "\n")
-        p, P = p3[0], P3[0]
         if self.link is not None:
             # stamped with when the measurement was made, not when it is sent
             usec = int(round(self.wall_time(est.t_s) * 1e6))
@@ -131,36 +154,28 @@ class Sinks:
             self._watch.join(timeout=1)
             if self.link.autopilot_alive:
                 self.link.send_neutral()   # our own shutdown leaves the vehicle neutral
+                if self.disarm_on_exit:
+                    ok = self.link.arm(False)
+                    self.log("disarmed" if ok else "disarm was not acknowledged")
             self.link.close()
 
 
-def localize_live_em(tank, source, calibration=None, dims: int = 2, plane_depth_m: float | None = None,
-                     method: str = "ekf", q_m2_per_s: float = 0.01, on_estimate=None,
-                     max_blocks: int | None = None, recorder=None):
-    """Live EM localization: IQBlocks from ``source`` (an RtlSdrSource, real or fake) through
-    the RSS extractor into the localizer, estimates to ``on_estimate`` as they come."""
-    from .em.model import RssModel
-    from .em.rss import RssExtractor
-    from .pipeline import Localizer
+def localize_live(tank, iq=None, audio=None, calibration_path=None, plane_depth_m: float | None = None,
+                  method: str = "ekf", on_estimate=None, tdoa_batch: int = 4, start_near=None):
+    """Live localization from an RTL-SDR source and/or a microphone source (real or fake),
+    through replay's pipeline: ``iq`` and ``audio`` are LiveIQRecording / LiveAudioRecording
+    (hippoloc.live_inputs), merged in arrival order; estimates go to ``on_estimate`` as they
+    come. TDOAs are extracted in batches of ``tdoa_batch`` slots (0.3 s at 75 ms slots), not
+    replay's 32, since a TDOA waits for its batch. Returns the ReplayResult."""
+    from .acoustic.tdoa import TdoaSettings
+    from .live_inputs import arrival_order, live_dataset
+    from .replay import replay
 
-    if dims == 2 and plane_depth_m is None:
-        plane_depth_m = float(tank.em.positions[:, 2].mean())
-    model = RssModel.from_config(tank.em, tank.water, calibration, dims=dims, plane_z_m=plane_depth_m)
-    size = np.asarray(tank.tank.size_m)
-    loc = Localizer(dims, np.zeros(dims), size[:dims], method, q_m2_per_s,
-                    max_components=model.n_beacons)
-    extractor = RssExtractor(tank.em)
-    n = 0
-    for block in source.blocks():
-        if recorder is not None:
-            recorder.append(block.t0_s, block.data, block.center_frequency_hz)
-        reading = extractor.process(block)
-        if reading is not None:
-            est = loc.add_rss(reading.t_s, model, reading.rss_db)
-            if est is not None and on_estimate is not None:
-                on_estimate(est)
-        n += 1
-        if max_blocks is not None and n >= max_blocks:
-            source.stop()
-            break
-    return loc
+    if plane_depth_m is None:
+        beacons = tank.em.positions[:, 2] if tank.em is not None else \
+            np.array([b.position_m[2] for b in tank.acoustic.beacons])
+        plane_depth_m = float(beacons.mean())
+    ds = live_dataset(tank, iq, audio, plane_depth_m, calibration_path)
+    return replay(ds, method, calibration_path=calibration_path, on_estimate=on_estimate,
+                  merge=arrival_order, tdoa_settings=TdoaSettings(batch_windows=tdoa_batch),
+                  start_near=start_near)

@@ -95,7 +95,12 @@ class Localizer:
         return self._filter is not None
 
     def _advance(self, t_s: float) -> None:
+        # Live, two sources arrive in arrival order, not strictly in time order: a measurement
+        # older than the filter (by at most one source's latency) is applied at the filter's
+        # time instead of predicting backwards.
         if self._t is not None:
+            if t_s <= self._t:
+                return
             self._filter.predict(t_s - self._t)
         self._t = t_s
 

@@ -54,10 +54,13 @@ def _dims_and_plane(ds: Dataset, dims: int | None):
 def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibration_path=None,
            q_m2_per_s: float | None = None, n_particles: int = 2000, seed: int = 0,
            progress=None, tdoa_settings=None, surface_echo: str = "off", pace=None,
-           on_estimate=None) -> ReplayResult:
+           on_estimate=None, merge=None, start_near=None) -> ReplayResult:
     """Run every chain the dataset has. ``pace(t_s)`` is called before each measurement (the
     live path plays a dataset at recording speed with it) and ``on_estimate(estimate)`` after
-    each estimate (the live path's sinks). ``q_m2_per_s`` defaults to 0.01 with EM data
+    each estimate (the live path's sinks). ``merge(*sources)`` orders the sources' measurements
+    (default: by time; live sources are merged in arrival order, hippoloc.live_inputs).
+    ``start_near`` (x, y): roughly where the receiver starts, for telling which beacon sends
+    first where the beacon layout alone cannot (chain.find_shift). ``q_m2_per_s`` defaults to 0.01 with EM data
     (~0.2 m/s at 5 Hz) and 3e-3 for acoustic-only data (a gantry or a slow vehicle at 13 Hz)."""
     from .acoustic.tdoa import TdoaSettings
 
@@ -93,7 +96,11 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
         order = chain.schedule_order(ds)
         beacons = np.array([b.position_m for b in ds.tank.acoustic.beacons])
         tdoa_model = TdoaModel(beacons, c, dims, plane, tuple(b.id for b in ds.tank.acoustic.beacons))
-        shift = None if ds.audio.first_beacon else chain.find_shift(ds, settings, c, tdoa_model)
+        # live, the first cycles may come from where the layout is ambiguous: keep trying for a minute
+        live = getattr(ds.audio, "format", None) == "live"
+        max_cycles = int(60 / (ds.tank.acoustic.schedule.slot_s * len(order))) if live else None
+        shift = None if ds.audio.first_beacon else chain.find_shift(ds, settings, c, tdoa_model,
+                                                                     max_cycles=max_cycles, near=start_near)
 
         def position_of(t_s):
             if not loc.started:
@@ -158,7 +165,8 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
         sources.append(((float(t), 2, "depth", d) for t, d in zip(depth["t_s"], depth["depth_m"])))
 
     estimates, clipped = [], 0
-    for t_s, _, kind, payload in heapq.merge(*sources, key=lambda e: (e[0], e[1])):
+    merged = merge(*sources) if merge is not None else heapq.merge(*sources, key=lambda e: (e[0], e[1]))
+    for t_s, _, kind, payload in merged:
         if pace is not None:
             pace(t_s)
         if kind == "depth":

@@ -7,7 +7,8 @@ from hippoloc.config import load_tank_config
 from hippoloc.drivers.fake_rtlsdr import FakeRtlSdr
 from hippoloc.drivers.rtlsdr_source import RtlSdrSource
 from hippoloc.em.simulate import synthesize_burst
-from hippoloc.live import localize_live_em
+from hippoloc.live import localize_live
+from hippoloc.live_inputs import LiveIQRecording
 
 
 def _recording(tank, seconds=0.6, seed=0):
@@ -38,15 +39,17 @@ def test_fake_dongle_with_drops_and_an_unplug(example_tank):
     logs = []
     src = RtlSdrSource(tank.em.receiver, 102400, device_factory=factory, backoff_s=(0.05,), log=logs.append)
     estimates = []
-    loc = localize_live_em(tank, src, on_estimate=estimates.append, max_blocks=30)
-    # 30 blocks delivered; the fake lost every 7th read (5 of the first ~35) and was unplugged once
-    assert src.stats.blocks == 30
+    # 35 blocks of stream time (1.75 s), through replay's pipeline
+    result = localize_live(tank, LiveIQRecording(src, stop_after_s=35 * 102400 / 2.048e6),
+                           on_estimate=estimates.append)
+    # the fake lost every 7th read (5 of ~35) and was unplugged once; lost blocks are time, not data
     assert 3 <= src.stats.dropped_blocks <= 9, src.stats      # 5 lost by the fake, a few more on a busy machine
+    assert src.stats.blocks + src.stats.dropped_blocks >= 35
     assert src.stats.reconnects == 1 and len(opened) == 2
     assert any("stopped answering" in m for m in logs)
-    assert len(estimates) >= 25
+    assert len(estimates) >= 20
     assert np.linalg.norm(estimates[-1].x - [2.0, 1.2]) < 0.1
-    assert loc.counters.readings == 30
+    assert result.counters.readings == src.stats.blocks
 
 
 def test_a_killed_live_recording_is_readable(sim_inside, tmp_path):

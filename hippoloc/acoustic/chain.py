@@ -48,38 +48,71 @@ def make_extractor(ds, settings: TdoaSettings, c: float, shift: int | None = Non
                          range_of=range_of)
 
 
-def find_shift(ds, settings: TdoaSettings, c: float, model: TdoaModel, cycles: int = 8) -> int:
+def find_shift(ds, settings: TdoaSettings, c: float, model: TdoaModel, cycles: int = 8,
+               max_cycles: int | None = None, near=None) -> int:
     """Which beacon sent in slot 0, when the manifest does not say: the assignment of the
-    schedule under which the first TDOAs fit one position best."""
+    schedule under which the TDOAs of ``cycles`` schedule cycles fit one position best.
+
+    Where the layout looks the same under two assignments from where the receiver is (a
+    rectangle of beacons with the receiver near its centre), the next ``cycles`` are tried,
+    up to ``max_cycles`` (default: only the first ``cycles``; live, the vehicle may move to
+    where the assignments differ). A layout symmetric under a half-turn (the rectangle) is
+    ambiguous everywhere: the half-cycle shift fits the mirrored position equally well. Then
+    ``near`` (where the receiver roughly is, x and y) picks the assignment whose position is
+    nearest to it."""
     from ..pipeline import grid_initial_guess
 
     order = schedule_order(ds)
-    ex = make_extractor(ds, settings, c, shift=0)
-    raw = []
-    for m in ex.run():
-        if m.flag == "ok":
-            raw.append(m)
-        if m.slot >= cycles * len(order):
-            break
-    if len(raw) < 2 * len(order):
-        raise HippolocError("too few good TDOAs at the start of the recording to tell which "
-                            "beacon sends first; give audio.first_beacon in the manifest", ds.audio.path)
+    n = len(order)
+    max_cycles = max_cycles or cycles
     size = np.asarray(ds.tank.tank.size_m)
     low, high = np.zeros(model.dims), size[: model.dims]
-    costs = []
-    for s in range(len(order)):
-        pairs = [(model.pair(order[(m.prev_slot + s) % len(order)], order[(m.slot + s) % len(order)],
-                             max(m.sigma_s, 2e-5)), np.array([m.tau_s])) for m in raw]
-        x = grid_initial_guess(pairs, low, high, step_m=0.05)
-        costs.append(sum(float(np.sum(((z - p.h(x)) / p.sigma_s) ** 2)) for p, z in pairs))
-    ranked = np.argsort(costs)
-    if costs[ranked[1]] < 2.0 * costs[ranked[0]] + len(raw):
-        # e.g. a rectangle of beacons with the receiver near its centre: shifting the schedule
-        # by half a cycle is the same as mirroring the receiver, and both fit
-        raise HippolocError("cannot tell from the recording which beacon sends first (the beacon "
-                            "layout looks the same from the receiver under another assignment); "
-                            "give audio.first_beacon in the manifest", ds.audio.path)
-    return int(ranked[0])
+
+    def decide(raw):
+        """The shift, or None when two assignments fit about equally well."""
+        costs, xs = [], []
+        for s in range(n):
+            pairs = [(model.pair(order[(m.prev_slot + s) % n], order[(m.slot + s) % n],
+                                 max(m.sigma_s, 2e-5)), np.array([m.tau_s])) for m in raw]
+            x = grid_initial_guess(pairs, low, high, step_m=0.05)
+            xs.append(x)
+            costs.append(sum(float(np.sum(((z - p.h(x)) / p.sigma_s) ** 2)) for p, z in pairs))
+        ranked = np.argsort(costs)
+        # e.g. a rectangle of beacons: shifting the schedule by half a cycle is the same as
+        # mirroring the receiver through the centre, and both fit
+        tied = [int(k) for k in ranked if costs[k] < 2.0 * costs[ranked[0]] + len(raw)]
+        if len(tied) == 1:
+            return tied[0]
+        if near is not None:
+            return min(tied, key=lambda k: float(np.linalg.norm(xs[k][:2] - np.asarray(near, float)[:2])))
+        return None
+
+    ex = make_extractor(ds, settings, c, shift=0)
+    raw, chunk_end, too_few = [], cycles * n, True
+    for m in ex.run():
+        if m.slot >= chunk_end:
+            if len(raw) >= 2 * n:
+                too_few = False
+                shift = decide(raw)
+                if shift is not None:
+                    return shift
+            raw, chunk_end = [], chunk_end + cycles * n
+            if chunk_end > max_cycles * n:
+                break
+        if m.flag == "ok":
+            raw.append(m)
+    else:                           # the recording ended inside a chunk: decide on what there is
+        if len(raw) >= 2 * n:
+            too_few = False
+            shift = decide(raw)
+            if shift is not None:
+                return shift
+    if too_few:
+        raise HippolocError("too few good TDOAs at the start of the recording to tell which "
+                            "beacon sends first; give audio.first_beacon in the manifest", ds.audio.path)
+    raise HippolocError("cannot tell from the recording which beacon sends first (the beacon "
+                        "layout looks the same from the receiver under another assignment); "
+                        "give audio.first_beacon in the manifest", ds.audio.path)
 
 
 def surface_echo(beacons_m: np.ndarray, c: float, position_of):

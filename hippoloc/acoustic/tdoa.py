@@ -69,6 +69,8 @@ class TdoaSettings:
     gate_s: float = 1.5e-4                # half width of that gate (22 cm of path in water)
     drift_gain: float = 0.03              # per-cycle gain of the slot-period tracker (slow: the
                                           # closure also carries the receiver's motion, which averages out)
+    batch_windows: int = BATCH            # windows per batched FFT: fewer when live, since a
+                                          # TDOA waits for its whole batch (32 slots = 2.4 s)
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -149,7 +151,11 @@ class TdoaExtractor:
         # known, arrivals come 0 .. spread after the slot start and a small guard suffices
         # before it; with the start found from the envelope (about the mean arrival), the
         # spread must be allowed on both sides.
-        self.margin = settings.margin_s if schedule_start_s is not None else spread + settings.margin_s
+        # The envelope's phase is the burst-long stretch of most energy, which reverberation
+        # pulls later than the direct paths' onset (5 ms in the bundled reverberant tank, twice
+        # the spread): without the schedule's start, a quarter burst more is allowed before it.
+        self.margin = (settings.margin_s if schedule_start_s is not None
+                       else spread + settings.margin_s + 0.25 * burst_s)
         post = spread + settings.margin_s
         self.win = fft_size(int(np.ceil((burst_s + self.margin + post) * self.fs)))
         self.phase = schedule_start_s
@@ -351,7 +357,7 @@ class TdoaExtractor:
         # the batches are small, so that the estimate they use is at most a few slots old.
         per_window = self.s.mode == "known" and (self.narrowband or self.echo_model is not None) \
             and self.range_of is not None
-        size = 4 if per_window else BATCH
+        size = min(4, self.s.batch_windows) if per_window else self.s.batch_windows
         batch = []
         for item in self._windows():
             batch.append(item)

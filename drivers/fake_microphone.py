@@ -1,0 +1,58 @@
+"""A stand-in for a sounddevice InputStream that plays a recording at real-time pace, for tests
+and rehearsals without a sound card: a thread calls the stream callback with one buffer of
+``blocksize`` frames when it would have arrived, with PortAudio's ADC time. Faults:
+``drop_every`` (every k-th buffer is lost as in an overflow: time passes, the next buffer's
+status says input_overflow). ``speed`` plays faster than real time (tests). At the end of the
+recording the stream sets ``finished``."""
+
+from __future__ import annotations
+
+import threading
+import time
+from types import SimpleNamespace
+
+import numpy as np
+
+
+class FakeInputStream:
+    def __init__(self, samples: np.ndarray, sample_rate_hz: float, callback, blocksize: int,
+                 drop_every: int | None = None, speed: float = 1.0):
+        x = np.asarray(samples, np.float32)
+        self.data = x[:, None] if x.ndim == 1 else x
+        self.fs = float(sample_rate_hz)
+        self.callback = callback
+        self.blocksize = int(blocksize)
+        self.drop_every = drop_every
+        self.speed = float(speed)
+        self.finished = False
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="fake-audio-input", daemon=True)
+
+    def _run(self) -> None:
+        n = self.blocksize
+        t_start = time.monotonic()
+        overflow = False
+        for k, start in enumerate(range(0, self.data.shape[0] - n + 1, n)):
+            due = t_start + (start + n) / self.fs / self.speed
+            delay = due - time.monotonic()
+            if delay > 0 and self._stop.wait(delay):
+                return
+            if self.drop_every and (k + 1) % self.drop_every == 0:
+                overflow = True          # lost: time passed, no callback
+                continue
+            info = SimpleNamespace(inputBufferAdcTime=t_start + start / self.fs)   # the ADC's clock
+            status = SimpleNamespace(input_overflow=overflow)
+            overflow = False
+            self.callback(self.data[start:start + n], n, info, status)
+        self.finished = True
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=2)
+
+    def close(self) -> None:
+        pass
