@@ -117,6 +117,9 @@ class MavlinkLink:
         import queue
 
         self._acks: queue.Queue = queue.Queue()
+        self.armed = False            # from the autopilot's heartbeat
+        self.custom_mode: int | None = None
+        self.position = None          # (monotonic time, xyz) of the last LOCAL_POSITION_NED
 
     def _heartbeats(self) -> None:
         mavutil = _mavutil()
@@ -221,6 +224,10 @@ class MavlinkLink:
             kind = msg.get_type()
             if kind == "HEARTBEAT" and msg.get_srcSystem() == getattr(self, "target_system", None):
                 self._last_heartbeat = time.monotonic()
+                self.armed = bool(msg.base_mode & 128)       # MAV_MODE_FLAG_SAFETY_ARMED
+                self.custom_mode = int(msg.custom_mode)
+            elif kind == "LOCAL_POSITION_NED":
+                self.position = (time.monotonic(), np.array([msg.x, msg.y, msg.z]))
             elif kind == "COMMAND_ACK":
                 self._acks.put(msg)
 
@@ -254,18 +261,24 @@ class MavlinkLink:
             raise HippolocError(f"refusing to command over {self.url!r} without MAVLink signing: "
                                 "give a signing key, or allow unsigned commands explicitly")
 
-    def send_position_target(self, xyz) -> bool:
-        """A position setpoint (SET_POSITION_TARGET_LOCAL_NED), sent once per new target:
-        ArduSub restarts its trajectory on every repeat, so repeating one stalls the vehicle.
-        A target outside the tank box (minus the margin) is refused."""
-        mavutil = _mavutil()
-        self._check_command()
+    def check_in_box(self, xyz) -> np.ndarray:
+        """``xyz`` as an array, or one clear error when it lies outside the tank box less its margin."""
         p = np.asarray(xyz, float)
         box = getattr(self, "_box", None)
         if box is not None and (np.any(p < box[0]) or np.any(p > box[1])):
             raise HippolocError(f"setpoint {p.round(3).tolist()} is outside the tank box less its "
                                 f"margin [{box[0].round(2).tolist()} .. {box[1].round(2).tolist()}] m")
-        if getattr(self, "_last_target", None) is not None and np.array_equal(p, self._last_target):
+        return p
+
+    def send_position_target(self, xyz, repeat: bool = False) -> bool:
+        """A position setpoint (SET_POSITION_TARGET_LOCAL_NED), sent once per new target:
+        ArduSub restarts its trajectory on every repeat, so repeating one stalls the vehicle
+        (``repeat=True`` sends it again anyway: PX4's offboard mode needs a stream).
+        A target outside the tank box (minus the margin) is refused."""
+        mavutil = _mavutil()
+        self._check_command()
+        p = self.check_in_box(xyz)
+        if not repeat and getattr(self, "_last_target", None) is not None and np.array_equal(p, self._last_target):
             return False
         mask = 0b0000_1111_1111_1000        # position only
         with self._lock:
@@ -287,17 +300,30 @@ class MavlinkLink:
                 0, 0, 0, float(v[0]), float(v[1]), float(v[2]), 0, 0, 0, 0, 0)
         self._last_target = None            # after a velocity, a position target is new again
 
-    def arm(self, arm: bool = True, timeout_s: float = 3.0) -> bool:
-        """MAV_CMD_COMPONENT_ARM_DISARM; True when the autopilot acknowledges it as accepted.
-        Refused, with one line, over a network link without signing unless allowed."""
-        mavutil = _mavutil()
+    def send_attitude_target(self, q_wxyz, thrust: float) -> None:
+        """SET_ATTITUDE_TARGET: an attitude (unit quaternion, scalar first, NED) and a thrust in
+        [0, 1] (0.5 is neutral for ArduSub's depth axis); body rates are not commanded."""
         self._check_command()
-        target = getattr(self, "target_system", 1)
-        cmd = mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+        q = np.asarray(q_wxyz, float)
+        if q.shape != (4,) or abs(np.linalg.norm(q) - 1.0) > 1e-3:
+            raise HippolocError(f"attitude target must be a unit quaternion (w, x, y, z), got {q.round(4).tolist()}")
+        if not 0.0 <= thrust <= 1.0:
+            raise HippolocError(f"thrust must be in [0, 1], got {thrust}")
+        mask = 0b0000_0111                 # ignore body roll, pitch and yaw rates
         with self._lock:
-            self.conn.mav.command_long_send(target, 1, cmd, 0, 1.0 if arm else 0.0, 0, 0, 0, 0, 0, 0)
+            self.conn.mav.set_attitude_target_send(0, getattr(self, "target_system", 1), 1, mask,
+                                                   [float(v) for v in q], 0.0, 0.0, 0.0, float(thrust))
+
+    def _command(self, cmd: int, params, timeout_s: float) -> int | None:
+        """COMMAND_LONG and its COMMAND_ACK's result (None: no acknowledgement in time)."""
         import queue
 
+        target = getattr(self, "target_system", 1)
+        p = list(params) + [0.0] * (7 - len(params))
+        while not self._acks.empty():             # acknowledgements of earlier commands
+            self._acks.get_nowait()
+        with self._lock:
+            self.conn.mav.command_long_send(target, 1, cmd, 0, *p)
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             try:
@@ -305,8 +331,46 @@ class MavlinkLink:
             except queue.Empty:
                 break
             if ack.command == cmd:
-                return ack.result == mavutil.mavlink.MAV_RESULT_ACCEPTED
-        return False
+                return int(ack.result)
+        return None
+
+    def arm(self, arm: bool = True, timeout_s: float = 3.0) -> bool:
+        """MAV_CMD_COMPONENT_ARM_DISARM; True when the autopilot acknowledges it as accepted.
+        Refused, with one line, over a network link without signing unless allowed."""
+        mavutil = _mavutil()
+        self._check_command()
+        result = self._command(mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1.0 if arm else 0.0], timeout_s)
+        return result == mavutil.mavlink.MAV_RESULT_ACCEPTED
+
+    def set_mode(self, name: str, timeout_s: float = 3.0) -> str:
+        """Change the flight mode (a generic name, drivers/autopilot_modes.py, or the autopilot's
+        own) with MAV_CMD_DO_SET_MODE; returns the mode's own name once the autopilot has
+        accepted it, and raises one clear error when it refuses or does not answer."""
+        from .autopilot_modes import mode_number, resolve
+
+        mavutil = _mavutil()
+        self._check_command()
+        own = resolve(self.autopilot or "ardupilot", name)
+        p2, p3, _ = mode_number(self.autopilot or "ardupilot", own)
+        result = self._command(mavutil.mavlink.MAV_CMD_DO_SET_MODE,
+                               [mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, p2, p3], timeout_s)
+        if result is None:
+            raise HippolocError(f"mode {own}: the autopilot did not answer within {timeout_s:g} s")
+        if result != mavutil.mavlink.MAV_RESULT_ACCEPTED:
+            why = {mavutil.mavlink.MAV_RESULT_DENIED: "denied", mavutil.mavlink.MAV_RESULT_FAILED: "failed",
+                   mavutil.mavlink.MAV_RESULT_TEMPORARILY_REJECTED: "temporarily rejected",
+                   mavutil.mavlink.MAV_RESULT_UNSUPPORTED: "unsupported"}.get(result, f"result {result}")
+            hint = (" (PX4 enters OFFBOARD only after setpoints at > 2 Hz for > 1 s)"
+                    if own == "OFFBOARD" else "")
+            raise HippolocError(f"mode {own} refused by the autopilot: {why}{hint}")
+        return own
+
+    @property
+    def mode(self) -> str | None:
+        """The autopilot's mode by name, from its last heartbeat."""
+        from .autopilot_modes import mode_name
+
+        return None if self.custom_mode is None else mode_name(self.autopilot or "ardupilot", self.custom_mode)
 
     def close(self) -> None:
         self._stop.set()

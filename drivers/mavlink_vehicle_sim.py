@@ -1,19 +1,40 @@
 """A MAVLink vehicle in pure Python for tests and rehearsals (``hippoloc vehicle-sim``).
 
-This first version plays the autopilot's side of the position link: it sends heartbeats as
-ArduSub (MAV_TYPE_SUBMARINE, MAV_AUTOPILOT_ARDUPILOTMEGA) or PX4, records every
-VISION_POSITION_ESTIMATE and GCS heartbeat it receives (with the time it received it), takes
-arm/disarm commands, setpoints, GPS_INPUT and MANUAL_CONTROL, with a signing key accepts
-commands only when signed with it, and as ArduSub disarms itself 3 s after the last pilot
-input and 5 s after the last GCS heartbeat. Motion, modes and PX4's offboard rules are not
-simulated yet.
+It plays the autopilot's side of the link as ArduSub (MAV_TYPE_SUBMARINE,
+MAV_AUTOPILOT_ARDUPILOTMEGA) or PX4, with a simple kinematic vehicle (a speed limit, an
+acceleration limit, a first-order velocity lag; enough until the dynamics issue) that it moves
+by what it is told and reports as LOCAL_POSITION_NED at 10 Hz, and its armed state and mode in
+its heartbeat. It records every VISION_POSITION_ESTIMATE, GPS_INPUT, setpoint, MANUAL_CONTROL
+and GCS heartbeat it receives (with the time it received it), and reproduces the autopilot
+behaviours of FACTS.md:
+
+ArduSub
+    disarms 3 s after the last pilot input (MANUAL_CONTROL) and 5 s after the last GCS
+    heartbeat, both only from sysid 255; takes setpoints only in GUIDED (others are dropped
+    silently); every SET_POSITION_TARGET restarts the trajectory from rest, so repeating one at
+    10 Hz stalls the vehicle; a velocity setpoint lapses after 3 s.
+PX4
+    enters OFFBOARD only after setpoints at > 2 Hz for > 1 s (else the mode change is denied),
+    and leaves it for AUTO.LOITER (a failsafe) when setpoints stop for 1 s.
+Both
+    with a signing key, commands must be signed with it (unsigned positions and heartbeats pass).
 """
 
 from __future__ import annotations
 
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
+
+import numpy as np
+
+from .autopilot_modes import mode_name, mode_number
+
+MAX_SPEED_M_S = 0.3        # a HippoCampus-class vehicle: ~0.3 m/s cruising in a tank
+MAX_ACCEL_M_S2 = 0.2
+VELOCITY_LAG_S = 0.3
+TICK_S = 0.02
 
 
 @dataclass
@@ -29,6 +50,7 @@ class VehicleSim:
     url: str = "udpin:127.0.0.1:14550"
     autopilot: str = "ardusub"          # or "px4"
     system_id: int = 1
+    start_position_m: tuple = (1.0, 1.0, 0.5)
     positions: list = field(default_factory=list)
     gcs_heartbeats: int = 0
     signing_key: bytes | None = None    # with a key, commands must be signed with it
@@ -37,16 +59,26 @@ class VehicleSim:
     manual_controls: list = field(default_factory=list)   # (t_wall, x, y, z, r)
     gps_inputs: list = field(default_factory=list)        # (t_wall, usec, lat_deg, lon_deg, alt_m, h_acc)
     targets: list = field(default_factory=list)           # (t_wall, type_mask, x, y, z, vx, vy, vz)
-    failsafes: list = field(default_factory=list)         # (t_wall, reason) each time it disarmed itself
+    attitude_targets: list = field(default_factory=list)  # (t_wall, q_wxyz, thrust)
+    dropped_targets: int = 0                              # ArduSub: setpoints outside GUIDED
+    failsafes: list = field(default_factory=list)         # (t_wall, reason)
+    mode_changes: list = field(default_factory=list)      # (t_wall, mode name, accepted)
     pilot_input_timeout_s: float = 3.0                    # ArduSub: no MANUAL_CONTROL for this long
     gcs_timeout_s: float = 5.0                            # ArduSub: no GCS heartbeat for this long
+    velocity_lapse_s: float = 3.0                         # ArduSub: a velocity setpoint lasts this long
+    offboard_loss_s: float = 1.0                          # PX4: no setpoint for this long in OFFBOARD
+    offboard_warmup_s: float = 1.0                        # PX4: setpoints for this long before OFFBOARD
 
     def __post_init__(self):
         from .mavlink_link import _mavutil
 
         mavutil = _mavutil()
-
         self._mavutil = mavutil
+        self._ap = "px4" if self.autopilot == "px4" else "ardupilot"
+        self.mode = "MANUAL"
+        self.p = np.array(self.start_position_m, float)
+        self.v = np.zeros(3)
+        self._lock = threading.Lock()
         self.conn = mavutil.mavlink_connection(self.url, source_system=self.system_id,
                                                source_component=1, dialect="ardupilotmega")
         if self.signing_key is not None:
@@ -66,10 +98,15 @@ class VehicleSim:
             self.conn.setup_signing(self.signing_key, sign_outgoing=True,
                                     allow_unsigned_callback=allow_unsigned)
         self._stop = threading.Event()
-        self._last_pilot = self._last_gcs = time.monotonic()
+        now = time.monotonic()
+        self._last_pilot = self._last_gcs = now
+        self._manual = np.zeros(3)             # MANUAL_CONTROL as a velocity demand
+        self._target = None                    # (start time, position) of the position trajectory
+        self._velocity = None                  # (time, velocity) of the velocity setpoint
+        self._setpoint_times: deque = deque(maxlen=64)
         self._threads = [threading.Thread(target=self._receive, daemon=True),
                          threading.Thread(target=self._beat, daemon=True),
-                         threading.Thread(target=self._failsafe, daemon=True)]
+                         threading.Thread(target=self._run, daemon=True)]
 
     def start(self) -> "VehicleSim":
         for t in self._threads:
@@ -82,64 +119,158 @@ class VehicleSim:
             t.join(timeout=2)
         self.conn.close()
 
+    # -- what the vehicle says ------------------------------------------------------------
     def _beat(self) -> None:
         m = self._mavutil.mavlink
-        ap = m.MAV_AUTOPILOT_PX4 if self.autopilot == "px4" else m.MAV_AUTOPILOT_ARDUPILOTMEGA
-        kind = m.MAV_TYPE_SUBMARINE
+        ap = m.MAV_AUTOPILOT_PX4 if self._ap == "px4" else m.MAV_AUTOPILOT_ARDUPILOTMEGA
         while not self._stop.is_set():
+            base = m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (m.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
             try:
-                self.conn.mav.heartbeat_send(kind, ap, 0, 0, m.MAV_STATE_STANDBY)
+                self.conn.mav.heartbeat_send(m.MAV_TYPE_SUBMARINE, ap, base,
+                                             mode_number(self._ap, self.mode)[2],
+                                             m.MAV_STATE_ACTIVE if self.armed else m.MAV_STATE_STANDBY)
             except OSError:
                 pass   # no peer has spoken yet on udpin: nowhere to send
             self._stop.wait(1.0)
 
-    def _failsafe(self) -> None:
-        """ArduSub's failsafes (FACTS.md): armed, it disarms 3 s after the last pilot input
-        (MANUAL_CONTROL) and 5 s after the last GCS heartbeat; both count only from sysid 255,
-        and MANUAL_CONTROL counts as GCS contact."""
-        if self.autopilot != "ardusub":
-            return
-        while not self._stop.wait(0.05):
-            if not self.armed:
-                continue
+    # -- the vehicle ----------------------------------------------------------------------
+    def _run(self) -> None:
+        """Failsafes, then one kinematic step, every TICK_S; LOCAL_POSITION_NED at 10 Hz."""
+        k = 0
+        while not self._stop.wait(TICK_S):
             now = time.monotonic()
-            reason = None
-            if now - self._last_pilot > self.pilot_input_timeout_s:
-                reason = "pilot input"
-            elif now - self._last_gcs > self.gcs_timeout_s:
-                reason = "GCS heartbeat"
-            if reason:
-                self.armed = False
-                self.failsafes.append((now, reason))
+            with self._lock:
+                self._failsafe(now)
+                self._step(now)
+                p, v = self.p.copy(), self.v.copy()
+            k += 1
+            if k % 5 == 0:
+                try:
+                    self.conn.mav.local_position_ned_send(int(now * 1000) & 0xFFFFFFFF, *p, *v)
+                except OSError:
+                    pass
+
+    def _failsafe(self, now: float) -> None:
+        if self._ap == "px4":
+            if self.mode == "OFFBOARD" and self._setpoint_times and now - self._setpoint_times[-1] > self.offboard_loss_s:
+                self.mode = "AUTO.LOITER"
+                self.failsafes.append((now, "offboard loss"))
+            return
+        if not self.armed:
+            return
+        reason = None
+        if now - self._last_pilot > self.pilot_input_timeout_s:
+            reason = "pilot input"
+        elif now - self._last_gcs > self.gcs_timeout_s:
+            reason = "GCS heartbeat"
+        if reason:
+            self.armed = False
+            self.failsafes.append((now, reason))
+
+    def _demand(self, now: float) -> np.ndarray:
+        """The velocity the autopilot asks for in its mode."""
+        if not self.armed:
+            return np.zeros(3)
+        mode = self.mode
+        if mode in ("GUIDED", "OFFBOARD"):
+            if self._velocity is not None and (self._ap == "px4" or now - self._velocity[0] <= self.velocity_lapse_s):
+                return self._velocity[1]
+            if self._target is not None:
+                t0, target = self._target
+                d = target - self.p
+                dist = float(np.linalg.norm(d))
+                if dist < 1e-4:
+                    return np.zeros(3)
+                # ArduSub: a trajectory from rest at each new target (so repeats stall it);
+                # both: braking in time to stop at the target
+                ramp = MAX_ACCEL_M_S2 * (now - t0) if self._ap == "ardupilot" else np.inf
+                speed = min(MAX_SPEED_M_S, ramp, np.sqrt(2 * MAX_ACCEL_M_S2 * dist), dist / VELOCITY_LAG_S)
+                return d / dist * speed
+            return np.zeros(3)
+        if mode == "SURFACE":
+            return np.array([0.0, 0.0, -0.2 if self.p[2] > 0 else 0.0])
+        if mode in ("MANUAL", "STABILIZE", "ALT_HOLD", "ACRO"):
+            return self._manual
+        return np.zeros(3)     # POSHOLD, AUTO.LOITER and the rest: hold
+
+    def _step(self, now: float) -> None:
+        demand = self._demand(now)
+        self.v += (demand - self.v) * min(TICK_S / VELOCITY_LAG_S, 1.0)
+        self.p = self.p + self.v * TICK_S
+        if self.p[2] < 0:            # the surface
+            self.p[2], self.v[2] = 0.0, 0.0
+
+    # -- what the vehicle hears -----------------------------------------------------------
+    def _ack(self, command: int, result: int) -> None:
+        self.conn.mav.command_ack_send(command, result)
+
+    def _set_mode(self, msg, now: float) -> None:
+        m = self._mavutil.mavlink
+        p2, p3 = int(msg.param2), int(msg.param3)
+        custom = (p2 << 16) | (p3 << 24) if self._ap == "px4" else p2
+        name = mode_name(self._ap, custom)
+        ok = name != "?"
+        if ok and name == "OFFBOARD" and self.mode != "OFFBOARD":
+            # PX4: a setpoint stream at > 2 Hz for > offboard_warmup_s, still going now
+            ts = list(self._setpoint_times)
+            recent = [t for t in ts if now - t <= self.offboard_warmup_s]
+            gaps = np.diff([t for t in ts if now - t <= self.offboard_warmup_s + 0.5])
+            ok = (bool(ts) and now - ts[-1] < 0.5 and len(recent) > 2 * self.offboard_warmup_s
+                  and ts[0] <= now - self.offboard_warmup_s and (gaps.size == 0 or gaps.max() < 0.5))
+        self.mode_changes.append((now, name, ok))
+        if ok:
+            self.mode = name
+            if name not in ("GUIDED", "OFFBOARD"):
+                self._target = self._velocity = None
+        self._ack(msg.command, m.MAV_RESULT_ACCEPTED if ok else m.MAV_RESULT_DENIED)
+
+    def _position_target(self, msg, now: float) -> None:
+        self.targets.append((now, msg.type_mask, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz))
+        self._setpoint_times.append(now)
+        if self.mode not in ("GUIDED", "OFFBOARD"):
+            self.dropped_targets += 1          # ArduSub drops them silently; PX4 counts them
+            return                             # towards OFFBOARD's warm-up and ignores them
+        if not msg.type_mask & 0b111:           # position used
+            self._target = (now, np.array([msg.x, msg.y, msg.z]))
+            self._velocity = None
+        elif not msg.type_mask & 0b111000:      # velocity used
+            self._velocity = (now, np.array([msg.vx, msg.vy, msg.vz]))
 
     def _receive(self) -> None:
+        m = self._mavutil.mavlink
         while not self._stop.is_set():
             msg = self.conn.recv_match(blocking=True, timeout=0.2)
             if msg is None:
                 continue
             kind = msg.get_type()
-            if kind == "VISION_POSITION_ESTIMATE":
-                self.positions.append(Received(time.monotonic(), int(msg.usec),
-                                               (msg.x, msg.y, msg.z),
-                                               tuple(getattr(msg, "covariance", ()))))
-            elif kind == "HEARTBEAT" and msg.get_srcSystem() == 255:
-                self.gcs_heartbeats += 1
-                self._last_gcs = time.monotonic()
-            elif kind == "SET_POSITION_TARGET_LOCAL_NED":
-                self.targets.append((time.monotonic(), msg.type_mask, msg.x, msg.y, msg.z,
-                                     msg.vx, msg.vy, msg.vz))
-            elif kind == "GPS_INPUT":
-                self.gps_inputs.append((time.monotonic(), int(msg.time_usec), msg.lat / 1e7,
-                                        msg.lon / 1e7, msg.alt, msg.horiz_accuracy))
-            elif kind == "MANUAL_CONTROL":
-                self.manual_controls.append((time.monotonic(), msg.x, msg.y, msg.z, msg.r))
-                if msg.get_srcSystem() == 255:
-                    self._last_pilot = self._last_gcs = time.monotonic()
-            elif kind == "COMMAND_LONG":
-                m = self._mavutil.mavlink
-                if msg.command == m.MAV_CMD_COMPONENT_ARM_DISARM:
-                    self.armed = msg.param1 > 0.5
-                    self._last_pilot = self._last_gcs = time.monotonic()   # the clocks start at arming
-                    self.conn.mav.command_ack_send(msg.command, m.MAV_RESULT_ACCEPTED)
-            elif kind == "BAD_DATA":
-                pass
+            now = time.monotonic()
+            with self._lock:
+                if kind == "VISION_POSITION_ESTIMATE":
+                    self.positions.append(Received(now, int(msg.usec), (msg.x, msg.y, msg.z),
+                                                   tuple(getattr(msg, "covariance", ()))))
+                elif kind == "HEARTBEAT" and msg.get_srcSystem() == 255:
+                    self.gcs_heartbeats += 1
+                    self._last_gcs = now
+                elif kind == "SET_POSITION_TARGET_LOCAL_NED":
+                    self._position_target(msg, now)
+                elif kind == "SET_ATTITUDE_TARGET":
+                    self.attitude_targets.append((now, tuple(msg.q), msg.thrust))
+                    self._setpoint_times.append(now)
+                elif kind == "GPS_INPUT":
+                    self.gps_inputs.append((now, int(msg.time_usec), msg.lat / 1e7, msg.lon / 1e7,
+                                            msg.alt, msg.horiz_accuracy))
+                elif kind == "MANUAL_CONTROL":
+                    self.manual_controls.append((now, msg.x, msg.y, msg.z, msg.r))
+                    # x forward, y right, z 0..1000 with 500 neutral (up above it)
+                    self._manual = np.array([msg.x, msg.y, -(msg.z - 500) * 2]) / 1000 * MAX_SPEED_M_S
+                    if msg.get_srcSystem() == 255:
+                        self._last_pilot = self._last_gcs = now
+                elif kind == "COMMAND_LONG":
+                    if msg.command == m.MAV_CMD_COMPONENT_ARM_DISARM:
+                        self.armed = msg.param1 > 0.5
+                        self._last_pilot = self._last_gcs = now     # the clocks start at arming
+                        self._ack(msg.command, m.MAV_RESULT_ACCEPTED)
+                    elif msg.command == m.MAV_CMD_DO_SET_MODE:
+                        self._set_mode(msg, now)
+                    else:
+                        self._ack(msg.command, m.MAV_RESULT_UNSUPPORTED)

@@ -1,0 +1,119 @@
+"""Commanding the pure-Python vehicle over real UDP sockets: modes, setpoints and attitude
+targets, the vehicle's motion, ArduSub's position-target restart, PX4's offboard rules."""
+
+import socket
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pymavlink", reason="pymavlink is part of the test extras")
+
+from hippoloc.drivers.autopilot_modes import mode_name, mode_number, resolve  # noqa: E402
+from hippoloc.drivers.mavlink_link import MavlinkLink  # noqa: E402
+from hippoloc.drivers.mavlink_vehicle_sim import VehicleSim  # noqa: E402
+from hippoloc.errors import HippolocError  # noqa: E402
+
+
+def _pair(autopilot, **kw):
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    sim = VehicleSim(f"udpin:127.0.0.1:{port}", autopilot, **kw).start()
+    link = MavlinkLink(f"udpout:127.0.0.1:{port}")
+    link.wait_autopilot(5.0)
+    return sim, link
+
+
+def _wait(cond, timeout_s):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def test_mode_tables_round_trip():
+    for ap in ("ardupilot", "px4"):
+        for generic in ("setpoints", "hold", "manual"):
+            own = resolve(ap, generic)
+            assert mode_name(ap, mode_number(ap, own)[2]) == own
+    assert resolve("ardupilot", "surface") == "SURFACE" and resolve("px4", "setpoints") == "OFFBOARD"
+    assert mode_number("px4", "AUTO.LOITER")[2] == (4 << 16) | (3 << 24)
+    with pytest.raises(HippolocError, match="px4 has no mode 'surface'"):
+        resolve("px4", "surface")
+    with pytest.raises(HippolocError, match="ardupilot has no mode 'OFFBOARD'"):
+        resolve("ardupilot", "OFFBOARD")
+
+
+def test_ardusub_modes_motion_and_the_position_target_restart():
+    sim, link = _pair("ardusub", start_position_m=(1.0, 1.0, 0.5))
+    try:
+        link.keep_alive(True)
+        assert link.arm(True) and _wait(lambda: link.armed, 2.0)
+        link.send_position_target([1.5, 1.0, 0.5])
+        time.sleep(0.3)
+        assert sim.dropped_targets == 1            # outside GUIDED: dropped silently
+        assert link.set_mode("setpoints") == "GUIDED" and _wait(lambda: link.mode == "GUIDED", 2.0)
+        # the same target re-sent at 10 Hz restarts the trajectory each time: the vehicle stalls
+        p0 = sim.p.copy()
+        for _ in range(20):
+            link.send_position_target([1.5, 1.0, 0.5], repeat=True)
+            time.sleep(0.1)
+        stalled = float(np.linalg.norm(sim.p - p0))
+        # sent once, it goes there
+        link.send_position_target([1.5, 1.2, 0.6])
+        assert _wait(lambda: np.linalg.norm(sim.p - [1.5, 1.2, 0.6]) < 0.02, 6.0), sim.p
+        assert stalled < 0.05, stalled               # 2 s at up to 0.3 m/s would be 0.6 m
+        assert link.position is not None and np.linalg.norm(link.position[1] - sim.p) < 0.05
+        # an attitude target goes through; a bad one is refused before it is sent
+        link.send_attitude_target([1, 0, 0, 0], 0.5)
+        with pytest.raises(HippolocError, match="unit quaternion"):
+            link.send_attitude_target([1, 1, 0, 0], 0.5)
+        with pytest.raises(HippolocError, match="thrust must be in"):
+            link.send_attitude_target([1, 0, 0, 0], 1.5)
+        assert _wait(lambda: len(sim.attitude_targets) == 1, 1.0)
+        assert sim.attitude_targets[0][1:] == ((1.0, 0.0, 0.0, 0.0), 0.5)
+        # surface
+        assert link.set_mode("surface") == "SURFACE"
+        assert _wait(lambda: sim.p[2] < 0.01, 5.0), sim.p
+        assert link.arm(False) and _wait(lambda: not link.armed, 2.0)
+    finally:
+        link.close()
+        sim.stop()
+
+
+def test_px4_offboard_needs_a_setpoint_stream_and_falls_back_when_it_stops():
+    sim, link = _pair("px4", start_position_m=(2.0, 1.0, 0.5))
+    try:
+        assert link.arm(True)
+        with pytest.raises(HippolocError, match="OFFBOARD refused by the autopilot: denied.*> 2 Hz"):
+            link.set_mode("setpoints")              # no setpoints yet
+        for _ in range(7):                          # 1.4 s at 5 Hz
+            link.send_position_target([2.5, 1.0, 0.5], repeat=True)
+            time.sleep(0.2)
+        assert link.set_mode("setpoints") == "OFFBOARD"
+        for _ in range(15):
+            time.sleep(0.2)
+            link.send_position_target([2.5, 1.0, 0.5], repeat=True)   # PX4 is fine with repeats
+        t_stop = time.monotonic()
+        assert np.linalg.norm(sim.p - [2.5, 1.0, 0.5]) < 0.1, sim.p
+        # the stream stops: after ~1 s PX4 leaves OFFBOARD for a hold
+        assert _wait(lambda: sim.mode == "AUTO.LOITER", 3.0)
+        t_fs, reason = sim.failsafes[-1]
+        assert reason == "offboard loss" and 0.9 <= t_fs - t_stop <= 1.5
+        assert _wait(lambda: link.mode == "AUTO.LOITER", 2.0)
+    finally:
+        link.close()
+        sim.stop()
+
+
+def test_commands_over_an_unsigned_network_link_are_refused():
+    # the rule is checked without opening anything beyond loopback
+    link = MavlinkLink.__new__(MavlinkLink)
+    link.url, link.may_command = "udpout:10.0.0.2:14550", False
+    with pytest.raises(HippolocError, match="without MAVLink signing"):
+        link.set_mode("hold")
+    with pytest.raises(HippolocError, match="without MAVLink signing"):
+        link.send_attitude_target([1, 0, 0, 0], 0.5)
