@@ -27,6 +27,8 @@ EXAMPLES = {
                  "  hippoloc localize --source datasets/em-rectangle-inside --realtime "
                  "--mavlink udpout:127.0.0.1:14550 --out estimates.csv"),
     "vehicle-sim": "example:\n  hippoloc vehicle-sim --listen udpin:127.0.0.1:14550 --autopilot ardusub",
+    "command": ("example:\n  hippoloc vehicle-sim --listen udpin:127.0.0.1:14550 &\n"
+                "  hippoloc command hippoloc/examples/mission.toml --mavlink udpout:127.0.0.1:14550"),
     "check": "example:\n  hippoloc check my-tank.toml\n  hippoloc check datasets/em-rectangle-inside",
 }
 
@@ -229,13 +231,30 @@ def _parser() -> argparse.ArgumentParser:
                          "as WAV; readable up to the last flush after a crash)")
 
     vs = sub.add_parser("vehicle-sim", help="a MAVLink vehicle to test against",
-                        description="A MAVLink vehicle in pure Python: heartbeats as ArduSub or PX4, and a "
-                                    "count of the positions it receives. Commands, failsafes and "
-                                    "signing are not simulated yet.",
+                        description="A MAVLink vehicle in pure Python to rehearse against: heartbeats "
+                                    "as ArduSub or PX4, a simple kinematic vehicle moved by setpoints, "
+                                    "modes and pilot input (reported as LOCAL_POSITION_NED), and the "
+                                    "autopilots' failsafes and signing (drivers/mavlink_vehicle_sim.py).",
                         epilog=EXAMPLES["vehicle-sim"], formatter_class=fmt)
     vs.add_argument("--listen", default="udpin:127.0.0.1:14550", help="pymavlink URL (default %(default)s)")
     vs.add_argument("--autopilot", choices=("ardusub", "px4"), default="ardusub")
     vs.add_argument("--signing-key", type=Path, help="accept commands only when signed with this key")
+    vs.add_argument("--start", type=float, nargs=3, default=(1.0, 1.0, 0.5), metavar=("X", "Y", "Z"),
+                    help="where the vehicle starts, tank frame (m; default 1 1 0.5)")
+
+    cm = sub.add_parser("command", help="run a scripted mission (arm, waypoints, hold, surface)",
+                        description="Run a mission file (docs/mission.md) over MAVLink: arm, go "
+                                    "through waypoints, hold, surface. Progress comes from the "
+                                    "autopilot's LOCAL_POSITION_NED. Whatever ends it, the vehicle "
+                                    "is left neutral, then disarmed if the mission says so.",
+                        epilog=EXAMPLES["command"], formatter_class=fmt)
+    cm.add_argument("mission", type=Path, help="mission file (TOML)")
+    cm.add_argument("--mavlink", metavar="URL", help="the autopilot (pymavlink URL); required unless --dry-run")
+    cm.add_argument("--signing-key", type=Path, help="MAVLink 2 signing key file (32 bytes, mode 600)")
+    cm.add_argument("--allow-unsigned", action="store_true",
+                    help="allow commanding over a network link without signing")
+    cm.add_argument("--wait", type=float, default=10.0, help="seconds to wait for the autopilot (default 10)")
+    cm.add_argument("--dry-run", action="store_true", help="check the mission and list its steps")
 
     ck = sub.add_parser("check", help="validate a tank config or a dataset",
                         description="Load and validate a tank config (TOML) or a dataset "
@@ -250,7 +269,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return {"simulate": _simulate, "replay": _replay, "crlb": _crlb, "check": _check,
                 "calibrate": _calibrate, "burst": _burst, "localize": _localize,
-                "vehicle-sim": _vehicle_sim}[args.command](args)
+                "vehicle-sim": _vehicle_sim, "command": _command}[args.command](args)
     except HippolocError as exc:
         print(f"hippoloc: error: {exc}", file=sys.stderr)
         return 2
@@ -669,6 +688,43 @@ def _write_live_manifest(directory, tank_path, iq, audio, plane, tank) -> None:
         tmp.write_text(tomli_w.dumps(manifest))
 
 
+def _command(args) -> int:
+    from .mission import MissionRunner, load_mission
+
+    mission = load_mission(args.mission)
+    log = lambda m: print(m, file=sys.stderr)  # noqa: E731
+    if args.dry_run:
+        for k, step in enumerate(mission.steps):
+            print(f"step {k + 1}/{len(mission.steps)}: {step.describe()}")
+        return 0
+    if not args.mavlink:
+        raise HippolocError("--mavlink URL is required (or --dry-run)")
+    key = _signing_key(args)
+    from .drivers.mavlink_link import MavlinkLink, commanding_allowed
+
+    if not commanding_allowed(args.mavlink, key is not None, args.allow_unsigned):
+        # refused before the link opens: nothing at all is sent
+        raise HippolocError(f"refusing to command over {args.mavlink!r} without MAVLink signing: "
+                            "give --signing-key, or --allow-unsigned")
+    link = MavlinkLink(args.mavlink, signing_key=key, allow_unsigned_commands=args.allow_unsigned)
+    import signal
+
+    def on_term(signum, frame):
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, on_term)
+    try:
+        log(f"autopilot: {link.wait_autopilot(args.wait)} on {args.mavlink}")
+        MissionRunner(link, mission, log).run()
+    except KeyboardInterrupt:
+        log("stopped: vehicle left neutral")
+        return 130
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        link.close()
+    return 0
+
+
 def _vehicle_sim(args) -> int:
     import time
 
@@ -676,14 +732,15 @@ def _vehicle_sim(args) -> int:
 
     key = _signing_key(args)
     try:
-        sim = VehicleSim(args.listen, args.autopilot, signing_key=key).start()
+        sim = VehicleSim(args.listen, args.autopilot, signing_key=key, start_position_m=tuple(args.start)).start()
     except Exception as exc:
         raise HippolocError(f"cannot listen on {args.listen!r}: {exc}") from None
     print(f"vehicle-sim ({args.autopilot}) on {args.listen}; Ctrl-C to stop", file=sys.stderr)
     try:
         while True:
             time.sleep(5)
-            print(f"{len(sim.positions)} positions, {sim.gcs_heartbeats} GCS heartbeats", file=sys.stderr)
+            print(f"{'armed' if sim.armed else 'disarmed'} {sim.mode} at {sim.p.round(2).tolist()} m; "
+                  f"{len(sim.positions)} positions, {sim.gcs_heartbeats} GCS heartbeats", file=sys.stderr)
     finally:
         sim.stop()
 

@@ -1,0 +1,255 @@
+"""Scripted missions (``hippoloc command``): a TOML file of steps (docs/mission.md) run over the
+MAVLink link: arm, go through waypoints, hold, surface, disarm.
+
+The vehicle's progress is read from the autopilot's LOCAL_POSITION_NED, which comes from its
+own estimator fed by ``hippoloc localize --mavlink`` (or, in rehearsal, from vehicle-sim).
+ArduSub gets each waypoint once (it restarts its trajectory on every repeat) and a neutral
+MANUAL_CONTROL at 2 Hz (its pilot-input failsafe); PX4 gets the current setpoint streamed at
+5 Hz (OFFBOARD needs > 2 Hz, and 1 s of it before the mode is entered). While the autopilot's
+heartbeat is lost the mission pauses, sends nothing but our heartbeat, and carries on when it
+returns. Whatever ends the mission (the last step, a failed step, Ctrl-C or SIGTERM), the
+vehicle is left with a neutral command, then disarmed if the mission says so.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import HippolocError
+from .tomlcheck import TableReader, load_toml
+
+FORMAT_VERSION = 1
+ACTIONS = ("arm", "disarm", "mode", "goto", "hold", "surface")
+
+
+@dataclass(frozen=True)
+class Step:
+    action: str
+    position_m: tuple[float, float, float] | None = None   # goto
+    tolerance_m: float = 0.1                                # goto, surface: arrived within this
+    timeout_s: float = 60.0                                 # goto, surface: fail after this long
+    duration_s: float = 0.0                                 # hold
+    mode: str | None = None                                 # mode
+
+    def describe(self) -> str:
+        if self.action == "goto":
+            return f"goto {list(self.position_m)} m (within {self.tolerance_m:g} m, {self.timeout_s:g} s)"
+        if self.action == "hold":
+            return f"hold {self.duration_s:g} s"
+        if self.action == "mode":
+            return f"mode {self.mode}"
+        return self.action
+
+
+@dataclass(frozen=True)
+class Mission:
+    path: Path
+    tank_size_m: tuple[float, float, float]
+    margin_m: float
+    disarm_on_exit: bool
+    lost_timeout_s: float
+    steps: tuple[Step, ...]
+
+
+def load_mission(path: str | Path) -> Mission:
+    """Read and check a mission file; every waypoint must lie in the tank box less the margin."""
+    from .config import load_tank_config
+
+    path = Path(path)
+    top = TableReader(load_toml(path, "mission"), path)
+    top.check_version(FORMAT_VERSION)
+    tank_rel = top.get("tank", "str")
+    tank_path = (path.parent / tank_rel)
+    if not tank_path.is_file():
+        raise top.error("tank", f"names {tank_rel!r}, which does not exist next to the mission")
+    size = load_tank_config(tank_path).tank.size_m
+    margin = top.get("margin_m", "float", 0.1)
+    if not 0 <= margin < min(size) / 2:
+        raise top.error("margin_m", f"expected 0 to half the smallest tank side ({min(size) / 2:g} m)")
+    tol = top.get("tolerance_m", "float", 0.1)
+    timeout = top.get("timeout_s", "float", 60.0)
+    for key, v in (("tolerance_m", tol), ("timeout_s", timeout)):
+        if v <= 0:
+            raise top.error(key, "must be > 0")
+    disarm = top.get("disarm_on_exit", "bool", True)
+    lost = top.get("lost_timeout_s", "float", 30.0)
+    if lost <= 0:
+        raise top.error("lost_timeout_s", "must be > 0")
+    steps = []
+    lo, hi = np.full(3, margin), np.asarray(size, float) - margin
+    for k, t in enumerate(top.tables("step")):
+        action = t.get("action", "str")
+        if action not in ACTIONS:
+            raise t.error("action", f"{action!r} is not one of {', '.join(ACTIONS)}")
+        kw = {}
+        if action == "goto":
+            p = np.asarray(t.get("position_m", "vec3"), float)
+            if np.any(p < lo) or np.any(p > hi):
+                raise t.error("position_m", f"{p.tolist()} is outside the tank box less its margin "
+                                            f"[{lo.round(2).tolist()} .. {hi.round(2).tolist()}] m")
+            kw["position_m"] = tuple(float(v) for v in p)
+        if action in ("goto", "surface"):
+            kw["tolerance_m"] = t.get("tolerance_m", "float", tol)
+            kw["timeout_s"] = t.get("timeout_s", "float", timeout)
+            for key in ("tolerance_m", "timeout_s"):
+                if kw[key] <= 0:
+                    raise t.error(key, "must be > 0")
+        if action == "hold":
+            kw["duration_s"] = t.get("duration_s", "float")
+            if kw["duration_s"] < 0:
+                raise t.error("duration_s", "must be >= 0")
+        if action == "mode":
+            kw["mode"] = t.get("mode", "str")
+        t.finish()
+        steps.append(Step(action, **kw))
+    top.finish()
+    if not steps:
+        raise top.error("step", "the mission has no steps")
+    return Mission(path, tuple(size), margin, disarm, lost, tuple(steps))
+
+
+class MissionRunner:
+    """Runs a :class:`Mission` over a connected :class:`~hippoloc.drivers.mavlink_link.MavlinkLink`."""
+
+    def __init__(self, link, mission: Mission, log=print, stream_hz: float = 5.0):
+        self.link = link
+        self.mission = mission
+        self.log = log
+        self.setpoint = None            # what PX4's stream sends
+        self._stream_period = 1.0 / stream_hz
+        self._stop = threading.Event()
+        self._streamer = None
+        link.set_box(mission.tank_size_m, mission.margin_m)
+
+    @property
+    def px4(self) -> bool:
+        return self.link.autopilot == "px4"
+
+    # -- PX4's setpoint stream ------------------------------------------------------------
+    def _stream(self) -> None:
+        while True:
+            if self.setpoint is not None and self.link.autopilot_alive:
+                self.link.send_position_target(self.setpoint, repeat=True)
+            if self._stop.wait(self._stream_period):
+                return
+
+    def _start_stream(self, target) -> None:
+        self.setpoint = np.asarray(target, float)
+        if self._streamer is None:
+            self._streamer = threading.Thread(target=self._stream, name="px4-setpoints", daemon=True)
+            self._streamer.start()
+
+    # -- helpers ------------------------------------------------------------------------
+    def _alive_or_wait(self) -> float:
+        """Returns at once while the autopilot is there; else pauses until it is back (the
+        time paused, for the step's timeout), or fails after the mission's lost_timeout_s."""
+        if self.link.autopilot_alive:
+            return 0.0
+        self.log("autopilot heartbeat lost: mission paused")
+        t0 = time.monotonic()
+        while not self.link.autopilot_alive:
+            if time.monotonic() - t0 > self.mission.lost_timeout_s:
+                raise HippolocError(f"autopilot heartbeat lost for {self.mission.lost_timeout_s:g} s")
+            time.sleep(0.1)
+        self.log("autopilot back: mission resumed")
+        return time.monotonic() - t0
+
+    def _position(self):
+        pos = self.link.position
+        if pos is None or time.monotonic() - pos[0] > 2.0:
+            return None
+        return pos[1]
+
+    def _wait_until(self, arrived, timeout_s: float, what: str, resend=None) -> None:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            paused = self._alive_or_wait()
+            if paused:
+                deadline += paused
+                if resend is not None:
+                    resend()             # the autopilot may have restarted: tell it again
+            p = self._position()
+            if p is not None and arrived(p):
+                return
+            if time.monotonic() > deadline:
+                where = "no position from the autopilot" if p is None else f"at {np.round(p, 3).tolist()} m"
+                raise HippolocError(f"{what}: not done within {timeout_s:g} s ({where})")
+            time.sleep(0.05)
+
+    def _setpoint_mode(self) -> None:
+        want = "OFFBOARD" if self.px4 else "GUIDED"
+        if self.link.mode == want:
+            return
+        if self.px4:
+            time.sleep(1.5)              # the stream runs for > 1 s before OFFBOARD is asked for
+        self.link.set_mode("setpoints")
+
+    # -- steps ----------------------------------------------------------------------------
+    def _goto(self, target, tolerance_m: float, timeout_s: float, what: str) -> None:
+        target = self.link.check_in_box(target)
+        if self.px4:
+            self._start_stream(target)
+        self._setpoint_mode()
+        if not self.px4:
+            self.link.send_position_target(target)
+
+        def resend():
+            if not self.px4:
+                self.link.send_position_target(target, repeat=True)
+
+        self._wait_until(lambda p: np.linalg.norm(p - target) <= tolerance_m, timeout_s, what, resend)
+
+    def run_step(self, k: int, step: Step) -> None:
+        self._alive_or_wait()
+        self.log(f"step {k + 1}/{len(self.mission.steps)}: {step.describe()}")
+        if step.action == "arm":
+            if not self.link.arm(True):
+                raise HippolocError(f"step {k + 1}: the autopilot did not accept arming")
+        elif step.action == "disarm":
+            if not self.link.arm(False):
+                raise HippolocError(f"step {k + 1}: the autopilot did not accept disarming")
+        elif step.action == "mode":
+            self.link.set_mode(step.mode)
+        elif step.action == "goto":
+            self._goto(step.position_m, step.tolerance_m, step.timeout_s, f"step {k + 1} (goto)")
+        elif step.action == "hold":
+            end = time.monotonic() + step.duration_s
+            while time.monotonic() < end:
+                end += self._alive_or_wait()
+                time.sleep(0.05)
+        elif step.action == "surface":
+            if self.px4:                 # no surface mode: a setpoint just below the surface
+                p = self._position()
+                if p is None:
+                    raise HippolocError(f"step {k + 1} (surface): no position from the autopilot")
+                top = np.array([p[0], p[1], self.mission.margin_m])
+                self._goto(top, step.tolerance_m, step.timeout_s, f"step {k + 1} (surface)")
+            else:
+                self.link.set_mode("surface")
+                self._wait_until(lambda p: p[2] <= step.tolerance_m, step.timeout_s, f"step {k + 1} (surface)")
+
+    def run(self) -> None:
+        """All steps; whatever ends them, the vehicle is left neutral (and disarmed if the
+        mission says so). A failed step raises its one-line error after that."""
+        if not self.px4:
+            self.link.keep_alive(True)
+        try:
+            for k, step in enumerate(self.mission.steps):
+                self.run_step(k, step)
+            self.log("mission complete")
+        finally:
+            self._stop.set()
+            self.setpoint = None
+            if self._streamer is not None:
+                self._streamer.join(timeout=1)
+            self.link.keep_alive(False)
+            if self.link.autopilot_alive:
+                self.link.send_neutral()
+                # not only when the heartbeat says armed: it comes at 1 Hz and may lag an arming
+                if self.mission.disarm_on_exit:
+                    self.log("disarmed" if self.link.arm(False) else "disarm was not acknowledged")

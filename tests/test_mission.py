@@ -1,0 +1,173 @@
+"""Scripted missions (hippoloc command) against the pure-Python vehicle over real UDP sockets,
+as ArduSub and as PX4; failures, a lost autopilot, and bad mission files."""
+
+import socket
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pymavlink", reason="pymavlink is part of the test extras")
+
+from hippoloc.drivers.mavlink_link import MavlinkLink  # noqa: E402
+from hippoloc.drivers.mavlink_vehicle_sim import VehicleSim  # noqa: E402
+from hippoloc.errors import HippolocError  # noqa: E402
+from hippoloc.mission import MissionRunner, load_mission  # noqa: E402
+
+from conftest import REPO  # noqa: E402
+
+TANK = REPO / "hippoloc" / "examples" / "tank.toml"
+
+
+def _port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _mission(tmp_path, steps: str, head: str = "") -> object:
+    (tmp_path / "tank.toml").write_text(TANK.read_text())
+    (tmp_path / "m.toml").write_text(f'format_version = 1\ntank = "tank.toml"\nmargin_m = 0.2\n{head}\n{steps}')
+    return tmp_path / "m.toml"
+
+
+STEPS = '''
+[[step]]
+action = "arm"
+[[step]]
+action = "goto"
+position_m = [1.3, 1.0, 0.5]
+[[step]]
+action = "hold"
+duration_s = 0.5
+[[step]]
+action = "goto"
+position_m = [1.3, 1.2, 0.6]
+tolerance_m = 0.05
+[[step]]
+action = "surface"
+'''
+
+
+@pytest.mark.parametrize("autopilot", ["ardusub", "px4"])
+def test_mission_runs_to_the_end_and_leaves_the_vehicle_disarmed(tmp_path, autopilot):
+    port = _port()
+    sim = VehicleSim(f"udpin:127.0.0.1:{port}", autopilot, start_position_m=(1.0, 1.0, 0.5)).start()
+    link = MavlinkLink(f"udpout:127.0.0.1:{port}")
+    logs = []
+    try:
+        link.wait_autopilot(5.0)
+        MissionRunner(link, load_mission(_mission(tmp_path, STEPS)), logs.append).run()
+        time.sleep(0.2)
+    finally:
+        link.close()
+        sim.stop()
+    assert logs[-2:] == ["mission complete", "disarmed"] and not sim.armed
+    assert sim.p[2] <= 0.2 + 0.1                              # surfaced (PX4: to the margin)
+    assert abs(sim.p[1] - 1.2) < 0.06 and abs(sim.p[0] - 1.3) < 0.06
+    positions = [t for t in sim.targets if t[1] & 0b111 == 0]
+    if autopilot == "ardusub":
+        # each waypoint sent once (a repeat would restart ArduSub's trajectory), in GUIDED
+        assert [tuple(np.round(t[2:5], 3)) for t in positions] == [(1.3, 1.0, 0.5), (1.3, 1.2, 0.6)]
+        assert [m[1] for m in sim.mode_changes] == ["GUIDED", "SURFACE"]
+        assert not sim.failsafes                               # the keep-alive fed it
+    else:
+        # streamed at ~5 Hz, OFFBOARD entered after the warm-up and never lost
+        rate = len(positions) / (positions[-1][0] - positions[0][0])
+        assert 3.0 < rate < 7.0, rate
+        assert [(m[1], m[2]) for m in sim.mode_changes] == [("OFFBOARD", True)]
+        assert not sim.failsafes
+
+
+def test_a_failed_step_leaves_the_vehicle_neutral_and_disarmed(tmp_path):
+    port = _port()
+    sim = VehicleSim(f"udpin:127.0.0.1:{port}", "ardusub", start_position_m=(1.0, 1.0, 0.5)).start()
+    link = MavlinkLink(f"udpout:127.0.0.1:{port}")
+    steps = STEPS.replace('position_m = [1.3, 1.0, 0.5]', 'position_m = [3.0, 1.0, 0.5]\ntimeout_s = 0.5')
+    try:
+        link.wait_autopilot(5.0)
+        with pytest.raises(HippolocError, match=r"step 2 \(goto\): not done within 0.5 s \(at \["):
+            MissionRunner(link, load_mission(_mission(tmp_path, steps)), lambda m: None).run()
+        time.sleep(0.3)
+    finally:
+        link.close()
+        sim.stop()
+    assert not sim.armed and sim.manual_controls[-1][1:4] == (0, 0, 500)
+
+
+def test_a_lost_autopilot_pauses_the_mission_until_it_returns(tmp_path):
+    port = _port()
+    url = f"udpin:127.0.0.1:{port}"
+    sim = VehicleSim(url, "ardusub", start_position_m=(1.0, 1.0, 0.5)).start()
+    link = MavlinkLink(f"udpout:127.0.0.1:{port}")
+    link.heartbeat_timeout_s = 1.5
+    steps = '''
+[[step]]
+action = "arm"
+[[step]]
+action = "hold"
+duration_s = 4.0
+[[step]]
+action = "goto"
+position_m = [1.2, 1.0, 0.5]
+'''
+    logs = []
+    link.wait_autopilot(5.0)
+    runner = MissionRunner(link, load_mission(_mission(tmp_path, steps)), logs.append)
+    import threading
+
+    done = threading.Event()
+    errors = []
+
+    def run():
+        try:
+            runner.run()
+        except Exception as exc:   # noqa: BLE001 - handed to the test
+            errors.append(exc)
+        done.set()
+
+    threading.Thread(target=run, daemon=True).start()
+    time.sleep(0.5)
+    sim.stop()                                       # the vehicle goes away during the hold
+    time.sleep(3.0)
+    assert "autopilot heartbeat lost: mission paused" in logs
+    sim2 = VehicleSim(url, "ardusub", start_position_m=(1.0, 1.0, 0.5), armed=True).start()
+    sim2.mode = "GUIDED"                             # it rebooted into GUIDED, armed
+    try:
+        assert done.wait(20), logs
+    finally:
+        link.close()
+        sim2.stop()
+    assert not errors, errors
+    assert "autopilot back: mission resumed" in logs and "mission complete" in logs
+    assert abs(sim2.p[0] - 1.2) < 0.11
+
+
+def test_command_cli_dry_run_and_bad_missions(tmp_path, capsys):
+    from hippoloc.cli import main
+
+    assert main(["command", str(REPO / "hippoloc" / "examples" / "mission.toml"), "--dry-run"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0] == "step 1/5: arm" and out[-1] == "step 5/5: surface"
+
+    def err(text, pattern, extra=()):
+        m = _mission(tmp_path, text)
+        assert main(["command", str(m), *extra]) == 2
+        e = capsys.readouterr().err.strip()
+        assert len(e.splitlines()) == 1 and pattern in e, e
+
+    err('[[step]]\naction = "fly"', "step[0].action: 'fly' is not one of")
+    err('[[step]]\naction = "goto"\nposition_m = [3.9, 1.0, 0.5]', "step[0].position_m: [3.9, 1.0, 0.5] is outside the tank box")
+    err('[[step]]\naction = "goto"', "step[0].position_m: missing")
+    err('[[step]]\naction = "hold"\nduration_s = -1', "duration_s: must be >= 0")
+    err('[[step]]\naction = "arm"\nspeed = 2', "speed")
+    err('', "step: missing array of tables")
+    err('[[step]]\naction = "arm"', "--mavlink URL is required")
+    err('[[step]]\naction = "arm"', "refusing to command over 'udpout:10.0.0.2:14550' without MAVLink signing",
+        ["--mavlink", "udpout:10.0.0.2:14550"])
+    (tmp_path / "m.toml").write_text('format_version = 2\ntank = "tank.toml"\n')
+    assert main(["command", str(tmp_path / "m.toml")]) == 2
+    assert "format_version: version 2 is not supported" in capsys.readouterr().err
+    (tmp_path / "m.toml").write_text('format_version = 1\ntank = "none.toml"\n[[step]]\naction = "arm"\n')
+    assert main(["command", str(tmp_path / "m.toml")]) == 2
+    assert "tank: names 'none.toml', which does not exist" in capsys.readouterr().err
