@@ -307,3 +307,36 @@ def test_localize_bad_inputs(sim_inside, tmp_path, capsys):
     (rec / "em.sigmf-data").write_bytes(b"")
     err(["localize", "--live", "--tank", sim_inside / "tank.toml", "--fake-sdr", sim_inside,
          "--record", rec, "--duration", "0.2"], "a recording is already there")
+
+
+def test_an_uncertain_estimate_stops_positions_and_holds_then_disarm_on_exit():
+    from hippoloc.live import Sinks
+    from hippoloc.pipeline import Estimate
+
+    port = _free_udp_port()
+    sim = VehicleSim(f"udpin:127.0.0.1:{port}", "ardusub").start()
+    logs = []
+    sinks = Sinks(None, f"udpout:127.0.0.1:{port}", lambda t: time.time(), 0.4, rate_limit_hz=0.0,
+                  log=logs.append, max_sigma_m=0.2, disarm_on_exit=True)
+    try:
+        assert sinks.link.arm(True)
+        for k in range(20):                     # 0.5 s good, 0.5 s at sigma 0.3 m, 0.5 s good again
+            sigma = 0.3 if 10 <= k < 20 else 0.01
+            sinks(Estimate(0.05 * k, np.array([1.0, 1.0]), np.eye(2) * sigma ** 2))
+            time.sleep(0.05)
+        held = sinks.failsafe
+        n_before = len(sim.positions)
+        t_bad = time.monotonic()
+        for k in range(20, 30):
+            sinks(Estimate(0.05 * k, np.array([1.0, 1.0]), np.eye(2) * 1e-4))
+            time.sleep(0.05)
+        assert not sinks.failsafe
+    finally:
+        sinks.close()
+        time.sleep(0.3)
+        sim.stop()
+    assert held and any("position sigma above 0.2 m" in m for m in logs)
+    assert n_before == 10 and len(sim.positions) == 20       # none of the uncertain ones was sent
+    neutral = [m for m in sim.manual_controls if m[3] == 500 and m[0] < t_bad]
+    assert neutral                                            # held while uncertain
+    assert logs[-1] == "disarmed" and not sim.armed
