@@ -63,15 +63,22 @@ def main():
     sinks = Sinks("/dev/null", f"udpout:127.0.0.1:{port}", lambda t: time.time(), 0.4,
                   rate_limit_hz=0.0, log=lambda *x: None)
 
+    marks = []     # (process CPU, wall) at every estimate: CPU is taken over the steady state
+
     def sink(est):
         sinks(est)
         sends.append(time.perf_counter())
+        marks.append((time.process_time(), sends[-1]))
 
     source = RtlSdrSource(em.receiver, block, device_factory=lambda: TimedFake(data, fs), log=lambda *x: None)
     n_blocks = int(a.seconds * fs / block)
     cpu0, wall0 = time.process_time(), time.perf_counter()
     localize_live(tank, LiveIQRecording(source, stop_after_s=n_blocks * block / fs), on_estimate=sink)
-    cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
+    cpu_all, wall_all = time.process_time() - cpu0, time.perf_counter() - wall0
+    # from the 100th estimate on (1 s): the first second pays one-off costs (module imports,
+    # the filter's start) that are not what a long run costs per second
+    (c0, w0), (c1, w1) = marks[min(100, len(marks) - 2)], marks[-1]
+    cpu, wall = c1 - c0, w1 - w0
     sinks.close()
     vehicle.terminate()
     vehicle.wait()
@@ -81,7 +88,8 @@ def main():
     print(f"live EM, {n_blocks} blocks of {block} samples at {fs / 1e6:g} MS/s ({fs / block:g} Hz), one process")
     print(f"  latency arrival -> MAVLink send: median {np.median(lat):.2f} ms, p99 {np.percentile(lat, 99):.2f} ms, "
           f"max {lat.max():.2f} ms (block period {period:.0f} ms; p99 / period = {np.percentile(lat, 99) / period:.2f})")
-    print(f"  CPU: {cpu / wall:.3f} CPU s per s of stream (blocks dropped {source.stats.dropped_blocks}, "
+    print(f"  CPU: {cpu / wall:.3f} CPU s per s of stream after the first second "
+          f"({cpu_all / wall_all:.3f} including the start; blocks dropped {source.stats.dropped_blocks}, "
           f"positions sent {sinks.link.sent})")
     print(f"  targets: p99 <= 20 ms {'met' if np.percentile(lat, 99) <= 20 else 'NOT met'}; "
           f"CPU <= 0.25 {'met' if cpu / wall <= 0.25 else 'NOT met'}")

@@ -4,9 +4,12 @@ The dongle is configured from the tank config's [em.receiver]: centre frequency,
 ppm correction and a manual gain (RSS needs a fixed gain, so AGC stays off). A reader thread
 fills a bounded queue with raw cu8 buffers; a buffer that does not fit is counted and dropped
 (the queue never grows), and buffers the dongle itself lost are found by comparing the samples
-received with the time that passed, and show up as a gap (a new capture) with the right time
-stamps. An unplugged dongle (a read that fails) is reported in one line and reopened with
-back-off.
+received with the time that passed, and show up as a gap (a new capture) in the time stamps.
+That comparison takes the smallest shortfall over the last ``LOSS_WINDOW`` reads: a late read
+(the reader thread was not scheduled for a while) is followed by reads that return at once
+from the dongle's buffers, so it leaves no lasting shortfall, while a lost buffer does. (The
+blocks read between a loss and its detection carry time stamps early by the lost time.) An
+unplugged dongle (a read that fails) is reported in one line and reopened with back-off.
 """
 
 from __future__ import annotations
@@ -21,6 +24,8 @@ import numpy as np
 from ..config import EMReceiver
 from ..errors import HippolocError
 from ..iq.blocks import IQBlock
+
+LOSS_WINDOW = 8     # reads over which a shortfall of samples must last to count as lost buffers
 
 
 def open_rtlsdr(receiver: EMReceiver):
@@ -76,6 +81,9 @@ class RtlSdrSource:
         dev = None
         t_start = None
         received = 0          # samples accounted for (received or declared lost)
+        from collections import deque
+
+        shortfall: deque = deque(maxlen=LOSS_WINDOW)   # samples due by now but not received, per read
         while not self._stop.is_set():
             if dev is None:
                 try:
@@ -105,12 +113,15 @@ class RtlSdrSource:
             if t_start is None:
                 t_start = now - block_s
                 offset = 0.0 if self.clock_origin is None else t_start - self.clock_origin
-            # samples that should have arrived by now, against those that did: whole blocks
-            # missing beyond one block of slack were lost on the way
-            lost = int((now - t_start) * self.fs - received - self.block_samples) // self.block_samples
+            # samples that should have arrived by now, against those that did; the smallest
+            # shortfall of the last reads, in whole blocks (rounded: a read returns up to half
+            # a block late), was lost on the way
+            shortfall.append((now - t_start) * self.fs - received)
+            lost = int(min(shortfall) / self.block_samples + 0.5) if len(shortfall) == LOSS_WINDOW else 0
             if lost >= 1:
                 self.stats.dropped_blocks += lost
                 received += lost * self.block_samples
+                shortfall.clear()
             block = IQBlock(offset + received / self.fs, self.fs, self.fc, np.frombuffer(bytes(data), dtype=np.uint8))
             received += len(data) // 2
             try:
