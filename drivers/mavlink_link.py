@@ -118,6 +118,12 @@ class MavlinkLink:
 
         self._acks: queue.Queue = queue.Queue()
         self.armed = False            # from the autopilot's heartbeat
+        # ArduPilot fuses VISION_POSITION_ESTIMATE only with an EKF origin from the client
+        # (FACTS.md): (lat deg, lon deg, alt m), sent before the first position and again
+        # after the autopilot comes back from a heartbeat loss (it may have rebooted)
+        self.ekf_origin: tuple[float, float, float] | None = None
+        self._origin_due = True
+        self.origins_sent = 0
         self.custom_mode: int | None = None
         self.position = None          # (monotonic time, xyz) of the last LOCAL_POSITION_NED
 
@@ -159,6 +165,8 @@ class MavlinkLink:
             return False
         if not self.autopilot_alive:
             return False            # the autopilot is gone: wait for its heartbeat to return
+        if self._origin_due and self.ekf_origin is not None and self.autopilot == "ardupilot":
+            self.send_ekf_origin(*self.ekf_origin)
         x, y, z = (float(v) for v in p_xyz)
         with self._lock:
             self.conn.mav.vision_position_estimate_send(int(t_usec), x, y, z, 0.0, 0.0, 0.0,
@@ -166,6 +174,15 @@ class MavlinkLink:
         self._last_sent = now
         self.sent += 1
         return True
+
+    def send_ekf_origin(self, lat_deg: float, lon_deg: float, alt_m: float) -> None:
+        """SET_GPS_GLOBAL_ORIGIN: where the autopilot's local frame (the tank frame) is."""
+        with self._lock:
+            self.conn.mav.set_gps_global_origin_send(getattr(self, "target_system", 1),
+                                                     int(round(lat_deg * 1e7)), int(round(lon_deg * 1e7)),
+                                                     int(round(alt_m * 1000)), int(time.time() * 1e6))
+        self._origin_due = False
+        self.origins_sent += 1
 
     def send_gps(self, t_usec: int, lat_deg: float, lon_deg: float, alt_m: float, P_xyz,
                  force: bool = False) -> bool:
@@ -223,6 +240,8 @@ class MavlinkLink:
                 continue
             kind = msg.get_type()
             if kind == "HEARTBEAT" and msg.get_srcSystem() == getattr(self, "target_system", None):
+                if not self.autopilot_alive:
+                    self._origin_due = True       # back after a loss: maybe a reboot
                 self._last_heartbeat = time.monotonic()
                 self.armed = bool(msg.base_mode & 128)       # MAV_MODE_FLAG_SAFETY_ARMED
                 self.custom_mode = int(msg.custom_mode)

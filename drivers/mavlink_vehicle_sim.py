@@ -63,6 +63,7 @@ class VehicleSim:
     dropped_targets: int = 0                              # ArduSub: setpoints outside GUIDED
     failsafes: list = field(default_factory=list)         # (t_wall, reason)
     mode_changes: list = field(default_factory=list)      # (t_wall, mode name, accepted)
+    ekf_origins: list = field(default_factory=list)       # (t_wall, lat_deg, lon_deg, alt_m)
     pilot_input_timeout_s: float = 3.0                    # ArduSub: no MANUAL_CONTROL for this long
     gcs_timeout_s: float = 5.0                            # ArduSub: no GCS heartbeat for this long
     velocity_lapse_s: float = 3.0                         # ArduSub: a velocity setpoint lasts this long
@@ -256,6 +257,8 @@ class VehicleSim:
                 elif kind == "SET_ATTITUDE_TARGET":
                     self.attitude_targets.append((now, tuple(msg.q), msg.thrust))
                     self._setpoint_times.append(now)
+                elif kind == "SET_GPS_GLOBAL_ORIGIN":
+                    self.ekf_origins.append((now, msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000))
                 elif kind == "GPS_INPUT":
                     self.gps_inputs.append((now, int(msg.time_usec), msg.lat / 1e7, msg.lon / 1e7,
                                             msg.alt, msg.horiz_accuracy))

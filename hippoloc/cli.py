@@ -535,7 +535,7 @@ def _localize_live(args) -> int:
     import time
 
     from .config import load_tank_config
-    from .live import Sinks, localize_live
+    from .live import Sinks, ekf_origin_of, localize_live
     from .live_inputs import LiveAudioRecording, LiveIQRecording
 
     if args.tank is None:
@@ -586,7 +586,7 @@ def _localize_live(args) -> int:
     if args.record is not None:
         _write_live_manifest(args.record, args.tank, iq, audio, plane, tank)
     sinks = Sinks(args.out, args.mavlink, lambda t: wall0 + t, plane, signing_key=key, log=log,
-                  geodetic=_geodetic(args, tank), **_failsafe_options(args))
+                  geodetic=_geodetic(args, tank), ekf_origin=ekf_origin_of(tank), **_failsafe_options(args))
     import signal
 
     def on_term(signum, frame):

@@ -38,7 +38,7 @@ def localize_dataset(ds, realtime: bool = True, speed: float = 1.0, mavlink_url:
         return clock["wall"] + (t_s - first[0]) / speed
 
     sinks = Sinks(out, mavlink_url, wall_time, ds.plane_depth_m, rate_limit_hz, signing_key,
-                  wait_autopilot_s, log, geodetic=geodetic, **failsafe)
+                  wait_autopilot_s, log, geodetic=geodetic, ekf_origin=ekf_origin_of(ds.tank), **failsafe)
 
     def pace(t_s: float) -> None:
         if not first:
@@ -65,6 +65,12 @@ def localize_dataset(ds, realtime: bool = True, speed: float = 1.0, mavlink_url:
         sinks.close()
 
 
+def ekf_origin_of(tank) -> tuple[float, float, float] | None:
+    """The tank's [geodetic] origin as (lat, lon, alt), for SET_GPS_GLOBAL_ORIGIN."""
+    g = tank.geodetic
+    return None if g is None else (g.latitude_deg, g.longitude_deg, g.altitude_m)
+
+
 class Sinks:
     """Where estimates go: a CSV stream (a file, line-buffered, or standard output) and
     optionally the autopilot (VISION_POSITION_ESTIMATE or GPS_INPUT, stamped with the
@@ -80,7 +86,7 @@ class Sinks:
     def __init__(self, out, mavlink_url, wall_time, plane_depth_m, rate_limit_hz=30.0,
                  signing_key=None, wait_autopilot_s=10.0, log=print, lost_after_s: float = 0.5,
                  geodetic=None, max_sigma_m: float | None = None, disarm_on_exit: bool = False,
-                 allow_unsigned_commands: bool = False):
+                 allow_unsigned_commands: bool = False, ekf_origin=None):
         import threading
 
         self.wall_time = wall_time
@@ -101,6 +107,14 @@ class Sinks:
             self.link = MavlinkLink(mavlink_url, rate_limit_hz=rate_limit_hz, signing_key=signing_key,
                                     allow_unsigned_commands=allow_unsigned_commands)
             log(f"autopilot: {self.link.wait_autopilot(wait_autopilot_s)} on {mavlink_url}")
+            if self.link.autopilot == "ardupilot" and geodetic is None:
+                # VISION_POSITION_ESTIMATE needs an EKF origin; the tank's [geodetic] origin when
+                # the config has one (the compass declination is computed from it)
+                if ekf_origin is None:
+                    log("no [geodetic] origin in the tank config: the EKF origin is set at 0 N 0 E "
+                        "(set [geodetic] so that the autopilot's compass declination is right)")
+                    ekf_origin = (0.0, 0.0, 0.0)
+                self.link.ekf_origin = tuple(ekf_origin)
             self._watch = threading.Thread(target=self._watchdog, name="localization-watchdog", daemon=True)
             self._watch.start()
         self.stream = sys.stdout if out in (None, "-") else open(out, "w", buffering=1)

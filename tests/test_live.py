@@ -52,6 +52,10 @@ def test_realtime_dataset_to_vehicle_over_udp(sim_inside, tmp_path):
     assert 0.7 * 5 * speed < rate < 1.3 * 5 * speed
     assert sim.gcs_heartbeats >= 1                          # from sysid 255, at 1 Hz
     assert result is not None
+    # ArduSub needs an EKF origin for VISION_POSITION_ESTIMATE: sent once, before the first
+    # position (the simulated tank has no [geodetic] origin: 0 N 0 E)
+    assert len(sim.ekf_origins) == 1 and sim.ekf_origins[0][1:] == (0.0, 0.0, 0.0)
+    assert sim.ekf_origins[0][0] <= got[0].t_wall
 
 
 def test_localize_live_without_a_tank_is_refused_with_one_line(capsys):
@@ -173,13 +177,17 @@ def test_a_vanished_vehicle_stops_the_link_until_it_returns():
     sim = VehicleSim(url, "ardusub").start()
     link = MavlinkLink(f"udpout:127.0.0.1:{port}", rate_limit_hz=0.0)
     link.heartbeat_timeout_s = 1.5
+    link.ekf_origin = (53.5, 10.0, 2.0)
     try:
         link.wait_autopilot(5.0)
         assert link.send_position(1, [1, 1, 0.4], np.eye(3))
+        assert link.send_position(2, [1, 1, 0.4], np.eye(3))
+        time.sleep(0.2)
+        assert [o[1:] for o in sim.ekf_origins] == [pytest.approx((53.5, 10.0, 2.0))]   # once
         sim.stop()                                       # the vehicle goes away
         time.sleep(2.0)
         assert not link.autopilot_alive
-        assert not link.send_position(2, [1, 1, 0.4], np.eye(3))      # nothing is sent to it
+        assert not link.send_position(9, [1, 1, 0.4], np.eye(3))      # nothing is sent to it
         sim = VehicleSim(url, "ardusub").start()         # ... and comes back on the same port
         deadline = time.monotonic() + 5
         while not link.autopilot_alive and time.monotonic() < deadline:
@@ -188,6 +196,7 @@ def test_a_vanished_vehicle_stops_the_link_until_it_returns():
         assert link.send_position(3, [1, 1, 0.4], np.eye(3))
         time.sleep(0.3)
         assert [p.usec for p in sim.positions] == [3]
+        assert len(sim.ekf_origins) == 1          # the returned autopilot got the origin again
     finally:
         link.close()
         sim.stop()
