@@ -190,6 +190,15 @@ def localize_live(tank, iq=None, audio=None, calibration_path=None, plane_depth_
             np.array([b.position_m[2] for b in tank.acoustic.beacons])
         plane_depth_m = float(beacons.mean())
     ds = live_dataset(tank, iq, audio, plane_depth_m, calibration_path)
-    return replay(ds, method, calibration_path=calibration_path, on_estimate=on_estimate,
-                  merge=arrival_order, tdoa_settings=TdoaSettings(batch_windows=tdoa_batch),
-                  start_near=start_near)
+
+    def stop_inputs():                # one input ended (or failed): the run is over for all
+        for rec in (iq, audio):
+            if rec is not None:
+                rec.source.stop()
+
+    try:
+        return replay(ds, method, calibration_path=calibration_path, on_estimate=on_estimate,
+                      merge=lambda *sources: arrival_order(*sources, stop=stop_inputs),
+                      tdoa_settings=TdoaSettings(batch_windows=tdoa_batch), start_near=start_near)
+    finally:
+        stop_inputs()

@@ -154,11 +154,18 @@ def live_dataset(tank, iq_recording: LiveIQRecording | None, audio_recording: Li
 _END = object()
 
 
-def arrival_order(*sources):
+def arrival_order(*sources, stop=None):
     """Items of several (blocking) iterators in the order they come, each iterator drained
-    by a thread of its own; an exception in one is raised here, and ends the others' use."""
+    by a thread of its own. The merge ends when the first of them ends (a live run with one
+    input gone is over), and an exception in one is raised here; either way ``stop()`` is
+    called to end the others' inputs, and their threads are joined before this returns, so
+    none is left working when the program exits."""
     if len(sources) == 1:
-        yield from sources[0]
+        try:
+            yield from sources[0]
+        finally:
+            if stop is not None:
+                stop()
         return
     q: queue.Queue = queue.Queue()
 
@@ -175,12 +182,16 @@ def arrival_order(*sources):
                for k, s in enumerate(sources)]
     for t in threads:
         t.start()
-    running = len(threads)
-    while running:
-        item = q.get()
-        if item is _END:
-            running -= 1
-            continue
-        if isinstance(item, tuple) and len(item) == 2 and item[0] == "error":
-            raise item[1]
-        yield item
+    try:
+        while True:
+            item = q.get()
+            if item is _END:
+                return
+            if isinstance(item, tuple) and len(item) == 2 and item[0] == "error":
+                raise item[1]
+            yield item
+    finally:
+        if stop is not None:
+            stop()
+        for t in threads:
+            t.join(timeout=5)

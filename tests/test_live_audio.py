@@ -86,9 +86,10 @@ def test_arrival_order_interleaves_live_sources_and_passes_errors_on():
             time.sleep(dt)
             yield (tag, k)
 
-    items = list(arrival_order(slow("a", 5, 0.02), slow("b", 2, 0.045)))
-    assert sorted(items) == sorted([("a", k) for k in range(5)] + [("b", 0), ("b", 1)])
-    assert items.index(("b", 0)) < items.index(("a", 4))   # not one source after the other
+    items = list(arrival_order(slow("a", 10, 0.03), slow("b", 3, 0.07)))
+    assert items.index(("a", 0)) < items.index(("b", 0)) < items.index(("a", 4))   # as they come
+    assert ("b", 2) in items
+    assert ("a", 9) not in items                           # "b" ended first: so did the merge
 
     def failing():
         yield ("c", 0)
@@ -153,12 +154,13 @@ def test_live_acoustic_cli_bad_inputs(sim_inside, tmp_path, capsys, monkeypatch)
 def test_acoustic_receiver_config_is_checked(tmp_path, tank_text):
     from hippoloc.errors import HippolocError as E
 
-    bad = tank_text.replace('[acoustic]\nchannel = 0', '[acoustic]\nchannel = 1\n[acoustic.receiver]\nchannels = 1')
+    bad = tank_text.replace('[acoustic]\nchannel = 0', '[acoustic]\nchannel = 1')
     assert bad != tank_text
     (tmp_path / "t.toml").write_text(bad)
     with pytest.raises(E, match="acoustic.channel: channel 1 does not exist"):
         load_tank_config(tmp_path / "t.toml")
-    ok = tank_text.replace('[acoustic]\n', '[acoustic]\nreceiver = { device = 2, sample_rate_hz = 192000, medium = "air" }\n')
+    ok = (tank_text.replace('device = ""', 'device = 2').replace('sample_rate_hz = 96000', 'sample_rate_hz = 192000')
+          .replace('medium = "water"', 'medium = "air"'))
     (tmp_path / "t.toml").write_text(ok)
     r = load_tank_config(tmp_path / "t.toml").acoustic.receiver
     assert (r.device, r.sample_rate_hz, r.medium) == ("2", 192000.0, "air")
@@ -194,3 +196,98 @@ def test_a_killed_live_audio_recording_is_a_readable_dataset(tmp_path):
     assert ds.audio.open(0).n_frames == y.size
     x = load_dataset(BUNDLED).audio.open(0).read_all()[: y.size]
     assert np.max(np.abs(y - x)) < 1e-4
+
+
+def test_live_em_and_acoustic_fused(tmp_path):
+    """A fake dongle and a fake microphone at real-time pace, both hearing a receiver on one
+    path: the two live streams are merged in arrival order into one filter."""
+    from hippoloc.acoustic.simulate import AcousticSimSettings, simulate_acoustic
+    from hippoloc.dataset import load_dataset
+    from hippoloc.drivers.fake_rtlsdr import FakeRtlSdr
+    from hippoloc.drivers.rtlsdr_source import RtlSdrSource
+    from hippoloc.em.model import RssModel
+    from hippoloc.em.simulate import synthesize_burst
+    from hippoloc.live import localize_live
+    from hippoloc.live_inputs import LiveAudioRecording, LiveIQRecording
+
+    seconds = 5.0
+    ds = load_dataset(simulate_acoustic(tmp_path / "ac", AcousticSimSettings(sample_rate_hz=50e3,
+                                                                             duration_s=seconds + 4, seed=12)))
+    tank, truth = ds.tank, ds.truth()
+    em = tank.em
+    fs, block = em.receiver.sample_rate_hz, 102400                 # 20 readings a second
+    model = RssModel.from_config(em, tank.water, dims=3)
+    rng = np.random.default_rng(0)
+    offsets = np.array([b.frequency_hz for b in em.beacons]) - em.receiver.center_frequency_hz
+    t_blocks = (np.arange(int((seconds + 4) * fs / block)) + 0.5) * block / fs   # never wraps around
+    path = np.column_stack([np.interp(t_blocks, truth["t_s"], truth[c]) for c in ("x_m", "y_m", "z_m")])
+    iq = np.concatenate([synthesize_burst(model.sample(p, rng), offsets, fs, block, rng, -50.0, 0j) for p in path])
+    audio = ds.audio.open(0).read_all()
+
+    origin = time.monotonic()
+
+    def live_dongle():
+        # the dongle is opened once the acoustic chain has found its schedule (a few seconds
+        # in); a real one hears the present, so the fake starts where the path is by then
+        skip = int((time.monotonic() - origin - (mic.t0_s or 0.0)) * fs) * 2   # path time 0 = audio's first sample
+        return FakeRtlSdr(iq, fs, state={"pos": skip, "reads": 0, "unplugged": False})
+
+    sdr = RtlSdrSource(em.receiver, block, device_factory=live_dongle, log=lambda m: None, clock_origin=origin)
+    mic = MicrophoneSource(replace(tank.acoustic.receiver, sample_rate_hz=50e3), block_frames=2048,
+                           clock_origin=origin,
+                           stream_factory=lambda cb, n: FakeInputStream(audio, 50e3, cb, n))
+    estimates = []
+    result = localize_live(tank, LiveIQRecording(sdr),
+                           LiveAudioRecording(mic, stop_after_s=seconds), plane_depth_m=float(truth["z_m"][0]),
+                           on_estimate=estimates.append, start_near=(truth["x_m"][0], truth["y_m"][0]))
+    assert result.rss_model is not None and result.tdoa_model is not None
+    assert sdr.stats.blocks >= 20 and result.counters.readings > sdr.stats.blocks + 50   # + ~65 TDOAs
+    # each source's time axis starts where it started on the shared clock: within a few ms
+    t = np.array([e.t_s for e in estimates]) - (mic.t0_s or 0.0)
+    p = np.array([e.x for e in estimates])
+    err = np.hypot(p[:, 0] - np.interp(t, truth["t_s"], truth["x_m"]),
+                   p[:, 1] - np.interp(t, truth["t_s"], truth["y_m"]))[t > 3.0]
+    # measured: fused 2.2 cm RMSE; acoustic alone 3.3 mm (as replay); the EM readings at 20 Hz pull it
+    assert err.size > 50 and np.sqrt(np.mean(err ** 2)) < 0.035, np.sqrt(np.mean(err ** 2))
+
+
+def test_sigterm_finalises_the_recording_and_leaves_the_vehicle_neutral(tmp_path):
+    import os
+    import signal
+    import socket
+    import subprocess
+
+    pytest.importorskip("pymavlink")
+    from hippoloc.drivers.mavlink_vehicle_sim import VehicleSim
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    sim = VehicleSim(f"udpin:127.0.0.1:{port}", "ardusub").start()
+    rec = tmp_path / "rec"
+    try:
+        proc = subprocess.Popen([sys.executable, "-m", "hippoloc", "localize", "--live", "--tank",
+                                 str(BUNDLED / "tank.toml"), "--fake-mic", str(BUNDLED), "--record", str(rec),
+                                 "--start-near", "1.2", "0.9", "--depth", "0.5",
+                                 "--mavlink", f"udpout:127.0.0.1:{port}", "--out", str(tmp_path / "e.csv")],
+                                cwd="/", stderr=subprocess.PIPE, text=True)
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and len(sim.positions) < 20:
+            time.sleep(0.1)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=20)
+        t_end = time.monotonic()
+        time.sleep(0.3)
+    finally:
+        sim.stop()
+    assert proc.returncode == 0, err
+    assert "stopped" in err
+    # the WAV is complete: its header declares every byte on disk
+    import soundfile
+
+    info = soundfile.info(rec / "audio.wav")
+    assert os.path.getsize(rec / "audio.wav") == 44 + 2 * info.frames and info.frames > 117000
+    # the last thing the vehicle heard from us was a neutral MANUAL_CONTROL, after the last position
+    assert len(sim.positions) >= 20
+    last_neutral = max(m[0] for m in sim.manual_controls if m[1:] == (0, 0, 500, 0))
+    assert last_neutral >= sim.positions[-1].t_wall and last_neutral <= t_end

@@ -159,6 +159,7 @@ class TdoaExtractor:
         post = spread + settings.margin_s
         self.win = fft_size(int(np.ceil((burst_s + self.margin + post) * self.fs)))
         self.phase = schedule_start_s
+        self.t_origin: float | None = None      # time of the recording's first sample
         self.stats = ExtractorStats()
         if settings.mode == "known":
             if burst is None:
@@ -196,6 +197,10 @@ class TdoaExtractor:
         k = 0
         slot_t = None
         for blk in self.rec.iter_blocks(block_frames):
+            if self.t_origin is None:
+                # sample 0's time: TDOAs are stamped on the recording's (or the live run's)
+                # clock, shared with the other sources, not on a count from the first sample
+                self.t_origin = blk.t0_s
             buf = np.concatenate([buf, blk.samples])
             if self.phase is None:
                 if buf.size < 4 * self.n * self.T * self.fs:
@@ -429,7 +434,7 @@ class TdoaExtractor:
         if self.narrowband or self.echo_model is not None:
             for i, r in enumerate(rows):
                 k, start, _ = batch[r]
-                a = self._arrival(specs[i], k, start / self.fs)
+                a = self._arrival(specs[i], k, self.t_origin + start / self.fs)
                 out[r] = None if a is None else (a[0], a[1] / np.sqrt(energy[r]))
             return out
         M = scipy.fft.irfft(specs * self.burst_spec, self.win, axis=1, workers=1)[:, :valid]
@@ -521,7 +526,7 @@ class TdoaExtractor:
     def _finish(self, ka, kb, i, j, start_b, tau, quality) -> TdoaMeasurement:
         s = self.s
         self.stats.tdoas += 1
-        m = TdoaMeasurement(start_b / self.fs + self.margin, kb, ka, i, j, float(tau),
+        m = TdoaMeasurement(self.t_origin + start_b / self.fs + self.margin, kb, ka, i, j, float(tau),
                             self.sigma_floor_s, float(quality))
         self._track_period(m)
         if quality < (s.min_quality_known if s.mode == "known" else s.min_quality):
