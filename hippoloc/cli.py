@@ -137,6 +137,9 @@ def _parser() -> argparse.ArgumentParser:
     rp.add_argument("--surface-echo", choices=("auto", "on", "off"), default="off",
                     help="acoustic known mode: fit the surface echo jointly (auto: in water); off "
                          "by default, since it measured worse with the thesis burst (docs/acoustic.md)")
+    rp.add_argument("--start-near", type=float, nargs=2, metavar=("X", "Y"),
+                    help="acoustic without audio.first_beacon: roughly where the receiver starts (m), "
+                         "to tell which beacon sends first when the layout is symmetric")
     rp.add_argument("--seed", type=int, default=0, help="particle filter seed (default 0)")
     rp.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                     help="show a progress bar (default: on a terminal)")
@@ -335,7 +338,7 @@ def _replay(args) -> int:
     tdoa = TdoaSettings(mode=args.tdoa_mode, phat=args.phat, direct_path=not args.no_direct_path)
     result = replay(ds, args.method, args.dims, args.calibration, args.process_noise,
                     args.particles, args.seed, progress=bar, tdoa_settings=tdoa,
-                    surface_echo=args.surface_echo)
+                    surface_echo=args.surface_echo, start_near=args.start_near)
     bar.close()
     summary = {"dataset": ds.name, "method": args.method, **summarize(result, truth)}
     if result.estimates:
@@ -606,6 +609,12 @@ def _localize_live(args) -> int:
         sinks.close()
         for r in recorders:
             r.close()
+        if args.record is not None and iq is not None and audio is not None \
+                and iq.first_t0_s is not None and audio.source.t0_s is not None:
+            # replay puts I/Q time 0 at its first sample; the audio started elsewhere on the
+            # shared clock (usually earlier: the acoustic chain reads first)
+            _write_live_manifest(args.record, args.tank, iq, audio, plane, tank,
+                                 audio_start_s=audio.source.t0_s - iq.first_t0_s)
         if iq is not None and iq.source.stats.blocks:
             st = iq.source.stats
             log(f"RTL-SDR: {st.blocks} blocks, {st.dropped_blocks} dropped, {st.reconnects} reconnects")
@@ -663,23 +672,25 @@ def _mic_source(args, tank, origin, log):
     return MicrophoneSource(receiver, tank.acoustic.channel, clock_origin=origin)
 
 
-def _write_live_manifest(directory, tank_path, iq, audio, plane, tank) -> None:
+def _write_live_manifest(directory, tank_path, iq, audio, plane, tank, audio_start_s: float = 0.0) -> None:
     """The recording directory is a dataset from the start (docs/dataset-format.md): a crash
-    leaves something `hippoloc replay` reads up to the recorders' last flush."""
+    leaves something `hippoloc replay` reads up to the recorders' last flush. Rewritten at the
+    end of a run with both inputs, with the audio's start relative to the I/Q's."""
     import shutil
 
     import tomli_w
 
     from .atomic import atomic_path
 
-    shutil.copyfile(tank_path, directory / "tank.toml")
+    if not (directory / "tank.toml").exists():
+        shutil.copyfile(tank_path, directory / "tank.toml")
     manifest = {"format_version": 1, "name": f"live-{directory.name}",
                 "description": "recorded by hippoloc localize --live", "tank": "tank.toml"}
     if iq is not None:
         manifest["iq"] = {"path": "em.sigmf-meta", "format": "sigmf"}
     if audio is not None:
         manifest["audio"] = {"path": "audio.wav", "sample_rate_hz": float(audio.sample_rate_hz),
-                             "medium": tank.acoustic.receiver.medium}
+                             "medium": tank.acoustic.receiver.medium, "start_s": float(audio_start_s)}
     manifest["estimation"] = {"dimensions": 2, "plane_depth_m": plane}
     from . import __version__
 

@@ -31,6 +31,7 @@ class LiveIQRecording:
     recorder: object = None         # SigmfRecorder: every block is appended as it arrives
     stop_after_s: float | None = None   # of stream time: then the source is stopped
     path: str = "RTL-SDR"
+    first_t0_s: float | None = None     # the first block's time on the shared clock
 
     @property
     def sample_rate_hz(self) -> float:
@@ -49,6 +50,8 @@ class LiveIQRecording:
                              f"{block_samples} were asked for")
         first = None
         for block in self.source.blocks():
+            if self.first_t0_s is None:
+                self.first_t0_s = block.t0_s
             if self.recorder is not None:
                 self.recorder.append(block.t0_s, block.data, block.center_frequency_hz)
             yield block
