@@ -45,8 +45,7 @@ def load_sweep_plan(path: str | Path) -> SweepPlan:
     path = Path(path)
     top = TableReader(load_toml(path, "sweep grid file"), path)
     top.check_version(GRID_FORMAT_VERSION)
-    tank_rel = top.get("tank", "str")
-    tank_path = (path.parent / tank_rel)
+    tank_path = top.existing_path("tank")
     tank = load_tank_config(tank_path)
     if tank.em is None:
         raise HippolocError("the tank config has no [em] section: nothing to calibrate", tank_path)

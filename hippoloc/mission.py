@@ -63,11 +63,7 @@ def load_mission(path: str | Path) -> Mission:
     path = Path(path)
     top = TableReader(load_toml(path, "mission"), path)
     top.check_version(FORMAT_VERSION)
-    tank_rel = top.get("tank", "str")
-    tank_path = (path.parent / tank_rel)
-    if not tank_path.is_file():
-        raise top.error("tank", f"names {tank_rel!r}, which does not exist next to the mission")
-    size = load_tank_config(tank_path).tank.size_m
+    size = load_tank_config(top.existing_path("tank")).tank.size_m
     margin = top.get("margin_m", "float", 0.1)
     if not 0 <= margin < min(size) / 2:
         raise top.error("margin_m", f"expected 0 to half the smallest tank side ({min(size) / 2:g} m)")

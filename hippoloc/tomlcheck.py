@@ -73,6 +73,14 @@ class TableReader:
         value = self.data[key]
         return _check(value, kind, lambda msg: self.error(key, msg))
 
+    def existing_path(self, key: str) -> Path:
+        """``data[key]``, a path relative to this file's folder, which must exist."""
+        rel = self.get(key, "str")
+        path = self.file.parent / rel
+        if not path.exists():
+            raise self.error(key, f"names {rel!r}, which does not exist next to {self.file.name}")
+        return path
+
     def check_version(self, expected: int) -> None:
         """The file's ``format_version`` must be ``expected``."""
         version = self.get("format_version", "int")
