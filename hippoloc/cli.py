@@ -205,6 +205,8 @@ def _parser() -> argparse.ArgumentParser:
     lo.add_argument("--position-message", choices=("vision", "gps"), default="vision",
                     help="VISION_POSITION_ESTIMATE (local frame, default) or GPS_INPUT from the tank "
                          "config's [geodetic] origin, as an underwater GPS sends it")
+    lo.add_argument("--process-noise", type=float, default=None, metavar="Q",
+                    help="random-walk intensity q in m^2/s (default as replay: 0.01 with EM, 3e-3 acoustic only)")
     lo.add_argument("--lost-after", type=float, default=0.5, metavar="S",
                     help="failsafe: no estimate for S seconds -> neutral hold (default 0.5)")
     lo.add_argument("--max-sigma", type=float, metavar="M",
@@ -224,8 +226,8 @@ def _parser() -> argparse.ArgumentParser:
     lo.add_argument("--fake-mic", type=Path, metavar="DATASET",
                     help="--live: play this dataset's audio through a fake input stream at real-time pace")
     lo.add_argument("--start-near", type=float, nargs=2, metavar=("X", "Y"),
-                    help="--live --acoustic: roughly where the receiver starts (m), to tell which "
-                         "beacon sends first when the layout is symmetric (a rectangle)")
+                    help="acoustic without a known first beacon: roughly where the receiver starts (m), "
+                         "to tell which beacon sends first when the layout is symmetric (a rectangle)")
     lo.add_argument("--depth", type=float, metavar="M",
                     help="--live: the receiver's depth for 2-D estimation (default: the beacons' mean depth)")
     lo.add_argument("--duration", type=float, help="--live: stop after this many seconds")
@@ -502,7 +504,8 @@ def _localize(args) -> int:
     ds = load_dataset(args.source)
     geodetic = _geodetic(args, ds.tank)
     localize_dataset(ds, args.realtime, args.speed, args.mavlink, args.out, args.method, signing_key=key,
-                     geodetic=geodetic, **_failsafe_options(args))
+                     geodetic=geodetic, q_m2_per_s=args.process_noise, start_near=args.start_near,
+                     **_failsafe_options(args))
     return 0
 
 
@@ -598,7 +601,7 @@ def _localize_live(args) -> int:
     previous = signal.signal(signal.SIGTERM, on_term)
     try:
         localize_live(tank, iq, audio, args.calibration, plane, args.method, on_estimate=sinks,
-                      start_near=args.start_near)
+                      start_near=args.start_near, q_m2_per_s=args.process_noise)
     except KeyboardInterrupt:
         log("stopped")
     finally:

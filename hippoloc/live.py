@@ -26,7 +26,8 @@ class _Stop(Exception):
 def localize_dataset(ds, realtime: bool = True, speed: float = 1.0, mavlink_url: str | None = None,
                      out: str | Path | None = None, method: str = "ekf", wait_autopilot_s: float = 10.0,
                      rate_limit_hz: float = 30.0, signing_key: bytes | None = None,
-                     geodetic=None, log=lambda *a: print(*a, file=sys.stderr), **failsafe):
+                     geodetic=None, log=lambda *a: print(*a, file=sys.stderr), q_m2_per_s=None,
+                     start_near=None, **failsafe):
     from .replay import replay
 
     if speed <= 0:
@@ -55,7 +56,8 @@ def localize_dataset(ds, realtime: bool = True, speed: float = 1.0, mavlink_url:
 
     previous = signal.signal(signal.SIGTERM, on_term)
     try:
-        result = replay(ds, method, pace=pace, on_estimate=sinks)
+        result = replay(ds, method, q_m2_per_s=q_m2_per_s, pace=pace, on_estimate=sinks,
+                        start_near=start_near)
         return result, (clock["wall"], first[0] if first else 0.0)
     except (KeyboardInterrupt, _Stop):
         log("stopped")
@@ -175,7 +177,8 @@ class Sinks:
 
 
 def localize_live(tank, iq=None, audio=None, calibration_path=None, plane_depth_m: float | None = None,
-                  method: str = "ekf", on_estimate=None, tdoa_batch: int = 4, start_near=None):
+                  method: str = "ekf", on_estimate=None, tdoa_batch: int = 4, start_near=None,
+                  q_m2_per_s: float | None = None):
     """Live localization from an RTL-SDR source and/or a microphone source (real or fake),
     through replay's pipeline: ``iq`` and ``audio`` are LiveIQRecording / LiveAudioRecording
     (hippoloc.live_inputs), merged in arrival order; estimates go to ``on_estimate`` as they
@@ -197,7 +200,8 @@ def localize_live(tank, iq=None, audio=None, calibration_path=None, plane_depth_
                 rec.source.stop()
 
     try:
-        return replay(ds, method, calibration_path=calibration_path, on_estimate=on_estimate,
+        return replay(ds, method, calibration_path=calibration_path, q_m2_per_s=q_m2_per_s,
+                      on_estimate=on_estimate,
                       merge=lambda *sources: arrival_order(*sources, stop=stop_inputs),
                       tdoa_settings=TdoaSettings(batch_windows=tdoa_batch), start_near=start_near)
     finally:
