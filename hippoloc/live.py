@@ -78,6 +78,8 @@ class Sinks:
     optionally the autopilot (VISION_POSITION_ESTIMATE or GPS_INPUT, stamped with the
     measurement time).
 
+    Estimates more than ``max_age_s`` old (by their measurement time) are not sent.
+
     Failsafe: localization counts as lost when no estimate has come for ``lost_after_s`` (the
     source stopped, or localization failed) or the latest estimate's position standard
     deviation (the square root of the largest eigenvalue of its covariance) is above
@@ -88,7 +90,7 @@ class Sinks:
     def __init__(self, out, mavlink_url, wall_time, plane_depth_m, rate_limit_hz=30.0,
                  signing_key=None, wait_autopilot_s=10.0, log=print, lost_after_s: float = 0.5,
                  geodetic=None, max_sigma_m: float | None = None, disarm_on_exit: bool = False,
-                 allow_unsigned_commands: bool = False, ekf_origin=None):
+                 allow_unsigned_commands: bool = False, ekf_origin=None, max_age_s: float = 1.0):
         import threading
 
         self.wall_time = wall_time
@@ -101,6 +103,11 @@ class Sinks:
         self.disarm_on_exit = disarm_on_exit
         self.failsafe = False
         self.uncertain = False            # the latest estimate was above max_sigma_m
+        # An estimate whose measurement is older than this is written to the CSV but not sent:
+        # live, the acoustic chain's first seconds are localized at once after the schedule is
+        # found, and an autopilot has no use for positions seconds old
+        self.max_age_s = max_age_s
+        self.stale = 0
         self._last = time.monotonic()
         self._stop = threading.Event()
         if mavlink_url:
@@ -155,8 +162,12 @@ class Sinks:
             self.failsafe = False
             self.log("localization back")
         if self.link is not None:
+            t_meas = self.wall_time(est.t_s)
+            if time.time() - t_meas > self.max_age_s:
+                self.stale += 1
+                return
             # stamped with when the measurement was made, not when it is sent
-            usec = int(round(self.wall_time(est.t_s) * 1e6))
+            usec = int(round(t_meas * 1e6))
             if self.geodetic is not None:
                 self.link.send_gps(usec, *self.geodetic.to_geodetic(p), P)
             else:
@@ -177,13 +188,14 @@ class Sinks:
 
 
 def localize_live(tank, iq=None, audio=None, calibration_path=None, plane_depth_m: float | None = None,
-                  method: str = "ekf", on_estimate=None, tdoa_batch: int = 4, start_near=None,
+                  method: str = "ekf", on_estimate=None, tdoa_batch: int = 1, start_near=None,
                   q_m2_per_s: float | None = None):
     """Live localization from an RTL-SDR source and/or a microphone source (real or fake),
     through replay's pipeline: ``iq`` and ``audio`` are LiveIQRecording / LiveAudioRecording
     (hippoloc.live_inputs), merged in arrival order; estimates go to ``on_estimate`` as they
-    come. TDOAs are extracted in batches of ``tdoa_batch`` slots (0.3 s at 75 ms slots), not
-    replay's 32, since a TDOA waits for its batch. Returns the ReplayResult."""
+    come. TDOAs are extracted in batches of ``tdoa_batch`` slots, not replay's 32, since a
+    TDOA waits for its batch: with one, an acoustic estimate is 54 ms old when it comes out
+    (median at 117 kHz; 196 ms with batches of 4). Returns the ReplayResult."""
     from .acoustic.tdoa import TdoaSettings
     from .live_inputs import arrival_order, live_dataset
     from .replay import replay

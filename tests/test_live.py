@@ -210,7 +210,8 @@ def test_gps_input_from_the_tank_origin():
     origin = GeodeticOrigin(53.5, 9.9, 2.0, heading_deg=90.0)     # tank x points east
     port = _free_udp_port()
     sim = VehicleSim(f"udpin:127.0.0.1:{port}", "ardusub").start()
-    sinks = Sinks(None, f"udpout:127.0.0.1:{port}", lambda t: 1.7e9 + t, 0.4, rate_limit_hz=0.0,
+    t0 = float(int(time.time()))          # positions older than a second are not sent
+    sinks = Sinks(None, f"udpout:127.0.0.1:{port}", lambda t: t0 + t, 0.4, rate_limit_hz=0.0,
                   log=lambda *a: None, geodetic=origin)
     try:
         sinks(Estimate(1.0, np.array([3.0, 1.0]), np.diag([0.04, 0.01])))
@@ -219,7 +220,7 @@ def test_gps_input_from_the_tank_origin():
         sinks.close()
         sim.stop()
     (_, usec, lat, lon, alt, h_acc), = sim.gps_inputs
-    assert usec == int(1.7e9 + 1.0) * 10**6
+    assert usec == int(t0 + 1.0) * 10**6
     r = 6378137.0
     north = np.radians(lat - 53.5) * r
     east = np.radians(lon - 9.9) * r * np.cos(np.radians(53.5))
@@ -349,3 +350,23 @@ def test_an_uncertain_estimate_stops_positions_and_holds_then_disarm_on_exit():
     neutral = [m for m in sim.manual_controls if m[3] == 500 and m[0] < t_bad]
     assert neutral                                            # held while uncertain
     assert logs[-1] == "disarmed" and not sim.armed
+
+
+def test_stale_estimates_are_not_sent():
+    from hippoloc.live import Sinks
+    from hippoloc.pipeline import Estimate
+
+    port = _free_udp_port()
+    sim = VehicleSim(f"udpin:127.0.0.1:{port}", "ardusub").start()
+    clock = {}
+    sinks = Sinks(None, f"udpout:127.0.0.1:{port}", lambda t: clock["now"] + t, 0.4, rate_limit_hz=0.0,
+                  log=lambda *a: None)
+    now = clock["now"] = time.time()       # after waiting for the autopilot
+    try:
+        for t in (-3.0, -2.0, -1.5, 0.0, 0.1):      # measured 3, 2 and 1.5 s ago, then now
+            sinks(Estimate(t, np.array([1.0, 1.0]), np.eye(2) * 1e-4))
+        time.sleep(0.3)
+    finally:
+        sinks.close()
+        sim.stop()
+    assert sinks.stale == 3 and [p.usec for p in sim.positions] == [int(round((now + t) * 1e6)) for t in (0.0, 0.1)]
