@@ -542,7 +542,8 @@ def _localize_live(args) -> int:
 
     from .config import load_tank_config
     from .live import Sinks, ekf_origin_of, localize_live
-    from .live_inputs import LiveAudioRecording, LiveIQRecording
+    from .live_inputs import LiveAudioRecording, LiveIQRecording, mic_source, sdr_source
+    from .recording.manifest import write_live_manifest
 
     if args.tank is None:
         raise HippolocError("--live needs --tank TANK.toml (the receiver settings and the beacons)")
@@ -573,14 +574,14 @@ def _localize_live(args) -> int:
     if args.record is not None:
         args.record.mkdir(parents=True, exist_ok=True)
     if use_em:
-        iq = LiveIQRecording(_sdr_source(args, tank, origin, log), stop_after_s=args.duration)
+        iq = LiveIQRecording(sdr_source(tank, origin, log, args.fake_sdr), stop_after_s=args.duration)
         if args.record is not None:
             from .recording.sigmf import SigmfRecorder
 
             iq.recorder = SigmfRecorder(args.record / "em", tank.em.receiver.sample_rate_hz)
             recorders.append(iq.recorder)
     if use_ac:
-        audio = LiveAudioRecording(_mic_source(args, tank, origin, log), stop_after_s=args.duration)
+        audio = LiveAudioRecording(mic_source(tank, origin, log, args.fake_mic), stop_after_s=args.duration)
         if args.record is not None:
             from .recording.wav import WavRecorder
 
@@ -590,7 +591,7 @@ def _localize_live(args) -> int:
         float(tank.em.positions[:, 2].mean()) if use_em else
         float(np.mean([b.position_m[2] for b in tank.acoustic.beacons])))
     if args.record is not None:
-        _write_live_manifest(args.record, args.tank, iq, audio, plane, tank)
+        write_live_manifest(args.record, args.tank, tank, iq is not None, audio and audio.sample_rate_hz, plane)
     sinks = Sinks(args.out, args.mavlink, lambda t: wall0 + t, plane, signing_key=key, log=log,
                   geodetic=_geodetic(args, tank), ekf_origin=ekf_origin_of(tank), **_failsafe_options(args))
     import signal
@@ -616,8 +617,8 @@ def _localize_live(args) -> int:
                 and iq.first_t0_s is not None and audio.source.t0_s is not None:
             # replay puts I/Q time 0 at its first sample; the audio started elsewhere on the
             # shared clock (usually earlier: the acoustic chain reads first)
-            _write_live_manifest(args.record, args.tank, iq, audio, plane, tank,
-                                 audio_start_s=audio.source.t0_s - iq.first_t0_s)
+            write_live_manifest(args.record, args.tank, tank, True, audio.sample_rate_hz, plane,
+                                audio_start_s=audio.source.t0_s - iq.first_t0_s)
         if iq is not None and iq.source.stats.blocks:
             st = iq.source.stats
             log(f"RTL-SDR: {st.blocks} blocks, {st.dropped_blocks} dropped, {st.reconnects} reconnects")
@@ -626,80 +627,6 @@ def _localize_live(args) -> int:
             log(f"audio: {st.blocks} blocks, {st.overflows} overflows, "
                 f"{st.lost_frames / audio.sample_rate_hz:.3f} s lost (filled with silence)")
     return 0
-
-
-def _sdr_source(args, tank, origin, log):
-    from .drivers.rtlsdr_source import RtlSdrSource
-    from .em.rss import RssExtractor
-
-    block = RssExtractor(tank.em).block_samples(tank.em.receiver.sample_rate_hz)
-    factory = None
-    if args.fake_sdr is not None:
-        from .dataset import load_dataset
-        from .drivers.fake_rtlsdr import FakeRtlSdr
-
-        ds = load_dataset(args.fake_sdr)
-        if ds.iq is None:
-            raise HippolocError("--fake-sdr needs a dataset with I/Q", ds.manifest_path)
-        rec = ds.iq.open()
-        data = np.concatenate([b.data for b in rec.iter_blocks(1 << 20)])
-        factory = lambda: FakeRtlSdr(data, rec.sample_rate_hz)  # noqa: E731
-    return RtlSdrSource(tank.em.receiver, block, device_factory=factory, log=log, clock_origin=origin)
-
-
-def _mic_source(args, tank, origin, log):
-    from dataclasses import replace
-
-    from .drivers.microphone_source import MicrophoneSource
-
-    receiver = tank.acoustic.receiver
-    factory = None
-    if args.fake_mic is not None:
-        from .dataset import load_dataset
-        from .drivers.fake_microphone import FakeInputStream
-
-        ds = load_dataset(args.fake_mic)
-        if ds.audio is None:
-            raise HippolocError("--fake-mic needs a dataset with audio", ds.manifest_path)
-        rec = ds.audio.open(tank.acoustic.channel)
-        samples = rec.read_all()
-        if rec.sample_rate_hz != receiver.sample_rate_hz:
-            log(f"fake microphone at the dataset's {rec.sample_rate_hz:g} Hz "
-                f"(acoustic.receiver.sample_rate_hz is {receiver.sample_rate_hz:g})")
-            receiver = replace(receiver, sample_rate_hz=rec.sample_rate_hz, channels=1)
-        factory = lambda cb, n: FakeInputStream(samples, rec.sample_rate_hz, cb, n)  # noqa: E731
-        return MicrophoneSource(receiver, 0, stream_factory=factory, clock_origin=origin)
-    from .drivers.microphone_source import sounddevice_module
-
-    sounddevice_module()           # fails now, in one line, rather than after connecting
-    return MicrophoneSource(receiver, tank.acoustic.channel, clock_origin=origin)
-
-
-def _write_live_manifest(directory, tank_path, iq, audio, plane, tank, audio_start_s: float = 0.0) -> None:
-    """The recording directory is a dataset from the start (docs/dataset-format.md): a crash
-    leaves something `hippoloc replay` reads up to the recorders' last flush. Rewritten at the
-    end of a run with both inputs, with the audio's start relative to the I/Q's."""
-    import shutil
-
-    import tomli_w
-
-    from .atomic import atomic_path
-
-    if not (directory / "tank.toml").exists():
-        shutil.copyfile(tank_path, directory / "tank.toml")
-    manifest = {"format_version": 1, "name": f"live-{directory.name}",
-                "description": "recorded by hippoloc localize --live", "tank": "tank.toml"}
-    if iq is not None:
-        manifest["iq"] = {"path": "em.sigmf-meta", "format": "sigmf"}
-    if audio is not None:
-        manifest["audio"] = {"path": "audio.wav", "sample_rate_hz": float(audio.sample_rate_hz),
-                             "medium": tank.acoustic.receiver.medium, "start_s": float(audio_start_s)}
-    manifest["estimation"] = {"dimensions": 2, "plane_depth_m": plane}
-    from . import __version__
-
-    manifest["provenance"] = {"made_by": "hippoloc localize --live", "hippoloc_version": __version__}
-    with atomic_path(directory / "dataset.toml") as tmp:
-        tmp.write_text(tomli_w.dumps(manifest))
 
 
 def _command(args) -> int:

@@ -7,6 +7,9 @@ recording what it hears when given a recorder. :func:`arrival_order` merges the 
 measurement streams as they arrive (one thread each), where a recorded dataset is merged by
 time: a live source cannot be asked for its next measurement before it exists.
 
+:func:`sdr_source` and :func:`mic_source` build the sources from the tank config (or fakes
+that play a dataset, for rehearsals).
+
 The acoustic chain reads the start of its input twice: once to tell which beacon sent first
 (``chain.find_shift``), then from the start again to localize. The live audio entry keeps the
 blocks its first reader took and hands them to the second before going on with the input.
@@ -18,6 +21,8 @@ import queue
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
+
+import numpy as np
 
 from .dataset import Dataset
 from .errors import HippolocError
@@ -198,3 +203,54 @@ def arrival_order(*sources, stop=None):
             stop()
         for t in threads:
             t.join(timeout=5)
+
+
+def sdr_source(tank, origin: float, log, fake_dataset=None):
+    """The RTL-SDR source for ``tank``'s [em.receiver], one reading per block; with
+    ``fake_dataset``, a fake dongle playing that dataset's I/Q at real-time pace."""
+    from .drivers.rtlsdr_source import RtlSdrSource
+    from .em.rss import RssExtractor
+
+    block = RssExtractor(tank.em).block_samples(tank.em.receiver.sample_rate_hz)
+    factory = None
+    if fake_dataset is not None:
+        from .dataset import load_dataset
+        from .drivers.fake_rtlsdr import FakeRtlSdr
+
+        ds = load_dataset(fake_dataset)
+        if ds.iq is None:
+            raise HippolocError("--fake-sdr needs a dataset with I/Q", ds.manifest_path)
+        rec = ds.iq.open()
+        data = np.concatenate([b.data for b in rec.iter_blocks(1 << 20)])
+        factory = lambda: FakeRtlSdr(data, rec.sample_rate_hz)  # noqa: E731
+    return RtlSdrSource(tank.em.receiver, block, device_factory=factory, log=log, clock_origin=origin)
+
+
+def mic_source(tank, origin: float, log, fake_dataset=None):
+    """The microphone source for ``tank``'s [acoustic.receiver]; with ``fake_dataset``, a fake
+    input stream playing that dataset's audio (at its own rate) at real-time pace."""
+    from dataclasses import replace
+
+    from .drivers.microphone_source import MicrophoneSource
+
+    receiver = tank.acoustic.receiver
+    factory = None
+    if fake_dataset is not None:
+        from .dataset import load_dataset
+        from .drivers.fake_microphone import FakeInputStream
+
+        ds = load_dataset(fake_dataset)
+        if ds.audio is None:
+            raise HippolocError("--fake-mic needs a dataset with audio", ds.manifest_path)
+        rec = ds.audio.open(tank.acoustic.channel)
+        samples = rec.read_all()
+        if rec.sample_rate_hz != receiver.sample_rate_hz:
+            log(f"fake microphone at the dataset's {rec.sample_rate_hz:g} Hz "
+                f"(acoustic.receiver.sample_rate_hz is {receiver.sample_rate_hz:g})")
+            receiver = replace(receiver, sample_rate_hz=rec.sample_rate_hz, channels=1)
+        factory = lambda cb, n: FakeInputStream(samples, rec.sample_rate_hz, cb, n)  # noqa: E731
+        return MicrophoneSource(receiver, 0, stream_factory=factory, clock_origin=origin)
+    from .drivers.microphone_source import sounddevice_module
+
+    sounddevice_module()           # fails now, in one line, rather than after connecting
+    return MicrophoneSource(receiver, tank.acoustic.channel, clock_origin=origin)
