@@ -49,6 +49,10 @@ class Received:
 class VehicleSim:
     url: str = "udpin:127.0.0.1:14550"
     autopilot: str = "ardusub"          # or "px4"
+    # More links to the same vehicle, as an autopilot has several ports (or mavlink-router
+    # gives it): e.g. one for `localize`'s positions, one for `command`'s mission. pymavlink's
+    # udpin answers only the last peer it heard, so two clients need two links.
+    extra_urls: tuple = ()
     system_id: int = 1
     start_position_m: tuple = (1.0, 1.0, 0.5)
     positions: list = field(default_factory=list)
@@ -80,8 +84,10 @@ class VehicleSim:
         self.p = np.array(self.start_position_m, float)
         self.v = np.zeros(3)
         self._lock = threading.Lock()
-        self.conn = mavutil.mavlink_connection(self.url, source_system=self.system_id,
-                                               source_component=1, dialect="ardupilotmega")
+        self.conns = [mavutil.mavlink_connection(u, source_system=self.system_id, source_component=1,
+                                                 dialect="ardupilotmega")
+                      for u in (self.url, *self.extra_urls)]
+        self.conn = self.conns[0]
         if self.signing_key is not None:
             # Unsigned heartbeats and positions pass (ArduPilot, too, accepts some traffic
             # unsigned); an unsigned or wrongly signed command is dropped. pymavlink drops
@@ -96,8 +102,8 @@ class VehicleSim:
                     self.rejected_commands += 1
                 return ok
 
-            self.conn.setup_signing(self.signing_key, sign_outgoing=True,
-                                    allow_unsigned_callback=allow_unsigned)
+            for conn in self.conns:
+                conn.setup_signing(self.signing_key, sign_outgoing=True, allow_unsigned_callback=allow_unsigned)
         self._stop = threading.Event()
         now = time.monotonic()
         self._last_pilot = self._last_gcs = now
@@ -105,9 +111,9 @@ class VehicleSim:
         self._target = None                    # (start time, position) of the position trajectory
         self._velocity = None                  # (time, velocity) of the velocity setpoint
         self._setpoint_times: deque = deque(maxlen=64)
-        self._threads = [threading.Thread(target=self._receive, daemon=True),
-                         threading.Thread(target=self._beat, daemon=True),
-                         threading.Thread(target=self._run, daemon=True)]
+        self._threads = [threading.Thread(target=self._receive, args=(conn,), daemon=True) for conn in self.conns]
+        self._threads += [threading.Thread(target=self._beat, daemon=True),
+                          threading.Thread(target=self._run, daemon=True)]
 
     def start(self) -> "VehicleSim":
         for t in self._threads:
@@ -118,7 +124,16 @@ class VehicleSim:
         self._stop.set()
         for t in self._threads:
             t.join(timeout=2)
-        self.conn.close()
+        for conn in self.conns:
+            conn.close()
+
+    def _broadcast(self, send) -> None:
+        """``send(conn)`` on every link; a link with no peer yet (udpin) is skipped."""
+        for conn in self.conns:
+            try:
+                send(conn)
+            except OSError:
+                pass
 
     # -- what the vehicle says ------------------------------------------------------------
     def _beat(self) -> None:
@@ -126,12 +141,9 @@ class VehicleSim:
         ap = m.MAV_AUTOPILOT_PX4 if self._ap == "px4" else m.MAV_AUTOPILOT_ARDUPILOTMEGA
         while not self._stop.is_set():
             base = m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (m.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
-            try:
-                self.conn.mav.heartbeat_send(m.MAV_TYPE_SUBMARINE, ap, base,
-                                             mode_number(self._ap, self.mode)[2],
-                                             m.MAV_STATE_ACTIVE if self.armed else m.MAV_STATE_STANDBY)
-            except OSError:
-                pass   # no peer has spoken yet on udpin: nowhere to send
+            custom = mode_number(self._ap, self.mode)[2]
+            state = m.MAV_STATE_ACTIVE if self.armed else m.MAV_STATE_STANDBY
+            self._broadcast(lambda c: c.mav.heartbeat_send(m.MAV_TYPE_SUBMARINE, ap, base, custom, state))
             self._stop.wait(1.0)
 
     # -- the vehicle ----------------------------------------------------------------------
@@ -146,10 +158,8 @@ class VehicleSim:
                 p, v = self.p.copy(), self.v.copy()
             k += 1
             if k % 5 == 0:
-                try:
-                    self.conn.mav.local_position_ned_send(int(now * 1000) & 0xFFFFFFFF, *p, *v)
-                except OSError:
-                    pass
+                ms = int(now * 1000) & 0xFFFFFFFF
+                self._broadcast(lambda c: c.mav.local_position_ned_send(ms, *p, *v))
 
     def _failsafe(self, now: float) -> None:
         if self._ap == "px4":
@@ -202,10 +212,10 @@ class VehicleSim:
             self.p[2], self.v[2] = 0.0, 0.0
 
     # -- what the vehicle hears -----------------------------------------------------------
-    def _ack(self, command: int, result: int) -> None:
-        self.conn.mav.command_ack_send(command, result)
+    def _ack(self, conn, command: int, result: int) -> None:
+        conn.mav.command_ack_send(command, result)
 
-    def _set_mode(self, msg, now: float) -> None:
+    def _set_mode(self, conn, msg, now: float) -> None:
         m = self._mavutil.mavlink
         p2, p3 = int(msg.param2), int(msg.param3)
         custom = (p2 << 16) | (p3 << 24) if self._ap == "px4" else p2
@@ -223,7 +233,7 @@ class VehicleSim:
             self.mode = name
             if name not in ("GUIDED", "OFFBOARD"):
                 self._target = self._velocity = None
-        self._ack(msg.command, m.MAV_RESULT_ACCEPTED if ok else m.MAV_RESULT_DENIED)
+        self._ack(conn, msg.command, m.MAV_RESULT_ACCEPTED if ok else m.MAV_RESULT_DENIED)
 
     def _position_target(self, msg, now: float) -> None:
         self.targets.append((now, msg.type_mask, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz))
@@ -237,10 +247,10 @@ class VehicleSim:
         elif not msg.type_mask & 0b111000:      # velocity used
             self._velocity = (now, np.array([msg.vx, msg.vy, msg.vz]))
 
-    def _receive(self) -> None:
+    def _receive(self, conn) -> None:
         m = self._mavutil.mavlink
         while not self._stop.is_set():
-            msg = self.conn.recv_match(blocking=True, timeout=0.2)
+            msg = conn.recv_match(blocking=True, timeout=0.2)
             if msg is None:
                 continue
             kind = msg.get_type()
@@ -272,8 +282,8 @@ class VehicleSim:
                     if msg.command == m.MAV_CMD_COMPONENT_ARM_DISARM:
                         self.armed = msg.param1 > 0.5
                         self._last_pilot = self._last_gcs = now     # the clocks start at arming
-                        self._ack(msg.command, m.MAV_RESULT_ACCEPTED)
+                        self._ack(conn, msg.command, m.MAV_RESULT_ACCEPTED)
                     elif msg.command == m.MAV_CMD_DO_SET_MODE:
-                        self._set_mode(msg, now)
+                        self._set_mode(conn, msg, now)
                     else:
-                        self._ack(msg.command, m.MAV_RESULT_UNSUPPORTED)
+                        self._ack(conn, msg.command, m.MAV_RESULT_UNSUPPORTED)

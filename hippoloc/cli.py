@@ -243,7 +243,9 @@ def _parser() -> argparse.ArgumentParser:
                                     "modes and pilot input (reported as LOCAL_POSITION_NED), and the "
                                     "autopilots' failsafes and signing (drivers/mavlink_vehicle_sim.py).",
                         epilog=EXAMPLES["vehicle-sim"], formatter_class=fmt)
-    vs.add_argument("--listen", default="udpin:127.0.0.1:14550", help="pymavlink URL (default %(default)s)")
+    vs.add_argument("--listen", action="append", metavar="URL",
+                    help="pymavlink URL (default udpin:127.0.0.1:14550); give it again for another "
+                         "link to the same vehicle (one per client: localize, command)")
     vs.add_argument("--autopilot", choices=("ardusub", "px4"), default="ardusub")
     vs.add_argument("--signing-key", type=Path, help="accept commands only when signed with this key")
     vs.add_argument("--start", type=float, nargs=3, default=(1.0, 1.0, 0.5), metavar=("X", "Y", "Z"),
@@ -675,10 +677,12 @@ def _vehicle_sim(args) -> int:
 
     key = _signing_key(args)
     try:
-        sim = VehicleSim(args.listen, args.autopilot, signing_key=key, start_position_m=tuple(args.start)).start()
+        urls = args.listen or ["udpin:127.0.0.1:14550"]
+        sim = VehicleSim(urls[0], args.autopilot, extra_urls=tuple(urls[1:]), signing_key=key,
+                         start_position_m=tuple(args.start)).start()
     except Exception as exc:
-        raise HippolocError(f"cannot listen on {args.listen!r}: {exc}") from None
-    print(f"vehicle-sim ({args.autopilot}) on {args.listen}; Ctrl-C to stop", file=sys.stderr)
+        raise HippolocError(f"cannot listen on {' '.join(urls)}: {exc}") from None
+    print(f"vehicle-sim ({args.autopilot}) on {', '.join(urls)}; Ctrl-C to stop", file=sys.stderr)
     try:
         while True:
             time.sleep(5)

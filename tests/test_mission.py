@@ -171,3 +171,41 @@ def test_command_cli_dry_run_and_bad_missions(tmp_path, capsys):
     (tmp_path / "m.toml").write_text('format_version = 1\ntank = "none.toml"\n[[step]]\naction = "arm"\n')
     assert main(["command", str(tmp_path / "m.toml")]) == 2
     assert "tank: names 'none.toml', which does not exist" in capsys.readouterr().err
+
+
+def test_localize_and_a_mission_on_two_links_to_one_vehicle(tmp_path, sim_inside):
+    """The rehearsal of the whole system: positions from `localize --source --realtime` on one
+    link, the mission on another, one vehicle."""
+    import threading
+
+    from hippoloc.dataset import load_dataset
+    from hippoloc.live import localize_dataset
+
+    p1, p2 = _port(), _port()
+    sim = VehicleSim(f"udpin:127.0.0.1:{p1}", "ardusub", extra_urls=(f"udpin:127.0.0.1:{p2}",),
+                     start_position_m=(1.0, 1.0, 0.5)).start()
+    link = MavlinkLink(f"udpout:127.0.0.1:{p2}")
+    logs, errors = [], []
+    steps = '[[step]]\naction = "arm"\n[[step]]\naction = "goto"\nposition_m = [1.2, 1.0, 0.5]\n'
+    mission = load_mission(_mission(tmp_path, steps))
+
+    def run_mission():
+        try:
+            link.wait_autopilot(5.0)
+            MissionRunner(link, mission, logs.append).run()
+        except Exception as exc:   # noqa: BLE001 - handed to the test
+            errors.append(exc)
+
+    t = threading.Thread(target=run_mission, daemon=True)
+    t.start()
+    try:
+        # localize in the main thread (it takes SIGTERM), the mission beside it
+        localize_dataset(load_dataset(sim_inside), realtime=True, speed=4.0, out=str(tmp_path / "e.csv"),
+                         mavlink_url=f"udpout:127.0.0.1:{p1}", log=lambda *a: None)
+        t.join(timeout=30)
+    finally:
+        link.close()
+        sim.stop()
+    assert not errors, errors
+    assert "mission complete" in logs and not sim.armed
+    assert len(sim.positions) > 100                 # the other link's positions all came in
