@@ -766,6 +766,9 @@ def _check(args) -> int:
                          f"{rec.sample_rate_hz / 1e6:g} MS/s over {rec.duration_s:.1f} s")
         if ds.rss_path is not None:
             parts.append(f"{ds.rss()[0].size} RSS readings")
+        if ds.audio is not None:
+            rec = ds.audio.open(ds.tank.acoustic.channel)
+            parts.append(f"audio: {rec.duration_s:.1f} s at {rec.sample_rate_hz / 1e3:g} kHz ({ds.audio.medium})")
         if truth:
             parts.append(f"{truth['t_s'].size} ground-truth rows")
         print(f"dataset {ds.name}: " + ", ".join(parts))

@@ -146,3 +146,11 @@ def test_crlb_for_acoustic_geometry(example_tank, tmp_path):
     r = run("crlb", example_tank, "--sensor", "acoustic", "--tdoa-sigma-us", "2", "--plot", tmp_path / "a.png")
     assert r.returncode == 0, r.stderr
     assert "one cycle of TDOAs" in r.stdout and (tmp_path / "a.png").is_file()
+
+
+def test_check_reports_a_datasets_audio(capsys):
+    from pathlib import Path
+
+    bundled = Path(__file__).resolve().parents[1] / "datasets" / "acoustic-reverb-water"
+    assert main(["check", str(bundled)]) == 0
+    assert "audio: 17.0 s at 117 kHz (water), 340 ground-truth rows" in capsys.readouterr().out
