@@ -128,8 +128,8 @@ def _parser() -> argparse.ArgumentParser:
     rp.add_argument("--dims", type=int, choices=(2, 3), help="estimate in 2-D or 3-D (default: manifest)")
     rp.add_argument("--particles", type=int, default=2000, help="particles for --method pf (default 2000)")
     rp.add_argument("--process-noise", type=float, default=None,
-                    help="random-walk intensity q in m^2/s (default 0.01 with EM data, ~0.2 m/s "
-                         "at 5 Hz; 3e-3 for acoustic data)")
+                    help="random-walk intensity q in m^2/s (default 0.01 with EM data alone, ~0.2 m/s "
+                         "at 5 Hz; 3e-3 with acoustic data)")
     rp.add_argument("--tdoa-mode", choices=("known", "xcorr"), default="known",
                     help="acoustic: matched filter with the known burst (default) or the thesis' "
                          "cross-correlation of consecutive slots")
@@ -208,7 +208,7 @@ def _parser() -> argparse.ArgumentParser:
                     help="VISION_POSITION_ESTIMATE (local frame, default) or GPS_INPUT from the tank "
                          "config's [geodetic] origin, as an underwater GPS sends it")
     lo.add_argument("--process-noise", type=float, default=None, metavar="Q",
-                    help="random-walk intensity q in m^2/s (default as replay: 0.01 with EM, 3e-3 acoustic only)")
+                    help="random-walk intensity q in m^2/s (default as replay: 0.01 with EM alone, 3e-3 with acoustic)")
     lo.add_argument("--lost-after", type=float, default=0.5, metavar="S",
                     help="failsafe: no estimate for S seconds -> neutral hold (default 0.5)")
     lo.add_argument("--max-sigma", type=float, metavar="M",

@@ -60,14 +60,16 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
     each estimate (the live path's sinks). ``merge(*sources)`` orders the sources' measurements
     (default: by time; live sources are merged in arrival order, hippoloc.live_inputs).
     ``start_near`` (x, y): roughly where the receiver starts, for telling which beacon sends
-    first where the beacon layout alone cannot (chain.find_shift). ``q_m2_per_s`` defaults to 0.01 with EM data
-    (~0.2 m/s at 5 Hz) and 3e-3 for acoustic-only data (a gantry or a slow vehicle at 13 Hz)."""
+    first where the beacon layout alone cannot (chain.find_shift). ``q_m2_per_s`` defaults to
+    0.01 with EM data alone (~0.2 m/s at 5 Hz) and 3e-3 with audio (13 TDOAs a second, each
+    precise to millimetres; with 0.01, EM readings between TDOAs pulled a fused estimate to
+    12 mm RMSE, with 3e-3 it stays at 6 mm, the TDOAs' own 5 mm)."""
     from .acoustic.tdoa import TdoaSettings
 
     dims, plane = _dims_and_plane(ds, dims)
     has_em = ds.iq is not None or ds.rss_path is not None
     if q_m2_per_s is None:
-        q_m2_per_s = 0.01 if has_em else 3e-3
+        q_m2_per_s = 3e-3 if ds.audio is not None else 0.01
     size = np.asarray(ds.tank.tank.size_m)
     low, high = np.zeros(dims), size[:dims]
     depth_model = DepthModel(ds.depth_sigma_m) if ds.depth_path is not None else None

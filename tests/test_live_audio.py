@@ -247,8 +247,9 @@ def test_live_em_and_acoustic_fused(tmp_path):
     p = np.array([e.x for e in estimates])
     err = np.hypot(p[:, 0] - np.interp(t, truth["t_s"], truth["x_m"]),
                    p[:, 1] - np.interp(t, truth["t_s"], truth["y_m"]))[t > 3.0]
-    # measured: fused 2.2 cm RMSE; acoustic alone 3.3 mm (as replay); the EM readings at 20 Hz pull it
-    assert err.size > 50 and np.sqrt(np.mean(err ** 2)) < 0.035, np.sqrt(np.mean(err ** 2))
+    # measured (at the estimates, every TDOA and EM reading): 8.4 mm fused, EM alone 3.1 cm,
+    # acoustic alone 3.3 mm; held at 100 Hz, fused 6.0 mm against acoustic alone 5.1 mm
+    assert err.size > 50 and np.sqrt(np.mean(err ** 2)) < 0.015, np.sqrt(np.mean(err ** 2))
 
 
 def test_sigterm_finalises_the_recording_and_leaves_the_vehicle_neutral(tmp_path):
