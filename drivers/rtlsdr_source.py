@@ -39,7 +39,8 @@ def open_rtlsdr(receiver: EMReceiver):
     dev.center_freq = receiver.center_frequency_hz
     if receiver.ppm_correction:
         dev.freq_correction = int(round(receiver.ppm_correction))
-    dev.gain = receiver.gain_db       # a number: manual gain, AGC off
+    dev.gain = receiver.gain_db       # a number: pyrtlsdr sets the tuner's manual gain mode
+    dev.set_agc_mode(False)           # and the RTL2832's digital AGC off (RSS needs a fixed gain)
     return dev
 
 
