@@ -2,7 +2,8 @@
 and rehearsals without a sound card: a thread calls the stream callback with one buffer of
 ``blocksize`` frames when it would have arrived, with PortAudio's ADC time. Faults:
 ``drop_every`` (every k-th buffer is lost as in an overflow: time passes, the next buffer's
-status says input_overflow). ``speed`` plays faster than real time (tests). At the end of the
+status says input_overflow). ``speed`` plays faster than real time (tests); ``adc_times=False`` reports no ADC time, as
+some host APIs do. At the end of the
 recording the stream sets ``finished``."""
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import numpy as np
 
 class FakeInputStream:
     def __init__(self, samples: np.ndarray, sample_rate_hz: float, callback, blocksize: int,
-                 drop_every: int | None = None, speed: float = 1.0):
+                 drop_every: int | None = None, speed: float = 1.0, adc_times: bool = True):
         x = np.asarray(samples, np.float32)
         self.data = x[:, None] if x.ndim == 1 else x
         self.fs = float(sample_rate_hz)
@@ -24,6 +25,7 @@ class FakeInputStream:
         self.blocksize = int(blocksize)
         self.drop_every = drop_every
         self.speed = float(speed)
+        self.adc_times = adc_times      # False: like host APIs that report no ADC time (0)
         self.finished = False
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="fake-audio-input", daemon=True)
@@ -40,7 +42,7 @@ class FakeInputStream:
             if self.drop_every and (k + 1) % self.drop_every == 0:
                 overflow = True          # lost: time passed, no callback
                 continue
-            info = SimpleNamespace(inputBufferAdcTime=t_start + start / self.fs)   # the ADC's clock
+            info = SimpleNamespace(inputBufferAdcTime=t_start + start / self.fs if self.adc_times else 0.0)
             status = SimpleNamespace(input_overflow=overflow)
             overflow = False
             self.callback(self.data[start:start + n], n, info, status)

@@ -86,19 +86,30 @@ class MicrophoneSource:
 
     def _callback(self, indata, frames, time_info, status) -> None:
         """Runs on PortAudio's thread: copy, stamp, never block."""
+        now = time.monotonic()
+        overflow = bool(status and getattr(status, "input_overflow", False))
         adc = float(getattr(time_info, "inputBufferAdcTime", 0.0) or 0.0)
+        by_our_clock = adc <= 0
+        if by_our_clock and overflow:
+            # some host APIs give no ADC time: size the gap of an overflow by our clock, which
+            # jitters, so only where PortAudio says audio was lost, and in whole buffers
+            adc = now
         if self._t0 is None:
-            origin = self.clock_origin if self.clock_origin is not None else time.monotonic()
-            self._t0 = time.monotonic() - frames / self.fs - origin
+            origin = self.clock_origin if self.clock_origin is not None else now
+            self._t0 = now - frames / self.fs - origin
         if self._adc_next is not None and adc > 0:
             # frames missing between the last buffer and this one (an overflow), from the ADC
             # clock; only jumps over half a buffer count, so clock jitter never inserts audio
             gap = int(round((adc - self._adc_next) * self.fs))
+            if by_our_clock:
+                gap = int(round(gap / frames)) * frames
             if gap > frames // 2:
                 self._frame += gap
-        if status and getattr(status, "input_overflow", False):
+        if overflow:
             self.stats.overflows += 1
-        self._adc_next = adc + frames / self.fs if adc > 0 else None
+        # where the next buffer should start: from the ADC clock, or from ours (for an overflow
+        # on a host API without ADC times)
+        self._adc_next = (adc if adc > 0 else now) + frames / self.fs
         x = np.array(indata[:, self.channel], dtype=np.float32)
         try:
             self._q.put_nowait((self._frame, x))

@@ -44,6 +44,17 @@ def test_overflows_are_counted_and_filled_with_silence():
     assert np.allclose(t - t[0], n / fs)              # time stamps follow the sample clock
 
 
+def test_overflows_without_adc_times_are_sized_by_the_clock():
+    fs, bs = 48000.0, 1024
+    x = np.ones(30 * bs, np.float32)
+    src = MicrophoneSource(AcousticReceiver(sample_rate_hz=fs), block_frames=bs,
+                           stream_factory=lambda cb, n: FakeInputStream(x, fs, cb, n, drop_every=6, adc_times=False))
+    out = np.concatenate([b.samples for b in _collect(src)])
+    assert src.stats.overflows == 4                   # buffers 6, 12, 18, 24 (30 has nothing after it)
+    assert out.size == 29 * bs and src.stats.lost_frames == 4 * bs
+    assert (out == 0).sum() == 4 * bs
+
+
 def test_a_slow_consumer_loses_blocks_not_the_clock():
     fs, bs = 48000.0, 512
     x = np.ones(60 * bs, np.float32)
