@@ -117,3 +117,21 @@ def test_commands_over_an_unsigned_network_link_are_refused():
         link.set_mode("hold")
     with pytest.raises(HippolocError, match="without MAVLink signing"):
         link.send_attitude_target([1, 0, 0, 0], 0.5)
+
+
+def test_the_link_over_tcp():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    sim = VehicleSim(f"tcpin:127.0.0.1:{port}", "px4").start()
+    time.sleep(0.2)
+    link = MavlinkLink(f"tcp:127.0.0.1:{port}")
+    try:
+        assert link.wait_autopilot(5.0) == "px4"
+        assert link.arm(True)
+        assert link.send_position(123, [1.0, 2.0, 0.5], np.eye(3) * 0.01)
+        assert _wait(lambda: len(sim.positions) == 1, 2.0)
+        assert sim.positions[0].usec == 123 and sim.armed
+    finally:
+        link.close()
+        sim.stop()
