@@ -204,6 +204,8 @@ def _parser() -> argparse.ArgumentParser:
     lo.add_argument("--out", default="-", help="estimates CSV (default: standard output)")
     lo.add_argument("--method", choices=("ekf", "pf"), default="ekf", help="estimator (default ekf)")
     lo.add_argument("--signing-key", type=Path, help="MAVLink 2 signing key file (32 bytes, mode 600)")
+    lo.add_argument("--wait", type=float, default=10.0, metavar="S",
+                    help="with --mavlink: seconds to wait for the autopilot's heartbeat (default 10)")
     lo.add_argument("--position-message", choices=("vision", "gps"), default="vision",
                     help="VISION_POSITION_ESTIMATE (local frame, default) or GPS_INPUT from the tank "
                          "config's [geodetic] origin, as an underwater GPS sends it")
@@ -507,7 +509,8 @@ def _localize(args) -> int:
     key = _signing_key(args)
     ds = load_dataset(args.source)
     geodetic = _geodetic(args, ds.tank)
-    localize_dataset(ds, args.realtime, args.speed, args.mavlink, args.out, args.method, signing_key=key,
+    localize_dataset(ds, args.realtime, args.speed, args.mavlink, args.out, args.method,
+                     wait_autopilot_s=args.wait, signing_key=key,
                      geodetic=geodetic, q_m2_per_s=args.process_noise, start_near=args.start_near,
                      **_failsafe_options(args))
     return 0
@@ -574,30 +577,34 @@ def _localize_live(args) -> int:
     origin = time.monotonic()          # t = 0 of every source's time stamps
     wall0 = time.time()
     iq = audio = None
-    recorders = []
-    if args.record is not None:
-        args.record.mkdir(parents=True, exist_ok=True)
     if use_em:
         iq = LiveIQRecording(sdr_source(tank, origin, log, args.fake_sdr), stop_after_s=args.duration)
-        if args.record is not None:
-            from .recording.sigmf import SigmfRecorder
-
-            iq.recorder = SigmfRecorder(args.record / "em", tank.em.receiver.sample_rate_hz)
-            recorders.append(iq.recorder)
     if use_ac:
         audio = LiveAudioRecording(mic_source(tank, origin, log, args.fake_mic), stop_after_s=args.duration)
-        if args.record is not None:
-            from .recording.wav import WavRecorder
-
-            audio.recorder = WavRecorder(args.record / "audio.wav", int(audio.sample_rate_hz))
-            recorders.append(audio.recorder)
     plane = args.depth if args.depth is not None else (
         float(tank.em.positions[:, 2].mean()) if use_em else
         float(np.mean([b.position_m[2] for b in tank.acoustic.beacons])))
-    if args.record is not None:
-        write_live_manifest(args.record, args.tank, tank, iq is not None, audio and audio.sample_rate_hz, plane)
+    # the autopilot first: if it is not there, nothing has been recorded or written
     sinks = Sinks(args.out, args.mavlink, lambda t: wall0 + t, plane, signing_key=key, log=log,
-                  geodetic=_geodetic(args, tank), ekf_origin=ekf_origin_of(tank), **_failsafe_options(args))
+                  wait_autopilot_s=args.wait, geodetic=_geodetic(args, tank), ekf_origin=ekf_origin_of(tank),
+                  **_failsafe_options(args))
+    recorders = []
+    if args.record is not None:
+        from .recording.sigmf import SigmfRecorder
+        from .recording.wav import WavRecorder
+
+        try:
+            args.record.mkdir(parents=True, exist_ok=True)
+            if iq is not None:
+                iq.recorder = SigmfRecorder(args.record / "em", tank.em.receiver.sample_rate_hz)
+                recorders.append(iq.recorder)
+            if audio is not None:
+                audio.recorder = WavRecorder(args.record / "audio.wav", int(audio.sample_rate_hz))
+                recorders.append(audio.recorder)
+            write_live_manifest(args.record, args.tank, tank, iq is not None, audio and audio.sample_rate_hz, plane)
+        except OSError as exc:
+            sinks.close()
+            raise HippolocError(f"cannot record there: {exc.strerror or exc}", args.record) from None
     import signal
 
     def on_term(signum, frame):

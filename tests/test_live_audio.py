@@ -160,6 +160,24 @@ def test_live_acoustic_cli_bad_inputs(sim_inside, tmp_path, capsys, monkeypatch)
         "--fake-mic needs a dataset with audio")
     err(["localize", "--live", "--tank", BUNDLED / "tank.toml", "--fake-mic", BUNDLED, "--duration", "-1"],
         "--duration must be > 0")
+    # no autopilot: one line, and the recording directory is left without a recording
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    def err_after_info(args, pattern):       # the fake microphone says its rate first
+        assert main([str(a) for a in args]) == 2
+        e = capsys.readouterr().err.strip().splitlines()
+        assert [x for x in e if "error" in x] == e[-1:] and pattern in e[-1], e
+
+    rec = tmp_path / "rec"
+    err_after_info(["localize", "--live", "--tank", BUNDLED / "tank.toml", "--fake-mic", BUNDLED, "--record", rec,
+                    "--mavlink", f"udpout:127.0.0.1:{port}", "--wait", "0.5"], "no autopilot heartbeat")
+    assert not rec.exists()
+    (tmp_path / "a-file").write_text("")
+    err_after_info(["localize", "--live", "--tank", BUNDLED / "tank.toml", "--fake-mic", BUNDLED,
+                    "--record", tmp_path / "a-file", "--out", tmp_path / "e.csv"], "cannot record there")
 
 
 def test_acoustic_receiver_config_is_checked(tmp_path, tank_text):
