@@ -321,3 +321,27 @@ def test_sigterm_finalises_the_recording_and_leaves_the_vehicle_neutral(tmp_path
     assert len(sim.positions) >= 20
     last_neutral = max(m[0] for m in sim.manual_controls if m[1:] == (0, 0, 500, 0))
     assert last_neutral >= sim.positions[-1].t_wall and last_neutral <= t_end
+
+
+def test_live_acoustic_through_lost_audio():
+    """5 % of the buffers lost (every 20th): the silence keeps the slots in place and the
+    estimate degrades gently (measured over the whole bundled recording: 0 % 6.2 mm RMSE,
+    2 % 6.6 mm, 5 % 7.8 mm, 14 % 9.5 mm)."""
+    from hippoloc.dataset import load_dataset
+    from hippoloc.live import localize_live
+    from hippoloc.live_inputs import LiveAudioRecording
+
+    ds = load_dataset(BUNDLED)
+    x = ds.audio.open(0).read_all()[: int(10 * 117000)]
+    src = MicrophoneSource(replace(ds.tank.acoustic.receiver, sample_rate_hz=117000.0), block_frames=2048,
+                           stream_factory=lambda cb, n: FakeInputStream(x, 117000.0, cb, n, speed=4, drop_every=20))
+    est = []
+    localize_live(ds.tank, audio=LiveAudioRecording(src), plane_depth_m=0.5, on_estimate=est.append,
+                  start_near=(1.2, 0.9))
+    truth = ds.truth()
+    t = np.array([e.t_s for e in est]) - src.t0_s
+    p = np.array([e.x for e in est])
+    err = np.hypot(p[:, 0] - np.interp(t, truth["t_s"], truth["x_m"]),
+                   p[:, 1] - np.interp(t, truth["t_s"], truth["y_m"]))[t > 1.0]
+    assert src.stats.overflows >= 20 and src.stats.lost_frames == src.stats.overflows * 2048
+    assert len(est) > 100 and np.sqrt(np.mean(err ** 2)) < 0.02, np.sqrt(np.mean(err ** 2))
