@@ -53,15 +53,14 @@ class LiveIQRecording:
         if block_samples != self.source.block_samples:
             raise ValueError(f"the live source delivers {self.source.block_samples}-sample blocks, "
                              f"{block_samples} were asked for")
-        first = None
         for block in self.source.blocks():
             if self.first_t0_s is None:
                 self.first_t0_s = block.t0_s
             if self.recorder is not None:
                 self.recorder.append(block.t0_s, block.data, block.center_frequency_hz)
             yield block
-            first = block.t0_s if first is None else first
-            if self.stop_after_s is not None and block.t0_s + block.n_samples / block.sample_rate_hz - first >= self.stop_after_s - 1e-9:
+            end = block.t0_s + block.n_samples / block.sample_rate_hz
+            if self.stop_after_s is not None and end - self.first_t0_s >= self.stop_after_s - 1e-9:
                 self.source.stop()
                 return
 
@@ -102,12 +101,12 @@ class LiveAudioRecording:
             self._live = iter(self.source.blocks())
             self._first = None
         block = next(self._live)
-        if self.recorder is not None:
-            self.recorder.write(block.samples)
         self._first = block.t0_s if self._first is None else self._first
         if self.stop_after_s is not None and block.t0_s - self._first >= self.stop_after_s:
             self.source.stop()
             raise StopIteration
+        if self.recorder is not None:
+            self.recorder.write(block.samples)     # what is recorded is what is localized
         return block
 
     def iter_blocks(self, block_frames: int):
