@@ -251,6 +251,11 @@ class MavlinkLink:
                 self._acks.put(msg)
 
     @property
+    def last_heartbeat(self) -> float:
+        """time.monotonic() of the autopilot's last heartbeat (-inf before the first)."""
+        return self._last_heartbeat
+
+    @property
     def autopilot_alive(self) -> bool:
         """The autopilot's heartbeat came within ``heartbeat_timeout_s``: while it does not,
         nothing but our heartbeat is sent, and everything resumes when it returns."""

@@ -120,6 +120,7 @@ class MissionRunner:
         self._stream_period = 1.0 / stream_hz
         self._stop = threading.Event()
         self._streamer = None
+        self._entered: float | None = None   # when we last switched to the setpoint mode
         link.set_box(mission.tank_size_m, mission.margin_m)
 
     @property
@@ -181,9 +182,12 @@ class MissionRunner:
         want = "OFFBOARD" if self.px4 else "GUIDED"
         if self.link.mode == want:
             return
+        if self._entered is not None and self.link.last_heartbeat < self._entered + 0.05:
+            return                       # entered, and no heartbeat since to say otherwise
         if self.px4:
             time.sleep(1.5)              # the stream runs for > 1 s before OFFBOARD is asked for
         self.link.set_mode("setpoints")
+        self._entered = time.monotonic()
 
     # -- steps ----------------------------------------------------------------------------
     def _goto(self, target, tolerance_m: float, timeout_s: float, what: str) -> None:
@@ -211,6 +215,7 @@ class MissionRunner:
                 raise HippolocError(f"step {k + 1}: the autopilot did not accept disarming")
         elif step.action == "mode":
             self.link.set_mode(step.mode)
+            self._entered = None
         elif step.action == "goto":
             self._goto(step.position_m, step.tolerance_m, step.timeout_s, f"step {k + 1} (goto)")
         elif step.action == "hold":
@@ -227,6 +232,7 @@ class MissionRunner:
                 self._goto(top, step.tolerance_m, step.timeout_s, f"step {k + 1} (surface)")
             else:
                 self.link.set_mode("surface")
+                self._entered = None
                 self._wait_until(lambda p: p[2] <= step.tolerance_m, step.timeout_s, f"step {k + 1} (surface)")
 
     def run(self) -> None:
