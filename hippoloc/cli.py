@@ -602,6 +602,17 @@ def _localize_live(args) -> int:
                 audio.recorder = WavRecorder(args.record / "audio.wav", int(audio.sample_rate_hz))
                 recorders.append(audio.recorder)
             write_live_manifest(args.record, args.tank, tank, iq is not None, audio and audio.sample_rate_hz, plane)
+            if iq is not None and audio is not None:
+                def with_audio_start(_t0: float) -> None:
+                    # replay puts I/Q time 0 at its first sample; the audio started elsewhere on
+                    # the shared clock (earlier: the acoustic chain reads first). Written as soon
+                    # as both are known, so that a crash leaves it in the manifest.
+                    t_iq, t_audio = iq.first_t0_s, audio.source.t0_s
+                    if t_iq is not None and t_audio is not None:
+                        write_live_manifest(args.record, args.tank, tank, True, audio.sample_rate_hz, plane,
+                                            audio_start_s=t_audio - t_iq)
+
+                iq.on_first_block = audio.on_first_block = with_audio_start
         except OSError as exc:
             sinks.close()
             raise HippolocError(f"cannot record there: {exc.strerror or exc}", args.record) from None
@@ -624,12 +635,6 @@ def _localize_live(args) -> int:
         sinks.close()
         for r in recorders:
             r.close()
-        if args.record is not None and iq is not None and audio is not None \
-                and iq.first_t0_s is not None and audio.source.t0_s is not None:
-            # replay puts I/Q time 0 at its first sample; the audio started elsewhere on the
-            # shared clock (usually earlier: the acoustic chain reads first)
-            write_live_manifest(args.record, args.tank, tank, True, audio.sample_rate_hz, plane,
-                                audio_start_s=audio.source.t0_s - iq.first_t0_s)
         if iq is not None and iq.source.stats.blocks:
             st = iq.source.stats
             log(f"RTL-SDR: {st.blocks} blocks, {st.dropped_blocks} dropped, {st.reconnects} reconnects")

@@ -37,6 +37,7 @@ class LiveIQRecording:
     stop_after_s: float | None = None   # of stream time: then the source is stopped
     path: str = "RTL-SDR"
     first_t0_s: float | None = None     # the first block's time on the shared clock
+    on_first_block: object = None       # called once, with first_t0_s, when it is known
 
     @property
     def sample_rate_hz(self) -> float:
@@ -56,6 +57,8 @@ class LiveIQRecording:
         for block in self.source.blocks():
             if self.first_t0_s is None:
                 self.first_t0_s = block.t0_s
+                if self.on_first_block is not None:
+                    self.on_first_block(block.t0_s)
             if self.recorder is not None:
                 self.recorder.append(block.t0_s, block.data, block.center_frequency_hz)
             yield block
@@ -84,6 +87,7 @@ class LiveAudioRecording:
     recorder: object = None         # WavRecorder: every block is written once, as it arrives
     stop_after_s: float | None = None   # of stream time: then the source is stopped
     path: str = "microphone"
+    on_first_block: object = None       # called once, with the first block's time
     _kept: list = field(default_factory=list)
     _readers: int = 0
     _live: object = None
@@ -101,7 +105,10 @@ class LiveAudioRecording:
             self._live = iter(self.source.blocks())
             self._first = None
         block = next(self._live)
-        self._first = block.t0_s if self._first is None else self._first
+        if self._first is None:
+            self._first = block.t0_s
+            if self.on_first_block is not None:
+                self.on_first_block(block.t0_s)
         if self.stop_after_s is not None and block.t0_s - self._first >= self.stop_after_s:
             self.source.stop()
             raise StopIteration

@@ -345,3 +345,30 @@ def test_live_acoustic_through_lost_audio():
                    p[:, 1] - np.interp(t, truth["t_s"], truth["y_m"]))[t > 1.0]
     assert src.stats.overflows >= 20 and src.stats.lost_frames == src.stats.overflows * 2048
     assert len(est) > 100 and np.sqrt(np.mean(err ** 2)) < 0.02, np.sqrt(np.mean(err ** 2))
+
+
+def test_a_killed_fused_recording_knows_where_its_audio_starts(sim_inside, tmp_path):
+    import os
+    import signal
+    import subprocess
+
+    from hippoloc.dataset import load_dataset
+
+    rec = tmp_path / "rec"
+    proc = subprocess.Popen([sys.executable, "-m", "hippoloc", "localize", "--live", "--em", "--acoustic",
+                             "--tank", str(BUNDLED / "tank.toml"), "--fake-sdr", str(sim_inside),
+                             "--fake-mic", str(BUNDLED), "--record", str(rec), "--start-near", "1.2", "0.9",
+                             "--out", str(tmp_path / "e.csv")], cwd="/", stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 40
+        while time.monotonic() < deadline:
+            meta = rec / "em.sigmf-meta"
+            if meta.exists() and b'"hippoloc:flushed_samples": 0' not in meta.read_bytes():
+                break                                # the I/Q is flowing and flushed once
+            time.sleep(0.1)
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+    ds = load_dataset(rec)
+    # the acoustic chain reads 2.4 s or more of audio before the dongle is opened
+    assert ds.iq is not None and -10.0 < ds.audio.start_s < -2.0, ds.audio.start_s
