@@ -3,7 +3,7 @@ and rehearsals without a sound card: a thread calls the stream callback with one
 ``blocksize`` frames when it would have arrived, with PortAudio's ADC time. Faults:
 ``drop_every`` (every k-th buffer is lost as in an overflow: time passes, the next buffer's
 status says input_overflow). ``speed`` plays faster than real time (tests); ``adc_times=False`` reports no ADC time, as
-some host APIs do. At the end of the
+some host APIs do; ``stall_after`` goes silent after that many buffers, as an unplugged card. At the end of the
 recording the stream sets ``finished``."""
 
 from __future__ import annotations
@@ -17,7 +17,8 @@ import numpy as np
 
 class FakeInputStream:
     def __init__(self, samples: np.ndarray, sample_rate_hz: float, callback, blocksize: int,
-                 drop_every: int | None = None, speed: float = 1.0, adc_times: bool = True):
+                 drop_every: int | None = None, speed: float = 1.0, adc_times: bool = True,
+                 stall_after: int | None = None):
         x = np.asarray(samples, np.float32)
         self.data = x[:, None] if x.ndim == 1 else x
         self.fs = float(sample_rate_hz)
@@ -26,6 +27,7 @@ class FakeInputStream:
         self.drop_every = drop_every
         self.speed = float(speed)
         self.adc_times = adc_times      # False: like host APIs that report no ADC time (0)
+        self.stall_after = stall_after  # buffers after which it goes silent (an unplugged card)
         self.finished = False
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="fake-audio-input", daemon=True)
@@ -39,6 +41,8 @@ class FakeInputStream:
             delay = due - time.monotonic()
             if delay > 0 and self._stop.wait(delay):
                 return
+            if self.stall_after is not None and k >= self.stall_after:
+                return                   # silent from now on, and not finished
             if self.drop_every and (k + 1) % self.drop_every == 0:
                 overflow = True          # lost: time passed, no callback
                 continue

@@ -372,3 +372,21 @@ def test_a_killed_fused_recording_knows_where_its_audio_starts(sim_inside, tmp_p
     ds = load_dataset(rec)
     # the acoustic chain reads 2.4 s or more of audio before the dongle is opened
     assert ds.iq is not None and -10.0 < ds.audio.start_s < -2.0, ds.audio.start_s
+
+
+def test_a_microphone_that_goes_silent_ends_the_live_run_with_one_error():
+    from hippoloc.dataset import load_dataset
+    from hippoloc.live import localize_live
+    from hippoloc.live_inputs import LiveAudioRecording
+
+    ds = load_dataset(BUNDLED)
+    x = ds.audio.open(0).read_all()
+    src = MicrophoneSource(replace(ds.tank.acoustic.receiver, sample_rate_hz=117000.0), block_frames=2048,
+                           stall_timeout_s=0.5,
+                           stream_factory=lambda cb, n: FakeInputStream(x, 117000.0, cb, n, speed=4, stall_after=400))
+    est = []
+    t0 = time.monotonic()
+    with pytest.raises(HippolocError, match="audio input delivered nothing for 0.5 s"):
+        localize_live(ds.tank, audio=LiveAudioRecording(src), plane_depth_m=0.5, on_estimate=est.append,
+                      start_near=(1.2, 0.9))
+    assert len(est) > 50 and time.monotonic() - t0 < 10    # it localized, then stopped on the stall
