@@ -15,6 +15,7 @@ from __future__ import annotations
 import queue
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -71,6 +72,7 @@ class MicrophoneSource:
         self._stop = threading.Event()
         self._frame = 0               # sample-clock index of the next frame PortAudio delivers
         self._adc_next = None         # the ADC time that frame should carry
+        self._late: deque = deque(maxlen=16)   # without ADC times: arrival less sample-clock time
         self._t0 = None               # first frame's time on our clock
         factory = self.stream_factory or (lambda cb, n: open_input_stream(self.receiver, cb, n))
         self._open = factory
@@ -89,27 +91,31 @@ class MicrophoneSource:
         now = time.monotonic()
         overflow = bool(status and getattr(status, "input_overflow", False))
         adc = float(getattr(time_info, "inputBufferAdcTime", 0.0) or 0.0)
-        by_our_clock = adc <= 0
-        if by_our_clock and overflow:
-            # some host APIs give no ADC time: size the gap of an overflow by our clock, which
-            # jitters, so only where PortAudio says audio was lost, and in whole buffers
-            adc = now
         if self._t0 is None:
             origin = self.clock_origin if self.clock_origin is not None else now
             self._t0 = now - frames / self.fs - origin
-        if self._adc_next is not None and adc > 0:
+        if adc > 0:
             # frames missing between the last buffer and this one (an overflow), from the ADC
             # clock; only jumps over half a buffer count, so clock jitter never inserts audio
-            gap = int(round((adc - self._adc_next) * self.fs))
-            if by_our_clock:
-                gap = int(round(gap / frames)) * frames
-            if gap > frames // 2:
-                self._frame += gap
+            if self._adc_next is not None:
+                gap = int(round((adc - self._adc_next) * self.fs))
+                if gap > frames // 2:
+                    self._frame += gap
+            self._adc_next = adc + frames / self.fs
+        else:
+            # Some host APIs give no ADC time. Then a buffer's lateness is its arrival time less
+            # its place on the sample clock, against the median of the last buffers' (callback
+            # jitter does not move a median, the two clocks' drift is nothing over 16 buffers);
+            # only where PortAudio says audio was lost, in whole buffers.
+            late = now - (self._frame + frames) / self.fs
+            if overflow and self._late:
+                gap = int(round((late - float(np.median(self._late))) * self.fs / frames)) * frames
+                if gap > 0:
+                    self._frame += gap
+                    late -= gap / self.fs
+            self._late.append(late)
         if overflow:
             self.stats.overflows += 1
-        # where the next buffer should start: from the ADC clock, or from ours (for an overflow
-        # on a host API without ADC times)
-        self._adc_next = (adc if adc > 0 else now) + frames / self.fs
         x = np.array(indata[:, self.channel], dtype=np.float32)
         try:
             self._q.put_nowait((self._frame, x))
