@@ -126,6 +126,10 @@ class MavlinkLink:
         self.origins_sent = 0
         self.custom_mode: int | None = None
         self.position = None          # (monotonic time, xyz) of the last LOCAL_POSITION_NED
+        self.target_system = 1        # the autopilot's system id, once its heartbeat came
+        self._box = None              # setpoints must lie in it (set_box)
+        self._last_target = None      # the last position setpoint sent
+        self._reader = self._ka = None
 
     def _heartbeats(self) -> None:
         mavutil = _mavutil()
@@ -158,27 +162,34 @@ class MavlinkLink:
             return self.autopilot
         raise HippolocError(f"no autopilot heartbeat on {self.url} within {timeout_s:g} s")
 
+    def _position_due(self, force: bool) -> bool:
+        """A position may go out now: not rate-limited (unless forced), and the autopilot is
+        there (while it is gone, wait for its heartbeat to return)."""
+        if not force and time.monotonic() - self._last_sent < self.min_interval_s:
+            return False
+        return self.autopilot_alive
+
+    def _position_sent(self) -> None:
+        self._last_sent = time.monotonic()
+        self.sent += 1
+
     def send_position(self, t_usec: int, p_xyz, P_xyz, force: bool = False) -> bool:
         """VISION_POSITION_ESTIMATE with the measurement time; False when rate-limited."""
-        now = time.monotonic()
-        if not force and now - self._last_sent < self.min_interval_s:
+        if not self._position_due(force):
             return False
-        if not self.autopilot_alive:
-            return False            # the autopilot is gone: wait for its heartbeat to return
         if self._origin_due and self.ekf_origin is not None and self.autopilot == "ardupilot":
             self.send_ekf_origin(*self.ekf_origin)
         x, y, z = (float(v) for v in p_xyz)
         with self._lock:
             self.conn.mav.vision_position_estimate_send(int(t_usec), x, y, z, 0.0, 0.0, 0.0,
                                                         covariance_21(np.asarray(P_xyz, float)))
-        self._last_sent = now
-        self.sent += 1
+        self._position_sent()
         return True
 
     def send_ekf_origin(self, lat_deg: float, lon_deg: float, alt_m: float) -> None:
         """SET_GPS_GLOBAL_ORIGIN: where the autopilot's local frame (the tank frame) is."""
         with self._lock:
-            self.conn.mav.set_gps_global_origin_send(getattr(self, "target_system", 1),
+            self.conn.mav.set_gps_global_origin_send(self.target_system,
                                                      int(round(lat_deg * 1e7)), int(round(lon_deg * 1e7)),
                                                      int(round(alt_m * 1000)), int(time.time() * 1e6))
         self._origin_due = False
@@ -189,10 +200,7 @@ class MavlinkLink:
         """GPS_INPUT, as a Water Linked underwater GPS sends it: position only (velocities
         ignored), accuracies from the covariance; rate-limited like send_position."""
         mavutil = _mavutil()
-        now = time.monotonic()
-        if not force and now - self._last_sent < self.min_interval_s:
-            return False
-        if not self.autopilot_alive:
+        if not self._position_due(force):
             return False
         P = np.asarray(P_xyz, float)
         horiz = float(np.sqrt(max(np.linalg.eigvalsh(P[:2, :2]).max(), 0.0)))
@@ -206,15 +214,14 @@ class MavlinkLink:
             self.conn.mav.gps_input_send(int(t_usec), 0, ignore, week_ms, week, 3,
                                          int(round(lat_deg * 1e7)), int(round(lon_deg * 1e7)), float(alt_m),
                                          1.0, 1.0, 0, 0, 0, 0, horiz, vert, 10)
-        self._last_sent = now
-        self.sent += 1
+        self._position_sent()
         return True
 
     def keep_alive(self, on: bool = True, rate_hz: float = 2.0) -> None:
         """Neutral MANUAL_CONTROL at ``rate_hz`` while on: ArduSub disarms 3 s after the last
         pilot input, so a vehicle commanded by setpoints needs it."""
         self._keepalive_period = 1.0 / rate_hz if on else None
-        if on and getattr(self, "_ka", None) is None:
+        if on and self._ka is None:
             def loop():
                 while not self._stop.is_set():
                     period = self._keepalive_period
@@ -239,7 +246,7 @@ class MavlinkLink:
             if msg is None:
                 continue
             kind = msg.get_type()
-            if kind == "HEARTBEAT" and msg.get_srcSystem() == getattr(self, "target_system", None):
+            if kind == "HEARTBEAT" and msg.get_srcSystem() == self.target_system:
                 if not self.autopilot_alive:
                     self._origin_due = True       # back after a loss: maybe a reboot
                 self._last_heartbeat = time.monotonic()
@@ -264,17 +271,12 @@ class MavlinkLink:
     def send_neutral(self) -> None:
         """A neutral hold: for ArduSub a centred MANUAL_CONTROL (which also keeps its 3 s
         pilot-input failsafe fed), for PX4 a zero-velocity setpoint in the local frame."""
-        mavutil = _mavutil()
-        target = getattr(self, "target_system", 1)
-        with self._lock:
-            if self.autopilot == "px4":
-                # type_mask: use velocity only (ignore position, acceleration, yaw, yaw rate)
-                mask = 0b0000_1101_1100_0111
-                self.conn.mav.set_position_target_local_ned_send(
-                    0, target, 1, mavutil.mavlink.MAV_FRAME_LOCAL_NED, mask,
-                    0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
-            else:
-                self.conn.mav.manual_control_send(target, 0, 0, 500, 0, 0)   # z 500: neutral thrust
+        if self.autopilot == "px4":
+            # velocity only, and also ignoring yaw and yaw rate
+            self._local_setpoint(0b0000_1101_1100_0111, v=(0.0, 0.0, 0.0))
+        else:
+            with self._lock:
+                self.conn.mav.manual_control_send(self.target_system, 0, 0, 500, 0, 0)   # z 500: neutral
 
     def set_box(self, size_m, margin_m: float = 0.1) -> None:
         """Setpoints must lie in the tank box [0, size] shrunk by ``margin_m``."""
@@ -288,7 +290,7 @@ class MavlinkLink:
     def check_in_box(self, xyz) -> np.ndarray:
         """``xyz`` as an array, or one clear error when it lies outside the tank box less its margin."""
         p = np.asarray(xyz, float)
-        box = getattr(self, "_box", None)
+        box = self._box
         if box is not None and (np.any(p < box[0]) or np.any(p > box[1])):
             raise HippolocError(f"setpoint {p.round(3).tolist()} is outside the tank box less its "
                                 f"margin [{box[0].round(2).tolist()} .. {box[1].round(2).tolist()}] m")
@@ -299,30 +301,30 @@ class MavlinkLink:
         ArduSub restarts its trajectory on every repeat, so repeating one stalls the vehicle
         (``repeat=True`` sends it again anyway: PX4's offboard mode needs a stream).
         A target outside the tank box (minus the margin) is refused."""
-        mavutil = _mavutil()
         self._check_command()
         p = self.check_in_box(xyz)
-        if not repeat and getattr(self, "_last_target", None) is not None and np.array_equal(p, self._last_target):
+        if not repeat and self._last_target is not None and np.array_equal(p, self._last_target):
             return False
-        mask = 0b0000_1111_1111_1000        # position only
-        with self._lock:
-            self.conn.mav.set_position_target_local_ned_send(
-                0, getattr(self, "target_system", 1), 1, mavutil.mavlink.MAV_FRAME_LOCAL_NED, mask,
-                float(p[0]), float(p[1]), float(p[2]), 0, 0, 0, 0, 0, 0, 0, 0)
+        self._local_setpoint(0b0000_1111_1111_1000, p=p)      # position only
         self._last_target = p
         return True
 
     def send_velocity(self, vxyz) -> None:
         """A velocity setpoint; velocities are streamed (ArduSub drops one after 3 s)."""
-        mavutil = _mavutil()
         self._check_command()
-        v = np.asarray(vxyz, float)
-        mask = 0b0000_1111_1100_0111        # velocity only
+        self._local_setpoint(0b0000_1111_1100_0111, v=vxyz)   # velocity only
+        self._last_target = None            # after a velocity, a position target is new again
+
+    def _local_setpoint(self, type_mask: int, p=(0.0, 0.0, 0.0), v=(0.0, 0.0, 0.0)) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED in the local (tank) frame; ``type_mask`` says which of
+        position and velocity the autopilot is to use."""
+        mavutil = _mavutil()
+        x, y, z = (float(a) for a in p)
+        vx, vy, vz = (float(a) for a in v)
         with self._lock:
             self.conn.mav.set_position_target_local_ned_send(
-                0, getattr(self, "target_system", 1), 1, mavutil.mavlink.MAV_FRAME_LOCAL_NED, mask,
-                0, 0, 0, float(v[0]), float(v[1]), float(v[2]), 0, 0, 0, 0, 0)
-        self._last_target = None            # after a velocity, a position target is new again
+                0, self.target_system, 1, mavutil.mavlink.MAV_FRAME_LOCAL_NED, type_mask,
+                x, y, z, vx, vy, vz, 0, 0, 0, 0, 0)
 
     def send_attitude_target(self, q_wxyz, thrust: float) -> None:
         """SET_ATTITUDE_TARGET: an attitude (unit quaternion, scalar first, NED) and a thrust in
@@ -335,19 +337,18 @@ class MavlinkLink:
             raise HippolocError(f"thrust must be in [0, 1], got {thrust}")
         mask = 0b0000_0111                 # ignore body roll, pitch and yaw rates
         with self._lock:
-            self.conn.mav.set_attitude_target_send(0, getattr(self, "target_system", 1), 1, mask,
+            self.conn.mav.set_attitude_target_send(0, self.target_system, 1, mask,
                                                    [float(v) for v in q], 0.0, 0.0, 0.0, float(thrust))
 
     def _command(self, cmd: int, params, timeout_s: float) -> int | None:
         """COMMAND_LONG and its COMMAND_ACK's result (None: no acknowledgement in time)."""
         import queue
 
-        target = getattr(self, "target_system", 1)
         p = list(params) + [0.0] * (7 - len(params))
         while not self._acks.empty():             # acknowledgements of earlier commands
             self._acks.get_nowait()
         with self._lock:
-            self.conn.mav.command_long_send(target, 1, cmd, 0, *p)
+            self.conn.mav.command_long_send(self.target_system, 1, cmd, 0, *p)
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             try:
@@ -399,7 +400,7 @@ class MavlinkLink:
     def close(self) -> None:
         self._stop.set()
         self._hb.join(timeout=2)
-        for t in (getattr(self, "_reader", None), getattr(self, "_ka", None)):
+        for t in (self._reader, self._ka):
             if t is not None:
                 t.join(timeout=2)
         self.conn.close()
