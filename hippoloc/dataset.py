@@ -111,13 +111,6 @@ class Dataset:
         return None if self.calibration_path is None else load_calibration(self.calibration_path)
 
 
-def _existing(root: Path, rel: str, key: str, manifest: Path) -> Path:
-    p = (root / rel)
-    if not p.exists():
-        raise HippolocError(f"{key}: names {rel!r}, which does not exist in {root}", manifest)
-    return p
-
-
 def load_dataset(directory: str | Path) -> Dataset:
     root = Path(directory)
     if not root.is_dir():
@@ -127,16 +120,14 @@ def load_dataset(directory: str | Path) -> Dataset:
     top.check_version(FORMAT_VERSION)
     name = top.get("name", "str", root.name)
     top.get("description", "str", "")
-    tank = load_tank_config(_existing(root, top.get("tank", "str"), "tank", manifest))
-    calibration = top.get("calibration", "str", None)
-    calibration_path = _existing(root, calibration, "calibration", manifest) if calibration else None
+    tank = load_tank_config(top.existing_path("tank"))
+    calibration_path = top.existing_path("calibration") if top.has("calibration") else None
 
     iq = None
     t = top.table("iq", required=False)
     if t is not None:
-        rel = t.get("path", "str")
-        path = _existing(root, rel, "iq.path", manifest)
-        fmt = t.get("format", "str", "cu8" if rel.endswith(".cu8") else "sigmf")
+        path = t.existing_path("path")
+        fmt = t.get("format", "str", "cu8" if path.name.endswith(".cu8") else "sigmf")
         if fmt == "cu8":
             iq = IQEntry(path, "cu8", t.get("sample_rate_hz", "float"),
                          t.get("center_frequency_hz", "float"), t.get("start_s", "float", 0.0))
@@ -151,7 +142,7 @@ def load_dataset(directory: str | Path) -> Dataset:
     rss_path = None
     r = top.table("rss", required=False)
     if r is not None:
-        rss_path = _existing(root, r.get("path", "str"), "rss.path", manifest)
+        rss_path = r.existing_path("path")
         r.finish()
         if tank.em is None:
             raise HippolocError("the dataset has RSS readings but its tank config has no [em] section", manifest)
@@ -161,7 +152,7 @@ def load_dataset(directory: str | Path) -> Dataset:
     if a is not None:
         if tank.acoustic is None:
             raise HippolocError("the dataset has audio but its tank config has no [acoustic] section", manifest)
-        path = _existing(root, a.get("path", "str"), "audio.path", manifest)
+        path = a.existing_path("path")
         fs = a.get("sample_rate_hz", "float")
         if fs <= 0:
             raise a.error("sample_rate_hz", "must be > 0")
@@ -178,12 +169,12 @@ def load_dataset(directory: str | Path) -> Dataset:
     truth_path = None
     g = top.table("ground_truth", required=False)
     if g is not None:
-        truth_path = _existing(root, g.get("path", "str"), "ground_truth.path", manifest)
+        truth_path = g.existing_path("path")
         g.finish()
     depth_path, depth_sigma = None, 0.01
     d = top.table("depth", required=False)
     if d is not None:
-        depth_path = _existing(root, d.get("path", "str"), "depth.path", manifest)
+        depth_path = d.existing_path("path")
         depth_sigma = d.get("sigma_m", "float", 0.01)
         if depth_sigma <= 0:
             raise d.error("sigma_m", "must be > 0")
@@ -201,8 +192,8 @@ def load_dataset(directory: str | Path) -> Dataset:
     prov = top.table("provenance", required=False)
     provenance = dict(prov.data) if prov is not None else {}
     true_model = None
-    if prov is not None and "true_model" in prov.data:
-        true_model = _existing(root, prov.get("true_model", "str"), "provenance.true_model", manifest)
+    if prov is not None and prov.has("true_model"):
+        true_model = prov.existing_path("true_model")
     top.finish()
     if iq is None and rss_path is None and audio is None:
         raise HippolocError("the manifest names no recording ([iq], [rss] or [audio])", manifest)

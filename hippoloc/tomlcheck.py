@@ -78,7 +78,7 @@ class TableReader:
         rel = self.get(key, "str")
         path = self.file.parent / rel
         if not path.exists():
-            raise self.error(key, f"names {rel!r}, which does not exist next to {self.file.name}")
+            raise self.error(key, f"names {rel!r}, which does not exist in {self.file.parent}")
         return path
 
     def check_version(self, expected: int) -> None:
