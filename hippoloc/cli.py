@@ -548,7 +548,7 @@ def _localize_live(args) -> int:
     import time
 
     from .config import load_tank_config
-    from .live import Sinks, ekf_origin_of, localize_live
+    from .live import Sinks, default_plane_depth, ekf_origin_of, localize_live
     from .live_inputs import LiveAudioRecording, LiveIQRecording, mic_source, sdr_source
     from .recording.manifest import write_live_manifest
 
@@ -581,9 +581,7 @@ def _localize_live(args) -> int:
         iq = LiveIQRecording(sdr_source(tank, origin, log, args.fake_sdr), stop_after_s=args.duration)
     if use_ac:
         audio = LiveAudioRecording(mic_source(tank, origin, log, args.fake_mic), stop_after_s=args.duration)
-    plane = args.depth if args.depth is not None else (
-        float(tank.em.positions[:, 2].mean()) if use_em else
-        float(np.mean([b.position_m[2] for b in tank.acoustic.beacons])))
+    plane = args.depth if args.depth is not None else default_plane_depth(tank, with_em=use_em)
     # the autopilot first: if it is not there, nothing has been recorded or written
     sinks = Sinks(args.out, args.mavlink, lambda t: wall0 + t, plane, signing_key=key, log=log,
                   wait_autopilot_s=args.wait, geodetic=_geodetic(args, tank), ekf_origin=ekf_origin_of(tank),

@@ -187,6 +187,14 @@ class Sinks:
             self.link.close()
 
 
+def default_plane_depth(tank, with_em: bool) -> float:
+    """Where a live 2-D estimate puts the receiver without a depth: at the mean depth of the
+    EM beacons when EM is used, else of the acoustic beacons."""
+    if with_em:
+        return float(tank.em.positions[:, 2].mean())
+    return float(np.mean([b.position_m[2] for b in tank.acoustic.beacons]))
+
+
 def localize_live(tank, iq=None, audio=None, calibration_path=None, plane_depth_m: float | None = None,
                   method: str = "ekf", on_estimate=None, tdoa_batch: int = 1, start_near=None,
                   q_m2_per_s: float | None = None):
@@ -201,9 +209,7 @@ def localize_live(tank, iq=None, audio=None, calibration_path=None, plane_depth_
     from .replay import replay
 
     if plane_depth_m is None:
-        beacons = tank.em.positions[:, 2] if tank.em is not None else \
-            np.array([b.position_m[2] for b in tank.acoustic.beacons])
-        plane_depth_m = float(beacons.mean())
+        plane_depth_m = default_plane_depth(tank, with_em=iq is not None)
     ds = live_dataset(tank, iq, audio, plane_depth_m, calibration_path)
 
     def stop_inputs():                # one input ended (or failed): the run is over for all
@@ -215,6 +221,7 @@ def localize_live(tank, iq=None, audio=None, calibration_path=None, plane_depth_
         return replay(ds, method, calibration_path=calibration_path, q_m2_per_s=q_m2_per_s,
                       on_estimate=on_estimate,
                       merge=lambda *sources: arrival_order(*sources, stop=stop_inputs),
-                      tdoa_settings=TdoaSettings(batch_windows=tdoa_batch), start_near=start_near)
+                      tdoa_settings=TdoaSettings(batch_windows=tdoa_batch), start_near=start_near,
+                      first_beacon_search_s=60.0)   # the vehicle may move to where it can be told
     finally:
         stop_inputs()

@@ -72,7 +72,6 @@ class LiveIQRecording:
 class LiveIQ:
     recording: LiveIQRecording
     path: str = "RTL-SDR"
-    format: str = "live"
 
     def open(self) -> LiveIQRecording:
         return self.recording
@@ -139,7 +138,6 @@ class LiveAudio:
     recording: LiveAudioRecording
     medium: str = "water"
     path: str = "microphone"
-    format: str = "live"
     first_beacon: str | None = None          # found from the first cycles (chain.find_shift)
     schedule_start_s: float | None = None    # found from the envelope
 

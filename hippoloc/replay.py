@@ -54,13 +54,15 @@ def _dims_and_plane(ds: Dataset, dims: int | None):
 def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibration_path=None,
            q_m2_per_s: float | None = None, n_particles: int = 2000, seed: int = 0,
            progress=None, tdoa_settings=None, surface_echo: str = "off", pace=None,
-           on_estimate=None, merge=None, start_near=None) -> ReplayResult:
+           on_estimate=None, merge=None, start_near=None, first_beacon_search_s: float | None = None) -> ReplayResult:
     """Run every chain the dataset has. ``pace(t_s)`` is called before each measurement (the
     live path plays a dataset at recording speed with it) and ``on_estimate(estimate)`` after
     each estimate (the live path's sinks). ``merge(*sources)`` orders the sources' measurements
     (default: by time; live sources are merged in arrival order, hippoloc.live_inputs).
     ``start_near`` (x, y): roughly where the receiver starts, for telling which beacon sends
-    first where the beacon layout alone cannot (chain.find_shift). ``q_m2_per_s`` defaults to
+    first where the beacon layout alone cannot (chain.find_shift); ``first_beacon_search_s``:
+    how long to keep trying to tell it (default: the first 8 cycles only; live, where the
+    vehicle may move to where it can be told, longer). ``q_m2_per_s`` defaults to
     0.01 with EM data alone (~0.2 m/s at 5 Hz) and 3e-3 with audio (13 TDOAs a second, each
     precise to millimetres; with 0.01, EM readings between TDOAs pulled a fused estimate to
     12 mm RMSE, with 3e-3 it stays at 6 mm, the TDOAs' own 5 mm)."""
@@ -98,9 +100,8 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
         order = chain.schedule_order(ds)
         beacons = np.array([b.position_m for b in ds.tank.acoustic.beacons])
         tdoa_model = TdoaModel(beacons, c, dims, plane, tuple(b.id for b in ds.tank.acoustic.beacons))
-        # live, the first cycles may come from where the layout is ambiguous: keep trying for a minute
-        live = getattr(ds.audio, "format", None) == "live"
-        max_cycles = int(60 / (ds.tank.acoustic.schedule.slot_s * len(order))) if live else None
+        max_cycles = (int(first_beacon_search_s / (ds.tank.acoustic.schedule.slot_s * len(order)))
+                      if first_beacon_search_s else None)
         shift = None if ds.audio.first_beacon else chain.find_shift(ds, settings, c, tdoa_model,
                                                                      max_cycles=max_cycles, near=start_near)
 
