@@ -280,7 +280,7 @@ class MavlinkLink:
 
     def set_box(self, size_m, margin_m: float = 0.1) -> None:
         """Setpoints must lie in the tank box [0, size] shrunk by ``margin_m``."""
-        self._box = (np.full(3, margin_m), np.asarray(size_m, float) - margin_m)
+        self._box = (tuple(size_m), float(margin_m))
 
     def _check_command(self) -> None:
         if not self.may_command:
@@ -289,11 +289,12 @@ class MavlinkLink:
 
     def check_in_box(self, xyz) -> np.ndarray:
         """``xyz`` as an array, or one clear error when it lies outside the tank box less its margin."""
+        from ..config import outside_inner_box
+
         p = np.asarray(xyz, float)
-        box = self._box
-        if box is not None and (np.any(p < box[0]) or np.any(p > box[1])):
-            raise HippolocError(f"setpoint {p.round(3).tolist()} is outside the tank box less its "
-                                f"margin [{box[0].round(2).tolist()} .. {box[1].round(2).tolist()}] m")
+        why = None if self._box is None else outside_inner_box(p, *self._box)
+        if why:
+            raise HippolocError(f"setpoint {why}")
         return p
 
     def send_position_target(self, xyz, repeat: bool = False) -> bool:

@@ -31,6 +31,17 @@ class Tank:
         return bool(np.all(p >= -margin_m) and np.all(p <= np.asarray(self.size_m) + margin_m))
 
 
+def outside_inner_box(p, size_m, margin_m: float) -> str | None:
+    """Why ``p`` lies outside the tank box [0, size] shrunk by ``margin_m`` on every side (where
+    setpoints and waypoints must lie), or None when it lies inside."""
+    p = np.asarray(p, float)
+    lo, hi = np.full(3, margin_m), np.asarray(size_m, float) - margin_m
+    if np.all(p >= lo) and np.all(p <= hi):
+        return None
+    return (f"{p.round(3).tolist()} is outside the tank box less its margin "
+            f"[{lo.round(2).tolist()} .. {hi.round(2).tolist()}] m")
+
+
 @dataclass(frozen=True)
 class Water:
     temperature_c: float = 20.0

@@ -58,7 +58,7 @@ class Mission:
 
 def load_mission(path: str | Path) -> Mission:
     """Read and check a mission file; every waypoint must lie in the tank box less the margin."""
-    from .config import load_tank_config
+    from .config import load_tank_config, outside_inner_box
 
     path = Path(path)
     top = TableReader(load_toml(path, "mission"), path)
@@ -77,17 +77,16 @@ def load_mission(path: str | Path) -> Mission:
     if lost <= 0:
         raise top.error("lost_timeout_s", "must be > 0")
     steps = []
-    lo, hi = np.full(3, margin), np.asarray(size, float) - margin
-    for k, t in enumerate(top.tables("step")):
+    for t in top.tables("step"):
         action = t.get("action", "str")
         if action not in ACTIONS:
             raise t.error("action", f"{action!r} is not one of {', '.join(ACTIONS)}")
         kw = {}
         if action == "goto":
-            p = np.asarray(t.get("position_m", "vec3"), float)
-            if np.any(p < lo) or np.any(p > hi):
-                raise t.error("position_m", f"{p.tolist()} is outside the tank box less its margin "
-                                            f"[{lo.round(2).tolist()} .. {hi.round(2).tolist()}] m")
+            p = t.get("position_m", "vec3")
+            why = outside_inner_box(p, size, margin)
+            if why:
+                raise t.error("position_m", why)
             kw["position_m"] = tuple(float(v) for v in p)
         if action in ("goto", "surface"):
             kw["tolerance_m"] = t.get("tolerance_m", "float", tol)

@@ -53,12 +53,11 @@ def find_shift(ds, settings: TdoaSettings, c: float, model: TdoaModel, cycles: i
     """Which beacon sent in slot 0, when the manifest does not say: the assignment of the
     schedule under which the TDOAs of ``cycles`` schedule cycles fit one position best.
 
-    Where the layout looks the same under two assignments from where the receiver is (a
-    rectangle of beacons with the receiver near its centre), the next ``cycles`` are tried,
-    up to ``max_cycles`` (default: only the first ``cycles``; live, the vehicle may move to
-    where the assignments differ). A layout symmetric under a half-turn (the rectangle) is
-    ambiguous everywhere: the half-cycle shift fits the mirrored position equally well. Then
-    ``near`` (where the receiver roughly is, x and y) picks the assignment whose position is
+    Where two assignments fit about equally well from where the receiver is, the next
+    ``cycles`` are tried, up to ``max_cycles`` (default: only the first ``cycles``; live, the
+    vehicle may move to where the assignments differ). A layout symmetric under a half-turn
+    (the rectangle) is ambiguous everywhere: the half-cycle shift fits the mirrored position
+    equally well. Then ``near`` (where the receiver roughly is, x and y) picks the assignment whose position is
     nearest to it."""
     from ..pipeline import grid_initial_guess
 
