@@ -548,7 +548,7 @@ def _localize_live(args) -> int:
     import time
 
     from .config import load_tank_config
-    from .live import Sinks, default_plane_depth, ekf_origin_of, localize_live
+    from .live import Sinks, default_plane_depth, ekf_origin_of, localize_live, sigterm_as_interrupt
     from .live_inputs import LiveAudioRecording, LiveIQRecording, mic_source, sdr_source
     from .recording.manifest import write_live_manifest
 
@@ -614,19 +614,13 @@ def _localize_live(args) -> int:
         except OSError as exc:
             sinks.close()
             raise HippolocError(f"cannot record there: {exc.strerror or exc}", args.record) from None
-    import signal
-
-    def on_term(signum, frame):
-        raise KeyboardInterrupt
-
-    previous = signal.signal(signal.SIGTERM, on_term)
     try:
-        localize_live(tank, iq, audio, args.calibration, plane, args.method, on_estimate=sinks,
-                      start_near=args.start_near, q_m2_per_s=args.process_noise)
+        with sigterm_as_interrupt():
+            localize_live(tank, iq, audio, args.calibration, plane, args.method, on_estimate=sinks,
+                          start_near=args.start_near, q_m2_per_s=args.process_noise)
     except KeyboardInterrupt:
         log("stopped")
     finally:
-        signal.signal(signal.SIGTERM, previous)
         for rec in (iq, audio):
             if rec is not None:
                 rec.source.stop()
@@ -661,21 +655,17 @@ def _command(args) -> int:
         # refused before the link opens: nothing at all is sent
         raise HippolocError(f"refusing to command over {args.mavlink!r} without MAVLink signing: "
                             "give --signing-key, or --allow-unsigned")
+    from .live import sigterm_as_interrupt
+
     link = MavlinkLink(args.mavlink, signing_key=key, allow_unsigned_commands=args.allow_unsigned)
-    import signal
-
-    def on_term(signum, frame):
-        raise KeyboardInterrupt
-
-    previous = signal.signal(signal.SIGTERM, on_term)
     try:
-        log(f"autopilot: {link.wait_autopilot(args.wait)} on {args.mavlink}")
-        MissionRunner(link, mission, log).run()
+        with sigterm_as_interrupt():
+            log(f"autopilot: {link.wait_autopilot(args.wait)} on {args.mavlink}")
+            MissionRunner(link, mission, log).run()
     except KeyboardInterrupt:
         log("stopped: vehicle left neutral")
         return 130
     finally:
-        signal.signal(signal.SIGTERM, previous)
         link.close()
     return 0
 

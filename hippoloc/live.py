@@ -8,6 +8,7 @@ last estimate and the link is closed.
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import sys
 import time
@@ -19,8 +20,19 @@ from .csvio import ESTIMATE_COLUMNS, estimate_rows, tank_frame
 from .errors import HippolocError
 
 
-class _Stop(Exception):
-    pass
+@contextlib.contextmanager
+def sigterm_as_interrupt():
+    """While inside, SIGTERM raises KeyboardInterrupt (in the main thread), so that a stop by a
+    service manager takes the same clean-up path as Ctrl-C: recordings finalised, vehicle left
+    neutral."""
+    def on_term(signum, frame):
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, on_term)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def localize_dataset(ds, realtime: bool = True, speed: float = 1.0, mavlink_url: str | None = None,
@@ -51,19 +63,15 @@ def localize_dataset(ds, realtime: bool = True, speed: float = 1.0, mavlink_url:
             if delay > 0:
                 time.sleep(delay)
 
-    def on_term(signum, frame):
-        raise _Stop()
-
-    previous = signal.signal(signal.SIGTERM, on_term)
     try:
-        result = replay(ds, method, q_m2_per_s=q_m2_per_s, pace=pace, on_estimate=sinks,
-                        start_near=start_near)
+        with sigterm_as_interrupt():
+            result = replay(ds, method, q_m2_per_s=q_m2_per_s, pace=pace, on_estimate=sinks,
+                            start_near=start_near)
         return result, (clock["wall"], first[0] if first else 0.0)
-    except (KeyboardInterrupt, _Stop):
+    except KeyboardInterrupt:
         log("stopped")
         return None, (clock["wall"], first[0] if first else 0.0)
     finally:
-        signal.signal(signal.SIGTERM, previous)
         sinks.close()
 
 
