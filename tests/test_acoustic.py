@@ -122,10 +122,15 @@ def test_schedule_found_without_the_controller_log(tmp_path, capsys):
     assert ds.audio.schedule_start_s is None           # found from the signal envelope
     s = summarize(replay(ds), ds.truth())
     assert s["rmse_m"] < 0.01, s
-    # Without who sent first, a rectangle of beacons seen from its centre is ambiguous (a
-    # half-cycle shift mirrors the receiver): a clear error, not a mirrored track.
+    # Without who sent first, a rectangle of beacons is ambiguous (a half-cycle shift mirrors
+    # the receiver through the centre): a clear error, not a mirrored track ...
     (d / "dataset.toml").write_text("\n".join(l for l in lines if not l.startswith("first_beacon")) + "\n")
     _err(["replay", d], "cannot tell from the recording which beacon sends first", capsys)
+    # ... unless a rough start position tells the two apart
+    truth = ds.truth()
+    near = (truth["x_m"][0] - 0.3, truth["y_m"][0] + 0.2)
+    s = summarize(replay(load_dataset(d), start_near=near), truth)
+    assert s["rmse_m"] < 0.01, s
 
 
 def test_a_beacon_that_never_sends(tmp_path):
