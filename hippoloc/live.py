@@ -210,8 +210,8 @@ def localize_live(tank, iq=None, audio=None, calibration_path=None, plane_depth_
     through replay's pipeline: ``iq`` and ``audio`` are LiveIQRecording / LiveAudioRecording
     (hippoloc.live_inputs), merged in arrival order; estimates go to ``on_estimate`` as they
     come. TDOAs are extracted in batches of ``tdoa_batch`` slots, not replay's 32, since a
-    TDOA waits for its batch: with one, an acoustic estimate is 54 ms old when it comes out
-    (median at 117 kHz; 196 ms with batches of 4). Returns the ReplayResult."""
+    TDOA waits for its batch: with one, an acoustic estimate is 53 ms old when it comes out
+    (median at 117 kHz, bench/bench_live_acoustic.py; 195 ms with batches of 4). Returns the ReplayResult."""
     from .acoustic.tdoa import TdoaSettings
     from .live_inputs import arrival_order, live_dataset
     from .replay import replay
