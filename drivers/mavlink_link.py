@@ -35,13 +35,28 @@ def _mavutil():
     return mavutil
 
 
+# The attitude variance hippoloc reports (rad^2): it does not estimate attitude and sends
+# roll = pitch = yaw = 0, so it says "half a turn, one sigma". It must be finite: ArduPilot
+# treats the matrix as unknown only when element 0 is NaN; otherwise it takes the cube root of
+# the attitude variances and constrains it, and a NaN there is an internal error
+# ("0x400 cnstring_nan") that refuses arming until reboot (FACTS.md, issue 11). PX4 reads the
+# same elements as the vision attitude's variance; with this one it fuses no vision attitude.
+ATTITUDE_UNKNOWN_VAR_RAD2 = math.pi ** 2
+
+
 def covariance_21(P_xyz: np.ndarray) -> list[float]:
     """Upper triangle (row-major, 21 values) of the 6x6 pose covariance (x, y, z, roll, pitch,
-    yaw) of VISION_POSITION_ESTIMATE: the position block from the estimate, NaN for the
-    attitude, which hippoloc does not estimate. (A NaN in the first element would mark the whole
-    matrix unknown; the first element is the x variance, so the position part stays valid.)"""
-    C = np.full((6, 6), np.nan)
-    C[:3, :3] = P_xyz
+    yaw) of VISION_POSITION_ESTIMATE: the position block from the estimate, no correlation
+    between position and attitude, and a large finite variance (ATTITUDE_UNKNOWN_VAR_RAD2) for
+    the attitude, which hippoloc does not estimate. A position covariance that is not finite
+    marks the whole matrix unknown the MAVLink way (NaN in element 0 only)."""
+    P = np.asarray(P_xyz, float)
+    C = np.zeros((6, 6))
+    C[3:, 3:] = np.eye(3) * ATTITUDE_UNKNOWN_VAR_RAD2
+    if P.shape == (3, 3) and np.all(np.isfinite(P)):
+        C[:3, :3] = P
+    else:
+        C[0, 0] = np.nan
     iu = np.triu_indices(6)
     return [float(v) for v in C[iu]]
 
@@ -130,6 +145,7 @@ class MavlinkLink:
         self._box = None              # setpoints must lie in it (set_box)
         self._last_target = None      # the last position setpoint sent
         self._reader = self._ka = None
+        self.statustexts: list[str] = []   # the autopilot's STATUSTEXT messages, newest last
 
     def _heartbeats(self) -> None:
         mavutil = _mavutil()
@@ -256,6 +272,8 @@ class MavlinkLink:
                 self.position = (time.monotonic(), np.array([msg.x, msg.y, msg.z]))
             elif kind == "COMMAND_ACK":
                 self._acks.put(msg)
+            elif kind == "STATUSTEXT" and msg.get_srcSystem() == self.target_system:
+                self.statustexts = (self.statustexts + [str(msg.text)])[-20:]
 
     @property
     def last_heartbeat(self) -> float:

@@ -18,6 +18,11 @@ PX4
     and leaves it for AUTO.LOITER (a failsafe) when setpoints stop for 1 s.
 Both
     with a signing key, commands must be signed with it (unsigned positions and heartbeats pass).
+ArduSub's covariance check
+    a VISION_POSITION_ESTIMATE whose covariance is not marked unknown (element 0 NaN) but has
+    a NaN among the position or attitude variances raises internal error 0x400
+    ("cnstring_nan", as ArduPilot's constrain of cbrt(NaN) does), announced by STATUSTEXT;
+    from then on arming fails ("Arm: Internal errors") until the vehicle is restarted.
 """
 
 from __future__ import annotations
@@ -73,6 +78,8 @@ class VehicleSim:
     velocity_lapse_s: float = 3.0                         # ArduSub: a velocity setpoint lasts this long
     offboard_loss_s: float = 1.0                          # PX4: no setpoint for this long in OFFBOARD
     offboard_warmup_s: float = 1.0                        # PX4: setpoints for this long before OFFBOARD
+    internal_errors: int = 0                              # ArduPilot's internal-error bitmask
+    statustexts: list = field(default_factory=list)       # (t_wall, text) sent to the GCS
 
     def __post_init__(self):
         from .mavlink_link import _mavutil
@@ -212,6 +219,26 @@ class VehicleSim:
             self.p[2], self.v[2] = 0.0, 0.0
 
     # -- what the vehicle hears -----------------------------------------------------------
+    INTERNAL_ERROR_CONSTRAINT_NAN = 0x400
+
+    def _say(self, conn, text: str, now: float) -> None:
+        """STATUSTEXT to the GCS (severity ERROR), as ArduPilot reports pre-arm failures."""
+        self.statustexts.append((now, text))
+        conn.mav.statustext_send(3, text.encode()[:50])
+
+    def _check_vision_covariance(self, conn, cov, now: float) -> None:
+        """ArduPilot (AP_VisualOdom): unknown when element 0 is NaN, else posErr and angErr
+        are cube roots of sums of squared variances, constrained; a NaN there is internal
+        error 0x400 (FACTS.md)."""
+        if self._ap != "ardupilot" or len(cov) < 21 or np.isnan(cov[0]):
+            return
+        pos_err = np.cbrt(cov[0] ** 2 + cov[6] ** 2 + cov[11] ** 2)
+        ang_err = np.cbrt(cov[15] ** 2 + cov[18] ** 2 + cov[20] ** 2)
+        if np.isnan(pos_err) or np.isnan(ang_err):
+            if not self.internal_errors & self.INTERNAL_ERROR_CONSTRAINT_NAN:
+                self._say(conn, "Internal errors 0x400 l:34 cnstring_nan", now)
+            self.internal_errors |= self.INTERNAL_ERROR_CONSTRAINT_NAN
+
     def _ack(self, conn, command: int, result: int) -> None:
         conn.mav.command_ack_send(command, result)
 
@@ -257,8 +284,9 @@ class VehicleSim:
             now = time.monotonic()
             with self._lock:
                 if kind == "VISION_POSITION_ESTIMATE":
-                    self.positions.append(Received(now, int(msg.usec), (msg.x, msg.y, msg.z),
-                                                   tuple(getattr(msg, "covariance", ()))))
+                    cov = tuple(getattr(msg, "covariance", ()))
+                    self.positions.append(Received(now, int(msg.usec), (msg.x, msg.y, msg.z), cov))
+                    self._check_vision_covariance(conn, cov, now)
                 elif kind == "HEARTBEAT" and msg.get_srcSystem() == 255:
                     self.gcs_heartbeats += 1
                     self._last_gcs = now
@@ -279,7 +307,10 @@ class VehicleSim:
                     if msg.get_srcSystem() == 255:
                         self._last_pilot = self._last_gcs = now
                 elif kind == "COMMAND_LONG":
-                    if msg.command == m.MAV_CMD_COMPONENT_ARM_DISARM:
+                    if msg.command == m.MAV_CMD_COMPONENT_ARM_DISARM and msg.param1 > 0.5 and self.internal_errors:
+                        self._say(conn, "Arm: Internal errors", now)
+                        self._ack(conn, msg.command, m.MAV_RESULT_FAILED)
+                    elif msg.command == m.MAV_CMD_COMPONENT_ARM_DISARM:
                         self.armed = msg.param1 > 0.5
                         self._last_pilot = self._last_gcs = now     # the clocks start at arming
                         self._ack(conn, msg.command, m.MAV_RESULT_ACCEPTED)

@@ -208,7 +208,8 @@ class MissionRunner:
         self.log(f"step {k + 1}/{len(self.mission.steps)}: {step.describe()}")
         if step.action == "arm":
             if not self.link.arm(True):
-                raise HippolocError(f"step {k + 1}: the autopilot did not accept arming")
+                said = f" (it said: {self.link.statustexts[-1]})" if self.link.statustexts else ""
+                raise HippolocError(f"step {k + 1}: the autopilot did not accept arming{said}")
         elif step.action == "disarm":
             if not self.link.arm(False):
                 raise HippolocError(f"step {k + 1}: the autopilot did not accept disarming")

@@ -43,7 +43,9 @@ def test_realtime_dataset_to_vehicle_over_udp(sim_inside, tmp_path):
     assert np.allclose(xyz[:, 2], 0.4)                      # tank frame = LOCAL_NED: z down, plane depth
     cov = np.array([g.covariance for g in got])
     np.testing.assert_allclose(cov[:, [0, 1, 2, 6, 7, 11]], rows[:, 4:10], rtol=2e-6, atol=1e-12)
-    assert np.all(np.isnan(cov[:, 15:]))                    # attitude unknown
+    # attitude not estimated: large but finite variances (ArduPilot refuses to arm on a NaN)
+    assert np.all(np.isfinite(cov)) and np.allclose(cov[:, [15, 18, 20]], np.pi ** 2)
+    assert sim.internal_errors == 0
     # stamped with the measurement time, not the send time
     t_meas = (np.array([g.usec for g in got]) / 1e6 - t0_wall) * speed + first_t
     np.testing.assert_allclose(t_meas, rows[:, 0], atol=1e-3 * speed)

@@ -209,3 +209,18 @@ def test_localize_and_a_mission_on_two_links_to_one_vehicle(tmp_path, sim_inside
     assert not errors, errors
     assert "mission complete" in logs and not sim.armed
     assert len(sim.positions) > 100                 # the other link's positions all came in
+
+
+def test_a_refused_arming_names_what_the_autopilot_said(tmp_path):
+    port = _port()
+    sim = VehicleSim(f"udpin:127.0.0.1:{port}", "ardusub", internal_errors=0x400).start()
+    link = MavlinkLink(f"udpout:127.0.0.1:{port}")
+    try:
+        link.wait_autopilot(5.0)
+        with pytest.raises(HippolocError, match=r"step 1: the autopilot did not accept arming "
+                                                r"\(it said: Arm: Internal errors\)"):
+            MissionRunner(link, load_mission(_mission(tmp_path, STEPS)), lambda m: None).run()
+    finally:
+        link.close()
+        sim.stop()
+    assert not sim.armed

@@ -135,3 +135,34 @@ def test_the_link_over_tcp():
     finally:
         link.close()
         sim.stop()
+
+
+def test_ardusub_arms_while_hippolocs_positions_flow_and_refuses_after_a_nan_covariance():
+    """ArduSub takes the cube root of the attitude variances unless element 0 is NaN; a NaN
+    there is internal error 0x400 and arming is refused (the defect of issue 11). The link's
+    covariance must arm; the old all-NaN attitude block must be caught by the test vehicle."""
+    from hippoloc.drivers.mavlink_link import covariance_21
+
+    P = np.diag([0.01, 0.02, 0.0004])
+    cov = covariance_21(P)
+    assert np.all(np.isfinite(cov)) and cov[0] == 0.01 and cov[6] == 0.02 and cov[11] == 0.0004
+    assert np.isnan(covariance_21(np.full((3, 3), np.nan))[0])     # unknown, the MAVLink way
+    sim, link = _pair("ardusub")
+    try:
+        for k in range(5):
+            assert link.send_position(k * 100_000, (1.0, 1.0, 0.5), P, force=True)
+        assert _wait(lambda: len(sim.positions) == 5, 3.0)
+        assert sim.internal_errors == 0 and link.arm(True) and _wait(lambda: sim.armed, 2.0)
+        assert link.arm(False)
+        # what hippoloc sent before the fix: position block, NaN attitude
+        old = list(cov)
+        for i in (15, 16, 17, 18, 19, 20):
+            old[i] = float("nan")
+        link.conn.mav.vision_position_estimate_send(600_000, 1.0, 1.0, 0.5, 0, 0, 0, old)
+        assert _wait(lambda: sim.internal_errors & 0x400, 3.0)
+        assert not link.arm(True) and not sim.armed
+        assert _wait(lambda: "Arm: Internal errors" in link.statustexts, 2.0)
+        assert "Internal errors 0x400 l:34 cnstring_nan" in link.statustexts
+    finally:
+        link.close()
+        sim.stop()
