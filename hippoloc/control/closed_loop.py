@@ -1,0 +1,149 @@
+"""Closed loops in process: a controller, the vehicle simulator and the position the
+controller sees (ideal, white noise, or later hippoloc's own localization), stepped on a
+virtual clock. ``follow`` runs path following (RHSC or ALOS), ``track`` trajectory tracking
+(geometric); both return a time series and a summary (docs/control.md defines its keys)."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import HippolocError
+from ..vehicle.attitude import euler_zyx, quat_from_euler
+from ..vehicle.dynamics import POS, QUAT, RATE, rest_state
+from ..vehicle.params import VehicleParams
+from ..vehicle.simulator import VehicleSimulator
+from .auxiliary import SurgeRollLaws
+from .paths import WaypointPath
+from .position_filter import ConstantVelocityFilter
+
+CONVERGED_M = 0.1       # "after first convergence": from the first time the error is below this
+
+
+@dataclass
+class RunResult:
+    t_s: np.ndarray
+    states: np.ndarray                       # (n, 13) true states
+    measured_m: np.ndarray                   # (n, 3) positions the controller saw
+    inputs: np.ndarray                       # (n, 4) demanded u1..u4
+    saturated: np.ndarray                    # (n,) thrusters cut the demand
+    summary: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """What separates the thesis' ideal from its realistic case (2.4.3)."""
+
+    name: str = "ideal"
+    position_noise_m: float = 0.0
+    position_filter: bool = True             # noisy fixes go through a constant-velocity filter
+    model_mismatch: bool = False             # C_A dropped, damping 50 % off in the controller
+    torque_limit_nm: float | None = None     # hard limits on u3, u4
+
+    @staticmethod
+    def named(name: str) -> "Scenario":
+        if name == "ideal":
+            return Scenario("ideal")
+        if name == "realistic":
+            return Scenario("realistic", 0.2, True, 0.1)
+        raise HippolocError(f"--scenario {name!r}: expected ideal or realistic")
+
+
+def start_state(path: WaypointPath) -> np.ndarray:
+    """At rest at the path's start, facing the first waypoint (level)."""
+    p0 = path.start
+    d = path.waypoints_m[0] - p0
+    if np.linalg.norm(d) < 1e-6:
+        d = path.waypoints_m[1] - p0
+    yaw = np.arctan2(d[1], d[0])
+    pitch = np.arctan2(-d[2], np.hypot(d[0], d[1]))
+    return rest_state(p0, quat_from_euler(0.0, pitch, yaw))
+
+
+def path_summary(path: WaypointPath, res: RunResult, wall_s: float, solver_s=()) -> dict:
+    p = res.states[:, POS]
+    e = path.cross_track(p)
+    below = np.nonzero(e < CONVERGED_M)[0]
+    k0 = int(below[0]) if below.size else len(e)
+    after = e[k0:]
+    euler = euler_zyx(res.states[:, QUAT])
+    sim_s = float(res.t_s[-1] - res.t_s[0]) if len(res.t_s) > 1 else 0.0
+    solver_ms = np.asarray(solver_s, float) * 1e3
+    return {
+        "cross_track_rms_m": float(np.sqrt(np.mean(after ** 2))) if after.size else float("nan"),
+        "cross_track_max_m": float(after.max()) if after.size else float("nan"),
+        "converged_at_s": float(res.t_s[k0]) if below.size else float("nan"),
+        "depth_rms_m": float("nan"),
+        "roll_rms_deg": float(np.degrees(np.sqrt(np.mean(euler[:, 0] ** 2)))),
+        "duration_s": sim_s,
+        "realtime_factor": sim_s / wall_s if wall_s > 0 else float("inf"),
+        "saturated_fraction": float(np.mean(res.saturated)),
+        "solver_ms_p50": float(np.percentile(solver_ms, 50)) if solver_ms.size else float("nan"),
+        "solver_ms_p99": float(np.percentile(solver_ms, 99)) if solver_ms.size else float("nan"),
+        "reached_end": bool(path.finished(p[-1])),
+    }
+
+
+def follow(path: WaypointPath, vehicle: VehicleParams, controller: str = "rhsc",
+           scenario: Scenario = Scenario(), seed: int = 0, dt_s: float = 0.01,
+           max_time_s: float | None = None, rhsc_settings=None) -> RunResult:
+    """Path following on the in-process simulator until the end of the path (or max_time_s,
+    by default twice the path's length at its speed, plus 20 s)."""
+    from .alos import ALOS
+    from .rhsc import RHSC, RHSCSettings
+
+    rng = np.random.default_rng(seed)
+    model = vehicle.mismatched() if scenario.model_mismatch else vehicle
+    Ts = 0.1
+    if controller == "rhsc":
+        s = rhsc_settings or RHSCSettings()
+        from dataclasses import replace
+
+        s = replace(s, torque_limit_nm=scenario.torque_limit_nm)
+        ctrl = RHSC(model, path, s)
+        Ts = s.Ts_s
+    elif controller == "alos":
+        ctrl = ALOS(model, path, torque_limit_nm=scenario.torque_limit_nm)
+        Ts = ctrl.Ts_s
+    else:
+        raise HippolocError(f"--controller {controller!r}: expected rhsc or alos")
+    aux = SurgeRollLaws(model, path.speed_m_s)
+    sim = VehicleSimulator(vehicle, start_state(path))
+    per = max(int(round(Ts / dt_s)), 1)
+    if max_time_s is None:
+        max_time_s = 2 * path.length_m / path.speed_m_s + 20.0
+    n_max = int(max_time_s / dt_s)
+    ts, xs, ms, us, sats = [], [], [], [], []
+    torques = np.zeros(2)
+    meas = sim.x[0, POS].copy()
+    noisy = scenario.position_noise_m > 0
+    filt = (ConstantVelocityFilter(meas, scenario.position_noise_m)
+            if noisy and scenario.position_filter else None)
+    wall0 = time.perf_counter()
+    for k in range(n_max + 1):
+        x = sim.x[0]
+        if path.finished(x[POS]) or k == n_max:
+            ts.append(sim.t), xs.append(x.copy()), ms.append(meas), us.append(us[-1] if us else np.zeros(4))
+            sats.append(False)
+            break
+        if k % per == 0:
+            fix = x[POS] + scenario.position_noise_m * rng.standard_normal(3)
+            meas = fix if filt is None else filt.step(fix, Ts)[0]
+            xm = x.copy()
+            xm[POS] = meas
+            torques = ctrl.control(xm)
+        u1, u2 = aux(x)
+        u = np.array([float(u1), float(u2), *(torques + (aux.rate_damping(x) if controller == "rhsc" else 0.0))])
+        ts.append(sim.t)
+        xs.append(x.copy())
+        ms.append(meas)
+        us.append(u)
+        sim.step(u, dt_s)
+        sats.append(bool(sim.saturated[0]))
+    wall = time.perf_counter() - wall0
+    res = RunResult(np.array(ts), np.array(xs), np.array(ms), np.array(us), np.array(sats))
+    res.summary = path_summary(path, res, wall, getattr(ctrl, "solve_times_s", ()))
+    res.summary.update(controller=controller, scenario=scenario.name, seed=seed)
+    return res
