@@ -11,13 +11,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import HippolocError
-from ..vehicle.attitude import euler_zyx, quat_from_euler
-from ..vehicle.dynamics import POS, QUAT, RATE, rest_state
+from ..vehicle.attitude import euler_zyx, quat_from_euler, quat_to_rot
+from ..vehicle.dynamics import POS, QUAT, VEL, rest_state
 from ..vehicle.params import VehicleParams
 from ..vehicle.simulator import VehicleSimulator
 from .auxiliary import SurgeRollLaws
 from .paths import WaypointPath
-from .position_filter import ConstantVelocityFilter
+from .position_filter import DeadReckoningFilter
 
 CONVERGED_M = 0.1       # "after first convergence": from the first time the error is below this
 
@@ -38,7 +38,7 @@ class Scenario:
 
     name: str = "ideal"
     position_noise_m: float = 0.0
-    position_filter: bool = True             # noisy fixes go through a constant-velocity filter
+    position_filter: bool = True             # noisy fixes fused with the measured velocity
     model_mismatch: bool = False             # C_A dropped, damping 50 % off in the controller
     torque_limit_nm: float | None = None     # hard limits on u3, u4
 
@@ -47,7 +47,7 @@ class Scenario:
         if name == "ideal":
             return Scenario("ideal")
         if name == "realistic":
-            return Scenario("realistic", 0.2, True, 0.1)
+            return Scenario("realistic", 0.2, True, True, 0.5)
         raise HippolocError(f"--scenario {name!r}: expected ideal or realistic")
 
 
@@ -119,7 +119,7 @@ def follow(path: WaypointPath, vehicle: VehicleParams, controller: str = "rhsc",
     torques = np.zeros(2)
     meas = sim.x[0, POS].copy()
     noisy = scenario.position_noise_m > 0
-    filt = (ConstantVelocityFilter(meas, scenario.position_noise_m)
+    filt = (DeadReckoningFilter(meas, scenario.position_noise_m)
             if noisy and scenario.position_filter else None)
     wall0 = time.perf_counter()
     for k in range(n_max + 1):
@@ -130,7 +130,7 @@ def follow(path: WaypointPath, vehicle: VehicleParams, controller: str = "rhsc",
             break
         if k % per == 0:
             fix = x[POS] + scenario.position_noise_m * rng.standard_normal(3)
-            meas = fix if filt is None else filt.step(fix, Ts)[0]
+            meas = fix if filt is None else filt.step(fix, Ts, quat_to_rot(x[QUAT]) @ x[VEL])
             xm = x.copy()
             xm[POS] = meas
             torques = ctrl.control(xm)

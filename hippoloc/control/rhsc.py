@@ -32,11 +32,13 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
-from ..vehicle.dynamics import POS, QUAT, Dynamics
+from ..vehicle.dynamics import POS, Dynamics
+from ..vehicle.kernel import rhs_one
 from ..vehicle.params import VehicleParams
 from ..vehicle.thrusters import Thrusters
-from .auxiliary import AuxiliaryGains, SurgeRollLaws
+from .auxiliary import AuxiliaryGains, SurgeRollLaws, aux_one
 from .paths import WaypointPath
 
 
@@ -72,45 +74,26 @@ class RHSC:
         self.iterations: list[int] = []
 
     # -- the prediction -------------------------------------------------------------------
-    def _errors(self, p: np.ndarray) -> np.ndarray:
-        """Cross-track error vectors (..., 3) to the active segment's line (eq. 2.28: its
-        Jacobian is constant along it), or to the next one's once closer to that."""
-        e = self.path.error_to_line(p, self.segment)
-        if self.segment + 1 < self.path.segments:
-            e2 = self.path.error_to_line(p, self.segment + 1)
-            nearer = (np.linalg.norm(self.path.error_to_segment(p, self.segment + 1), axis=-1)
-                      < np.linalg.norm(self.path.error_to_segment(p, self.segment), axis=-1))
-            e = np.where(nearer[..., None], e2, e)
-        return e
+    def _segments(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+        """Start points, unit tangents and lengths of the active segment and the next."""
+        i = self.segment
+        has_next = i + 1 < self.path.segments
+        rows = [self.path.segment(i), self.path.segment(i + 1 if has_next else i)]
+        return (np.array([r[0] for r in rows]), np.array([r[1] for r in rows]),
+                np.array([r[2] for r in rows]), has_next)
 
     def rollout_residuals(self, x0: np.ndarray, U: np.ndarray) -> np.ndarray:
-        """Residuals (K, 3N + 2N) of the sliding cost for input sequences U (K, N, 2) from x0:
-        sliding variables s_{k+1..k+N} (eq. 2.34) and the input penalty."""
+        """Residuals (K, 3N + N + 2N) of the cost for input sequences U (K, N, 2) from x0:
+        sliding variables s_{k+1..k+N} (eq. 2.34), the progress shortfalls and the input
+        penalty, predicted by the compiled kernel below (Euler, eq. 2.33)."""
+        U = np.ascontiguousarray(U, dtype=float)
         K, N = U.shape[0], self.cfg.N
-        Ts, rho = self.cfg.Ts_s, self.cfg.rho
-        X = np.broadcast_to(x0, (K, x0.size)).copy()
-        e_prev = self._errors(X[:, POS])
-        _, tangent, _ = self.path.segment(self.segment)
-        s_prev = X[:, POS] @ tangent
-        S = np.empty((K, N, 3))
-        P = np.empty((K, N))
-        tau = np.zeros((K, 6))
-        for j in range(N):
-            u1, u2 = self.aux(X)
-            tau[:, 0] = u1
-            tau[:, 3] = u2
-            tau[:, 4:] = U[:, j] + self.aux.rate_damping(X)
-            X = X + Ts * self.dyn.rhs(X, tau)                   # eq. 2.33
-            X[:, QUAT] /= np.linalg.norm(X[:, QUAT], axis=1, keepdims=True)
-            e = self._errors(X[:, POS])
-            S[:, j] = e - rho * e_prev                          # eq. 2.34
-            e_prev = e
-            s_now = X[:, POS] @ tangent
-            P[:, j] = s_now - s_prev - self.path.speed_m_s * Ts
-            s_prev = s_now
-        w = np.sqrt(self.cfg.input_weight)
-        wp = np.sqrt(self.cfg.progress_weight)
-        return np.concatenate([S.reshape(K, -1), wp * P, w * U.reshape(K, -1)], axis=1)
+        a, t, L, has_next = self._segments()
+        out = np.empty((K, 6 * N))
+        _rollout(np.ascontiguousarray(x0, dtype=float), U, self.dyn._packed, self.aux.packed, a, t, L, has_next,
+                 self.cfg.Ts_s, self.cfg.rho, self.path.speed_m_s, np.sqrt(self.cfg.progress_weight),
+                 np.sqrt(self.cfg.input_weight), out)
+        return out
 
     # -- the solvers ----------------------------------------------------------------------
     def _gauss_newton(self, x0: np.ndarray, U0: np.ndarray) -> tuple[np.ndarray, int]:
@@ -178,3 +161,68 @@ class RHSC:
         self.iterations.append(its)
         self.U = np.vstack([U[1:], U[-1:]])                      # shifted warm start
         return U[0]
+
+
+@njit(cache=True)
+def _line_error(p, a, t, out):
+    """p minus its projection on the line through a along t (eq. 2.28 as a vector)."""
+    s = (p[0] - a[0]) * t[0] + (p[1] - a[1]) * t[1] + (p[2] - a[2]) * t[2]
+    for i in range(3):
+        out[i] = p[i] - a[i] - s * t[i]
+
+
+@njit(cache=True)
+def _segment_distance2(p, a, t, L):
+    s = (p[0] - a[0]) * t[0] + (p[1] - a[1]) * t[1] + (p[2] - a[2]) * t[2]
+    s = min(max(s, 0.0), L)
+    d = 0.0
+    for i in range(3):
+        c = p[i] - a[i] - s * t[i]
+        d += c * c
+    return d
+
+
+@njit(cache=True)
+def _errors(p, a, t, L, has_next, out):
+    """Cross-track error vector to the active segment's line, or the next one's once the
+    vehicle is nearer the next segment than the active one."""
+    if has_next and _segment_distance2(p, a[1], t[1], L[1]) < _segment_distance2(p, a[0], t[0], L[0]):
+        _line_error(p, a[1], t[1], out)
+    else:
+        _line_error(p, a[0], t[0], out)
+
+
+@njit(cache=True)
+def _rollout(x0, U, P, A, a, t, L, has_next, Ts, rho, u_des, wp, wu, out):
+    K, N = U.shape[0], U.shape[1]
+    x = np.empty(13)
+    xdot = np.empty(13)
+    tau = np.zeros(6)
+    aux = np.empty(4)
+    e_prev = np.empty(3)
+    e = np.empty(3)
+    for k in range(K):
+        x[:] = x0
+        _errors(x[:3], a, t, L, has_next, e_prev)
+        s_prev = x[0] * t[0, 0] + x[1] * t[0, 1] + x[2] * t[0, 2]
+        for j in range(N):
+            aux_one(x, A, aux)                               # eqs. 2.29-2.30 inside (2.32)
+            tau[0] = aux[0]
+            tau[3] = aux[1]
+            tau[4] = U[k, j, 0] + aux[2]
+            tau[5] = U[k, j, 1] + aux[3]
+            rhs_one(x, tau, P, xdot)
+            for i in range(13):
+                x[i] += Ts * xdot[i]                         # eq. 2.33
+            nq = np.sqrt(x[3] * x[3] + x[4] * x[4] + x[5] * x[5] + x[6] * x[6])
+            for i in range(3, 7):
+                x[i] /= nq
+            _errors(x[:3], a, t, L, has_next, e)
+            for i in range(3):
+                out[k, 3 * j + i] = e[i] - rho * e_prev[i]   # eq. 2.34
+                e_prev[i] = e[i]
+            s_now = x[0] * t[0, 0] + x[1] * t[0, 1] + x[2] * t[0, 2]
+            out[k, 3 * N + j] = wp * (s_now - s_prev - u_des * Ts)
+            s_prev = s_now
+            out[k, 4 * N + 2 * j] = wu * U[k, j, 0]
+            out[k, 4 * N + 2 * j + 1] = wu * U[k, j, 1]

@@ -20,6 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from .attitude import quat_rate, quat_to_rot
+from .kernel import pack, rhs_batch
 from .params import GRAVITY_M_S2, VehicleParams
 
 POS, QUAT, VEL, RATE = slice(0, 3), slice(3, 7), slice(7, 10), slice(10, 13)
@@ -52,6 +53,7 @@ class Dynamics:
         self.coriolis_a = p.added_mass_coriolis
         # net weight minus buoyancy along the tank's z (down): W - B
         self.net_weight_n = -p.buoyancy_offset * p.mass_kg * GRAVITY_M_S2
+        self._packed = pack(self)
 
     def damping_force(self, v: np.ndarray) -> np.ndarray:
         """D_v(v) v, translational (..., 3)."""
@@ -62,7 +64,19 @@ class Dynamics:
         return (self.dl_r + self.dq_r * np.abs(w)) * w
 
     def rhs(self, x: np.ndarray, tau: np.ndarray) -> np.ndarray:
-        """xi_dot (same shape as x) for states x (..., 13) and body wrenches tau (..., 6)."""
+        """xi_dot (same shape as x) for states x (..., 13) and body wrenches tau (..., 6):
+        the compiled kernel (vehicle/kernel.py)."""
+        x = np.asarray(x, float)
+        shape = x.shape
+        x2 = np.ascontiguousarray(x.reshape(-1, STATE_SIZE))
+        t2 = np.ascontiguousarray(np.broadcast_to(tau, shape[:-1] + (6,)).reshape(-1, 6), dtype=float)
+        out = np.empty_like(x2)
+        rhs_batch(x2, t2, self._packed, out)
+        return out.reshape(shape)
+
+    def rhs_reference(self, x: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """The same right-hand side in matrix form (kept as the readable reference that the
+        tests compare ``rhs`` against)."""
         q = x[..., QUAT]
         v = x[..., VEL]
         w = x[..., RATE]
@@ -70,7 +84,6 @@ class Dynamics:
         xdot = np.empty_like(x)
         xdot[..., POS] = np.einsum("...ij,...j->...i", R, v)
         xdot[..., QUAT] = quat_rate(q, w)
-        # restoring force in the body frame: R^T (0, 0, W - B)
         g_body = self.net_weight_n * R[..., 2, :]
         Atv = self.A_t * v
         force = tau[..., :3] - self.m * np.cross(w, v) - self.damping_force(v) + g_body
