@@ -6,16 +6,19 @@ the along-track x_e, the horizontal cross-track y_e and the vertical z_e. Guidan
     chi_d   = pi_h - beta_hat  - atan(y_e / Delta_h),  beta_hat_dot  = gamma_h Delta_h y_e / sqrt(Delta_h^2 + y_e^2)
     theta_d = pi_v + alpha_hat + atan(z_e / Delta_v),  alpha_hat_dot = gamma_v Delta_v z_e / sqrt(Delta_v^2 + z_e^2)
 (beta_hat, alpha_hat: the adaptive estimates of the crab and angle of attack that drift and
-sideslip cause). Autopilots: u4 = J_z (-k_psi ssa(psi - chi_d) - k_r r), u3 likewise on
-pitch; roll and surge by the same auxiliary laws as RHSC.
+sideslip cause). Autopilot: the desired attitude (roll 0, pitch theta_d, yaw chi_d) is
+tracked by the geometric attitude law (geometric.py, eq. 2.24) and its pitch and yaw torques
+are applied; Euler-angle PD autopilots were tried first and lose the heading on the Table 2.1
+path's 70-degree dives, where yaw and roll become nearly the same rotation. Roll and surge
+by the same auxiliary laws as RHSC.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ..vehicle.attitude import euler_zyx
-from ..vehicle.dynamics import POS, QUAT, RATE
+from ..vehicle.attitude import quat_from_euler, quat_to_rot
+from ..vehicle.dynamics import POS
 from ..vehicle.params import VehicleParams
 from .paths import WaypointPath
 
@@ -27,14 +30,14 @@ def ssa(a):
 
 class ALOS:
     def __init__(self, model: VehicleParams, path: WaypointPath, torque_limit_nm: float | None = None,
-                 lookahead_m: float = 1.0, gamma: float = 0.002, k_angle: float = 16.0, k_rate: float = 8.0,
-                 Ts_s: float = 0.1):
+                 lookahead_m: float = 0.5, gamma: float = 0.002, Ts_s: float = 0.1):
+        from .geometric import GeometricController
+
         self.path = path
         self.Ts_s = Ts_s
         self.delta = lookahead_m
         self.gamma = gamma
-        self.k_angle, self.k_rate = k_angle, k_rate
-        self.J = np.asarray(model.inertia_kg_m2) + np.asarray(model.added_mass_rotation_kg_m2)
+        self.attitude = GeometricController(model)
         self.limit = np.inf if torque_limit_nm is None else float(torque_limit_nm)
         self.segment = 0
         self.beta_hat = 0.0
@@ -58,12 +61,7 @@ class ALOS:
         theta_d = pi_v + self.alpha_hat + np.arctan(z_e / D)
         self.beta_hat += self.Ts_s * self.gamma * D * y_e / np.hypot(D, y_e)
         self.alpha_hat += self.Ts_s * self.gamma * D * z_e / np.hypot(D, z_e)
-        roll, pitch, yaw = euler_zyx(x_meas[QUAT])
-        w = x_meas[RATE]
-        # body rates to Euler rates (eq. 2.8) for the pitch and yaw damping terms
-        theta_dot = w[1] * np.cos(roll) - w[2] * np.sin(roll)
-        psi_dot = (w[1] * np.sin(roll) + w[2] * np.cos(roll)) / np.cos(pitch)
-        # with z down a positive pitch raises the nose: a pitch torque (body y) of the same sign
-        u3 = self.J[1] * (-self.k_angle * ssa(pitch - theta_d) - self.k_rate * theta_dot)
-        u4 = self.J[2] * (-self.k_angle * ssa(yaw - chi_d) - self.k_rate * psi_dot)
+        R_des = quat_to_rot(quat_from_euler(0.0, theta_d, chi_d))
+        u = self.attitude.attitude_torque(x_meas, R_des, np.zeros(3))
+        u3, u4 = u[1], u[2]
         return np.clip(np.array([u3, u4]), -self.limit, self.limit)

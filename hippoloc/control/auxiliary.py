@@ -22,8 +22,8 @@ from ..vehicle.params import VehicleParams
 @dataclass(frozen=True)
 class AuxiliaryGains:
     k_u: float = 2.0           # 1/s: surge speed error
-    k_phi: float = 16.0       # rad/s^2 per rad
-    k_p: float = 8.0          # rad/s^2 per rad/s
+    k_phi: float = 16.0        # rad/s^2 per rad
+    k_p: float = 8.0         # rad/s^2 per rad/s
     k_qr: float = 3.0          # rad/s^2 per rad/s: pitch and yaw rate damping
 
 

@@ -46,9 +46,18 @@ class DeadReckoningFilter:
         self.R = np.eye(3) * sigma_m ** 2
         self.q = float(q_m2_per_s)
 
-    def step(self, z, dt_s: float, velocity_m_s) -> np.ndarray:
+    def predict(self, dt_s: float, velocity_m_s) -> np.ndarray:
+        """Dead reckoning over dt_s (between fixes)."""
         self.x = self.x + dt_s * np.asarray(velocity_m_s, float)
         self.P = self.P + self.q * dt_s * np.eye(3)
+        return self.x.copy()
+
+    def step(self, z, dt_s: float, velocity_m_s) -> np.ndarray:
+        """Predict over dt_s, then fuse the fix z."""
+        self.predict(dt_s, velocity_m_s)
+        return self.update(z)
+
+    def update(self, z) -> np.ndarray:
         S = self.P + self.R
         K = self.P @ np.linalg.inv(S)
         self.x = self.x + K @ (np.asarray(z, float) - self.x)

@@ -46,13 +46,14 @@ from .paths import WaypointPath
 class RHSCSettings:
     Ts_s: float = 0.1
     N: int = 8
-    rho: float = 0.8
+    rho: float = 0.7
     torque_limit_nm: float | None = None      # |u3|, |u4| <= this; None: unbounded (ideal)
-    input_weight: float = 1e-2                # on (u3, u4) in N m, against e in m
+    input_weight: float = 1e-3                # on (u3, u4) in N m, against e in m
     progress_weight: float = 1.0              # on the along-path advance's shortfall, m
     max_iterations: int = 4
     solver: str = "gn"                        # or "slsqp"
     fd_step_nm: float = 1e-5
+    substeps: int = 1                         # Euler steps per Ts in the prediction (thesis: 1)
 
 
 class RHSC:
@@ -91,7 +92,7 @@ class RHSC:
         a, t, L, has_next = self._segments()
         out = np.empty((K, 6 * N))
         _rollout(np.ascontiguousarray(x0, dtype=float), U, self.dyn._packed, self.aux.packed, a, t, L, has_next,
-                 self.cfg.Ts_s, self.cfg.rho, self.path.speed_m_s, np.sqrt(self.cfg.progress_weight),
+                 self.cfg.Ts_s, self.cfg.substeps, self.cfg.rho, self.path.speed_m_s, np.sqrt(self.cfg.progress_weight),
                  np.sqrt(self.cfg.input_weight), out)
         return out
 
@@ -193,7 +194,7 @@ def _errors(p, a, t, L, has_next, out):
 
 
 @njit(cache=True)
-def _rollout(x0, U, P, A, a, t, L, has_next, Ts, rho, u_des, wp, wu, out):
+def _rollout(x0, U, P, A, a, t, L, has_next, Ts, substeps, rho, u_des, wp, wu, out):
     K, N = U.shape[0], U.shape[1]
     x = np.empty(13)
     xdot = np.empty(13)
@@ -205,18 +206,20 @@ def _rollout(x0, U, P, A, a, t, L, has_next, Ts, rho, u_des, wp, wu, out):
         x[:] = x0
         _errors(x[:3], a, t, L, has_next, e_prev)
         s_prev = x[0] * t[0, 0] + x[1] * t[0, 1] + x[2] * t[0, 2]
+        h = Ts / substeps
         for j in range(N):
-            aux_one(x, A, aux)                               # eqs. 2.29-2.30 inside (2.32)
-            tau[0] = aux[0]
-            tau[3] = aux[1]
-            tau[4] = U[k, j, 0] + aux[2]
-            tau[5] = U[k, j, 1] + aux[3]
-            rhs_one(x, tau, P, xdot)
-            for i in range(13):
-                x[i] += Ts * xdot[i]                         # eq. 2.33
-            nq = np.sqrt(x[3] * x[3] + x[4] * x[4] + x[5] * x[5] + x[6] * x[6])
-            for i in range(3, 7):
-                x[i] /= nq
+            for _ in range(substeps):
+                aux_one(x, A, aux)                           # eqs. 2.29-2.30 inside (2.32)
+                tau[0] = aux[0]
+                tau[3] = aux[1]
+                tau[4] = U[k, j, 0] + aux[2]
+                tau[5] = U[k, j, 1] + aux[3]
+                rhs_one(x, tau, P, xdot)
+                for i in range(13):
+                    x[i] += h * xdot[i]                      # eq. 2.33
+                nq = np.sqrt(x[3] * x[3] + x[4] * x[4] + x[5] * x[5] + x[6] * x[6])
+                for i in range(3, 7):
+                    x[i] /= nq
             _errors(x[:3], a, t, L, has_next, e)
             for i in range(3):
                 out[k, 3 * j + i] = e[i] - rho * e_prev[i]   # eq. 2.34
