@@ -32,6 +32,12 @@ EXAMPLES = {
     "command": ("example:\n  hippoloc vehicle-sim --listen udpin:127.0.0.1:14550 &\n"
                 "  hippoloc command hippoloc/examples/mission.toml --mavlink udpout:127.0.0.1:14550"),
     "check": "example:\n  hippoloc check my-tank.toml\n  hippoloc check datasets/em-rectangle-inside",
+    "track": ("example:\n  hippoloc track circle --plot circle.png --summary-json circle.json\n"
+              "  hippoloc track my-trajectory.csv --vehicle hippoloc/examples/vehicle-hippo3.toml "
+              "--localization noise:0.05 --out run.csv"),
+    "follow": ("example:\n  hippoloc follow hippoloc/examples/paths/thesis-table-2.1.toml "
+               "--controller rhsc --scenario realistic --seed 1 --plot follow.png\n"
+               "  hippoloc follow hippoloc/examples/paths/tank-loop.toml --controller alos"),
 }
 
 
@@ -267,6 +273,39 @@ def _parser() -> argparse.ArgumentParser:
     cm.add_argument("--wait", type=float, default=10.0, help="seconds to wait for the autopilot (default 10)")
     cm.add_argument("--dry-run", action="store_true", help="check the mission and list its steps")
 
+    def loop_options(sp):
+        sp.add_argument("--vehicle", type=Path, help="vehicle file (TOML, docs/vehicle.md; default: "
+                                                     "the bundled HippoCampus)")
+        sp.add_argument("--seed", type=int, default=0, help="seed of the position noise (default 0)")
+        sp.add_argument("--mavlink", metavar="URL", help="command a vehicle over MAVLink (not built yet)")
+        sp.add_argument("--out", type=Path, help="time series CSV (state, what the controller saw, inputs)")
+        sp.add_argument("--plot", type=Path, help="figure (PNG/PDF/SVG)")
+        sp.add_argument("--summary-json", type=Path, help="the summary as JSON (docs/control.md)")
+
+    tr = sub.add_parser("track", help="track a trajectory with the geometric controller (simulated)",
+                        description="Geometric tracking on SO(3) (thesis 2.3) with flatness "
+                                    "feed-forward, on the in-process 6-DOF simulator: the circle of "
+                                    "eq. 2.25, a figure eight, or a trajectory CSV (t,x,y,z[,roll]).",
+                        epilog=EXAMPLES["track"], formatter_class=fmt)
+    tr.add_argument("trajectory", help="circle, figure8, or a CSV file")
+    tr.add_argument("--localization", default="ideal", metavar="ideal|noise:SIGMA",
+                    help="the controller's position: the true one, or 10 Hz fixes with SIGMA m noise")
+    tr.add_argument("--radius", type=float, default=0.8, help="circle radius (m; default 0.8, fits the example tank)")
+    tr.add_argument("--revolutions", type=float, default=2.0, help="circle revolutions (default 2)")
+    loop_options(tr)
+
+    fo = sub.add_parser("follow", help="follow a waypoint path with RHSC or ALOS (simulated)",
+                        description="Path following (thesis 2.4) on the in-process 6-DOF simulator: "
+                                    "receding horizon sliding control, or the 3-D ALOS baseline. "
+                                    "Scenarios: ideal (exact model, no limits) and realistic (C_A "
+                                    "dropped and damping 50 %% off in the controller, 0.2 m position "
+                                    "noise, |u3|, |u4| <= 0.5 N m).",
+                        epilog=EXAMPLES["follow"], formatter_class=fmt)
+    fo.add_argument("path", type=Path, help="path file (TOML, docs/control.md)")
+    fo.add_argument("--controller", choices=("rhsc", "alos"), default="rhsc")
+    fo.add_argument("--scenario", choices=("ideal", "realistic"), default="ideal")
+    loop_options(fo)
+
     ck = sub.add_parser("check", help="validate a tank config or a dataset",
                         description="Load and validate a tank config (TOML) or a dataset "
                                     "directory and print what it holds.",
@@ -280,13 +319,28 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return {"simulate": _simulate, "replay": _replay, "crlb": _crlb, "check": _check,
                 "calibrate": _calibrate, "burst": _burst, "localize": _localize,
-                "vehicle-sim": _vehicle_sim, "command": _command}[args.command](args)
+                "vehicle-sim": _vehicle_sim, "command": _command, "track": _track,
+                "follow": _follow}[args.command](args)
     except HippolocError as exc:
         print(f"hippoloc: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("hippoloc: interrupted", file=sys.stderr)
         return 130
+
+
+def _track(args) -> int:
+    from .control.commands import run_track
+
+    if args.radius <= 0 or args.revolutions <= 0:
+        raise HippolocError("--radius and --revolutions must be > 0")
+    return run_track(args)
+
+
+def _follow(args) -> int:
+    from .control.commands import run_follow
+
+    return run_follow(args)
 
 
 def _simulate(args) -> int:

@@ -147,3 +147,85 @@ def follow(path: WaypointPath, vehicle: VehicleParams, controller: str = "rhsc",
     res.summary = path_summary(path, res, wall, getattr(ctrl, "solve_times_s", ()))
     res.summary.update(controller=controller, scenario=scenario.name, seed=seed)
     return res
+
+
+@dataclass(frozen=True)
+class Sensing:
+    """Where the controller's position comes from: ``ideal`` (the true state), or
+    ``noise:SIGMA`` (white fixes of SIGMA m per axis at ``fix_rate_hz``, fused with the
+    vehicle's measured velocity between fixes, position_filter.py)."""
+
+    name: str = "ideal"
+    sigma_m: float = 0.0
+    fix_rate_hz: float = 10.0
+
+    @staticmethod
+    def parse(text: str) -> "Sensing":
+        if text == "ideal":
+            return Sensing()
+        if text.startswith("noise:"):
+            try:
+                sigma = float(text.split(":", 1)[1])
+            except ValueError:
+                sigma = float("nan")
+            if not np.isfinite(sigma) or sigma <= 0:
+                raise HippolocError(f"--localization {text!r}: noise:SIGMA needs a positive SIGMA in m")
+            return Sensing(text, sigma)
+        raise HippolocError(f"--localization {text!r}: expected ideal or noise:SIGMA "
+                            "(em and acoustic in the loop are not built yet)")
+
+
+def track(traj, vehicle: VehicleParams, sensing: Sensing = Sensing(), seed: int = 0,
+          dt_s: float = 0.01, gains=None) -> RunResult:
+    """Geometric trajectory tracking (trajectory mode) on the in-process simulator, starting
+    on the trajectory (the flatness state at t = 0)."""
+    from .geometric import GeometricController, GeometricGains
+
+    rng = np.random.default_rng(seed)
+    ctrl = GeometricController(vehicle, gains or GeometricGains())
+    sim = VehicleSimulator(vehicle, ctrl.flatness.state(traj, 0.0))
+    n = int(round(traj.duration_s / dt_s))
+    per_fix = max(int(round(1.0 / (sensing.fix_rate_hz * dt_s))), 1)
+    filt = DeadReckoningFilter(sim.x[0, POS], sensing.sigma_m) if sensing.sigma_m > 0 else None
+    ts, xs, ms, us, sats = [], [], [], [], []
+    wall0 = time.perf_counter()
+    # the reference and its feed-forward for the whole run in one vectorised call
+    t_grid = np.arange(n + 1) * dt_s
+    (r_ref, phi_ref), (w_ref, _) = traj.derivatives(t_grid), ctrl.flatness.body_rates(traj, t_grid)
+    for k in range(n + 1):
+        x = sim.x[0]
+        vel = quat_to_rot(x[QUAT]) @ x[VEL]
+        if filt is None:
+            meas = x[POS]
+        elif k % per_fix == 0:
+            meas = filt.update(x[POS] + sensing.sigma_m * rng.standard_normal(3))
+        else:
+            meas = filt.x.copy()
+        xm = x.copy()
+        xm[POS] = meas
+        u = ctrl.command(xm, r_ref[0, k], r_ref[1, k], r_ref[2, k], phi_ref[0, k], w_ref[k])
+        ts.append(sim.t), xs.append(x.copy()), ms.append(meas), us.append(u)
+        if k == n:
+            sats.append(False)
+            break
+        sim.step(u, dt_s)
+        sats.append(bool(sim.saturated[0]))
+        if filt is not None:
+            filt.predict(dt_s, vel)
+    wall = time.perf_counter() - wall0
+    res = RunResult(np.array(ts), np.array(xs), np.array(ms), np.array(us), np.array(sats))
+    ref = traj.position(res.t_s)
+    err = np.linalg.norm(res.states[:, POS] - ref, axis=1)
+    euler = euler_zyx(res.states[:, QUAT])
+    sim_s = float(res.t_s[-1])
+    res.summary = {
+        "position_rms_m": float(np.sqrt(np.mean(err ** 2))),
+        "position_max_m": float(err.max()),
+        "depth_rms_m": float(np.sqrt(np.mean((res.states[:, 2] - ref[:, 2]) ** 2))),
+        "roll_rms_deg": float(np.degrees(np.sqrt(np.mean(euler[:, 0] ** 2)))),
+        "duration_s": sim_s,
+        "realtime_factor": sim_s / wall if wall > 0 else float("inf"),
+        "saturated_fraction": float(np.mean(res.saturated)),
+        "localization": sensing.name, "seed": seed,
+    }
+    return res
