@@ -82,7 +82,6 @@ def path_summary(path: WaypointPath, res: RunResult, wall_s: float, solver_s=())
         "saturated_fraction": float(np.mean(res.saturated)),
         "solver_ms_p50": float(np.percentile(solver_ms, 50)) if solver_ms.size else float("nan"),
         "solver_ms_p99": float(np.percentile(solver_ms, 99)) if solver_ms.size else float("nan"),
-        "reached_end": bool(path.finished(p[-1])),
     }
 
 
@@ -124,7 +123,8 @@ def follow(path: WaypointPath, vehicle: VehicleParams, controller: str = "rhsc",
     wall0 = time.perf_counter()
     for k in range(n_max + 1):
         x = sim.x[0]
-        if path.finished(x[POS]) or k == n_max:
+        ended = path.finished(x[POS], path.next_segment(x[POS], ctrl.segment))
+        if ended or k == n_max:
             ts.append(sim.t), xs.append(x.copy()), ms.append(meas), us.append(us[-1] if us else np.zeros(4))
             sats.append(False)
             break
@@ -145,6 +145,7 @@ def follow(path: WaypointPath, vehicle: VehicleParams, controller: str = "rhsc",
     wall = time.perf_counter() - wall0
     res = RunResult(np.array(ts), np.array(xs), np.array(ms), np.array(us), np.array(sats))
     res.summary = path_summary(path, res, wall, getattr(ctrl, "solve_times_s", ()))
+    res.summary["reached_end"] = bool(ended)
     res.summary.update(controller=controller, scenario=scenario.name, seed=seed)
     return res
 

@@ -83,10 +83,11 @@ class WaypointPath:
         d = np.stack([np.linalg.norm(self.error_to_segment(p, i), axis=-1) for i in range(self.segments)])
         return d.min(axis=0)
 
-    def finished(self, p: np.ndarray) -> bool:
-        """Past the end of the last segment."""
-        _, _, L = self.segment(self.segments - 1)
-        return bool(self.along(p, self.segments - 1) >= L)
+    def finished(self, p: np.ndarray, segment: int) -> bool:
+        """On the last segment (``segment`` is the follower's active one) and past its end."""
+        last = self.segments - 1
+        _, _, L = self.segment(last)
+        return segment == last and bool(self.along(p, last) >= L)
 
     def next_segment(self, p: np.ndarray, i: int) -> int:
         """The active segment after i for a vehicle at p: segments are taken in order, the next

@@ -59,6 +59,16 @@ class VehicleParams:
         if not self.name:
             raise ConfigValueError("name", "must not be empty")
         _positive("rigid_body.mass_kg", self.mass_kg)
+        # plausibility: the commonest mistake is a figure in other units (g, mm, g cm^2)
+        if self.mass_kg > 500:
+            raise ConfigValueError("rigid_body.mass_kg", f"{self.mass_kg} kg is not a micro AUV "
+                                                         "(grams? the unit is kg)")
+        if max(self.inertia_kg_m2) > 50:
+            raise ConfigValueError("rigid_body.inertia_kg_m2", f"{max(self.inertia_kg_m2)} kg m^2 is "
+                                   "implausible for a micro AUV (g cm^2? the unit is kg m^2)")
+        if self.thruster_radius_m > 2:
+            raise ConfigValueError("thrusters.radius_m", f"{self.thruster_radius_m} m is implausible "
+                                                         "(millimetres? the unit is m)")
         for key, vals, zero_ok in (
                 ("rigid_body.inertia_kg_m2", self.inertia_kg_m2, False),
                 ("added_mass.translation_kg", self.added_mass_translation_kg, True),
