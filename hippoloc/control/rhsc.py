@@ -46,9 +46,9 @@ from .paths import WaypointPath
 class RHSCSettings:
     Ts_s: float = 0.1
     N: int = 8
-    rho: float = 0.7
+    rho: float = 0.6
     torque_limit_nm: float | None = None      # |u3|, |u4| <= this; None: unbounded (ideal)
-    input_weight: float = 1e-3                # on (u3, u4) in N m, against e in m
+    input_weight: float = 2e-3                # on (u3, u4) in N m, against e in m
     progress_weight: float = 1.0              # on the along-path advance's shortfall, m
     max_iterations: int = 4
     solver: str = "gn"                        # or "slsqp"
