@@ -136,6 +136,9 @@ def _parser() -> argparse.ArgumentParser:
     rp.add_argument("--process-noise", type=float, default=None,
                     help="random-walk intensity q in m^2/s (default 0.01 with EM data alone, ~0.2 m/s "
                          "at 5 Hz; 3e-3 with acoustic data)")
+    rp.add_argument("--process-model", choices=("random-walk", "constant-velocity"), default="random-walk",
+                    help="the EKF's motion model (default random-walk, the thesis'); constant-velocity "
+                         "also estimates the velocity, --process-noise is then in m^2/s^3 (default 0.01)")
     rp.add_argument("--tdoa-mode", choices=("known", "xcorr"), default="known",
                     help="acoustic: matched filter with the known burst (default) or the thesis' "
                          "cross-correlation of consecutive slots")
@@ -398,9 +401,12 @@ def _replay(args) -> int:
     from .acoustic.tdoa import TdoaSettings
 
     tdoa = TdoaSettings(mode=args.tdoa_mode, phat=args.phat, direct_path=not args.no_direct_path)
+    process = args.process_model.replace("-", "_")
+    if process == "constant_velocity" and args.method != "ekf":
+        raise HippolocError("--process-model constant-velocity works with --method ekf only")
     result = replay(ds, args.method, args.dims, args.calibration, args.process_noise,
                     args.particles, args.seed, progress=bar, tdoa_settings=tdoa,
-                    surface_echo=args.surface_echo, start_near=args.start_near)
+                    surface_echo=args.surface_echo, start_near=args.start_near, process=process)
     bar.close()
     summary = {"dataset": ds.name, "method": args.method, **summarize(result, truth)}
     if result.estimates:

@@ -23,8 +23,10 @@ METHODS = ("ekf", "pf")
 @dataclass
 class Estimate:
     t_s: float
-    x: np.ndarray      # state (dims,)
-    P: np.ndarray      # covariance (dims, dims)
+    x: np.ndarray      # position (dims,)
+    P: np.ndarray      # its covariance (dims, dims)
+    v: np.ndarray | None = None     # velocity (constant-velocity process model only)
+    Pv: np.ndarray | None = None    # its covariance
 
 
 @dataclass
@@ -60,7 +62,10 @@ def grid_initial_guess(pairs, low, high, step_m: float = 0.05, robust: float | N
 
 @dataclass
 class Localizer:
-    """Random-walk EKF or particle filter over any mix of measurements."""
+    """Random-walk EKF or particle filter over any mix of measurements; the EKF can take a
+    constant-velocity process model instead (``process="constant_velocity"``, ``q_m2_per_s``
+    is then the white acceleration's spectral density in m^2/s^3), which also estimates the
+    velocity a controller needs."""
 
     dims: int
     low: np.ndarray
@@ -75,16 +80,22 @@ class Localizer:
     # to have lost track (or locked onto a wrong mode) and restarts from a grid search.
     restart_after_rejected: int = 5
     max_components: int = 16
+    process: str = "random_walk"
 
     def __post_init__(self):
         if self.method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}")
+        if self.process not in ("random_walk", "constant_velocity"):
+            raise ValueError("process must be random_walk or constant_velocity")
+        if self.process == "constant_velocity" and self.method != "ekf":
+            raise ValueError("the constant-velocity process model is built for the EKF only")
         self.low = np.asarray(self.low, float)
         self.high = np.asarray(self.high, float)
         self._filter = None
         self._t = None
         self._rejected_in_row = 0
         self._recent: deque = deque(maxlen=32)  # (model, z, t) for a grid start from TDOAs
+        self._depth_before_start = None         # (t, depth) seen before the filter started
         if self.method == "pf":
             self._filter = ParticleFilter(self.n_particles, self.low, self.high, self.q_m2_per_s,
                                           np.random.default_rng(self.seed),
@@ -106,7 +117,7 @@ class Localizer:
 
     def _start_ekf(self, t_s: float, pairs, robust=None) -> None:
         x0 = grid_initial_guess(pairs, self.low, self.high, robust=robust)
-        self._filter = PositionEKF(x0, np.eye(self.dims) * 0.3**2, self.q_m2_per_s)
+        self._filter = PositionEKF(x0, np.eye(self.dims) * 0.3**2, self.q_m2_per_s, process=self.process)
         self._t = t_s
 
     def update(self, t_s: float, model, z, start_set=None, robust_start=None) -> Estimate | None:
@@ -146,11 +157,20 @@ class Localizer:
                 self._rejected_in_row = 0
         return self.estimate(t_s)
 
+    def _with_depth(self, pairs, t_s: float):
+        """A start set with the latest depth reading (within 1 s) added: beacons that lie in one
+        plane leave a 3-D start mirrored about it, and the depth sensor tells the two apart."""
+        d = self._depth_before_start
+        if pairs is None or d is None or abs(t_s - d[0]) > 1.0 or self.dims != 3:
+            return pairs
+        return pairs + [(self.depth_model, np.array([d[1]]))]
+
     def add_rss(self, t_s: float, model, rss_db) -> Estimate | None:
         rss_db = np.asarray(rss_db, float)
         # One beacon more than the state has dimensions leaves no mirror ambiguity.
         enough = (~np.isnan(rss_db)).sum() >= self.dims + 1
-        return self.update(t_s, model, rss_db, lambda: [(model, rss_db)] if enough else None)
+        return self.update(t_s, model, rss_db,
+                           lambda: self._with_depth([(model, rss_db)], t_s) if enough else None)
 
     def add_tdoa(self, t_s: float, pair_model, tau_s: float) -> Estimate | None:
         z = np.array([tau_s])
@@ -163,12 +183,15 @@ class Localizer:
                       for m, zz, tt in self._recent if t_s - tt < 2.0]
             distinct = {(m.i, m.j) for m, _ in recent}
             enough = len(distinct) >= self.dims + 1 and len(recent) >= 3 * (self.dims + 1)
-            return recent if enough else None
+            return self._with_depth(recent, t_s) if enough else None
 
         return self.update(t_s, pair_model, z, start_set, robust_start=2.0)
 
     def add_depth(self, t_s: float, depth_m: float) -> None:
-        if self.depth_model is None or self._filter is None or self.dims != 3:
+        if self.depth_model is None or self.dims != 3:
+            return
+        if self._filter is None:
+            self._depth_before_start = (t_s, float(depth_m))
             return
         self._advance(t_s)
         r = self._filter.update(self.depth_model, np.array([depth_m]))
@@ -176,7 +199,12 @@ class Localizer:
 
     def estimate(self, t_s: float) -> Estimate:
         if isinstance(self._filter, PositionEKF):
-            return Estimate(t_s, self._filter.x.copy(), self._filter.P.copy())
+            f = self._filter
+            if f.velocity is None:
+                return Estimate(t_s, f.x.copy(), f.P.copy())
+            d = f.dims
+            return Estimate(t_s, f.position.copy(), f.position_covariance.copy(), f.velocity.copy(),
+                            f.P[d:, d:].copy())
         x, P = self._filter.estimate()
         return Estimate(t_s, x, P)
 
@@ -185,10 +213,10 @@ class EMLocalizer(Localizer):
     """A :class:`Localizer` bound to one RSS model (the EM-only pipeline)."""
 
     def __init__(self, model, low, high, method="ekf", q_m2_per_s=0.01, n_particles=2000,
-                 seed=0, depth_model=None):
+                 seed=0, depth_model=None, process="random_walk"):
         self.model = model
         super().__init__(model.dims, low, high, method, q_m2_per_s, n_particles, seed,
-                         depth_model, max_components=max(model.n_beacons, 1))
+                         depth_model, max_components=max(model.n_beacons, 1), process=process)
 
     def add_rss(self, t_s: float, rss_db) -> Estimate | None:  # type: ignore[override]
         return super().add_rss(t_s, self.model, rss_db)

@@ -54,7 +54,8 @@ def _dims_and_plane(ds: Dataset, dims: int | None):
 def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibration_path=None,
            q_m2_per_s: float | None = None, n_particles: int = 2000, seed: int = 0,
            progress=None, tdoa_settings=None, surface_echo: str = "off", pace=None,
-           on_estimate=None, merge=None, start_near=None, first_beacon_search_s: float | None = None) -> ReplayResult:
+           on_estimate=None, merge=None, start_near=None, first_beacon_search_s: float | None = None,
+           process: str = "random_walk") -> ReplayResult:
     """Run every chain the dataset has. ``pace(t_s)`` is called before each measurement (the
     live path plays a dataset at recording speed with it) and ``on_estimate(estimate)`` after
     each estimate (the live path's sinks). ``merge(*sources)`` orders the sources' measurements
@@ -70,6 +71,8 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
 
     dims, plane = _dims_and_plane(ds, dims)
     has_em = ds.iq is not None or ds.rss_path is not None
+    if q_m2_per_s is None and process == "constant_velocity":
+        q_m2_per_s = 0.01               # m^2/s^3 (docs/replay.md: good on both bundled datasets)
     if q_m2_per_s is None:
         q_m2_per_s = 3e-3 if ds.audio is not None else 0.01
     size = np.asarray(ds.tank.tank.size_m)
@@ -77,7 +80,7 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
     depth_model = DepthModel(ds.depth_sigma_m) if ds.depth_path is not None else None
     n_em = len(ds.tank.em.beacons) if (has_em and ds.tank.em) else 1
     loc = Localizer(dims, low, high, method, q_m2_per_s, n_particles, seed, depth_model,
-                    max_components=max(n_em, 1))
+                    max_components=max(n_em, 1), process=process)
     cal_path = calibration_path or ds.calibration_path
     cal = load_calibration(cal_path) if cal_path else None
     depth = ds.depth()          # read (and so checked) even when a 2-D replay does not use it

@@ -155,3 +155,15 @@ def test_track_and_follow_commands(tmp_path, capsys):
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and message in err, err
     assert not (tmp_path / "none.json").exists()
+
+
+def test_circle_with_hippolocs_own_localization_in_the_loop():
+    """TDOAs of the example tank's schedule (and RSS readings) made online from the true
+    position, fused by the Localizer's constant-velocity EKF with a depth sensor: the
+    controller sees only the estimate and its velocity."""
+    ac = track(Circle(), default_vehicle(), Sensing.parse("acoustic"), seed=1)
+    e = np.linalg.norm(ac.measured_m - ac.states[:, :3], axis=1)
+    assert np.sqrt(np.mean(e ** 2)) < 0.03                        # the localization itself
+    assert ac.summary["position_rms_m"] < 0.07 and ac.summary["depth_rms_m"] < 0.03
+    em = track(Circle(), default_vehicle(), Sensing.parse("em"), seed=1).summary
+    assert em["position_rms_m"] < 0.15 and em["depth_rms_m"] < 0.03

@@ -101,3 +101,38 @@ def test_filters_are_consistent_small_monte_carlo(method):
     r = consistency(method, runs=8, duration_s=60.0, n_particles=1000)
     assert 1.6 < r["grand_mean"] < 2.5, r
     assert r["share_inside"] > 0.85, r
+
+
+def test_constant_velocity_ekf_is_consistent_small_monte_carlo():
+    # The seeded, small version of the constant-velocity part of studies/nees_consistency.py:
+    # 8 runs of 40 s of white-acceleration motion drawn by the study's own generator.
+    r = consistency("ekf", runs=8, duration_s=40.0, process="constant_velocity", q=1e-4)
+    assert 1.4 < r["grand_mean"] < 2.6, r
+    assert r["share_inside"] > 0.85, r
+
+
+def test_constant_velocity_ekf_estimates_the_velocity_and_predicts_the_position():
+    f = PositionEKF([1.0, 1.0], np.eye(2) * 0.01, 0.01, process="constant_velocity")
+    f.x[2:] = [0.2, -0.1]
+    f.predict(2.0)
+    np.testing.assert_allclose(f.position, [1.4, 0.8])
+    # Q of white acceleration: position variance grows by q dt^3 / 3 plus the velocity's
+    assert f.position_covariance[0, 0] == pytest.approx(0.01 + 4 * 0.25 + 0.01 * 8 / 3)
+    with pytest.raises(ValueError, match="process must be one of"):
+        PositionEKF([1.0, 1.0], np.eye(2), 0.01, process="jerk")
+
+
+def test_a_3d_start_takes_the_depth_sensor_so_coplanar_beacons_do_not_mirror_it():
+    """Four EM beacons in one plane (z = 0.4) see z = 0.75 and its mirror z = 0.05 alike; the
+    start must take the depth reading that came before the first RSS reading."""
+    from hippoloc.em.simulate import example_tank_path
+    from hippoloc.pipeline import Localizer
+
+    tank = load_tank_config(example_tank_path())
+    model = RssModel.from_config(tank.em, tank.water, dims=3)
+    rng = np.random.default_rng(0)
+    truth = np.array([2.2, 1.0, 0.75])
+    loc = Localizer(3, np.zeros(3), np.asarray(tank.tank.size_m), depth_model=DepthModel(0.01))
+    loc.add_depth(0.0, 0.75)
+    est = loc.add_rss(0.01, model, model.sample(truth, rng))
+    assert abs(est.x[2] - 0.75) < 0.1

@@ -68,3 +68,21 @@ def test_every_scenario_simulates_and_replays(tmp_path):
         ds = load_dataset(d)
         s = summarize(replay(ds, "pf"), ds.truth())
         assert s["readings"] > 100 and s["rmse_m"] < 0.15, (name, s)
+
+
+def test_replay_with_the_constant_velocity_model(tmp_path, capsys):
+    from hippoloc.cli import main
+
+    from conftest import REPO
+
+    ds = REPO / "datasets" / "em-rectangle-inside"
+    out_rw, out_cv = tmp_path / "rw.json", tmp_path / "cv.json"
+    assert main(["replay", str(ds), "--summary-json", str(out_rw)]) == 0
+    assert main(["replay", str(ds), "--process-model", "constant-velocity", "--summary-json", str(out_cv)]) == 0
+    import json
+
+    rw, cv = json.loads(out_rw.read_text()), json.loads(out_cv.read_text())
+    assert cv["rmse_m"] < rw["rmse_m"] and cv["within_2sigma"] > 0.8
+    capsys.readouterr()
+    assert main(["replay", str(ds), "--method", "pf", "--process-model", "constant-velocity"]) == 2
+    assert "constant-velocity works with --method ekf only" in capsys.readouterr().err

@@ -19,6 +19,7 @@ from .auxiliary import SurgeRollLaws
 from .paths import WaypointPath
 from .position_filter import DeadReckoningFilter
 
+LOCALIZATION_WARM_UP_S = 2.0   # localized at the start before setting off
 CONVERGED_M = 0.1       # "after first convergence": from the first time the error is below this
 
 
@@ -152,18 +153,25 @@ def follow(path: WaypointPath, vehicle: VehicleParams, controller: str = "rhsc",
 
 @dataclass(frozen=True)
 class Sensing:
-    """Where the controller's position comes from: ``ideal`` (the true state), or
+    """Where the controller's position comes from: ``ideal`` (the true state),
     ``noise:SIGMA`` (white fixes of SIGMA m per axis at ``fix_rate_hz``, fused with the
-    vehicle's measured velocity between fixes, position_filter.py)."""
+    vehicle's measured velocity between fixes, position_filter.py), or hippoloc's own
+    localization (``em``, ``acoustic``, ``fused``: measurements made online from the true
+    position in the tank config's beacons, localization_loop.py), whose position and
+    velocity (constant-velocity EKF) the controller then uses."""
 
     name: str = "ideal"
     sigma_m: float = 0.0
     fix_rate_hz: float = 10.0
 
+    @property
+    def localizer(self) -> bool:
+        return self.name in ("em", "acoustic", "fused")
+
     @staticmethod
     def parse(text: str) -> "Sensing":
-        if text == "ideal":
-            return Sensing()
+        if text in ("ideal", "em", "acoustic", "fused"):
+            return Sensing(text)
         if text.startswith("noise:"):
             try:
                 sigma = float(text.split(":", 1)[1])
@@ -172,19 +180,31 @@ class Sensing:
             if not np.isfinite(sigma) or sigma <= 0:
                 raise HippolocError(f"--localization {text!r}: noise:SIGMA needs a positive SIGMA in m")
             return Sensing(text, sigma)
-        raise HippolocError(f"--localization {text!r}: expected ideal or noise:SIGMA "
-                            "(em and acoustic in the loop are not built yet)")
+        raise HippolocError(f"--localization {text!r}: expected ideal, noise:SIGMA, em, acoustic or fused")
 
 
 def track(traj, vehicle: VehicleParams, sensing: Sensing = Sensing(), seed: int = 0,
-          dt_s: float = 0.01, gains=None) -> RunResult:
+          dt_s: float = 0.01, gains=None, tank=None) -> RunResult:
     """Geometric trajectory tracking (trajectory mode) on the in-process simulator, starting
-    on the trajectory (the flatness state at t = 0)."""
+    on the trajectory (the flatness state at t = 0). ``tank``: the tank config whose beacons
+    localize the vehicle when ``sensing`` is em/acoustic/fused (default: the example tank)."""
     from .geometric import GeometricController, GeometricGains
 
     rng = np.random.default_rng(seed)
+    localization = None
+    if sensing.localizer:
+        from ..config import load_tank_config
+        from ..em.simulate import example_tank_path
+        from .localization_loop import SimulatedLocalization
+
+        localization = SimulatedLocalization(tank or load_tank_config(example_tank_path()), sensing.name, rng,
+                                             start_s=-LOCALIZATION_WARM_UP_S)
     ctrl = GeometricController(vehicle, gains or GeometricGains())
     sim = VehicleSimulator(vehicle, ctrl.flatness.state(traj, 0.0))
+    if localization is not None:
+        # periodic references (circle, figure eight) were being flown before t = 0; a sampled
+        # one starts where it starts (its spline is held at t < 0)
+        localization.warm_up(lambda t: traj.position(t), dt_s)
     n = int(round(traj.duration_s / dt_s))
     per_fix = max(int(round(1.0 / (sensing.fix_rate_hz * dt_s))), 1)
     filt = DeadReckoningFilter(sim.x[0, POS], sensing.sigma_m) if sensing.sigma_m > 0 else None
@@ -196,7 +216,15 @@ def track(traj, vehicle: VehicleParams, sensing: Sensing = Sensing(), seed: int 
     for k in range(n + 1):
         x = sim.x[0]
         vel = quat_to_rot(x[QUAT]) @ x[VEL]
-        if filt is None:
+        vel_seen = None
+        if localization is not None:
+            est = localization.step(sim.t, x[POS])
+            if est is None:          # not localized yet: nothing to steer by, stay neutral
+                meas, vel_seen = x[POS] * np.nan, None
+            else:                    # the latest estimate, brought forward to now
+                meas = est.x + est.v * (sim.t - est.t_s)
+                vel_seen = est.v
+        elif filt is None:
             meas = x[POS]
         elif k % per_fix == 0:
             meas = filt.update(x[POS] + sensing.sigma_m * rng.standard_normal(3))
@@ -204,7 +232,10 @@ def track(traj, vehicle: VehicleParams, sensing: Sensing = Sensing(), seed: int 
             meas = filt.x.copy()
         xm = x.copy()
         xm[POS] = meas
-        u = ctrl.command(xm, r_ref[0, k], r_ref[1, k], r_ref[2, k], phi_ref[0, k], w_ref[k])
+        if np.all(np.isfinite(meas)):
+            u = ctrl.command(xm, r_ref[0, k], r_ref[1, k], r_ref[2, k], phi_ref[0, k], w_ref[k], vel_seen)
+        else:
+            u = np.zeros(4)
         ts.append(sim.t), xs.append(x.copy()), ms.append(meas), us.append(u)
         if k == n:
             sats.append(False)

@@ -1,0 +1,98 @@
+"""hippoloc's own localization in a simulated control loop: measurements generated online
+from the vehicle's true position with the shared measurement models and their noise (RSS
+readings of the tank's EM beacons, TDOAs of its acoustic schedule, a depth sensor), fused by
+the same Localizer that replay and live use, with the constant-velocity process model so that
+the controller gets a velocity too.
+
+EM: one reading of every beacon per 1/measurement_rate_hz of the tank config, drawn from
+RssModel.sample (URSM, the prior's sigma). Acoustic: one TDOA per schedule slot between the
+beacon that just sent and the one before it, with TDOA_SIGMA_S of noise (about what the
+acoustic chain measures on the bundled recordings: 5-6 mm RMSE). Depth: a pressure sensor at
+20 Hz with DEPTH_SIGMA_M, as the vehicle carries one (eq. 3.18 alone leaves the beacons'
+plane ambiguous in z).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import HippolocError
+
+TDOA_SIGMA_S = 3e-6          # ~4.4 mm of range difference in fresh water
+DEPTH_SIGMA_M = 0.01
+DEPTH_RATE_HZ = 20.0
+
+
+class SimulatedLocalization:
+    def __init__(self, tank, kind: str, rng: np.random.Generator, process: str = "constant_velocity",
+                 q: float | None = None, start_s: float = 0.0):
+        from ..acoustic.model import TdoaModel
+        from ..em.model import RssModel
+        from ..estimation.depth import DepthModel
+        from ..pipeline import Localizer
+
+        self.kind = kind
+        self.rng = rng
+        size = np.asarray(tank.tank.size_m, float)
+        self.em = self.acoustic = None
+        if kind in ("em", "fused"):
+            if tank.em is None:
+                raise HippolocError("--localization em: the tank config has no [em] section", tank.path)
+            self.em = RssModel.from_config(tank.em, tank.water, dims=3)
+            self.em_period = 1.0 / tank.em.processing.measurement_rate_hz
+        if kind in ("acoustic", "fused"):
+            if tank.acoustic is None:
+                raise HippolocError("--localization acoustic: the tank config has no [acoustic] section", tank.path)
+            from ..acoustic.sound_speed import water_sound_speed
+
+            ids = [b.id for b in tank.acoustic.beacons]
+            beacons = np.array([b.position_m for b in tank.acoustic.beacons])
+            c = water_sound_speed(tank.water.temperature_c, tank.water.salinity_psu)
+            self.acoustic = TdoaModel(beacons, c, 3, None, tuple(ids))
+            self.order = [ids.index(b) for b in tank.acoustic.schedule.order]
+            self.slot = tank.acoustic.schedule.slot_s
+        if self.em is None and self.acoustic is None:
+            raise HippolocError(f"--localization {kind!r}: expected em, acoustic or fused")
+        if q is None:
+            # white acceleration of 1 m^2/s^3: of 0.005-3 tried on the circle (em and acoustic),
+            # 0.5-3 track best (position RMS 8-10 cm em, 4-5 cm acoustic); below 0.02 the estimate
+            # lags the controlled vehicle and the loop diverges
+            q = 1.0 if process == "constant_velocity" else (3e-3 if self.acoustic is not None else 0.01)
+        self.depth = DepthModel(DEPTH_SIGMA_M)
+        self.loc = Localizer(3, np.zeros(3), size, "ekf", q, depth_model=self.depth,
+                             max_components=4, process=process)
+        self._next = {"em": start_s, "acoustic": start_s + self.slot if self.acoustic is not None else np.inf,
+                      "depth": start_s}
+        self._slot_index = 1
+        self.last = None
+        self.measurements = 0
+
+    def step(self, t_s: float, p_true: np.ndarray):
+        """Measurements due by t_s from the true position; the latest estimate (or None)."""
+        p = np.asarray(p_true, float)
+        # the depth first: a filter that starts from RSS readings takes it into its start
+        if t_s >= self._next["depth"]:
+            self._next["depth"] += 1.0 / DEPTH_RATE_HZ
+            self.loc.add_depth(t_s, p[2] + DEPTH_SIGMA_M * self.rng.standard_normal())
+        if self.em is not None and t_s >= self._next["em"]:
+            self._next["em"] += self.em_period
+            self.last = self.loc.add_rss(t_s, self.em, self.em.sample(p, self.rng)) or self.last
+            self.measurements += 1
+        if self.acoustic is not None and t_s >= self._next["acoustic"]:
+            self._next["acoustic"] += self.slot
+            n = len(self.order)
+            j, i = self.order[self._slot_index % n], self.order[(self._slot_index - 1) % n]
+            self._slot_index += 1
+            tau = float(self.acoustic.tdoa(p, i, j)) + TDOA_SIGMA_S * self.rng.standard_normal()
+            self.last = self.loc.add_tdoa(t_s, self.acoustic.pair(i, j, TDOA_SIGMA_S), tau) or self.last
+            self.measurements += 1
+        return self.last
+
+    def warm_up(self, position_of, dt_s: float) -> None:
+        """Localize the vehicle from start_s until 0 along ``position_of(t)`` (where it was
+        before the run: at rest at its start, or already on a periodic trajectory), so that the
+        filter has a position and a velocity when the controller takes over."""
+        t = self._next["depth"]
+        while t < -1e-9:
+            self.step(t, position_of(t))
+            t += dt_s
