@@ -1,9 +1,13 @@
 """A MAVLink vehicle in pure Python for tests and rehearsals (``hippoloc vehicle-sim``).
 
 It plays the autopilot's side of the link as ArduSub (MAV_TYPE_SUBMARINE,
-MAV_AUTOPILOT_ARDUPILOTMEGA) or PX4, with a simple kinematic vehicle (a speed limit, an
-acceleration limit, a first-order velocity lag; enough until the dynamics issue) that it moves
-by what it is told and reports as LOCAL_POSITION_NED at 10 Hz, and its armed state and mode in
+MAV_AUTOPILOT_ARDUPILOTMEGA) or PX4. The vehicle is the 6-DOF model (hippoloc/vehicle,
+docs/vehicle.md) driven by the autopilot's inner loops (hippoloc/control/inner_loops.py):
+attitude targets are tracked by the geometric attitude law, velocities (sent, or asked for by
+the autopilot's own position logic below, with its speed and acceleration limits) by a
+velocity loop that points the vehicle along the force it needs. ``dynamics="kinematic"`` keeps
+the earlier point mass (a speed limit, an acceleration limit, a first-order velocity lag). It
+reports LOCAL_POSITION_NED and ATTITUDE_QUATERNION at 10 Hz, and its armed state and mode in
 its heartbeat. It records every VISION_POSITION_ESTIMATE, GPS_INPUT, setpoint, MANUAL_CONTROL
 and GCS heartbeat it receives (with the time it received it), and reproduces the autopilot
 behaviours of FACTS.md:
@@ -78,6 +82,9 @@ class VehicleSim:
     velocity_lapse_s: float = 3.0                         # ArduSub: a velocity setpoint lasts this long
     offboard_loss_s: float = 1.0                          # PX4: no setpoint for this long in OFFBOARD
     offboard_warmup_s: float = 1.0                        # PX4: setpoints for this long before OFFBOARD
+    dynamics: str = "6dof"                                # or "kinematic"
+    vehicle_file: str | None = None                       # the 6-DOF vehicle (default: the bundled one)
+    attitude_timeout_s: float = 0.5                       # an attitude target older than this is dropped
     internal_errors: int = 0                              # ArduPilot's internal-error bitmask
     statustexts: list = field(default_factory=list)       # (t_wall, text) sent to the GCS
 
@@ -90,6 +97,20 @@ class VehicleSim:
         self.mode = "MANUAL"
         self.p = np.array(self.start_position_m, float)
         self.v = np.zeros(3)
+        self.q = np.array([1.0, 0.0, 0.0, 0.0])
+        self.w = np.zeros(3)
+        self._attitude = None                  # (time, q_wxyz, thrust) of the attitude target
+        if self.dynamics == "6dof":
+            from ..control.inner_loops import InnerLoops
+            from ..vehicle import default_vehicle, load_vehicle
+            from ..vehicle.dynamics import rest_state
+            from ..vehicle.simulator import VehicleSimulator
+
+            params = load_vehicle(self.vehicle_file) if self.vehicle_file else default_vehicle()
+            self.plant = VehicleSimulator(params, rest_state(self.p))
+            self.inner = InnerLoops(params)
+        elif self.dynamics != "kinematic":
+            raise ValueError("dynamics must be 6dof or kinematic")
         self._lock = threading.Lock()
         self.conns = [mavutil.mavlink_connection(u, source_system=self.system_id, source_component=1,
                                                  dialect="ardupilotmega")
@@ -162,11 +183,12 @@ class VehicleSim:
             with self._lock:
                 self._failsafe(now)
                 self._step(now)
-                p, v = self.p.copy(), self.v.copy()
+                p, v, q, w = self.p.copy(), self.v.copy(), self.q.copy(), self.w.copy()
             k += 1
             if k % 5 == 0:
                 ms = int(now * 1000) & 0xFFFFFFFF
                 self._broadcast(lambda c: c.mav.local_position_ned_send(ms, *p, *v))
+                self._broadcast(lambda c: c.mav.attitude_quaternion_send(ms, *q, *w))
 
     def _failsafe(self, now: float) -> None:
         if self._ap == "px4":
@@ -212,11 +234,37 @@ class VehicleSim:
         return np.zeros(3)     # POSHOLD, AUTO.LOITER and the rest: hold
 
     def _step(self, now: float) -> None:
-        demand = self._demand(now)
-        self.v += (demand - self.v) * min(TICK_S / VELOCITY_LAG_S, 1.0)
-        self.p = self.p + self.v * TICK_S
-        if self.p[2] < 0:            # the surface
-            self.p[2], self.v[2] = 0.0, 0.0
+        if self.dynamics == "kinematic":
+            demand = self._demand(now)
+            self.v += (demand - self.v) * min(TICK_S / VELOCITY_LAG_S, 1.0)
+            self.p = self.p + self.v * TICK_S
+            if self.p[2] < 0:            # the surface
+                self.p[2], self.v[2] = 0.0, 0.0
+            return
+        from ..vehicle.attitude import quat_to_rot
+
+        x = self.plant.x[0]
+        att = self._attitude
+        if (self.armed and self.mode in ("GUIDED", "OFFBOARD") and att is not None
+                and now - att[0] <= self.attitude_timeout_s):
+            # PX4: normalised thrust; ArduSub reads it as a climb rate: no forward thrust
+            thrust = att[2] * self.inner.full_thrust_n if self._ap == "px4" else 0.0
+            u = self.inner.attitude(x, att[1], thrust)
+        elif self.armed:
+            u = self.inner.velocity(x, self._demand(now))
+        else:
+            u = np.zeros(4)          # disarmed: thrusters off
+        self.plant.step(u, TICK_S)
+        x = self.plant.x[0]
+        if x[2] < 0:                 # the surface: no higher, and no speed upwards
+            R = quat_to_rot(x[3:7])
+            vw = R @ x[7:10]
+            vw[2] = max(vw[2], 0.0)
+            self.plant.x[0, 2] = 0.0
+            self.plant.x[0, 7:10] = R.T @ vw
+            x = self.plant.x[0]
+        R = quat_to_rot(x[3:7])
+        self.p, self.v, self.q, self.w = x[:3].copy(), R @ x[7:10], x[3:7].copy(), x[10:13].copy()
 
     # -- what the vehicle hears -----------------------------------------------------------
     INTERNAL_ERROR_CONSTRAINT_NAN = 0x400
@@ -259,7 +307,7 @@ class VehicleSim:
         if ok:
             self.mode = name
             if name not in ("GUIDED", "OFFBOARD"):
-                self._target = self._velocity = None
+                self._target = self._velocity = self._attitude = None
         self._ack(conn, msg.command, m.MAV_RESULT_ACCEPTED if ok else m.MAV_RESULT_DENIED)
 
     def _position_target(self, msg, now: float) -> None:
@@ -270,9 +318,10 @@ class VehicleSim:
             return                             # towards OFFBOARD's warm-up and ignores them
         if not msg.type_mask & 0b111:           # position used
             self._target = (now, np.array([msg.x, msg.y, msg.z]))
-            self._velocity = None
+            self._velocity = self._attitude = None
         elif not msg.type_mask & 0b111000:      # velocity used
             self._velocity = (now, np.array([msg.vx, msg.vy, msg.vz]))
+            self._attitude = None
 
     def _receive(self, conn) -> None:
         m = self._mavutil.mavlink
@@ -295,6 +344,9 @@ class VehicleSim:
                 elif kind == "SET_ATTITUDE_TARGET":
                     self.attitude_targets.append((now, tuple(msg.q), msg.thrust))
                     self._setpoint_times.append(now)
+                    if self.mode in ("GUIDED", "OFFBOARD"):
+                        self._attitude = (now, np.array(msg.q, float), float(msg.thrust))
+                        self._velocity = self._target = None
                 elif kind == "SET_GPS_GLOBAL_ORIGIN":
                     self.ekf_origins.append((now, msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000))
                 elif kind == "GPS_INPUT":

@@ -148,7 +148,7 @@ def test_track_and_follow_commands(tmp_path, capsys):
     capsys.readouterr()
     for argv, message in [(["follow", str(tmp_path / "none.toml")], "path file not found"),
                           (["follow", str(TABLE), "--mavlink", "udpout:127.0.0.1:1"], "--mavlink: commanding a vehicle"),
-                          (["track", "circle", "--localization", "em"], "--localization 'em': expected ideal or noise:SIGMA"),
+                          (["track", "circle", "--localization", "gps"], "--localization 'gps': expected ideal, noise:SIGMA, em, acoustic or fused"),
                           (["track", "circle", "--localization", "noise:-1"], "noise:SIGMA needs a positive SIGMA"),
                           (["track", "circle", "--vehicle", str(tmp_path / "v.toml")], "vehicle file not found")]:
         assert main(argv) == 2

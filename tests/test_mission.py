@@ -64,7 +64,9 @@ def test_mission_runs_to_the_end_and_leaves_the_vehicle_disarmed(tmp_path, autop
         sim.stop()
     assert logs[-2:] == ["mission complete", "disarmed"] and not sim.armed
     assert sim.p[2] <= 0.2 + 0.1                              # surfaced (PX4: to the margin)
-    assert abs(sim.p[1] - 1.2) < 0.06 and abs(sim.p[0] - 1.3) < 0.06
+    # the last goto's 5 cm, plus what the underactuated 6-DOF vehicle drifts while it pitches
+    # up to surface (it cannot rise straight up without turning)
+    assert abs(sim.p[1] - 1.2) < 0.1 and abs(sim.p[0] - 1.3) < 0.1
     positions = [t for t in sim.targets if t[1] & 0b111 == 0]
     if autopilot == "ardusub":
         # each waypoint sent once (a repeat would restart ArduSub's trajectory), in GUIDED
