@@ -141,6 +141,8 @@ class MavlinkLink:
         self.origins_sent = 0
         self.custom_mode: int | None = None
         self.position = None          # (monotonic time, xyz) of the last LOCAL_POSITION_NED
+        self.velocity = None          # (monotonic time, vxyz) of the same message
+        self.attitude = None          # (monotonic time, q_wxyz, body rates) of ATTITUDE_QUATERNION
         self.target_system = 1        # the autopilot's system id, once its heartbeat came
         self._box = None              # setpoints must lie in it (set_box)
         self._last_target = None      # the last position setpoint sent
@@ -269,7 +271,12 @@ class MavlinkLink:
                 self.armed = bool(msg.base_mode & 128)       # MAV_MODE_FLAG_SAFETY_ARMED
                 self.custom_mode = int(msg.custom_mode)
             elif kind == "LOCAL_POSITION_NED":
-                self.position = (time.monotonic(), np.array([msg.x, msg.y, msg.z]))
+                now = time.monotonic()
+                self.position = (now, np.array([msg.x, msg.y, msg.z]))
+                self.velocity = (now, np.array([msg.vx, msg.vy, msg.vz]))
+            elif kind == "ATTITUDE_QUATERNION":
+                self.attitude = (time.monotonic(), np.array([msg.q1, msg.q2, msg.q3, msg.q4]),
+                                 np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed]))
             elif kind == "COMMAND_ACK":
                 self._acks.put(msg)
             elif kind == "STATUSTEXT" and msg.get_srcSystem() == self.target_system:

@@ -85,6 +85,7 @@ class VehicleSim:
     dynamics: str = "6dof"                                # or "kinematic"
     vehicle_file: str | None = None                       # the 6-DOF vehicle (default: the bundled one)
     attitude_timeout_s: float = 0.5                       # an attitude target older than this is dropped
+    report_position: bool = True                          # False: LOCAL_POSITION_NED stops (a lost fix)
     internal_errors: int = 0                              # ArduPilot's internal-error bitmask
     statustexts: list = field(default_factory=list)       # (t_wall, text) sent to the GCS
 
@@ -187,7 +188,8 @@ class VehicleSim:
             k += 1
             if k % 5 == 0:
                 ms = int(now * 1000) & 0xFFFFFFFF
-                self._broadcast(lambda c: c.mav.local_position_ned_send(ms, *p, *v))
+                if self.report_position:
+                    self._broadcast(lambda c: c.mav.local_position_ned_send(ms, *p, *v))
                 self._broadcast(lambda c: c.mav.attitude_quaternion_send(ms, *q, *w))
 
     def _failsafe(self, now: float) -> None:

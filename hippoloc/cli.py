@@ -37,7 +37,10 @@ EXAMPLES = {
               "--localization noise:0.05 --out run.csv"),
     "follow": ("example:\n  hippoloc follow hippoloc/examples/paths/thesis-table-2.1.toml "
                "--controller rhsc --scenario realistic --seed 1 --plot follow.png\n"
-               "  hippoloc follow hippoloc/examples/paths/tank-loop.toml --controller alos"),
+               "  hippoloc follow hippoloc/examples/paths/tank-loop.toml --controller alos\n"
+               "  hippoloc vehicle-sim --autopilot px4 --start 0.8 0.6 0.5 &\n"
+               "  hippoloc follow hippoloc/examples/paths/tank-loop.toml --mavlink udpout:127.0.0.1:14550 "
+               "--localization acoustic"),
 }
 
 
@@ -280,7 +283,8 @@ def _parser() -> argparse.ArgumentParser:
         sp.add_argument("--vehicle", type=Path, help="vehicle file (TOML, docs/vehicle.md; default: "
                                                      "the bundled HippoCampus)")
         sp.add_argument("--seed", type=int, default=0, help="seed of the position noise (default 0)")
-        sp.add_argument("--mavlink", metavar="URL", help="command a vehicle over MAVLink (not built yet)")
+        sp.add_argument("--mavlink", metavar="URL", help="command a vehicle over MAVLink (follow; "
+                                                         "docs/control.md says what each autopilot gets)")
         sp.add_argument("--out", type=Path, help="time series CSV (state, what the controller saw, inputs)")
         sp.add_argument("--plot", type=Path, help="figure (PNG/PDF/SVG)")
         sp.add_argument("--summary-json", type=Path, help="the summary as JSON (docs/control.md)")
@@ -308,6 +312,14 @@ def _parser() -> argparse.ArgumentParser:
     fo.add_argument("--controller", choices=("rhsc", "alos"), default="rhsc")
     fo.add_argument("--scenario", choices=("ideal", "realistic"), default="ideal")
     loop_options(fo)
+    fo.add_argument("--localization", choices=("autopilot", "em", "acoustic", "fused"), default="autopilot",
+                    help="with --mavlink: the autopilot's LOCAL_POSITION_NED, or hippoloc's own "
+                         "localization on the tank's beacons (measurements made from that position)")
+    fo.add_argument("--tank", type=Path, help="with --localization: the tank config (default: the path's domain)")
+    fo.add_argument("--signing-key", type=Path, help="MAVLink 2 signing key file (32 bytes, mode 600)")
+    fo.add_argument("--allow-unsigned", action="store_true",
+                    help="allow commanding over a network link without signing")
+    fo.add_argument("--wait", type=float, default=10.0, help="seconds to wait for the autopilot (default 10)")
 
     ck = sub.add_parser("check", help="validate a tank config or a dataset",
                         description="Load and validate a tank config (TOML) or a dataset "
@@ -343,7 +355,8 @@ def _track(args) -> int:
 def _follow(args) -> int:
     from .control.commands import run_follow
 
-    return run_follow(args)
+    args.signing_key_bytes = _signing_key(args) if args.mavlink else None
+    return run_follow(args, log=lambda m: print(m, file=sys.stderr) if args.mavlink else print(m))
 
 
 def _simulate(args) -> int:

@@ -40,6 +40,7 @@ class ALOS:
         self.attitude = GeometricController(model)
         self.limit = np.inf if torque_limit_nm is None else float(torque_limit_nm)
         self.segment = 0
+        self.q_des = np.array([1.0, 0.0, 0.0, 0.0])
         self.beta_hat = 0.0
         self.alpha_hat = 0.0
 
@@ -61,7 +62,8 @@ class ALOS:
         theta_d = pi_v + self.alpha_hat + np.arctan(z_e / D)
         self.beta_hat += self.Ts_s * self.gamma * D * y_e / np.hypot(D, y_e)
         self.alpha_hat += self.Ts_s * self.gamma * D * z_e / np.hypot(D, z_e)
-        R_des = quat_to_rot(quat_from_euler(0.0, theta_d, chi_d))
+        self.q_des = quat_from_euler(0.0, theta_d, chi_d)     # what goes to an autopilot
+        R_des = quat_to_rot(self.q_des)
         u = self.attitude.attitude_torque(x_meas, R_des, np.zeros(3))
         u3, u4 = u[1], u[2]
         return np.clip(np.array([u3, u4]), -self.limit, self.limit)

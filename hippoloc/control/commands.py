@@ -49,8 +49,8 @@ def _print_summary(summary: dict, log) -> None:
 
 def _check_mavlink(args) -> None:
     if getattr(args, "mavlink", None):
-        raise HippolocError("--mavlink: commanding a vehicle from track/follow is not built yet; "
-                            "run without it to use the in-process simulator")
+        raise HippolocError("--mavlink: trajectory tracking over MAVLink is not built yet (follow "
+                            "has it); run without it to use the in-process simulator")
 
 
 def run_track(args, log=print) -> int:
@@ -74,14 +74,58 @@ def run_track(args, log=print) -> int:
     return 0
 
 
+def run_follow_mavlink(args, vehicle, wpath, log) -> int:
+    """``follow --mavlink``: hippoloc's outer loop, the vehicle over the link (mavlink_loop.py)."""
+    from ..config import load_tank_config
+    from ..drivers.mavlink_link import MavlinkLink, commanding_allowed
+    from ..live import sigterm_as_interrupt
+    from .mavlink_loop import follow_over_mavlink
+
+    key = args.signing_key_bytes
+    if not commanding_allowed(args.mavlink, key is not None, args.allow_unsigned):
+        raise HippolocError(f"refusing to command over {args.mavlink!r} without MAVLink signing: "
+                            "give --signing-key, or --allow-unsigned")
+    tank = None
+    if args.localization != "autopilot":
+        tank_file = args.tank or wpath.tank_file
+        if tank_file is None:
+            raise HippolocError(f"--localization {args.localization} needs the tank's beacons: give "
+                                "--tank, or name the tank in the path file's [domain]")
+        tank = load_tank_config(tank_file)
+    link = MavlinkLink(args.mavlink, signing_key=key, allow_unsigned_commands=args.allow_unsigned)
+    try:
+        with sigterm_as_interrupt():
+            log(f"autopilot: {link.wait_autopilot(args.wait)} on {args.mavlink}")
+            run = follow_over_mavlink(wpath, vehicle, link, args.controller, args.localization, tank,
+                                      seed=args.seed, margin_m=max(wpath.margin_m, 0.1), log=log)
+    except KeyboardInterrupt:
+        log("stopped: vehicle left neutral")
+        return 130
+    finally:
+        link.close()
+    log(f"follow {wpath.name} with {args.controller} over {args.mavlink} (localization {args.localization}):")
+    _print_summary(run.summary, log)
+    if args.summary_json:
+        from ..atomic import write_text_atomic
+
+        write_text_atomic(args.summary_json, json.dumps(run.summary, indent=2) + "\n")
+    return 0
+
+
 def run_follow(args, log=print) -> int:
     from .closed_loop import Scenario, follow
     from .paths import load_path
     from .plots import plot_follow
 
-    _check_mavlink(args)
     vehicle = _vehicle(args.vehicle)
     wpath = load_path(args.path)
+    if args.mavlink:
+        if args.scenario != "ideal" or args.out or args.plot:
+            raise HippolocError("--mavlink: --scenario, --out and --plot are for the in-process "
+                                "simulator (the vehicle is real, or vehicle-sim)")
+        return run_follow_mavlink(args, vehicle, wpath, log)
+    if args.localization != "autopilot":
+        raise HippolocError("--localization is for --mavlink runs; in process, --scenario sets the sensing")
     scenario = Scenario.named(args.scenario)
     res = follow(wpath, vehicle, args.controller, scenario, seed=args.seed)
     log(f"follow {wpath.name} with {args.controller} ({args.scenario}, {vehicle.name}, seed {args.seed}):")

@@ -26,6 +26,8 @@ class WaypointPath:
     names: tuple = ()
     name: str = "path"
     source: str = field(default="", compare=False)
+    tank_file: str | None = field(default=None, compare=False)   # the domain's tank config, if named
+    margin_m: float = 0.0                    # kept free along every wall of the domain
 
     def __post_init__(self):
         w = np.asarray(self.waypoints_m, float)
@@ -120,6 +122,7 @@ def load_path(path: str | Path) -> WaypointPath:
         speed = top.get("speed_m_s", "float", 0.5)
         start = top.get("start_m", "vec3", None)
         dom = top.table("domain")
+        tank_file = None
         if dom.has("tank"):
             tank_file = dom.existing_path("tank")
             size = load_tank_config(tank_file).tank.size_m
@@ -143,6 +146,7 @@ def load_path(path: str | Path) -> WaypointPath:
             if why:
                 raise ConfigValueError("start_m", why)
         top.finish()
-        return WaypointPath(np.array(wps, float), speed, start, tuple(size), tuple(names), name, str(path))
+        return WaypointPath(np.array(wps, float), speed, start, tuple(size), tuple(names), name, str(path),
+                            None if tank_file is None else str(tank_file), margin)
     except ConfigValueError as exc:
         raise HippolocError(str(exc), path) from None

@@ -72,6 +72,7 @@ class RHSC:
         self.lb = -np.inf if lim is None else -float(lim)
         self.ub = np.inf if lim is None else float(lim)
         self.solve_times_s: list[float] = []
+        self.plan = self.U
         self.iterations: list[int] = []
 
     # -- the prediction -------------------------------------------------------------------
@@ -95,6 +96,22 @@ class RHSC:
                  self.cfg.Ts_s, self.cfg.substeps, self.cfg.rho, self.path.speed_m_s, np.sqrt(self.cfg.progress_weight),
                  np.sqrt(self.cfg.input_weight), out)
         return out
+
+    def predict(self, x0: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """The model's states (N + 1, 13) under the plan U (N, 2) from x0: the same Euler
+        prediction as the cost, for what the MAVLink outer loop sends (the attitude and the
+        velocity the plan leads to)."""
+        h = self.cfg.Ts_s / self.cfg.substeps
+        xs = [np.asarray(x0, float).copy()]
+        x = xs[0].copy()
+        for j in range(self.cfg.N):
+            for _ in range(self.cfg.substeps):
+                a = self.aux.inputs(x)
+                tau = np.array([a[0], 0.0, 0.0, a[1], U[j, 0] + a[2], U[j, 1] + a[3]])
+                x = x + h * self.dyn.rhs(x, tau)
+                x[3:7] /= np.linalg.norm(x[3:7])
+            xs.append(x.copy())
+        return np.array(xs)
 
     # -- the solvers ----------------------------------------------------------------------
     def _gauss_newton(self, x0: np.ndarray, U0: np.ndarray) -> tuple[np.ndarray, int]:
@@ -161,6 +178,7 @@ class RHSC:
         self.solve_times_s.append(time.perf_counter() - t0)
         self.iterations.append(its)
         self.U = np.vstack([U[1:], U[-1:]])                      # shifted warm start
+        self.plan = U
         return U[0]
 
 

@@ -1,0 +1,201 @@
+"""Path following with the outer loop in hippoloc and the vehicle on the other end of a
+MAVLink link (``hippoloc follow PATH --mavlink URL``): a PX4 or ArduSub, or ``hippoloc
+vehicle-sim``, which runs the autopilots' inner loops on the 6-DOF model.
+
+Every Ts the loop reads the autopilot's LOCAL_POSITION_NED and ATTITUDE_QUATERNION, localizes
+(``localization``: ``autopilot`` takes the autopilot's position; ``em``/``acoustic``/``fused``
+runs hippoloc's own Localizer on measurements made from that position with the tank's beacons,
+control/localization_loop.py, and sends its estimates back as VISION_POSITION_ESTIMATE), runs
+the path follower on the estimate and sends what the autopilot takes (docs/control.md):
+
+- PX4 (OFFBOARD): SET_ATTITUDE_TARGET: the attitude the follower's plan leads to four steps
+  ahead (RHSC: its own prediction; ALOS: its desired pitch and course) and the surge law's
+  thrust, normalised by the four thrusters' full thrust. Lost: the torques themselves (PX4's
+  attitude loop makes its own), the roll law (PX4 holds roll 0 from the quaternion).
+- ArduSub (GUIDED): SET_POSITION_TARGET_LOCAL_NED velocity: the velocity the plan leads to
+  at the horizon's end (RHSC) or u_des along the desired pitch and course (ALOS). Lost: the attitude and thrust
+  feed-forward; ArduSub's velocity controller decides how to turn.
+
+Failsafes: no estimate for ``lost_after_s`` (default 0.5 s), an estimate sigma above
+``max_sigma_m``, an estimate outside the domain box less its margin, or the autopilot gone:
+the loop stops following and holds neutral (PX4: a zero-velocity setpoint; ArduSub: a zero
+velocity in GUIDED, which otherwise keeps the last one for 3 s, and a centred MANUAL_CONTROL)
+at every Ts until the position is back, and says why. The
+link's signing, keep-alives and tank-box checks apply as for missions.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import HippolocError
+from ..vehicle.attitude import quat_to_rot
+from ..vehicle.dynamics import STATE_SIZE
+from .paths import WaypointPath
+
+# How far along RHSC's plan the setpoint is taken (steps of Ts): the autopilot's own loops lag
+# the plan, so a setpoint from further ahead anticipates. Measured on a tank path (90-degree
+# corners, 0.3 m/s, vehicle-sim): PX4 attitude at 2 / 4 / 8 steps: cross-track RMS 0.19 / 0.08 /
+# 0.08 m; ArduSub velocity at 2 / 4 / 8 steps: 0.30 / 0.09 / 0.04 m.
+LEAD_STEPS_PX4 = 4
+LEAD_STEPS_ARDUSUB = 8
+
+
+@dataclass
+class LinkRun:
+    t_s: list = field(default_factory=list)          # loop time since the start
+    true_m: list = field(default_factory=list)       # the autopilot's position
+    seen_m: list = field(default_factory=list)       # what the follower used
+    holds: list = field(default_factory=list)        # (t_s, reason) of each neutral hold begun
+    summary: dict = field(default_factory=dict)
+
+
+def _state(link) -> tuple[np.ndarray, float] | None:
+    """The 13-state from the autopilot's reports and the age of its position (s)."""
+    if link.position is None or link.attitude is None or link.velocity is None:
+        return None
+    t_pos, p = link.position
+    _, v_world = link.velocity
+    _, q, w = link.attitude
+    x = np.zeros(STATE_SIZE)
+    x[:3] = p
+    x[3:7] = q / np.linalg.norm(q)
+    x[7:10] = quat_to_rot(x[3:7]).T @ v_world
+    x[10:] = w
+    return x, time.monotonic() - t_pos
+
+
+def follow_over_mavlink(path: WaypointPath, model, link, controller: str = "rhsc",
+                        localization: str = "autopilot", tank=None, seed: int = 0,
+                        max_time_s: float | None = None, lost_after_s: float = 0.5,
+                        max_sigma_m: float = 0.5, margin_m: float = 0.1, arm: bool = True,
+                        log=print, stop=None) -> LinkRun:
+    """Run the path on a connected ``link`` (its autopilot already known). ``stop()``: a test's
+    or a signal's way to end it early. Leaves the vehicle neutral (and disarmed if it armed it)."""
+    from ..config import outside_inner_box
+    from .alos import ALOS
+    from .auxiliary import SurgeRollLaws
+    from .rhsc import RHSC, RHSCSettings
+
+    px4 = link.autopilot == "px4"
+    Ts = 0.1
+    ctrl = RHSC(model, path, RHSCSettings()) if controller == "rhsc" else ALOS(model, path)
+    aux = SurgeRollLaws(model, path.speed_m_s)
+    full_thrust = 4 * model.max_thrust_n
+    loc = None
+    if localization != "autopilot":
+        from .localization_loop import SimulatedLocalization
+
+        if tank is None:
+            raise HippolocError(f"--localization {localization}: needs a tank config (the path's "
+                                "domain = a tank, or --tank)")
+        loc = SimulatedLocalization(tank, localization, np.random.default_rng(seed))
+    run = LinkRun()
+    link.set_box(path.domain_m, margin_m)
+    if not px4:
+        link.keep_alive(True)
+    t0 = time.monotonic()
+    if max_time_s is None:
+        max_time_s = 2 * path.length_m / path.speed_m_s + 20.0
+    armed_here = False
+    hold_reason = None
+
+    def hold(reason: str, t: float) -> None:
+        nonlocal hold_reason
+        if hold_reason != reason:
+            log(f"neutral hold: {reason}")
+            run.holds.append((t, reason))
+        hold_reason = reason
+        if not px4:
+            # in GUIDED, ArduSub ignores pilot input for motion and keeps a velocity setpoint
+            # for 3 s: a hold is a zero velocity (the MANUAL_CONTROL keeps its failsafe fed)
+            link.send_velocity((0.0, 0.0, 0.0))
+        link.send_neutral()
+
+    try:
+        # PX4 enters OFFBOARD only after a setpoint stream: neutral for 1.5 s first
+        if px4:
+            warm = time.monotonic() + 1.5
+            while time.monotonic() < warm:
+                link.send_neutral()
+                time.sleep(0.1)
+        if arm:
+            if not link.arm(True):
+                said = f" (it said: {link.statustexts[-1]})" if link.statustexts else ""
+                raise HippolocError(f"the autopilot did not accept arming{said}")
+            armed_here = True
+        link.set_mode("setpoints")
+        next_tick = time.monotonic()
+        while True:
+            now = time.monotonic()
+            t = now - t0
+            if t > max_time_s or (stop is not None and stop()):
+                break
+            got = _state(link)
+            est_x, est_sigma = None, None
+            if got is not None:
+                x, age = got
+                if loc is not None and age <= lost_after_s:
+                    e = loc.step(t, x[:3])
+                    if e is not None and t - e.t_s <= lost_after_s:
+                        est_x = e.x + e.v * (t - e.t_s)
+                        est_sigma = float(np.sqrt(np.linalg.eigvalsh(e.P).max()))
+                        link.send_position(int(time.time() * 1e6), e.x, e.P)
+                elif loc is None and age <= lost_after_s:
+                    est_x, est_sigma = x[:3], 0.0
+            if not link.autopilot_alive:
+                hold("the autopilot is silent", t)
+            elif est_x is None:
+                hold(f"no position for more than {lost_after_s:g} s", t)
+            elif est_sigma > max_sigma_m:
+                hold(f"position sigma {est_sigma:.2f} m above {max_sigma_m:g} m", t)
+            elif outside_inner_box(est_x, path.domain_m, margin_m):
+                hold("the vehicle is outside the domain box less its margin", t)
+            else:
+                if hold_reason is not None:
+                    log("position back: following again")
+                hold_reason = None
+                xm = x.copy()
+                xm[:3] = est_x
+                run.t_s.append(t), run.true_m.append(x[:3].copy()), run.seen_m.append(est_x.copy())
+                if path.finished(x[:3], path.next_segment(est_x, ctrl.segment)):
+                    break
+                torques = ctrl.control(xm)
+                if controller == "rhsc":
+                    ahead = ctrl.predict(xm, ctrl.plan)[LEAD_STEPS_PX4 if px4 else LEAD_STEPS_ARDUSUB]
+                    q_cmd, v_cmd = ahead[3:7], quat_to_rot(ahead[3:7]) @ ahead[7:10]
+                else:
+                    q_cmd = ctrl.q_des
+                    v_cmd = quat_to_rot(q_cmd)[:, 0] * path.speed_m_s
+                if px4:
+                    u1 = float(aux.inputs(xm)[0])
+                    link.send_attitude_target(q_cmd / np.linalg.norm(q_cmd), float(np.clip(u1 / full_thrust, 0, 1)))
+                else:
+                    link.send_velocity(v_cmd)
+                del torques
+            next_tick += Ts
+            time.sleep(max(next_tick - time.monotonic(), 0.0))
+    finally:
+        try:
+            if not px4:
+                link.send_velocity((0.0, 0.0, 0.0))
+            link.send_neutral()
+            if armed_here:
+                link.arm(False)
+        except Exception:  # noqa: BLE001 - the link may be gone; nothing more to do
+            pass
+    true_m, seen_m = np.array(run.true_m), np.array(run.seen_m)
+    if len(true_m):
+        e = path.cross_track(true_m)
+        below = np.nonzero(e < 0.1)[0]
+        after = e[below[0]:] if below.size else e
+        run.summary = {"cross_track_rms_m": float(np.sqrt(np.mean(after ** 2))),
+                       "cross_track_max_m": float(after.max()),
+                       "localization_rms_m": float(np.sqrt(np.mean(np.sum((seen_m - true_m) ** 2, 1)))),
+                       "reached_end": bool(path.finished(true_m[-1], path.next_segment(true_m[-1], ctrl.segment))),
+                       "duration_s": float(run.t_s[-1]), "holds": len(run.holds),
+                       "controller": controller, "autopilot": link.autopilot, "localization": localization}
+    return run

@@ -1,0 +1,83 @@
+"""Path following closed over MAVLink: hippoloc's outer loop (RHSC on hippoloc's own acoustic
+localization) against the test vehicle on the 6-DOF model, as PX4 and as ArduSub, over real
+loopback UDP; the position stream dropped mid-path must end in a neutral hold within 1 s."""
+
+import socket
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pymavlink", reason="pymavlink is part of the test extras")
+
+from hippoloc.config import load_tank_config  # noqa: E402
+from hippoloc.control.mavlink_loop import follow_over_mavlink  # noqa: E402
+from hippoloc.control.paths import WaypointPath  # noqa: E402
+from hippoloc.drivers.mavlink_link import MavlinkLink  # noqa: E402
+from hippoloc.drivers.mavlink_vehicle_sim import VehicleSim  # noqa: E402
+from hippoloc.vehicle import default_vehicle  # noqa: E402
+
+from conftest import REPO  # noqa: E402
+
+DROP_AT_S = 6.5
+
+
+def _port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardusub"])
+def test_follow_over_mavlink_with_hippolocs_localization_and_a_dropped_stream(autopilot):
+    path = WaypointPath(np.array([[0.8, 0.8, 0.5], [2.6, 0.8, 0.5], [2.6, 1.6, 0.6]]), 0.3,
+                        (0.8, 0.6, 0.5), (4.0, 2.4, 1.2))
+    tank = load_tank_config(REPO / "hippoloc" / "examples" / "tank.toml")
+    port = _port()
+    sim = VehicleSim(f"udpin:127.0.0.1:{port}", autopilot, start_position_m=(0.8, 0.6, 0.5)).start()
+    link = MavlinkLink(f"udpout:127.0.0.1:{port}")
+    dropped = {}
+    t0 = time.monotonic()
+
+    def stop():
+        # the loop's own clock: drop the autopilot's position reports at DROP_AT_S, end 2 s later
+        t = time.monotonic() - t0
+        if t > DROP_AT_S and not dropped:
+            sim.report_position = False
+            dropped["t_wall"] = time.monotonic()
+        return t > DROP_AT_S + 2.0
+
+    logs = []
+    try:
+        link.wait_autopilot(5.0)
+        t0 = time.monotonic()
+        run = follow_over_mavlink(path, default_vehicle(), link, "rhsc", "acoustic", tank=tank,
+                                  log=logs.append, stop=stop)
+    finally:
+        link.close()
+        sim.stop()
+    s = run.summary
+    assert s["localization_rms_m"] < 0.05, s
+    assert s["cross_track_rms_m"] <= 0.15, s
+    # the hold: the first neutral setpoint after the drop within 1 s, and nothing else after it
+    drop = dropped["t_wall"]
+    neutral = [t for t in sim.targets if t[0] > drop and t[1] & 0b111 and np.allclose(t[5:8], 0.0)]
+    assert neutral and neutral[0][0] - drop <= 1.0, (neutral[:1], drop)
+    after = [t for t in sim.targets if t[0] > neutral[0][0] and not np.allclose(t[5:8], 0.0)]
+    assert not after and not [a for a in sim.attitude_targets if a[0] > neutral[0][0]]
+    assert any("no position" in m for m in logs)
+    assert not sim.armed                               # disarmed at the end
+
+
+def test_follow_over_mavlink_refuses_bad_combinations_before_opening_the_link(capsys):
+    from hippoloc.cli import main
+
+    table = str(REPO / "hippoloc" / "examples" / "paths" / "thesis-table-2.1.toml")
+    for argv, message in [
+            (["follow", table, "--mavlink", "udpout:10.1.2.3:14550"], "refusing to command over 'udpout:10.1.2.3:14550' without MAVLink signing"),
+            (["follow", table, "--mavlink", "udpout:127.0.0.1:9", "--localization", "em"], "--localization em needs the tank's beacons"),
+            (["follow", table, "--mavlink", "udpout:127.0.0.1:9", "--scenario", "realistic"], "--mavlink: --scenario, --out and --plot are for the in-process"),
+            (["follow", table, "--localization", "acoustic"], "--localization is for --mavlink runs")]:
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and message in err, err
