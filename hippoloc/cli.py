@@ -312,9 +312,10 @@ def _parser() -> argparse.ArgumentParser:
     fo.add_argument("--controller", choices=("rhsc", "alos"), default="rhsc")
     fo.add_argument("--scenario", choices=("ideal", "realistic"), default="ideal")
     loop_options(fo)
-    fo.add_argument("--localization", choices=("autopilot", "em", "acoustic", "fused"), default="autopilot",
-                    help="with --mavlink: the autopilot's LOCAL_POSITION_NED, or hippoloc's own "
-                         "localization on the tank's beacons (measurements made from that position)")
+    fo.add_argument("--localization", choices=("autopilot", "em", "acoustic", "fused"), default=None,
+                    help="hippoloc's own localization on the tank's beacons (measurements made from "
+                         "the true position; in process it replaces the scenario's noisy fixes), or "
+                         "with --mavlink the autopilot's LOCAL_POSITION_NED (the default there)")
     fo.add_argument("--tank", type=Path, help="with --localization: the tank config (default: the path's domain)")
     fo.add_argument("--signing-key", type=Path, help="MAVLink 2 signing key file (32 bytes, mode 600)")
     fo.add_argument("--allow-unsigned", action="store_true",

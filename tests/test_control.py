@@ -147,7 +147,7 @@ def test_track_and_follow_commands(tmp_path, capsys):
     assert s["reached_end"] and s["cross_track_rms_m"] < 0.1
     capsys.readouterr()
     for argv, message in [(["follow", str(tmp_path / "none.toml")], "path file not found"),
-                          (["follow", str(TABLE), "--mavlink", "udpout:127.0.0.1:1"], "--mavlink: commanding a vehicle"),
+                          (["track", "circle", "--mavlink", "udpout:127.0.0.1:1"], "--mavlink: trajectory tracking over MAVLink is not built yet"),
                           (["track", "circle", "--localization", "gps"], "--localization 'gps': expected ideal, noise:SIGMA, em, acoustic or fused"),
                           (["track", "circle", "--localization", "noise:-1"], "noise:SIGMA needs a positive SIGMA"),
                           (["track", "circle", "--vehicle", str(tmp_path / "v.toml")], "vehicle file not found")]:
@@ -167,3 +167,14 @@ def test_circle_with_hippolocs_own_localization_in_the_loop():
     assert ac.summary["position_rms_m"] < 0.07 and ac.summary["depth_rms_m"] < 0.03
     em = track(Circle(), default_vehicle(), Sensing.parse("em"), seed=1).summary
     assert em["position_rms_m"] < 0.15 and em["depth_rms_m"] < 0.03
+
+
+def test_realistic_follow_on_hippolocs_own_localization_in_the_example_tank():
+    from hippoloc.config import load_tank_config
+
+    path = load_path(PATHS / "tank-loop.toml")
+    tank = load_tank_config(path.tank_file)
+    for kind in ("em", "acoustic"):
+        s = follow(path, default_vehicle(), "rhsc", Scenario.named("realistic"), seed=2,
+                   localization=kind, tank=tank).summary
+        assert s["reached_end"] and s["cross_track_rms_m"] < 0.1 and s["localization"] == kind, s

@@ -77,7 +77,8 @@ def test_follow_over_mavlink_refuses_bad_combinations_before_opening_the_link(ca
             (["follow", table, "--mavlink", "udpout:10.1.2.3:14550"], "refusing to command over 'udpout:10.1.2.3:14550' without MAVLink signing"),
             (["follow", table, "--mavlink", "udpout:127.0.0.1:9", "--localization", "em"], "--localization em needs the tank's beacons"),
             (["follow", table, "--mavlink", "udpout:127.0.0.1:9", "--scenario", "realistic"], "--mavlink: --scenario, --out and --plot are for the in-process"),
-            (["follow", table, "--localization", "acoustic"], "--localization is for --mavlink runs")]:
+            (["follow", table, "--localization", "acoustic"], "--localization acoustic needs the tank's beacons"),
+            (["follow", table, "--localization", "autopilot"], "--localization autopilot is for --mavlink runs")]:
         assert main(argv) == 2
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and message in err, err

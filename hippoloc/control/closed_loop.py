@@ -88,9 +88,13 @@ def path_summary(path: WaypointPath, res: RunResult, wall_s: float, solver_s=())
 
 def follow(path: WaypointPath, vehicle: VehicleParams, controller: str = "rhsc",
            scenario: Scenario = Scenario(), seed: int = 0, dt_s: float = 0.01,
-           max_time_s: float | None = None, rhsc_settings=None) -> RunResult:
+           max_time_s: float | None = None, rhsc_settings=None, localization: str | None = None,
+           tank=None) -> RunResult:
     """Path following on the in-process simulator until the end of the path (or max_time_s,
-    by default twice the path's length at its speed, plus 20 s)."""
+    by default twice the path's length at its speed, plus 20 s). ``localization`` (em,
+    acoustic, fused): the follower's position comes from hippoloc's own Localizer on
+    measurements made from the true position in ``tank``'s beacons (localization_loop.py)
+    instead of the scenario's noisy fixes; the vehicle is localized at its start for 2 s first."""
     from .alos import ALOS
     from .rhsc import RHSC, RHSCSettings
 
@@ -120,7 +124,17 @@ def follow(path: WaypointPath, vehicle: VehicleParams, controller: str = "rhsc",
     meas = sim.x[0, POS].copy()
     noisy = scenario.position_noise_m > 0
     filt = (DeadReckoningFilter(meas, scenario.position_noise_m)
-            if noisy and scenario.position_filter else None)
+            if noisy and scenario.position_filter and localization is None else None)
+    loc = None
+    if localization is not None:
+        from .localization_loop import SimulatedLocalization
+
+        if tank is None:
+            raise HippolocError(f"--localization {localization}: needs the tank's beacons (the path's "
+                                "[domain] tank, or --tank)")
+        loc = SimulatedLocalization(tank, localization, rng, start_s=-LOCALIZATION_WARM_UP_S)
+        p0 = sim.x[0, POS].copy()
+        loc.warm_up(lambda t: p0, dt_s)
     wall0 = time.perf_counter()
     for k in range(n_max + 1):
         x = sim.x[0]
@@ -129,9 +143,13 @@ def follow(path: WaypointPath, vehicle: VehicleParams, controller: str = "rhsc",
             ts.append(sim.t), xs.append(x.copy()), ms.append(meas), us.append(us[-1] if us else np.zeros(4))
             sats.append(False)
             break
+        est = loc.step(sim.t, x[POS]) if loc is not None else None
         if k % per == 0:
-            fix = x[POS] + scenario.position_noise_m * rng.standard_normal(3)
-            meas = fix if filt is None else filt.step(fix, Ts, quat_to_rot(x[QUAT]) @ x[VEL])
+            if loc is not None:
+                meas = est.x + est.v * (sim.t - est.t_s)
+            else:
+                fix = x[POS] + scenario.position_noise_m * rng.standard_normal(3)
+                meas = fix if filt is None else filt.step(fix, Ts, quat_to_rot(x[QUAT]) @ x[VEL])
             xm = x.copy()
             xm[POS] = meas
             torques = ctrl.control(xm)
@@ -147,7 +165,8 @@ def follow(path: WaypointPath, vehicle: VehicleParams, controller: str = "rhsc",
     res = RunResult(np.array(ts), np.array(xs), np.array(ms), np.array(us), np.array(sats))
     res.summary = path_summary(path, res, wall, getattr(ctrl, "solve_times_s", ()))
     res.summary["reached_end"] = bool(ended)
-    res.summary.update(controller=controller, scenario=scenario.name, seed=seed)
+    res.summary.update(controller=controller, scenario=scenario.name, seed=seed,
+                       localization=localization or ("noise" if noisy else "ideal"))
     return res
 
 

@@ -86,6 +86,7 @@ def run_follow_mavlink(args, vehicle, wpath, log) -> int:
         raise HippolocError(f"refusing to command over {args.mavlink!r} without MAVLink signing: "
                             "give --signing-key, or --allow-unsigned")
     tank = None
+    args.localization = args.localization or "autopilot"
     if args.localization != "autopilot":
         tank_file = args.tank or wpath.tank_file
         if tank_file is None:
@@ -124,10 +125,20 @@ def run_follow(args, log=print) -> int:
             raise HippolocError("--mavlink: --scenario, --out and --plot are for the in-process "
                                 "simulator (the vehicle is real, or vehicle-sim)")
         return run_follow_mavlink(args, vehicle, wpath, log)
-    if args.localization != "autopilot":
-        raise HippolocError("--localization is for --mavlink runs; in process, --scenario sets the sensing")
+    tank, localization = None, None
+    if args.localization == "autopilot":
+        raise HippolocError("--localization autopilot is for --mavlink runs (in process there is no autopilot)")
+    if args.localization is not None:
+        from ..config import load_tank_config
+
+        localization = args.localization
+        tank_file = args.tank or wpath.tank_file
+        if tank_file is None:
+            raise HippolocError(f"--localization {localization} needs the tank's beacons: give "
+                                "--tank, or name the tank in the path file's [domain]")
+        tank = load_tank_config(tank_file)
     scenario = Scenario.named(args.scenario)
-    res = follow(wpath, vehicle, args.controller, scenario, seed=args.seed)
+    res = follow(wpath, vehicle, args.controller, scenario, seed=args.seed, localization=localization, tank=tank)
     log(f"follow {wpath.name} with {args.controller} ({args.scenario}, {vehicle.name}, seed {args.seed}):")
     _print_summary(res.summary, log)
     _outputs(res, args, lambda p: plot_follow(res, wpath, p))
