@@ -288,6 +288,10 @@ def _parser() -> argparse.ArgumentParser:
         sp.add_argument("--out", type=Path, help="time series CSV (state, what the controller saw, inputs)")
         sp.add_argument("--plot", type=Path, help="figure (PNG/PDF/SVG)")
         sp.add_argument("--summary-json", type=Path, help="the summary as JSON (docs/control.md)")
+        sp.add_argument("--signing-key", type=Path, help="MAVLink 2 signing key file (32 bytes, mode 600)")
+        sp.add_argument("--allow-unsigned", action="store_true",
+                        help="allow commanding over a network link without signing")
+        sp.add_argument("--wait", type=float, default=10.0, help="seconds to wait for the autopilot (default 10)")
 
     tr = sub.add_parser("track", help="track a trajectory with the geometric controller (simulated)",
                         description="Geometric tracking on SO(3) (thesis 2.3) with flatness "
@@ -299,6 +303,7 @@ def _parser() -> argparse.ArgumentParser:
                     help="the controller's position: the true one, or 10 Hz fixes with SIGMA m noise")
     tr.add_argument("--radius", type=float, default=0.8, help="circle radius (m; default 0.8, fits the example tank)")
     tr.add_argument("--revolutions", type=float, default=2.0, help="circle revolutions (default 2)")
+    tr.add_argument("--tank", type=Path, help="with --mavlink: the tank (box, beacons; default the example tank)")
     loop_options(tr)
 
     fo = sub.add_parser("follow", help="follow a waypoint path with RHSC or ALOS (simulated)",
@@ -317,10 +322,6 @@ def _parser() -> argparse.ArgumentParser:
                          "the true position; in process it replaces the scenario's noisy fixes), or "
                          "with --mavlink the autopilot's LOCAL_POSITION_NED (the default there)")
     fo.add_argument("--tank", type=Path, help="with --localization: the tank config (default: the path's domain)")
-    fo.add_argument("--signing-key", type=Path, help="MAVLink 2 signing key file (32 bytes, mode 600)")
-    fo.add_argument("--allow-unsigned", action="store_true",
-                    help="allow commanding over a network link without signing")
-    fo.add_argument("--wait", type=float, default=10.0, help="seconds to wait for the autopilot (default 10)")
 
     ck = sub.add_parser("check", help="validate a tank config or a dataset",
                         description="Load and validate a tank config (TOML) or a dataset "
@@ -350,7 +351,8 @@ def _track(args) -> int:
 
     if args.radius <= 0 or args.revolutions <= 0:
         raise HippolocError("--radius and --revolutions must be > 0")
-    return run_track(args)
+    args.signing_key_bytes = _signing_key(args) if args.mavlink else None
+    return run_track(args, log=lambda m: print(m, file=sys.stderr) if args.mavlink else print(m))
 
 
 def _follow(args) -> int:

@@ -82,3 +82,26 @@ def test_follow_over_mavlink_refuses_bad_combinations_before_opening_the_link(ca
         assert main(argv) == 2
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and message in err, err
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardusub"])
+def test_track_the_circle_over_mavlink_on_hippolocs_acoustic_localization(autopilot):
+    from hippoloc.control.mavlink_loop import track_over_mavlink
+    from hippoloc.control.trajectories import Circle
+
+    traj = Circle(revolutions=1.0)
+    tank = load_tank_config(REPO / "hippoloc" / "examples" / "tank.toml")
+    port = _port()
+    sim = VehicleSim(f"udpin:127.0.0.1:{port}", autopilot, start_position_m=tuple(traj.position(0.0))).start()
+    link = MavlinkLink(f"udpout:127.0.0.1:{port}")
+    try:
+        link.wait_autopilot(5.0)
+        run = track_over_mavlink(traj, default_vehicle(), link, tank.tank.size_m, "acoustic", tank, log=lambda m: None)
+    finally:
+        link.close()
+        sim.stop()
+    assert run.summary["position_rms_m"] <= 0.1 and run.summary["holds"] == 0, run.summary
+    if autopilot == "px4":
+        assert len(sim.attitude_targets) > 60
+    else:
+        assert sum(1 for t in sim.targets if t[1] == 0b0000_1111_1100_0111) > 60   # velocities

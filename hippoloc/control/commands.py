@@ -47,10 +47,46 @@ def _print_summary(summary: dict, log) -> None:
         log(f"  {k}: {v:.4g}" if isinstance(v, float) else f"  {k}: {v}")
 
 
-def _check_mavlink(args) -> None:
-    if getattr(args, "mavlink", None):
-        raise HippolocError("--mavlink: trajectory tracking over MAVLink is not built yet (follow "
-                            "has it); run without it to use the in-process simulator")
+def _connect(args, log):
+    """The link for --mavlink, refused before it opens when commanding would be unsigned."""
+    from ..drivers.mavlink_link import MavlinkLink, commanding_allowed
+
+    key = getattr(args, "signing_key_bytes", None)
+    if not commanding_allowed(args.mavlink, key is not None, args.allow_unsigned):
+        raise HippolocError(f"refusing to command over {args.mavlink!r} without MAVLink signing: "
+                            "give --signing-key, or --allow-unsigned")
+    return MavlinkLink(args.mavlink, signing_key=key, allow_unsigned_commands=args.allow_unsigned)
+
+
+def run_track_mavlink(args, vehicle, traj, log) -> int:
+    from ..config import load_tank_config
+    from ..em.simulate import example_tank_path
+    from ..live import sigterm_as_interrupt
+    from .mavlink_loop import track_over_mavlink
+
+    localization = "autopilot" if args.localization == "ideal" else args.localization
+    if localization not in ("autopilot", "em", "acoustic", "fused"):
+        raise HippolocError(f"--localization {args.localization}: over MAVLink expected ideal (the "
+                            "autopilot's position), em, acoustic or fused")
+    tank = load_tank_config(args.tank or example_tank_path())
+    link = _connect(args, log)
+    try:
+        with sigterm_as_interrupt():
+            log(f"autopilot: {link.wait_autopilot(args.wait)} on {args.mavlink}")
+            run = track_over_mavlink(traj, vehicle, link, tank.tank.size_m, localization, tank,
+                                     seed=args.seed, log=log)
+    except KeyboardInterrupt:
+        log("stopped: vehicle left neutral")
+        return 130
+    finally:
+        link.close()
+    log(f"track over {args.mavlink} (localization {localization}):")
+    _print_summary(run.summary, log)
+    if args.summary_json:
+        from ..atomic import write_text_atomic
+
+        write_text_atomic(args.summary_json, json.dumps(run.summary, indent=2) + "\n")
+    return 0
 
 
 def run_track(args, log=print) -> int:
@@ -58,15 +94,18 @@ def run_track(args, log=print) -> int:
     from .plots import plot_track
     from .trajectories import Circle, FigureEight, load_trajectory_csv
 
-    _check_mavlink(args)
     vehicle = _vehicle(args.vehicle)
-    sensing = Sensing.parse(args.localization)
     if args.trajectory == "circle":
         traj = Circle(radius_m=args.radius, revolutions=args.revolutions)
     elif args.trajectory == "figure8":
         traj = FigureEight()
     else:
         traj = load_trajectory_csv(args.trajectory)
+    if args.mavlink:
+        if args.out or args.plot:
+            raise HippolocError("--mavlink: --out and --plot are for the in-process simulator")
+        return run_track_mavlink(args, vehicle, traj, log)
+    sensing = Sensing.parse(args.localization)
     res = track(traj, vehicle, sensing, seed=args.seed)
     log(f"track {args.trajectory} ({vehicle.name}, localization {sensing.name}, seed {args.seed}):")
     _print_summary(res.summary, log)
@@ -77,14 +116,9 @@ def run_track(args, log=print) -> int:
 def run_follow_mavlink(args, vehicle, wpath, log) -> int:
     """``follow --mavlink``: hippoloc's outer loop, the vehicle over the link (mavlink_loop.py)."""
     from ..config import load_tank_config
-    from ..drivers.mavlink_link import MavlinkLink, commanding_allowed
     from ..live import sigterm_as_interrupt
     from .mavlink_loop import follow_over_mavlink
 
-    key = args.signing_key_bytes
-    if not commanding_allowed(args.mavlink, key is not None, args.allow_unsigned):
-        raise HippolocError(f"refusing to command over {args.mavlink!r} without MAVLink signing: "
-                            "give --signing-key, or --allow-unsigned")
     tank = None
     args.localization = args.localization or "autopilot"
     if args.localization != "autopilot":
@@ -93,7 +127,7 @@ def run_follow_mavlink(args, vehicle, wpath, log) -> int:
             raise HippolocError(f"--localization {args.localization} needs the tank's beacons: give "
                                 "--tank, or name the tank in the path file's [domain]")
         tank = load_tank_config(tank_file)
-    link = MavlinkLink(args.mavlink, signing_key=key, allow_unsigned_commands=args.allow_unsigned)
+    link = _connect(args, log)
     try:
         with sigterm_as_interrupt():
             log(f"autopilot: {link.wait_autopilot(args.wait)} on {args.mavlink}")

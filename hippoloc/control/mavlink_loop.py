@@ -68,23 +68,18 @@ def _state(link) -> tuple[np.ndarray, float] | None:
     return x, time.monotonic() - t_pos
 
 
-def follow_over_mavlink(path: WaypointPath, model, link, controller: str = "rhsc",
-                        localization: str = "autopilot", tank=None, seed: int = 0,
-                        max_time_s: float | None = None, lost_after_s: float = 0.5,
-                        max_sigma_m: float = 0.5, margin_m: float = 0.1, arm: bool = True,
-                        log=print, stop=None) -> LinkRun:
-    """Run the path on a connected ``link`` (its autopilot already known). ``stop()``: a test's
-    or a signal's way to end it early. Leaves the vehicle neutral (and disarmed if it armed it)."""
+def run_outer_loop(link, domain_m, step, localization: str = "autopilot", tank=None, seed: int = 0,
+                   max_time_s: float = 60.0, lost_after_s: float = 0.5, max_sigma_m: float = 0.5,
+                   margin_m: float = 0.1, arm: bool = True, log=print, stop=None) -> LinkRun:
+    """The loop every outer controller over MAVLink shares: warm-up, arming, the setpoint mode,
+    then every Ts the state, the position (the autopilot's or hippoloc's localization), the
+    failsafes, and ``step(t, x_seen, x_autopilot)`` to send one setpoint (it returns True when
+    the task is done). ``stop()``: a test's or a signal's way to end early. However it ends,
+    the vehicle is left neutral (and disarmed if the loop armed it)."""
     from ..config import outside_inner_box
-    from .alos import ALOS
-    from .auxiliary import SurgeRollLaws
-    from .rhsc import RHSC, RHSCSettings
 
     px4 = link.autopilot == "px4"
     Ts = 0.1
-    ctrl = RHSC(model, path, RHSCSettings()) if controller == "rhsc" else ALOS(model, path)
-    aux = SurgeRollLaws(model, path.speed_m_s)
-    full_thrust = 4 * model.max_thrust_n
     loc = None
     if localization != "autopilot":
         from .localization_loop import SimulatedLocalization
@@ -94,12 +89,9 @@ def follow_over_mavlink(path: WaypointPath, model, link, controller: str = "rhsc
                                 "domain = a tank, or --tank)")
         loc = SimulatedLocalization(tank, localization, np.random.default_rng(seed))
     run = LinkRun()
-    link.set_box(path.domain_m, margin_m)
+    link.set_box(domain_m, margin_m)
     if not px4:
         link.keep_alive(True)
-    t0 = time.monotonic()
-    if max_time_s is None:
-        max_time_s = 2 * path.length_m / path.speed_m_s + 20.0
     armed_here = False
     hold_reason = None
 
@@ -117,6 +109,7 @@ def follow_over_mavlink(path: WaypointPath, model, link, controller: str = "rhsc
 
     try:
         # PX4 enters OFFBOARD only after a setpoint stream: neutral for 1.5 s first
+        t_loc0 = time.monotonic()            # the localization's clock
         if px4:
             warm = time.monotonic() + 1.5
             while time.monotonic() < warm:
@@ -127,8 +120,20 @@ def follow_over_mavlink(path: WaypointPath, model, link, controller: str = "rhsc
                 said = f" (it said: {link.statustexts[-1]})" if link.statustexts else ""
                 raise HippolocError(f"the autopilot did not accept arming{said}")
             armed_here = True
+        if loc is not None:
+            # localized before it sets off: measurements from the first reports until the
+            # Localizer has a position (a TDOA start needs a dozen slots)
+            deadline = time.monotonic() + 10.0
+            while True:
+                got = _state(link)
+                e = loc.step(time.monotonic() - t_loc0, got[0][:3]) if got is not None else None
+                if e is not None:
+                    break
+                if time.monotonic() > deadline:
+                    raise HippolocError("no position from hippoloc's localization within 10 s")
+                time.sleep(0.02)
         link.set_mode("setpoints")
-        next_tick = time.monotonic()
+        t0 = next_tick = time.monotonic()
         while True:
             now = time.monotonic()
             t = now - t0
@@ -139,9 +144,10 @@ def follow_over_mavlink(path: WaypointPath, model, link, controller: str = "rhsc
             if got is not None:
                 x, age = got
                 if loc is not None and age <= lost_after_s:
-                    e = loc.step(t, x[:3])
-                    if e is not None and t - e.t_s <= lost_after_s:
-                        est_x = e.x + e.v * (t - e.t_s)
+                    t_loc = now - t_loc0
+                    e = loc.step(t_loc, x[:3])
+                    if e is not None and t_loc - e.t_s <= lost_after_s:
+                        est_x = e.x + e.v * (t_loc - e.t_s)
                         est_sigma = float(np.sqrt(np.linalg.eigvalsh(e.P).max()))
                         link.send_position(int(time.time() * 1e6), e.x, e.P)
                 elif loc is None and age <= lost_after_s:
@@ -152,30 +158,17 @@ def follow_over_mavlink(path: WaypointPath, model, link, controller: str = "rhsc
                 hold(f"no position for more than {lost_after_s:g} s", t)
             elif est_sigma > max_sigma_m:
                 hold(f"position sigma {est_sigma:.2f} m above {max_sigma_m:g} m", t)
-            elif outside_inner_box(est_x, path.domain_m, margin_m):
+            elif outside_inner_box(est_x, domain_m, margin_m):
                 hold("the vehicle is outside the domain box less its margin", t)
             else:
                 if hold_reason is not None:
-                    log("position back: following again")
+                    log("position back: going on")
                 hold_reason = None
                 xm = x.copy()
                 xm[:3] = est_x
                 run.t_s.append(t), run.true_m.append(x[:3].copy()), run.seen_m.append(est_x.copy())
-                if path.finished(x[:3], path.next_segment(est_x, ctrl.segment)):
+                if step(t, xm, x):
                     break
-                torques = ctrl.control(xm)
-                if controller == "rhsc":
-                    ahead = ctrl.predict(xm, ctrl.plan)[LEAD_STEPS_PX4 if px4 else LEAD_STEPS_ARDUSUB]
-                    q_cmd, v_cmd = ahead[3:7], quat_to_rot(ahead[3:7]) @ ahead[7:10]
-                else:
-                    q_cmd = ctrl.q_des
-                    v_cmd = quat_to_rot(q_cmd)[:, 0] * path.speed_m_s
-                if px4:
-                    u1 = float(aux.inputs(xm)[0])
-                    link.send_attitude_target(q_cmd / np.linalg.norm(q_cmd), float(np.clip(u1 / full_thrust, 0, 1)))
-                else:
-                    link.send_velocity(v_cmd)
-                del torques
             next_tick += Ts
             time.sleep(max(next_tick - time.monotonic(), 0.0))
     finally:
@@ -187,6 +180,43 @@ def follow_over_mavlink(path: WaypointPath, model, link, controller: str = "rhsc
                 link.arm(False)
         except Exception:  # noqa: BLE001 - the link may be gone; nothing more to do
             pass
+    return run
+
+
+def follow_over_mavlink(path: WaypointPath, model, link, controller: str = "rhsc",
+                        localization: str = "autopilot", tank=None, seed: int = 0,
+                        max_time_s: float | None = None, log=print, stop=None, **kw) -> LinkRun:
+    """Path following (RHSC or ALOS) on a connected ``link`` (its autopilot already known)."""
+    from .alos import ALOS
+    from .auxiliary import SurgeRollLaws
+    from .rhsc import RHSC, RHSCSettings
+
+    px4 = link.autopilot == "px4"
+    ctrl = RHSC(model, path, RHSCSettings()) if controller == "rhsc" else ALOS(model, path)
+    aux = SurgeRollLaws(model, path.speed_m_s)
+    full_thrust = 4 * model.max_thrust_n
+    if max_time_s is None:
+        max_time_s = 2 * path.length_m / path.speed_m_s + 20.0
+
+    def step(t, xm, x):
+        if path.finished(x[:3], path.next_segment(xm[:3], ctrl.segment)):
+            return True
+        ctrl.control(xm)
+        if controller == "rhsc":
+            ahead = ctrl.predict(xm, ctrl.plan)[LEAD_STEPS_PX4 if px4 else LEAD_STEPS_ARDUSUB]
+            q_cmd, v_cmd = ahead[3:7], quat_to_rot(ahead[3:7]) @ ahead[7:10]
+        else:
+            q_cmd = ctrl.q_des
+            v_cmd = quat_to_rot(q_cmd)[:, 0] * path.speed_m_s
+        if px4:
+            u1 = float(aux.inputs(xm)[0])
+            link.send_attitude_target(q_cmd / np.linalg.norm(q_cmd), float(np.clip(u1 / full_thrust, 0, 1)))
+        else:
+            link.send_velocity(v_cmd)
+        return False
+
+    run = run_outer_loop(link, path.domain_m, step, localization, tank, seed, max_time_s, log=log,
+                         stop=stop, **kw)
     true_m, seen_m = np.array(run.true_m), np.array(run.seen_m)
     if len(true_m):
         e = path.cross_track(true_m)
@@ -198,4 +228,60 @@ def follow_over_mavlink(path: WaypointPath, model, link, controller: str = "rhsc
                        "reached_end": bool(path.finished(true_m[-1], path.next_segment(true_m[-1], ctrl.segment))),
                        "duration_s": float(run.t_s[-1]), "holds": len(run.holds),
                        "controller": controller, "autopilot": link.autopilot, "localization": localization}
+    return run
+
+
+TRACK_START_S = 2.0      # the track summary counts from here: the vehicle starts at rest
+# ArduSub's velocity setpoint: r_dot_des(t + LEAD_S) - K_POSITION (p - r_des(t)). Its velocity
+# loop lags a turning velocity; measured on the circle against vehicle-sim (position RMS):
+# K 1, no lead 0.23 m; K 2 0.13 m; K 1, lead 0.4 s 0.07 m; K 2, lead 0.4 s 0.044 m.
+K_POSITION = 2.0         # 1/s
+LEAD_S = 0.4
+
+
+def track_over_mavlink(traj, model, link, domain_m, localization: str = "autopilot", tank=None,
+                       seed: int = 0, log=print, stop=None, **kw) -> LinkRun:
+    """Geometric trajectory tracking over the link: PX4 gets the geometric law's attitude
+    (body x along the force the trajectory needs, eq. 2.14 with the feedback) and its thrust
+    (eq. 2.23) normalised; ArduSub gets the reference velocity plus a position correction. The
+    reference time runs with the loop's clock from the start of the run."""
+    from .geometric import GeometricController
+    from .flatness import attitude_from_force
+
+    px4 = link.autopilot == "px4"
+    ctrl = GeometricController(model)
+    full_thrust = 4 * model.max_thrust_n
+    errors = []
+
+    def step(t, xm, x):
+        if t > traj.duration_s:
+            return True
+        r, phi = traj.derivatives(t)
+        if t >= TRACK_START_S:
+            errors.append(np.linalg.norm(x[:3] - r[0]))
+        if px4:
+            vel = quat_to_rot(xm[3:7]) @ xm[7:10]
+            e_r = xm[:3] - r[0]
+            n = np.linalg.norm(e_r)
+            if n > ctrl.gains.max_position_error_m:
+                e_r *= ctrl.gains.max_position_error_m / n
+            c = (ctrl.model.mass * (-ctrl.gains.k_r * e_r - ctrl.gains.k_v * (vel - r[1]))
+                 + ctrl.model.force(r[1], r[2]))
+            R_des = attitude_from_force(c, np.asarray(phi[0]))
+            u1 = float(c @ quat_to_rot(xm[3:7])[:, 0])
+            from ..vehicle.attitude import rot_to_quat
+
+            link.send_attitude_target(rot_to_quat(R_des), float(np.clip(u1 / full_thrust, 0, 1)))
+        else:
+            ra, _ = traj.derivatives(t + LEAD_S)
+            link.send_velocity(ra[1] - K_POSITION * (xm[:3] - r[0]))
+        return False
+
+    run = run_outer_loop(link, domain_m, step, localization, tank, seed, traj.duration_s + 1.0,
+                         log=log, stop=stop, **kw)
+    if errors:
+        err = np.array(errors)
+        run.summary = {"position_rms_m": float(np.sqrt(np.mean(err ** 2))), "position_max_m": float(err.max()),
+                       "counted_from_s": TRACK_START_S, "duration_s": float(run.t_s[-1]) if run.t_s else 0.0,
+                       "holds": len(run.holds), "autopilot": link.autopilot, "localization": localization}
     return run
