@@ -147,7 +147,7 @@ def test_track_and_follow_commands(tmp_path, capsys):
     assert s["reached_end"] and s["cross_track_rms_m"] < 0.1
     capsys.readouterr()
     for argv, message in [(["follow", str(tmp_path / "none.toml")], "path file not found"),
-                          (["track", "circle", "--mavlink", "udpout:127.0.0.1:1"], "--mavlink: trajectory tracking over MAVLink is not built yet"),
+                          (["track", "circle", "--mavlink", "udpout:127.0.0.1:1", "--plot", str(tmp_path / "x.png")], "--mavlink: --out and --plot are for the in-process simulator"),
                           (["track", "circle", "--localization", "gps"], "--localization 'gps': expected ideal, noise:SIGMA, em, acoustic or fused"),
                           (["track", "circle", "--localization", "noise:-1"], "noise:SIGMA needs a positive SIGMA"),
                           (["track", "circle", "--vehicle", str(tmp_path / "v.toml")], "vehicle file not found")]:

@@ -61,7 +61,6 @@ def _connect(args, log):
 def run_track_mavlink(args, vehicle, traj, log) -> int:
     from ..config import load_tank_config
     from ..em.simulate import example_tank_path
-    from ..live import sigterm_as_interrupt
     from .mavlink_loop import track_over_mavlink
 
     localization = "autopilot" if args.localization == "ideal" else args.localization
@@ -69,18 +68,27 @@ def run_track_mavlink(args, vehicle, traj, log) -> int:
         raise HippolocError(f"--localization {args.localization}: over MAVLink expected ideal (the "
                             "autopilot's position), em, acoustic or fused")
     tank = load_tank_config(args.tank or example_tank_path())
+    return _over_link(args, log, f"track over {args.mavlink} (localization {localization})",
+                      lambda link: track_over_mavlink(traj, vehicle, link, tank.tank.size_m, localization,
+                                                      tank, seed=args.seed, log=log))
+
+
+def _over_link(args, log, title: str, run_on) -> int:
+    """Connect, run ``run_on(link)`` with SIGTERM taken as Ctrl-C (the loop leaves the vehicle
+    neutral either way), print and write the summary."""
+    from ..live import sigterm_as_interrupt
+
     link = _connect(args, log)
     try:
         with sigterm_as_interrupt():
             log(f"autopilot: {link.wait_autopilot(args.wait)} on {args.mavlink}")
-            run = track_over_mavlink(traj, vehicle, link, tank.tank.size_m, localization, tank,
-                                     seed=args.seed, log=log)
+            run = run_on(link)
     except KeyboardInterrupt:
         log("stopped: vehicle left neutral")
         return 130
     finally:
         link.close()
-    log(f"track over {args.mavlink} (localization {localization}):")
+    log(title + ":")
     _print_summary(run.summary, log)
     if args.summary_json:
         from ..atomic import write_text_atomic
@@ -116,7 +124,6 @@ def run_track(args, log=print) -> int:
 def run_follow_mavlink(args, vehicle, wpath, log) -> int:
     """``follow --mavlink``: hippoloc's outer loop, the vehicle over the link (mavlink_loop.py)."""
     from ..config import load_tank_config
-    from ..live import sigterm_as_interrupt
     from .mavlink_loop import follow_over_mavlink
 
     tank = None
@@ -127,24 +134,11 @@ def run_follow_mavlink(args, vehicle, wpath, log) -> int:
             raise HippolocError(f"--localization {args.localization} needs the tank's beacons: give "
                                 "--tank, or name the tank in the path file's [domain]")
         tank = load_tank_config(tank_file)
-    link = _connect(args, log)
-    try:
-        with sigterm_as_interrupt():
-            log(f"autopilot: {link.wait_autopilot(args.wait)} on {args.mavlink}")
-            run = follow_over_mavlink(wpath, vehicle, link, args.controller, args.localization, tank,
-                                      seed=args.seed, margin_m=max(wpath.margin_m, 0.1), log=log)
-    except KeyboardInterrupt:
-        log("stopped: vehicle left neutral")
-        return 130
-    finally:
-        link.close()
-    log(f"follow {wpath.name} with {args.controller} over {args.mavlink} (localization {args.localization}):")
-    _print_summary(run.summary, log)
-    if args.summary_json:
-        from ..atomic import write_text_atomic
-
-        write_text_atomic(args.summary_json, json.dumps(run.summary, indent=2) + "\n")
-    return 0
+    return _over_link(args, log, f"follow {wpath.name} with {args.controller} over {args.mavlink} "
+                                 f"(localization {args.localization})",
+                      lambda link: follow_over_mavlink(wpath, vehicle, link, args.controller, args.localization,
+                                                       tank, seed=args.seed, margin_m=max(wpath.margin_m, 0.1),
+                                                       log=log))
 
 
 def run_follow(args, log=print) -> int:
