@@ -1,0 +1,159 @@
+"""GMRF beliefs of a field over a lattice (thesis eqs. 4.31-4.43).
+
+The lattice covers the domain [0, Lx] x [0, Ly] with nx x ny vertices and ``border`` extra
+rings of vertices around it (so that the domain's edges are not the field's edges). The prior
+is CAR(1) (eq. 4.32): Q = kappa (alpha I + L), L the lattice's graph Laplacian, so an inner
+vertex has (4 + alpha) kappa on the diagonal and -kappa to each of its four neighbours, and a
+vertex on the outer ring fewer neighbours (a Neumann border). A measurement at a point s sees
+A(s) w, the bilinear shape functions (eq. 4.43) of the cell that holds s (eq. 4.42): four
+non-zeros per row.
+
+Posterior (eqs. 4.35-4.38): precision Q + A^T A / sigma^2. The belief keeps the covariance
+Sigma itself and updates it measurement by measurement (the rank-one form of eq. 4.37:
+Sigma <- Sigma - s s^T / (sigma^2 + a^T s), s = Sigma a, with a the measurement's 4-sparse
+row), so the predictive variance of any point or path (eq. 4.38) is a 4 x 4 gather: a^T
+Sigma_cell a, exactly, for all rollout points in one vectorised call. That is O(n^2) memory
+and O(n^2) per measurement: right for the few hundred to few thousand vertices of a tank
+(the thesis: 144), and not for 10,000 vertices (issue 10 asks for a sparse variant there:
+not built yet).
+
+Forgetting (eq. 4.33): w_t+1 = phi (w_t - mu0) + mu0 + sqrt(1 - phi^2) e, e ~ the prior,
+so mean -> mu0 + phi (mean - mu0), Sigma -> phi^2 Sigma + (1 - phi^2) Sigma_prior.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+
+@dataclass(frozen=True)
+class Lattice:
+    size_m: tuple = (10.0, 10.0)
+    shape: tuple = (12, 12)          # vertices inside the domain, x then y (thesis: 144)
+    border: int = 1                  # extra rings of vertices around the domain
+
+    def __post_init__(self):
+        if any(s <= 0 for s in self.size_m):
+            raise ValueError("lattice size must be > 0")
+        if any(n < 2 for n in self.shape) or self.border < 0:
+            raise ValueError("a lattice needs at least 2 x 2 vertices inside and border >= 0")
+
+    @property
+    def spacing(self) -> np.ndarray:
+        return np.asarray(self.size_m, float) / (np.asarray(self.shape) - 1)
+
+    @property
+    def dims(self) -> tuple[int, int]:
+        """Vertices per axis, border included."""
+        return self.shape[0] + 2 * self.border, self.shape[1] + 2 * self.border
+
+    @property
+    def n(self) -> int:
+        nx, ny = self.dims
+        return nx * ny
+
+    @property
+    def origin(self) -> np.ndarray:
+        return -self.border * self.spacing
+
+    def index(self, i, j):
+        """Vertex number of lattice indices (i along x, j along y), border included."""
+        return np.asarray(j) * self.dims[0] + np.asarray(i)
+
+    def vertices(self) -> np.ndarray:
+        nx, ny = self.dims
+        i, j = np.meshgrid(np.arange(nx), np.arange(ny), indexing="xy")
+        return self.origin + np.column_stack([i.ravel(), j.ravel()]) * self.spacing
+
+    def inner(self) -> np.ndarray:
+        """Vertex numbers of the nx x ny vertices inside the domain (the reference points of
+        the total predictive variance, thesis Fig. 4.7)."""
+        b = self.border
+        i, j = np.meshgrid(np.arange(b, b + self.shape[0]), np.arange(b, b + self.shape[1]), indexing="xy")
+        return self.index(i.ravel(), j.ravel())
+
+    def precision(self, kappa: float = 1.0, alpha: float = 0.001) -> sp.csr_matrix:
+        """CAR(1) precision kappa (alpha I + L) with Neumann border (eq. 4.32)."""
+        nx, ny = self.dims
+        idx = np.arange(self.n).reshape(ny, nx)
+        rows = [idx[:, :-1].ravel(), idx[:-1, :].ravel()]
+        cols = [idx[:, 1:].ravel(), idx[1:, :].ravel()]
+        r, c = np.concatenate(rows), np.concatenate(cols)
+        W = sp.coo_matrix((np.ones(r.size), (r, c)), shape=(self.n, self.n))
+        W = (W + W.T).tocsr()
+        deg = np.asarray(W.sum(axis=1)).ravel()
+        return (kappa * (sp.diags(deg + alpha) - W)).tocsr()
+
+    def cells(self, points) -> tuple[np.ndarray, np.ndarray]:
+        """For points (..., 2): the 4 vertex numbers of each one's cell (..., 4) and the
+        bilinear weights of eq. 4.43 (..., 4), in the order (i, j), (i+1, j), (i+1, j+1),
+        (i, j+1). Points outside the lattice are clamped onto it."""
+        p = (np.asarray(points, float) - self.origin) / self.spacing
+        nx, ny = self.dims
+        i = np.clip(np.floor(p[..., 0]).astype(int), 0, nx - 2)
+        j = np.clip(np.floor(p[..., 1]).astype(int), 0, ny - 2)
+        fx = np.clip(p[..., 0] - i, 0.0, 1.0)
+        fy = np.clip(p[..., 1] - j, 0.0, 1.0)
+        idx = np.stack([self.index(i, j), self.index(i + 1, j), self.index(i + 1, j + 1), self.index(i, j + 1)], -1)
+        w = np.stack([(1 - fx) * (1 - fy), fx * (1 - fy), fx * fy, (1 - fx) * fy], -1)
+        return idx, w
+
+    def observation(self, points) -> sp.csr_matrix:
+        """The sparse observation matrix A (m, n) of points (m, 2) (eq. 4.42)."""
+        idx, w = self.cells(np.atleast_2d(points))
+        m = idx.shape[0]
+        return sp.csr_matrix((w.ravel(), (np.repeat(np.arange(m), 4), idx.ravel())), shape=(m, self.n))
+
+
+class GMRFBelief:
+    """A GMRF belief of one scalar field (a concentration, or one flow component)."""
+
+    def __init__(self, lattice: Lattice, noise_var: float, kappa: float = 1.0, alpha: float = 0.001,
+                 prior_mean: float = 0.0):
+        if noise_var <= 0:
+            raise ValueError("the measurement variance must be > 0")
+        self.lattice = lattice
+        self.noise_var = float(noise_var)
+        self.prior_mean = float(prior_mean)
+        self.Q = lattice.precision(kappa, alpha)
+        self.prior_cov = np.linalg.inv(self.Q.toarray())
+        self.cov = self.prior_cov.copy()
+        self.mean = np.full(lattice.n, self.prior_mean)
+        self.measurements = 0
+
+    def update(self, points, z) -> None:
+        """Fuse measurements z (m,) taken at points (m, 2), one at a time (eq. 4.36-4.37)."""
+        idx, w = self.lattice.cells(np.atleast_2d(points))
+        for k, zk in enumerate(np.atleast_1d(np.asarray(z, float))):
+            s = self.cov[:, idx[k]] @ w[k]                        # Sigma a
+            d = self.noise_var + w[k] @ s[idx[k]]
+            self.mean += s * ((zk - w[k] @ self.mean[idx[k]]) / d)
+            self.cov -= np.outer(s, s / d)
+            self.measurements += 1
+
+    def forget(self, phi: float) -> None:
+        """AR(1) forgetting for a time-varying field (eq. 4.33), one step of factor phi."""
+        if not 0.0 <= phi <= 1.0:
+            raise ValueError("phi must be in [0, 1]")
+        self.mean = self.prior_mean + phi * (self.mean - self.prior_mean)
+        self.cov = phi * phi * self.cov + (1 - phi * phi) * self.prior_cov
+
+    def mean_at(self, points) -> np.ndarray:
+        idx, w = self.lattice.cells(points)
+        return np.sum(self.mean[idx] * w, axis=-1)
+
+    def variance_at(self, points) -> np.ndarray:
+        """Predictive variance a(s)^T Sigma a(s) at points (..., 2) (eq. 4.38), vectorised."""
+        idx, w = self.lattice.cells(points)
+        block = self.cov[idx[..., :, None], idx[..., None, :]]      # (..., 4, 4)
+        return np.einsum("...i,...ij,...j->...", w, block, w)
+
+    def vertex_variance(self) -> np.ndarray:
+        return np.diag(self.cov).copy()
+
+    def total_variance(self) -> float:
+        """Sum of the predictive variance at the vertices inside the domain (thesis Fig. 4.7)."""
+        return float(np.diag(self.cov)[self.lattice.inner()].sum())

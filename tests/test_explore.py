@@ -1,0 +1,65 @@
+"""Field exploration: the GMRF belief against dense Gaussian conditioning, forgetting against
+its closed form, the observation matrix."""
+
+import numpy as np
+import pytest
+
+from hippoloc.explore.gmrf import GMRFBelief, Lattice
+
+
+def test_gmrf_posterior_equals_dense_gaussian_conditioning():
+    lat = Lattice((9.0, 9.0), (10, 10), border=1)
+    rng = np.random.default_rng(4)
+    pts = rng.uniform(0, 9, (40, 2))
+    z = rng.normal(0.5, 1.0, 40)
+    b = GMRFBelief(lat, noise_var=0.3, prior_mean=0.2)
+    b.update(pts[:25], z[:25])
+    b.update(pts[25:], z[25:])
+    # dense: prior N(mu0, Q^-1), z = A w + N(0, s2 I)
+    Q = lat.precision().toarray()
+    A = lat.observation(pts).toarray()
+    S0 = np.linalg.inv(Q)
+    mu0 = np.full(lat.n, 0.2)
+    G = S0 @ A.T @ np.linalg.inv(A @ S0 @ A.T + 0.3 * np.eye(40))
+    mu = mu0 + G @ (z - A @ mu0)
+    S = S0 - G @ A @ S0
+    np.testing.assert_allclose(b.mean, mu, atol=1e-8)
+    np.testing.assert_allclose(b.cov, S, atol=1e-8)
+    # eq. 4.38 along a path: A_tau Sigma A_tau^T
+    path = rng.uniform(0, 9, (15, 2))
+    At = lat.observation(path).toarray()
+    np.testing.assert_allclose(b.variance_at(path), np.diag(At @ S @ At.T), atol=1e-8)
+    np.testing.assert_allclose(b.mean_at(path), At @ mu, atol=1e-8)
+    # the precision form of eq. 4.37 gives the same
+    np.testing.assert_allclose(np.linalg.inv(Q + A.T @ A / 0.3), S, atol=1e-8)
+
+
+def test_car_precision_and_shape_functions():
+    lat = Lattice((4.0, 3.0), (5, 4), border=1)
+    Q = lat.precision(kappa=2.0, alpha=0.01).toarray()
+    inner = lat.inner()
+    assert np.allclose(np.diag(Q)[inner[lat.shape[0] + 1]], 2.0 * 4.01)     # 4 neighbours inside
+    assert np.allclose(np.diag(Q)[0], 2.0 * 2.01)                           # a corner: 2
+    assert np.allclose(Q, Q.T) and np.all(np.linalg.eigvalsh(Q) > 0)
+    A = lat.observation([[1.0, 1.0], [1.5, 2.25]]).toarray()
+    assert np.allclose(A.sum(1), 1.0) and (A > 0).sum(1).max() <= 4
+    v = lat.vertices()
+    np.testing.assert_allclose(A[0] @ v, [1.0, 1.0]) and np.testing.assert_allclose(A[1] @ v, [1.5, 2.25])
+    # eq. 4.41: at a vertex only its own shape function is 1
+    assert np.isclose(A[0].max(), 1.0)
+
+
+def test_forgetting_matches_its_closed_form():
+    lat = Lattice((5.0, 5.0), (6, 6))
+    b = GMRFBelief(lat, noise_var=0.1, prior_mean=1.0)
+    b.update([[2.0, 2.0], [3.0, 1.0]], [3.0, -1.0])
+    mean1, cov1 = b.mean.copy(), b.cov.copy()
+    for _ in range(3):
+        b.forget(0.9)
+    phi3 = 0.9 ** 3
+    np.testing.assert_allclose(b.mean, 1.0 + phi3 * (mean1 - 1.0), atol=1e-12)
+    np.testing.assert_allclose(b.cov, phi3 ** 2 * cov1 + (1 - phi3 ** 2) * b.prior_cov, atol=1e-12)
+    b.forget(0.0)
+    np.testing.assert_allclose(b.cov, b.prior_cov) and np.testing.assert_allclose(b.mean, 1.0)
+    with pytest.raises(ValueError):
+        b.forget(1.5)
