@@ -63,3 +63,58 @@ def test_forgetting_matches_its_closed_form():
     np.testing.assert_allclose(b.cov, b.prior_cov) and np.testing.assert_allclose(b.mean, 1.0)
     with pytest.raises(ValueError):
         b.forget(1.5)
+
+
+def test_compiled_rollouts_match_the_numpy_reference():
+    from hippoloc.explore.pi_control import unicycle_rollout
+    from hippoloc.explore.rollouts import unicycle_variance_rollouts
+
+    lat = Lattice()
+    rng = np.random.default_rng(1)
+    b = GMRFBelief(lat, 0.3)
+    b.update(rng.uniform(0, 10, (30, 2)), rng.normal(size=30))
+    fx, fy = GMRFBelief(lat, 0.05), GMRFBelief(lat, 0.05)
+    pts = rng.uniform(0, 10, (20, 2))
+    fx.update(pts, rng.normal(0, 0.2, 20))
+    fy.update(pts, rng.normal(0.2, 0.2, 20))
+    U = rng.normal(0, 0.3, (7, 15))
+    pos, var = np.empty((7, 15, 2)), np.empty((7, 15))
+    unicycle_variance_rollouts(4.0, 6.0, -1.0, U, 0.5, 1.0, *lat.origin, *lat.spacing, *lat.dims,
+                               fx.mean, fy.mean, b.cov, pos, var)
+    ref, _ = unicycle_rollout((4.0, 6.0, -1.0), U, 0.5, 1.0,
+                              lambda p: np.column_stack([fx.mean_at(p), fy.mean_at(p)]))
+    np.testing.assert_allclose(pos, ref, atol=1e-10)
+    np.testing.assert_allclose(var, b.variance_at(pos), atol=1e-10)
+
+
+def test_static_belief_case_of_eq_4_45_reaches_the_cost_minimum():
+    """One vehicle at (8, 2), the known cost -20 exp(-((x-3)^2 + (y-7)^2)/5): path integral
+    control brings it to the minimum, where it circles (constant speed, Fig. 4.4). The thesis
+    gives no start heading; facing north it works, facing east (away) it does not: at (8, 2)
+    the cost is 1e-3 of its depth and no rollout of the 15 s horizon turns far enough to see
+    the minimum."""
+    from hippoloc.explore.pi_control import PIController, PISettings
+
+    ctrl = PIController(PISettings(), np.random.default_rng(0))
+
+    def cost(pos):
+        return -20 * np.exp(-((pos[..., 0] - 3) ** 2 + (pos[..., 1] - 7) ** 2) / 5)
+
+    state = np.array([8.0, 2.0, np.pi / 2])
+    dist = []
+    for _ in range(60):
+        u, _ = ctrl.plan(state, cost)
+        state[2] += u
+        state[:2] += 0.5 * np.array([np.cos(state[2]), np.sin(state[2])])
+        dist.append(np.hypot(state[0] - 3, state[1] - 7))
+    assert dist[0] > 5 and max(dist[-20:]) < 1.5
+
+
+def test_pi_gmrf_explores_faster_than_a_random_walk_small_seeded():
+    """The thesis case (Table 4.1), seeds 0-7: the seeded miniature of the 100-run study.
+    Total predictive variance averaged over the second half of the mission."""
+    from hippoloc.explore.fleet import explore
+
+    pi = [explore(controller="pi", seed=s).total_variance[60:].mean() for s in range(8)]
+    rw = [explore(controller="random", seed=s).total_variance[60:].mean() for s in range(8)]
+    assert np.percentile(pi, 75) < np.percentile(rw, 50), (pi, rw)

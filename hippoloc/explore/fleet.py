@@ -1,0 +1,137 @@
+"""A fleet exploring a field in process (thesis 4.4): each vehicle measures the concentration
+and the flow where it is, the measurements update the beliefs (one concentration GMRF, one
+GMRF per flow component), each vehicle plans with its controller (PI-GMRF or a baseline) and
+moves by eq. 4.44 in the true flow. Within the communication radius (default: all to all, as
+in the thesis) vehicles share measurements and intended paths, so they share one belief.
+
+Truth (this module's own, not the controller's): a concentration of Gaussian plumes and the
+thesis' flow, y-directed, 0.4 m/s at y = 5 m decaying towards y = 0 and y = 10 m.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .gmrf import GMRFBelief, Lattice
+from .pi_control import PIController, PISettings
+
+
+@dataclass(frozen=True)
+class TruthField:
+    """c(x, y) = sum_i a_i exp(-|p - c_i|^2 / s_i) and the flow chi = (0, chi_y(y))."""
+
+    plumes: tuple = ((2.0, 3.0, 3.0, 4.0), (1.5, 7.0, 6.5, 3.0), (1.0, 6.0, 2.0, 2.0))   # (a, x, y, s)
+    flow_peak_m_s: float = 0.4
+    flow_centre_y_m: float = 5.0
+    flow_width_m: float = 1.5
+
+    def concentration(self, p) -> np.ndarray:
+        p = np.asarray(p, float)
+        c = np.zeros(p.shape[:-1])
+        for a, x, y, s in self.plumes:
+            c = c + a * np.exp(-((p[..., 0] - x) ** 2 + (p[..., 1] - y) ** 2) / s)
+        return c
+
+    def flow(self, p) -> np.ndarray:
+        p = np.asarray(p, float)
+        out = np.zeros(p.shape)
+        out[..., 1] = self.flow_peak_m_s * np.exp(-((p[..., 1] - self.flow_centre_y_m) / self.flow_width_m) ** 2)
+        return out
+
+
+@dataclass
+class FleetResult:
+    t_s: np.ndarray
+    paths: np.ndarray                 # (steps + 1, vehicles, 2)
+    total_variance: np.ndarray        # (steps + 1,)
+    rmse: np.ndarray                  # (steps + 1,) of the concentration belief at the inner vertices
+    step_ms: list = field(default_factory=list)
+
+
+WALL_COST_PER_M = 20.0
+
+
+def random_walk_rate(rng, sigma=np.pi / 8):
+    return float(rng.normal(0.0, sigma))
+
+
+def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "pi", seed: int = 0,
+            settings: PISettings = PISettings(), lattice: Lattice = Lattice(), truth: TruthField = TruthField(),
+            conc_var: float = 0.3, flow_var: float = 0.05, use_flow: bool = True) -> FleetResult:
+    """The thesis case (Table 4.1) by default: 3 vehicles at 0.5 m/s, dt 1 s, 120 s, starting on
+    y = 9.5 m at x ~ U(2, 8) at least 0.1 m apart, heading -pi/2."""
+    import time
+
+    rng = np.random.default_rng(seed)
+    size = np.asarray(lattice.size_m, float)
+    while True:
+        xs = rng.uniform(2.0, 8.0, n_vehicles)
+        if n_vehicles < 2 or np.min(np.diff(np.sort(xs))) >= 0.1:
+            break
+    state = np.column_stack([xs, np.full(n_vehicles, 9.5), np.full(n_vehicles, -np.pi / 2)])
+    conc = GMRFBelief(lattice, conc_var)
+    flow = [GMRFBelief(lattice, flow_var), GMRFBelief(lattice, flow_var)]
+    ctrls = [PIController(settings, np.random.default_rng([seed, i])) for i in range(n_vehicles)]
+    intended = [np.repeat(state[i, None, :2], settings.horizon, 0) for i in range(n_vehicles)]
+    inner = lattice.vertices()[lattice.inner()]
+    truth_inner = truth.concentration(inner)
+    steps = int(round(duration_s / settings.dt_s))
+    paths, tv, rmse, step_ms = [state[:, :2].copy()], [conc.total_variance()], [], []
+    rmse.append(float(np.sqrt(np.mean((conc.mean_at(inner) - truth_inner) ** 2))))
+
+    from .rollouts import unicycle_variance_rollouts
+
+    ox, oy = lattice.origin
+    hx, hy = lattice.spacing
+    nx, ny = lattice.dims
+    zero = np.zeros(lattice.n)
+
+    def rollout_for(st):
+        """The compiled rollout (rollouts.py) from state st: positions and the field cost,
+        -Var inside the domain, and a wall cost outside it (the border vertices' variance
+        is never measured down, so without it rollouts would be drawn out of the domain)."""
+        def run(U):
+            K, N = U.shape
+            pos, var = np.empty((K, N, 2)), np.empty((K, N))
+            fx, fy = (flow[0].mean, flow[1].mean) if use_flow else (zero, zero)
+            unicycle_variance_rollouts(st[0], st[1], st[2], np.ascontiguousarray(U), settings.speed_m_s,
+                                       settings.dt_s, ox, oy, hx, hy, nx, ny, fx, fy, conc.cov, pos, var)
+            outside = np.linalg.norm(pos - np.clip(pos, 0.0, size), axis=-1)
+            cost = np.where(outside > 0, 0.0, -var) + WALL_COST_PER_M * outside
+            return pos, cost
+        return run
+
+    for k in range(steps):
+        # measure where they are, share (all to all), update the beliefs
+        p = state[:, :2]
+        conc.update(p, truth.concentration(p) + np.sqrt(conc_var) * rng.standard_normal(n_vehicles))
+        f = truth.flow(p)
+        for c in range(2):
+            flow[c].update(p, f[:, c] + np.sqrt(flow_var) * rng.standard_normal(n_vehicles))
+        t0 = time.perf_counter()
+        rates = np.zeros(n_vehicles)
+        for i in range(n_vehicles):
+            if controller == "pi":
+                others = [intended[j] for j in range(n_vehicles) if j != i]
+                rates[i], intended[i] = ctrls[i].plan(state[i], None, None, others, rollout=rollout_for(state[i]))
+            elif controller == "random":
+                rates[i] = random_walk_rate(rng)
+            else:
+                raise ValueError(f"unknown controller {controller!r}")
+        step_ms.append((time.perf_counter() - t0) * 1e3)
+        # move by eq. 4.44 in the true flow; the walls turn a vehicle back
+        dt = settings.dt_s
+        state[:, 2] += np.clip(rates, -settings.max_rate_rad_s, settings.max_rate_rad_s) * dt
+        v = settings.speed_m_s * np.column_stack([np.cos(state[:, 2]), np.sin(state[:, 2])]) + truth.flow(state[:, :2])
+        new = state[:, :2] + v * dt
+        for a in range(2):
+            out = (new[:, a] < 0) | (new[:, a] > size[a])
+            new[:, a] = np.clip(new[:, a], 0.0, size[a])
+            state[out, 2] = np.where(a == 0, np.pi - state[out, 2], -state[out, 2])
+        state[:, :2] = new
+        paths.append(state[:, :2].copy())
+        tv.append(conc.total_variance())
+        rmse.append(float(np.sqrt(np.mean((conc.mean_at(inner) - truth_inner) ** 2))))
+    return FleetResult(np.arange(steps + 1) * settings.dt_s, np.array(paths), np.array(tv), np.array(rmse), step_ms)

@@ -1,0 +1,97 @@
+"""Path-integral control for exploration (thesis eqs. 4.9-4.30), the discrete receding-horizon
+scheme of 4.2.2, vectorised over the K rollouts.
+
+The controller's model is the self-propelled particle of eq. 4.44: position and heading,
+constant speed v relative to the water, the heading rate u the only input, the flow belief's
+mean as drift. Each of ``updates`` iterations samples K noisy control sequences u + eps
+(eps ~ N(0, sigma^2) per step, the exploration noise on the heading rate), rolls them out over
+N steps of dt, costs each step with the state cost q (the field term and the cooperation term
+of eq. 4.8 against the other vehicles' intended paths) and the control cost
+1/2 R (u_m + eps_m)^2 (eq. 4.28, with g_m unit vectors so that M_m eps_m = eps_m), weights the
+rollouts per step by exp(-S_m / lambda) of their cost-to-go S_m from that step (eq. 4.27),
+lambda = R sigma^2 (from lambda R^-1 = Sigma_eps), and adds the weighted noise to the sequence
+(eq. 4.26; per step, the diagonal of the thesis' N x N correction). The first control is
+applied, the rest warm-starts the next step.
+
+Sign of the field term: the thesis writes q_field = Var (eq. 4.7) and asks for paths that
+reduce the belief's variance; a path reduces it by measuring where the variance is high, so
+the cost hippoloc minimises is q_field = -Var at the rollout points (the exploration
+reward). The static-belief case (eq. 4.45) passes its own cost.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class PISettings:
+    horizon: int = 15                 # N steps of dt (thesis: 15 s at dt = 1 s)
+    dt_s: float = 1.0
+    rollouts: int = 15                # K
+    updates: int = 10                 # n_updated
+    noise_sigma: float = np.pi / 16   # exploration noise on the heading rate (rad/s)
+    R: float = 5.0                    # control cost weight
+    b_coop: float = 0.2
+    speed_m_s: float = 0.5
+    max_rate_rad_s: float = 1.0       # heading rates are clipped to this (a real vehicle's limit)
+
+
+def unicycle_rollout(state, U, speed, dt, drift=None) -> tuple[np.ndarray, np.ndarray]:
+    """Positions (K, N, 2) and headings (K, N) of eq. 4.44 under heading-rate sequences U
+    (K, N) from state (x, y, alpha); ``drift(points (K, 2)) -> (K, 2)`` is the flow."""
+    K, N = U.shape
+    p = np.broadcast_to(np.asarray(state[:2], float), (K, 2)).copy()
+    a = np.full(K, float(state[2]))
+    pos = np.empty((K, N, 2))
+    head = np.empty((K, N))
+    for m in range(N):
+        a = a + U[:, m] * dt
+        v = speed * np.column_stack([np.cos(a), np.sin(a)])
+        if drift is not None:
+            v = v + drift(p)
+        p = p + v * dt
+        pos[:, m] = p
+        head[:, m] = a
+    return pos, head
+
+
+class PIController:
+    def __init__(self, settings: PISettings = PISettings(), rng: np.random.Generator | None = None):
+        self.s = settings
+        self.rng = rng or np.random.default_rng(0)
+        self.u = np.zeros(settings.horizon)
+        self.lam = settings.R * settings.noise_sigma ** 2
+
+    def plan(self, state, field_cost: Callable, drift=None, others=(), rollout=None) -> tuple[float, np.ndarray]:
+        """One control step: (heading rate to apply, the intended path (N, 2) to share).
+        ``field_cost(pos (K, N, 2)) -> (K, N)``; or ``rollout(U) -> (pos, field cost)`` doing
+        both at once (the compiled GMRF rollout, fleet.py)."""
+        s = self.s
+        K, N = s.rollouts, s.horizon
+        others = [np.asarray(o, float) for o in others]
+        for _ in range(s.updates):
+            eps = self.rng.normal(0.0, s.noise_sigma, (K, N))
+            U = np.clip(self.u + eps, -s.max_rate_rad_s, s.max_rate_rad_s)
+            eps = U - self.u
+            if rollout is not None:
+                pos, q = rollout(U)
+            else:
+                pos, _ = unicycle_rollout(state, U, s.speed_m_s, s.dt_s, drift)
+                q = field_cost(pos)                                      # (K, N)
+            for o in others:
+                d = np.linalg.norm(pos - o[None, : N], axis=-1)
+                q = q + s.b_coop / np.maximum(d, 0.1)                    # eq. 4.8
+            step = (q + 0.5 * s.R * U ** 2) * s.dt_s
+            S = np.cumsum(step[:, ::-1], axis=1)[:, ::-1]                # cost-to-go from each step
+            W = np.exp(-(S - S.min(axis=0)) / self.lam)
+            P = W / W.sum(axis=0)                                        # eq. 4.27, per step
+            self.u = np.clip(self.u + np.sum(P * eps, axis=0), -s.max_rate_rad_s, s.max_rate_rad_s)
+        path = rollout(self.u[None])[0] if rollout is not None else \
+            unicycle_rollout(state, self.u[None], s.speed_m_s, s.dt_s, drift)[0]
+        u0 = float(self.u[0])
+        self.u = np.r_[self.u[1:], self.u[-1]]                           # warm start
+        return u0, path[0]

@@ -1,0 +1,62 @@
+"""The exploration rollouts compiled with numba: K heading-rate sequences propagated through
+eq. 4.44 with the flow belief's mean as drift (bilinear, eq. 4.43), and the concentration
+belief's predictive variance a^T Sigma a at every rollout point (eq. 4.38), in one call.
+
+Why compiled: the thesis configuration asks for 3 vehicles x 10 updates x 15 rollouts x 15
+steps per second of mission; in numpy the per-step overhead of the drift lookups alone was
+60-90 ms per control step, compiled the whole step takes about a millisecond
+(bench/bench_explore.py). ``GMRFBelief.variance_at`` and ``mean_at`` are the numpy reference
+the tests hold this kernel to.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def _cell(px, py, ox, oy, hx, hy, nx, ny, idx, w):
+    fx = (px - ox) / hx
+    fy = (py - oy) / hy
+    i = min(max(int(np.floor(fx)), 0), nx - 2)
+    j = min(max(int(np.floor(fy)), 0), ny - 2)
+    ax = min(max(fx - i, 0.0), 1.0)
+    ay = min(max(fy - j, 0.0), 1.0)
+    idx[0] = j * nx + i
+    idx[1] = j * nx + i + 1
+    idx[2] = (j + 1) * nx + i + 1
+    idx[3] = (j + 1) * nx + i
+    w[0] = (1 - ax) * (1 - ay)
+    w[1] = ax * (1 - ay)
+    w[2] = ax * ay
+    w[3] = (1 - ax) * ay
+
+
+@njit(cache=True)
+def unicycle_variance_rollouts(x0, y0, a0, U, speed, dt, ox, oy, hx, hy, nx, ny, flow_x, flow_y,
+                               cov, pos, var):
+    """pos (K, N, 2) and var (K, N) for heading rates U (K, N) from (x0, y0, a0)."""
+    K, N = U.shape
+    idx = np.empty(4, np.int64)
+    w = np.empty(4)
+    for k in range(K):
+        x, y, a = x0, y0, a0
+        for m in range(N):
+            a += U[k, m] * dt
+            _cell(x, y, ox, oy, hx, hy, nx, ny, idx, w)
+            dx = 0.0
+            dy = 0.0
+            for c in range(4):
+                dx += w[c] * flow_x[idx[c]]
+                dy += w[c] * flow_y[idx[c]]
+            x += (speed * np.cos(a) + dx) * dt
+            y += (speed * np.sin(a) + dy) * dt
+            pos[k, m, 0] = x
+            pos[k, m, 1] = y
+            _cell(x, y, ox, oy, hx, hy, nx, ny, idx, w)
+            v = 0.0
+            for r in range(4):
+                for c in range(4):
+                    v += w[r] * cov[idx[r], idx[c]] * w[c]
+            var[k, m] = v
