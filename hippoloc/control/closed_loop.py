@@ -76,7 +76,8 @@ def path_summary(path: WaypointPath, res: RunResult, wall_s: float, solver_s=())
         "cross_track_rms_m": float(np.sqrt(np.mean(after ** 2))) if after.size else float("nan"),
         "cross_track_max_m": float(after.max()) if after.size else float("nan"),
         "converged_at_s": float(res.t_s[k0]) if below.size else float("nan"),
-        "depth_rms_m": float("nan"),
+        # the depth part of the cross-track error: z against the path's nearest point
+        "depth_rms_m": float(np.sqrt(np.mean((p[k0:, 2] - path.nearest_point(p[k0:])[:, 2]) ** 2))) if after.size else float("nan"),
         "roll_rms_deg": float(np.degrees(np.sqrt(np.mean(euler[:, 0] ** 2)))),
         "duration_s": sim_s,
         "realtime_factor": sim_s / wall_s if wall_s > 0 else float("inf"),

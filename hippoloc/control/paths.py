@@ -80,6 +80,13 @@ class WaypointPath:
         a, t, _ = self.segment(i)
         return (p - a) @ t
 
+    def nearest_point(self, p: np.ndarray) -> np.ndarray:
+        """The path's nearest point (..., 3) to each p (..., 3)."""
+        errs = np.stack([self.error_to_segment(p, i) for i in range(self.segments)])   # (S, ..., 3)
+        k = np.argmin(np.linalg.norm(errs, axis=-1), axis=0)
+        e = np.take_along_axis(errs, k[None, ..., None], axis=0)[0]
+        return np.asarray(p, float) - e
+
     def cross_track(self, p: np.ndarray) -> np.ndarray:
         """The smallest distance (..., ) from p (..., 3) to the path."""
         d = np.stack([np.linalg.norm(self.error_to_segment(p, i), axis=-1) for i in range(self.segments)])
