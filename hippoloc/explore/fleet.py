@@ -47,19 +47,83 @@ class FleetResult:
     paths: np.ndarray                 # (steps + 1, vehicles, 2)
     total_variance: np.ndarray        # (steps + 1,)
     rmse: np.ndarray                  # (steps + 1,) of the concentration belief at the inner vertices
+    weighted_rmse: float = float("nan")   # final, weighted by the true concentration
     step_ms: list = field(default_factory=list)
+
+    def crossing_time_s(self, fraction: float = 0.15) -> float:
+        """When the total variance first falls below ``fraction`` of its start (the thesis'
+        crossing time: below 20, "about 85 % explored", is fraction 0.15 of its scale)."""
+        below = np.nonzero(self.total_variance < fraction * self.total_variance[0])[0]
+        return float(self.t_s[below[0]]) if below.size else float("inf")
+
+    def path_length_m(self) -> float:
+        return float(np.linalg.norm(np.diff(self.paths, axis=0), axis=-1).sum())
+
+    def metrics(self, fraction: float = 0.15) -> dict:
+        h = len(self.total_variance) // 2
+        return {"total_variance_second_half": float(self.total_variance[h:].mean()),
+                "total_variance_final": float(self.total_variance[-1]),
+                "crossing_time_s": self.crossing_time_s(fraction),
+                "rmse": float(self.rmse[-1]), "weighted_rmse": self.weighted_rmse,
+                "path_length_m": self.path_length_m(),
+                "step_ms_p50": float(np.median(self.step_ms)) if self.step_ms else 0.0}
 
 
 WALL_COST_PER_M = 20.0
 
 
+CONTROLLERS = ("pi", "random", "lawnmower", "greedy")
+HEADING_GAIN = 1.0            # 1/s: baselines steer towards their heading with this gain
+
+
 def random_walk_rate(rng, sigma=np.pi / 8):
+    """The thesis' random walk: a heading rate drawn afresh every step."""
     return float(rng.normal(0.0, sigma))
+
+
+def lawnmower_waypoints(i: int, n: int, size, lane_m: float = 1.0, margin_m: float = 0.5) -> np.ndarray:
+    """Boustrophedon lanes along x over vehicle i's band of y (the domain split in n bands),
+    from the top down (the fleet starts near y = 9.5 m)."""
+    lo = size[1] * (n - 1 - i) / n
+    hi = size[1] * (n - i) / n
+    ys = np.arange(hi - lane_m / 2, lo, -lane_m)
+    pts = []
+    for k, y in enumerate(ys):
+        xs = (margin_m, size[0] - margin_m) if k % 2 == 0 else (size[0] - margin_m, margin_m)
+        pts += [(xs[0], y), (xs[1], y)]
+    return np.array(pts)
+
+
+def steer_to(state, target, max_rate) -> float:
+    """A heading rate turning towards ``target``."""
+    want = np.arctan2(target[1] - state[1], target[0] - state[0])
+    err = (want - state[2] + np.pi) % (2 * np.pi) - np.pi
+    return float(np.clip(HEADING_GAIN * err, -max_rate, max_rate))
+
+
+def greedy_rate(state, belief, settings, n_candidates: int = 9) -> float:
+    """The heading rate whose next measurement point reduces the total predictive variance
+    most: ||Sigma a||^2 / (sigma^2 + a^T Sigma a) over the inner vertices, for candidate
+    rates across the allowed range (one step ahead, the flow ignored)."""
+    rates = np.linspace(-settings.max_rate_rad_s, settings.max_rate_rad_s, n_candidates)
+    a = state[2] + rates * settings.dt_s
+    pts = state[None, :2] + settings.speed_m_s * settings.dt_s * np.column_stack([np.cos(a), np.sin(a)])
+    size = np.asarray(belief.lattice.size_m)
+    idx, w = belief.lattice.cells(pts)
+    inner = belief.lattice.inner()
+    gain = np.empty(n_candidates)
+    for c in range(n_candidates):
+        sa = belief.cov[:, idx[c]] @ w[c]
+        gain[c] = np.sum(sa[inner] ** 2) / (belief.noise_var + w[c] @ sa[idx[c]])
+    inside = np.all((pts >= 0) & (pts <= size), axis=1)
+    gain = np.where(inside, gain, -np.inf)
+    return float(rates[int(np.argmax(gain))])
 
 
 def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "pi", seed: int = 0,
             settings: PISettings = PISettings(), lattice: Lattice = Lattice(), truth: TruthField = TruthField(),
-            conc_var: float = 0.3, flow_var: float = 0.05, use_flow: bool = True) -> FleetResult:
+            conc_var: float = 0.3, flow_var: float = 0.05, use_flow: bool = True,
+          field_cost: str = "variance_reduction") -> FleetResult:
     """The thesis case (Table 4.1) by default: 3 vehicles at 0.5 m/s, dt 1 s, 120 s, starting on
     y = 9.5 m at x ~ U(2, 8) at least 0.1 m apart, heading -pi/2."""
     import time
@@ -75,7 +139,8 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
     flow = [GMRFBelief(lattice, flow_var), GMRFBelief(lattice, flow_var)]
     ctrls = [PIController(settings, np.random.default_rng([seed, i])) for i in range(n_vehicles)]
     intended = [np.repeat(state[i, None, :2], settings.horizon, 0) for i in range(n_vehicles)]
-    inner = lattice.vertices()[lattice.inner()]
+    inner_idx = lattice.inner()
+    inner = lattice.vertices()[inner_idx]
     truth_inner = truth.concentration(inner)
     steps = int(round(duration_s / settings.dt_s))
     paths, tv, rmse, step_ms = [state[:, :2].copy()], [conc.total_variance()], [], []
@@ -97,12 +162,15 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
             pos, var = np.empty((K, N, 2)), np.empty((K, N))
             fx, fy = (flow[0].mean, flow[1].mean) if use_flow else (zero, zero)
             unicycle_variance_rollouts(st[0], st[1], st[2], np.ascontiguousarray(U), settings.speed_m_s,
-                                       settings.dt_s, ox, oy, hx, hy, nx, ny, fx, fy, conc.cov, pos, var)
+                                       settings.dt_s, ox, oy, hx, hy, nx, ny, fx, fy, conc.cov, pos, var,
+                                       conc.noise_var, inner_idx if field_cost == "variance_reduction" else None)
             outside = np.linalg.norm(pos - np.clip(pos, 0.0, size), axis=-1)
             cost = np.where(outside > 0, 0.0, -var) + WALL_COST_PER_M * outside
             return pos, cost
         return run
 
+    lanes = [lawnmower_waypoints(i, n_vehicles, size) for i in range(n_vehicles)]
+    lane_k = [0] * n_vehicles
     for k in range(steps):
         # measure where they are, share (all to all), update the beliefs
         p = state[:, :2]
@@ -118,6 +186,13 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
                 rates[i], intended[i] = ctrls[i].plan(state[i], None, None, others, rollout=rollout_for(state[i]))
             elif controller == "random":
                 rates[i] = random_walk_rate(rng)
+            elif controller == "lawnmower":
+                wps = lanes[i]
+                if np.linalg.norm(state[i, :2] - wps[lane_k[i]]) < settings.speed_m_s * settings.dt_s:
+                    lane_k[i] = (lane_k[i] + 1) % len(wps)
+                rates[i] = steer_to(state[i], wps[lane_k[i]], settings.max_rate_rad_s)
+            elif controller == "greedy":
+                rates[i] = greedy_rate(state[i], conc, settings)
             else:
                 raise ValueError(f"unknown controller {controller!r}")
         step_ms.append((time.perf_counter() - t0) * 1e3)
@@ -134,4 +209,7 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
         paths.append(state[:, :2].copy())
         tv.append(conc.total_variance())
         rmse.append(float(np.sqrt(np.mean((conc.mean_at(inner) - truth_inner) ** 2))))
-    return FleetResult(np.arange(steps + 1) * settings.dt_s, np.array(paths), np.array(tv), np.array(rmse), step_ms)
+    c = np.abs(truth_inner)
+    weighted = float(np.sqrt(np.sum(c * (conc.mean_at(inner) - truth_inner) ** 2) / np.sum(c)))
+    return FleetResult(np.arange(steps + 1) * settings.dt_s, np.array(paths), np.array(tv), np.array(rmse),
+                       weighted, step_ms)

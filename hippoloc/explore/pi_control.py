@@ -35,7 +35,7 @@ class PISettings:
     updates: int = 10                 # n_updated
     noise_sigma: float = np.pi / 16   # exploration noise on the heading rate (rad/s)
     R: float = 5.0                    # control cost weight
-    b_coop: float = 0.2
+    b_coop: float = 4.0               # thesis 0.2 on its cost scale; 0.2-16 tried on seeds 0-7: 4 best
     speed_m_s: float = 0.5
     max_rate_rad_s: float = 1.0       # heading rates are clipped to this (a real vehicle's limit)
 

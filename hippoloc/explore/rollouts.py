@@ -35,8 +35,11 @@ def _cell(px, py, ox, oy, hx, hy, nx, ny, idx, w):
 
 @njit(cache=True)
 def unicycle_variance_rollouts(x0, y0, a0, U, speed, dt, ox, oy, hx, hy, nx, ny, flow_x, flow_y,
-                               cov, pos, var):
-    """pos (K, N, 2) and var (K, N) for heading rates U (K, N) from (x0, y0, a0)."""
+                               cov, pos, var, noise_var=0.0, inner=None):
+    """pos (K, N, 2) and var (K, N) for heading rates U (K, N) from (x0, y0, a0). With
+    ``inner`` (vertex numbers) var is instead the reduction of the total predictive variance
+    over those vertices that one measurement there would bring: ||Sigma a||^2 / (sigma^2 +
+    a^T Sigma a), the A-optimality of eq. 4.4 for that measurement."""
     K, N = U.shape
     idx = np.empty(4, np.int64)
     w = np.empty(4)
@@ -59,4 +62,11 @@ def unicycle_variance_rollouts(x0, y0, a0, U, speed, dt, ox, oy, hx, hy, nx, ny,
             for r in range(4):
                 for c in range(4):
                     v += w[r] * cov[idx[r], idx[c]] * w[c]
-            var[k, m] = v
+            if inner is None:
+                var[k, m] = v
+            else:
+                g = 0.0
+                for t in inner:
+                    sa = w[0] * cov[t, idx[0]] + w[1] * cov[t, idx[1]] + w[2] * cov[t, idx[2]] + w[3] * cov[t, idx[3]]
+                    g += sa * sa
+                var[k, m] = g / (noise_var + v)
