@@ -1,15 +1,39 @@
 """Monte Carlo campaigns on Dask: many seeded runs of one function, on a LocalCluster of this
 machine's cores by default or on an existing scheduler given by its address.
 
-Each task is one seed; results come back in seed order. Dask (``pip install
-'hippoloc[campaign]'``) is imported only here.
+Exploration campaigns (``explore_campaign``) write each run's record as one JSON line to
+``runs.jsonl`` in the output folder as soon as it ends (flushed and fsynced), so a killed
+campaign keeps what it finished and a re-run does only the missing (controller, seed) pairs.
+A run depends only on the scenario, the controller and the seed, so the numbers are the same
+on Dask, serially, and across restarts. Dask (``pip install 'hippoloc[campaign]'``) is
+imported only here.
 """
 
 from __future__ import annotations
 
+import json
+import os
+from pathlib import Path
 from typing import Callable, Sequence
 
+import numpy as np
+
 from ..errors import HippolocError
+
+
+def _client(scheduler: str | None, workers: int | None):
+    try:
+        from dask.distributed import Client, LocalCluster
+    except ImportError:
+        raise HippolocError("Dask is not installed: pip install 'hippoloc[campaign]'") from None
+    if scheduler:
+        try:
+            return Client(scheduler, timeout=10), None
+        except OSError as exc:
+            raise HippolocError(f"--dask {scheduler}: cannot reach the scheduler ({exc})") from None
+    cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+                           processes=True, dashboard_address=None)
+    return Client(cluster), cluster
 
 
 def run_campaign(fn: Callable, tasks: Sequence, scheduler: str | None = None,
@@ -17,19 +41,7 @@ def run_campaign(fn: Callable, tasks: Sequence, scheduler: str | None = None,
     """``[fn(t) for t in tasks]`` computed on Dask. ``scheduler``: an address such as
     ``tcp://10.0.0.5:8786``; without one a LocalCluster with one single-threaded process per
     core (``workers``) is started and closed again."""
-    try:
-        from dask.distributed import Client, LocalCluster
-    except ImportError:
-        raise HippolocError("Dask is not installed: pip install 'hippoloc[campaign]'") from None
-    import os
-
-    if scheduler:
-        client = Client(scheduler)
-        cluster = None
-    else:
-        cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
-                               processes=True, dashboard_address=None)
-        client = Client(cluster)
+    client, cluster = _client(scheduler, workers)
     try:
         futures = client.map(fn, list(tasks), pure=False)
         return client.gather(futures)
@@ -37,3 +49,99 @@ def run_campaign(fn: Callable, tasks: Sequence, scheduler: str | None = None,
         client.close()
         if cluster is not None:
             cluster.close()
+
+
+def explore_run(task) -> dict:
+    """One exploration run, a record for runs.jsonl: (scenario file, controller, seed) in."""
+    from .scenario import load_scenario
+
+    path, controller, seed = task
+    sc = load_scenario(path)
+    res = sc.run(controller, seed)
+    metrics = res.metrics(sc.crossing_variance)
+    metrics.pop("step_ms_p50")          # wall time: not a result (bench/bench_explore.py measures it)
+    rec = {"controller": controller, "seed": seed, **metrics,
+           "total_variance": [round(float(v), 6) for v in res.total_variance]}
+    return rec
+
+
+def _done(runs_file: Path) -> list[dict]:
+    """The records already written; a line cut short by a kill is dropped (and redone)."""
+    if not runs_file.exists():
+        return []
+    out = []
+    for line in runs_file.read_text().splitlines():
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return out
+
+
+def _append(f, rec: dict) -> None:
+    f.write(json.dumps(rec) + "\n")
+    f.flush()
+    os.fsync(f.fileno())
+
+
+def explore_campaign(scenario_path, controllers, runs: int, out_dir, scheduler: str | None = None,
+                     serial: bool = False, workers: int | None = None, progress=None) -> list[dict]:
+    """All (controller, seed < runs) records of the campaign, the missing ones computed now."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    runs_file = out_dir / "runs.jsonl"
+    records = [r for r in _done(runs_file) if r["controller"] in controllers and r["seed"] < runs]
+    # rewrite without torn lines, so appends start on a clean line
+    with open(runs_file, "w") as f:
+        for r in _done(runs_file):
+            _append(f, r)
+    have = {(r["controller"], r["seed"]) for r in records}
+    tasks = [(str(scenario_path), c, s) for c in controllers for s in range(runs) if (c, s) not in have]
+    total = len(controllers) * runs
+    if progress:
+        progress(len(records), total)
+    with open(runs_file, "a") as f:
+        if serial or not tasks:
+            for t in tasks:
+                rec = explore_run(t)
+                _append(f, rec)
+                records.append(rec)
+                if progress:
+                    progress(len(records), total)
+        else:
+            from dask.distributed import as_completed
+
+            client, cluster = _client(scheduler, workers)
+            try:
+                futures = client.map(explore_run, tasks, pure=False)
+                for fut in as_completed(futures):
+                    rec = fut.result()
+                    _append(f, rec)
+                    records.append(rec)
+                    if progress:
+                        progress(len(records), total)
+            finally:
+                client.close()
+                if cluster is not None:
+                    cluster.close()
+    return sorted(records, key=lambda r: (controllers.index(r["controller"]), r["seed"]))
+
+
+def summarize_campaign(records: list[dict]) -> dict:
+    """Per controller: runs, the second-half total variance's quartiles over the runs, the
+    median crossing time and RMSE (issue 10's keys)."""
+    out = {}
+    for c in dict.fromkeys(r["controller"] for r in records):
+        rs = [r for r in records if r["controller"] == c]
+        tv = np.array([r["total_variance_second_half"] for r in rs])
+        ct = np.array([r["crossing_time_s"] for r in rs])
+        out[c] = {"runs": len(rs),
+                  "total_variance_p25": float(np.percentile(tv, 25)),
+                  "total_variance_p50": float(np.percentile(tv, 50)),
+                  "total_variance_p75": float(np.percentile(tv, 75)),
+                  "crossing_time_p50_s": float(np.median(ct)),
+                  "crossed_fraction": float(np.mean(np.isfinite(ct))),
+                  "rmse_p50": float(np.median([r["rmse"] for r in rs])),
+                  "weighted_rmse_p50": float(np.median([r["weighted_rmse"] for r in rs])),
+                  "path_length_p50_m": float(np.median([r["path_length_m"] for r in rs]))}
+    return out

@@ -50,20 +50,20 @@ class FleetResult:
     weighted_rmse: float = float("nan")   # final, weighted by the true concentration
     step_ms: list = field(default_factory=list)
 
-    def crossing_time_s(self, fraction: float = 0.15) -> float:
-        """When the total variance first falls below ``fraction`` of its start (the thesis'
-        crossing time: below 20, "about 85 % explored", is fraction 0.15 of its scale)."""
-        below = np.nonzero(self.total_variance < fraction * self.total_variance[0])[0]
+    def crossing_time_s(self, threshold: float = 40.0) -> float:
+        """When the total predictive variance first falls below ``threshold`` (the thesis'
+        crossing time, Fig. 4.8; inf if it never does)."""
+        below = np.nonzero(self.total_variance < threshold)[0]
         return float(self.t_s[below[0]]) if below.size else float("inf")
 
     def path_length_m(self) -> float:
         return float(np.linalg.norm(np.diff(self.paths, axis=0), axis=-1).sum())
 
-    def metrics(self, fraction: float = 0.15) -> dict:
+    def metrics(self, crossing_variance: float = 40.0) -> dict:
         h = len(self.total_variance) // 2
         return {"total_variance_second_half": float(self.total_variance[h:].mean()),
                 "total_variance_final": float(self.total_variance[-1]),
-                "crossing_time_s": self.crossing_time_s(fraction),
+                "crossing_time_s": self.crossing_time_s(crossing_variance),
                 "rmse": float(self.rmse[-1]), "weighted_rmse": self.weighted_rmse,
                 "path_length_m": self.path_length_m(),
                 "step_ms_p50": float(np.median(self.step_ms)) if self.step_ms else 0.0}
@@ -113,8 +113,8 @@ def greedy_rate(state, belief, settings, n_candidates: int = 9) -> float:
     inner = belief.lattice.inner()
     gain = np.empty(n_candidates)
     for c in range(n_candidates):
-        sa = belief.cov[:, idx[c]] @ w[c]
-        gain[c] = np.sum(sa[inner] ** 2) / (belief.noise_var + w[c] @ sa[idx[c]])
+        sa = (belief.cov[:, idx[c]] * w[c]).sum(axis=1)
+        gain[c] = np.sum(sa[inner] ** 2) / (belief.noise_var + float((w[c] * sa[idx[c]]).sum()))
     inside = np.all((pts >= 0) & (pts <= size), axis=1)
     gain = np.where(inside, gain, -np.inf)
     return float(rates[int(np.argmax(gain))])
@@ -123,7 +123,8 @@ def greedy_rate(state, belief, settings, n_candidates: int = 9) -> float:
 def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "pi", seed: int = 0,
             settings: PISettings = PISettings(), lattice: Lattice = Lattice(), truth: TruthField = TruthField(),
             conc_var: float = 0.3, flow_var: float = 0.05, use_flow: bool = True,
-          field_cost: str = "variance_reduction") -> FleetResult:
+          field_cost: str = "variance_reduction", start_y_m: float = 9.5,
+          start_x_range_m=(2.0, 8.0)) -> FleetResult:
     """The thesis case (Table 4.1) by default: 3 vehicles at 0.5 m/s, dt 1 s, 120 s, starting on
     y = 9.5 m at x ~ U(2, 8) at least 0.1 m apart, heading -pi/2."""
     import time
@@ -131,10 +132,10 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
     rng = np.random.default_rng(seed)
     size = np.asarray(lattice.size_m, float)
     while True:
-        xs = rng.uniform(2.0, 8.0, n_vehicles)
+        xs = rng.uniform(*start_x_range_m, n_vehicles)
         if n_vehicles < 2 or np.min(np.diff(np.sort(xs))) >= 0.1:
             break
-    state = np.column_stack([xs, np.full(n_vehicles, 9.5), np.full(n_vehicles, -np.pi / 2)])
+    state = np.column_stack([xs, np.full(n_vehicles, start_y_m), np.full(n_vehicles, -np.pi / 2)])
     conc = GMRFBelief(lattice, conc_var)
     flow = [GMRFBelief(lattice, flow_var), GMRFBelief(lattice, flow_var)]
     ctrls = [PIController(settings, np.random.default_rng([seed, i])) for i in range(n_vehicles)]
@@ -175,7 +176,7 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
         # measure where they are, share (all to all), update the beliefs
         p = state[:, :2]
         conc.update(p, truth.concentration(p) + np.sqrt(conc_var) * rng.standard_normal(n_vehicles))
-        f = truth.flow(p)
+        f = truth.flow(p) if use_flow else np.zeros_like(p)
         for c in range(2):
             flow[c].update(p, f[:, c] + np.sqrt(flow_var) * rng.standard_normal(n_vehicles))
         t0 = time.perf_counter()
@@ -199,7 +200,9 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
         # move by eq. 4.44 in the true flow; the walls turn a vehicle back
         dt = settings.dt_s
         state[:, 2] += np.clip(rates, -settings.max_rate_rad_s, settings.max_rate_rad_s) * dt
-        v = settings.speed_m_s * np.column_stack([np.cos(state[:, 2]), np.sin(state[:, 2])]) + truth.flow(state[:, :2])
+        v = settings.speed_m_s * np.column_stack([np.cos(state[:, 2]), np.sin(state[:, 2])])
+        if use_flow:
+            v = v + truth.flow(state[:, :2])
         new = state[:, :2] + v * dt
         for a in range(2):
             out = (new[:, a] < 0) | (new[:, a] > size[a])

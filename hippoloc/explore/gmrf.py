@@ -108,6 +108,16 @@ class Lattice:
         return sp.csr_matrix((w.ravel(), (np.repeat(np.arange(m), 4), idx.ravel())), shape=(m, self.n))
 
 
+def prior_covariance(Q) -> np.ndarray:
+    """Q^-1 with the BLAS on one thread: a threaded LAPACK inverse differs in the last bits
+    with the thread count, Dask's workers run one thread, and a campaign must give the same
+    numbers on Dask as serially (the path-integral sampling amplifies any difference)."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1):
+        return np.linalg.inv(Q.toarray())
+
+
 class GMRFBelief:
     """A GMRF belief of one scalar field (a concentration, or one flow component)."""
 
@@ -119,7 +129,7 @@ class GMRFBelief:
         self.noise_var = float(noise_var)
         self.prior_mean = float(prior_mean)
         self.Q = lattice.precision(kappa, alpha)
-        self.prior_cov = np.linalg.inv(self.Q.toarray())
+        self.prior_cov = prior_covariance(self.Q)
         self.cov = self.prior_cov.copy()
         self.mean = np.full(lattice.n, self.prior_mean)
         self.measurements = 0
@@ -127,11 +137,13 @@ class GMRFBelief:
     def update(self, points, z) -> None:
         """Fuse measurements z (m,) taken at points (m, 2), one at a time (eq. 4.36-4.37)."""
         idx, w = self.lattice.cells(np.atleast_2d(points))
+        # element-wise sums, not BLAS: a threaded BLAS sums in an order that depends on the
+        # machine's threads, and a campaign's runs must give the same numbers anywhere
         for k, zk in enumerate(np.atleast_1d(np.asarray(z, float))):
-            s = self.cov[:, idx[k]] @ w[k]                        # Sigma a
-            d = self.noise_var + w[k] @ s[idx[k]]
-            self.mean += s * ((zk - w[k] @ self.mean[idx[k]]) / d)
-            self.cov -= np.outer(s, s / d)
+            s = (self.cov[:, idx[k]] * w[k]).sum(axis=1)          # Sigma a
+            d = self.noise_var + float((w[k] * s[idx[k]]).sum())
+            self.mean += s * ((zk - float((w[k] * self.mean[idx[k]]).sum())) / d)
+            self.cov -= np.multiply.outer(s, s / d)
             self.measurements += 1
 
     def forget(self, phi: float) -> None:

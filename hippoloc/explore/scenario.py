@@ -1,0 +1,124 @@
+"""Exploration scenarios (TOML, docs/explore.md): the domain and its GMRF lattice, the fleet,
+the measurements, the controller's settings, the simulated truth and the metrics. Every key is
+checked on load; problems are one line naming the key."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import HippolocError
+from ..tomlcheck import ConfigValueError, TableReader, load_toml
+from .fleet import TruthField
+from .gmrf import Lattice
+from .pi_control import PISettings
+
+
+@dataclass(frozen=True)
+class ExploreScenario:
+    name: str
+    lattice: Lattice
+    vehicles: int = 3
+    duration_s: float = 120.0
+    start_y_m: float = 9.5
+    start_x_range_m: tuple = (2.0, 8.0)
+    concentration_var: float = 0.3
+    flow_var: float = 0.05
+    use_flow: bool = True
+    pi: PISettings = PISettings()
+    truth: TruthField = TruthField()
+    crossing_variance: float = 40.0
+    source: str = field(default="", compare=False)
+
+    def run(self, controller: str, seed: int):
+        from .fleet import explore
+
+        return explore(self.vehicles, self.duration_s, controller, seed, self.pi, self.lattice, self.truth,
+                       self.concentration_var, self.flow_var, self.use_flow, start_y_m=self.start_y_m,
+                       start_x_range_m=self.start_x_range_m)
+
+
+def _positive(t: TableReader, key: str, default=None) -> float:
+    v = t.get(key, "float", default) if default is not None else t.get(key, "float")
+    if v <= 0:
+        raise t.error(key, f"{v} must be > 0")
+    return v
+
+
+def load_scenario(path: str | Path) -> ExploreScenario:
+    path = Path(path)
+    top = TableReader(load_toml(path, "scenario file"), path)
+    d = PISettings()
+    try:
+        top.check_version(1)
+        name = top.get("name", "str", path.stem)
+        dom = top.table("domain")
+        size = dom.get("size_m", "vec2")
+        if min(size) <= 0:
+            raise dom.error("size_m", "every side must be > 0")
+        dom.finish()
+        g = top.table("grid")
+        verts = g.get("vertices", "vec2")
+        if any(v < 2 or v != int(v) for v in verts) or verts[0] * verts[1] > 5000:
+            raise g.error("vertices", f"{list(verts)}: expected whole numbers >= 2 each, at most 5000 "
+                                      "vertices (the dense belief, docs/explore.md)")
+        border = g.get("border", "int", 1)
+        if border < 0:
+            raise g.error("border", "must be >= 0")
+        g.finish()
+        m = top.table("mission")
+        duration = _positive(m, "duration_s", 120.0)
+        dt = _positive(m, "dt_s", 1.0)
+        m.finish()
+        v = top.table("vehicles")
+        n = v.get("count", "int", 3)
+        if not 1 <= n <= 16:
+            raise v.error("count", f"{n}: expected 1 to 16 vehicles")
+        speed = _positive(v, "speed_m_s", 0.5)
+        start_y = v.get("start_y_m", "float", 9.5)
+        xr = v.get("start_x_range_m", "vec2", (2.0, 8.0))
+        if not (0 <= start_y <= size[1]) or not (0 <= xr[0] < xr[1] <= size[0]):
+            raise v.error("start_y_m", f"vehicles would start outside the domain [0, {size[0]}] x [0, {size[1]}] m "
+                                       f"(start_y_m {start_y}, start_x_range_m {list(xr)})")
+        v.finish()
+        me = top.table("measurement")
+        cvar = _positive(me, "concentration_var", 0.3)
+        fvar = _positive(me, "flow_var", 0.05)
+        me.finish()
+        pt = top.table("pi", required=False) or TableReader({}, path, "pi")
+        pi = PISettings(horizon=pt.get("horizon", "int", d.horizon), dt_s=dt,
+                        rollouts=pt.get("rollouts", "int", d.rollouts), updates=pt.get("updates", "int", d.updates),
+                        noise_sigma=_positive(pt, "noise_sigma", d.noise_sigma), R=_positive(pt, "R", d.R),
+                        b_coop=pt.get("b_coop", "float", d.b_coop), speed_m_s=speed,
+                        max_rate_rad_s=_positive(pt, "max_rate_rad_s", d.max_rate_rad_s))
+        for key in ("horizon", "rollouts", "updates"):
+            if getattr(pi, key) < 1:
+                raise pt.error(key, "must be >= 1")
+        pt.finish()
+        tr = top.table("truth", required=False) or TableReader({}, path, "truth")
+        dt_ = TruthField()
+        plumes = None
+        if tr.has("plumes"):
+            raw = tr.data["plumes"]
+            tr._used.add("plumes")
+            if not isinstance(raw, list) or not all(isinstance(p, list) and len(p) == 4 for p in raw):
+                raise tr.error("plumes", "expected an array of [amplitude, x_m, y_m, spread_m2] arrays")
+            plumes = tuple(tuple(float(x) for x in p) for p in raw)
+            if any(p[3] <= 0 for p in plumes):
+                raise tr.error("plumes", "every spread must be > 0")
+        truth = TruthField(plumes or dt_.plumes, tr.get("flow_peak_m_s", "float", dt_.flow_peak_m_s),
+                           tr.get("flow_centre_y_m", "float", dt_.flow_centre_y_m),
+                           _positive(tr, "flow_width_m", dt_.flow_width_m))
+        use_flow = tr.get("flow", "bool", True)
+        tr.finish()
+        mt = top.table("metrics", required=False) or TableReader({}, path, "metrics")
+        crossing = _positive(mt, "crossing_variance", 40.0)
+        mt.finish()
+        top.finish()
+    except ConfigValueError as exc:
+        raise HippolocError(str(exc), path) from None
+    lattice = Lattice(tuple(size), (int(verts[0]), int(verts[1])), border)
+    return ExploreScenario(name, lattice, n, duration, start_y, tuple(xr), cvar, fvar, use_flow, pi, truth,
+                           crossing, str(path))
