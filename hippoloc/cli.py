@@ -32,6 +32,9 @@ EXAMPLES = {
     "command": ("example:\n  hippoloc vehicle-sim --listen udpin:127.0.0.1:14550 &\n"
                 "  hippoloc command hippoloc/examples/mission.toml --mavlink udpout:127.0.0.1:14550"),
     "check": "example:\n  hippoloc check my-tank.toml\n  hippoloc check datasets/em-rectangle-inside",
+    "explore": ("example:\n  hippoloc explore run hippoloc/examples/scenarios/thesis-table-4.1.toml --plot run.png\n"
+                "  hippoloc explore campaign hippoloc/examples/scenarios/thesis-table-4.1.toml --runs 100 "
+                "--controllers pi,random,lawnmower,greedy --out campaign --plot fig4.7.png"),
     "track": ("example:\n  hippoloc track circle --plot circle.png --summary-json circle.json\n"
               "  hippoloc track my-trajectory.csv --vehicle hippoloc/examples/vehicle-hippo3.toml "
               "--localization noise:0.05 --out run.csv"),
@@ -323,6 +326,31 @@ def _parser() -> argparse.ArgumentParser:
                          "with --mavlink the autopilot's LOCAL_POSITION_NED (the default there)")
     fo.add_argument("--tank", type=Path, help="with --localization: the tank config (default: the path's domain)")
 
+    ex = sub.add_parser("explore", help="explore a field with a fleet: one run, or a Monte Carlo campaign",
+                        description="PI-GMRF field exploration (thesis chapter 4, docs/explore.md) on "
+                                    "the in-process fleet, against the random-walk, lawnmower and "
+                                    "greedy baselines.", epilog=EXAMPLES["explore"], formatter_class=fmt)
+    exsub = ex.add_subparsers(dest="explore_command", required=True, metavar="run|campaign")
+    er = exsub.add_parser("run", help="one run of a scenario", epilog=EXAMPLES["explore"], formatter_class=fmt)
+    er.add_argument("scenario", type=Path, help="scenario file (TOML)")
+    er.add_argument("--controller", default="pi", help="pi (default), random, lawnmower or greedy")
+    er.add_argument("--seed", type=int, default=0)
+    er.add_argument("--plot", type=Path, help="figure: the truth with the paths, total variance over time")
+    er.add_argument("--summary-json", type=Path)
+    er.add_argument("--mavlink", metavar="URLS", help="vehicles over MAVLink (not built yet)")
+    ec = exsub.add_parser("campaign", help="many seeded runs per controller, on Dask",
+                          epilog=EXAMPLES["explore"], formatter_class=fmt)
+    ec.add_argument("scenario", type=Path, help="scenario file (TOML)")
+    ec.add_argument("--runs", type=int, default=100, help="seeds 0..runs-1 per controller (default 100)")
+    ec.add_argument("--controllers", default="pi,random,lawnmower,greedy")
+    ec.add_argument("--out", type=Path, required=True, help="folder for runs.jsonl (resumable) and summary.json")
+    ec.add_argument("--dask", metavar="ADDRESS", help="an existing Dask scheduler (default: a LocalCluster)")
+    ec.add_argument("--workers", type=int, help="LocalCluster worker processes (default: one per core)")
+    ec.add_argument("--serial", action="store_true", help="no Dask: one run after another in this process")
+    ec.add_argument("--summary-json", type=Path)
+    ec.add_argument("--plot", type=Path, help="median and IQR of the total variance over time (Fig. 4.7)")
+    ec.add_argument("--progress", action="store_true", default=None, help="show a progress bar")
+
     ck = sub.add_parser("check", help="validate a tank config or a dataset",
                         description="Load and validate a tank config (TOML) or a dataset "
                                     "directory and print what it holds.",
@@ -337,7 +365,7 @@ def main(argv: list[str] | None = None) -> int:
         return {"simulate": _simulate, "replay": _replay, "crlb": _crlb, "check": _check,
                 "calibrate": _calibrate, "burst": _burst, "localize": _localize,
                 "vehicle-sim": _vehicle_sim, "command": _command, "track": _track,
-                "follow": _follow}[args.command](args)
+                "follow": _follow, "explore": _explore}[args.command](args)
     except HippolocError as exc:
         print(f"hippoloc: error: {exc}", file=sys.stderr)
         return 2
@@ -360,6 +388,12 @@ def _follow(args) -> int:
 
     args.signing_key_bytes = _signing_key(args) if args.mavlink else None
     return run_follow(args, log=lambda m: print(m, file=sys.stderr) if args.mavlink else print(m))
+
+
+def _explore(args) -> int:
+    from .explore.commands import run_campaign_command, run_explore
+
+    return run_explore(args) if args.explore_command == "run" else run_campaign_command(args)
 
 
 def _simulate(args) -> int:

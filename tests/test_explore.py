@@ -118,3 +118,71 @@ def test_pi_gmrf_explores_faster_than_a_random_walk_small_seeded():
     pi = [explore(controller="pi", seed=s).total_variance[60:].mean() for s in range(8)]
     rw = [explore(controller="random", seed=s).total_variance[60:].mean() for s in range(8)]
     assert np.percentile(pi, 75) < np.percentile(rw, 50), (pi, rw)
+
+
+SCENARIO = __import__("conftest").REPO / "hippoloc" / "examples" / "scenarios" / "thesis-table-4.1.toml"
+
+
+def _scenario_file(tmp_path, old, new):
+    text = SCENARIO.read_text()
+    assert old in text
+    f = tmp_path / "s.toml"
+    f.write_text(text.replace(old, new, 1))
+    return f
+
+
+@pytest.mark.parametrize("old, new, message", [
+    ("vertices = [12, 12]", "vertices = [1, 12]", "grid.vertices: [1.0, 12.0]: expected whole numbers >= 2"),
+    ("vertices = [12, 12]", "vertices = [100, 100]", "at most 5000 vertices"),
+    ("concentration_var = 0.3", "concentration_var = 0.0", "measurement.concentration_var: 0.0 must be > 0"),
+    ("flow_var = 0.05", "flow_var = -1", "measurement.flow_var: -1.0 must be > 0"),
+    ("start_y_m = 9.5", "start_y_m = 12.0", "vehicles.start_y_m: vehicles would start outside the domain"),
+    ("count = 3", "count = 3\ncolour = 1", "vehicles.colour: unknown key"),
+    ("size_m = [10.0, 10.0]", "size_m = [10.0, 0.0]", "domain.size_m: every side must be > 0"),
+])
+def test_bad_scenario_files_are_one_line(tmp_path, old, new, message):
+    from hippoloc.errors import HippolocError
+    from hippoloc.explore.scenario import load_scenario
+
+    f = _scenario_file(tmp_path, old, new)
+    with pytest.raises(HippolocError) as exc:
+        load_scenario(f)
+    assert message in str(exc.value) and str(exc.value).startswith(str(f)) and "\n" not in str(exc.value)
+
+
+def test_campaign_on_dask_equals_serial_and_resumes_after_a_kill(tmp_path, capsys):
+    import json
+
+    from hippoloc.cli import main
+    from hippoloc.explore.campaigns import explore_campaign
+
+    serial = explore_campaign(SCENARIO, ["pi", "greedy"], 3, tmp_path / "serial", serial=True)
+    dask = explore_campaign(SCENARIO, ["pi", "greedy"], 3, tmp_path / "dask", workers=2)
+    assert serial == dask and len(serial) == 6
+    # a campaign killed after 4 runs, the 5th line cut short: the re-run keeps the 4, does 2
+    runs = tmp_path / "killed" / "runs.jsonl"
+    runs.parent.mkdir()
+    lines = (tmp_path / "serial" / "runs.jsonl").read_text().splitlines()
+    runs.write_text("\n".join(lines[:4]) + "\n" + lines[4][:50])
+    done = {(json.loads(x)["controller"], json.loads(x)["seed"]) for x in lines[:4]}
+    calls = []
+    import hippoloc.explore.campaigns as camp
+    orig = camp.explore_run
+    camp.explore_run = lambda t: calls.append(t[1:]) or orig(t)
+    try:
+        again = explore_campaign(SCENARIO, ["pi", "greedy"], 3, tmp_path / "killed", serial=True)
+    finally:
+        camp.explore_run = orig
+    assert again == serial and len(calls) == 2 and not done & set(calls)
+    assert len(runs.read_text().splitlines()) == 6
+    # the command: summary keys per controller
+    out = tmp_path / "s.json"
+    assert main(["explore", "campaign", str(SCENARIO), "--runs", "3", "--controllers", "pi,greedy",
+                 "--out", str(tmp_path / "serial"), "--serial", "--summary-json", str(out)]) == 0
+    s = json.loads(out.read_text())
+    for c in ("pi", "greedy"):
+        assert {"runs", "total_variance_p25", "total_variance_p50", "total_variance_p75",
+                "crossing_time_p50_s", "rmse_p50"} <= set(s[c]) and s[c]["runs"] == 3
+    capsys.readouterr()
+    assert main(["explore", "campaign", str(SCENARIO), "--controllers", "pi,boat", "--out", str(tmp_path / "x")]) == 2
+    assert "--controllers 'pi,boat': expected" in capsys.readouterr().err

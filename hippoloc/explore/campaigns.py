@@ -90,11 +90,16 @@ def explore_campaign(scenario_path, controllers, runs: int, out_dir, scheduler: 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     runs_file = out_dir / "runs.jsonl"
-    records = [r for r in _done(runs_file) if r["controller"] in controllers and r["seed"] < runs]
-    # rewrite without torn lines, so appends start on a clean line
-    with open(runs_file, "w") as f:
-        for r in _done(runs_file):
-            _append(f, r)
+    existing = _done(runs_file)
+    records = [r for r in existing if r["controller"] in controllers and r["seed"] < runs]
+    if runs_file.exists():
+        # rewritten without a line a kill cut short (under a temporary name, then renamed:
+        # a kill now loses nothing), so that appends start on a clean line
+        from ..atomic import atomic_path
+
+        with atomic_path(runs_file) as tmp, open(tmp, "w") as f:
+            for r in existing:
+                _append(f, r)
     have = {(r["controller"], r["seed"]) for r in records}
     tasks = [(str(scenario_path), c, s) for c in controllers for s in range(runs) if (c, s) not in have]
     total = len(controllers) * runs

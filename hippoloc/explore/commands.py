@@ -1,0 +1,68 @@
+"""``hippoloc explore run`` and ``hippoloc explore campaign``."""
+
+from __future__ import annotations
+
+import json
+
+from ..errors import HippolocError
+from .fleet import CONTROLLERS
+
+
+def _controllers(text: str) -> list[str]:
+    names = [c.strip() for c in text.split(",") if c.strip()]
+    bad = [c for c in names if c not in CONTROLLERS]
+    if not names or bad:
+        raise HippolocError(f"--controllers {text!r}: expected a comma-separated list of {', '.join(CONTROLLERS)}")
+    return list(dict.fromkeys(names))
+
+
+def run_explore(args, log=print) -> int:
+    from ..atomic import write_text_atomic
+    from .plots import plot_run
+    from .scenario import load_scenario
+
+    if args.mavlink:
+        raise HippolocError("--mavlink: exploring with vehicles over MAVLink is not built yet; "
+                            "run without it for the in-process fleet")
+    sc = load_scenario(args.scenario)
+    if args.controller not in CONTROLLERS:
+        raise HippolocError(f"--controller {args.controller!r}: expected one of {', '.join(CONTROLLERS)}")
+    res = sc.run(args.controller, args.seed)
+    m = res.metrics(sc.crossing_variance)
+    log(f"explore {sc.name} with {args.controller} ({sc.vehicles} vehicles, seed {args.seed}):")
+    for k, v in m.items():
+        log(f"  {k}: {v:.4g}")
+    if args.plot:
+        plot_run(res, sc, args.plot)
+    if args.summary_json:
+        write_text_atomic(args.summary_json, json.dumps({"controller": args.controller, "seed": args.seed, **m},
+                                                        indent=2) + "\n")
+    return 0
+
+
+def run_campaign_command(args, log=print) -> int:
+    from ..atomic import write_text_atomic
+    from ..progress import Progress
+    from .campaigns import explore_campaign, summarize_campaign
+    from .plots import plot_campaign
+    from .scenario import load_scenario
+
+    sc = load_scenario(args.scenario)           # checked here, before any worker starts
+    controllers = _controllers(args.controllers)
+    if args.runs < 1:
+        raise HippolocError(f"--runs must be >= 1, got {args.runs}")
+    bar = Progress(f"campaign {sc.name}", args.progress)
+    records = explore_campaign(args.scenario, controllers, args.runs, args.out, scheduler=args.dask,
+                               serial=args.serial, workers=args.workers, progress=bar)
+    bar.close()
+    summary = summarize_campaign(records)
+    log(f"campaign {sc.name}: {args.runs} runs per controller in {args.out}/runs.jsonl")
+    for c, s in summary.items():
+        log(f"  {c:10} total variance p25/p50/p75 {s['total_variance_p25']:.2f} / {s['total_variance_p50']:.2f} / "
+            f"{s['total_variance_p75']:.2f}, crossing p50 {s['crossing_time_p50_s']:g} s, RMSE p50 {s['rmse_p50']:.3f}")
+    write_text_atomic(args.out / "summary.json", json.dumps(summary, indent=2) + "\n")
+    if args.summary_json:
+        write_text_atomic(args.summary_json, json.dumps(summary, indent=2) + "\n")
+    if args.plot:
+        plot_campaign(records, sc.pi.dt_s, sc.crossing_variance, args.plot)
+    return 0
