@@ -32,7 +32,7 @@ def _client(scheduler: str | None, workers: int | None):
         except OSError as exc:
             raise HippolocError(f"--dask {scheduler}: cannot reach the scheduler ({exc})") from None
     cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
-                           processes=True, dashboard_address=None)
+                           processes=True, host="127.0.0.1", dashboard_address="127.0.0.1:0")
     return Client(cluster), cluster
 
 
