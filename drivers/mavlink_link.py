@@ -148,6 +148,7 @@ class MavlinkLink:
         self._last_target = None      # the last position setpoint sent
         self._reader = self._ka = None
         self.statustexts: list[str] = []   # the autopilot's STATUSTEXT messages, newest last
+        self.named_values: dict = {}       # NAMED_VALUE_FLOAT name -> (monotonic time, value, position)
 
     def _heartbeats(self) -> None:
         mavutil = _mavutil()
@@ -279,6 +280,10 @@ class MavlinkLink:
                                  np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed]))
             elif kind == "COMMAND_ACK":
                 self._acks.put(msg)
+            elif kind == "NAMED_VALUE_FLOAT" and msg.get_srcSystem() == self.target_system:
+                name = msg.name.decode() if isinstance(msg.name, bytes) else str(msg.name)
+                where = None if self.position is None else self.position[1].copy()
+                self.named_values[name.rstrip("\x00")] = (time.monotonic(), float(msg.value), where)
             elif kind == "STATUSTEXT" and msg.get_srcSystem() == self.target_system:
                 self.statustexts = (self.statustexts + [str(msg.text)])[-20:]
 

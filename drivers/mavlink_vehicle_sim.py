@@ -86,6 +86,12 @@ class VehicleSim:
     vehicle_file: str | None = None                       # the 6-DOF vehicle (default: the bundled one)
     attitude_timeout_s: float = 0.5                       # an attitude target older than this is dropped
     report_position: bool = True                          # False: LOCAL_POSITION_NED stops (a lost fix)
+    # A simulated field (explore/fleet.TruthField) the vehicle samples at 1 Hz and reports as
+    # NAMED_VALUE_FLOAT "conc", "flow_x", "flow_y" (with this noise variance); its flow also
+    # carries the vehicle along
+    sample_field: object = None
+    field_noise_var: tuple = (0.3, 0.05)
+    field_seed: int = 0
     internal_errors: int = 0                              # ArduPilot's internal-error bitmask
     statustexts: list = field(default_factory=list)       # (t_wall, text) sent to the GCS
 
@@ -101,6 +107,7 @@ class VehicleSim:
         self.q = np.array([1.0, 0.0, 0.0, 0.0])
         self.w = np.zeros(3)
         self._attitude = None                  # (time, q_wxyz, thrust) of the attitude target
+        self._field_rng = np.random.default_rng(self.field_seed)
         if self.dynamics == "6dof":
             from ..control.inner_loops import InnerLoops
             from ..vehicle import default_vehicle, load_vehicle
@@ -186,11 +193,25 @@ class VehicleSim:
                 self._step(now)
                 p, v, q, w = self.p.copy(), self.v.copy(), self.q.copy(), self.w.copy()
             k += 1
+            if self.sample_field is not None and k % 50 == 0:
+                self._report_field(now, p)
             if k % 5 == 0:
                 ms = int(now * 1000) & 0xFFFFFFFF
                 if self.report_position:
                     self._broadcast(lambda c: c.mav.local_position_ned_send(ms, *p, *v))
                 self._broadcast(lambda c: c.mav.attitude_quaternion_send(ms, *q, *w))
+
+    def _report_field(self, now: float, p) -> None:
+        """One field sample at the vehicle's position: NAMED_VALUE_FLOAT (name <= 10 chars)."""
+        ms = int(now * 1000) & 0xFFFFFFFF
+        c = float(self.sample_field.concentration(p[:2]))
+        fl = self.sample_field.flow(p[:2])
+        nc, nf = (np.sqrt(v) for v in self.field_noise_var)
+        vals = (("conc", c + nc * self._field_rng.standard_normal()),
+                ("flow_x", fl[0] + nf * self._field_rng.standard_normal()),
+                ("flow_y", fl[1] + nf * self._field_rng.standard_normal()))
+        for name, v in vals:
+            self._broadcast(lambda conn: conn.mav.named_value_float_send(ms, name.encode(), float(v)))
 
     def _failsafe(self, now: float) -> None:
         if self._ap == "px4":
@@ -257,6 +278,8 @@ class VehicleSim:
         else:
             u = np.zeros(4)          # disarmed: thrusters off
         self.plant.step(u, TICK_S)
+        if self.sample_field is not None:    # the field's flow carries the vehicle
+            self.plant.x[0, :2] += self.sample_field.flow(self.plant.x[0, :2]) * TICK_S
         x = self.plant.x[0]
         if x[2] < 0:                 # the surface: no higher, and no speed upwards
             R = quat_to_rot(x[3:7])

@@ -267,6 +267,10 @@ def _parser() -> argparse.ArgumentParser:
     vs.add_argument("--signing-key", type=Path, help="accept commands only when signed with this key")
     vs.add_argument("--start", type=float, nargs=3, default=(1.0, 1.0, 0.5), metavar=("X", "Y", "Z"),
                     help="where the vehicle starts, tank frame (m; default 1 1 0.5)")
+    vs.add_argument("--field", type=Path, metavar="SCENARIO",
+                    help="sample the scenario's simulated field at 1 Hz (NAMED_VALUE_FLOAT conc, flow_x, "
+                         "flow_y) and drift in its flow")
+    vs.add_argument("--seed", type=int, default=0, help="seed of the field samples' noise")
 
     cm = sub.add_parser("command", help="run a scripted mission (arm, waypoints, hold, surface)",
                         description="Run a mission file (docs/mission.md) over MAVLink: arm, go "
@@ -337,7 +341,12 @@ def _parser() -> argparse.ArgumentParser:
     er.add_argument("--seed", type=int, default=0)
     er.add_argument("--plot", type=Path, help="figure: the truth with the paths, total variance over time")
     er.add_argument("--summary-json", type=Path)
-    er.add_argument("--mavlink", metavar="URLS", help="vehicles over MAVLink (not built yet)")
+    er.add_argument("--mavlink", metavar="URL1,URL2,...", help="the fleet over MAVLink, one link per vehicle "
+                                                                "(field samples as NAMED_VALUE_FLOAT, docs/explore.md)")
+    er.add_argument("--duration", type=float, help="with --mavlink: seconds (default: the scenario's)")
+    er.add_argument("--signing-key", type=Path, help="MAVLink 2 signing key file (32 bytes, mode 600)")
+    er.add_argument("--allow-unsigned", action="store_true", help="allow commanding over a network link without signing")
+    er.add_argument("--wait", type=float, default=10.0, help="seconds to wait for each autopilot (default 10)")
     ec = exsub.add_parser("campaign", help="many seeded runs per controller, on Dask",
                           epilog=EXAMPLES["explore"], formatter_class=fmt)
     ec.add_argument("scenario", type=Path, help="scenario file (TOML)")
@@ -393,7 +402,10 @@ def _follow(args) -> int:
 def _explore(args) -> int:
     from .explore.commands import run_campaign_command, run_explore
 
-    return run_explore(args) if args.explore_command == "run" else run_campaign_command(args)
+    if args.explore_command == "run":
+        args.signing_key_bytes = _signing_key(args) if args.mavlink else None
+        return run_explore(args, log=(lambda m: print(m, file=sys.stderr)) if args.mavlink else print)
+    return run_campaign_command(args)
 
 
 def _simulate(args) -> int:
@@ -786,10 +798,17 @@ def _vehicle_sim(args) -> int:
     from .drivers.mavlink_vehicle_sim import VehicleSim
 
     key = _signing_key(args)
+    sample_field, noise = None, (0.3, 0.05)
+    if args.field is not None:
+        from .explore.scenario import load_scenario
+
+        sc = load_scenario(args.field)
+        sample_field, noise = sc.truth, (sc.concentration_var, sc.flow_var)
     try:
         urls = args.listen or ["udpin:127.0.0.1:14550"]
         sim = VehicleSim(urls[0], args.autopilot, extra_urls=tuple(urls[1:]), signing_key=key,
-                         start_position_m=tuple(args.start)).start()
+                         start_position_m=tuple(args.start), sample_field=sample_field,
+                         field_noise_var=noise, field_seed=args.seed).start()
     except Exception as exc:
         raise HippolocError(f"cannot listen on {' '.join(urls)}: {exc}") from None
     print(f"vehicle-sim ({args.autopilot}) on {', '.join(urls)}; Ctrl-C to stop", file=sys.stderr)

@@ -105,3 +105,44 @@ def test_track_the_circle_over_mavlink_on_hippolocs_acoustic_localization(autopi
         assert len(sim.attitude_targets) > 40                     # 6 s at 10 Hz
     else:
         assert sum(1 for t in sim.targets if t[1] == 0b0000_1111_1100_0111) > 40   # velocities
+
+
+def test_a_fleet_explores_over_mavlink_and_goes_on_when_one_vehicle_dies():
+    """Three vehicle-sims sampling the scenario's field (NAMED_VALUE_FLOAT), planned for by
+    hippoloc over three links; vehicle 2 is killed at 8 s."""
+    from hippoloc.explore.fleet import explore
+    from hippoloc.explore.mavlink_fleet import explore_over_mavlink
+    from hippoloc.explore.scenario import load_scenario
+
+    sc = load_scenario(REPO / "hippoloc" / "examples" / "scenarios" / "thesis-table-4.1.toml")
+    ports = [_port() for _ in range(3)]
+    sims = [VehicleSim(f"udpin:127.0.0.1:{p}", ap, start_position_m=(x, 9.5, 0.5), sample_field=sc.truth,
+                       field_seed=i).start()
+            for i, (p, ap, x) in enumerate(zip(ports, ("px4", "ardusub", "px4"), (3.0, 5.0, 7.0)))]
+    links = [MavlinkLink(f"udpout:127.0.0.1:{p}") for p in ports]
+    killed = []
+    t0 = time.monotonic()
+
+    def stop():
+        if time.monotonic() - t0 > 8.0 and not killed:
+            sims[1].stop()
+            killed.append(True)
+        return False
+
+    try:
+        for link in links:
+            link.wait_autopilot(5.0)
+        t0 = time.monotonic()
+        run = explore_over_mavlink(sc, links, duration_s=14.0, log=lambda m: None, stop=stop)
+    finally:
+        for link in links:
+            link.close()
+        for s in (sims[0], sims[2]):
+            s.stop()
+    assert [e[1:] for e in run.events] == [(1, "silent: dropped from the plan")]
+    assert run.samples[0] >= 10 and run.samples[2] >= 10 and run.samples[1] < run.samples[0]
+    in_process = np.median([explore(3, 14.0, "pi", s, sc.pi, sc.lattice, sc.truth).total_variance[-1]
+                            for s in range(3)])
+    assert run.total_variance[-1] < 0.8 * run.total_variance[0]
+    assert run.total_variance[-1] < 1.3 * in_process, (run.total_variance[-1], in_process)
+    assert not sims[0].armed and not sims[2].armed

@@ -21,10 +21,9 @@ def run_explore(args, log=print) -> int:
     from .plots import plot_run
     from .scenario import load_scenario
 
-    if args.mavlink:
-        raise HippolocError("--mavlink: exploring with vehicles over MAVLink is not built yet; "
-                            "run without it for the in-process fleet")
     sc = load_scenario(args.scenario)
+    if args.mavlink:
+        return run_explore_mavlink(args, sc, log)
     if args.controller not in CONTROLLERS:
         raise HippolocError(f"--controller {args.controller!r}: expected one of {', '.join(CONTROLLERS)}")
     res = sc.run(args.controller, args.seed)
@@ -37,6 +36,49 @@ def run_explore(args, log=print) -> int:
     if args.summary_json:
         write_text_atomic(args.summary_json, json.dumps({"controller": args.controller, "seed": args.seed, **m},
                                                         indent=2) + "\n")
+    return 0
+
+
+def run_explore_mavlink(args, sc, log) -> int:
+    """``explore run --mavlink U1,U2,...``: the scenario's fleet is the vehicles on the links."""
+    import numpy as np
+
+    from ..atomic import write_text_atomic
+    from ..drivers.mavlink_link import MavlinkLink, commanding_allowed
+    from ..live import sigterm_as_interrupt
+    from .mavlink_fleet import explore_over_mavlink
+
+    urls = [u.strip() for u in args.mavlink.split(",") if u.strip()]
+    if not urls:
+        raise HippolocError("--mavlink: give one URL per vehicle, separated by commas")
+    key = args.signing_key_bytes
+    for u in urls:
+        if not commanding_allowed(u, key is not None, args.allow_unsigned):
+            raise HippolocError(f"refusing to command over {u!r} without MAVLink signing: give --signing-key, "
+                                "or --allow-unsigned")
+    links = []
+    try:
+        for u in urls:
+            links.append(MavlinkLink(u, signing_key=key, allow_unsigned_commands=args.allow_unsigned))
+        with sigterm_as_interrupt():
+            for i, link in enumerate(links):
+                log(f"vehicle {i + 1}: {link.wait_autopilot(args.wait)} on {link.url}")
+            run = explore_over_mavlink(sc, links, duration_s=args.duration, log=log)
+    except KeyboardInterrupt:
+        log("stopped: vehicles left neutral")
+        return 130
+    finally:
+        for link in links:
+            link.close()
+    tv = np.asarray(run.total_variance)
+    summary = {"vehicles": len(links), "duration_s": float(run.t_s[-1]) if run.t_s else 0.0,
+               "total_variance_start": float(tv[0]) if tv.size else float("nan"),
+               "total_variance_final": float(tv[-1]) if tv.size else float("nan"),
+               "samples_per_vehicle": run.samples, "events": [[round(t, 2), i + 1, w] for t, i, w in run.events]}
+    log(f"explore {sc.name} over MAVLink: total variance {summary['total_variance_start']:.1f} -> "
+        f"{summary['total_variance_final']:.1f} in {summary['duration_s']:.0f} s; samples {run.samples}")
+    if args.summary_json:
+        write_text_atomic(args.summary_json, json.dumps(summary, indent=2) + "\n")
     return 0
 
 

@@ -1,0 +1,155 @@
+"""Exploring with vehicles over MAVLink (``hippoloc explore run SCENARIO --mavlink U1,U2,U3``):
+one link per vehicle, hippoloc plans for all of them.
+
+Each vehicle's position comes from its LOCAL_POSITION_NED, its heading from
+ATTITUDE_QUATERNION, its field samples from NAMED_VALUE_FLOAT messages named ``conc``,
+``flow_x`` and ``flow_y`` (a sample is placed at the vehicle's last reported position when it
+arrives; ``hippoloc vehicle-sim --field SCENARIO`` sends them at 1 Hz). Every dt the beliefs
+take the new samples and each vehicle's path-integral controller plans; the heading it plans
+for the next step goes out as a velocity setpoint (speed along it, and a vertical velocity
+holding the depth the vehicle started at), streamed at 5 Hz: PX4 takes it in OFFBOARD,
+ArduSub in GUIDED. The links' keep-alives, signing and the autopilots' own failsafes apply.
+
+A vehicle whose autopilot falls silent is dropped from the plan (the others no longer steer
+around its intended path, its samples stop) and the others go on; when it comes back it is
+held neutral (a zero velocity) for ``readmit_after_s`` of steady heartbeats, then planned for
+again. However the run ends, every vehicle is left neutral and disarmed.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import HippolocError
+from ..vehicle.attitude import euler_zyx
+from .gmrf import GMRFBelief
+from .pi_control import PIController
+
+STREAM_HZ = 5.0
+
+
+@dataclass
+class FleetRun:
+    t_s: list = field(default_factory=list)
+    total_variance: list = field(default_factory=list)
+    events: list = field(default_factory=list)          # (t_s, vehicle, what)
+    samples: list = field(default_factory=list)         # per vehicle: samples fused
+    paths: list = field(default_factory=list)           # (t_s, positions (n, 2) or NaN)
+
+
+def explore_over_mavlink(scenario, links, duration_s: float | None = None, readmit_after_s: float = 3.0,
+                         log=print, stop=None) -> FleetRun:
+    n = len(links)
+    lat = scenario.lattice
+    size = np.asarray(lat.size_m, float)
+    conc = GMRFBelief(lat, scenario.concentration_var)
+    flow = [GMRFBelief(lat, scenario.flow_var), GMRFBelief(lat, scenario.flow_var)]
+    s = scenario.pi
+    ctrls = [PIController(s, np.random.default_rng(i)) for i in range(n)]
+    run = FleetRun(samples=[0] * n)
+    duration_s = scenario.duration_s if duration_s is None else duration_s
+    active = [True] * n
+    back_since = [None] * n
+    intended = [None] * n
+    v_cmd = [np.zeros(3) for _ in range(n)]
+    used = [dict() for _ in range(n)]          # name -> time of the sample last fused
+    z0 = [None] * n
+    t0 = time.monotonic()
+
+    def event(i, what):
+        run.events.append((time.monotonic() - t0, i, what))
+        log(f"vehicle {i + 1}: {what}")
+
+    def neutral(link):
+        try:
+            link.send_velocity((0.0, 0.0, 0.0))
+            link.send_neutral()
+        except Exception:  # noqa: BLE001 - a gone vehicle: nothing to do
+            pass
+
+    try:
+        for link in links:
+            if link.autopilot != "px4":
+                link.keep_alive(True)
+        warm = time.monotonic() + 1.5             # PX4 enters OFFBOARD only after a stream
+        while time.monotonic() < warm:
+            for link in links:
+                link.send_neutral()
+            time.sleep(0.1)
+        for i, link in enumerate(links):
+            if not link.arm(True):
+                said = f" (it said: {link.statustexts[-1]})" if link.statustexts else ""
+                raise HippolocError(f"vehicle {i + 1}: the autopilot did not accept arming{said}")
+            link.set_mode("setpoints")
+        t0 = next_plan = time.monotonic()
+        while True:
+            now = time.monotonic()
+            t = now - t0
+            if t > duration_s or (stop is not None and stop()):
+                break
+            for i, link in enumerate(links):
+                alive = link.autopilot_alive
+                if active[i] and not alive:
+                    active[i], intended[i] = False, None
+                    event(i, "silent: dropped from the plan")
+                elif not active[i] and alive:
+                    if back_since[i] is None:
+                        back_since[i] = now
+                        event(i, "back: held neutral until re-admitted")
+                    neutral(link)
+                    if now - back_since[i] >= readmit_after_s:
+                        active[i], back_since[i] = True, None
+                        event(i, "re-admitted")
+                elif not alive:
+                    back_since[i] = None
+            if now >= next_plan:
+                next_plan += s.dt_s
+                states = [None] * n
+                for i, link in enumerate(links):
+                    if not active[i] or link.position is None or link.attitude is None:
+                        continue
+                    p = link.position[1]
+                    if z0[i] is None:
+                        z0[i] = float(p[2])
+                    states[i] = np.array([p[0], p[1], euler_zyx(link.attitude[1])[2]])
+                    for name, belief in (("conc", conc), ("flow_x", flow[0]), ("flow_y", flow[1])):
+                        got = link.named_values.get(name)
+                        if got is not None and got[2] is not None and got[0] > used[i].get(name, -1.0):
+                            used[i][name] = got[0]
+                            belief.update(got[2][None, :2], [got[1]])
+                            run.samples[i] += name == "conc"
+
+                def drift(pts):
+                    return np.column_stack([flow[0].mean_at(pts), flow[1].mean_at(pts)])
+
+                for i in range(n):
+                    if states[i] is None:
+                        continue
+                    others = [intended[j] for j in range(n) if j != i and intended[j] is not None]
+                    outside = lambda pos: WALL * np.linalg.norm(pos - np.clip(pos, 0.0, size), axis=-1)  # noqa: E731
+                    rate, intended[i] = ctrls[i].plan(states[i], lambda pos: -conc.variance_at(pos) + outside(pos),
+                                                      drift, others)
+                    a = states[i][2] + rate * s.dt_s
+                    vz = 1.0 * (z0[i] - links[i].position[1][2])
+                    v_cmd[i] = np.array([s.speed_m_s * np.cos(a), s.speed_m_s * np.sin(a), vz])
+                run.t_s.append(t)
+                run.total_variance.append(conc.total_variance())
+                run.paths.append(np.array([st[:2] if st is not None else (np.nan, np.nan) for st in states]))
+            for i, link in enumerate(links):
+                if active[i] and link.autopilot_alive:
+                    link.send_velocity(v_cmd[i])
+            time.sleep(max(1.0 / STREAM_HZ - (time.monotonic() - now), 0.0))
+    finally:
+        for link in links:
+            neutral(link)
+            try:
+                link.arm(False, timeout_s=1.0)
+            except Exception:  # noqa: BLE001
+                pass
+    return run
+
+
+WALL = 20.0       # per metre outside the domain, as in the in-process fleet
