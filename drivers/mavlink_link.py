@@ -398,6 +398,13 @@ class MavlinkLink:
         result = self._command(mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1.0 if arm else 0.0], timeout_s)
         return result == mavutil.mavlink.MAV_RESULT_ACCEPTED
 
+    def arm_or_fail(self, who: str = "") -> None:
+        """Arm, or one clear error saying what the autopilot said (its last STATUSTEXT, e.g.
+        ArduPilot's "Arm: Internal errors")."""
+        if not self.arm(True):
+            said = f" (it said: {self.statustexts[-1]})" if self.statustexts else ""
+            raise HippolocError(f"{who}the autopilot did not accept arming{said}")
+
     def set_mode(self, name: str, timeout_s: float = 3.0) -> str:
         """Change the flight mode (a generic name, drivers/autopilot_modes.py, or the autopilot's
         own) with MAV_CMD_DO_SET_MODE; returns the mode's own name once the autopilot has

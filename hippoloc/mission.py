@@ -207,9 +207,7 @@ class MissionRunner:
         self._alive_or_wait()
         self.log(f"step {k + 1}/{len(self.mission.steps)}: {step.describe()}")
         if step.action == "arm":
-            if not self.link.arm(True):
-                said = f" (it said: {self.link.statustexts[-1]})" if self.link.statustexts else ""
-                raise HippolocError(f"step {k + 1}: the autopilot did not accept arming{said}")
+            self.link.arm_or_fail(f"step {k + 1}: ")
         elif step.action == "disarm":
             if not self.link.arm(False):
                 raise HippolocError(f"step {k + 1}: the autopilot did not accept disarming")

@@ -116,9 +116,7 @@ def run_outer_loop(link, domain_m, step, localization: str = "autopilot", tank=N
                 link.send_neutral()
                 time.sleep(0.1)
         if arm:
-            if not link.arm(True):
-                said = f" (it said: {link.statustexts[-1]})" if link.statustexts else ""
-                raise HippolocError(f"the autopilot did not accept arming{said}")
+            link.arm_or_fail()
             armed_here = True
         if loc is not None:
             # localized before it sets off: measurements from the first reports until the

@@ -23,7 +23,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import HippolocError
 from ..vehicle.attitude import euler_zyx
 from .gmrf import GMRFBelief
 from .pi_control import PIController
@@ -80,9 +79,7 @@ def explore_over_mavlink(scenario, links, duration_s: float | None = None, readm
                 link.send_neutral()
             time.sleep(0.1)
         for i, link in enumerate(links):
-            if not link.arm(True):
-                said = f" (it said: {link.statustexts[-1]})" if link.statustexts else ""
-                raise HippolocError(f"vehicle {i + 1}: the autopilot did not accept arming{said}")
+            link.arm_or_fail(f"vehicle {i + 1}: ")
             link.set_mode("setpoints")
         t0 = next_plan = time.monotonic()
         while True:

@@ -7,7 +7,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 
 from ..errors import HippolocError
 from ..tomlcheck import ConfigValueError, TableReader, load_toml
