@@ -186,3 +186,22 @@ def test_campaign_on_dask_equals_serial_and_resumes_after_a_kill(tmp_path, capsy
     capsys.readouterr()
     assert main(["explore", "campaign", str(SCENARIO), "--controllers", "pi,boat", "--out", str(tmp_path / "x")]) == 2
     assert "--controllers 'pi,boat': expected" in capsys.readouterr().err
+
+
+def test_advection_diffusion_truth_against_closed_forms():
+    """Pure diffusion of a Gaussian plume a exp(-r^2/s): amplitude a s / (s + 4 D t), mass
+    kept by the zero-flux walls; a uniform flow carries the plume's peak by v t."""
+    from hippoloc.explore.fleet import AdvectionDiffusionTruth, TruthField
+
+    still = AdvectionDiffusionTruth(TruthField(plumes=((1.0, 5.0, 5.0, 1.0),), flow_peak_m_s=0.0), (10, 10), 0.02, 0.05)
+    m0 = still.c.sum()
+    for _ in range(10):
+        still.step(1.0)
+    assert abs(still.c.sum() / m0 - 1) < 1e-9
+    assert still.concentration(np.array([5.0, 5.0])) == pytest.approx(1.0 / (1 + 4 * 0.02 * 10), rel=0.01)
+    moving = AdvectionDiffusionTruth(TruthField(plumes=((1.0, 5.0, 3.0, 1.0),), flow_peak_m_s=0.2, flow_width_m=1e6),
+                                     (10, 10), 0.0, 0.05)
+    for _ in range(10):
+        moving.step(1.0)
+    i, j = np.unravel_index(np.argmax(moving.c), moving.c.shape)
+    assert moving.grid[i, j, 0] == pytest.approx(5.0) and moving.grid[i, j, 1] == pytest.approx(5.0, abs=0.1)

@@ -124,13 +124,16 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
             settings: PISettings = PISettings(), lattice: Lattice = Lattice(), truth: TruthField = TruthField(),
             conc_var: float = 0.3, flow_var: float = 0.05, use_flow: bool = True,
           field_cost: str = "variance_reduction", start_y_m: float = 9.5,
-          start_x_range_m=(2.0, 8.0)) -> FleetResult:
+          start_x_range_m=(2.0, 8.0), diffusion_m2_s: float | None = None,
+          forgetting: float = 1.0) -> FleetResult:
     """The thesis case (Table 4.1) by default: 3 vehicles at 0.5 m/s, dt 1 s, 120 s, starting on
     y = 9.5 m at x ~ U(2, 8) at least 0.1 m apart, heading -pi/2."""
     import time
 
     rng = np.random.default_rng(seed)
     size = np.asarray(lattice.size_m, float)
+    if diffusion_m2_s is not None:           # a truth that evolves: advection-diffusion
+        truth = AdvectionDiffusionTruth(truth, size, diffusion_m2_s)
     while True:
         xs = rng.uniform(*start_x_range_m, n_vehicles)
         if n_vehicles < 2 or np.min(np.diff(np.sort(xs))) >= 0.1:
@@ -173,8 +176,11 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
     lanes = [lawnmower_waypoints(i, n_vehicles, size) for i in range(n_vehicles)]
     lane_k = [0] * n_vehicles
     for k in range(steps):
-        # measure where they are, share (all to all), update the beliefs
+        # measure where they are, share (all to all), update the beliefs (forgetting first,
+        # AR(1) eq. 4.33, when the field changes)
         p = state[:, :2]
+        if forgetting < 1.0:
+            conc.forget(forgetting)
         conc.update(p, truth.concentration(p) + np.sqrt(conc_var) * rng.standard_normal(n_vehicles))
         f = truth.flow(p) if use_flow else np.zeros_like(p)
         for c in range(2):
@@ -209,6 +215,9 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
             new[:, a] = np.clip(new[:, a], 0.0, size[a])
             state[out, 2] = np.where(a == 0, np.pi - state[out, 2], -state[out, 2])
         state[:, :2] = new
+        if isinstance(truth, AdvectionDiffusionTruth):
+            truth.step(dt)
+            truth_inner = truth.concentration(inner)
         paths.append(state[:, :2].copy())
         tv.append(conc.total_variance())
         rmse.append(float(np.sqrt(np.mean((conc.mean_at(inner) - truth_inner) ** 2))))
@@ -216,3 +225,52 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
     weighted = float(np.sqrt(np.sum(c * (conc.mean_at(inner) - truth_inner) ** 2) / np.sum(c)))
     return FleetResult(np.arange(steps + 1) * settings.dt_s, np.array(paths), np.array(tv), np.array(rmse),
                        weighted, step_ms)
+
+
+class AdvectionDiffusionTruth:
+    """A concentration that evolves by dc/dt + chi . grad c = D lap c in the truth's flow
+    (the thesis' scenario with its fields coupled), on a fine grid of its own (``cell_m``),
+    first-order upwind advection and explicit diffusion with zero-flux walls, sub-stepped to
+    keep both stable (Courant <= 0.5, D dt / h^2 <= 0.2). It starts from the plumes of
+    ``base`` and shares its flow. The belief is not told any of this."""
+
+    def __init__(self, base: TruthField, size_m, diffusion_m2_s: float = 0.01, cell_m: float = 0.1):
+        self.base = base
+        self.size = np.asarray(size_m, float)
+        self.D = float(diffusion_m2_s)
+        self.h = float(cell_m)
+        nx, ny = (np.round(self.size / self.h).astype(int) + 1)
+        xs, ys = np.arange(nx) * self.h, np.arange(ny) * self.h
+        X, Y = np.meshgrid(xs, ys, indexing="ij")
+        self.grid = np.stack([X, Y], -1)
+        self.c = base.concentration(self.grid)
+        self.flow_grid = base.flow(self.grid)
+        self.t = 0.0
+
+    def flow(self, p) -> np.ndarray:
+        return self.base.flow(p)
+
+    def step(self, dt_s: float) -> None:
+        vmax = np.abs(self.flow_grid).max() + 1e-12
+        n = int(np.ceil(max(dt_s * vmax / (0.5 * self.h), dt_s * self.D / (0.2 * self.h ** 2), 1.0)))
+        dt = dt_s / n
+        u, v = self.flow_grid[..., 0], self.flow_grid[..., 1]
+        for _ in range(n):
+            c = np.pad(self.c, 1, mode="edge")                 # zero-flux walls
+            dxm = (c[1:-1, 1:-1] - c[:-2, 1:-1]) / self.h
+            dxp = (c[2:, 1:-1] - c[1:-1, 1:-1]) / self.h
+            dym = (c[1:-1, 1:-1] - c[1:-1, :-2]) / self.h
+            dyp = (c[1:-1, 2:] - c[1:-1, 1:-1]) / self.h
+            adv = (np.where(u > 0, u * dxm, u * dxp) + np.where(v > 0, v * dym, v * dyp))
+            lap = (c[2:, 1:-1] + c[:-2, 1:-1] + c[1:-1, 2:] + c[1:-1, :-2] - 4 * c[1:-1, 1:-1]) / self.h ** 2
+            self.c = self.c + dt * (self.D * lap - adv)
+        self.t += dt_s
+
+    def concentration(self, p) -> np.ndarray:
+        """Bilinear interpolation of the current field at points (..., 2)."""
+        from scipy.interpolate import RegularGridInterpolator
+
+        f = RegularGridInterpolator((self.grid[:, 0, 0], self.grid[0, :, 1]), self.c, bounds_error=False,
+                                    fill_value=None)
+        p = np.asarray(p, float)
+        return f(np.clip(p.reshape(-1, 2), 0, self.size)).reshape(p.shape[:-1])

@@ -29,6 +29,8 @@ class ExploreScenario:
     pi: PISettings = PISettings()
     truth: TruthField = TruthField()
     crossing_variance: float = 40.0
+    diffusion_m2_s: float | None = None      # an evolving (advection-diffusion) truth
+    forgetting: float = 1.0                  # AR(1) phi per step of the belief (eq. 4.33)
     source: str = field(default="", compare=False)
 
     def run(self, controller: str, seed: int):
@@ -36,7 +38,8 @@ class ExploreScenario:
 
         return explore(self.vehicles, self.duration_s, controller, seed, self.pi, self.lattice, self.truth,
                        self.concentration_var, self.flow_var, self.use_flow, start_y_m=self.start_y_m,
-                       start_x_range_m=self.start_x_range_m)
+                       start_x_range_m=self.start_x_range_m, diffusion_m2_s=self.diffusion_m2_s,
+                       forgetting=self.forgetting)
 
 
 def _positive(t: TableReader, key: str, default=None) -> float:
@@ -66,6 +69,9 @@ def load_scenario(path: str | Path) -> ExploreScenario:
         border = g.get("border", "int", 1)
         if border < 0:
             raise g.error("border", "must be >= 0")
+        forgetting = g.get("forgetting", "float", 1.0)
+        if not 0 < forgetting <= 1:
+            raise g.error("forgetting", f"{forgetting}: expected the AR(1) factor phi in (0, 1]")
         g.finish()
         m = top.table("mission")
         duration = _positive(m, "duration_s", 120.0)
@@ -111,6 +117,11 @@ def load_scenario(path: str | Path) -> ExploreScenario:
                            tr.get("flow_centre_y_m", "float", dt_.flow_centre_y_m),
                            _positive(tr, "flow_width_m", dt_.flow_width_m))
         use_flow = tr.get("flow", "bool", True)
+        diffusion = None
+        if tr.get("evolve", "bool", False):
+            diffusion = tr.get("diffusion_m2_s", "float", 0.01)
+            if diffusion < 0:
+                raise tr.error("diffusion_m2_s", "must be >= 0")
         tr.finish()
         mt = top.table("metrics", required=False) or TableReader({}, path, "metrics")
         crossing = _positive(mt, "crossing_variance", 40.0)
@@ -120,4 +131,4 @@ def load_scenario(path: str | Path) -> ExploreScenario:
         raise HippolocError(str(exc), path) from None
     lattice = Lattice(tuple(size), (int(verts[0]), int(verts[1])), border)
     return ExploreScenario(name, lattice, n, duration, start_y, tuple(xr), cvar, fvar, use_flow, pi, truth,
-                           crossing, str(path))
+                           crossing, diffusion, forgetting, str(path))
