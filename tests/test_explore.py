@@ -205,3 +205,14 @@ def test_advection_diffusion_truth_against_closed_forms():
         moving.step(1.0)
     i, j = np.unravel_index(np.argmax(moving.c), moving.c.shape)
     assert moving.grid[i, j, 0] == pytest.approx(5.0) and moving.grid[i, j, 1] == pytest.approx(5.0, abs=0.1)
+
+
+def test_limited_communication_gives_each_vehicle_its_own_belief():
+    from hippoloc.explore.fleet import explore
+
+    shared = explore(controller="greedy", seed=3, duration_s=20.0)
+    alone = explore(controller="greedy", seed=3, duration_s=20.0, packet_loss=1.0)   # nothing gets through
+    near = explore(controller="greedy", seed=3, duration_s=20.0, comm_radius_m=2.0)
+    # on its own each vehicle learns from a third of the samples: more variance left
+    assert alone.total_variance[-1] > near.total_variance[-1] > shared.total_variance[-1] * 0.99
+    assert alone.total_variance[-1] > 1.2 * shared.total_variance[-1]

@@ -47,8 +47,10 @@ class FleetResult:
     paths: np.ndarray                 # (steps + 1, vehicles, 2)
     total_variance: np.ndarray        # (steps + 1,)
     rmse: np.ndarray                  # (steps + 1,) of the concentration belief at the inner vertices
+    # (with one belief per vehicle, total_variance and rmse are their means over the vehicles)
     weighted_rmse: float = float("nan")   # final, weighted by the true concentration
     step_ms: list = field(default_factory=list)
+    min_distance_m: float = float("inf")  # the closest two vehicles came (at the steps, after 5 s)
 
     def crossing_time_s(self, threshold: float = 40.0) -> float:
         """When the total predictive variance first falls below ``threshold`` (the thesis'
@@ -65,7 +67,7 @@ class FleetResult:
                 "total_variance_final": float(self.total_variance[-1]),
                 "crossing_time_s": self.crossing_time_s(crossing_variance),
                 "rmse": float(self.rmse[-1]), "weighted_rmse": self.weighted_rmse,
-                "path_length_m": self.path_length_m(),
+                "path_length_m": self.path_length_m(), "min_distance_m": self.min_distance_m,
                 "step_ms_p50": float(np.median(self.step_ms)) if self.step_ms else 0.0}
 
 
@@ -125,7 +127,7 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
             conc_var: float = 0.3, flow_var: float = 0.05, use_flow: bool = True,
           field_cost: str = "variance_reduction", start_y_m: float = 9.5,
           start_x_range_m=(2.0, 8.0), diffusion_m2_s: float | None = None,
-          forgetting: float = 1.0) -> FleetResult:
+          forgetting: float = 1.0, comm_radius_m: float = np.inf, packet_loss: float = 0.0) -> FleetResult:
     """The thesis case (Table 4.1) by default: 3 vehicles at 0.5 m/s, dt 1 s, 120 s, starting on
     y = 9.5 m at x ~ U(2, 8) at least 0.1 m apart, heading -pi/2."""
     import time
@@ -139,16 +141,31 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
         if n_vehicles < 2 or np.min(np.diff(np.sort(xs))) >= 0.1:
             break
     state = np.column_stack([xs, np.full(n_vehicles, start_y_m), np.full(n_vehicles, -np.pi / 2)])
-    conc = GMRFBelief(lattice, conc_var)
-    flow = [GMRFBelief(lattice, flow_var), GMRFBelief(lattice, flow_var)]
+    # Beliefs: one shared by all when every packet arrives (the thesis: all-to-all, so the
+    # vehicles share one belief), else one per vehicle, fed its own samples and those of the
+    # vehicles in range whose packet got through (a packet: the sample and the intended path)
+    shared = not np.isfinite(comm_radius_m) and packet_loss <= 0.0
+    n_beliefs = 1 if shared else n_vehicles
+    concs = [GMRFBelief(lattice, conc_var) for _ in range(n_beliefs)]
+    flows = [[GMRFBelief(lattice, flow_var), GMRFBelief(lattice, flow_var)] for _ in range(n_beliefs)]
+    mine = (lambda i: 0) if shared else (lambda i: i)
+    conc = concs[0]
     ctrls = [PIController(settings, np.random.default_rng([seed, i])) for i in range(n_vehicles)]
     intended = [np.repeat(state[i, None, :2], settings.horizon, 0) for i in range(n_vehicles)]
     inner_idx = lattice.inner()
     inner = lattice.vertices()[inner_idx]
     truth_inner = truth.concentration(inner)
     steps = int(round(duration_s / settings.dt_s))
-    paths, tv, rmse, step_ms = [state[:, :2].copy()], [conc.total_variance()], [], []
-    rmse.append(float(np.sqrt(np.mean((conc.mean_at(inner) - truth_inner) ** 2))))
+    known = [list(intended) for _ in range(n_vehicles)]   # the others' paths as each last heard them
+
+    def fleet_variance():
+        return float(np.mean([c.total_variance() for c in concs]))
+
+    def fleet_rmse():
+        return float(np.mean([np.sqrt(np.mean((c.mean_at(inner) - truth_inner) ** 2)) for c in concs]))
+
+    paths, tv, rmse, step_ms = [state[:, :2].copy()], [fleet_variance()], [fleet_rmse()], []
+    min_distance = np.inf
 
     from .rollouts import unicycle_variance_rollouts
 
@@ -157,7 +174,7 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
     nx, ny = lattice.dims
     zero = np.zeros(lattice.n)
 
-    def rollout_for(st):
+    def rollout_for(st, conc, flow):
         """The compiled rollout (rollouts.py) from state st: positions and the field cost,
         -Var inside the domain, and a wall cost outside it (the border vertices' variance
         is never measured down, so without it rollouts would be drawn out of the domain)."""
@@ -179,18 +196,32 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
         # measure where they are, share (all to all), update the beliefs (forgetting first,
         # AR(1) eq. 4.33, when the field changes)
         p = state[:, :2]
-        if forgetting < 1.0:
-            conc.forget(forgetting)
-        conc.update(p, truth.concentration(p) + np.sqrt(conc_var) * rng.standard_normal(n_vehicles))
+        zc = truth.concentration(p) + np.sqrt(conc_var) * rng.standard_normal(n_vehicles)
         f = truth.flow(p) if use_flow else np.zeros_like(p)
-        for c in range(2):
-            flow[c].update(p, f[:, c] + np.sqrt(flow_var) * rng.standard_normal(n_vehicles))
+        zf = f + np.sqrt(flow_var) * rng.standard_normal((n_vehicles, 2))
+        dist = np.linalg.norm(p[:, None] - p[None], axis=-1)
+        iu = np.triu_indices(n_vehicles, 1)
+        if iu[0].size and k * settings.dt_s >= 5.0:   # once they have left their start line
+            min_distance = min(min_distance, float(dist[iu].min()))
+        heard = np.ones((n_vehicles, n_vehicles), bool)
+        if not shared:
+            heard = (dist <= comm_radius_m) & (rng.random((n_vehicles, n_vehicles)) >= packet_loss)
+            np.fill_diagonal(heard, True)
+        for b in range(n_beliefs):
+            src = np.arange(n_vehicles) if shared else np.nonzero(heard[b])[0]
+            if forgetting < 1.0:
+                concs[b].forget(forgetting)
+            concs[b].update(p[src], zc[src])
+            for c in range(2):
+                flows[b][c].update(p[src], zf[src, c])
         t0 = time.perf_counter()
         rates = np.zeros(n_vehicles)
         for i in range(n_vehicles):
             if controller == "pi":
-                others = [intended[j] for j in range(n_vehicles) if j != i]
-                rates[i], intended[i] = ctrls[i].plan(state[i], None, None, others, rollout=rollout_for(state[i]))
+                others = [known[i][j] for j in range(n_vehicles) if j != i]
+                b = mine(i)
+                rates[i], intended[i] = ctrls[i].plan(state[i], None, None, others,
+                                                      rollout=rollout_for(state[i], concs[b], flows[b]))
             elif controller == "random":
                 rates[i] = random_walk_rate(rng)
             elif controller == "lawnmower":
@@ -199,10 +230,14 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
                     lane_k[i] = (lane_k[i] + 1) % len(wps)
                 rates[i] = steer_to(state[i], wps[lane_k[i]], settings.max_rate_rad_s)
             elif controller == "greedy":
-                rates[i] = greedy_rate(state[i], conc, settings)
+                rates[i] = greedy_rate(state[i], concs[mine(i)], settings)
             else:
                 raise ValueError(f"unknown controller {controller!r}")
         step_ms.append((time.perf_counter() - t0) * 1e3)
+        for i in range(n_vehicles):               # the intended paths go out with the packets
+            for j in range(n_vehicles):
+                if heard[i, j]:
+                    known[i][j] = intended[j]
         # move by eq. 4.44 in the true flow; the walls turn a vehicle back
         dt = settings.dt_s
         state[:, 2] += np.clip(rates, -settings.max_rate_rad_s, settings.max_rate_rad_s) * dt
@@ -219,12 +254,12 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
             truth.step(dt)
             truth_inner = truth.concentration(inner)
         paths.append(state[:, :2].copy())
-        tv.append(conc.total_variance())
-        rmse.append(float(np.sqrt(np.mean((conc.mean_at(inner) - truth_inner) ** 2))))
+        tv.append(fleet_variance())
+        rmse.append(fleet_rmse())
     c = np.abs(truth_inner)
-    weighted = float(np.sqrt(np.sum(c * (conc.mean_at(inner) - truth_inner) ** 2) / np.sum(c)))
+    weighted = float(np.mean([np.sqrt(np.sum(c * (b.mean_at(inner) - truth_inner) ** 2) / np.sum(c)) for b in concs]))
     return FleetResult(np.arange(steps + 1) * settings.dt_s, np.array(paths), np.array(tv), np.array(rmse),
-                       weighted, step_ms)
+                       weighted, step_ms, min_distance)
 
 
 class AdvectionDiffusionTruth:

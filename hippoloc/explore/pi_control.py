@@ -38,6 +38,7 @@ class PISettings:
     b_coop: float = 4.0               # thesis 0.2 on its cost scale; 0.2-16 tried on seeds 0-7: 4 best
     speed_m_s: float = 0.5
     max_rate_rad_s: float = 1.0       # heading rates are clipped to this (a real vehicle's limit)
+    min_distance_m: float = 0.5       # closer than this to another's intended path: a cost of 1000
 
 
 def unicycle_rollout(state, U, speed, dt, drift=None) -> tuple[np.ndarray, np.ndarray]:
@@ -84,7 +85,7 @@ class PIController:
                 q = field_cost(pos)                                      # (K, N)
             for o in others:
                 d = np.linalg.norm(pos - o[None, : N], axis=-1)
-                q = q + s.b_coop / np.maximum(d, 0.1)                    # eq. 4.8
+                q = q + s.b_coop / np.maximum(d, 0.1) + np.where(d < s.min_distance_m, 1000.0, 0.0)   # eq. 4.8
             step = (q + 0.5 * s.R * U ** 2) * s.dt_s
             S = np.cumsum(step[:, ::-1], axis=1)[:, ::-1]                # cost-to-go from each step
             W = np.exp(-(S - S.min(axis=0)) / self.lam)

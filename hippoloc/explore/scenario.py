@@ -31,6 +31,8 @@ class ExploreScenario:
     crossing_variance: float = 40.0
     diffusion_m2_s: float | None = None      # an evolving (advection-diffusion) truth
     forgetting: float = 1.0                  # AR(1) phi per step of the belief (eq. 4.33)
+    comm_radius_m: float = float("inf")      # samples and intended paths reach this far
+    packet_loss: float = 0.0                 # and each packet is lost with this probability
     source: str = field(default="", compare=False)
 
     def run(self, controller: str, seed: int):
@@ -39,7 +41,7 @@ class ExploreScenario:
         return explore(self.vehicles, self.duration_s, controller, seed, self.pi, self.lattice, self.truth,
                        self.concentration_var, self.flow_var, self.use_flow, start_y_m=self.start_y_m,
                        start_x_range_m=self.start_x_range_m, diffusion_m2_s=self.diffusion_m2_s,
-                       forgetting=self.forgetting)
+                       forgetting=self.forgetting, comm_radius_m=self.comm_radius_m, packet_loss=self.packet_loss)
 
 
 def _positive(t: TableReader, key: str, default=None) -> float:
@@ -82,6 +84,12 @@ def load_scenario(path: str | Path) -> ExploreScenario:
         if not 1 <= n <= 16:
             raise v.error("count", f"{n}: expected 1 to 16 vehicles")
         speed = _positive(v, "speed_m_s", 0.5)
+        radius = v.get("comm_radius_m", "float", float("inf"))
+        if radius <= 0:
+            raise v.error("comm_radius_m", "must be > 0 (leave it out for all-to-all)")
+        loss = v.get("packet_loss", "float", 0.0)
+        if not 0 <= loss <= 1:
+            raise v.error("packet_loss", f"{loss}: expected a probability in [0, 1]")
         start_y = v.get("start_y_m", "float", 9.5)
         xr = v.get("start_x_range_m", "vec2", (2.0, 8.0))
         if not (0 <= start_y <= size[1]) or not (0 <= xr[0] < xr[1] <= size[0]):
@@ -97,7 +105,8 @@ def load_scenario(path: str | Path) -> ExploreScenario:
                         rollouts=pt.get("rollouts", "int", d.rollouts), updates=pt.get("updates", "int", d.updates),
                         noise_sigma=_positive(pt, "noise_sigma", d.noise_sigma), R=_positive(pt, "R", d.R),
                         b_coop=pt.get("b_coop", "float", d.b_coop), speed_m_s=speed,
-                        max_rate_rad_s=_positive(pt, "max_rate_rad_s", d.max_rate_rad_s))
+                        max_rate_rad_s=_positive(pt, "max_rate_rad_s", d.max_rate_rad_s),
+                        min_distance_m=pt.get("min_distance_m", "float", d.min_distance_m))
         for key in ("horizon", "rollouts", "updates"):
             if getattr(pi, key) < 1:
                 raise pt.error(key, "must be >= 1")
@@ -131,4 +140,4 @@ def load_scenario(path: str | Path) -> ExploreScenario:
         raise HippolocError(str(exc), path) from None
     lattice = Lattice(tuple(size), (int(verts[0]), int(verts[1])), border)
     return ExploreScenario(name, lattice, n, duration, start_y, tuple(xr), cvar, fvar, use_flow, pi, truth,
-                           crossing, diffusion, forgetting, str(path))
+                           crossing, diffusion, forgetting, radius, loss, str(path))
