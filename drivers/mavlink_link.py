@@ -308,6 +308,18 @@ class MavlinkLink:
             with self._lock:
                 self.conn.mav.manual_control_send(self.target_system, 0, 0, 500, 0, 0)   # z 500: neutral
 
+    def hold(self) -> None:
+        """A neutral hold that stops the vehicle whatever mode it is in: PX4, a zero-velocity
+        setpoint (send_neutral); ArduSub, a zero velocity as well (in GUIDED it keeps the last
+        velocity setpoint for 3 s and ignores pilot input for motion; outside GUIDED it drops
+        the setpoint silently), then a centred MANUAL_CONTROL. Like the neutral it is sent over
+        any link: it is the safe action. send_neutral alone is the keep-alive, which must not
+        cancel a running setpoint."""
+        if self.autopilot != "px4":
+            self._local_setpoint(0b0000_1111_1100_0111, v=(0.0, 0.0, 0.0))
+            self._last_target = None
+        self.send_neutral()
+
     def set_box(self, size_m, margin_m: float = 0.1) -> None:
         """Setpoints must lie in the tank box [0, size] shrunk by ``margin_m``."""
         self._box = (tuple(size_m), float(margin_m))

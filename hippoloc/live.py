@@ -153,7 +153,7 @@ class Sinks:
                 self.failsafe = True
                 self.log(f"localization lost ({why}): neutral hold")
             if self.link.autopilot_alive:
-                self.link.send_neutral()
+                self.link.hold()
             self._stop.wait(0.1)          # 5 Hz with the loop's own 0.1 s
 
     def __call__(self, est) -> None:
@@ -188,7 +188,7 @@ class Sinks:
         if self.link is not None:
             self._watch.join(timeout=1)
             if self.link.autopilot_alive:
-                self.link.send_neutral()   # our own shutdown leaves the vehicle neutral
+                self.link.hold()   # our own shutdown leaves the vehicle neutral
                 if self.disarm_on_exit:
                     ok = self.link.arm(False)
                     self.log("disarmed" if ok else "disarm was not acknowledged")

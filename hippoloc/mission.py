@@ -249,7 +249,7 @@ class MissionRunner:
                 self._streamer.join(timeout=1)
             self.link.keep_alive(False)
             if self.link.autopilot_alive:
-                self.link.send_neutral()
+                self.link.hold()
                 # not only when the heartbeat says armed: it comes at 1 Hz and may lag an arming
                 if self.mission.disarm_on_exit:
                     self.log("disarmed" if self.link.arm(False) else "disarm was not acknowledged")

@@ -166,3 +166,19 @@ def test_ardusub_arms_while_hippolocs_positions_flow_and_refuses_after_a_nan_cov
     finally:
         link.close()
         sim.stop()
+
+
+def test_hold_stops_an_ardusub_in_guided_which_ignores_pilot_input():
+    sim, link = _pair("ardusub", start_position_m=(1.0, 1.0, 0.5))
+    try:
+        link.keep_alive(True)
+        assert link.arm(True) and link.set_mode("setpoints") == "GUIDED"
+        link.send_velocity((0.2, 0.0, 0.0))
+        assert _wait(lambda: sim._velocity is not None and abs(sim._velocity[1][0] - 0.2) < 1e-6, 2.0)
+        link.hold()
+        # a zero velocity replaces the running one (MANUAL_CONTROL alone would leave it 3 s)
+        assert _wait(lambda: sim._velocity is not None and np.allclose(sim._velocity[1], 0.0), 2.0)
+        assert _wait(lambda: sim.manual_controls and sim.manual_controls[-1][1:4] == (0, 0, 500), 2.0)
+    finally:
+        link.close()
+        sim.stop()

@@ -101,11 +101,7 @@ def run_outer_loop(link, domain_m, step, localization: str = "autopilot", tank=N
             log(f"neutral hold: {reason}")
             run.holds.append((t, reason))
         hold_reason = reason
-        if not px4:
-            # in GUIDED, ArduSub ignores pilot input for motion and keeps a velocity setpoint
-            # for 3 s: a hold is a zero velocity (the MANUAL_CONTROL keeps its failsafe fed)
-            link.send_velocity((0.0, 0.0, 0.0))
-        link.send_neutral()
+        link.hold()
 
     try:
         # PX4 enters OFFBOARD only after a setpoint stream: neutral for 1.5 s first
@@ -171,9 +167,7 @@ def run_outer_loop(link, domain_m, step, localization: str = "autopilot", tank=N
             time.sleep(max(next_tick - time.monotonic(), 0.0))
     finally:
         try:
-            if not px4:
-                link.send_velocity((0.0, 0.0, 0.0))
-            link.send_neutral()
+            link.hold()
             if armed_here:
                 link.arm(False)
         except Exception:  # noqa: BLE001 - the link may be gone; nothing more to do

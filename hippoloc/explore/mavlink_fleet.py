@@ -64,8 +64,7 @@ def explore_over_mavlink(scenario, links, duration_s: float | None = None, readm
 
     def neutral(link):
         try:
-            link.send_velocity((0.0, 0.0, 0.0))
-            link.send_neutral()
+            link.hold()
         except Exception:  # noqa: BLE001 - a gone vehicle: nothing to do
             pass
 
