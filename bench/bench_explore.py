@@ -95,5 +95,43 @@ def main():
     print(f"  dense posterior inverse:   {t_dense * 1e3:8.3f} ms   ({t_dense / t_r1:.1f}x slower)")
 
 
+def large():
+    """10,000 vertices (100 x 100 inside, 10,404 with the border) and 1,000 rollouts: the sparse
+    belief (SparseGMRFBelief) and the block rollouts; one vehicle's control step (10 updates x
+    1,000 rollouts x 15 steps) and one belief update of 3 measurements."""
+    import time
+
+    from hippoloc.explore.gmrf import SparseGMRFBelief
+    from hippoloc.explore.rollouts import unicycle_block_rollouts
+
+    lat = Lattice((10.0, 10.0), (100, 100))
+    rng = np.random.default_rng(0)
+    t = time.perf_counter()
+    b = SparseGMRFBelief(lat, 0.3)
+    t_prior = time.perf_counter() - t
+    for _ in range(10):
+        b.update(rng.uniform(0, 10, (3, 2)), rng.normal(size=3))
+    zero = np.zeros(lat.n)
+    s = PISettings(rollouts=1000)
+    st = np.array([5.0, 9.5, -np.pi / 2])
+
+    def run(U):
+        K, N = U.shape
+        pos, var = np.empty((K, N, 2)), np.empty((K, N))
+        unicycle_block_rollouts(st[0], st[1], st[2], np.ascontiguousarray(U), s.speed_m_s, s.dt_s, *lat.origin,
+                                *lat.spacing, *lat.dims, zero, zero, b.blocks, pos, var)
+        return pos, -var
+
+    c = PIController(s, np.random.default_rng(1))
+    c.plan(st, None, None, (), rollout=run)
+    t_step = best_time(lambda: c.plan(st, None, None, (), rollout=run), repeat=5, number=1)
+    pts, z = rng.uniform(0, 10, (3, 2)), rng.normal(size=3)
+    t_upd = best_time(lambda: b.update(pts, z), repeat=3, number=1)
+    print(f"{lat.n} vertices, sparse belief (prior blocks {t_prior:.1f} s, once):")
+    print(f"  control step, 1 vehicle, 10 updates x 1000 rollouts x 15 steps: {t_step * 1e3:7.1f} ms")
+    print(f"  belief update, 3 measurements (factorisation + solves + blocks): {t_upd * 1e3:7.1f} ms")
+
+
 if __name__ == "__main__":
     main()
+    large()

@@ -216,3 +216,50 @@ def test_limited_communication_gives_each_vehicle_its_own_belief():
     # on its own each vehicle learns from a third of the samples: more variance left
     assert alone.total_variance[-1] > near.total_variance[-1] > shared.total_variance[-1] * 0.99
     assert alone.total_variance[-1] > 1.2 * shared.total_variance[-1]
+
+
+def test_sparse_belief_equals_the_dense_one():
+    from hippoloc.explore.gmrf import SparseGMRFBelief
+
+    lat = Lattice((9.0, 9.0), (10, 10))
+    rng = np.random.default_rng(7)
+    dense, sparse = GMRFBelief(lat, 0.3, prior_mean=0.1), SparseGMRFBelief(lat, 0.3, prior_mean=0.1, batch=17)
+    for _ in range(4):                              # batches of 3, as a fleet's steps
+        pts, z = rng.uniform(0, 9, (3, 2)), rng.normal(size=3)
+        dense.update(pts, z)
+        sparse.update(pts, z)
+    probe = rng.uniform(-0.5, 9.5, (50, 2))
+    np.testing.assert_allclose(sparse.mean, dense.mean, atol=1e-9)
+    np.testing.assert_allclose(sparse.variance_at(probe), dense.variance_at(probe), atol=1e-9)
+    np.testing.assert_allclose(sparse.vertex_variance(), np.diag(dense.cov), atol=1e-9)
+    assert sparse.total_variance() == pytest.approx(dense.total_variance(), abs=1e-8)
+
+
+def test_block_rollouts_match_the_sparse_belief():
+    from hippoloc.explore.gmrf import SparseGMRFBelief
+    from hippoloc.explore.rollouts import unicycle_block_rollouts
+
+    lat = Lattice((10.0, 10.0), (15, 12))
+    rng = np.random.default_rng(2)
+    b = SparseGMRFBelief(lat, 0.3)
+    b.update(rng.uniform(0, 10, (6, 2)), rng.normal(size=6))
+    U = rng.normal(0, 0.3, (9, 15))
+    pos, var = np.empty((9, 15, 2)), np.empty((9, 15))
+    zero = np.zeros(lat.n)
+    unicycle_block_rollouts(2.0, 8.0, -1.0, U, 0.5, 1.0, *lat.origin, *lat.spacing, *lat.dims, zero, zero,
+                            b.blocks, pos, var)
+    np.testing.assert_allclose(var, b.variance_at(pos), atol=1e-12)
+
+
+def test_a_fleet_on_a_large_sparse_lattice(tmp_path, capsys):
+    from hippoloc.cli import main
+    from hippoloc.explore.fleet import explore
+
+    r = explore(controller="pi", seed=0, belief="sparse", duration_s=10.0, lattice=Lattice((10.0, 10.0), (50, 50)))
+    assert r.total_variance[-1] < 0.9 * r.total_variance[0]
+    f = _scenario_file(tmp_path, "vertices = [12, 12]", 'vertices = [80, 80]\nbelief = "sparse"')
+    assert main(["explore", "run", str(f), "--controller", "greedy"]) == 2
+    assert "greedy needs the dense belief" in capsys.readouterr().err
+    f = _scenario_file(tmp_path, "vertices = [12, 12]", "vertices = [80, 80]")
+    assert main(["explore", "run", str(f)]) == 2
+    assert "at most 5000 vertices with the dense belief" in capsys.readouterr().err

@@ -26,6 +26,8 @@ def run_explore(args, log=print) -> int:
         return run_explore_mavlink(args, sc, log)
     if args.controller not in CONTROLLERS:
         raise HippolocError(f"--controller {args.controller!r}: expected one of {', '.join(CONTROLLERS)}")
+    if sc.belief == "sparse" and args.controller == "greedy":
+        raise HippolocError("--controller greedy needs the dense belief ([grid] belief = \"dense\")")
     res = sc.run(args.controller, args.seed)
     m = res.metrics(sc.crossing_variance)
     log(f"explore {sc.name} with {args.controller} ({sc.vehicles} vehicles, seed {args.seed}):")
@@ -91,6 +93,8 @@ def run_campaign_command(args, log=print) -> int:
 
     sc = load_scenario(args.scenario)           # checked here, before any worker starts
     controllers = _controllers(args.controllers)
+    if sc.belief == "sparse" and "greedy" in controllers:
+        raise HippolocError("--controllers: greedy needs the dense belief ([grid] belief = \"dense\")")
     if args.runs < 1:
         raise HippolocError(f"--runs must be >= 1, got {args.runs}")
     bar = Progress(f"campaign {sc.name}", args.progress)

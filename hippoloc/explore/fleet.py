@@ -127,7 +127,8 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
             conc_var: float = 0.3, flow_var: float = 0.05, use_flow: bool = True,
           field_cost: str = "variance_reduction", start_y_m: float = 9.5,
           start_x_range_m=(2.0, 8.0), diffusion_m2_s: float | None = None,
-          forgetting: float = 1.0, comm_radius_m: float = np.inf, packet_loss: float = 0.0) -> FleetResult:
+          forgetting: float = 1.0, comm_radius_m: float = np.inf, packet_loss: float = 0.0,
+          belief: str = "dense") -> FleetResult:
     """The thesis case (Table 4.1) by default: 3 vehicles at 0.5 m/s, dt 1 s, 120 s, starting on
     y = 9.5 m at x ~ U(2, 8) at least 0.1 m apart, heading -pi/2."""
     import time
@@ -146,8 +147,18 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
     # vehicles in range whose packet got through (a packet: the sample and the intended path)
     shared = not np.isfinite(comm_radius_m) and packet_loss <= 0.0
     n_beliefs = 1 if shared else n_vehicles
-    concs = [GMRFBelief(lattice, conc_var) for _ in range(n_beliefs)]
-    flows = [[GMRFBelief(lattice, flow_var), GMRFBelief(lattice, flow_var)] for _ in range(n_beliefs)]
+    if belief == "sparse":
+        # large lattices (gmrf.SparseGMRFBelief): the PI cost is minus the variance, read from
+        # the per-cell blocks; greedy and forgetting need the dense belief
+        from .gmrf import SparseGMRFBelief as Belief
+
+        if controller == "greedy" or forgetting < 1.0:
+            raise ValueError("the sparse belief has neither the greedy baseline nor forgetting")
+        field_cost = "variance"
+    else:
+        Belief = GMRFBelief
+    concs = [Belief(lattice, conc_var) for _ in range(n_beliefs)]
+    flows = [[Belief(lattice, flow_var), Belief(lattice, flow_var)] for _ in range(n_beliefs)]
     mine = (lambda i: 0) if shared else (lambda i: i)
     conc = concs[0]
     ctrls = [PIController(settings, np.random.default_rng([seed, i])) for i in range(n_vehicles)]
@@ -167,7 +178,7 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
     paths, tv, rmse, step_ms = [state[:, :2].copy()], [fleet_variance()], [fleet_rmse()], []
     min_distance = np.inf
 
-    from .rollouts import unicycle_variance_rollouts
+    from .rollouts import unicycle_block_rollouts, unicycle_variance_rollouts
 
     ox, oy = lattice.origin
     hx, hy = lattice.spacing
@@ -182,9 +193,13 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
             K, N = U.shape
             pos, var = np.empty((K, N, 2)), np.empty((K, N))
             fx, fy = (flow[0].mean, flow[1].mean) if use_flow else (zero, zero)
-            unicycle_variance_rollouts(st[0], st[1], st[2], np.ascontiguousarray(U), settings.speed_m_s,
-                                       settings.dt_s, ox, oy, hx, hy, nx, ny, fx, fy, conc.cov, pos, var,
-                                       conc.noise_var, inner_idx if field_cost == "variance_reduction" else None)
+            if belief == "sparse":
+                unicycle_block_rollouts(st[0], st[1], st[2], np.ascontiguousarray(U), settings.speed_m_s,
+                                        settings.dt_s, ox, oy, hx, hy, nx, ny, fx, fy, conc.blocks, pos, var)
+            else:
+                unicycle_variance_rollouts(st[0], st[1], st[2], np.ascontiguousarray(U), settings.speed_m_s,
+                                           settings.dt_s, ox, oy, hx, hy, nx, ny, fx, fy, conc.cov, pos, var,
+                                           conc.noise_var, inner_idx if field_cost == "variance_reduction" else None)
             outside = np.linalg.norm(pos - np.clip(pos, 0.0, size), axis=-1)
             cost = np.where(outside > 0, 0.0, -var) + WALL_COST_PER_M * outside
             return pos, cost

@@ -169,3 +169,103 @@ class GMRFBelief:
     def total_variance(self) -> float:
         """Sum of the predictive variance at the vertices inside the domain (thesis Fig. 4.7)."""
         return float(np.diag(self.cov)[self.lattice.inner()].sum())
+
+
+class SparseGMRFBelief:
+    """The same belief for large lattices (10,000 vertices and more) without a dense
+    covariance: the posterior precision Q + A^T A / sigma^2 stays sparse and is factorised
+    (SuperLU, scipy) once per batch of measurements; each measurement's Sigma a comes from one
+    sparse solve (the batch's earlier measurements applied by Sherman-Morrison), and only what
+    the controller reads is kept up to date by rank-one downdates: the vertex variances and,
+    per lattice cell, the 4 x 4 covariance block of its vertices, so the variance at any point
+    (eq. 4.38) stays exact. The prior's blocks come from sparse solves against unit vectors in
+    batches (a few seconds for 10,000 vertices, once). No AR(1) forgetting here, and no
+    variance-reduction cost (it needs whole columns of Sigma): the PI cost is minus the
+    variance, eq. 4.7's form. ``bench/bench_explore.py`` measures it."""
+
+    def __init__(self, lattice: Lattice, noise_var: float, kappa: float = 1.0, alpha: float = 0.001,
+                 prior_mean: float = 0.0, batch: int = 256):
+        import scipy.sparse.linalg as spl
+
+        if noise_var <= 0:
+            raise ValueError("the measurement variance must be > 0")
+        self.lattice = lattice
+        self.noise_var = float(noise_var)
+        self.prior_mean = float(prior_mean)
+        self.Q = lattice.precision(kappa, alpha).tocsc()
+        self.precision = self.Q.copy()
+        self.mean = np.full(lattice.n, self.prior_mean)
+        nx, ny = lattice.dims
+        i, j = np.meshgrid(np.arange(nx - 1), np.arange(ny - 1), indexing="xy")
+        i, j = i.ravel(), j.ravel()
+        self.cell_vertices = np.stack([lattice.index(i, j), lattice.index(i + 1, j), lattice.index(i + 1, j + 1),
+                                       lattice.index(i, j + 1)], -1)                  # (cells, 4)
+        self.blocks = np.empty((len(self.cell_vertices), 4, 4))
+        self.diag = np.empty(lattice.n)
+        lu = spl.splu(self.Q)
+        # which cells (and which corner) each vertex belongs to, to fill the blocks column-wise
+        owner_cells = [[] for _ in range(lattice.n)]
+        for c, verts in enumerate(self.cell_vertices):
+            for r, v in enumerate(verts):
+                owner_cells[v].append((c, r))
+        for start in range(0, lattice.n, batch):
+            cols = np.arange(start, min(start + batch, lattice.n))
+            E = np.zeros((lattice.n, cols.size))
+            E[cols, np.arange(cols.size)] = 1.0
+            X = lu.solve(E)                                          # Sigma[:, cols]
+            self.diag[cols] = X[cols, np.arange(cols.size)]
+            for k, v in enumerate(cols):
+                for c, r in owner_cells[v]:
+                    self.blocks[c, :, r] = X[self.cell_vertices[c], k]
+        self.measurements = 0
+
+    def cells(self, points) -> tuple[np.ndarray, np.ndarray]:
+        """Cell numbers (...,) and the bilinear weights (..., 4) of points."""
+        lat = self.lattice
+        p = (np.asarray(points, float) - lat.origin) / lat.spacing
+        nx, ny = lat.dims
+        i = np.clip(np.floor(p[..., 0]).astype(int), 0, nx - 2)
+        j = np.clip(np.floor(p[..., 1]).astype(int), 0, ny - 2)
+        _, w = lat.cells(points)
+        return j * (nx - 1) + i, w
+
+    def update(self, points, z) -> None:
+        import scipy.sparse.linalg as spl
+
+        pts = np.atleast_2d(points)
+        z = np.atleast_1d(np.asarray(z, float))
+        idx, w = self.lattice.cells(pts)
+        lu = spl.splu(self.precision.tocsc())
+        done = []                                        # (s, d) of this batch's earlier ones
+        for k in range(len(z)):
+            a = np.zeros(self.lattice.n)
+            a[idx[k]] = w[k]
+            s = lu.solve(a)
+            for s_l, d_l in done:
+                s = s - s_l * ((s_l @ a) / d_l)
+            d = self.noise_var + float((w[k] * s[idx[k]]).sum())
+            self.mean += s * ((z[k] - float((w[k] * self.mean[idx[k]]).sum())) / d)
+            self.diag -= s * s / d
+            sc = s[self.cell_vertices]                                   # (cells, 4)
+            self.blocks -= sc[:, :, None] * sc[:, None, :] / d
+            done.append((s, d))
+            self.measurements += 1
+        A = self.lattice.observation(pts)
+        self.precision = (self.precision + (A.T @ A) / self.noise_var).tocsc()
+
+    def forget(self, phi: float) -> None:
+        raise NotImplementedError("AR(1) forgetting needs the dense belief (GMRFBelief)")
+
+    def mean_at(self, points) -> np.ndarray:
+        idx, w = self.lattice.cells(points)
+        return np.sum(self.mean[idx] * w, axis=-1)
+
+    def variance_at(self, points) -> np.ndarray:
+        c, w = self.cells(points)
+        return np.einsum("...i,...ij,...j->...", w, self.blocks[c], w)
+
+    def vertex_variance(self) -> np.ndarray:
+        return self.diag.copy()
+
+    def total_variance(self) -> float:
+        return float(self.diag[self.lattice.inner()].sum())

@@ -70,3 +70,34 @@ def unicycle_variance_rollouts(x0, y0, a0, U, speed, dt, ox, oy, hx, hy, nx, ny,
                     sa = w[0] * cov[t, idx[0]] + w[1] * cov[t, idx[1]] + w[2] * cov[t, idx[2]] + w[3] * cov[t, idx[3]]
                     g += sa * sa
                 var[k, m] = g / (noise_var + v)
+
+
+@njit(cache=True)
+def unicycle_block_rollouts(x0, y0, a0, U, speed, dt, ox, oy, hx, hy, nx, ny, flow_x, flow_y,
+                            blocks, pos, var):
+    """As unicycle_variance_rollouts, reading the variance from the per-cell 4 x 4 covariance
+    blocks of SparseGMRFBelief (large lattices) instead of a dense covariance."""
+    K, N = U.shape
+    idx = np.empty(4, np.int64)
+    w = np.empty(4)
+    for k in range(K):
+        x, y, a = x0, y0, a0
+        for m in range(N):
+            a += U[k, m] * dt
+            _cell(x, y, ox, oy, hx, hy, nx, ny, idx, w)
+            dx = 0.0
+            dy = 0.0
+            for c in range(4):
+                dx += w[c] * flow_x[idx[c]]
+                dy += w[c] * flow_y[idx[c]]
+            x += (speed * np.cos(a) + dx) * dt
+            y += (speed * np.sin(a) + dy) * dt
+            pos[k, m, 0] = x
+            pos[k, m, 1] = y
+            _cell(x, y, ox, oy, hx, hy, nx, ny, idx, w)
+            cell = (idx[0] // nx) * (nx - 1) + idx[0] % nx
+            v = 0.0
+            for r in range(4):
+                for c in range(4):
+                    v += w[r] * blocks[cell, r, c] * w[c]
+            var[k, m] = v

@@ -31,6 +31,7 @@ class ExploreScenario:
     crossing_variance: float = 40.0
     diffusion_m2_s: float | None = None      # an evolving (advection-diffusion) truth
     forgetting: float = 1.0                  # AR(1) phi per step of the belief (eq. 4.33)
+    belief: str = "dense"                    # or "sparse" (large lattices)
     comm_radius_m: float = float("inf")      # samples and intended paths reach this far
     packet_loss: float = 0.0                 # and each packet is lost with this probability
     source: str = field(default="", compare=False)
@@ -41,7 +42,8 @@ class ExploreScenario:
         return explore(self.vehicles, self.duration_s, controller, seed, self.pi, self.lattice, self.truth,
                        self.concentration_var, self.flow_var, self.use_flow, start_y_m=self.start_y_m,
                        start_x_range_m=self.start_x_range_m, diffusion_m2_s=self.diffusion_m2_s,
-                       forgetting=self.forgetting, comm_radius_m=self.comm_radius_m, packet_loss=self.packet_loss)
+                       forgetting=self.forgetting, comm_radius_m=self.comm_radius_m, packet_loss=self.packet_loss,
+                       belief=self.belief)
 
 
 def _positive(t: TableReader, key: str, default=None) -> float:
@@ -65,15 +67,21 @@ def load_scenario(path: str | Path) -> ExploreScenario:
         dom.finish()
         g = top.table("grid")
         verts = g.get("vertices", "vec2")
-        if any(v < 2 or v != int(v) for v in verts) or verts[0] * verts[1] > 5000:
-            raise g.error("vertices", f"{list(verts)}: expected whole numbers >= 2 each, at most 5000 "
-                                      "vertices (the dense belief, docs/explore.md)")
+        belief = g.get("belief", "str", "dense")
+        if belief not in ("dense", "sparse"):
+            raise g.error("belief", f"{belief!r}: expected dense or sparse")
+        limit = 5000 if belief == "dense" else 250_000
+        if any(v < 2 or v != int(v) for v in verts) or verts[0] * verts[1] > limit:
+            raise g.error("vertices", f"{list(verts)}: expected whole numbers >= 2 each, at most {limit} "
+                                      f"vertices with the {belief} belief (docs/explore.md)")
         border = g.get("border", "int", 1)
         if border < 0:
             raise g.error("border", "must be >= 0")
         forgetting = g.get("forgetting", "float", 1.0)
         if not 0 < forgetting <= 1:
             raise g.error("forgetting", f"{forgetting}: expected the AR(1) factor phi in (0, 1]")
+        if belief == "sparse" and forgetting < 1:
+            raise g.error("forgetting", "the sparse belief does not forget: use belief = \"dense\"")
         g.finish()
         m = top.table("mission")
         duration = _positive(m, "duration_s", 120.0)
@@ -140,4 +148,4 @@ def load_scenario(path: str | Path) -> ExploreScenario:
         raise HippolocError(str(exc), path) from None
     lattice = Lattice(tuple(size), (int(verts[0]), int(verts[1])), border)
     return ExploreScenario(name, lattice, n, duration, start_y, tuple(xr), cvar, fvar, use_flow, pi, truth,
-                           crossing, diffusion, forgetting, radius, loss, str(path))
+                           crossing, diffusion, forgetting, belief, radius, loss, str(path))
