@@ -263,3 +263,38 @@ def test_a_fleet_on_a_large_sparse_lattice(tmp_path, capsys):
     f = _scenario_file(tmp_path, "vertices = [12, 12]", "vertices = [80, 80]")
     assert main(["explore", "run", str(f)]) == 2
     assert "at most 5000 vertices with the dense belief" in capsys.readouterr().err
+
+
+def test_a_campaign_killed_for_real_resumes_with_only_the_missing_runs(tmp_path):
+    import json
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from hippoloc.explore.campaigns import explore_campaign
+
+    out = tmp_path / "c"
+    runs = out / "runs.jsonl"
+    proc = subprocess.Popen([sys.executable, "-m", "hippoloc", "explore", "campaign", str(SCENARIO), "--runs", "6",
+                             "--controllers", "pi", "--out", str(out), "--serial"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and (not runs.exists() or len(runs.read_text().splitlines()) < 2):
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    before = []
+    for line in runs.read_text().splitlines():
+        try:
+            before.append(json.loads(line))
+        except json.JSONDecodeError:              # the kill may cut the last line short
+            pass
+    assert 2 <= len(before) < 6
+    again = explore_campaign(SCENARIO, ["pi"], 6, out, serial=True)
+    assert [r["seed"] for r in again] == list(range(6))
+    for r in before:                                  # what the killed run wrote is kept as it was
+        assert r in again
+    fresh = explore_campaign(SCENARIO, ["pi"], 6, tmp_path / "fresh", serial=True)
+    assert again == fresh
