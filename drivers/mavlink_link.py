@@ -99,6 +99,24 @@ def commanding_allowed(url: str, signed: bool, allow_unsigned: bool = False) -> 
     return signed or is_loopback(url) or allow_unsigned
 
 
+def check_commanding(url: str, signing_key: bytes | None, allow_unsigned: bool = False) -> None:
+    """One clear error when commanding over ``url`` would be unsigned on a network; the
+    commands call it before any link opens, so nothing at all is sent."""
+    if not commanding_allowed(url, signing_key is not None, allow_unsigned):
+        raise HippolocError(f"refusing to command over {url!r} without MAVLink signing: "
+                            "give --signing-key, or --allow-unsigned")
+
+
+def offboard_warm_up(links, seconds: float = 1.5) -> None:
+    """Neutral setpoints on every link for ``seconds``: PX4 enters OFFBOARD only after a
+    setpoint stream at > 2 Hz for > 1 s (FACTS.md)."""
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        for link in links:
+            link.send_neutral()
+        time.sleep(0.1)
+
+
 class MavlinkLink:
     def __init__(self, url: str, source_system: int = GCS_SYSTEM_ID, rate_limit_hz: float = 30.0,
                  heartbeat_hz: float = 1.0, signing_key: bytes | None = None,

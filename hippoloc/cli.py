@@ -771,12 +771,9 @@ def _command(args) -> int:
     if not args.mavlink:
         raise HippolocError("--mavlink URL is required (or --dry-run)")
     key = _signing_key(args)
-    from .drivers.mavlink_link import MavlinkLink, commanding_allowed
+    from .drivers.mavlink_link import MavlinkLink, check_commanding
 
-    if not commanding_allowed(args.mavlink, key is not None, args.allow_unsigned):
-        # refused before the link opens: nothing at all is sent
-        raise HippolocError(f"refusing to command over {args.mavlink!r} without MAVLink signing: "
-                            "give --signing-key, or --allow-unsigned")
+    check_commanding(args.mavlink, key, args.allow_unsigned)   # before the link opens
     from .live import sigterm_as_interrupt
 
     link = MavlinkLink(args.mavlink, signing_key=key, allow_unsigned_commands=args.allow_unsigned)

@@ -49,12 +49,10 @@ def _print_summary(summary: dict, log) -> None:
 
 def _connect(args, log):
     """The link for --mavlink, refused before it opens when commanding would be unsigned."""
-    from ..drivers.mavlink_link import MavlinkLink, commanding_allowed
+    from ..drivers.mavlink_link import MavlinkLink, check_commanding
 
     key = getattr(args, "signing_key_bytes", None)
-    if not commanding_allowed(args.mavlink, key is not None, args.allow_unsigned):
-        raise HippolocError(f"refusing to command over {args.mavlink!r} without MAVLink signing: "
-                            "give --signing-key, or --allow-unsigned")
+    check_commanding(args.mavlink, key, args.allow_unsigned)
     return MavlinkLink(args.mavlink, signing_key=key, allow_unsigned_commands=args.allow_unsigned)
 
 

@@ -25,7 +25,6 @@ from ..vehicle.attitude import quat_to_rot, vee
 from ..vehicle.dynamics import POS, QUAT, RATE, VEL
 from ..vehicle.params import VehicleParams
 from .flatness import FlatModel, Flatness, attitude_from_force
-from .trajectories import Trajectory
 
 
 @dataclass(frozen=True)
@@ -78,12 +77,6 @@ class GeometricController:
         R_des = attitude_from_force(c_des, np.asarray(roll_des, float))
         w_des = np.zeros(3) if w_des is None else np.asarray(w_des, float)
         return np.r_[u1, self.attitude_torque(x, R_des, w_des)]
-
-    def track(self, x: np.ndarray, traj: Trajectory, t: float, velocity=None) -> np.ndarray:
-        """Trajectory mode: reference and feed-forward from flatness at time t."""
-        r, phi = traj.derivatives(t)
-        w_des, _ = self.flatness.body_rates(traj, t)
-        return self.command(x, r[0], r[1], r[2], phi[0], w_des, velocity)
 
     def waypoint(self, x: np.ndarray, wp, roll_des: float = 0.0, velocity=None) -> np.ndarray:
         """Waypoint mode: r_des = the waypoint, its derivatives and omega_des zero."""

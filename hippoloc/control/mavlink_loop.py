@@ -77,6 +77,7 @@ def run_outer_loop(link, domain_m, step, localization: str = "autopilot", tank=N
     the task is done). ``stop()``: a test's or a signal's way to end early. However it ends,
     the vehicle is left neutral (and disarmed if the loop armed it)."""
     from ..config import outside_inner_box
+    from ..drivers.mavlink_link import offboard_warm_up
 
     px4 = link.autopilot == "px4"
     Ts = 0.1
@@ -104,13 +105,9 @@ def run_outer_loop(link, domain_m, step, localization: str = "autopilot", tank=N
         link.hold()
 
     try:
-        # PX4 enters OFFBOARD only after a setpoint stream: neutral for 1.5 s first
         t_loc0 = time.monotonic()            # the localization's clock
         if px4:
-            warm = time.monotonic() + 1.5
-            while time.monotonic() < warm:
-                link.send_neutral()
-                time.sleep(0.1)
+            offboard_warm_up([link])
         if arm:
             link.arm_or_fail()
             armed_here = True

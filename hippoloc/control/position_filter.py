@@ -1,36 +1,12 @@
-"""A constant-velocity Kalman filter (filterpy) on position fixes: what the controllers see
-when their positions come with white noise (the realistic scenario's 0.2 m). It gives the
-velocity the thrust and ALOS laws need and keeps the fixes' noise out of the torques.
-
-State (x, y, z, vx, vy, vz); white-acceleration process noise of spectral density ``q``
-(m^2/s^3): Q = q [[dt^3/3, dt^2/2], [dt^2/2, dt]] per axis.
+"""What the controllers see when their positions come as white-noise fixes (the realistic
+scenario's 0.2 m): the fixes fused with the vehicle's measured velocity, so that their noise
+stays out of the torques. (hippoloc's own localization in the loop is the Localizer's
+constant-velocity EKF instead, control/localization_loop.py.)
 """
 
 from __future__ import annotations
 
 import numpy as np
-
-
-class ConstantVelocityFilter:
-    def __init__(self, p0, sigma_m: float, q_m2_per_s3: float = 0.05):
-        from filterpy.kalman import KalmanFilter
-
-        self.kf = KalmanFilter(dim_x=6, dim_z=3)
-        self.kf.x = np.r_[np.asarray(p0, float), np.zeros(3)]
-        self.kf.P = np.diag([sigma_m ** 2] * 3 + [0.25] * 3)
-        self.kf.H = np.hstack([np.eye(3), np.zeros((3, 3))])
-        self.kf.R = np.eye(3) * sigma_m ** 2
-        self.q = float(q_m2_per_s3)
-
-    def step(self, z, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
-        """Predict over dt_s, fuse the fix z (3,); (position, velocity) estimates."""
-        dt = float(dt_s)
-        F = np.eye(6)
-        F[:3, 3:] = np.eye(3) * dt
-        Q1 = self.q * np.array([[dt ** 3 / 3, dt ** 2 / 2], [dt ** 2 / 2, dt]])
-        self.kf.predict(F=F, Q=np.kron(Q1, np.eye(3)))
-        self.kf.update(np.asarray(z, float))
-        return self.kf.x[:3].copy(), self.kf.x[3:].copy()
 
 
 class DeadReckoningFilter:

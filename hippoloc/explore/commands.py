@@ -46,7 +46,7 @@ def run_explore_mavlink(args, sc, log) -> int:
     import numpy as np
 
     from ..atomic import write_text_atomic
-    from ..drivers.mavlink_link import MavlinkLink, commanding_allowed
+    from ..drivers.mavlink_link import MavlinkLink, check_commanding
     from ..live import sigterm_as_interrupt
     from .mavlink_fleet import explore_over_mavlink
 
@@ -54,10 +54,8 @@ def run_explore_mavlink(args, sc, log) -> int:
     if not urls:
         raise HippolocError("--mavlink: give one URL per vehicle, separated by commas")
     key = args.signing_key_bytes
-    for u in urls:
-        if not commanding_allowed(u, key is not None, args.allow_unsigned):
-            raise HippolocError(f"refusing to command over {u!r} without MAVLink signing: give --signing-key, "
-                                "or --allow-unsigned")
+    for u in urls:                       # every link checked before any opens
+        check_commanding(u, key, args.allow_unsigned)
     links = []
     try:
         for u in urls:

@@ -74,6 +74,13 @@ class FleetResult:
 WALL_COST_PER_M = 20.0
 
 
+def wall_distance(pos, size) -> np.ndarray:
+    """How far (..., ) points (..., 2) lie outside the domain [0, size]: rollouts pay
+    WALL_COST_PER_M for it (the border vertices are never measured down, so without it the
+    variance there would draw rollouts out of the domain)."""
+    return np.linalg.norm(pos - np.clip(pos, 0.0, size), axis=-1)
+
+
 CONTROLLERS = ("pi", "random", "lawnmower", "greedy")
 HEADING_GAIN = 1.0            # 1/s: baselines steer towards their heading with this gain
 
@@ -160,7 +167,6 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
     concs = [Belief(lattice, conc_var) for _ in range(n_beliefs)]
     flows = [[Belief(lattice, flow_var), Belief(lattice, flow_var)] for _ in range(n_beliefs)]
     mine = (lambda i: 0) if shared else (lambda i: i)
-    conc = concs[0]
     ctrls = [PIController(settings, np.random.default_rng([seed, i])) for i in range(n_vehicles)]
     intended = [np.repeat(state[i, None, :2], settings.horizon, 0) for i in range(n_vehicles)]
     inner_idx = lattice.inner()
@@ -200,7 +206,7 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
                 unicycle_variance_rollouts(st[0], st[1], st[2], np.ascontiguousarray(U), settings.speed_m_s,
                                            settings.dt_s, ox, oy, hx, hy, nx, ny, fx, fy, conc.cov, pos, var,
                                            conc.noise_var, inner_idx if field_cost == "variance_reduction" else None)
-            outside = np.linalg.norm(pos - np.clip(pos, 0.0, size), axis=-1)
+            outside = wall_distance(pos, size)
             cost = np.where(outside > 0, 0.0, -var) + WALL_COST_PER_M * outside
             return pos, cost
         return run
@@ -296,6 +302,7 @@ class AdvectionDiffusionTruth:
         self.c = base.concentration(self.grid)
         self.flow_grid = base.flow(self.grid)
         self.t = 0.0
+        self._interp = None          # of the current field, built on first use after a step
 
     def flow(self, p) -> np.ndarray:
         return self.base.flow(p)
@@ -315,12 +322,14 @@ class AdvectionDiffusionTruth:
             lap = (c[2:, 1:-1] + c[:-2, 1:-1] + c[1:-1, 2:] + c[1:-1, :-2] - 4 * c[1:-1, 1:-1]) / self.h ** 2
             self.c = self.c + dt * (self.D * lap - adv)
         self.t += dt_s
+        self._interp = None
 
     def concentration(self, p) -> np.ndarray:
         """Bilinear interpolation of the current field at points (..., 2)."""
-        from scipy.interpolate import RegularGridInterpolator
+        if self._interp is None:
+            from scipy.interpolate import RegularGridInterpolator
 
-        f = RegularGridInterpolator((self.grid[:, 0, 0], self.grid[0, :, 1]), self.c, bounds_error=False,
-                                    fill_value=None)
+            self._interp = RegularGridInterpolator((self.grid[:, 0, 0], self.grid[0, :, 1]), self.c,
+                                                   bounds_error=False, fill_value=None)
         p = np.asarray(p, float)
-        return f(np.clip(p.reshape(-1, 2), 0, self.size)).reshape(p.shape[:-1])
+        return self._interp(np.clip(p.reshape(-1, 2), 0, self.size)).reshape(p.shape[:-1])

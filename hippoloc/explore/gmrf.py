@@ -220,14 +220,11 @@ class SparseGMRFBelief:
         self.measurements = 0
 
     def cells(self, points) -> tuple[np.ndarray, np.ndarray]:
-        """Cell numbers (...,) and the bilinear weights (..., 4) of points."""
-        lat = self.lattice
-        p = (np.asarray(points, float) - lat.origin) / lat.spacing
-        nx, ny = lat.dims
-        i = np.clip(np.floor(p[..., 0]).astype(int), 0, nx - 2)
-        j = np.clip(np.floor(p[..., 1]).astype(int), 0, ny - 2)
-        _, w = lat.cells(points)
-        return j * (nx - 1) + i, w
+        """Cell numbers (...,) and the bilinear weights (..., 4) of points: the cell is the
+        one whose first corner (i, j) Lattice.cells names."""
+        idx, w = self.lattice.cells(points)
+        nx = self.lattice.dims[0]
+        return (idx[..., 0] // nx) * (nx - 1) + idx[..., 0] % nx, w
 
     def update(self, points, z) -> None:
         import scipy.sparse.linalg as spl

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..vehicle.attitude import euler_zyx
+from .fleet import WALL_COST_PER_M, wall_distance
 from .gmrf import GMRFBelief
 from .pi_control import PIController
 
@@ -41,6 +42,8 @@ class FleetRun:
 
 def explore_over_mavlink(scenario, links, duration_s: float | None = None, readmit_after_s: float = 3.0,
                          log=print, stop=None) -> FleetRun:
+    from ..drivers.mavlink_link import offboard_warm_up
+
     n = len(links)
     lat = scenario.lattice
     size = np.asarray(lat.size_m, float)
@@ -72,11 +75,7 @@ def explore_over_mavlink(scenario, links, duration_s: float | None = None, readm
         for link in links:
             if link.autopilot != "px4":
                 link.keep_alive(True)
-        warm = time.monotonic() + 1.5             # PX4 enters OFFBOARD only after a stream
-        while time.monotonic() < warm:
-            for link in links:
-                link.send_neutral()
-            time.sleep(0.1)
+        offboard_warm_up(links)
         for i, link in enumerate(links):
             link.arm_or_fail(f"vehicle {i + 1}: ")
             link.set_mode("setpoints")
@@ -121,13 +120,14 @@ def explore_over_mavlink(scenario, links, duration_s: float | None = None, readm
                 def drift(pts):
                     return np.column_stack([flow[0].mean_at(pts), flow[1].mean_at(pts)])
 
+                def field_cost(pos):
+                    return -conc.variance_at(pos) + WALL_COST_PER_M * wall_distance(pos, size)
+
                 for i in range(n):
                     if states[i] is None:
                         continue
                     others = [intended[j] for j in range(n) if j != i and intended[j] is not None]
-                    outside = lambda pos: WALL * np.linalg.norm(pos - np.clip(pos, 0.0, size), axis=-1)  # noqa: E731
-                    rate, intended[i] = ctrls[i].plan(states[i], lambda pos: -conc.variance_at(pos) + outside(pos),
-                                                      drift, others)
+                    rate, intended[i] = ctrls[i].plan(states[i], field_cost, drift, others)
                     a = states[i][2] + rate * s.dt_s
                     vz = 1.0 * (z0[i] - links[i].position[1][2])
                     v_cmd[i] = np.array([s.speed_m_s * np.cos(a), s.speed_m_s * np.sin(a), vz])
@@ -147,5 +147,3 @@ def explore_over_mavlink(scenario, links, duration_s: float | None = None, readm
                 pass
     return run
 
-
-WALL = 20.0       # per metre outside the domain, as in the in-process fleet

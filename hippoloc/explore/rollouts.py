@@ -34,6 +34,23 @@ def _cell(px, py, ox, oy, hx, hy, nx, ny, idx, w):
 
 
 @njit(cache=True)
+def _advance(x, y, a, u, speed, dt, ox, oy, hx, hy, nx, ny, flow_x, flow_y, idx, w):
+    """One step of eq. 4.44 with the flow belief's mean (bilinear) as drift; leaves idx, w
+    at the new position's cell."""
+    a += u * dt
+    _cell(x, y, ox, oy, hx, hy, nx, ny, idx, w)
+    dx = 0.0
+    dy = 0.0
+    for c in range(4):
+        dx += w[c] * flow_x[idx[c]]
+        dy += w[c] * flow_y[idx[c]]
+    x += (speed * np.cos(a) + dx) * dt
+    y += (speed * np.sin(a) + dy) * dt
+    _cell(x, y, ox, oy, hx, hy, nx, ny, idx, w)
+    return x, y, a
+
+
+@njit(cache=True)
 def unicycle_variance_rollouts(x0, y0, a0, U, speed, dt, ox, oy, hx, hy, nx, ny, flow_x, flow_y,
                                cov, pos, var, noise_var=0.0, inner=None):
     """pos (K, N, 2) and var (K, N) for heading rates U (K, N) from (x0, y0, a0). With
@@ -46,18 +63,9 @@ def unicycle_variance_rollouts(x0, y0, a0, U, speed, dt, ox, oy, hx, hy, nx, ny,
     for k in range(K):
         x, y, a = x0, y0, a0
         for m in range(N):
-            a += U[k, m] * dt
-            _cell(x, y, ox, oy, hx, hy, nx, ny, idx, w)
-            dx = 0.0
-            dy = 0.0
-            for c in range(4):
-                dx += w[c] * flow_x[idx[c]]
-                dy += w[c] * flow_y[idx[c]]
-            x += (speed * np.cos(a) + dx) * dt
-            y += (speed * np.sin(a) + dy) * dt
+            x, y, a = _advance(x, y, a, U[k, m], speed, dt, ox, oy, hx, hy, nx, ny, flow_x, flow_y, idx, w)
             pos[k, m, 0] = x
             pos[k, m, 1] = y
-            _cell(x, y, ox, oy, hx, hy, nx, ny, idx, w)
             v = 0.0
             for r in range(4):
                 for c in range(4):
@@ -83,18 +91,9 @@ def unicycle_block_rollouts(x0, y0, a0, U, speed, dt, ox, oy, hx, hy, nx, ny, fl
     for k in range(K):
         x, y, a = x0, y0, a0
         for m in range(N):
-            a += U[k, m] * dt
-            _cell(x, y, ox, oy, hx, hy, nx, ny, idx, w)
-            dx = 0.0
-            dy = 0.0
-            for c in range(4):
-                dx += w[c] * flow_x[idx[c]]
-                dy += w[c] * flow_y[idx[c]]
-            x += (speed * np.cos(a) + dx) * dt
-            y += (speed * np.sin(a) + dy) * dt
+            x, y, a = _advance(x, y, a, U[k, m], speed, dt, ox, oy, hx, hy, nx, ny, flow_x, flow_y, idx, w)
             pos[k, m, 0] = x
             pos[k, m, 1] = y
-            _cell(x, y, ox, oy, hx, hy, nx, ny, idx, w)
             cell = (idx[0] // nx) * (nx - 1) + idx[0] % nx
             v = 0.0
             for r in range(4):

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import HippolocError
-from .dynamics import POS, QUAT, STATE_SIZE, VEL, Dynamics, normalize_quaternion
+from .dynamics import POS, STATE_SIZE, VEL, Dynamics, normalize_quaternion
 from .integrate import rk4_step
 from .params import VehicleParams
 from .thrusters import Thrusters
@@ -53,7 +53,3 @@ class VehicleSimulator:
             raise SimulationDiverged(f"simulation diverged at t = {self.t:.2f} s: {what} "
                                      f"(vehicle {k}, position {np.round(self.x[k, POS], 2).tolist()}); "
                                      "check the vehicle file's masses and damping and the controller gains")
-
-    @property
-    def quaternion(self) -> np.ndarray:
-        return self.x[:, QUAT]
