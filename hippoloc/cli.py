@@ -383,11 +383,17 @@ def main(argv: list[str] | None = None) -> int:
         return 130
 
 
+def _check_seed(args) -> None:
+    if args.seed < 0:
+        raise HippolocError(f"--seed must be >= 0, got {args.seed}")
+
+
 def _track(args) -> int:
     from .control.commands import run_track
 
-    if args.radius <= 0 or args.revolutions <= 0:
-        raise HippolocError("--radius and --revolutions must be > 0")
+    if not (0 < args.radius < np.inf and 0 < args.revolutions < np.inf):     # NaN fails too
+        raise HippolocError("--radius and --revolutions must be finite and > 0")
+    _check_seed(args)
     args.signing_key_bytes = _signing_key(args) if args.mavlink else None
     return run_track(args, log=lambda m: print(m, file=sys.stderr) if args.mavlink else print(m))
 
@@ -395,6 +401,7 @@ def _track(args) -> int:
 def _follow(args) -> int:
     from .control.commands import run_follow
 
+    _check_seed(args)
     args.signing_key_bytes = _signing_key(args) if args.mavlink else None
     return run_follow(args, log=lambda m: print(m, file=sys.stderr) if args.mavlink else print(m))
 
@@ -403,8 +410,13 @@ def _explore(args) -> int:
     from .explore.commands import run_campaign_command, run_explore
 
     if args.explore_command == "run":
+        _check_seed(args)
+        if args.duration is not None and not 0 < args.duration < np.inf:
+            raise HippolocError(f"--duration must be finite and > 0, got {args.duration}")
         args.signing_key_bytes = _signing_key(args) if args.mavlink else None
         return run_explore(args, log=(lambda m: print(m, file=sys.stderr)) if args.mavlink else print)
+    if args.workers is not None and args.workers < 1:
+        raise HippolocError(f"--workers must be >= 1, got {args.workers}")
     return run_campaign_command(args)
 
 
@@ -794,6 +806,7 @@ def _vehicle_sim(args) -> int:
 
     from .drivers.mavlink_vehicle_sim import VehicleSim
 
+    _check_seed(args)
     key = _signing_key(args)
     sample_field, noise = None, (0.3, 0.05)
     if args.field is not None:

@@ -178,3 +178,28 @@ def test_realistic_follow_on_hippolocs_own_localization_in_the_example_tank():
         s = follow(path, default_vehicle(), "rhsc", Scenario.named("realistic"), seed=2,
                    localization=kind, tank=tank).summary
         assert s["reached_end"] and s["cross_track_rms_m"] < 0.1 and s["localization"] == kind, s
+
+
+def test_bad_numbers_on_the_command_line_are_one_line_before_any_work(tmp_path, capsys):
+    for argv, message in [(["track", "circle", "--radius", "nan"], "--radius and --revolutions must be finite and > 0"),
+                          (["track", "circle", "--revolutions", "inf"], "--radius and --revolutions must be finite and > 0"),
+                          (["track", "circle", "--seed", "-1"], "--seed must be >= 0, got -1"),
+                          (["follow", str(TABLE), "--seed", "-3"], "--seed must be >= 0, got -3"),
+                          (["vehicle-sim", "--seed", "-1"], "--seed must be >= 0"),
+                          (["explore", "run", str(REPO / "hippoloc" / "examples" / "scenarios" / "thesis-table-4.1.toml"),
+                            "--duration", "-5"], "--duration must be finite and > 0"),
+                          (["explore", "campaign", str(REPO / "hippoloc" / "examples" / "scenarios" / "thesis-table-4.1.toml"),
+                            "--out", str(tmp_path / "c"), "--workers", "0"], "--workers must be >= 1")]:
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and message in err, err
+    assert not (tmp_path / "c").exists()
+
+
+@pytest.mark.parametrize("margin, message", [("-1.0", "domain.margin_m: -1.0 m: expected >= 0"),
+                                             ("6.0", "domain.margin_m: 6.0 m: expected >= 0 and below half")])
+def test_a_path_margin_must_leave_a_domain(tmp_path, margin, message):
+    f = _path_file(tmp_path, WP.format("1, 1, 1") + WP.format("2, 1, 1"),
+                   head=f"format_version = 1\n[domain]\nsize_m = [20.0, 12.0, 10.0]\nmargin_m = {margin}\n")
+    with pytest.raises(HippolocError, match=message):
+        load_path(f)

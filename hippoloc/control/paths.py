@@ -138,6 +138,9 @@ def load_path(path: str | Path) -> WaypointPath:
             if any(s <= 0 for s in size):
                 raise ConfigValueError("domain.size_m", "every side must be > 0")
         margin = dom.get("margin_m", "float", 0.0)
+        if not 0 <= margin < min(size) / 2:
+            raise ConfigValueError("domain.margin_m", f"{margin} m: expected >= 0 and below half the "
+                                                      f"smallest side ({min(size) / 2:g} m)")
         dom.finish()
         wps, names = [], []
         for k, w in enumerate(top.tables("waypoint")):

@@ -8,6 +8,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 
+import numpy as np
+
 from ..errors import HippolocError
 from ..tomlcheck import ConfigValueError, TableReader, load_toml
 from .fleet import TruthField
@@ -118,6 +120,9 @@ def load_scenario(path: str | Path) -> ExploreScenario:
         for key in ("horizon", "rollouts", "updates"):
             if getattr(pi, key) < 1:
                 raise pt.error(key, "must be >= 1")
+        for key in ("b_coop", "min_distance_m"):
+            if getattr(pi, key) < 0:
+                raise pt.error(key, f"{getattr(pi, key)} must be >= 0")
         pt.finish()
         tr = top.table("truth", required=False) or TableReader({}, path, "truth")
         dt_ = TruthField()
@@ -127,7 +132,12 @@ def load_scenario(path: str | Path) -> ExploreScenario:
             tr._used.add("plumes")
             if not isinstance(raw, list) or not all(isinstance(p, list) and len(p) == 4 for p in raw):
                 raise tr.error("plumes", "expected an array of [amplitude, x_m, y_m, spread_m2] arrays")
-            plumes = tuple(tuple(float(x) for x in p) for p in raw)
+            try:
+                plumes = tuple(tuple(float(x) for x in p) for p in raw)
+            except (TypeError, ValueError):
+                raise tr.error("plumes", "expected numbers in every [amplitude, x_m, y_m, spread_m2]") from None
+            if not np.all(np.isfinite(plumes)):
+                raise tr.error("plumes", "every value must be finite")
             if any(p[3] <= 0 for p in plumes):
                 raise tr.error("plumes", "every spread must be > 0")
         truth = TruthField(plumes or dt_.plumes, tr.get("flow_peak_m_s", "float", dt_.flow_peak_m_s),
