@@ -31,8 +31,20 @@ def _client(scheduler: str | None, workers: int | None):
             return Client(scheduler, timeout=10), None
         except OSError as exc:
             raise HippolocError(f"--dask {scheduler}: cannot reach the scheduler ({exc})") from None
-    cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
-                           processes=True, host="127.0.0.1", dashboard_address="127.0.0.1:0")
+    import dask
+
+    # Dask's nanny starts workers with MALLOC_TRIM_THRESHOLD_=65536 so that long-lived workers
+    # hand memory back; a run here allocates and frees small arrays all the time and was 12 %
+    # slower under it (0.68 -> 0.76 s per thesis run, bench/bench_campaign.py). A campaign's
+    # workers live for one campaign, so glibc's default is kept for them. The statistical
+    # profiler (a stack sample every 10 ms) and the 0.5 s system monitor are diagnostics
+    # nobody reads in a campaign; on two cores their CPU comes out of the runs.
+    quiet = {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+             "distributed.worker.profile.enabled": False,
+             "distributed.admin.system-monitor.interval": "2s"}
+    with dask.config.set(quiet):
+        cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+                               processes=True, host="127.0.0.1", dashboard_address="127.0.0.1:0")
     return Client(cluster), cluster
 
 
