@@ -189,10 +189,16 @@ class AcousticSchedule:
     burst: str = "wideband"
     burst_s: float | None = None      # default 0.8 slot_s: a guard gap for reverberation tails
     burst_seed: int = 0               # the burst is generated from this seed (hippoloc.acoustic.bursts)
+    burst_file: Path | None = None    # the beacons' own burst, a WAV (overrides burst/burst_seed)
+    burst_file_s: float | None = None  # its duration
 
     @property
     def burst_duration_s(self) -> float:
-        return self.burst_s if self.burst_s is not None else 0.8 * self.slot_s
+        if self.burst_s is not None:
+            return self.burst_s
+        if self.burst_file_s is not None:
+            return self.burst_file_s
+        return 0.8 * self.slot_s
 
     def __post_init__(self):
         if self.slot_s <= 0:
@@ -201,6 +207,15 @@ class AcousticSchedule:
             raise ConfigValueError("acoustic.schedule.burst", "expected 'thesis' or 'wideband'")
         if self.burst_s is not None and not 0 < self.burst_s <= self.slot_s:
             raise ConfigValueError("acoustic.schedule.burst_s", "must be > 0 and <= slot_s")
+        if self.burst_file_s is not None:
+            if self.burst_file_s > self.slot_s * (1 + 1e-6):
+                raise ConfigValueError("acoustic.schedule.burst_file",
+                                       f"the burst is {self.burst_file_s * 1e3:.1f} ms long, longer "
+                                       f"than the slot ({self.slot_s * 1e3:.1f} ms)")
+            if self.burst_s is not None and abs(self.burst_s - self.burst_file_s) > 1e-3 * self.slot_s:
+                raise ConfigValueError("acoustic.schedule.burst_s",
+                                       f"{self.burst_s} s, but burst_file is {self.burst_file_s:.6f} s "
+                                       "long (leave burst_s out to take the file's length)")
 
 
 @dataclass(frozen=True)
@@ -445,6 +460,17 @@ def _build_em(e: TableReader | None) -> EMConfig | None:
     return EMConfig(receiver=receiver, beacons=tuple(beacons), processing=processing, prior=prior)
 
 
+def _burst_file(s: TableReader) -> dict:
+    """``burst_file`` (relative to the tank config) and its duration, read from the WAV header."""
+    if "burst_file" not in s.data:
+        return {}
+    s.get("burst_file", "str")
+    path = s.existing_path("burst_file")
+    from .acoustic.bursts import burst_file_duration_s
+
+    return {"burst_file": path, "burst_file_s": burst_file_duration_s(path)}
+
+
 def _build_acoustic(a: TableReader | None) -> AcousticConfig | None:
     if a is None:
         return None
@@ -456,7 +482,8 @@ def _build_acoustic(a: TableReader | None) -> AcousticConfig | None:
     schedule = AcousticSchedule(slot_s=s.get("slot_s", "float"), order=s.get("order", "strlist"),
                                 burst=s.get("burst", "str", "wideband"),
                                 burst_s=s.get("burst_s", "float", None),
-                                burst_seed=s.get("burst_seed", "int", 0))
+                                burst_seed=s.get("burst_seed", "int", 0),
+                                **_burst_file(s))
     s.finish()
     channel = a.get("channel", "int", 0)
     r = a.table("receiver", required=False)

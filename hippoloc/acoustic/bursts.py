@@ -8,14 +8,19 @@
   tens of microseconds: the direct path and the surface echo stay apart.
 
 Both are generated from a seed, so a receiver that knows the seed knows the burst (the
-known-burst mode of hippoloc.acoustic.tdoa).
+known-burst mode of hippoloc.acoustic.tdoa). Beacons that send another waveform give it as a
+WAV (``acoustic.schedule.burst_file``, read by ``load_burst_file``); ``hippoloc burst --write``
+exports these designs as WAV for programming beacons.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
+
+from ..errors import HippolocError
 
 DESIGNS = ("thesis", "wideband")
 
@@ -91,3 +96,55 @@ def autocorrelation_stats(burst: np.ndarray, fs: float) -> AutocorrelationStats:
     bw = np.sqrt(((f - fm) ** 2 * p).sum() / p.sum())
     del env
     return AutocorrelationStats(width, 20 * np.log10(max(side, 1e-12)), float(bw))
+
+
+def burst_file_duration_s(path: Path) -> float:
+    """The duration of a burst WAV from its header; an unreadable file is one error line."""
+    import soundfile
+
+    try:
+        info = soundfile.info(str(path))
+    except (RuntimeError, soundfile.LibsndfileError) as exc:
+        raise HippolocError(f"burst_file: not a readable WAV ({exc})", path) from None
+    if info.frames < 16 or info.samplerate <= 0:
+        raise HippolocError(f"burst_file: {info.frames} samples, too short for a burst", path)
+    return info.frames / info.samplerate
+
+
+def load_burst_file(path: Path, fs: float, channel: int = 0) -> np.ndarray:
+    """The burst in a WAV (first channel), at the recording's rate ``fs`` (resampled by a
+    polyphase filter when the file's rate differs), unit RMS. A silent or non-finite burst is
+    one error line."""
+    import soundfile
+    from fractions import Fraction
+
+    try:
+        x, rate = soundfile.read(str(path), dtype="float64", always_2d=True)
+    except (RuntimeError, soundfile.LibsndfileError) as exc:
+        raise HippolocError(f"burst_file: not a readable WAV ({exc})", path) from None
+    x = x[:, channel]
+    if rate != fs:
+        from scipy.signal import resample_poly
+
+        ratio = Fraction(fs / rate).limit_denominator(1000)
+        if abs(float(ratio) - fs / rate) > 1e-6 * fs / rate:
+            raise HippolocError(f"burst_file: its rate {rate} Hz is no simple ratio to the "
+                                f"recording's {fs:g} Hz; write it at {fs:g} Hz", path)
+        x = resample_poly(x, ratio.numerator, ratio.denominator)
+    rms = float(np.sqrt(np.mean(x**2))) if x.size else 0.0
+    if not np.isfinite(rms) or rms == 0:
+        raise HippolocError("burst_file: the burst is silent or not finite", path)
+    return x / rms
+
+
+def write_burst_file(path: Path, burst: np.ndarray, fs: float) -> None:
+    """A burst as a 32-bit float WAV scaled to a 0.9 peak (the beacons' gain sets the level),
+    written under a temporary name and renamed."""
+    import soundfile
+
+    from ..atomic import atomic_path
+
+    peak = float(np.max(np.abs(burst)))
+    with atomic_path(Path(path)) as tmp:
+        soundfile.write(str(tmp), (0.9 * burst / peak).astype(np.float32), int(round(fs)),
+                        subtype="FLOAT", format="WAV")

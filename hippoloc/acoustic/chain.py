@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import HippolocError
-from .bursts import make_burst
+from .bursts import load_burst_file, make_burst
 from .model import TdoaModel
 from .simulate import sound_speed_for
 from .tdoa import TdoaExtractor, TdoaSettings
@@ -38,7 +38,10 @@ def make_extractor(ds, settings: TdoaSettings, c: float, shift: int | None = Non
     fs = rec.sample_rate_hz
     order = schedule_order(ds)
     beacons = np.array([b.position_m for b in ac.beacons])[order]   # in schedule order
-    burst = make_burst(sched.burst, fs, sched.burst_duration_s, sched.burst_seed)
+    if sched.burst_file is not None:
+        burst = load_burst_file(sched.burst_file, fs)
+    else:
+        burst = make_burst(sched.burst, fs, sched.burst_duration_s, sched.burst_seed)
     lo, hi = BURST_BAND_HZ.get(sched.burst, (0, fs / 2))
     if shift is None:
         shift = list(sched.order).index(ds.audio.first_beacon) if ds.audio.first_beacon else 0

@@ -121,6 +121,68 @@ def envelope_phase(x: np.ndarray, fs: float, slot_s: float, burst_s: float) -> f
     return float(np.argmax(energy) / fs)
 
 
+def burst_phase(x: np.ndarray, fs: float, slot_s: float, burst: np.ndarray, spread_s: float,
+                narrowband: bool) -> float:
+    """Blind schedule search with a known burst: the phase (s, modulo the slot) of the earliest
+    arrival. The matched filter's envelope, folded modulo the slot over the audio given, has one
+    peak per beacon at (slot start + its delay); the earliest significant one within the delay
+    spread before the highest is the phase. Unlike the energy envelope this finds gapless
+    schedules, where the energy is the same all through the slot."""
+    n_slot = int(round(slot_s * fs))
+    nb = burst.size
+    k = (x.size - nb) // n_slot
+    if k < 2:
+        raise ValueError("need at least two slots of audio to find the schedule")
+    n = k * n_slot
+    nfft = fft_size(n + nb)
+    z = scipy.fft.irfft(scipy.fft.rfft(x[: n + nb - 1].astype(np.float64), nfft)
+                        * np.conj(scipy.fft.rfft(burst.astype(np.float64), nfft)), nfft)[:n]
+    if narrowband:
+        from scipy.signal import hilbert
+
+        z = np.abs(hilbert(z))
+    folded = (z.reshape(k, n_slot) ** 2).sum(0)
+    top = int(np.argmax(folded))
+    span = int(np.ceil(spread_s * fs)) + 1
+    idx = (top - span + np.arange(span + 1)) % n_slot           # the spread before the peak
+    seg = folded[idx]
+    thresh = 0.5 * folded[top]
+    cand = np.flatnonzero((seg[1:-1] >= thresh) & (seg[1:-1] >= seg[:-2]) & (seg[1:-1] >= seg[2:])) + 1
+    pick = int(idx[cand[0]]) if cand.size else top
+    return pick / fs
+
+
+def pair_phase(x: np.ndarray, fs: float, slot_s: float, max_lag_s: float, max_pairs: int = 24) -> float:
+    """Blind schedule search without the burst, for schedules with little or no gap between
+    bursts (where the energy envelope is flat): the phase at which windows of one slot, cut
+    back to back, correlate best with their neighbours. A window that straddles a slot boundary
+    holds two beacons' bursts and its correlation with the next splits into two peaks, so the
+    mean normalized peak is highest with windows on the slots (to within the delay spread).
+    Coarse scan in 1 ms steps, then 0.1 ms around the best."""
+    n_slot = int(round(slot_s * fs))
+    k = min(x.size // n_slot - 1, max_pairs + 1)
+    if k < 3:
+        raise ValueError("need at least four slots of audio to find the schedule")
+    nfft = fft_size(2 * n_slot)
+    L = int(np.ceil(max_lag_s * fs)) + 1
+    x = x.astype(np.float64)
+
+    def score(phase_s: float) -> float:
+        o = int(round(phase_s * fs))
+        W = x[o: o + k * n_slot].reshape(k, n_slot)
+        F = scipy.fft.rfft(W, nfft, axis=1)
+        R = scipy.fft.irfft(np.conj(F[:-1]) * F[1:], nfft, axis=1)
+        peak = np.concatenate([R[:, -L:], R[:, :L + 1]], axis=1).max(axis=1)
+        e = np.einsum("ij,ij->i", W, W)
+        return float(np.mean(peak / np.sqrt(e[:-1] * e[1:] + 1e-30)))
+
+    coarse = np.arange(0, slot_s, 1e-3)
+    best = coarse[int(np.argmax([score(p) for p in coarse]))]
+    fine = best + np.arange(-1e-3, 1.0001e-3, 1e-4)
+    best = fine[int(np.argmax([score(p % slot_s) for p in fine]))]
+    return float(best % slot_s)
+
+
 class TdoaExtractor:
     """Streams TDOAs out of an audio recording (see the module docstring)."""
 
@@ -147,20 +209,41 @@ class TdoaExtractor:
         self.max_lag_s = d / self.c + settings.clock_tolerance_s     # per pair
         spread = float(d.max()) / self.c
         self.max_spread_s = spread
-        # Window = [slot start - margin, slot start + burst + post]. With the schedule's start
-        # known, arrivals come 0 .. spread after the slot start and a small guard suffices
-        # before it; with the start found from the envelope (about the mean arrival), the
-        # spread must be allowed on both sides.
-        # The envelope's phase is the burst-long stretch of most energy, which reverberation
-        # pulls later than the direct paths' onset (5 ms in the bundled reverberant tank, twice
-        # the spread): without the schedule's start, a quarter burst more is allowed before it.
-        self.margin = (settings.margin_s if schedule_start_s is not None
-                       else spread + settings.margin_s + 0.25 * burst_s)
-        post = spread + settings.margin_s
+        # Where slot k's burst can arrive, relative to the tracked slot time: from
+        # arrival_lo_s after it to burst + arrival_hi_s. With the schedule's start known (or
+        # found as the earliest arrival with the burst known), arrivals come 0 .. spread after
+        # it. Without the burst, the start is found from the energy envelope (the burst-long
+        # stretch of most energy, which reverberation pulls later than the direct paths' onset:
+        # 5 ms in the bundled reverberant tank, twice the spread, so a quarter burst more is
+        # allowed before it), or on gapless schedules from the pair correlation (to within the
+        # spread either way).
+        self.gapless = (slot_s - burst_s) < 0.1 * slot_s
+        self.blind = schedule_start_s is None
+        if not self.blind or (settings.mode == "known" and burst is not None):
+            self.arrival_lo_s, self.arrival_hi_s = 0.0, spread
+        elif self.gapless:
+            self.arrival_lo_s, self.arrival_hi_s = -spread, spread
+        else:
+            self.arrival_lo_s, self.arrival_hi_s = -(spread + 0.25 * burst_s), spread
+        m = settings.margin_s
+        self.margin = m - self.arrival_lo_s
+        post = self.arrival_hi_s + m
         self.win = fft_size(int(np.ceil((burst_s + self.margin + post) * self.fs)))
+        # A window never takes in a neighbour's burst: where the guard between bursts is
+        # shorter than the delay spread (the thesis' gapless schedule), the part of the window
+        # the previous slot's burst can still reach, and the part the next slot's burst can
+        # already reach, are zeroed. (Within the slot the burst loses at most the spread at
+        # each end; the TDOA comes from what both windows of a pair keep.)
+        keep_lo = max(-self.margin, burst_s - slot_s + self.arrival_hi_s + m)
+        keep_hi = min(burst_s + post, slot_s + self.arrival_lo_s - m)
+        lo_n = int(np.ceil((keep_lo + self.margin) * self.fs))
+        hi_n = int(np.floor((keep_hi + self.margin) * self.fs))
+        self.keep = None if lo_n <= 0 and hi_n >= self.win else (max(lo_n, 0), min(hi_n, self.win))
         self.phase = schedule_start_s
+        self.phase_found_s: float | None = None     # the blind search's result, for the summary
         self.t_origin: float | None = None      # time of the recording's first sample
         self.stats = ExtractorStats()
+        self._burst = burst
         if settings.mode == "known":
             if burst is None:
                 raise ValueError("known-burst mode needs the burst")
@@ -205,7 +288,8 @@ class TdoaExtractor:
             if self.phase is None:
                 if buf.size < 4 * self.n * self.T * self.fs:
                     continue
-                self.phase = envelope_phase(buf, self.fs, self.T, self.burst_s)
+                self.phase = self._find_phase(buf)
+                self.phase_found_s = self.phase
             if slot_t is None:
                 slot_t = self.phase
             while True:
@@ -217,7 +301,12 @@ class TdoaExtractor:
                 if start + self.win > buf_start + buf.size:
                     break
                 off = start - buf_start
-                yield k, start, buf[off:off + self.win]
+                w = buf[off:off + self.win]
+                if self.keep is not None:
+                    w = w.copy()
+                    w[: self.keep[0]] = 0.0
+                    w[self.keep[1]:] = 0.0
+                yield k, start, w
                 k += 1
                 slot_t += self.period
             # keep a slot of slack: the period estimate may still shrink a little
@@ -225,6 +314,15 @@ class TdoaExtractor:
             if keep_from > 0:
                 buf = buf[keep_from:]
                 buf_start += keep_from
+
+    def _find_phase(self, buf: np.ndarray) -> float:
+        """The schedule's phase from the first cycles of audio (see the window margins)."""
+        x = buf[: int(8 * self.n * self.T * self.fs)]
+        if self.s.mode == "known" and self._burst is not None:
+            return burst_phase(x, self.fs, self.T, self._burst, self.max_spread_s, self.narrowband)
+        if self.gapless:
+            return pair_phase(x, self.fs, self.T, float(self.max_lag_s.max()))
+        return envelope_phase(x, self.fs, self.T, self.burst_s)
 
     # -- per window --------------------------------------------------------------------
     def _peak(self, r: np.ndarray, lo: int, hi: int) -> tuple[float, float] | None:
@@ -511,7 +609,11 @@ class TdoaExtractor:
             hi = (limit - spacing) * self.fs + 1
             allowed[r] = (lags >= lo) & (lags <= hi)
             info.append((i, j, spacing))
-        picks, heights = self._peaks_rows(slab, allowed)
+        narrow = self._narrowband_cross(cross)
+        if narrow and s.direct_path:
+            picks, heights = self._envelope_peaks_rows(cross, slab, L, allowed, narrow)
+        else:
+            picks, heights = self._peaks_rows(slab, allowed)
         for r, (a, b) in enumerate(pairs):
             i, j, spacing = info[r]
             if picks[r] is None:
@@ -522,6 +624,56 @@ class TdoaExtractor:
             m = self._finish(a[0], b[0], i, j, b[1], lag / self.fs + spacing, quality)
             if m is not None:
                 yield m
+
+    def _narrowband_cross(self, cross: np.ndarray) -> float:
+        """The carrier (Hz) when the pairs' common spectrum is narrow-band (RMS bandwidth below
+        0.35 of its centre, as the thesis' JONSWAP burst: 2 kHz about 10 kHz), else 0. Then
+        the correlation has carrier-period peaks of nearly equal height and the direct path
+        must be found on its envelope."""
+        power = np.abs(cross).mean(axis=0) * self.band
+        total = float(power.sum())
+        if total <= 0:
+            return 0.0
+        f = np.fft.rfftfreq(self.win, 1 / self.fs)
+        centre = float((f * power).sum() / total)
+        width = float(np.sqrt(((f - centre) ** 2 * power).sum() / total))
+        return centre if width < 0.35 * centre else 0.0
+
+    def _envelope_peaks_rows(self, cross, slab, L, allowed, carrier_hz):
+        """Direct path of narrow-band correlations: the earliest envelope peak above
+        ``peak_fraction`` of the highest (within the delay spread before it), then the carrier
+        peak of the correlation nearest to it for the fine lag."""
+        n = self.win
+        full = np.zeros((cross.shape[0], n), np.complex128)
+        h = cross.shape[1]
+        full[:, 0] = cross[:, 0]
+        full[:, 1:h] = 2 * cross[:, 1:h]
+        if n % 2 == 0:
+            full[:, h - 1] = cross[:, h - 1]
+        z = scipy.fft.ifft(full, axis=1, workers=1)
+        zs = np.concatenate([z[:, -L:], z[:, :L + 1]], axis=1)
+        env = np.abs(zs)
+        # the envelope's pick, as _peaks_rows does it on the envelope
+        env_pick, _ = self._peaks_rows(env, allowed)
+        half = max(2, int(round(0.5 * self.fs / carrier_hz)))
+        picks, heights = [], []
+        for r, pe in enumerate(env_pick):
+            if pe is None:
+                picks.append(None)
+                heights.append(0.0)
+                continue
+            c0 = int(round(pe))
+            lo, hi = max(1, c0 - half), min(slab.shape[1] - 2, c0 + half)
+            row = slab[r]
+            local = lo + int(np.argmax(row[lo:hi + 1]))
+            if not (0 < local < slab.shape[1] - 1):
+                picks.append(None)
+                heights.append(0.0)
+                continue
+            frac = self._parabola(row[local - 1], row[local], row[local + 1])
+            picks.append(float(local + frac))
+            heights.append(float(row[local]))
+        return picks, heights
 
     def _finish(self, ka, kb, i, j, start_b, tau, quality) -> TdoaMeasurement:
         s = self.s
