@@ -20,7 +20,8 @@ EXAMPLES = {
     "crlb": "example:\n  hippoloc crlb datasets/em-rectangle-inside/tank.toml --plot crlb.png",
     "calibrate": ("example:\n  hippoloc simulate em cal --scenario calibration-grid\n"
                   "  hippoloc calibrate cal --out calibration.toml --plot fit.png"),
-    "burst": "example:\n  hippoloc burst --fs 117000\n  hippoloc burst --design thesis --fs 50000 --duration 0.075",
+    "burst": "example:\n  hippoloc burst --fs 117000\n  hippoloc burst --design thesis --fs 50000 --duration 0.075\n"
+             "  hippoloc burst --design thesis --fs 117000 --duration 0.075 --write burst.wav",
     "acoustic": ("example:\n  hippoloc simulate acoustic out/tank --reverb --seed 1 --duration 20\n"
                  "  hippoloc simulate acoustic out/air --medium air --burst thesis"),
     "localize": ("example:\n  hippoloc vehicle-sim --listen udpin:127.0.0.1:14550 &\n"
@@ -124,6 +125,9 @@ def _parser() -> argparse.ArgumentParser:
     bu.add_argument("--duration", type=float, default=0.06, help="burst length in s (default 0.06)")
     bu.add_argument("--seed", type=int, default=0, help="burst seed (default 0)")
     bu.add_argument("--sound-speed", type=float, default=1482.0, help="m/s, for the path length (default 1482)")
+    bu.add_argument("--write", metavar="WAV", help="write the burst (one --design, default wideband) as a "
+                         "32-bit float WAV for programming beacons; give it back as "
+                         "acoustic.schedule.burst_file")
 
     rp = sub.add_parser("replay", help="localize from a dataset and compare with its ground truth",
                         description="Run RSS extraction and estimation on a dataset, write the "
@@ -483,6 +487,13 @@ def _replay(args) -> int:
                     surface_echo=args.surface_echo, start_near=args.start_near, process=process)
     bar.close()
     summary = {"dataset": ds.name, "method": args.method, **summarize(result, truth)}
+    from .acoustic.chain import BURST_MATCH_MIN
+
+    if summary.get("burst_match", np.inf) < BURST_MATCH_MIN:
+        print(f"hippoloc: warning: {ds.audio.path}: the configured burst does not stand out of the "
+              f"recording (burst_match {summary['burst_match']:.2f} < {BURST_MATCH_MIN}): the beacons "
+              "probably send another one; give it as acoustic.schedule.burst_file, or use "
+              "--tdoa-mode xcorr", file=sys.stderr)
     if result.estimates:
         t, x, P = result.arrays()
         p3, P3 = tank_frame(x, P, ds.plane_depth_m)
@@ -623,8 +634,24 @@ def _calibrate(args) -> int:
 def _burst(args) -> int:
     from .acoustic.bursts import DESIGNS, autocorrelation_stats, make_burst
 
-    if args.fs <= 0 or args.duration <= 0:
-        raise HippolocError("--fs and --duration must be > 0")
+    if not (np.isfinite(args.fs) and np.isfinite(args.duration)) or args.fs <= 0 or args.duration <= 0:
+        raise HippolocError("--fs and --duration must be finite and > 0")
+    if args.fs > 10e6 or args.duration > 10:
+        raise HippolocError("--fs above 10 MHz or --duration above 10 s is no beacon burst")
+    if args.write:
+        from pathlib import Path
+
+        from .acoustic.bursts import write_burst_file
+
+        out = Path(args.write)
+        if out.is_dir():
+            raise HippolocError("--write: is a directory, give a file name", out)
+        if out.suffix.lower() != ".wav":
+            raise HippolocError("--write: the burst is written as WAV; give a name ending in .wav", out)
+        design = args.design or "wideband"
+        write_burst_file(out, make_burst(design, args.fs, args.duration, args.seed), args.fs)
+        print(f"wrote {out}: {design} burst, {args.duration * 1e3:g} ms at {args.fs:g} Hz, seed {args.seed}")
+        return 0
     print(f"bursts of {args.duration * 1e3:g} ms at {args.fs / 1e3:g} kHz (path lengths at {args.sound_speed:g} m/s)")
     print(f"{'design':<9} {'main lobe':>10} {'as path':>9} {'sidelobe':>9} {'RMS bandwidth':>14}")
     for d in ([args.design] if args.design else DESIGNS):

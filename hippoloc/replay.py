@@ -208,11 +208,24 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
             why = "every slot is clipped" if st.slots and st.slots == st.clipped_slots else "no TDOA could be formed"
             raise HippolocError(f"no usable TDOAs: {why} ({st.slots} slots, {st.silent_slots} silent, "
                                 f"{st.clipped_slots} clipped)", ds.audio.path)
+        hint = chain.burst_hint(ds, settings, st)
+        if hint:
+            raise HippolocError("no usable TDOAs" + hint, ds.audio.path)
+        sched = ds.tank.acoustic.schedule
+        # The schedule as found (or as the manifest gave it): slot 0 begins at
+        # schedule_start_s on the recording's clock, sent by first_beacon; the slot period is
+        # measured in the receiver's clock, so clock_drift_ppm > 0 means the beacons' slots are
+        # longer than nominal there (the beacon controller's clock runs slow against the
+        # receiver's).
         acoustic = {"slots": st.slots, "slots_silent": st.silent_slots, "slots_clipped": st.clipped_slots,
                     "tdoas": st.tdoas, "tdoas_poor": st.poor, "tdoas_outlier": st.outliers,
+                    "schedule_start_s": ex.phase, "schedule_found": ex.blind,
+                    "first_beacon": sched.order[ex.shift % len(sched.order)],
                     "slot_period_s": ex.period,
-                    "clock_drift_ppm": (ex.period / ds.tank.acoustic.schedule.slot_s - 1) * 1e6,
+                    "clock_drift_ppm": (ex.period / sched.slot_s - 1) * 1e6,
                     "sound_speed_m_per_s": acoustic["sound_speed_m_per_s"]}
+        if settings.mode == "known":
+            acoustic["burst_match"] = chain.burst_match(ds)
     if loc.counters.readings == 0:
         src = ds.iq.path if ds.iq else (ds.rss_path or ds.audio.path)
         raise HippolocError("empty recording: no block long enough for one reading", src)

@@ -1,0 +1,122 @@
+"""The acoustic chain on recordings it did not make (tests/foreign/acoustic.py: the thesis'
+gapless schedule, a sum-of-sinusoids JONSWAP burst, Lanczos fractional delays, image sources
+plus a statistical late tail, 16-bit PCM from scipy), and the beacons' own burst as a file."""
+
+import json
+
+import numpy as np
+import pytest
+import soundfile
+
+from foreign.acoustic import TANK, make_recording, write_manifest
+from hippoloc.acoustic.bursts import load_burst_file, make_burst, write_burst_file
+from hippoloc.cli import main
+from hippoloc.dataset import load_dataset
+from hippoloc.errors import HippolocError
+from hippoloc.replay import replay, summarize
+
+FS, SLOT = 117e3, 0.075
+NEAR = (0.8, 0.8)                 # the receiver starts at (0.7, 0.7); the square is symmetric
+
+
+def _foreign(path, with_burst_file: bool, **kw):
+    info = make_recording(path, fs=FS, slot_s=SLOT, **kw)
+    if with_burst_file:
+        write_burst_file(path / "burst.wav", info["burst"], FS)
+        write_manifest(path, FS, SLOT, burst_file="burst.wav")
+    return info
+
+
+def _errors(r, truth):
+    t, x, _ = r.arrays()
+    return t, x, np.hypot(x[:, 0] - np.interp(t, truth["t_s"], truth["x_m"]),
+                          x[:, 1] - np.interp(t, truth["t_s"], truth["y_m"]))
+
+
+@pytest.mark.parametrize("mode", ["xcorr", "known"])
+def test_gapless_thesis_design_anechoic_blind_schedule(tmp_path, mode):
+    """Goal: RMSE <= 1.0 cm with the schedule found blind (no start, no first beacon given),
+    and the summary shows the schedule it found."""
+    info = _foreign(tmp_path, with_burst_file=(mode == "known"), duration_s=24.0, seed=3)
+    from hippoloc.acoustic.tdoa import TdoaSettings
+
+    ds = load_dataset(tmp_path)
+    assert ds.audio.schedule_start_s is None and ds.audio.first_beacon is None
+    s = summarize(replay(ds, tdoa_settings=TdoaSettings(mode=mode), start_near=NEAR), ds.truth())
+    assert s["rmse_m"] <= 0.010, s
+    assert s["schedule_found"] is True
+    # the schedule found: slot 0 within the delay spread (1.8 ms) after a true slot start ...
+    lag = (s["schedule_start_s"] - info["schedule_start_s"]) % SLOT
+    assert lag < 2.5e-3 or lag > SLOT - 0.5e-3, (s["schedule_start_s"], info["schedule_start_s"])
+    # ... sent by the beacon the generator had send then, with the drift's sign and size
+    k = int(round((s["schedule_start_s"] - info["schedule_start_s"]) / SLOT))
+    first = (int(info["first_beacon"][1:]) - 1 + k) % 4
+    assert s["first_beacon"] == f"A{first + 1}"
+    assert abs(s["clock_drift_ppm"] - info["drift_ppm"]) < 8, s
+
+
+def test_gapless_reverberant_tank_stays_inside_and_within_30cm(tmp_path):
+    """Walls 0.84 and a -0.95 surface (pressure reflection), the beacons' own burst given as a
+    file: p95 <= 30 cm (goal), no estimate outside the tank."""
+    _foreign(tmp_path, with_burst_file=True, duration_s=12.0, seed=2, walls=0.84, surface=-0.95)
+    ds = load_dataset(tmp_path)
+    r = replay(ds, start_near=NEAR)
+    t, x, err = _errors(r, ds.truth())
+    assert np.percentile(err, 95) <= 0.30, np.percentile(err, 95)
+    assert np.all((x[:, 0] >= 0) & (x[:, 0] <= TANK[0]) & (x[:, 1] >= 0) & (x[:, 1] <= TANK[1]))
+
+
+def test_a_burst_the_beacons_do_not_send_is_named(tmp_path, capsys):
+    """The default known-burst mode on beacons that send another burst of the same band: a
+    warning that says so and what to do, and burst_match in the summary."""
+    _foreign(tmp_path, with_burst_file=False, duration_s=6.0, seed=4)
+    rc = main(["replay", str(tmp_path), "--start-near", *map(str, NEAR),
+               "--summary-json", str(tmp_path / "s.json")])
+    err = capsys.readouterr().err
+    assert rc == 0
+    assert "does not stand out" in err and "burst_file" in err
+    assert json.loads((tmp_path / "s.json").read_text())["burst_match"] < 1.3
+
+
+def test_burst_write_and_burst_file_round_trip(tmp_path, capsys):
+    out = tmp_path / "b.wav"
+    assert main(["burst", "--design", "thesis", "--fs", "117000", "--duration", "0.075",
+                 "--seed", "5", "--write", str(out)]) == 0
+    ref = make_burst("thesis", FS, 0.075, 5)
+    back = load_burst_file(out, FS)
+    assert back.size == ref.size
+    assert np.max(np.abs(back - ref)) < 1e-5
+    # written at half the rate, read at the recording's: resampled to the same waveform
+    half = make_burst("wideband", 58.5e3, 0.03, 1)
+    soundfile.write(tmp_path / "half.wav", (0.5 * half).astype(np.float32), 58500, subtype="FLOAT")
+    up = load_burst_file(tmp_path / "half.wav", FS)
+    assert up.size == 2 * half.size
+    assert np.corrcoef(up[::2], half)[0, 1] > 0.999
+    # bad inputs: one line each
+    for args, msg in [(["--write", str(tmp_path)], "is a directory"),
+                      (["--write", str(tmp_path / "b.txt")], "ending in .wav"),
+                      (["--fs", "nan", "--write", str(out)], "finite")]:
+        assert main(["burst", *args]) == 2
+        assert msg in capsys.readouterr().err
+
+
+def test_burst_file_errors_are_one_line(tmp_path):
+    _foreign(tmp_path, with_burst_file=True, duration_s=1.0, seed=1)
+    text = (tmp_path / "tank.toml").read_text()
+    from hippoloc.config import load_tank_config
+
+    (tmp_path / "tank.toml").write_text(text.replace('burst_file = "burst.wav"', 'burst_file = "nope.wav"'))
+    with pytest.raises(HippolocError, match="burst_file"):
+        load_tank_config(tmp_path / "tank.toml")
+    (tmp_path / "long.wav").write_bytes(b"")
+    soundfile.write(tmp_path / "long.wav", np.ones(20000, np.float32) * 0.1, 117000, subtype="FLOAT")
+    (tmp_path / "tank.toml").write_text(text.replace('burst_file = "burst.wav"', 'burst_file = "long.wav"'))
+    with pytest.raises(HippolocError, match="longer than the slot"):
+        load_tank_config(tmp_path / "tank.toml")
+    (tmp_path / "junk.wav").write_bytes(b"RIFF1234WAVEjunk")
+    (tmp_path / "tank.toml").write_text(text.replace('burst_file = "burst.wav"', 'burst_file = "junk.wav"'))
+    with pytest.raises(HippolocError, match="not a readable WAV"):
+        load_tank_config(tmp_path / "tank.toml")
+    (tmp_path / "tank.toml").write_text(text.replace("burst_s = 0.075", "burst_s = 0.05"))
+    with pytest.raises(HippolocError, match="burst_file is"):
+        load_tank_config(tmp_path / "tank.toml")
