@@ -487,7 +487,7 @@ def _replay(args) -> int:
                     surface_echo=args.surface_echo, start_near=args.start_near, process=process)
     bar.close()
     summary = {"dataset": ds.name, "method": args.method, **summarize(result, truth)}
-    from .acoustic.chain import BURST_MATCH_MIN
+    from .acoustic.bursts import BURST_MATCH_MIN
 
     if summary.get("burst_match", np.inf) < BURST_MATCH_MIN:
         print(f"hippoloc: warning: {ds.audio.path}: the configured burst does not stand out of the "

@@ -224,8 +224,8 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
                     "slot_period_s": ex.period,
                     "clock_drift_ppm": (ex.period / sched.slot_s - 1) * 1e6,
                     "sound_speed_m_per_s": acoustic["sound_speed_m_per_s"]}
-        if settings.mode == "known":
-            acoustic["burst_match"] = chain.burst_match(ds)
+        if ex.burst_match is not None:
+            acoustic["burst_match"] = ex.burst_match
     if loc.counters.readings == 0:
         src = ds.iq.path if ds.iq else (ds.rss_path or ds.audio.path)
         raise HippolocError("empty recording: no block long enough for one reading", src)

@@ -148,3 +148,32 @@ def write_burst_file(path: Path, burst: np.ndarray, fs: float) -> None:
     with atomic_path(Path(path)) as tmp:
         soundfile.write(str(tmp), (0.9 * burst / peak).astype(np.float32), int(round(fs)),
                         subtype="FLOAT", format="WAV")
+
+
+BURST_MATCH_MIN = 1.3
+
+
+def burst_match(x: np.ndarray, burst: np.ndarray, surrogates: int = 4) -> float:
+    """Is this burst in the audio ``x``? The highest matched-filter envelope with the burst,
+    over the highest with surrogates of it: the same spectrum with random phases (seeded). A
+    burst that is there stands out of what its spectrum alone explains (7.6 anechoic, 1.6-4.5
+    in reverberant tanks, measured on two seconds); another burst of the same band does not
+    (0.95). Below BURST_MATCH_MIN replay warns."""
+    from scipy.signal import hilbert
+
+    x = np.asarray(x, np.float64)
+    b = np.asarray(burst, np.float64)
+    if x.size < 2 * b.size:
+        return float("nan")
+    n = x.size + b.size
+    X = np.fft.rfft(x, n)
+
+    def peak(y):
+        z = np.fft.irfft(X * np.conj(np.fft.rfft(y, n)), n)[: x.size - b.size]
+        return float(np.abs(hilbert(z)).max())
+
+    rng = np.random.default_rng(0)
+    B = np.abs(np.fft.rfft(b))
+    other = max(peak(np.fft.irfft(B * np.exp(2j * np.pi * rng.uniform(size=B.size)), b.size))
+                for _ in range(surrogates))
+    return peak(b) / other if other > 0 else float("nan")

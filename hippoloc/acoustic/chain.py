@@ -121,43 +121,6 @@ def find_shift(ds, settings: TdoaSettings, c: float, model: TdoaModel, cycles: i
 BURST_MATCH_MIN = 1.3
 
 
-def burst_match(ds, seconds: float = 2.0, surrogates: int = 4) -> float:
-    """Is the configured burst in the recording? The highest matched-filter envelope over the
-    first ``seconds`` with the burst, over the highest with surrogates of it: the same
-    spectrum with random phases (seeded). A burst that is there stands out of what its
-    spectrum alone explains (7.6 anechoic, 1.6-4.5 in reverberant tanks, measured); another
-    burst of the same band does not (0.95). Below BURST_MATCH_MIN replay warns."""
-    from scipy.signal import hilbert
-
-    sched = ds.tank.acoustic.schedule
-    rec = ds.audio.open(ds.tank.acoustic.channel)
-    fs = rec.sample_rate_hz
-    b = (load_burst_file(sched.burst_file, fs) if sched.burst_file is not None
-         else make_burst(sched.burst, fs, sched.burst_duration_s, sched.burst_seed))
-    x = []
-    need = int(seconds * fs)
-    for blk in rec.iter_blocks(1 << 16):
-        x.append(blk.samples.astype(np.float64))
-        need -= blk.samples.size
-        if need <= 0:
-            break
-    x = np.concatenate(x)[: int(seconds * fs)] if x else np.zeros(0)
-    if x.size < 2 * b.size:
-        return float("nan")
-    n = x.size + b.size
-    X = np.fft.rfft(x, n)
-
-    def peak(burst):
-        z = np.fft.irfft(X * np.conj(np.fft.rfft(burst, n)), n)[: x.size - b.size]
-        return float(np.abs(hilbert(z)).max())
-
-    rng = np.random.default_rng(0)
-    B = np.abs(np.fft.rfft(b))
-    other = max(peak(np.fft.irfft(B * np.exp(2j * np.pi * rng.uniform(size=B.size)), b.size))
-                for _ in range(surrogates))
-    return peak(b) / other if other > 0 else float("nan")
-
-
 def burst_hint(ds, settings: TdoaSettings, stats) -> str:
     """What to add to an error when the known-burst mode found (almost) nothing: the burst it
     looks for is probably not the one the beacons send."""

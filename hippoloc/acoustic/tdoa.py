@@ -241,6 +241,7 @@ class TdoaExtractor:
         self.keep = None if lo_n <= 0 and hi_n >= self.win else (max(lo_n, 0), min(hi_n, self.win))
         self.phase = schedule_start_s
         self.phase_found_s: float | None = None     # the blind search's result, for the summary
+        self.burst_match: float | None = None       # known mode: bursts.burst_match on the start
         self.t_origin: float | None = None      # time of the recording's first sample
         self.stats = ExtractorStats()
         self._burst = burst
@@ -279,12 +280,18 @@ class TdoaExtractor:
         buf_start = 0
         k = 0
         slot_t = None
+        head: list = []             # the first 2 s, for the burst check
         for blk in self.rec.iter_blocks(block_frames):
             if self.t_origin is None:
                 # sample 0's time: TDOAs are stamped on the recording's (or the live run's)
                 # clock, shared with the other sources, not on a count from the first sample
                 self.t_origin = blk.t0_s
             buf = np.concatenate([buf, blk.samples])
+            if self.burst_match is None and self.s.mode == "known":
+                head.append(blk.samples)
+                if sum(h.size for h in head) >= 2.0 * self.fs:
+                    self._check_burst(head)
+                    head = []
             if self.phase is None:
                 if buf.size < 4 * self.n * self.T * self.fs:
                     continue
@@ -314,6 +321,13 @@ class TdoaExtractor:
             if keep_from > 0:
                 buf = buf[keep_from:]
                 buf_start += keep_from
+        if self.burst_match is None and head:
+            self._check_burst(head)             # a recording shorter than 2 s
+
+    def _check_burst(self, head: list) -> None:
+        from .bursts import burst_match
+
+        self.burst_match = burst_match(np.concatenate(head)[: int(2.0 * self.fs)], self._burst)
 
     def _find_phase(self, buf: np.ndarray) -> float:
         """The schedule's phase from the first cycles of audio (see the window margins)."""
