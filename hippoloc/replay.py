@@ -261,7 +261,13 @@ def summarize(result: ReplayResult, truth: dict | None) -> dict:
     true = np.column_stack([np.interp(t, truth["t_s"], truth[c]) for c in ("x_m", "y_m", "z_m")])[:, :d]
     err = x - true
     dist = np.linalg.norm(err, axis=1)
-    nees = np.einsum("ki,ki->k", err, np.linalg.solve(P, err[..., None])[..., 0])
+    # A particle cloud collapsed onto a few particles has a (near) singular covariance: a
+    # floor of 1 um^2 keeps the solve defined and the NEES honest (huge, not an exception);
+    # a non-finite covariance counts as outside every band.
+    finite = np.isfinite(P).all(axis=(1, 2))
+    Pf = np.where(finite[:, None, None], P, np.eye(d)) + 1e-12 * np.eye(d)
+    nees = np.einsum("ki,ki->k", err, np.linalg.solve(Pf, err[..., None])[..., 0])
+    nees[~finite] = np.inf
     fisher = np.zeros((len(t), d, d))
     if result.rss_model is not None:
         fisher += result.rss_model.fisher(true)

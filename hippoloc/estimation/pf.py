@@ -71,6 +71,8 @@ class ParticleFilter:
         self._e2 = np.empty((n_components, self.m), f32)
         self._sig = np.empty((n_components, self.m), f32)
         self.resample_count = 0
+        self.reset_after = 8            # single-component readings failed in a row before a reset
+        self._lost_streak = 0
 
     def predict(self, dt_s: float) -> None:
         """Eq. 3.24: x <- x + w, w ~ N(0, q dt I), drawn by Box-Muller."""
@@ -112,7 +114,19 @@ class ParticleFilter:
         keep = e2.min(axis=1) <= self._gate
         gated = int(k - keep.sum())
         restarted = False
-        if gated > max_outliers(k):
+        lost = gated > max_outliers(k)
+        if lost and k < 3:
+            # A reading of one or two components (a TDOA) that no particle explains is more
+            # often a bad TDOA than a lost vehicle: a TDOA is known to a millimetre of path, so
+            # a cloud a few millimetres off already fails it. Reject it; only a run of such
+            # readings (a cycle of every pair, twice) means the cloud has lost the vehicle.
+            self._lost_streak += 1
+            if self._lost_streak < self.reset_after:
+                return UpdateResult(0, gated, missing)
+        elif not lost:
+            self._lost_streak = 0
+        if lost:
+            self._lost_streak = 0
             self.particles = self.rng.uniform(self._low32, self._high32,
                                               size=(self.dims, self.m)).astype(np.float32)
             self.log_w.fill(-np.log(self.m))
