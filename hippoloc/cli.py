@@ -162,6 +162,9 @@ def _parser() -> argparse.ArgumentParser:
                     help="acoustic without audio.first_beacon: roughly where the receiver starts (m), "
                          "to tell which beacon sends first when the layout is symmetric")
     rp.add_argument("--seed", type=int, default=0, help="particle filter seed (default 0)")
+    rp.add_argument("--strict", action="store_true",
+                    help="fail (exit 2, nothing written) on any warning: fewer than half the "
+                         "readings used, a configured burst not found in the recording")
     rp.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                     help="show a progress bar (default: on a terminal)")
 
@@ -458,6 +461,9 @@ def _simulate(args) -> int:
     return 0
 
 
+READINGS_USED_MIN = 0.5      # below: replay warns (and --strict fails)
+
+
 def _fmt(v) -> str:
     return f"{v:.4f}" if isinstance(v, float) else str(v)
 
@@ -489,11 +495,20 @@ def _replay(args) -> int:
     summary = {"dataset": ds.name, "method": args.method, **summarize(result, truth)}
     from .acoustic.bursts import BURST_MATCH_MIN
 
+    warnings = []
     if summary.get("burst_match", np.inf) < BURST_MATCH_MIN:
-        print(f"hippoloc: warning: {ds.audio.path}: the configured burst does not stand out of the "
-              f"recording (burst_match {summary['burst_match']:.2f} < {BURST_MATCH_MIN}): the beacons "
-              "probably send another one; give it as acoustic.schedule.burst_file, or use "
-              "--tdoa-mode xcorr", file=sys.stderr)
+        warnings.append(f"{ds.audio.path}: the configured burst does not stand out of the recording "
+                        f"(burst_match {summary['burst_match']:.2f} < {BURST_MATCH_MIN}): the beacons "
+                        "probably send another one; give it as acoustic.schedule.burst_file, or use "
+                        "--tdoa-mode xcorr")
+    if summary["readings"] and summary["readings_used_fraction"] < READINGS_USED_MIN:
+        warnings.append(f"only {summary['readings_used']} of {summary['readings']} readings used "
+                        f"({100 * summary['readings_used_fraction']:.0f} %): the rest were gated or "
+                        "incomplete; a wrong calibration, tank config or schedule is likely")
+    for w in warnings:
+        print(f"hippoloc: warning: {w}", file=sys.stderr)
+    if warnings and args.strict:
+        raise HippolocError(f"--strict: {len(warnings)} warning(s), nothing written")
     if result.estimates:
         t, x, P = result.arrays()
         p3, P3 = tank_frame(x, P, ds.plane_depth_m)
@@ -507,8 +522,11 @@ def _replay(args) -> int:
                         f"{ds.name}, {args.method.upper()}"
                         + (f", RMSE {summary['rmse_m'] * 100:.1f} cm" if "rmse_m" in summary else ""))
     elif args.out or args.plot:
-        raise HippolocError("no estimates: no reading had enough beacons above the SNR threshold",
-                            ds.iq.path if ds.iq else ds.rss_path)
+        if ds.iq or ds.rss_path:
+            raise HippolocError("no estimates: no reading had enough beacons above the SNR threshold",
+                                ds.iq.path if ds.iq else ds.rss_path)
+        raise HippolocError("no estimates: no TDOA passed the quality and consistency checks",
+                            ds.audio.path)
     if args.summary_json:
         write_text_atomic(args.summary_json, json.dumps(summary, indent=2) + "\n")
     width = max(len(k) for k in summary)

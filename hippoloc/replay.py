@@ -241,6 +241,7 @@ def summarize(result: ReplayResult, truth: dict | None) -> dict:
     s = {
         "readings": c.readings,
         "readings_used": c.readings_used,
+        "readings_used_fraction": c.readings_used / c.readings if c.readings else 0.0,
         "update_rate_hz": c.readings_used / result.duration_s if result.duration_s > 0 else 0.0,
         "beacon_readings": c.beacon_readings,
         "rejected_missing": c.missing,

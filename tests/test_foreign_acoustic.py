@@ -120,3 +120,35 @@ def test_burst_file_errors_are_one_line(tmp_path):
     (tmp_path / "tank.toml").write_text(text.replace("burst_s = 0.075", "burst_s = 0.05"))
     with pytest.raises(HippolocError, match="burst_file is"):
         load_tank_config(tmp_path / "tank.toml")
+
+
+def test_mostly_gated_replay_warns_and_strict_fails_writing_nothing(tmp_path, capsys):
+    """A wrong calibration (two beacons 12 dB off, told to be tight): most readings gated. Replay
+    says so loudly; --strict fails and writes nothing."""
+    import re
+    import shutil
+    from pathlib import Path
+
+    d = tmp_path / "ds"
+    shutil.copytree(Path(__file__).resolve().parents[1] / "datasets" / "em-rectangle-inside", d)
+    cal = d / "true-model.toml"
+    text = re.sub(r"gamma_db = -26\.6\d+", "gamma_db = -14.0", cal.read_text())
+    text = re.sub(r"gamma_db = -27\.3\d+", "gamma_db = -40.0", text)
+    cal.write_text(text.replace("noise_sigma0_db = 1.0", "noise_sigma0_db = 0.3")
+                   .replace("noise_slope_db_per_m = 0.5", "noise_slope_db_per_m = 0.0"))
+    out = tmp_path / "est.csv"
+    assert main(["replay", str(d), "--out", str(out), "--summary-json", str(tmp_path / "s.json")]) == 0
+    err = capsys.readouterr().err
+    assert "warning: only" in err and "readings used" in err
+    assert json.loads((tmp_path / "s.json").read_text())["readings_used_fraction"] < 0.5
+    out.unlink()
+    assert main(["replay", str(d), "--strict", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "--strict" in err and not out.exists()
+
+
+def test_strict_fails_on_a_burst_the_beacons_do_not_send(tmp_path, capsys):
+    _foreign(tmp_path, with_burst_file=False, duration_s=4.0, seed=6)
+    out = tmp_path / "est.csv"
+    assert main(["replay", str(tmp_path), "--strict", "--start-near", "0.8", "0.8", "--out", str(out)]) == 2
+    assert "does not stand out" in capsys.readouterr().err and not out.exists()
