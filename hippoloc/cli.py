@@ -501,7 +501,9 @@ def _replay(args) -> int:
                         f"(burst_match {summary['burst_match']:.2f} < {BURST_MATCH_MIN}): the beacons "
                         "probably send another one; give it as acoustic.schedule.burst_file, or use "
                         "--tdoa-mode xcorr")
-    if summary["readings"] and summary["readings_used_fraction"] < READINGS_USED_MIN:
+    # no estimates with outputs asked for is an error (below), one line: no warning before it
+    fails = not result.estimates and (args.out or args.plot)
+    if summary["readings"] and summary["readings_used_fraction"] < READINGS_USED_MIN and not fails:
         warnings.append(f"only {summary['readings_used']} of {summary['readings']} readings used "
                         f"({100 * summary['readings_used_fraction']:.0f} %): the rest were gated or "
                         "incomplete; a wrong calibration, tank config or schedule is likely")
