@@ -14,3 +14,12 @@ def test_readme_quickstart_commands_match_ci():
     assert test_cmd in readme and test_cmd in ci
     assert "hippoloc replay datasets/em-rectangle-inside" in readme
     assert (REPO / "datasets" / "em-rectangle-inside" / "dataset.toml").is_file()
+
+
+def test_the_all_extra_is_every_other_runtime_extra():
+    import tomllib
+
+    root = Path(__file__).resolve().parents[1]
+    extras = tomllib.loads((root / "pyproject.toml").read_text())["project"]["optional-dependencies"]
+    union = {r for name, reqs in extras.items() if name not in ("all", "test") for r in reqs}
+    assert set(extras["all"]) == union
