@@ -152,3 +152,10 @@ def test_strict_fails_on_a_burst_the_beacons_do_not_send(tmp_path, capsys):
     out = tmp_path / "est.csv"
     assert main(["replay", str(tmp_path), "--strict", "--start-near", "0.8", "0.8", "--out", str(out)]) == 2
     assert "does not stand out" in capsys.readouterr().err and not out.exists()
+
+
+def test_a_symmetric_square_without_first_beacon_names_start_near(tmp_path, capsys):
+    _foreign(tmp_path, with_burst_file=True, duration_s=3.0, seed=7)
+    assert main(["replay", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "which beacon sends first" in err and "--start-near" in err and len(err.splitlines()) == 1

@@ -111,11 +111,12 @@ def find_shift(ds, settings: TdoaSettings, c: float, model: TdoaModel, cycles: i
                 return shift
     if too_few:
         raise HippolocError("too few good TDOAs at the start of the recording to tell which "
-                            "beacon sends first; give audio.first_beacon in the manifest"
-                            + burst_hint(ds, settings, ex.stats), ds.audio.path)
+                            "beacon sends first; give audio.first_beacon in the manifest or "
+                            "--start-near X Y" + burst_hint(ds, settings, ex.stats), ds.audio.path)
     raise HippolocError("cannot tell from the recording which beacon sends first (the beacon "
                         "layout looks the same from the receiver under another assignment); "
-                        "give audio.first_beacon in the manifest", ds.audio.path)
+                        "give audio.first_beacon in the manifest, or where the receiver starts "
+                        "with --start-near X Y", ds.audio.path)
 
 
 BURST_MATCH_MIN = 1.3
