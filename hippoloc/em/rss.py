@@ -10,6 +10,28 @@ mean. A reading whose SNR in the channel is below ``snr_threshold_db`` is missin
 number. The DC spike of the dongle never enters a search window: the tank configuration rejects
 beacons whose window would reach it.
 
+A reading is a beacon's only if it looks like one: a CW tone. Other devices in the 433 MHz ISM
+band (2-FSK key fobs with tones ~77 kHz apart, OOK sensors) and ADC clipping products put
+power into the search windows that a plain peak-over-median SNR takes for a beacon. So:
+
+- the noise floor is the lower quartile of the window's bins outside the channel, corrected to
+  a mean, and at most the lower quartile of that over the last 64 readings: a wide signal must
+  fill three quarters of the window for three quarters of 3 s to lift it (the old median was
+  lifted by anything covering half the window in one reading);
+- the tone must be narrow: power above the floor in the ring just outside the channel (4 to 12
+  bins from the peak; a Hann-windowed CW tone has sidelobes below -31 dB there) must stay under
+  ``RING_MAX`` of the channel's (``reason = "wide"``);
+- one tone: no second peak within ``SECOND_PEAK_DB`` of it elsewhere in the window (an FSK
+  pair; ``"two tones"``);
+- stable over the reading: its power from one FFT segment to the next varies no more than the
+  noise explains (plus ``STABLE_SHARE``; successive differences, so a slow change of level is
+  no keying), and in each quarter of the reading the peak stays
+  within a bin (an OOK, a keyed FSK tone or a burst does not; ``"unstable"``);
+- not clipped: a reading with more than ``CLIP_MAX`` of its bytes at 0 or 255 is rejected for
+  every beacon (``"clipped"``): clipping products are everywhere in its spectrum.
+
+A flagged reading is missing (NaN) for the filters and carries its reason (``reasons``).
+
 Power is in dB relative to full scale (a full-scale complex tone is 0 dB), the unit of Gamma.
 Speed (bench/bench_rss.py): bytes are converted and windowed in one ufunc pass, 64 segments
 at a time so that the work stays in cache, transformed in single precision, and only the bins
@@ -18,6 +40,7 @@ of the search windows are squared and summed; the per-beacon statistics are vect
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -30,6 +53,18 @@ from ..iq.blocks import IQBlock
 
 CHANNEL_HALF_BINS = 3
 SEGMENTS_PER_CHUNK = 64
+RING = (4, 12)              # bins from the peak: just outside the channel
+RING_MAX = 0.03             # ring power above the floor, as a share of the channel's
+CORE_MIN = 0.93             # share of the channel's power within a bin of the peak: a CW tone
+                            # under a Hann window puts >= 0.98 there wherever it falls in its
+                            # bin; a keyed carrier (OOK, one FSK tone) spreads sidebands
+SECOND_PEAK_DB = 10.0       # a second peak this close to the first is another transmitter
+STABLE_SHARE = 0.2          # segment-to-segment std of a tone's power, as a share of it, that
+                            # is not yet keying (on-off keying gives 0.6-1)
+CLIP_MAX = 1e-3             # share of bytes at 0 or 255 that marks a reading clipped
+QUARTERS = 4
+FLOOR_QUANTILE = 0.25
+FLOOR_HISTORY = 64          # readings (3.2 s at 20 Hz) the noise floor is tracked over
 
 
 @dataclass(frozen=True)
@@ -39,6 +74,8 @@ class RssReading:
     snr_db: np.ndarray        # (N,) SNR in the channel; -inf where no power above the floor
     offset_hz: np.ndarray     # (N,) measured peak offset from the nominal beacon frequency
     clipped_fraction: float   # share of I/Q bytes at 0 or 255 (ADC clipping)
+    reasons: tuple = ()       # (N,) "ok", or why the reading is missing: "low snr", "wide",
+                              # "two tones", "unstable", "clipped"
 
     @property
     def valid(self) -> np.ndarray:
@@ -46,9 +83,9 @@ class RssReading:
 
 
 @lru_cache(maxsize=64)
-def _median_to_mean(n_segments: int) -> float:
-    # A bin averaged over K segments is Gamma(K, mean/K) distributed; mean / median.
-    return float(n_segments / gamma_dist.ppf(0.5, n_segments))
+def _quantile_to_mean(n_segments: int, q: float = FLOOR_QUANTILE) -> float:
+    # A bin averaged over K segments is Gamma(K, mean/K) distributed; mean / its q-quantile.
+    return float(n_segments / gamma_dist.ppf(q, n_segments))
 
 
 def _merge_runs(windows: list[tuple[int, int]], max_gap: int = 64) -> list[tuple[int, int]]:
@@ -74,6 +111,7 @@ class RssExtractor:
         self._win_power = float(np.sum(self.window.astype(np.float64) ** 2))
         self._buf = np.empty((SEGMENTS_PER_CHUNK, 2 * self.nfft), np.float32)
         self._layout_cache: dict = {}
+        self._floors: deque = deque(maxlen=FLOOR_HISTORY)
 
     def block_samples(self, sample_rate_hz: float) -> int:
         """Samples per reading at the configured measurement rate (whole segments)."""
@@ -103,12 +141,15 @@ class RssExtractor:
             self._layout_cache[key] = (runs, where, width)
         return self._layout_cache[key]
 
-    def window_power(self, block: IQBlock) -> tuple[np.ndarray, int]:
+    def window_power(self, block: IQBlock, per_segment: bool = False) -> tuple[np.ndarray, int]:
         """Mean power per bin (full-scale units) in each beacon's search window, (N, width),
-        and the number of segments averaged."""
+        and the number of segments averaged; with ``per_segment`` also the power of every
+        segment, ((N, width), (segments, N, width)), for the tests of a tone's stability."""
         runs, where, width = self._layout(block.sample_rate_hz, block.center_frequency_hz)
         n_seg = block.n_samples // self.nfft
         raw = block.data[: n_seg * 2 * self.nfft].reshape(n_seg, 2 * self.nfft)
+        if per_segment:
+            seg = [np.empty((n_seg, b - a), np.float32) for a, b in runs]
         acc = [np.zeros(b - a, np.float64) for a, b in runs]
         for s in range(0, n_seg, SEGMENTS_PER_CHUNK):
             chunk = raw[s:s + SEGMENTS_PER_CHUNK]
@@ -117,12 +158,21 @@ class RssExtractor:
             # two Hann neighbours, which no search window reaches, and one pass is saved.
             np.multiply(chunk, self._window_iq, out=buf)
             spec = scipy.fft.fft(buf.view(np.complex64), axis=1, overwrite_x=True, workers=1)
-            for (lo, hi), a in zip(runs, acc):
+            for r, ((lo, hi), a) in enumerate(zip(runs, acc)):
                 part = spec[:, lo:hi]
-                a += np.einsum("ij,ij->j", part.real, part.real)
-                a += np.einsum("ij,ij->j", part.imag, part.imag)
-        scale = 1.0 / (max(n_seg, 1) * self.nfft * self._win_power * 127.5**2)
-        powers = np.array([acc[r][o:o + width] for r, o in where]) * scale
+                if per_segment:
+                    pw = part.real * part.real + part.imag * part.imag
+                    seg[r][s:s + chunk.shape[0]] = pw
+                    a += pw.sum(axis=0, dtype=np.float64)
+                else:
+                    a += np.einsum("ij,ij->j", part.real, part.real)
+                    a += np.einsum("ij,ij->j", part.imag, part.imag)
+        unit = 1.0 / (self.nfft * self._win_power * 127.5**2)
+        powers = np.array([acc[r][o:o + width] for r, o in where]) * (unit / max(n_seg, 1))
+        if per_segment:
+            per = np.stack([seg[r][:, o:o + width] for r, o in where], axis=1)
+            per *= np.float32(unit)
+            return (powers, per), n_seg
         return powers, n_seg
 
     def process(self, block: IQBlock) -> RssReading | None:
@@ -130,30 +180,86 @@ class RssExtractor:
         n_seg = block.n_samples // self.nfft
         if n_seg == 0:
             return None
-        p, n_seg = self.window_power(block)          # (N, width)
+        (p, P), n_seg = self.window_power(block, per_segment=True)   # (N, width), (segments, N, width)
         n, width = p.shape
         half = (width - 1) // 2
         bin_hz = block.sample_rate_hz / self.nfft
         rows = np.arange(n)
         peak = np.argmax(p, axis=1)
         cols = np.arange(width)
-        in_channel = np.abs(cols[None, :] - peak[:, None]) <= CHANNEL_HALF_BINS
+        dist = np.abs(cols[None, :] - peak[:, None])
+        in_channel = dist <= CHANNEL_HALF_BINS
         n_channel = in_channel.sum(axis=1)
-        # Median of the bins outside the channel: channel bins sort to the end as +inf.
+        # Noise floor: the lower quartile of the bins outside the channel (channel bins sort to
+        # the end as +inf), corrected to a mean.
         outside = np.sort(np.where(in_channel, np.inf, p), axis=1)
         n_out = width - n_channel
-        lo_i, hi_i = (n_out - 1) // 2, n_out // 2
-        median = 0.5 * (outside[rows, lo_i] + outside[rows, hi_i])
-        channel_noise = median * _median_to_mean(n_seg) * n_channel
+        q_i = np.maximum(((n_out - 1) * FLOOR_QUANTILE).astype(int), 0)
+        floor = outside[rows, q_i] * _quantile_to_mean(n_seg)
+        # ... and over time: the lower quartile of the last FLOOR_HISTORY readings' floors, so
+        # that a wide transmitter filling most of the window for a while lifts neither.
+        self._floors.append(floor)
+        past = np.sort(np.array(self._floors), axis=0)      # (readings, N); sort: cheaper than quantile
+        floor = np.minimum(floor, past[int((len(past) - 1) * FLOOR_QUANTILE)])
+        channel_noise = floor * n_channel
         signal = np.where(in_channel, p, 0.0).sum(axis=1) - channel_noise
         with np.errstate(divide="ignore", invalid="ignore"):
             ratio = np.where((signal > 0) & (channel_noise > 0), signal / channel_noise, 0.0)
             snr = 10 * np.log10(ratio)
-            ok = ratio >= 10 ** (self.em.processing.snr_threshold_db / 10)
-            rss = np.where(ok, 10 * np.log10(np.where(ok, signal, 1.0)), np.nan)
+        ok = ratio >= 10 ** (self.em.processing.snr_threshold_db / 10)
+        reasons = np.where(ok, "ok", "low snr").astype(object)
+        # narrow: the ring just outside the channel holds little power above the floor
+        # Both tests allow for the noise: 3 sigma of the bins' own noise (1/sqrt(segments) of
+        # the floor per bin) and of the floor's estimate (about 0.2/sqrt(segments) of it), so
+        # that a weak tone is not called wide; a strong interferer is caught all the same.
+        u = 3.0 / np.sqrt(n_seg)
+        ring = (dist >= RING[0]) & (dist <= RING[1])
+        n_ring = ring.sum(axis=1)
+        ring_excess = (np.where(ring, p, 0.0) - np.where(ring, floor[:, None], 0.0)).sum(axis=1)
+        ring_tol = u * floor * (np.sqrt(n_ring) + 0.2 * n_ring)
+        wide = ok & (ring_excess > RING_MAX * np.maximum(signal, 1e-30) + ring_tol)
+        # a CW tone's power sits in the Hann main lobe: the peak bin and its neighbours
+        core_bins = dist <= 1
+        core = np.where(core_bins, p, 0.0).sum(axis=1) - core_bins.sum(axis=1) * floor
+        n_side = n_channel - core_bins.sum(axis=1)
+        core_tol = u * floor * (np.sqrt(n_side) + 0.2 * n_side)
+        wide |= ok & (signal - core > (1 - CORE_MIN) * np.maximum(signal, 1e-30) + core_tol)
+        reasons[wide] = "wide"
+        # one tone: no second peak close in height away from the first
+        away = dist > RING[1]
+        second = np.where(away, p, 0.0).max(axis=1, initial=0.0)
+        two = ok & ~wide & (second > p[rows, peak] * 10 ** (-SECOND_PEAK_DB / 10))
+        reasons[two] = "two tones"
+        # stable over the reading: a CW tone's power in its main lobe varies from segment to
+        # segment only by what the noise adds (var ~ 2 S N + 3 N^2 for signal S and noise N per
+        # bin); a keyed carrier (OOK, one tone of an FSK pair) or a burst varies far more. And
+        # in each quarter of the reading the peak stays within a bin of the reading's.
+        if n_seg >= 2 * QUARTERS:
+            idx = np.clip(peak[:, None] + np.arange(-1, 2), 0, width - 1)          # (N, 3)
+            cs = P[:, rows[:, None], idx].sum(axis=2) - 3 * floor[None]             # (segments, N)
+            s_core = np.maximum(cs.mean(axis=0), 0.0)
+            expected = 2 * s_core * floor + 3 * floor**2
+            # from successive differences: a slow change of level within the reading (a real
+            # beacon's RSS wanders, a simulator steps it between readings) does not count,
+            # keying from one 0.5 ms segment to the next does
+            # (the median, scaled to a variance: one odd segment, a glitch or a phase jump
+            # between two recordings' blocks, does not count either)
+            d2 = np.diff(cs, axis=0) ** 2
+            mid = d2.shape[0] // 2
+            jitter = 0.5 * np.partition(d2, mid, axis=0)[mid] / 0.455
+            varies = jitter > 8 * expected + (STABLE_SHARE * s_core) ** 2
+            m = n_seg // QUARTERS
+            q_peak = np.argmax(P[: QUARTERS * m].reshape(QUARTERS, m, n, width).sum(axis=1), axis=2)
+            moved = (np.abs(q_peak - peak[None]) > 1).any(axis=0)
+            unstable = ok & (reasons == "ok") & (moved | varies)
+            reasons[unstable] = "unstable"
         used = block.data[: n_seg * 2 * self.nfft]
         clipped = 0.0
         if used.min() == 0 or used.max() == 255:   # count only when there is something to count
             clipped = (np.count_nonzero(used == 0) + np.count_nonzero(used == 255)) / used.size
+        if clipped > CLIP_MAX:
+            reasons[:] = "clipped"
+        good = reasons == "ok"
+        rss = np.where(good, 10 * np.log10(np.where(good, np.maximum(signal, 1e-30), 1.0)), np.nan)
         t_mid = block.t0_s + 0.5 * n_seg * self.nfft / block.sample_rate_hz
-        return RssReading(t_mid, rss, snr, (peak - half) * bin_hz, clipped)
+        return RssReading(t_mid, rss, snr, (peak - half) * bin_hz, clipped, tuple(reasons))

@@ -1,0 +1,91 @@
+"""RTL-SDR captures of the 433 MHz ISM band made the way the band is, not by hippoloc's I/Q
+simulator (issue 11): CW beacons from phase accumulators with oscillator phase noise and a
+common tuner offset, 2-FSK key fobs (continuous-phase, tones 77 kHz apart, 4.8 kbaud, in
+bursts), OOK sensors (Manchester, 2 kbaud), complex noise, and the dongle's 8-bit quantizer,
+which clips what is too strong. Written as a raw .cu8 with a manifest, as rtl_sdr makes it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+FS = 2.048e6
+FC = 433.75e6
+
+
+@dataclass
+class Fsk:
+    centre_hz: float              # absolute
+    level_dbfs: float
+    bursts: list = field(default_factory=list)   # [(t0, t1)] seconds
+    deviation_hz: float = 38.5e3
+    baud: float = 4800.0
+
+
+@dataclass
+class Ook:
+    carrier_hz: float
+    level_dbfs: float
+    bursts: list = field(default_factory=list)
+    baud: float = 2000.0
+
+
+def _gate(t, bursts):
+    g = np.zeros(t.size, bool)
+    for a, b in bursts:
+        g |= (t >= a) & (t < b)
+    return g
+
+
+def make_capture(out: Path, duration_s: float, beacons_hz, beacon_dbfs, *, fsk=(), ook=(),
+                 noise_dbfs: float = -55.0, tuner_offset_hz: float = 2.7e3, seed: int = 0,
+                 extra_manifest: str = "") -> Path:
+    """Write ``out/capture.cu8`` (and ``dataset.toml`` pointing at ``tank.toml``, which the
+    caller provides). ``beacon_dbfs``: per beacon, None for a beacon that is off."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(seed)
+    n = int(duration_s * FS)
+    t = np.arange(n) / FS
+    x = np.zeros(n, np.complex128)
+    for f, lvl in zip(beacons_hz, beacon_dbfs):
+        if lvl is None:
+            continue
+        # phase accumulator with a random-walk phase noise (a crystal oscillator, ~1 Hz wide)
+        phase = 2 * np.pi * (f - FC + tuner_offset_hz) * t
+        phase += np.cumsum(rng.standard_normal(n)) * np.sqrt(2 * np.pi * 1.0 / FS)
+        x += 10 ** (lvl / 20) * np.exp(1j * (phase + rng.uniform(0, 2 * np.pi)))
+    for d in fsk:
+        bits = rng.integers(0, 2, int(duration_s * d.baud) + 2)
+        sym = bits[(t * d.baud).astype(int)] * 2 - 1
+        inst = (d.centre_hz - FC + tuner_offset_hz) + d.deviation_hz * sym
+        phase = 2 * np.pi * np.cumsum(inst) / FS
+        x += _gate(t, d.bursts) * 10 ** (d.level_dbfs / 20) * np.exp(1j * phase)
+    for o in ook:
+        bits = rng.integers(0, 2, int(duration_s * o.baud) + 2)
+        half = ((t * o.baud * 2).astype(int)) % 2             # Manchester: bit then its inverse
+        on = np.where(half == 0, bits[(t * o.baud).astype(int)], 1 - bits[(t * o.baud).astype(int)])
+        x += (_gate(t, o.bursts) * on) * 10 ** (o.level_dbfs / 20) * \
+            np.exp(1j * 2 * np.pi * (o.carrier_hz - FC + tuner_offset_hz) * t)
+    sigma = 10 ** (noise_dbfs / 20) / np.sqrt(2)
+    x += sigma * (rng.standard_normal(n) + 1j * rng.standard_normal(n))
+    iq = np.empty(2 * n, np.float64)
+    iq[0::2], iq[1::2] = x.real, x.imag
+    (np.clip(np.round(127.5 + 127.5 * iq), 0, 255).astype(np.uint8)).tofile(out / "capture.cu8")
+    (out / "dataset.toml").write_text(f"""format_version = 1
+name = "foreign-ism"
+tank = "tank.toml"
+{extra_manifest}
+[iq]
+path = "capture.cu8"
+sample_rate_hz = {FS}
+center_frequency_hz = {FC}
+
+[estimation]
+dimensions = 2
+plane_depth_m = 0.4
+""")
+    return out

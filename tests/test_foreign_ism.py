@@ -1,0 +1,97 @@
+"""EM readings of beacons, not of whatever else transmits (issue 11): captures of the 433 MHz
+ISM band made by tests/foreign/iq.py (phase-accumulator CW beacons with oscillator phase noise,
+continuous-phase 2-FSK key fobs 77 kHz wide at 4.8 kbaud, Manchester OOK sensors, the dongle's
+8-bit quantizer), not by hippoloc's I/Q simulator."""
+
+import collections
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from foreign.iq import FC, FS, Fsk, Ook, make_capture
+from hippoloc.config import load_tank_config
+from hippoloc.dataset import load_dataset
+from hippoloc.em.rss import RssExtractor
+from hippoloc.iq import open_cu8
+from hippoloc.replay import replay
+
+BUNDLED = Path(__file__).resolve().parents[1] / "datasets" / "em-rectangle-inside"
+TANK = load_tank_config(BUNDLED / "tank.toml")
+BEACONS = [b.frequency_hz for b in TANK.em.beacons]        # 433.90 ... 434.35 MHz
+
+
+def _readings(d):
+    rec = open_cu8(d / "capture.cu8", FS, FC)
+    ex = RssExtractor(TANK.em)
+    return [ex.process(b) for b in rec.iter_blocks(ex.block_samples(FS))]
+
+
+def _count(readings, k):
+    return collections.Counter(r.reasons[k] for r in readings)
+
+
+def test_clean_beacons_and_weak_ones_are_read(tmp_path):
+    for i, level in enumerate((-30, -60)):
+        rs = _readings(make_capture(tmp_path / str(i), 1.0, BEACONS, [level, level - 1, level - 2, level - 3], seed=i))
+        for k in range(4):
+            assert _count(rs, k) == {"ok": 20}, (level, k, _count(rs, k))
+            assert all(np.isfinite(r.rss_db[k]) for r in rs)
+
+
+def test_interference_alone_gives_no_reading(tmp_path):
+    """No beacon on: a key fob with one tone in B2's window, another at the edge of B3's, OOK
+    sensors inside B1's and B4's windows. Before: valid readings with SNR up to 25 dB."""
+    d = make_capture(tmp_path, 2.0, BEACONS, [None] * 4,
+                     fsk=[Fsk(434.05e6 + 10e3, -30, [(0, 2)]), Fsk(434.25e6, -30, [(0.3, 0.9)])],
+                     ook=[Ook(433.92e6, -30, [(0, 2)]), Ook(434.33e6, -35, [(0, 1)])], seed=1)
+    rs = _readings(d)
+    assert all(not r.valid.any() for r in rs), [r.reasons for r in rs if r.valid.any()]
+    strong = [r for r in rs if (r.snr_db > 10).any()]
+    assert strong and all(set(r.reasons) <= {"wide", "two tones", "unstable", "low snr"} for r in strong)
+
+
+def test_beacon_readings_during_an_interference_burst_are_flagged(tmp_path):
+    d = make_capture(tmp_path, 2.0, BEACONS, [-30, -35, -40, -45],
+                     fsk=[Fsk(434.20e6 + 20e3, -38, [(0.5, 1.0)])], seed=2)
+    rs = _readings(d)
+    during = [r for r in rs if 0.5 <= r.t_s - 0.025 and r.t_s + 0.025 <= 1.0]
+    outside = [r for r in rs if r.t_s + 0.025 <= 0.5 or r.t_s - 0.025 >= 1.0]
+    assert len(during) >= 8
+    assert all(r.reasons[2] != "ok" and np.isnan(r.rss_db[2]) for r in during)
+    assert all(r.reasons[2] == "ok" for r in outside)
+    assert all(r.reasons[k] == "ok" for r in rs for k in (0, 1, 3))   # the others untouched
+
+
+def test_a_clipped_reading_is_rejected_for_every_beacon(tmp_path):
+    d = make_capture(tmp_path, 2.0, BEACONS, [-30, -35, -40, -45], fsk=[Fsk(434.6e6, 0.5, [(0.5, 1.5)])], seed=3)
+    rs = _readings(d)
+    clipped = [r for r in rs if r.clipped_fraction > 1e-3]
+    assert len(clipped) >= 18
+    assert all(r.reasons == ("clipped",) * 4 and not r.valid.any() for r in clipped)
+    assert all(r.valid.all() for r in rs if r.clipped_fraction == 0)
+
+
+def test_no_estimate_from_interference_alone(tmp_path):
+    d = tmp_path / "ds"
+    make_capture(d, 2.0, BEACONS, [None] * 4,
+                 fsk=[Fsk(434.05e6 + 10e3, -30, [(0, 2)])], ook=[Ook(433.92e6, -30, [(0, 2)])], seed=4)
+    shutil.copy(BUNDLED / "tank.toml", d / "tank.toml")
+    r = replay(load_dataset(d))
+    assert r.estimates == [] and r.counters.readings_used == 0
+
+
+@pytest.mark.parametrize("seed", [5])
+def test_the_floor_is_not_lifted_by_a_wide_burst_in_the_history(tmp_path, seed):
+    """A wide transmitter filling B1's window for 0.4 s of 2 s: the noise floor tracked over
+    readings stays where it was, so B1's SNR during the burst stays what it was (a per-reading
+    median floor dropped it by about 5 dB); the readings are flagged all the same."""
+    d = make_capture(tmp_path, 2.0, BEACONS, [-40, -35, -40, -45], seed=seed,
+                     fsk=[Fsk(433.90e6 + 8e3, -45, [(0.8, 1.2)], deviation_hz=20e3, baud=40e3)])
+    rs = _readings(d)
+    during = [r for r in rs if 0.8 <= r.t_s - 0.025 and r.t_s + 0.025 <= 1.2]
+    assert all(r.reasons[0] == "wide" for r in during)
+    before = np.median([r.snr_db[0] for r in rs if r.t_s < 0.75])
+    while_wide = np.median([r.snr_db[0] for r in during])
+    assert abs(before - while_wide) < 1.0, (before, while_wide)
