@@ -48,6 +48,8 @@ import numpy as np
 import scipy.fft
 from scipy.stats import gamma as gamma_dist
 
+from numba import njit
+
 from ..config import EMConfig
 from ..iq.blocks import IQBlock
 
@@ -148,31 +150,38 @@ class RssExtractor:
         runs, where, width = self._layout(block.sample_rate_hz, block.center_frequency_hz)
         n_seg = block.n_samples // self.nfft
         raw = block.data[: n_seg * 2 * self.nfft].reshape(n_seg, 2 * self.nfft)
+        unit = 1.0 / (self.nfft * self._win_power * 127.5**2)
         if per_segment:
-            seg = [np.empty((n_seg, b - a), np.float32) for a, b in runs]
-        acc = [np.zeros(b - a, np.float64) for a, b in runs]
+            # each beacon window's bins of each segment, squared straight into place; the mean
+            # follows from them (only the windows' bins: no squares of the gaps between them)
+            starts = [runs[r][0] + o for r, o in where]
+            per = np.empty((n_seg, len(starts), width), np.float32)
+        else:
+            acc = [np.zeros(b - a, np.float64) for a, b in runs]
         for s in range(0, n_seg, SEGMENTS_PER_CHUNK):
             chunk = raw[s:s + SEGMENTS_PER_CHUNK]
-            buf = self._buf[: chunk.shape[0]]
+            c = chunk.shape[0]
+            buf = self._buf[:c]
             # The 127.5 offset of the bytes is not removed: it only adds to the DC bin and its
             # two Hann neighbours, which no search window reaches, and one pass is saved.
             np.multiply(chunk, self._window_iq, out=buf)
             spec = scipy.fft.fft(buf.view(np.complex64), axis=1, overwrite_x=True, workers=1)
-            for r, ((lo, hi), a) in enumerate(zip(runs, acc)):
-                part = spec[:, lo:hi]
-                if per_segment:
-                    pw = part.real * part.real + part.imag * part.imag
-                    seg[r][s:s + chunk.shape[0]] = pw
-                    a += pw.sum(axis=0, dtype=np.float64)
-                else:
+            if per_segment:
+                for k, lo in enumerate(starts):
+                    part = spec[:, lo:lo + width]
+                    out = per[s:s + c, k]
+                    np.multiply(part.real, part.real, out=out)
+                    out += part.imag * part.imag
+            else:
+                for (lo, hi), a in zip(runs, acc):
+                    part = spec[:, lo:hi]
                     a += np.einsum("ij,ij->j", part.real, part.real)
                     a += np.einsum("ij,ij->j", part.imag, part.imag)
-        unit = 1.0 / (self.nfft * self._win_power * 127.5**2)
-        powers = np.array([acc[r][o:o + width] for r, o in where]) * (unit / max(n_seg, 1))
         if per_segment:
-            per = np.stack([seg[r][:, o:o + width] for r, o in where], axis=1)
+            powers = per.sum(axis=0, dtype=np.float64) * (unit / max(n_seg, 1))
             per *= np.float32(unit)
             return (powers, per), n_seg
+        powers = np.array([acc[r][o:o + width] for r, o in where]) * (unit / max(n_seg, 1))
         return powers, n_seg
 
     def process(self, block: IQBlock) -> RssReading | None:
@@ -183,83 +192,130 @@ class RssExtractor:
         (p, P), n_seg = self.window_power(block, per_segment=True)   # (N, width), (segments, N, width)
         n, width = p.shape
         half = (width - 1) // 2
-        bin_hz = block.sample_rate_hz / self.nfft
-        rows = np.arange(n)
         peak = np.argmax(p, axis=1)
-        cols = np.arange(width)
-        dist = np.abs(cols[None, :] - peak[:, None])
-        in_channel = dist <= CHANNEL_HALF_BINS
-        n_channel = in_channel.sum(axis=1)
-        # Noise floor: the lower quartile of the bins outside the channel (channel bins sort to
-        # the end as +inf), corrected to a mean.
-        outside = np.sort(np.where(in_channel, np.inf, p), axis=1)
-        n_out = width - n_channel
-        q_i = np.maximum(((n_out - 1) * FLOOR_QUANTILE).astype(int), 0)
-        floor = outside[rows, q_i] * _quantile_to_mean(n_seg)
+        floor_now = _window_floor(p, peak, _quantile_to_mean(n_seg))
         # ... and over time: the lower quartile of the last FLOOR_HISTORY readings' floors, so
         # that a wide transmitter filling most of the window for a while lifts neither.
-        self._floors.append(floor)
+        self._floors.append(floor_now)
         past = np.sort(np.array(self._floors), axis=0)      # (readings, N); sort: cheaper than quantile
-        floor = np.minimum(floor, past[int((len(past) - 1) * FLOOR_QUANTILE)])
-        channel_noise = floor * n_channel
-        signal = np.where(in_channel, p, 0.0).sum(axis=1) - channel_noise
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ratio = np.where((signal > 0) & (channel_noise > 0), signal / channel_noise, 0.0)
-            snr = 10 * np.log10(ratio)
-        ok = ratio >= 10 ** (self.em.processing.snr_threshold_db / 10)
-        reasons = np.where(ok, "ok", "low snr").astype(object)
-        # narrow: the ring just outside the channel holds little power above the floor
-        # Both tests allow for the noise: 3 sigma of the bins' own noise (1/sqrt(segments) of
-        # the floor per bin) and of the floor's estimate (about 0.2/sqrt(segments) of it), so
-        # that a weak tone is not called wide; a strong interferer is caught all the same.
-        u = 3.0 / np.sqrt(n_seg)
-        ring = (dist >= RING[0]) & (dist <= RING[1])
-        n_ring = ring.sum(axis=1)
-        ring_excess = (np.where(ring, p, 0.0) - np.where(ring, floor[:, None], 0.0)).sum(axis=1)
-        ring_tol = u * floor * (np.sqrt(n_ring) + 0.2 * n_ring)
-        wide = ok & (ring_excess > RING_MAX * np.maximum(signal, 1e-30) + ring_tol)
-        # a CW tone's power sits in the Hann main lobe: the peak bin and its neighbours
-        core_bins = dist <= 1
-        core = np.where(core_bins, p, 0.0).sum(axis=1) - core_bins.sum(axis=1) * floor
-        n_side = n_channel - core_bins.sum(axis=1)
-        core_tol = u * floor * (np.sqrt(n_side) + 0.2 * n_side)
-        wide |= ok & (signal - core > (1 - CORE_MIN) * np.maximum(signal, 1e-30) + core_tol)
-        reasons[wide] = "wide"
-        # one tone: no second peak close in height away from the first
-        away = dist > RING[1]
-        second = np.where(away, p, 0.0).max(axis=1, initial=0.0)
-        two = ok & ~wide & (second > p[rows, peak] * 10 ** (-SECOND_PEAK_DB / 10))
-        reasons[two] = "two tones"
-        # stable over the reading: a CW tone's power in its main lobe varies from segment to
-        # segment only by what the noise adds (var ~ 2 S N + 3 N^2 for signal S and noise N per
-        # bin); a keyed carrier (OOK, one tone of an FSK pair) or a burst varies far more. And
-        # in each quarter of the reading the peak stays within a bin of the reading's.
-        if n_seg >= 2 * QUARTERS:
-            idx = np.clip(peak[:, None] + np.arange(-1, 2), 0, width - 1)          # (N, 3)
-            cs = P[:, rows[:, None], idx].sum(axis=2) - 3 * floor[None]             # (segments, N)
-            s_core = np.maximum(cs.mean(axis=0), 0.0)
-            expected = 2 * s_core * floor + 3 * floor**2
-            # from successive differences: a slow change of level within the reading (a real
-            # beacon's RSS wanders, a simulator steps it between readings) does not count,
-            # keying from one 0.5 ms segment to the next does
-            # (the median, scaled to a variance: one odd segment, a glitch or a phase jump
-            # between two recordings' blocks, does not count either)
-            d2 = np.diff(cs, axis=0) ** 2
-            mid = d2.shape[0] // 2
-            jitter = 0.5 * np.partition(d2, mid, axis=0)[mid] / 0.455
-            varies = jitter > 8 * expected + (STABLE_SHARE * s_core) ** 2
-            m = n_seg // QUARTERS
-            q_peak = np.argmax(P[: QUARTERS * m].reshape(QUARTERS, m, n, width).sum(axis=1), axis=2)
-            moved = (np.abs(q_peak - peak[None]) > 1).any(axis=0)
-            unstable = ok & (reasons == "ok") & (moved | varies)
-            reasons[unstable] = "unstable"
+        floor = np.minimum(floor_now, past[int((len(past) - 1) * FLOOR_QUANTILE)])
+        signal, snr, code = _tone_tests(p, P, peak, floor, 10 ** (self.em.processing.snr_threshold_db / 10))
         used = block.data[: n_seg * 2 * self.nfft]
         clipped = 0.0
         if used.min() == 0 or used.max() == 255:   # count only when there is something to count
             clipped = (np.count_nonzero(used == 0) + np.count_nonzero(used == 255)) / used.size
         if clipped > CLIP_MAX:
-            reasons[:] = "clipped"
-        good = reasons == "ok"
+            code[:] = CLIPPED
+        good = code == OK
         rss = np.where(good, 10 * np.log10(np.where(good, np.maximum(signal, 1e-30), 1.0)), np.nan)
         t_mid = block.t0_s + 0.5 * n_seg * self.nfft / block.sample_rate_hz
-        return RssReading(t_mid, rss, snr, (peak - half) * bin_hz, clipped, tuple(reasons))
+        bin_hz = block.sample_rate_hz / self.nfft
+        return RssReading(t_mid, rss, snr, (peak - half) * bin_hz, clipped,
+                          tuple(REASONS[c] for c in code))
+
+
+OK, LOW_SNR, WIDE, TWO_TONES, UNSTABLE, CLIPPED = range(6)
+REASONS = ("ok", "low snr", "wide", "two tones", "unstable", "clipped")
+
+
+@njit(cache=True)
+def _window_floor(p, peak, to_mean):
+    """Per beacon: the lower quartile of the window's bins outside the channel, as a mean."""
+    n, width = p.shape
+    out = np.empty(n)
+    for b in range(n):
+        vals = np.empty(width)
+        m = 0
+        for c in range(width):
+            if abs(c - peak[b]) > CHANNEL_HALF_BINS:
+                vals[m] = p[b, c]
+                m += 1
+        srt = np.sort(vals[:m])
+        out[b] = srt[max(int((m - 1) * FLOOR_QUANTILE), 0)] * to_mean
+    return out
+
+
+@njit(cache=True)
+def _tone_tests(p, P, peak, floor, snr_min_ratio):
+    """Per beacon: signal power in the channel above the floor, SNR (dB) and a reason code
+    (module docstring). Compiled: on 4 x 51 bins numpy's per-call cost was most of a reading's
+    time (0.71 against 0.46 ms, bench/bench_rss.py)."""
+    n_seg, n, width = P.shape
+    signal = np.empty(n)
+    snr = np.empty(n)
+    code = np.empty(n, np.int64)
+    u = 3.0 / np.sqrt(n_seg)
+    for b in range(n):
+        k, f = peak[b], floor[b]
+        chan = core = ring = second = 0.0
+        n_chan = n_core = n_ring = 0
+        for c in range(width):
+            d = abs(c - k)
+            if d <= CHANNEL_HALF_BINS:
+                chan += p[b, c]
+                n_chan += 1
+                if d <= 1:
+                    core += p[b, c]
+                    n_core += 1
+            elif RING[0] <= d <= RING[1]:
+                ring += p[b, c] - f
+                n_ring += 1
+            elif d > RING[1] and p[b, c] > second:
+                second = p[b, c]
+        noise = f * n_chan
+        s = chan - noise
+        signal[b] = s
+        ratio = s / noise if (s > 0 and noise > 0) else 0.0
+        snr[b] = 10 * np.log10(ratio) if ratio > 0 else -np.inf
+        if ratio < snr_min_ratio:
+            code[b] = LOW_SNR
+            continue
+        # narrow: the ring just outside the channel holds little power above the floor, and
+        # the channel's power sits in the Hann main lobe (peak bin and neighbours). Both allow
+        # for the noise: 3 sigma of the bins' own noise (1/sqrt(segments) of the floor per bin)
+        # and of the floor's estimate (about 0.2/sqrt(segments) of it)
+        ring_tol = u * f * (np.sqrt(n_ring) + 0.2 * n_ring)
+        n_side = n_chan - n_core
+        core_tol = u * f * (np.sqrt(n_side) + 0.2 * n_side)
+        if ring > RING_MAX * s + ring_tol or s - (core - n_core * f) > (1 - CORE_MIN) * s + core_tol:
+            code[b] = WIDE
+            continue
+        # one tone: no second peak close in height away from the first
+        if second > p[b, k] * 10 ** (-SECOND_PEAK_DB / 10):
+            code[b] = TWO_TONES
+            continue
+        code[b] = OK
+        if n_seg < 2 * QUARTERS:
+            continue
+        # stable: a CW tone's main-lobe power varies from segment to segment only by what the
+        # noise adds (var ~ 2 S N + 3 N^2); keying (OOK, one tone of an FSK pair) or a burst
+        # far more. From successive differences (a slow change of level is no keying) and
+        # their median scaled to a variance (one odd segment does not count either).
+        lo, hi = max(k - 1, 0), min(k + 1, width - 1)
+        cs = np.empty(n_seg)
+        for g in range(n_seg):
+            acc = 0.0
+            for c in range(lo, hi + 1):
+                acc += P[g, b, c]
+            cs[g] = acc - (hi - lo + 1) * f
+        s_core = max(cs.mean(), 0.0)
+        d2 = np.sort((cs[1:] - cs[:-1]) ** 2)
+        jitter = 0.5 * d2[d2.size // 2] / 0.455
+        expected = 2 * s_core * f + 3 * f * f
+        varies = jitter > 8 * expected + (STABLE_SHARE * s_core) ** 2
+        # and in each quarter of the reading the peak stays within a bin of the reading's
+        m = n_seg // QUARTERS
+        moved = False
+        for q in range(QUARTERS):
+            best, arg = -1.0, 0
+            for c in range(width):
+                acc = 0.0
+                for g in range(q * m, (q + 1) * m):
+                    acc += P[g, b, c]
+                if acc > best:
+                    best, arg = acc, c
+            if abs(arg - k) > 1:
+                moved = True
+        if varies or moved:
+            code[b] = UNSTABLE
+    return signal, snr, code
