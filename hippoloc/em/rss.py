@@ -154,7 +154,7 @@ class RssExtractor:
         if per_segment:
             # each beacon window's bins of each segment, squared straight into place; the mean
             # follows from them (only the windows' bins: no squares of the gaps between them)
-            starts = [runs[r][0] + o for r, o in where]
+            starts = np.array([runs[r][0] + o for r, o in where], np.int64)
             per = np.empty((n_seg, len(starts), width), np.float32)
         else:
             acc = [np.zeros(b - a, np.float64) for a, b in runs]
@@ -167,11 +167,7 @@ class RssExtractor:
             np.multiply(chunk, self._window_iq, out=buf)
             spec = scipy.fft.fft(buf.view(np.complex64), axis=1, overwrite_x=True, workers=1)
             if per_segment:
-                for k, lo in enumerate(starts):
-                    part = spec[:, lo:lo + width]
-                    out = per[s:s + c, k]
-                    np.multiply(part.real, part.real, out=out)
-                    out += part.imag * part.imag
+                _square_windows(spec, starts, width, per[s:s + c])
             else:
                 for (lo, hi), a in zip(runs, acc):
                     part = spec[:, lo:hi]
@@ -216,6 +212,17 @@ class RssExtractor:
 
 OK, LOW_SNR, WIDE, TWO_TONES, UNSTABLE, CLIPPED = range(6)
 REASONS = ("ok", "low snr", "wide", "two tones", "unstable", "clipped")
+
+
+@njit(cache=True)
+def _square_windows(spec, starts, width, out):
+    """|spec|^2 of each window's bins, segment by segment, into out (segments, N, width)."""
+    for g in range(spec.shape[0]):
+        for k in range(starts.size):
+            lo = starts[k]
+            for c in range(width):
+                z = spec[g, lo + c]
+                out[g, k, c] = z.real * z.real + z.imag * z.imag
 
 
 @njit(cache=True)
