@@ -33,6 +33,8 @@ EXAMPLES = {
     "command": ("example:\n  hippoloc vehicle-sim --listen udpin:127.0.0.1:14550 &\n"
                 "  hippoloc command hippoloc/examples/mission.toml --mavlink udpout:127.0.0.1:14550"),
     "check": "example:\n  hippoloc check my-tank.toml\n  hippoloc check datasets/em-rectangle-inside",
+    "rss": "example:\n  hippoloc rss datasets/em-rectangle-inside --out rss.csv",
+    "spectrum": "example:\n  hippoloc spectrum datasets/em-rectangle-inside --plot waterfall.png",
     "explore": ("example:\n  hippoloc explore run hippoloc/examples/scenarios/thesis-table-4.1.toml --plot run.png\n"
                 "  hippoloc explore campaign hippoloc/examples/scenarios/thesis-table-4.1.toml --runs 100 "
                 "--controllers pi,random,lawnmower,greedy --out campaign --plot fig4.7.png"),
@@ -367,6 +369,21 @@ def _parser() -> argparse.ArgumentParser:
     ec.add_argument("--plot", type=Path, help="median and IQR of the total variance over time (Fig. 4.7)")
     ec.add_argument("--progress", action="store_true", default=None, help="show a progress bar")
 
+    rs = sub.add_parser("rss", help="RSS per reading and beacon, with why each is valid or not",
+                        description="Read a dataset's I/Q as replay does and write one row per "
+                                    "reading and beacon: t_s, beacon, rss_db, snr_db, offset_hz, "
+                                    "valid, reason (ok, low snr, wide, two tones, unstable, "
+                                    "clipped; docs/em.md).",
+                        epilog=EXAMPLES["rss"], formatter_class=fmt)
+    rs.add_argument("dataset", type=Path, help="dataset directory with [iq]")
+    rs.add_argument("--out", type=Path, required=True, help="CSV to write")
+    sp = sub.add_parser("spectrum", help="waterfall and mean spectrum of the band, beacons marked",
+                        description="The band over time (one row per reading) and its mean, with "
+                                    "each beacon's search window shaded and channel marked.",
+                        epilog=EXAMPLES["spectrum"], formatter_class=fmt)
+    sp.add_argument("dataset", type=Path, help="dataset directory with [iq]")
+    sp.add_argument("--plot", type=Path, required=True, help="figure to write (.png, .pdf, .svg)")
+    sp.add_argument("--fft-size", type=int, default=1024, help="bins across the band (default 1024)")
     ck = sub.add_parser("check", help="validate a tank config or a dataset",
                         description="Load and validate a tank config (TOML) or a dataset "
                                     "directory and print what it holds.",
@@ -379,6 +396,7 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         return {"simulate": _simulate, "replay": _replay, "crlb": _crlb, "check": _check,
+                "rss": _rss, "spectrum": _spectrum,
                 "calibrate": _calibrate, "burst": _burst, "localize": _localize,
                 "vehicle-sim": _vehicle_sim, "command": _command, "track": _track,
                 "follow": _follow, "explore": _explore}[args.command](args)
@@ -932,6 +950,54 @@ def _crlb(args) -> int:
         plot_crlb_map(args.plot, tank.tank.size_m, np.column_stack([hull, np.zeros(len(hull))]), xs, ys, m,
                       f"CRLB of {what}, depth {z:g} m")
         print(f"wrote {args.plot}")
+    return 0
+
+
+def _dataset_output(ds, out: Path, flag: str) -> None:
+    """An output may not be a directory, nor a file of the dataset it is made from."""
+    if out.is_dir():
+        raise HippolocError(f"{flag}: is a directory, give a file name", out)
+    if out.exists() and out.resolve().parent == Path(ds.manifest_path).resolve().parent:
+        raise HippolocError(f"{flag}: would overwrite a file of the dataset itself", out)
+
+
+def _rss(args) -> int:
+    from .dataset import load_dataset
+    from .em.survey import rss_rows, write_rss_csv
+    from .progress import Progress
+
+    ds = load_dataset(args.dataset)
+    _dataset_output(ds, args.out, "--out")
+    bar = Progress(f"rss {ds.name}")
+    counts = write_rss_csv(args.out, rss_rows(ds, bar))
+    bar.close()
+    print(f"wrote {args.out}")
+    for bid in ds.tank.em.ids:
+        mine = {r: n for (b, r), n in counts.items() if b == bid}
+        total = sum(mine.values())
+        parts = ", ".join(f"{r} {n}" for r, n in sorted(mine.items(), key=lambda kv: -kv[1]))
+        print(f"{bid}: {mine.get('ok', 0)} of {total} readings valid ({parts})")
+    return 0
+
+
+def _spectrum(args) -> int:
+    from .dataset import load_dataset
+    from .em.survey import beacon_bands, waterfall
+    from .plots import plot_spectrum
+    from .progress import Progress
+
+    if args.fft_size < 64 or args.fft_size > 65536 or args.fft_size & (args.fft_size - 1):
+        raise HippolocError(f"--fft-size must be a power of two from 64 to 65536, got {args.fft_size}")
+    if args.plot.suffix.lower() not in (".png", ".pdf", ".svg"):
+        raise HippolocError("--plot: give a .png, .pdf or .svg file", args.plot)
+    ds = load_dataset(args.dataset)
+    _dataset_output(ds, args.plot, "--plot")
+    bar = Progress(f"spectrum {ds.name}")
+    t, f, power = waterfall(ds, args.fft_size, progress=bar)
+    bar.close()
+    plot_spectrum(args.plot, t, f, power, beacon_bands(ds, (f[1] - f[0]) * f.size),
+                  f"{ds.name}: {len(t)} rows over {t[-1] - t[0]:.1f} s")
+    print(f"wrote {args.plot}")
     return 0
 
 

@@ -110,3 +110,29 @@ def plot_calibration(path, result, tank) -> None:
     fig.tight_layout()
     _save(fig, path)
     plt.close(fig)
+
+
+def plot_spectrum(path, t_s, f_hz, power_db, bands, title: str) -> None:
+    """Waterfall (time down, frequency across) over the mean spectrum, with each beacon's
+    search window (shaded) and channel (lines) marked."""
+    plt = _pyplot()
+    fig, (ax_w, ax_m) = plt.subplots(2, 1, figsize=(10, 8), sharex=True,
+                                     gridspec_kw={"height_ratios": [3, 1]})
+    f_mhz = f_hz / 1e6
+    lo, hi = np.percentile(power_db, [5, 99.9])
+    ax_w.imshow(power_db, aspect="auto", origin="upper", cmap="viridis", vmin=lo, vmax=hi,
+                extent=(f_mhz[0], f_mhz[-1], t_s[-1], t_s[0]), interpolation="nearest")
+    ax_w.set_ylabel("time (s)")
+    ax_w.set_title(title)
+    mean = 10 * np.log10(np.mean(10 ** (power_db / 10), axis=0))
+    ax_m.plot(f_mhz, mean, lw=0.7, color="k")
+    ax_m.set_xlabel("frequency (MHz)")
+    ax_m.set_ylabel("mean power (dBFS/bin)")
+    for bid, f0, chan, window in bands:
+        for ax in (ax_w, ax_m):
+            ax.axvspan((f0 - window) / 1e6, (f0 + window) / 1e6, color="tab:orange", alpha=0.12)
+            ax.axvline((f0 - chan) / 1e6, color="tab:red", lw=0.6)
+            ax.axvline((f0 + chan) / 1e6, color="tab:red", lw=0.6)
+        ax_m.annotate(bid, (f0 / 1e6, mean.max()), ha="center", va="bottom", fontsize=8)
+    _save(fig, Path(path))
+    plt.close(fig)

@@ -95,3 +95,36 @@ def test_the_floor_is_not_lifted_by_a_wide_burst_in_the_history(tmp_path, seed):
     before = np.median([r.snr_db[0] for r in rs if r.t_s < 0.75])
     while_wide = np.median([r.snr_db[0] for r in during])
     assert abs(before - while_wide) < 1.0, (before, while_wide)
+
+
+def test_rss_and_spectrum_commands(tmp_path, capsys):
+    from hippoloc.cli import main
+
+    d = tmp_path / "ds"
+    make_capture(d, 1.0, BEACONS, [-30, None, -40, -45], fsk=[Fsk(434.05e6 + 10e3, -35, [(0, 1)])], seed=7)
+    shutil.copy(BUNDLED / "tank.toml", d / "tank.toml")
+    out = tmp_path / "rss.csv"
+    assert main(["rss", str(d), "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "B2: 0 of 20 readings valid" in text and "B1: 20 of 20 readings valid" in text
+    lines = out.read_text().splitlines()
+    assert lines[0] == "t_s,beacon,rss_db,snr_db,offset_hz,valid,reason"
+    b2 = [l.split(",") for l in lines[1:] if l.split(",")[1] == "B2"]
+    assert len(b2) == 20 and all(r[2] == "" and r[5] == "0" and r[6] in ("wide", "two tones") for r in b2)
+    b1 = [l.split(",") for l in lines[1:] if l.split(",")[1] == "B1"]
+    assert all(r[5] == "1" and abs(float(r[2]) + 30) < 1.5 and abs(float(r[4]) - 2.7e3) < 1.1e3 for r in b1)
+    png = tmp_path / "wf.png"
+    assert main(["spectrum", str(d), "--plot", str(png)]) == 0
+    assert png.stat().st_size > 10_000
+    # bad inputs: one line each, nothing written
+    for args, msg in [(["rss", str(d), "--out", str(tmp_path)], "is a directory"),
+                      (["rss", str(d), "--out", str(d / "tank.toml")], "the dataset itself"),
+                      (["spectrum", str(d), "--plot", str(tmp_path / "x.xyz")], ".png, .pdf or .svg"),
+                      (["spectrum", str(d), "--plot", str(png), "--fft-size", "1000"], "power of two"),
+                      (["rss", str(BUNDLED.parent / "acoustic-reverb-water"), "--out", str(tmp_path / "a.csv")],
+                       "no I/Q")]:
+        capsys.readouterr()
+        assert main(args) == 2, args
+        err = capsys.readouterr().err
+        assert msg in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "a.csv").exists() and not (tmp_path / "x.xyz").exists()
