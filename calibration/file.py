@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import tomli_w
 
 from ..atomic import write_text_atomic
@@ -44,6 +45,27 @@ class RangeCalibration:
     provenance: dict = field(default_factory=dict, compare=False)
     sound_speed_m_per_s: float | None = None
     sound_speed_se_m_per_s: float | None = None
+    receiver_gain_db: float | None = None      # the tuner gain the EM data was recorded at
+
+    def at_gain(self, gain_db: float, path: Path | None = None) -> "RangeCalibration":
+        """The calibration for readings made at another receiver gain: Gamma (dB full scale)
+        moves by the difference of the tuner steps actually set (em.tuner); without a recorded
+        gain the calibration is taken as it is."""
+        from dataclasses import replace
+
+        from hippoloc.em.tuner import tuner_gain_db
+
+        if self.receiver_gain_db is None or not self.beacons:
+            return self
+        try:
+            delta = (tuner_gain_db(gain_db, what="the recording's gain")
+                     - tuner_gain_db(self.receiver_gain_db, what="the calibration's receiver_gain_db"))
+        except HippolocError as exc:
+            raise HippolocError(str(exc), path) from None
+        if delta == 0:
+            return self
+        return replace(self, beacons=tuple(replace(b, gamma_db=b.gamma_db + delta) for b in self.beacons),
+                       receiver_gain_db=gain_db)
 
     def for_ids(self, ids, path: Path | None = None) -> tuple[BeaconRangeModel, ...]:
         """The beacon models in the order of ``ids``; a missing beacon is an error."""
@@ -75,6 +97,9 @@ def load_calibration(path: str | Path) -> RangeCalibration:
         if not 100 < speed < 2500:
             raise ac.error("sound_speed_m_per_s", f"{speed} m/s is not a speed of sound in air or water")
         ac.finish()
+    gain = top.get("receiver_gain_db", "float", None)
+    if gain is not None and not (np.isfinite(gain) and -5 <= gain <= 60):
+        raise top.error("receiver_gain_db", f"{gain} dB is no RTL-SDR tuner gain (0..50 dB)")
     beacons = []
     seen = set()
     for b in top.tables("beacons", required=speed is None):
@@ -100,12 +125,14 @@ def load_calibration(path: str | Path) -> RangeCalibration:
     top.finish()
     if not beacons and speed is None:
         raise HippolocError("no [[beacons]] in calibration file", path)
-    return RangeCalibration(tuple(beacons), provenance, speed, speed_se)
+    return RangeCalibration(tuple(beacons), provenance, speed, speed_se, gain)
 
 
 def calibration_to_toml(cal: RangeCalibration, extra: dict[str, dict] | None = None) -> str:
     """TOML text for ``cal``; ``extra[id]`` adds ``fit_*`` statistics to a beacon's table."""
     doc: dict = {"format_version": FORMAT_VERSION}
+    if cal.receiver_gain_db is not None:
+        doc["receiver_gain_db"] = cal.receiver_gain_db
     if cal.provenance:
         doc["provenance"] = dict(cal.provenance)
     if cal.sound_speed_m_per_s is not None:

@@ -624,7 +624,10 @@ def _calibrate(args) -> int:
                                     for f in result.fits}})
         if ds.true_model_path is not None:
             summary.update(z_scores(result, ds.true_model_path))
-        cal = result.range_calibration(ds.name)
+        from dataclasses import replace
+
+        # the gain it was made at: a replay at another gain moves Gamma by the tuner steps
+        cal = replace(result.range_calibration(ds.name), receiver_gain_db=ds.recording_gain_db())
     if ds.audio is not None:
         from dataclasses import replace
 

@@ -25,6 +25,7 @@ class IQEntry:
     sample_rate_hz: float | None = None
     center_frequency_hz: float | None = None
     start_s: float = 0.0
+    gain_db: float | None = None    # the tuner gain it was recorded at; default [em.receiver]
 
     def open(self) -> IQRecording:
         if self.format == "sigmf":
@@ -107,6 +108,12 @@ class Dataset:
 
         return gen(), (lambda: rec.duration_s)
 
+    def recording_gain_db(self) -> float | None:
+        """The receiver gain of the EM data: the manifest's [iq] gain_db, else the tank's."""
+        if self.iq is not None and self.iq.gain_db is not None:
+            return self.iq.gain_db
+        return self.tank.em.receiver.gain_db if self.tank.em is not None else None
+
     def calibration(self) -> RangeCalibration | None:
         return None if self.calibration_path is None else load_calibration(self.calibration_path)
 
@@ -128,11 +135,14 @@ def load_dataset(directory: str | Path) -> Dataset:
     if t is not None:
         path = t.existing_path("path")
         fmt = t.get("format", "str", "cu8" if path.name.endswith(".cu8") else "sigmf")
+        gain = t.get("gain_db", "float", None)
+        if gain is not None and not (np.isfinite(gain) and -5 <= gain <= 60):
+            raise t.error("gain_db", f"{gain} dB is no RTL-SDR tuner gain (0..50 dB)")
         if fmt == "cu8":
             iq = IQEntry(path, "cu8", t.get("sample_rate_hz", "float"),
-                         t.get("center_frequency_hz", "float"), t.get("start_s", "float", 0.0))
+                         t.get("center_frequency_hz", "float"), t.get("start_s", "float", 0.0), gain)
         elif fmt == "sigmf":
-            iq = IQEntry(path, "sigmf")
+            iq = IQEntry(path, "sigmf", gain_db=gain)
         else:
             raise t.error("format", f"{fmt!r} is not a known I/Q format (expected 'sigmf' or 'cu8')")
         t.finish()

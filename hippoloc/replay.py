@@ -83,6 +83,8 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
                     max_components=max(n_em, 1), process=process)
     cal_path = calibration_path or ds.calibration_path
     cal = load_calibration(cal_path) if cal_path else None
+    if cal is not None and has_em and ds.recording_gain_db() is not None:
+        cal = cal.at_gain(ds.recording_gain_db(), cal_path)
     depth = ds.depth()          # read (and so checked) even when a 2-D replay does not use it
     sources, durations = [], []
     rss_model = None

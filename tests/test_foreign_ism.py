@@ -128,3 +128,50 @@ def test_rss_and_spectrum_commands(tmp_path, capsys):
         err = capsys.readouterr().err
         assert msg in err and len(err.strip().splitlines()) == 1, err
     assert not (tmp_path / "a.csv").exists() and not (tmp_path / "x.xyz").exists()
+
+
+def _gain_dataset(d, recorded_gain_db, manifest_gain_db, cal_gain_db=20.0):
+    """A static receiver at (2.2, 1.0) whose beacons read the calibration's model RSS, the
+    capture made at ``recorded_gain_db`` (so RSS higher by the tuner steps' difference), the
+    manifest saying ``manifest_gain_db``."""
+    from hippoloc.calibration.file import load_calibration, write_calibration
+    from hippoloc.em.model import RssModel
+    from hippoloc.em.tuner import tuner_gain_db
+    import dataclasses
+
+    cal = dataclasses.replace(load_calibration(BUNDLED / "true-model.toml"), receiver_gain_db=cal_gain_db)
+    model = RssModel.from_config(TANK.em, TANK.water, cal, dims=2, plane_z_m=0.4)
+    levels = model.h(np.array([2.2, 1.0])) + tuner_gain_db(recorded_gain_db) - tuner_gain_db(cal_gain_db)
+    make_capture(d, 2.0, BEACONS, list(levels), noise_dbfs=-75, seed=8,
+                 extra_manifest='calibration = "cal.toml"', iq_extra=f"gain_db = {manifest_gain_db}")
+    shutil.copy(BUNDLED / "tank.toml", d / "tank.toml")
+    write_calibration(d / "cal.toml", cal)
+    (d / "truth.csv").write_text("t_s,x_m,y_m,z_m\n0,2.2,1.0,0.4\n2,2.2,1.0,0.4\n")
+    text = (d / "dataset.toml").read_text()
+    (d / "dataset.toml").write_text(text.replace("[estimation]", '[ground_truth]\npath = "truth.csv"\n\n[estimation]'))
+    return d
+
+
+def test_a_replay_at_another_gain_is_compensated(tmp_path, capsys):
+    """Calibrated at 20 dB (the R820T runs 20.7), recorded at 30 dB (29.7): the RSS are 9 dB
+    higher. With the gain in the manifest the calibration's Gamma moves by the tuner steps and
+    the position is right; told the wrong gain, it is not."""
+    from hippoloc.cli import main
+    from hippoloc.replay import summarize
+
+    right = load_dataset(_gain_dataset(tmp_path / "a", 30.0, 30.0))
+    wrong = load_dataset(_gain_dataset(tmp_path / "b", 30.0, 20.0))
+    s_right = summarize(replay(right), right.truth())
+    s_wrong = summarize(replay(wrong), wrong.truth())
+    assert s_right["rmse_m"] < 0.05, s_right
+    assert s_wrong["rmse_m"] > 4 * s_right["rmse_m"], (s_wrong["rmse_m"], s_right["rmse_m"])
+    # a gain no tuner has: one line
+    bad = _gain_dataset(tmp_path / "c", 30.0, 80.0)
+    assert main(["replay", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "gain_db" in err and len(err.strip().splitlines()) == 1
+    bad = _gain_dataset(tmp_path / "d", 30.0, 30.0)
+    text = (bad / "cal.toml").read_text().replace("receiver_gain_db = 20.0", "receiver_gain_db = 45.0e3")
+    (bad / "cal.toml").write_text(text)
+    assert main(["replay", str(bad)]) == 2
+    assert "receiver_gain_db" in capsys.readouterr().err

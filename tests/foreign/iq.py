@@ -42,7 +42,7 @@ def _gate(t, bursts):
 
 def make_capture(out: Path, duration_s: float, beacons_hz, beacon_dbfs, *, fsk=(), ook=(),
                  noise_dbfs: float = -55.0, tuner_offset_hz: float = 2.7e3, seed: int = 0,
-                 extra_manifest: str = "") -> Path:
+                 extra_manifest: str = "", iq_extra: str = "") -> Path:
     """Write ``out/capture.cu8`` (and ``dataset.toml`` pointing at ``tank.toml``, which the
     caller provides). ``beacon_dbfs``: per beacon, None for a beacon that is off."""
     out = Path(out)
@@ -83,6 +83,7 @@ tank = "tank.toml"
 path = "capture.cu8"
 sample_rate_hz = {FS}
 center_frequency_hz = {FC}
+{iq_extra}
 
 [estimation]
 dimensions = 2
