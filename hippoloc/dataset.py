@@ -110,12 +110,58 @@ class Dataset:
 
     def recording_gain_db(self) -> float | None:
         """The receiver gain of the EM data: the manifest's [iq] gain_db, else the tank's."""
-        if self.iq is not None and self.iq.gain_db is not None:
-            return self.iq.gain_db
+        gain = getattr(self.iq, "gain_db", None)      # a live input runs at the tank's gain
+        if gain is not None:
+            return gain
         return self.tank.em.receiver.gain_db if self.tank.em is not None else None
 
     def calibration(self) -> RangeCalibration | None:
         return None if self.calibration_path is None else load_calibration(self.calibration_path)
+
+
+def _plausible_rate(fs: float, where: str, path) -> None:
+    if not np.isfinite(fs) or fs <= 0:
+        raise HippolocError(f"{where}: {fs} Hz, must be > 0", path)
+    if fs < 200e3:
+        hint = f" ({fs:g} looks like kHz: {fs * 1e3:.0f} Hz?)" if 200 <= fs <= 3500 else ""
+        raise HippolocError(f"{where}: {fs:g} Hz is below any RTL-SDR rate (225 kHz to 3.2 MHz){hint}", path)
+    if fs > 3.5e6:
+        raise HippolocError(f"{where}: {fs:g} Hz is above any RTL-SDR rate (225 kHz to 3.2 MHz)", path)
+
+
+def _plausible_centre(fc: float, where: str, path) -> None:
+    if not np.isfinite(fc) or not 20e6 <= fc <= 2e9:
+        hint = ""
+        if 20 <= fc <= 2000:
+            hint = f" ({fc:g} looks like MHz: {fc * 1e6:.0f} Hz?)"
+        elif 20e3 <= fc <= 2e6:
+            hint = f" ({fc:g} looks like kHz: {fc * 1e3:.0f} Hz?)"
+        raise HippolocError(f"{where}: {fc:g} Hz is outside an RTL-SDR's 24 MHz to 1.8 GHz{hint}", path)
+
+
+def _check_iq_against_tank(iq: IQEntry, tank, manifest: Path) -> None:
+    """The recording's rate and centre are plausible and are the tank's receiver's: the beacons'
+    channels are placed from the tank config, so a recording made elsewhere in the band would be
+    read in the wrong bins (one line naming both values)."""
+    if iq.format == "cu8":
+        _plausible_rate(iq.sample_rate_hz, "iq.sample_rate_hz", manifest)
+        _plausible_centre(iq.center_frequency_hz, "iq.center_frequency_hz", manifest)
+        fs, centres, where = iq.sample_rate_hz, {iq.center_frequency_hz}, manifest
+    else:
+        rec = iq.open()
+        fs, centres, where = rec.sample_rate_hz, {c.center_frequency_hz for c in rec.captures}, iq.path
+        _plausible_rate(fs, "core:sample_rate", where)
+        for fc in centres:
+            _plausible_centre(fc, "core:frequency", where)
+    rx = tank.em.receiver
+    if abs(fs - rx.sample_rate_hz) > 1.0:
+        raise HippolocError(f"recorded at {fs:g} Hz but the tank's em.receiver.sample_rate_hz is "
+                            f"{rx.sample_rate_hz:g}: record and configure the same rate", where)
+    for fc in sorted(centres):
+        if abs(fc - rx.center_frequency_hz) > 1.0:
+            raise HippolocError(f"recorded at a centre of {fc / 1e6:.6f} MHz but the tank's "
+                                f"em.receiver.center_frequency_hz is {rx.center_frequency_hz / 1e6:.6f} "
+                                "MHz: the beacons' channels would be read in the wrong bins", where)
 
 
 def load_dataset(directory: str | Path) -> Dataset:
@@ -148,6 +194,7 @@ def load_dataset(directory: str | Path) -> Dataset:
         t.finish()
         if tank.em is None:
             raise HippolocError("the dataset has I/Q but its tank config has no [em] section", manifest)
+        _check_iq_against_tank(iq, tank, manifest)
 
     rss_path = None
     r = top.table("rss", required=False)
@@ -165,7 +212,12 @@ def load_dataset(directory: str | Path) -> Dataset:
         path = a.existing_path("path")
         fs = a.get("sample_rate_hz", "float")
         if fs <= 0:
-            raise a.error("sample_rate_hz", "must be > 0")
+            raise a.error("sample_rate_hz", f"{fs:g} Hz, must be > 0")
+        if fs < 4000:
+            raise a.error("sample_rate_hz", f"{fs:g} Hz is no audio rate"
+                          + (f" ({fs:g} looks like kHz: {fs * 1e3:.0f} Hz?)" if fs >= 8 else ""))
+        if fs > 1e6:
+            raise a.error("sample_rate_hz", f"{fs:g} Hz is above any sound card's rate")
         medium = a.get("medium", "str", "water")
         if medium not in ("water", "air"):
             raise a.error("medium", f"expected 'water' or 'air', got {medium!r}")

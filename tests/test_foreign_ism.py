@@ -175,3 +175,42 @@ def test_a_replay_at_another_gain_is_compensated(tmp_path, capsys):
     (bad / "cal.toml").write_text(text)
     assert main(["replay", str(bad)]) == 2
     assert "receiver_gain_db" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("key,value,msg", [
+    ("sample_rate_hz", "0", "must be > 0"),
+    ("sample_rate_hz", "-2048000", "must be > 0"),
+    ("sample_rate_hz", "2048", "looks like kHz"),
+    ("sample_rate_hz", "1024000", "em.receiver.sample_rate_hz is 2.048e+06"),
+    ("center_frequency_hz", "433.75", "looks like MHz"),
+    ("center_frequency_hz", "433750", "looks like kHz"),
+    ("center_frequency_hz", "434.2e6", "434.200000 MHz but the tank's em.receiver.center_frequency_hz is 433.750000"),
+])
+def test_a_recording_that_does_not_match_the_tank_is_one_line(tmp_path, capsys, key, value, msg):
+    """Before: ZeroDivisionError, 'generator raised StopIteration', ValueError tracebacks, or
+    exit 0 with the beacons read in the wrong bins."""
+    import re
+
+    from hippoloc.cli import main
+
+    d = make_capture(tmp_path, 0.2, BEACONS, [-30, -35, -40, -45], seed=9)
+    shutil.copy(BUNDLED / "tank.toml", d / "tank.toml")
+    text = (d / "dataset.toml").read_text()
+    (d / "dataset.toml").write_text(re.sub(rf"{key} = .*", f"{key} = {value}", text))
+    assert main(["replay", str(d)]) == 2
+    err = capsys.readouterr().err
+    assert msg in err and len(err.strip().splitlines()) == 1, err
+
+
+@pytest.mark.parametrize("value,msg", [("0", "must be > 0"), ("117", "looks like kHz"), ("5e7", "above")])
+def test_an_audio_rate_by_mistake_is_one_line(tmp_path, value, msg):
+    import re
+
+    from foreign.acoustic import make_recording
+    from hippoloc.errors import HippolocError
+
+    make_recording(tmp_path, duration_s=0.5, seed=1)
+    text = (tmp_path / "dataset.toml").read_text()
+    (tmp_path / "dataset.toml").write_text(re.sub(r"sample_rate_hz = .*", f"sample_rate_hz = {value}", text))
+    with pytest.raises(HippolocError, match=msg):
+        load_dataset(tmp_path)
