@@ -164,6 +164,10 @@ def _parser() -> argparse.ArgumentParser:
                     help="acoustic without audio.first_beacon: roughly where the receiver starts (m), "
                          "to tell which beacon sends first when the layout is symmetric")
     rp.add_argument("--seed", type=int, default=0, help="particle filter seed (default 0)")
+    rp.add_argument("--smooth", action="store_true",
+                    help="offline Rauch-Tung-Striebel smoothing of the estimates (random-walk "
+                         "model; on the PF's mean and covariance); the summary and --out are "
+                         "then the smoothed ones, filter_rmse_m the filter's")
     rp.add_argument("--strict", action="store_true",
                     help="fail (exit 2, nothing written) on any warning: fewer than half the "
                          "readings used, a configured burst not found in the recording")
@@ -506,11 +510,22 @@ def _replay(args) -> int:
     process = args.process_model.replace("-", "_")
     if process == "constant_velocity" and args.method != "ekf":
         raise HippolocError("--process-model constant-velocity works with --method ekf only")
+    if args.smooth and process != "random_walk":
+        raise HippolocError("--smooth: the smoother has the random-walk process model only; "
+                            "drop --process-model constant-velocity")
     result = replay(ds, args.method, args.dims, args.calibration, args.process_noise,
                     args.particles, args.seed, progress=bar, tdoa_settings=tdoa,
                     surface_echo=args.surface_echo, start_near=args.start_near, process=process)
     bar.close()
-    summary = {"dataset": ds.name, "method": args.method, **summarize(result, truth)}
+    filtered = summarize(result, truth)
+    if args.smooth:
+        from .replay import smoothed
+
+        result = smoothed(result)
+    summary = {"dataset": ds.name, "method": args.method, "smoothed": bool(args.smooth),
+               **summarize(result, truth)}
+    if args.smooth and "rmse_m" in filtered:
+        summary["filter_rmse_m"] = filtered["rmse_m"]
     from .acoustic.bursts import BURST_MATCH_MIN
 
     warnings = []

@@ -36,6 +36,9 @@ class ReplayResult:
     tdoa_sigma_s: float | None = None
     depth_sigma_m: float | None = None   # set when depth was fused (3-D)
     acoustic: dict | None = None
+    q_m2_per_s: float | None = None      # the process noise the filter ran with
+    process: str = "random_walk"
+    segments: list = field(default_factory=list)   # per estimate: filter restarts before it
 
     def arrays(self):
         t = np.array([e.t_s for e in self.estimates])
@@ -172,7 +175,7 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
     if depth is not None and dims == 3 and depth_model is not None:
         sources.append(((float(t), 2, "depth", d) for t, d in zip(depth["t_s"], depth["depth_m"])))
 
-    estimates, clipped = [], 0
+    estimates, clipped, segments = [], 0, []
     merged = merge(*sources) if merge is not None else heapq.merge(*sources, key=lambda e: (e[0], e[1]))
     for t_s, _, kind, payload in merged:
         if pace is not None:
@@ -197,6 +200,7 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
             est = loc.add_tdoa(t_s, tdoa_model.pair(i, j, m.sigma_s), m.tau_s + skew(m))
         if est is not None:
             estimates.append(est)
+            segments.append(loc.counters.restarts)
             if on_estimate is not None:
                 on_estimate(est)
             if acoustic is not None:
@@ -234,7 +238,26 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
     return ReplayResult(estimates, loc.counters, dims, max(d() for d in durations), clipped,
                         rss_model, tdoa_model, sorted(pairs_seen),
                         float(np.median(sigmas)) if sigmas else None,
-                        ds.depth_sigma_m if (depth is not None and dims == 3) else None, acoustic)
+                        ds.depth_sigma_m if (depth is not None and dims == 3) else None, acoustic,
+                        q_m2_per_s, process, segments)
+
+
+def smoothed(result: ReplayResult) -> ReplayResult:
+    """The replay with its estimates smoothed (estimation/smoother.py; random-walk model)."""
+    from dataclasses import replace
+
+    from .errors import HippolocError
+    from .estimation.smoother import rts_random_walk
+
+    if result.process != "random_walk":
+        raise HippolocError("--smooth: the smoother has the random-walk process model only; "
+                            "drop --process-model constant-velocity")
+    if not result.estimates:
+        return result
+    t, x, P = result.arrays()
+    xs, Ps = rts_random_walk(t, x, P, result.q_m2_per_s, np.asarray(result.segments))
+    est = [replace(e, x=xs[k], P=Ps[k]) for k, e in enumerate(result.estimates)]
+    return replace(result, estimates=est)
 
 
 def summarize(result: ReplayResult, truth: dict | None) -> dict:

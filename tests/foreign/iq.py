@@ -44,20 +44,23 @@ def make_capture(out: Path, duration_s: float, beacons_hz, beacon_dbfs, *, fsk=(
                  noise_dbfs: float = -55.0, tuner_offset_hz: float = 2.7e3, seed: int = 0,
                  extra_manifest: str = "", iq_extra: str = "") -> Path:
     """Write ``out/capture.cu8`` (and ``dataset.toml`` pointing at ``tank.toml``, which the
-    caller provides). ``beacon_dbfs``: per beacon, None for a beacon that is off."""
+    caller provides). ``beacon_dbfs``: per beacon, None for a beacon that is off, a level in
+    dBFS, or ``f(t, beacon)`` giving the level per sample."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
     n = int(duration_s * FS)
     t = np.arange(n) / FS
     x = np.zeros(n, np.complex128)
-    for f, lvl in zip(beacons_hz, beacon_dbfs):
+    for b, (f, lvl) in enumerate(zip(beacons_hz, beacon_dbfs)):
         if lvl is None:
             continue
         # phase accumulator with a random-walk phase noise (a crystal oscillator, ~1 Hz wide)
         phase = 2 * np.pi * (f - FC + tuner_offset_hz) * t
         phase += np.cumsum(rng.standard_normal(n)) * np.sqrt(2 * np.pi * 1.0 / FS)
-        x += 10 ** (lvl / 20) * np.exp(1j * (phase + rng.uniform(0, 2 * np.pi)))
+        # a level in dBFS, or a function of time giving it per sample (a moving receiver)
+        level = lvl(t, b) if callable(lvl) else lvl
+        x += 10 ** (np.asarray(level) / 20) * np.exp(1j * (phase + rng.uniform(0, 2 * np.pi)))
     for d in fsk:
         bits = rng.integers(0, 2, int(duration_s * d.baud) + 2)
         sym = bits[(t * d.baud).astype(int)] * 2 - 1
@@ -90,3 +93,52 @@ dimensions = 2
 plane_depth_m = 0.4
 """)
     return out
+
+
+def moving_receiver_dataset(d, seconds: float = 20.0, seed: int = 0) -> Path:
+    """A receiver driven round a rectangle at 0.12 m/s in the bundled tank: beacon levels from
+    the bundled calibration's URSM along the path (not hippoloc's simulator) with slow
+    log-normal fading (an AR(1) in dB: 1.5 dB, 0.3 s), a continuous capture, truth at 20 Hz."""
+    import shutil
+
+    from hippoloc.calibration.file import load_calibration, write_calibration
+    from hippoloc.config import load_tank_config
+    from hippoloc.em.model import RssModel
+
+    d = Path(d)
+    bundled = Path(__file__).resolve().parents[2] / "datasets" / "em-rectangle-inside"
+    tank = load_tank_config(bundled / "tank.toml")
+    cal = load_calibration(bundled / "true-model.toml")
+    model = RssModel.from_config(tank.em, tank.water, cal, dims=2, plane_z_m=0.4)
+    corners = np.array([[1.4, 0.9], [2.6, 0.9], [2.6, 1.5], [1.4, 1.5], [1.4, 0.9]])
+    seg = np.linalg.norm(np.diff(corners, axis=0), axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+
+    def position(t):
+        s = (0.12 * t) % cum[-1]
+        k = np.clip(np.searchsorted(cum, s, "right") - 1, 0, 3)
+        u = (s - cum[k]) / seg[k]
+        return corners[k] + u[:, None] * (corners[k + 1] - corners[k])
+
+    rng = np.random.default_rng(seed)
+    grid = np.arange(0, seconds + 0.02, 0.01)                    # levels on a 10 ms grid
+    mean = np.array([model.h(p) for p in position(grid)])        # (T, 4) dBFS
+    fade = np.zeros_like(mean)
+    a = np.exp(-0.01 / 0.3)
+    for k in range(1, grid.size):
+        fade[k] = a * fade[k - 1] + np.sqrt(1 - a * a) * 1.5 * rng.standard_normal(4)
+    levels = mean + fade
+
+    def level(t, b):
+        return np.interp(t, grid, levels[:, b])
+
+    make_capture(d, seconds, [b.frequency_hz for b in tank.em.beacons], [level] * 4, noise_dbfs=-70,
+                 seed=seed, extra_manifest='calibration = "cal.toml"')
+    shutil.copy(bundled / "tank.toml", d / "tank.toml")
+    write_calibration(d / "cal.toml", cal)
+    tt = np.arange(0, seconds, 0.05)
+    rows = "".join(f"{t:.3f},{p[0]:.4f},{p[1]:.4f},0.4\n" for t, p in zip(tt, position(tt)))
+    (d / "truth.csv").write_text("t_s,x_m,y_m,z_m\n" + rows)
+    text = (d / "dataset.toml").read_text()
+    (d / "dataset.toml").write_text(text.replace("[estimation]", '[ground_truth]\npath = "truth.csv"\n\n[estimation]'))
+    return d
