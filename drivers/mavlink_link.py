@@ -167,6 +167,9 @@ class MavlinkLink:
         self._reader = self._ka = None
         self.statustexts: list[str] = []   # the autopilot's STATUSTEXT messages, newest last
         self.named_values: dict = {}       # NAMED_VALUE_FLOAT name -> (monotonic time, value, position)
+        import queue
+
+        self._params: queue.Queue = queue.Queue()   # PARAM_VALUE (name, value) as they come
 
     def _heartbeats(self) -> None:
         mavutil = _mavutil()
@@ -298,6 +301,9 @@ class MavlinkLink:
                                  np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed]))
             elif kind == "COMMAND_ACK":
                 self._acks.put(msg)
+            elif kind == "PARAM_VALUE" and msg.get_srcSystem() == self.target_system:
+                name = msg.param_id.decode() if isinstance(msg.param_id, bytes) else str(msg.param_id)
+                self._params.put((name.rstrip("\x00"), float(msg.param_value)))
             elif kind == "NAMED_VALUE_FLOAT" and msg.get_srcSystem() == self.target_system:
                 name = msg.name.decode() if isinstance(msg.name, bytes) else str(msg.name)
                 where = None if self.position is None else self.position[1].copy()
@@ -419,6 +425,50 @@ class MavlinkLink:
             if ack.command == cmd:
                 return int(ack.result)
         return None
+
+    def _param_answer(self, name: str, timeout_s: float) -> float | None:
+        import queue
+
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            try:
+                got, value = self._params.get(timeout=max(deadline - time.monotonic(), 0.01))
+            except queue.Empty:
+                break
+            if got == name:
+                return value
+        return None
+
+    def get_param(self, name: str, timeout_s: float = 2.0, tries: int = 3) -> float | None:
+        """A parameter's value (PARAM_REQUEST_READ, answered by PARAM_VALUE); None when the
+        autopilot has no such parameter (it does not answer). Asked again on a lost reply."""
+        for _ in range(tries):
+            with self._lock:
+                self.conn.mav.param_request_read_send(self.target_system, 1, name.encode(), -1)
+            value = self._param_answer(name, timeout_s / tries)
+            if value is not None:
+                return value
+        return None
+
+    def set_param(self, name: str, value: float, timeout_s: float = 2.0, tries: int = 3) -> float | None:
+        """PARAM_SET, and the value the autopilot reports back (its PARAM_VALUE echo)."""
+        mavutil = _mavutil()
+        self._check_command()
+        for _ in range(tries):
+            with self._lock:
+                self.conn.mav.param_set_send(self.target_system, 1, name.encode(), float(value),
+                                             mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
+            got = self._param_answer(name, timeout_s / tries)
+            if got is not None:
+                return got
+        return None
+
+    def reboot(self, timeout_s: float = 3.0) -> bool:
+        """MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN (reboot the autopilot); True when accepted."""
+        mavutil = _mavutil()
+        self._check_command()
+        result = self._command(mavutil.mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, [1.0], timeout_s)
+        return result == mavutil.mavlink.MAV_RESULT_ACCEPTED
 
     def arm(self, arm: bool = True, timeout_s: float = 3.0) -> bool:
         """MAV_CMD_COMPONENT_ARM_DISARM; True when the autopilot acknowledges it as accepted.

@@ -94,6 +94,12 @@ class VehicleSim:
     field_seed: int = 0
     internal_errors: int = 0                              # ArduPilot's internal-error bitmask
     statustexts: list = field(default_factory=list)       # (t_wall, text) sent to the GCS
+    # Parameters: "configured" (set up for hippoloc's positions, as every earlier rehearsal
+    # assumed) or "stock" (the firmware's defaults: external positions are not fused until
+    # `hippoloc autopilot setup` and a reboot). Those marked reboot take effect only then.
+    params_profile: str = "configured"
+    reboots: int = 0
+    positions_fused: int = 0                              # positions the EKF would take
 
     def __post_init__(self):
         from .mavlink_link import _mavutil
@@ -119,6 +125,10 @@ class VehicleSim:
             self.inner = InnerLoops(params)
         elif self.dynamics != "kinematic":
             raise ValueError("dynamics must be 6dof or kinematic")
+        from .autopilot_params import sim_params
+
+        self.params = sim_params(self._ap, self.params_profile)      # what PARAM_* see
+        self._active = dict(self.params)                             # what the firmware runs on
         self._lock = threading.Lock()
         self.conns = [mavutil.mavlink_connection(u, source_system=self.system_id, source_component=1,
                                                  dialect="ardupilotmega")
@@ -312,6 +322,25 @@ class VehicleSim:
                 self._say(conn, "Internal errors 0x400 l:34 cnstring_nan", now)
             self.internal_errors |= self.INTERNAL_ERROR_CONSTRAINT_NAN
 
+    def _param_value(self, conn, raw_name) -> None:
+        name = raw_name.decode() if isinstance(raw_name, bytes) else str(raw_name)
+        name = name.rstrip("\x00")
+        if name not in self.params:
+            return                              # as an autopilot does: no answer
+        names = list(self.params)
+        conn.mav.param_value_send(name.encode(), float(self.params[name]),
+                                  self._mavutil.mavlink.MAV_PARAM_TYPE_REAL32, len(names), names.index(name))
+
+    def takes(self, route: str) -> bool:
+        """Whether the running parameters fuse external positions by this route."""
+        from .autopilot_params import requirements
+
+        try:
+            reqs = requirements(self._ap, route)
+        except ValueError:
+            return False
+        return all(abs(self._active.get(r.name, float("nan")) - r.value) < 1e-6 for r in reqs if r.essential)
+
     def _ack(self, conn, command: int, result: int) -> None:
         conn.mav.command_ack_send(command, result)
 
@@ -361,6 +390,23 @@ class VehicleSim:
                     cov = tuple(getattr(msg, "covariance", ()))
                     self.positions.append(Received(now, int(msg.usec), (msg.x, msg.y, msg.z), cov))
                     self._check_vision_covariance(conn, cov, now)
+                    self.positions_fused += int(self.takes("vision"))
+                elif kind == "PARAM_REQUEST_READ":
+                    self._param_value(conn, msg.param_id)
+                elif kind == "PARAM_REQUEST_LIST":
+                    for name in self.params:
+                        self._param_value(conn, name)
+                elif kind == "PARAM_SET":
+                    name = msg.param_id.decode() if isinstance(msg.param_id, bytes) else str(msg.param_id)
+                    name = name.rstrip("\x00")
+                    value = float(msg.param_value)
+                    if name in self.params and np.isfinite(value):
+                        self.params[name] = value
+                        from .autopilot_params import needs_reboot
+
+                        if not needs_reboot(self._ap, name):
+                            self._active[name] = value
+                        self._param_value(conn, name)
                 elif kind == "HEARTBEAT" and msg.get_srcSystem() == 255:
                     self.gcs_heartbeats += 1
                     self._last_gcs = now
@@ -393,5 +439,12 @@ class VehicleSim:
                         self._ack(conn, msg.command, m.MAV_RESULT_ACCEPTED)
                     elif msg.command == m.MAV_CMD_DO_SET_MODE:
                         self._set_mode(conn, msg, now)
+                    elif msg.command == m.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN and msg.param1 == 1:
+                        # a reboot: what was set takes effect, internal errors clear
+                        self._ack(conn, msg.command, m.MAV_RESULT_ACCEPTED)
+                        self._active = dict(self.params)
+                        self.internal_errors = 0
+                        self.armed = False
+                        self.reboots += 1
                     else:
                         self._ack(conn, msg.command, m.MAV_RESULT_UNSUPPORTED)

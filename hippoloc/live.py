@@ -127,10 +127,13 @@ class Sinks:
             if self.link.autopilot == "ardupilot" and geodetic is None:
                 # VISION_POSITION_ESTIMATE needs an EKF origin; the tank's [geodetic] origin when
                 # the config has one (the compass declination is computed from it)
-                if ekf_origin is None:
-                    log("no [geodetic] origin in the tank config: the EKF origin is set at 0 N 0 E "
-                        "(set [geodetic] so that the autopilot's compass declination is right)")
-                    ekf_origin = (0.0, 0.0, 0.0)
+                if ekf_origin is None or (abs(ekf_origin[0]) < 1e-9 and abs(ekf_origin[1]) < 1e-9):
+                    # ArduPilot does not take an origin at 0 N 0 E: its EKF origin stays unset and
+                    # the positions are never used (FACTS.md); say so before anything is sent
+                    self.link.close()
+                    raise HippolocError("ArduPilot needs an EKF origin for VISION_POSITION_ESTIMATE and "
+                                        "ignores one at 0 N 0 E: set [geodetic] latitude_deg / longitude_deg "
+                                        "(where the tank is) in the tank config")
                 self.link.ekf_origin = tuple(ekf_origin)
             self._watch = threading.Thread(target=self._watchdog, name="localization-watchdog", daemon=True)
             self._watch.start()

@@ -54,9 +54,9 @@ def test_realtime_dataset_to_vehicle_over_udp(sim_inside, tmp_path):
     assert 0.7 * 5 * speed < rate < 1.3 * 5 * speed
     assert sim.gcs_heartbeats >= 1                          # from sysid 255, at 1 Hz
     assert result is not None
-    # ArduSub needs an EKF origin for VISION_POSITION_ESTIMATE: sent once, before the first
-    # position (the simulated tank has no [geodetic] origin: 0 N 0 E)
-    assert len(sim.ekf_origins) == 1 and sim.ekf_origins[0][1:] == (0.0, 0.0, 0.0)
+    # ArduSub needs an EKF origin for VISION_POSITION_ESTIMATE: the tank's [geodetic], sent
+    # once, before the first position
+    assert len(sim.ekf_origins) == 1 and sim.ekf_origins[0][1:] == pytest.approx((53.4609, 9.9695, 0.0))
     assert sim.ekf_origins[0][0] <= got[0].t_wall
 
 
@@ -154,7 +154,7 @@ def test_stopping_the_source_commands_neutral_within_a_second():
     port = _free_udp_port()
     sim = VehicleSim(f"udpin:127.0.0.1:{port}", "ardusub").start()
     sinks = Sinks(None, f"udpout:127.0.0.1:{port}", lambda t: time.time(), 0.4, rate_limit_hz=0.0,
-                  log=lambda *a: None)
+                  log=lambda *a: None, ekf_origin=(53.5, 10.0, 0.0))
     try:
         for k in range(10):                                  # estimates at 20 Hz, then the source stops
             sinks(Estimate(0.05 * k, np.array([1.0, 1.0]), np.eye(2) * 1e-4))
@@ -309,7 +309,13 @@ def test_localize_bad_inputs(sim_inside, tmp_path, capsys):
 
     err(["localize", "--source", tmp_path / "none"], "dataset directory not found")
     err(["localize", "--source", sim_inside, "--realtime", "--speed", "0"], "--speed must be > 0")
-    err(["localize", "--source", sim_inside, "--position-message", "gps"], "needs a [geodetic] origin")
+    import shutil
+
+    no_geo = tmp_path / "no-geodetic"
+    shutil.copytree(sim_inside, no_geo)
+    tank = (no_geo / "tank.toml").read_text()
+    (no_geo / "tank.toml").write_text(tank[: tank.index("[geodetic]")])
+    err(["localize", "--source", no_geo, "--position-message", "gps"], "needs a [geodetic] origin")
     key = tmp_path / "key"
     key.write_bytes(bytes(32))
     key.chmod(0o644)
@@ -331,7 +337,7 @@ def test_an_uncertain_estimate_stops_positions_and_holds_then_disarm_on_exit():
     sim = VehicleSim(f"udpin:127.0.0.1:{port}", "ardusub").start()
     logs = []
     sinks = Sinks(None, f"udpout:127.0.0.1:{port}", lambda t: time.time(), 0.4, rate_limit_hz=0.0,
-                  log=logs.append, max_sigma_m=0.2, disarm_on_exit=True)
+                  log=logs.append, max_sigma_m=0.2, disarm_on_exit=True, ekf_origin=(53.5, 10.0, 0.0))
     try:
         assert sinks.link.arm(True)
         for k in range(20):                     # 0.5 s good, 0.5 s at sigma 0.3 m, 0.5 s good again
@@ -364,7 +370,7 @@ def test_stale_estimates_are_not_sent():
     sim = VehicleSim(f"udpin:127.0.0.1:{port}", "ardusub").start()
     clock = {}
     sinks = Sinks(None, f"udpout:127.0.0.1:{port}", lambda t: clock["now"] + t, 0.4, rate_limit_hz=0.0,
-                  log=lambda *a: None)
+                  log=lambda *a: None, ekf_origin=(53.5, 10.0, 0.0))
     now = clock["now"] = time.time()       # after waiting for the autopilot
     try:
         for t in (-3.0, -2.0, -1.5, 0.0, 0.1):      # measured 3, 2 and 1.5 s ago, then now
@@ -374,3 +380,21 @@ def test_stale_estimates_are_not_sent():
         sinks.close()
         sim.stop()
     assert sinks.stale == 3 and [p.usec for p in sim.positions] == [int(round((now + t) * 1e6)) for t in (0.0, 0.1)]
+
+
+def test_ardupilot_without_a_geodetic_origin_is_refused_before_anything_is_sent():
+    """ArduPilot ignores an EKF origin at 0 N 0 E (FACTS.md): its positions would never be used."""
+    from hippoloc.errors import HippolocError
+    from hippoloc.live import Sinks
+
+    port = _free_udp_port()
+    sim = VehicleSim(f"udpin:127.0.0.1:{port}", "ardusub").start()
+    try:
+        for origin in (None, (0.0, 0.0, 0.0)):
+            with pytest.raises(HippolocError, match=r"set \[geodetic\]"):
+                Sinks(None, f"udpout:127.0.0.1:{port}", lambda t: time.time(), 0.4, log=lambda *a: None,
+                      ekf_origin=origin)
+        time.sleep(0.2)
+        assert sim.positions == [] and sim.ekf_origins == []
+    finally:
+        sim.stop()
