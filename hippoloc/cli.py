@@ -34,6 +34,9 @@ EXAMPLES = {
                 "  hippoloc command hippoloc/examples/mission.toml --mavlink udpout:127.0.0.1:14550"),
     "check": "example:\n  hippoloc check my-tank.toml\n  hippoloc check datasets/em-rectangle-inside",
     "rss": "example:\n  hippoloc rss datasets/em-rectangle-inside --out rss.csv",
+    "autopilot": ("example:\n  hippoloc autopilot setup --autopilot ardusub --route vision "
+                  "--mavlink udpout:192.168.2.2:14550 --dry-run\n"
+                  "  hippoloc autopilot setup --autopilot ardusub --mavlink udpout:127.0.0.1:14550 --reboot"),
     "spectrum": "example:\n  hippoloc spectrum datasets/em-rectangle-inside --plot waterfall.png",
     "explore": ("example:\n  hippoloc explore run hippoloc/examples/scenarios/thesis-table-4.1.toml --plot run.png\n"
                 "  hippoloc explore campaign hippoloc/examples/scenarios/thesis-table-4.1.toml --runs 100 "
@@ -284,7 +287,30 @@ def _parser() -> argparse.ArgumentParser:
                     help="sample the scenario's simulated field at 1 Hz (NAMED_VALUE_FLOAT conc, flow_x, "
                          "flow_y) and drift in its flow")
     vs.add_argument("--seed", type=int, default=0, help="seed of the field samples' noise")
+    vs.add_argument("--params", choices=("configured", "stock"), default="configured",
+                    help="parameters set up for hippoloc's positions (default), or the firmware's "
+                         "stock values, to rehearse `hippoloc autopilot setup`")
 
+    ap = sub.add_parser("autopilot", help="set an autopilot up to take hippoloc's positions",
+                        description="Read the autopilot's parameters, show what must change for "
+                                    "its EKF to fuse hippoloc's positions, set them on request, "
+                                    "read them back and say when a reboot is needed "
+                                    "(docs/mavlink.md).",
+                        epilog=EXAMPLES["autopilot"], formatter_class=fmt)
+    aps = ap.add_subparsers(dest="action", required=True, metavar="ACTION")
+    su = aps.add_parser("setup", help="check and set the parameters for external positions",
+                        epilog=EXAMPLES["autopilot"], formatter_class=fmt)
+    su.add_argument("--autopilot", choices=("ardusub", "px4"), required=True)
+    su.add_argument("--route", choices=("vision", "gps"), default="vision",
+                    help="VISION_POSITION_ESTIMATE (default) or GPS_INPUT")
+    su.add_argument("--mavlink", metavar="URL", required=True, help="the autopilot (pymavlink URL)")
+    su.add_argument("--dry-run", action="store_true", help="read and compare only; set nothing")
+    su.add_argument("--reboot", action="store_true", help="reboot the autopilot when a changed "
+                         "parameter needs it")
+    su.add_argument("--signing-key", type=Path, help="MAVLink 2 signing key file (32 bytes, mode 600)")
+    su.add_argument("--allow-unsigned", action="store_true",
+                    help="set parameters over an unsigned link that is not loopback")
+    su.add_argument("--wait", type=float, default=10.0, help="seconds to wait for the autopilot (default 10)")
     cm = sub.add_parser("command", help="run a scripted mission (arm, waypoints, hold, surface)",
                         description="Run a mission file (docs/mission.md) over MAVLink: arm, go "
                                     "through waypoints, hold, surface. Progress comes from the "
@@ -400,7 +426,7 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         return {"simulate": _simulate, "replay": _replay, "crlb": _crlb, "check": _check,
-                "rss": _rss, "spectrum": _spectrum,
+                "rss": _rss, "spectrum": _spectrum, "autopilot": _autopilot,
                 "calibrate": _calibrate, "burst": _burst, "localize": _localize,
                 "vehicle-sim": _vehicle_sim, "command": _command, "track": _track,
                 "follow": _follow, "explore": _explore}[args.command](args)
@@ -884,6 +910,25 @@ def _command(args) -> int:
     return 0
 
 
+def _autopilot(args) -> int:
+    from .autopilot_setup import setup
+    from .drivers.mavlink_link import MavlinkLink, check_commanding
+
+    if not (np.isfinite(args.wait) and 0 < args.wait <= 600):
+        raise HippolocError(f"--wait must be 0 to 600 s, got {args.wait}")
+    key = _signing_key(args)
+    if not args.dry_run:
+        check_commanding(args.mavlink, key, args.allow_unsigned)   # before the link opens
+    link = MavlinkLink(args.mavlink, signing_key=key, allow_unsigned_commands=args.allow_unsigned)
+    log = lambda m: print(m)  # noqa: E731
+    try:
+        print(f"autopilot: {link.wait_autopilot(args.wait)} on {args.mavlink}", file=sys.stderr)
+        setup(link, args.autopilot, args.route, apply=not args.dry_run, reboot=args.reboot, log=log)
+    finally:
+        link.close()
+    return 0
+
+
 def _vehicle_sim(args) -> int:
     import time
 
@@ -901,7 +946,7 @@ def _vehicle_sim(args) -> int:
         urls = args.listen or ["udpin:127.0.0.1:14550"]
         sim = VehicleSim(urls[0], args.autopilot, extra_urls=tuple(urls[1:]), signing_key=key,
                          start_position_m=tuple(args.start), sample_field=sample_field,
-                         field_noise_var=noise, field_seed=args.seed).start()
+                         field_noise_var=noise, field_seed=args.seed, params_profile=args.params).start()
     except Exception as exc:
         raise HippolocError(f"cannot listen on {' '.join(urls)}: {exc}") from None
     print(f"vehicle-sim ({args.autopilot}) on {', '.join(urls)}; Ctrl-C to stop", file=sys.stderr)
