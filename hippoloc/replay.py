@@ -176,6 +176,9 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
         sources.append(((float(t), 2, "depth", d) for t, d in zip(depth["t_s"], depth["depth_m"])))
 
     estimates, clipped, segments = [], 0, []
+    from .estimation.noise_scale import NoiseScale
+
+    tdoa_noise = NoiseScale()
     merged = merge(*sources) if merge is not None else heapq.merge(*sources, key=lambda e: (e[0], e[1]))
     for t_s, _, kind, payload in merged:
         if pace is not None:
@@ -196,8 +199,16 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
                 continue
             i, j = acoustic["order"][m.i], acoustic["order"][m.j]
             pairs_seen.add((i, j))
-            sigmas.append(m.sigma_s)
-            est = loc.add_tdoa(t_s, tdoa_model.pair(i, j, m.sigma_s), m.tau_s + skew(m))
+            z = m.tau_s + skew(m)
+            sigma = tdoa_noise.sigma(m.sigma_s)
+            if loc.started:
+                x = loc.estimate(t_s).x
+                pair = tdoa_model.pair(i, j, m.sigma_s)
+                H = pair.H(x)
+                Px = loc.estimate(t_s).P
+                tdoa_noise.observe(float(z - pair.h(x)[0]), float((H @ Px @ H.T).ravel()[0]), m.sigma_s)
+            sigmas.append(sigma)
+            est = loc.add_tdoa(t_s, tdoa_model.pair(i, j, sigma), z)
         if est is not None:
             estimates.append(est)
             segments.append(loc.counters.restarts)

@@ -64,6 +64,9 @@ def test_gapless_reverberant_tank_stays_inside_and_within_30cm(tmp_path):
     t, x, err = _errors(r, ds.truth())
     assert np.percentile(err, 95) <= 0.30, np.percentile(err, 95)
     assert np.all((x[:, 0] >= 0) & (x[:, 0] <= TANK[0]) & (x[:, 1] >= 0) & (x[:, 1] <= TANK[1]))
+    # the TDOA noise the filter is told follows what the innovations show: 2-sigma coverage
+    # near its 0.865 (0.52 before, with the extractor's own scatter only)
+    assert 0.7 <= summarize(r, ds.truth())["within_2sigma"] <= 0.97
 
 
 def test_a_burst_the_beacons_do_not_send_is_named(tmp_path, capsys):
