@@ -38,6 +38,7 @@ class Counters:
     gated: int = 0                 # rejected by the innovation gate
     depth_updates: int = 0
     restarts: int = 0              # filter re-initialisations after losing track
+    clamped: int = 0               # EKF positions put back into the tank box
 
 
 def grid_initial_guess(pairs, low, high, step_m: float = 0.05, robust: float | None = None) -> np.ndarray:
@@ -155,7 +156,37 @@ class Localizer:
                 self._filter.update(model, z)
                 c.restarts += 1
                 self._rejected_in_row = 0
+        if self.method == "ekf":
+            self._keep_in_box(t_s, model, z, start_set, robust_start)
         return self.estimate(t_s)
+
+    # beyond this outside the tank the EKF has diverged (a constant-velocity state running
+    # away on a burst of bad TDOAs): it restarts; closer, its position is put back on the wall
+    OUTSIDE_RESTART_M = 0.25
+
+    def _keep_in_box(self, t_s, model, z, start_set, robust_start) -> None:
+        """The vehicle is in the tank: an EKF position outside it is clamped to the wall (its
+        velocity's outward part dropped), or far outside a restart from a grid search. The
+        particle filter needs none (particles outside weigh zero)."""
+        f = self._filter
+        p = f.position
+        low, high = self.low[: p.size], self.high[: p.size]
+        out = np.maximum(low - p, 0) + np.maximum(p - high, 0)
+        if not out.any():
+            return
+        self.counters.clamped += 1
+        if out.max() > self.OUTSIDE_RESTART_M and start_set is not None:
+            pairs = start_set()
+            if pairs is not None:
+                self._start_ekf(t_s, pairs, robust_start)
+                self._filter.update(model, z)
+                self.counters.restarts += 1
+                return
+        v = f.velocity
+        if v is not None:
+            v[(p < low) & (v < 0)] = 0.0
+            v[(p > high) & (v > 0)] = 0.0
+        np.clip(p, low, high, out=p)
 
     def _with_depth(self, pairs, t_s: float):
         """A start set with the latest depth reading (within 1 s) added: beacons that lie in one

@@ -283,6 +283,7 @@ def summarize(result: ReplayResult, truth: dict | None) -> dict:
         "rejected_missing": c.missing,
         "rejected_gated": c.gated,
         "filter_restarts": c.restarts,
+        "estimates_clamped": c.clamped,
         "clipped_readings": result.clipped_readings,
     }
     if result.acoustic:

@@ -33,13 +33,24 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--duration", type=float, default=20.0)
+    ap.add_argument("--burst", choices=("jonswap", "wideband"), default="jonswap",
+                    help="the beacons' burst: the generator's own sum-of-sinusoids JONSWAP burst "
+                         "(thesis design) or hippoloc's wide-band design, both given as a file")
     a = ap.parse_args()
+    if a.burst == "wideband":
+        from hippoloc.acoustic.bursts import make_burst
+
+        CHAINS.pop("xcorr")
+        burst_of = lambda seed: make_burst("wideband", 117e3, 0.075, seed)  # noqa: E731
+    else:
+        burst_of = lambda seed: None  # noqa: E731
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for case, kw in CASES.items():
             for seed in range(a.seeds):
                 d = Path(tmp) / f"{case[:5]}{seed}"
-                info = make_recording(d, duration_s=a.duration, seed=100 + seed, **kw)
+                info = make_recording(d, duration_s=a.duration, seed=100 + seed,
+                                      burst=burst_of(seed), **kw)
                 write_burst_file(d / "burst.wav", info["burst"], 117e3)
                 write_manifest(d, 117e3, 0.075, burst_file="burst.wav")
                 ds = load_dataset(d)
@@ -64,7 +75,8 @@ def main():
             rm, p95, cov, out = (np.array([r[k] for r in sel]) for k in (3, 4, 5, 6))
             print(f"{case:<22} {chain:<26} {100 * np.nanmedian(rm):8.2f} {100 * np.nanmedian(p95):8.2f} "
                   f"{100 * np.nanmax(p95):8.2f} {np.nanmedian(cov):8.2f} {np.nanmax(out):8.3f}")
-    print(f"(medians over seeds 100..{99 + a.seeds}, {a.duration:g} s each; p95 max: the worst seed)")
+    print(f"({a.burst} burst; medians over seeds 100..{99 + a.seeds}, {a.duration:g} s each; "
+          "p95 max: the worst seed)")
 
 
 if __name__ == "__main__":
