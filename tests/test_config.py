@@ -65,6 +65,7 @@ def test_invalid_toml_and_missing_file(tmp_path):
 
 
 def test_geodetic_origin(tmp_path, tank_text):
+    tank_text = tank_text[: tank_text.index("[geodetic]")]      # the example's own origin out
     cfg = _load(tmp_path, tank_text + "\n[geodetic]\nlatitude_deg = 53.5\nlongitude_deg = 9.9\nheading_deg = 0.0\n")
     lat, lon, alt = cfg.geodetic.to_geodetic((111.32, 0.0, 0.5))        # ~0.001 deg north
     assert lat == pytest.approx(53.501, abs=2e-6) and lon == pytest.approx(9.9) and alt == -0.5
