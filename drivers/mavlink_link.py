@@ -236,9 +236,11 @@ class MavlinkLink:
         self.origins_sent += 1
 
     def send_gps(self, t_usec: int, lat_deg: float, lon_deg: float, alt_m: float, P_xyz,
-                 force: bool = False) -> bool:
-        """GPS_INPUT, as a Water Linked underwater GPS sends it: position only (velocities
-        ignored), accuracies from the covariance; rate-limited like send_position."""
+                 force: bool = False, v_ned=None, v_sigma: float | None = None) -> bool:
+        """GPS_INPUT, as a Water Linked underwater GPS sends it: accuracies from the covariance;
+        with ``v_ned`` (north, east, down m/s, from the constant-velocity model) also the
+        velocity and its accuracy, otherwise velocities flagged ignored; rate-limited like
+        send_position."""
         mavutil = _mavutil()
         if not self._position_due(force):
             return False
@@ -246,16 +248,35 @@ class MavlinkLink:
         horiz = float(np.sqrt(max(np.linalg.eigvalsh(P[:2, :2]).max(), 0.0)))
         vert = float(np.sqrt(max(P[2, 2], 0.0)))
         m = mavutil.mavlink
-        ignore = (m.GPS_INPUT_IGNORE_FLAG_VEL_HORIZ | m.GPS_INPUT_IGNORE_FLAG_VEL_VERT
-                  | m.GPS_INPUT_IGNORE_FLAG_SPEED_ACCURACY)
+        if v_ned is None or not np.all(np.isfinite(v_ned)):
+            ignore = (m.GPS_INPUT_IGNORE_FLAG_VEL_HORIZ | m.GPS_INPUT_IGNORE_FLAG_VEL_VERT
+                      | m.GPS_INPUT_IGNORE_FLAG_SPEED_ACCURACY)
+            vn = ve = vd = 0.0
+            speed_acc = 0.0
+        else:
+            ignore = 0
+            vn, ve, vd = (float(v) for v in v_ned)
+            speed_acc = float(v_sigma) if v_sigma is not None and np.isfinite(v_sigma) else 0.0
         gps_s = t_usec / 1e6 - 315964800 + 18          # GPS epoch and leap seconds
         week, week_ms = int(gps_s // 604800), int((gps_s % 604800) * 1000)
         with self._lock:
             self.conn.mav.gps_input_send(int(t_usec), 0, ignore, week_ms, week, 3,
                                          int(round(lat_deg * 1e7)), int(round(lon_deg * 1e7)), float(alt_m),
-                                         1.0, 1.0, 0, 0, 0, 0, horiz, vert, 10)
+                                         1.0, 1.0, vn, ve, vd, speed_acc, horiz, vert, 10)
         self._position_sent()
         return True
+
+    def send_velocity_estimate(self, t_usec: int, v_xyz, Pv_xyz) -> None:
+        """VISION_SPEED_ESTIMATE: the tank-frame velocity (LOCAL_NED up to yaw, as the
+        positions) with its covariance, stamped with the measurement time. Sent with a
+        position, never alone (the position's rate limit applies to the pair)."""
+        v = np.asarray(v_xyz, float)
+        Pv = np.asarray(Pv_xyz, float)
+        if not (np.all(np.isfinite(v)) and np.all(np.isfinite(Pv))):
+            return
+        with self._lock:
+            self.conn.mav.vision_speed_estimate_send(int(t_usec), float(v[0]), float(v[1]), float(v[2]),
+                                                     [float(c) for c in Pv.reshape(9)], 0)
 
     def keep_alive(self, on: bool = True, rate_hz: float = 2.0) -> None:
         """Neutral MANUAL_CONTROL at ``rate_hz`` while on: ArduSub disarms 3 s after the last

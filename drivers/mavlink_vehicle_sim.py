@@ -71,6 +71,8 @@ class VehicleSim:
     rejected_commands: int = 0
     manual_controls: list = field(default_factory=list)   # (t_wall, x, y, z, r)
     gps_inputs: list = field(default_factory=list)        # (t_wall, usec, lat_deg, lon_deg, alt_m, h_acc)
+    gps_velocities: list = field(default_factory=list)    # (t_wall, usec, vn, ve, vd, speed_acc) when not ignored
+    velocities: list = field(default_factory=list)        # VISION_SPEED_ESTIMATE (t_wall, usec, vx, vy, vz)
     targets: list = field(default_factory=list)           # (t_wall, type_mask, x, y, z, vx, vy, vz)
     attitude_targets: list = field(default_factory=list)  # (t_wall, q_wxyz, thrust)
     dropped_targets: int = 0                              # ArduSub: setpoints outside GUIDED
@@ -143,6 +145,7 @@ class VehicleSim:
 
             def allow_unsigned(mav, msg_id):
                 ok = msg_id in (m.MAVLINK_MSG_ID_HEARTBEAT, m.MAVLINK_MSG_ID_VISION_POSITION_ESTIMATE,
+                                m.MAVLINK_MSG_ID_VISION_SPEED_ESTIMATE,
                                 m.MAVLINK_MSG_ID_GPS_INPUT)
                 if not ok:
                     self.rejected_commands += 1
@@ -423,6 +426,11 @@ class VehicleSim:
                 elif kind == "GPS_INPUT":
                     self.gps_inputs.append((now, int(msg.time_usec), msg.lat / 1e7, msg.lon / 1e7,
                                             msg.alt, msg.horiz_accuracy))
+                    if not msg.ignore_flags & m.GPS_INPUT_IGNORE_FLAG_VEL_HORIZ:
+                        self.gps_velocities.append((now, int(msg.time_usec), msg.vn, msg.ve, msg.vd,
+                                                    msg.speed_accuracy))
+                elif kind == "VISION_SPEED_ESTIMATE":
+                    self.velocities.append((now, int(msg.usec), msg.x, msg.y, msg.z))
                 elif kind == "MANUAL_CONTROL":
                     self.manual_controls.append((now, msg.x, msg.y, msg.z, msg.r))
                     # x forward, y right, z 0..1000 with 500 neutral (up above it)

@@ -240,6 +240,9 @@ def _parser() -> argparse.ArgumentParser:
     lo.add_argument("--position-message", choices=("vision", "gps"), default="vision",
                     help="VISION_POSITION_ESTIMATE (local frame, default) or GPS_INPUT from the tank "
                          "config's [geodetic] origin, as an underwater GPS sends it")
+    lo.add_argument("--process-model", choices=("random-walk", "constant-velocity"), default="random-walk",
+                    help="constant-velocity (EKF): also estimates the velocity, sent to the autopilot "
+                         "as VISION_SPEED_ESTIMATE or in GPS_INPUT (vn, ve, vd)")
     lo.add_argument("--process-noise", type=float, default=None, metavar="Q",
                     help="random-walk intensity q in m^2/s (default as replay: 0.01 with EM alone, 3e-3 with acoustic)")
     lo.add_argument("--lost-after", type=float, default=0.5, metavar="S",
@@ -743,6 +746,13 @@ def _burst(args) -> int:
     return 0
 
 
+def _localize_process(args) -> str:
+    process = args.process_model.replace("-", "_")
+    if process == "constant_velocity" and args.method != "ekf":
+        raise HippolocError("--process-model constant-velocity works with --method ekf only")
+    return process
+
+
 def _localize(args) -> int:
     from .dataset import load_dataset
     from .live import localize_dataset
@@ -755,7 +765,7 @@ def _localize(args) -> int:
     localize_dataset(ds, args.realtime, args.speed, args.mavlink, args.out, args.method,
                      wait_autopilot_s=args.wait, signing_key=key,
                      geodetic=geodetic, q_m2_per_s=args.process_noise, start_near=args.start_near,
-                     **_failsafe_options(args))
+                     process=_localize_process(args), **_failsafe_options(args))
     return 0
 
 
@@ -860,7 +870,8 @@ def _localize_live(args) -> int:
     try:
         with sigterm_as_interrupt():
             localize_live(tank, iq, audio, args.calibration, plane, args.method, on_estimate=sinks,
-                          start_near=args.start_near, q_m2_per_s=args.process_noise)
+                          start_near=args.start_near, q_m2_per_s=args.process_noise,
+                          process=_localize_process(args))
     except KeyboardInterrupt:
         log("stopped")
     finally:

@@ -329,6 +329,15 @@ class GeodeticOrigin:
         lon = self.longitude_deg + math.degrees(east / (r * math.cos(math.radians(self.latitude_deg))))
         return lat, lon, self.altitude_m - z
 
+    def velocity_ned(self, v_tank):
+        """(north, east, down) m/s of a tank-frame velocity (the tank's x axis is heading_deg
+        clockwise from north, z down in both)."""
+        import math
+
+        vx, vy, vz = (float(v) for v in v_tank)
+        h = math.radians(self.heading_deg)
+        return vx * math.cos(h) - vy * math.sin(h), vx * math.sin(h) + vy * math.cos(h), vz
+
 
 @dataclass(frozen=True)
 class TankConfig:

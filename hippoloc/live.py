@@ -39,7 +39,7 @@ def localize_dataset(ds, realtime: bool = True, speed: float = 1.0, mavlink_url:
                      out: str | Path | None = None, method: str = "ekf", wait_autopilot_s: float = 10.0,
                      rate_limit_hz: float = 30.0, signing_key: bytes | None = None,
                      geodetic=None, log=lambda *a: print(*a, file=sys.stderr), q_m2_per_s=None,
-                     start_near=None, **failsafe):
+                     start_near=None, process: str = "random_walk", **failsafe):
     from .replay import replay
 
     if speed <= 0:
@@ -66,7 +66,7 @@ def localize_dataset(ds, realtime: bool = True, speed: float = 1.0, mavlink_url:
     try:
         with sigterm_as_interrupt():
             result = replay(ds, method, q_m2_per_s=q_m2_per_s, pace=pace, on_estimate=sinks,
-                            start_near=start_near)
+                            start_near=start_near, process=process)
         return result, (clock["wall"], first[0] if first else 0.0)
     except KeyboardInterrupt:
         log("stopped")
@@ -179,10 +179,28 @@ class Sinks:
                 return
             # stamped with when the measurement was made, not when it is sent
             usec = int(round(t_meas * 1e6))
+            v3, Pv3 = self._velocity(est)
             if self.geodetic is not None:
-                self.link.send_gps(usec, *self.geodetic.to_geodetic(p), P)
-            else:
-                self.link.send_position(usec, p, P)
+                v_ned = None if v3 is None else self.geodetic.velocity_ned(v3)
+                v_sigma = None if v3 is None else float(np.sqrt(max(np.linalg.eigvalsh(Pv3).max(), 0.0)))
+                self.link.send_gps(usec, *self.geodetic.to_geodetic(p), P, v_ned=v_ned, v_sigma=v_sigma)
+            elif self.link.send_position(usec, p, P) and v3 is not None:
+                # the constant-velocity model's velocity, so that the autopilot's EKF need not
+                # differentiate positions (FACTS.md: it lags a moving receiver without it)
+                self.link.send_velocity_estimate(usec, v3, Pv3)
+
+    @staticmethod
+    def _velocity(est):
+        """The estimate's velocity (3,) and covariance (3, 3) in the tank frame, or (None, None)
+        without the constant-velocity model; a 2-D state has vz = 0 with zero variance."""
+        if est.v is None:
+            return None, None
+        d = est.v.size
+        v3 = np.zeros(3)
+        v3[:d] = est.v
+        Pv3 = np.zeros((3, 3))
+        Pv3[:d, :d] = est.Pv
+        return v3, Pv3
 
     def close(self) -> None:
         self._stop.set()
@@ -208,7 +226,7 @@ def default_plane_depth(tank, with_em: bool) -> float:
 
 def localize_live(tank, iq=None, audio=None, calibration_path=None, plane_depth_m: float | None = None,
                   method: str = "ekf", on_estimate=None, tdoa_batch: int = 1, start_near=None,
-                  q_m2_per_s: float | None = None):
+                  q_m2_per_s: float | None = None, process: str = "random_walk"):
     """Live localization from an RTL-SDR source and/or a microphone source (real or fake),
     through replay's pipeline: ``iq`` and ``audio`` are LiveIQRecording / LiveAudioRecording
     (hippoloc.live_inputs), merged in arrival order; estimates go to ``on_estimate`` as they
@@ -229,7 +247,7 @@ def localize_live(tank, iq=None, audio=None, calibration_path=None, plane_depth_
                 rec.source.stop()
 
     try:
-        return replay(ds, method, calibration_path=calibration_path, q_m2_per_s=q_m2_per_s,
+        return replay(ds, method, calibration_path=calibration_path, q_m2_per_s=q_m2_per_s, process=process,
                       on_estimate=on_estimate,
                       merge=lambda *sources: arrival_order(*sources, stop=stop_inputs),
                       tdoa_settings=TdoaSettings(batch_windows=tdoa_batch), start_near=start_near,

@@ -398,3 +398,29 @@ def test_ardupilot_without_a_geodetic_origin_is_refused_before_anything_is_sent(
         assert sim.positions == [] and sim.ekf_origins == []
     finally:
         sim.stop()
+
+
+@pytest.mark.parametrize("route", ["vision", "gps"])
+def test_the_constant_velocity_model_sends_velocity_to_the_autopilot(sim_inside, tmp_path, route):
+    """VISION_SPEED_ESTIMATE beside every position (vision), or vn/ve/vd in GPS_INPUT, from the
+    constant-velocity model: the EKF of the autopilot need not differentiate positions."""
+    ds = load_dataset(sim_inside)
+    port = _free_udp_port()
+    sim = VehicleSim(f"udpin:127.0.0.1:{port}", "ardusub").start()
+    try:
+        localize_dataset(ds, realtime=True, speed=40.0, mavlink_url=f"udpout:127.0.0.1:{port}",
+                         rate_limit_hz=0.0, log=lambda *a: None, process="constant_velocity",
+                         geodetic=ds.tank.geodetic if route == "gps" else None, out=tmp_path / "o.csv")
+        time.sleep(0.5)
+    finally:
+        sim.stop()
+    truth = ds.truth()
+    speed = np.median(np.hypot(np.diff(truth["x_m"]), np.diff(truth["y_m"])) / np.diff(truth["t_s"]))
+    if route == "vision":
+        assert len(sim.velocities) == len(sim.positions) > 100
+        v = np.array([g[2:4] for g in sim.velocities])
+        assert np.all(np.array([g[4] for g in sim.velocities]) == 0.0)       # 2-D: vz 0
+    else:
+        assert len(sim.gps_velocities) == len(sim.gps_inputs) > 100
+        v = np.array([g[2:4] for g in sim.gps_velocities])                   # heading 0: N = x, E = y
+    assert abs(np.median(np.hypot(v[:, 0], v[:, 1])) - speed) < 0.5 * speed + 0.02, speed
