@@ -203,8 +203,9 @@ class AcousticSchedule:
     def __post_init__(self):
         if self.slot_s <= 0:
             raise ConfigValueError("acoustic.schedule.slot_s", "must be > 0")
-        if self.burst not in ("thesis", "wideband"):
-            raise ConfigValueError("acoustic.schedule.burst", "expected 'thesis' or 'wideband'")
+        if self.burst not in ("thesis", "wideband", "learned"):
+            raise ConfigValueError("acoustic.schedule.burst", "expected 'thesis', 'wideband' or "
+                                   "'learned' (learned from the recording)")
         if self.burst_s is not None and not 0 < self.burst_s <= self.slot_s:
             raise ConfigValueError("acoustic.schedule.burst_s", "must be > 0 and <= slot_s")
         if self.burst_file_s is not None:

@@ -162,3 +162,21 @@ def test_a_symmetric_square_without_first_beacon_names_start_near(tmp_path, caps
     assert main(["replay", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert "which beacon sends first" in err and "--start-near" in err and len(err.splitlines()) == 1
+
+
+def test_the_burst_learned_from_an_anechoic_recording(tmp_path):
+    """burst = "learned": the beacons' burst averaged from aligned slots, no file, no seed."""
+    from hippoloc.acoustic.tdoa import learned_burst
+
+    info = _foreign(tmp_path, with_burst_file=False, duration_s=24.0, seed=3)
+    text = (tmp_path / "tank.toml").read_text()
+    (tmp_path / "tank.toml").write_text(text.replace('burst = "thesis"', 'burst = "learned"'))
+    ds = load_dataset(tmp_path)
+    s = summarize(replay(ds, start_near=NEAR), ds.truth())
+    assert s["rmse_m"] <= 0.010, s
+    assert "burst_match" not in s                     # nothing to check a learned burst against
+    y, fs = soundfile.read(tmp_path / "audio.wav", dtype="float64")
+    b = learned_burst(y[: int(3.6 * fs)], fs, SLOT, SLOT, True, 2e-3)
+    n = b.size
+    c = np.fft.irfft(np.fft.rfft(b, 2 * n) * np.conj(np.fft.rfft(info["burst"], 2 * n)), 2 * n)
+    assert np.abs(c).max() / n > 0.95                 # the generator's burst, up to a delay

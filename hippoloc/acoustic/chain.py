@@ -38,8 +38,11 @@ def make_extractor(ds, settings: TdoaSettings, c: float, shift: int | None = Non
     fs = rec.sample_rate_hz
     order = schedule_order(ds)
     beacons = np.array([b.position_m for b in ac.beacons])[order]   # in schedule order
+    learn = sched.burst == "learned" and settings.mode == "known"
     if sched.burst_file is not None:
         burst = load_burst_file(sched.burst_file, fs)
+    elif sched.burst == "learned":
+        burst = None                 # learned from the recording by the extractor
     else:
         burst = make_burst(sched.burst, fs, sched.burst_duration_s, sched.burst_seed)
     lo, hi = BURST_BAND_HZ.get(sched.burst, (0, fs / 2))
@@ -48,7 +51,7 @@ def make_extractor(ds, settings: TdoaSettings, c: float, shift: int | None = Non
     return TdoaExtractor(rec, sched.slot_s, sched.burst_duration_s, len(order), beacons, c, settings,
                          burst=burst, schedule_start_s=ds.audio.schedule_start_s, shift=shift,
                          burst_band_hz=(lo, min(hi, 0.4 * fs)), echo_model=echo_model,
-                         range_of=range_of)
+                         range_of=range_of, learn_burst=learn)
 
 
 def find_shift(ds, settings: TdoaSettings, c: float, model: TdoaModel, cycles: int = 8,

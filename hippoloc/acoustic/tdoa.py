@@ -183,6 +183,48 @@ def pair_phase(x: np.ndarray, fs: float, slot_s: float, max_lag_s: float, max_pa
     return float(best % slot_s)
 
 
+LEARN_CYCLES = 12          # schedule cycles of audio the burst is learned from
+
+
+def learned_burst(x: np.ndarray, fs: float, slot_s: float, burst_s: float, gapless: bool,
+                  max_lag_s: float, phase_s: float | None = None, iterations: int = 3) -> np.ndarray:
+    """The beacons' burst learned from the recording (they all send the same one): slots cut
+    at the schedule's phase (given, or found by pair correlation on gapless schedules, by the
+    energy envelope otherwise), each aligned to the running mean by the peak of its
+    cross-correlation within the delay spread (to a sample, then a sub-sample phase ramp), and
+    averaged. The delays differ from slot to slot by at most the spread, so the mean is the
+    burst as it leaves the beacons up to a common delay, which no TDOA sees. Unit RMS."""
+    n = int(round(slot_s * fs))
+    nb = int(round(burst_s * fs))
+    if phase_s is None:
+        phase_s = pair_phase(x, fs, slot_s, max_lag_s) if gapless else envelope_phase(x, fs, slot_s, burst_s)
+    o = int(round(phase_s * fs))
+    k = (x.size - o) // n - 1
+    if k < 4:
+        raise ValueError("need at least five slots of audio to learn the burst")
+    segs = x[o: o + k * n].astype(np.float64).reshape(k, n)[:, :nb]
+    nfft = fft_size(2 * nb)
+    S = np.fft.rfft(segs, nfft, axis=1)
+    f = np.fft.rfftfreq(nfft)
+    lag_max = int(np.ceil(max_lag_s * fs)) + 2
+    template = S[0].copy()
+    for _ in range(iterations):
+        r = np.fft.irfft(S * np.conj(template)[None], nfft, axis=1)
+        lags = np.concatenate([np.arange(0, lag_max + 1), np.arange(-lag_max, 0)])
+        vals = np.concatenate([r[:, :lag_max + 1], r[:, -lag_max:]], axis=1)
+        best = np.argmax(vals, axis=1)
+        y0 = vals[np.arange(k), np.clip(best - 1, 0, vals.shape[1] - 1)]
+        y1 = vals[np.arange(k), best]
+        y2 = vals[np.arange(k), np.clip(best + 1, 0, vals.shape[1] - 1)]
+        den = y0 - 2 * y1 + y2
+        frac = np.where(den < 0, 0.5 * (y0 - y2) / np.where(den < 0, den, -1.0), 0.0)
+        shift = lags[best] + frac                       # each slot's delay against the template
+        aligned = S * np.exp(2j * np.pi * f[None] * shift[:, None])
+        template = aligned.mean(axis=0)
+    burst = np.fft.irfft(template, nfft)[:nb]
+    return burst / np.sqrt(np.mean(burst**2))
+
+
 class TdoaExtractor:
     """Streams TDOAs out of an audio recording (see the module docstring)."""
 
@@ -191,7 +233,8 @@ class TdoaExtractor:
                  burst: np.ndarray | None = None, schedule_start_s: float | None = None,
                  shift: int = 0, burst_band_hz: tuple[float, float] | None = None,
                  echo_model: Callable[[int, float], tuple[float, float]] | None = None,
-                 range_of: Callable[[int, float], float | None] | None = None):
+                 range_of: Callable[[int, float], float | None] | None = None,
+                 learn_burst: bool = False):
         self.rec = rec
         self.fs = rec.sample_rate_hz
         self.T = slot_s
@@ -219,7 +262,7 @@ class TdoaExtractor:
         # spread either way).
         self.gapless = (slot_s - burst_s) < 0.1 * slot_s
         self.blind = schedule_start_s is None
-        if not self.blind or (settings.mode == "known" and burst is not None):
+        if not self.blind or (settings.mode == "known" and (burst is not None or learn_burst)):
             self.arrival_lo_s, self.arrival_hi_s = 0.0, spread
         elif self.gapless:
             self.arrival_lo_s, self.arrival_hi_s = -spread, spread
@@ -244,22 +287,13 @@ class TdoaExtractor:
         self.burst_match: float | None = None       # known mode: bursts.burst_match on the start
         self.t_origin: float | None = None      # time of the recording's first sample
         self.stats = ExtractorStats()
-        self._burst = burst
+        self._burst = None
+        self.learn = learn_burst
         if settings.mode == "known":
-            if burst is None:
+            if burst is None and not learn_burst:
                 raise ValueError("known-burst mode needs the burst")
-            self.burst_spec = np.conj(scipy.fft.rfft(burst.astype(np.float32), self.win))
-            self.burst_norm = float(np.sqrt(np.sum(burst.astype(np.float64) ** 2)))
-            self.burst_ac = scipy.fft.irfft(np.abs(self.burst_spec.astype(np.complex128)) ** 2, self.win)
-            power = np.abs(self.burst_spec) ** 2
-            f = np.fft.rfftfreq(self.win, 1 / self.fs)
-            self.carrier_hz = float((f * power).sum() / power.sum())
-            bandwidth = float(np.sqrt(((f - self.carrier_hz) ** 2 * power).sum() / power.sum()))
-            # A narrow-band burst's correlation has carrier-period peaks of nearly equal height:
-            # its direct path must be found on the envelope. A wide-band burst's peak is sharp,
-            # and the real matched filter output (half the cost) suffices.
-            self.narrowband = bandwidth < 0.35 * self.carrier_hz
-            self.bandwidth_hz = bandwidth
+            if burst is not None:
+                self._set_burst(burst)
         f = np.fft.rfftfreq(self.win, 1 / self.fs)
         lo, hi = burst_band_hz or (0.0, self.fs / 2)
         self.band = ((f >= lo) & (f <= hi)).astype(np.float32)
@@ -267,6 +301,22 @@ class TdoaExtractor:
         self._pending: dict[tuple[int, int], list] = {}
         self._offsets: deque = deque(maxlen=4 * n_beacons)   # emission offsets for the gate
         self._recent: deque = deque(maxlen=n_beacons)   # consecutive TDOAs for the cycle closure
+
+    def _set_burst(self, burst: np.ndarray) -> None:
+        """The known-burst mode's matched filter and what follows from the burst's spectrum."""
+        self._burst = burst
+        self.burst_spec = np.conj(scipy.fft.rfft(burst.astype(np.float32), self.win))
+        self.burst_norm = float(np.sqrt(np.sum(burst.astype(np.float64) ** 2)))
+        self.burst_ac = scipy.fft.irfft(np.abs(self.burst_spec.astype(np.complex128)) ** 2, self.win)
+        power = np.abs(self.burst_spec) ** 2
+        f = np.fft.rfftfreq(self.win, 1 / self.fs)
+        self.carrier_hz = float((f * power).sum() / power.sum())
+        bandwidth = float(np.sqrt(((f - self.carrier_hz) ** 2 * power).sum() / power.sum()))
+        # A narrow-band burst's correlation has carrier-period peaks of nearly equal height:
+        # its direct path must be found on the envelope. A wide-band burst's peak is sharp,
+        # and the real matched filter output (half the cost) suffices.
+        self.narrowband = bandwidth < 0.35 * self.carrier_hz
+        self.bandwidth_hz = bandwidth
 
     def beacon_of(self, slot: int) -> int:
         return (slot + self.shift) % self.n
@@ -287,11 +337,16 @@ class TdoaExtractor:
                 # clock, shared with the other sources, not on a count from the first sample
                 self.t_origin = blk.t0_s
             buf = np.concatenate([buf, blk.samples])
-            if self.burst_match is None and self.s.mode == "known":
+            if self.burst_match is None and self.s.mode == "known" and not self.learn:
                 head.append(blk.samples)
                 if sum(h.size for h in head) >= 2.0 * self.fs:
                     self._check_burst(head)
                     head = []
+            if self._burst is None and self.learn:
+                if buf.size < LEARN_CYCLES * self.n * self.T * self.fs:
+                    continue
+                self._set_burst(learned_burst(buf, self.fs, self.T, self.burst_s, self.gapless,
+                                              float(self.max_lag_s.max()), self.phase))
             if self.phase is None:
                 if buf.size < 4 * self.n * self.T * self.fs:
                     continue
@@ -472,7 +527,9 @@ class TdoaExtractor:
         self._rms_hist = deque(maxlen=4 * self.n)
         # The tracking gate and the echo model need the localizer's latest estimate: with them
         # the batches are small, so that the estimate they use is at most a few slots old.
-        per_window = self.s.mode == "known" and (self.narrowband or self.echo_model is not None) \
+        # (a burst still to be learned may turn out narrow-band: small batches then too)
+        narrow = self.narrowband if self._burst is not None else True
+        per_window = self.s.mode == "known" and (narrow or self.echo_model is not None) \
             and self.range_of is not None
         size = min(4, self.s.batch_windows) if per_window else self.s.batch_windows
         batch = []
