@@ -41,6 +41,7 @@ import numpy as np
 from .autopilot_modes import mode_name, mode_number
 
 MAX_SPEED_M_S = 0.3        # a HippoCampus-class vehicle: ~0.3 m/s cruising in a tank
+LOG_MAX = 20000            # received positions kept (a stream of 100k would otherwise be 60 MB)
 MAX_ACCEL_M_S2 = 0.2
 VELOCITY_LAG_S = 0.3
 TICK_S = 0.02
@@ -64,7 +65,7 @@ class VehicleSim:
     extra_urls: tuple = ()
     system_id: int = 1
     start_position_m: tuple = (1.0, 1.0, 0.5)
-    positions: list = field(default_factory=list)
+    positions: deque = field(default_factory=lambda: deque(maxlen=LOG_MAX))   # bounded: a flood cannot fill memory
     gcs_heartbeats: int = 0
     signing_key: bytes | None = None    # with a key, commands must be signed with it
     armed: bool = False
@@ -349,6 +350,11 @@ class VehicleSim:
 
     def _set_mode(self, conn, msg, now: float) -> None:
         m = self._mavutil.mavlink
+        if not (np.isfinite(msg.param2) and np.isfinite(msg.param3)) or \
+                not (0 <= msg.param2 < 2**16 and 0 <= msg.param3 < 2**16):
+            # a real autopilot refuses such a mode; int(nan) would have killed this thread
+            self._ack(conn, msg.command, m.MAV_RESULT_DENIED)
+            return
         p2, p3 = int(msg.param2), int(msg.param3)
         custom = (p2 << 16) | (p3 << 24) if self._ap == "px4" else p2
         name = mode_name(self._ap, custom)
@@ -369,6 +375,12 @@ class VehicleSim:
 
     def _position_target(self, msg, now: float) -> None:
         self.targets.append((now, msg.type_mask, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz))
+        used_p = not msg.type_mask & 0b111
+        used_v = not msg.type_mask & 0b111000
+        if (used_p and not np.all(np.isfinite([msg.x, msg.y, msg.z]))) or \
+                (used_v and not np.all(np.isfinite([msg.vx, msg.vy, msg.vz]))):
+            self.dropped_targets += 1          # a non-finite setpoint would make the state NaN
+            return
         self._setpoint_times.append(now)
         if self.mode not in ("GUIDED", "OFFBOARD"):
             self.dropped_targets += 1          # ArduSub drops them silently; PX4 counts them
@@ -433,8 +445,11 @@ class VehicleSim:
                     self.velocities.append((now, int(msg.usec), msg.x, msg.y, msg.z))
                 elif kind == "MANUAL_CONTROL":
                     self.manual_controls.append((now, msg.x, msg.y, msg.z, msg.r))
-                    # x forward, y right, z 0..1000 with 500 neutral (up above it)
-                    self._manual = np.array([msg.x, msg.y, -(msg.z - 500) * 2]) / 1000 * MAX_SPEED_M_S
+                    # x forward, y right, z 0..1000 with 500 neutral (up above it); the protocol's
+                    # ranges (-1000..1000, 0..1000) are the stick's ends: beyond them is full stick
+                    x, y = np.clip([msg.x, msg.y], -1000, 1000)
+                    z = float(np.clip(msg.z, 0, 1000))
+                    self._manual = np.array([x, y, -(z - 500) * 2]) / 1000 * MAX_SPEED_M_S
                     if msg.get_srcSystem() == 255:
                         self._last_pilot = self._last_gcs = now
                 elif kind == "COMMAND_LONG":

@@ -182,3 +182,40 @@ def test_hold_stops_an_ardusub_in_guided_which_ignores_pilot_input():
     finally:
         link.close()
         sim.stop()
+
+
+def test_vehicle_sim_survives_what_a_real_autopilot_survives():
+    """Issue 12's vehicle-sim findings: a DO_SET_MODE with NaN/inf parameters killed its receive
+    thread, a NaN setpoint made its state NaN for good, MANUAL_CONTROL beyond full scale drove it
+    at 6 m/s, received positions piled up without bound."""
+    import socket
+
+    from hippoloc.drivers.mavlink_link import MavlinkLink
+    from hippoloc.drivers.mavlink_vehicle_sim import LOG_MAX, MAX_SPEED_M_S, VehicleSim
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    sim = VehicleSim(f"udpin:127.0.0.1:{port}", "ardusub", dynamics="kinematic").start()
+    link = MavlinkLink(f"udpout:127.0.0.1:{port}")
+    try:
+        link.wait_autopilot(5.0)
+        m = link.conn.mav
+        for bad in (float("nan"), float("inf"), -1.0, 1e12):
+            m.command_long_send(1, 1, 176, 0, 1, bad, 0, 0, 0, 0, 0)     # MAV_CMD_DO_SET_MODE
+        assert link.arm(True)                                          # still answering
+        assert link.set_mode("GUIDED") == "GUIDED"
+        m.set_position_target_local_ned_send(0, 1, 1, 1, 0b110111111000, float("nan"), 1.0, 0.5,
+                                             0, 0, 0, 0, 0, 0, 0, 0)
+        time.sleep(0.5)
+        assert np.all(np.isfinite(sim.p)) and sim.dropped_targets >= 1
+        assert link.set_mode("MANUAL") == "MANUAL"
+        for _ in range(20):
+            m.manual_control_send(1, 30000, 0, 500, 0, 0)              # 30x full scale
+            time.sleep(0.02)
+        assert np.all(np.abs(sim._manual) <= MAX_SPEED_M_S + 1e-9)
+        assert sim.positions.maxlen == LOG_MAX
+        assert link.arm(False) or not sim.armed
+    finally:
+        link.close()
+        sim.stop()
