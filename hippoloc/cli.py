@@ -531,6 +531,7 @@ def _replay(args) -> int:
     if args.process_noise is not None and args.process_noise <= 0:
         raise HippolocError(f"--process-noise must be > 0, got {args.process_noise}")
     ds = load_dataset(args.dataset)
+    _check_outputs(ds, (args.out, "--out"), (args.plot, "--plot"), (args.summary_json, "--summary-json"))
     truth = ds.truth()
     bar = Progress(f"replay {ds.name}", args.progress)
     from .acoustic.tdoa import TdoaSettings
@@ -650,6 +651,10 @@ def _calibrate(args) -> int:
     from .progress import Progress
 
     ds = load_dataset(args.dataset)
+    # every output checked before any work: none may be a directory or a file of the dataset,
+    # and a figure must have a format matplotlib writes (else the calibration would already be
+    # written when the figure fails)
+    _check_outputs(ds, (args.out, "--out"), (args.plot, "--plot"), (args.summary_json, "--summary-json"))
     has_em = ds.iq is not None or ds.rss_path is not None
     if not has_em and ds.audio is None:
         raise HippolocError("nothing to calibrate: the dataset has neither EM nor audio recordings",
@@ -1027,12 +1032,42 @@ def _crlb(args) -> int:
     return 0
 
 
+PLOT_FORMATS = (".png", ".pdf", ".svg")
+
+
+def _check_outputs(ds, *outputs) -> None:
+    """(path or None, flag) pairs: each a new or replaceable file, not one of the dataset's."""
+    paths = []
+    for path, flag in outputs:
+        if path is None:
+            continue
+        path = Path(path)
+        _dataset_output(ds, path, flag)
+        if flag == "--plot" and path.suffix.lower() not in PLOT_FORMATS:
+            raise HippolocError(f"--plot: give a {', '.join(PLOT_FORMATS)} file", path)
+        if any(path.resolve() == other for other in paths):
+            raise HippolocError(f"{flag}: the same file as another output", path)
+        paths.append(path.resolve())
+
+
 def _dataset_output(ds, out: Path, flag: str) -> None:
     """An output may not be a directory, nor a file of the dataset it is made from."""
     if out.is_dir():
         raise HippolocError(f"{flag}: is a directory, give a file name", out)
-    if out.exists() and out.resolve().parent == Path(ds.manifest_path).resolve().parent:
+    inputs = {Path(p).resolve() for p in _dataset_files(ds)}
+    if out.resolve() in inputs or (out.exists() and out.resolve().parent == Path(ds.manifest_path).resolve().parent):
         raise HippolocError(f"{flag}: would overwrite a file of the dataset itself", out)
+
+
+def _dataset_files(ds):
+    """Every file a dataset reads: manifest, tank, calibration, recordings, truth, depth."""
+    files = [ds.manifest_path, ds.tank.path if hasattr(ds.tank, "path") else None, ds.calibration_path,
+             ds.rss_path, ds.truth_path, ds.depth_path, ds.true_model_path]
+    if ds.iq is not None:
+        files.append(ds.iq.path)
+    if ds.audio is not None:
+        files.append(ds.audio.path)
+    return [f for f in files if f is not None]
 
 
 def _rss(args) -> int:

@@ -154,3 +154,24 @@ def test_check_reports_a_datasets_audio(capsys):
     bundled = Path(__file__).resolve().parents[1] / "datasets" / "acoustic-reverb-water"
     assert main(["check", str(bundled)]) == 0
     assert "audio: 17.0 s at 117 kHz (water), 340 ground-truth rows" in capsys.readouterr().out
+
+
+def test_outputs_never_destroy_inputs(dataset_copy, tmp_path, capsys):
+    """Issue 12: `replay DS --out DS/truth.csv` replaced the ground truth; `calibrate DS --out
+    DS/dataset.toml` destroyed the manifest; `--plot x.xyz` failed after the calibration was
+    written. Each is now one line before any work, and nothing changes."""
+    before = {p.name: p.read_bytes() for p in dataset_copy.iterdir() if p.is_file()}
+    cases = [
+        (["replay", dataset_copy, "--out", dataset_copy / "truth.csv"], "the dataset itself"),
+        (["replay", dataset_copy, "--summary-json", dataset_copy / "dataset.toml"], "the dataset itself"),
+        (["replay", dataset_copy, "--out", tmp_path], "is a directory"),
+        (["replay", dataset_copy, "--out", tmp_path / "a.csv", "--summary-json", tmp_path / "a.csv"],
+         "the same file as another output"),
+        (["calibrate", dataset_copy, "--out", dataset_copy / "dataset.toml"], "the dataset itself"),
+        (["calibrate", dataset_copy, "--out", tmp_path / "cal.toml", "--plot", tmp_path / "x.xyz"],
+         ".png, .pdf, .svg"),
+    ]
+    for args, msg in cases:
+        _expect_error(args, msg, capsys)
+    assert not (tmp_path / "cal.toml").exists() and not (tmp_path / "a.csv").exists()
+    assert {p.name: p.read_bytes() for p in dataset_copy.iterdir() if p.is_file()} == before
