@@ -441,6 +441,15 @@ def main(argv: list[str] | None = None) -> int:
         return 130
 
 
+def _in_range(value, flag: str, lo: float, hi: float, unit: str) -> None:
+    """A number from the command line: finite and within [lo, hi], else one line (None passes)."""
+    if value is None:
+        return
+    if not np.isfinite(value) or not lo <= value <= hi:
+        u = f" {unit}" if unit else ""
+        raise HippolocError(f"{flag} must be a finite number from {lo:g} to {hi:g}{u}, got {value}")
+
+
 def _check_seed(args) -> None:
     if args.seed < 0:
         raise HippolocError(f"--seed must be >= 0, got {args.seed}")
@@ -485,10 +494,8 @@ def _simulate(args) -> int:
     if args.sensor == "acoustic":
         from .acoustic.simulate import AcousticSimSettings, simulate_acoustic
 
-        if args.fs is not None and args.fs <= 0:
-            raise HippolocError(f"--fs must be > 0, got {args.fs}")
-        if args.duration is not None and args.duration <= 0:
-            raise HippolocError(f"--duration must be > 0, got {args.duration}")
+        _in_range(args.fs, "--fs", 8e3, 1e6, "Hz")
+        _in_range(args.duration, "--duration", 1e-3, 3600, "s")
         settings = AcousticSimSettings(scenario=args.scenario, seed=args.seed, medium=args.medium,
                                        reverb=args.reverb, burst=args.burst, sample_rate_hz=args.fs,
                                        snr_db=args.snr_db, drift_ppm=args.drift_ppm,
@@ -526,10 +533,8 @@ def _replay(args) -> int:
     from .progress import Progress
     from .replay import replay, summarize
 
-    if args.particles <= 0:
-        raise HippolocError(f"--particles must be > 0, got {args.particles}")
-    if args.process_noise is not None and args.process_noise <= 0:
-        raise HippolocError(f"--process-noise must be > 0, got {args.process_noise}")
+    _in_range(args.particles, "--particles", 1, 1_000_000, "")      # 1e6: ~50 MB of state
+    _in_range(args.process_noise, "--process-noise", 1e-12, 1e3, "")
     ds = load_dataset(args.dataset)
     _check_outputs(ds, (args.out, "--out"), (args.plot, "--plot"), (args.summary_json, "--summary-json"))
     truth = ds.truth()
@@ -764,6 +769,8 @@ def _localize(args) -> int:
 
     if args.live:
         return _localize_live(args)
+    _in_range(args.speed, "--speed", 1e-3, 1e4, "")
+    _in_range(args.process_noise, "--process-noise", 1e-12, 1e3, "")
     key = _signing_key(args)
     ds = load_dataset(args.source)
     geodetic = _geodetic(args, ds.tank)
@@ -821,8 +828,8 @@ def _localize_live(args) -> int:
         raise HippolocError("--live --em: the tank config has no [em] section", args.tank)
     if use_ac and tank.acoustic is None:
         raise HippolocError("--live --acoustic: the tank config has no [acoustic] section", args.tank)
-    if args.duration is not None and args.duration <= 0:
-        raise HippolocError(f"--duration must be > 0, got {args.duration}")
+    _in_range(args.duration, "--duration", 1e-3, 1e7, "s")
+    _in_range(args.process_noise, "--process-noise", 1e-12, 1e3, "")
     if args.calibration is not None:
         from .calibration.file import load_calibration
 
@@ -982,8 +989,11 @@ def _crlb(args) -> int:
     from .estimation.crlb import crlb_map
 
     tank = load_tank_config(args.tank)
-    if args.resolution <= 0:
-        raise HippolocError(f"--resolution must be > 0, got {args.resolution}")
+    _in_range(args.resolution, "--resolution", 1e-3, 10.0, "m")
+    cells = np.prod(np.ceil(np.asarray(tank.tank.size_m[:2]) / args.resolution) + 1)
+    if cells > 4e6:
+        raise HippolocError(f"--resolution {args.resolution} m makes {cells:.3g} grid points over the "
+                            "tank; give 1 mm or more per 2 m of tank")
     cal = load_calibration(args.calibration) if args.calibration else None
     if args.sensor == "acoustic":
         from .acoustic.model import TdoaModel

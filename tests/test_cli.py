@@ -125,7 +125,7 @@ def test_existing_output_survives_a_failed_replay(dataset_copy, tmp_path, capsys
 
 def test_bad_arguments(sim_inside, tmp_path, capsys, example_tank):
     _expect_error(["replay", tmp_path / "nothing"], "dataset directory not found", capsys)
-    _expect_error(["replay", sim_inside, "--particles", "0"], "--particles must be > 0", capsys)
+    _expect_error(["replay", sim_inside, "--particles", "0"], "--particles must be a finite number from 1", capsys)
     _expect_error(["replay", sim_inside, "--calibration", tmp_path / "none.toml"], "calibration file not found", capsys)
     (tmp_path / "full").mkdir()
     (tmp_path / "full" / "x").write_text("keep")
@@ -175,3 +175,22 @@ def test_outputs_never_destroy_inputs(dataset_copy, tmp_path, capsys):
         _expect_error(args, msg, capsys)
     assert not (tmp_path / "cal.toml").exists() and not (tmp_path / "a.csv").exists()
     assert {p.name: p.read_bytes() for p in dataset_copy.iterdir() if p.is_file()} == before
+
+
+def test_absurd_numbers_are_refused_before_any_work(dataset_copy, example_tank, tmp_path, capsys):
+    """Issue 12: NaN, inf and absurd numbers on the command line passed and failed later (or
+    hung: `--resolution 1e-9` built 1e18 grid points, `--live --duration nan` never stopped)."""
+    cases = [
+        (["replay", dataset_copy, "--particles", "2000000"], "--particles must be a finite number"),
+        (["replay", dataset_copy, "--process-noise", "nan"], "--process-noise must be a finite number"),
+        (["localize", "--source", dataset_copy, "--speed", "nan"], "--speed must be a finite number"),
+        (["localize", "--live", "--tank", example_tank, "--fake-sdr", dataset_copy, "--duration", "nan"],
+         "--duration must be a finite number"),
+        (["crlb", example_tank, "--resolution", "1e-9"], "--resolution must be a finite number"),
+        (["crlb", example_tank, "--resolution", "0.0011"], "grid points"),
+        (["simulate", "acoustic", tmp_path / "s", "--duration", "1e9"], "--duration must be a finite number"),
+        (["simulate", "acoustic", tmp_path / "s", "--fs", "inf"], "--fs must be a finite number"),
+    ]
+    for args, msg in cases:
+        _expect_error(args, msg, capsys)
+    assert not (tmp_path / "s").exists()

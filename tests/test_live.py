@@ -308,7 +308,7 @@ def test_localize_bad_inputs(sim_inside, tmp_path, capsys):
         assert len(e.splitlines()) == 1 and pattern in e, e
 
     err(["localize", "--source", tmp_path / "none"], "dataset directory not found")
-    err(["localize", "--source", sim_inside, "--realtime", "--speed", "0"], "--speed must be > 0")
+    err(["localize", "--source", sim_inside, "--realtime", "--speed", "0"], "--speed must be a finite number")
     import shutil
 
     no_geo = tmp_path / "no-geodetic"

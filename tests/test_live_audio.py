@@ -159,7 +159,7 @@ def test_live_acoustic_cli_bad_inputs(sim_inside, tmp_path, capsys, monkeypatch)
     err(["localize", "--live", "--tank", BUNDLED / "tank.toml", "--fake-mic", sim_inside],
         "--fake-mic needs a dataset with audio")
     err(["localize", "--live", "--tank", BUNDLED / "tank.toml", "--fake-mic", BUNDLED, "--duration", "-1"],
-        "--duration must be > 0")
+        "--duration must be a finite number")
     # no autopilot: one line, and the recording directory is left without a recording
     import socket
 
