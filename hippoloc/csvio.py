@@ -25,6 +25,10 @@ def read_numeric_csv(path: str | Path, columns: list[str], what: str = "CSV",
             rows = list(csv.reader(f))
     except UnicodeDecodeError:
         raise HippolocError(f"{what}: not UTF-8 text", path) from None
+    except csv.Error as exc:          # e.g. a field over the csv module's size limit
+        raise HippolocError(f"{what}: not a readable CSV ({exc})", path) from None
+    except PermissionError as exc:
+        raise HippolocError(f"cannot read the {what}: {exc.strerror}", path) from None
     if not rows:
         raise HippolocError(f"{what}: empty file (expected a header {','.join(columns)})", path)
     header = [h.strip() for h in rows[0]]

@@ -224,8 +224,12 @@ def load_dataset(directory: str | Path) -> Dataset:
         first = a.get("first_beacon", "str", None)
         if first is not None and first not in tank.acoustic.schedule.order:
             raise a.error("first_beacon", f"{first!r} is not in the schedule {list(tank.acoustic.schedule.order)}")
-        audio = AudioEntry(path, fs, medium, a.get("start_s", "float", 0.0),
-                           a.get("schedule_start_s", "float", None), first)
+        start = a.get("schedule_start_s", "float", None)
+        if start is not None and not abs(start) <= 1e6:
+            # (1e300 made the slot loop spin for ever: adding a slot no longer changed the time)
+            raise a.error("schedule_start_s", f"{start} s: must be within 1e6 s of the recording's "
+                          "start (slot 0's start on the recording's clock)")
+        audio = AudioEntry(path, fs, medium, a.get("start_s", "float", 0.0), start, first)
         a.finish()
 
     truth_path = None

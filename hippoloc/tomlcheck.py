@@ -37,6 +37,10 @@ def load_toml(path: str | Path, what: str = "file") -> dict:
         raise HippolocError(f"not valid TOML: {exc}", path) from None
     except UnicodeDecodeError:
         raise HippolocError("not valid TOML: not UTF-8 text", path) from None
+    except RecursionError:
+        raise HippolocError("not valid TOML: nested too deeply", path) from None
+    except (IsADirectoryError, PermissionError) as exc:
+        raise HippolocError(f"cannot read {what}: {exc.strerror}", path) from None
 
 
 class TableReader:

@@ -194,3 +194,39 @@ def test_absurd_numbers_are_refused_before_any_work(dataset_copy, example_tank, 
     for args, msg in cases:
         _expect_error(args, msg, capsys)
     assert not (tmp_path / "s").exists()
+
+
+def test_hostile_files_are_one_line(dataset_copy, tmp_path, capsys):
+    """Issue 12's parser findings: deeply nested TOML/JSON (RecursionError), a CSV field over the
+    csv module's limit, non-UTF-8 bytes in a CSV header, a timezone-naive core:datetime."""
+    import json
+    import shutil
+
+    def fresh(name):
+        d = tmp_path / name
+        shutil.copytree(dataset_copy, d)
+        return d
+
+    d = fresh("nested-toml")
+    (d / "dataset.toml").write_text("a = " + "[" * 100000 + "]" * 100000 + "\n")
+    _expect_error(["replay", d], "nested too deeply", capsys)
+    d = fresh("nested-json")
+    meta = next(d.glob("*.sigmf-meta"))
+    meta.write_text("[" * 100000 + "]" * 100000)
+    _expect_error(["replay", d], "nested too deeply", capsys)
+    d = fresh("naive-datetime")
+    meta = next(d.glob("*.sigmf-meta"))
+    m = json.loads(meta.read_text())
+    m.pop("global").pop("core:sha512", None)
+    for c in m["captures"]:
+        c["core:datetime"] = c["core:datetime"].rstrip("Z")
+    m["global"] = json.loads(next(dataset_copy.glob("*.sigmf-meta")).read_text())["global"]
+    m["global"].pop("core:sha512", None)
+    meta.write_text(json.dumps(m))
+    _expect_error(["replay", d], "has no time zone", capsys)
+    d = fresh("huge-field")
+    (d / "truth.csv").write_text("t_s,x_m,y_m,z_m\n" + '"' + "1" * 200000 + '",1,1,1\n')
+    _expect_error(["replay", d], "not a readable CSV", capsys)
+    d = fresh("latin1")
+    (d / "truth.csv").write_bytes(b"t_s,x_m,y_m,z_m\xe9\n0,1,1,1\n")
+    _expect_error(["replay", d], "not UTF-8", capsys)

@@ -180,3 +180,14 @@ def test_the_burst_learned_from_an_anechoic_recording(tmp_path):
     n = b.size
     c = np.fft.irfft(np.fft.rfft(b, 2 * n) * np.conj(np.fft.rfft(info["burst"], 2 * n)), 2 * n)
     assert np.abs(c).max() / n > 0.95                 # the generator's burst, up to a delay
+
+
+def test_an_absurd_schedule_start_is_one_line(tmp_path):
+    """Issue 12: a schedule start of 1e300 looped for ever."""
+    from hippoloc.errors import HippolocError
+
+    _foreign(tmp_path, with_burst_file=False, duration_s=1.0, seed=2)
+    text = (tmp_path / "dataset.toml").read_text()
+    (tmp_path / "dataset.toml").write_text(text.replace('medium = "water"', 'medium = "water"\nschedule_start_s = 1e300'))
+    with pytest.raises(HippolocError, match="schedule_start_s"):
+        load_dataset(tmp_path)

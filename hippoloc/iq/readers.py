@@ -97,9 +97,14 @@ def open_cu8(path: str | Path, sample_rate_hz: float, center_frequency_hz: float
 
 def _parse_datetime(text: str, where: str, path: Path) -> _dt.datetime:
     try:
-        return _dt.datetime.fromisoformat(text.replace("Z", "+00:00"))
-    except (ValueError, AttributeError):
+        t = _dt.datetime.fromisoformat(text.replace("Z", "+00:00"))
+    except (ValueError, AttributeError, TypeError):
         raise HippolocError(f"{where}: core:datetime {text!r} is not an ISO-8601 time", path) from None
+    if t.tzinfo is None:
+        # SigMF times are UTC ("...Z"); a naive one cannot be compared with the others
+        raise HippolocError(f"{where}: core:datetime {text!r} has no time zone (SigMF wants UTC, "
+                            "ending in Z)", path)
+    return t
 
 
 def sigmf_meta_path(path: str | Path) -> Path:
@@ -126,6 +131,8 @@ def open_sigmf(path: str | Path) -> IQRecording:
         raise HippolocError("SigMF metadata file not found", meta_path)
     try:
         meta = json.loads(meta_path.read_text())
+    except RecursionError:
+        raise HippolocError("corrupt SigMF metadata: nested too deeply", meta_path) from None
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise HippolocError(f"corrupt SigMF metadata: not valid JSON ({exc})", meta_path) from None
     try:
