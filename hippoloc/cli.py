@@ -877,20 +877,23 @@ def _localize_live(args) -> int:
 
                 iq.on_first_block = audio.on_first_block = with_audio_start
         except OSError as exc:
-            sinks.close()
+            sinks.close(complete=False)
             raise HippolocError(f"cannot record there: {exc.strerror or exc}", args.record) from None
+    complete = False
     try:
         with sigterm_as_interrupt():
             localize_live(tank, iq, audio, args.calibration, plane, args.method, on_estimate=sinks,
                           start_near=args.start_near, q_m2_per_s=args.process_noise,
                           process=_localize_process(args))
+        complete = True
     except KeyboardInterrupt:
         log("stopped")
+        complete = True
     finally:
         for rec in (iq, audio):
             if rec is not None:
                 rec.source.stop()
-        sinks.close()
+        sinks.close(complete)
         for r in recorders:
             r.close()
         if iq is not None and iq.source.stats.blocks:

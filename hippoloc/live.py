@@ -63,16 +63,19 @@ def localize_dataset(ds, realtime: bool = True, speed: float = 1.0, mavlink_url:
             if delay > 0:
                 time.sleep(delay)
 
+    complete = False
     try:
         with sigterm_as_interrupt():
             result = replay(ds, method, q_m2_per_s=q_m2_per_s, pace=pace, on_estimate=sinks,
                             start_near=start_near, process=process)
+        complete = True
         return result, (clock["wall"], first[0] if first else 0.0)
     except KeyboardInterrupt:
         log("stopped")
+        complete = True
         return None, (clock["wall"], first[0] if first else 0.0)
     finally:
-        sinks.close()
+        sinks.close(complete)
 
 
 def ekf_origin_of(tank) -> tuple[float, float, float] | None:
@@ -137,7 +140,12 @@ class Sinks:
                 self.link.ekf_origin = tuple(ekf_origin)
             self._watch = threading.Thread(target=self._watchdog, name="localization-watchdog", daemon=True)
             self._watch.start()
-        self.stream = sys.stdout if out in (None, "-") else open(out, "w", buffering=1)
+        # A file is streamed under "<out>.partial" and renamed when the run ends normally (its
+        # end, --duration, Ctrl-C, SIGTERM): a run that fails leaves an existing file as it was,
+        # and a killed one its rows under a name that says they are partial.
+        self.out = None if out in (None, "-") else Path(out)
+        self.partial = None if self.out is None else self.out.with_name(self.out.name + ".partial")
+        self.stream = sys.stdout if self.out is None else open(self.partial, "w", buffering=1)
         self.stream.write(",".join(ESTIMATE_COLUMNS) + "\n")
 
     def _lost_reason(self) -> str | None:
@@ -202,10 +210,17 @@ class Sinks:
         Pv3[:d, :d] = est.Pv
         return v3, Pv3
 
-    def close(self) -> None:
+    def close(self, complete: bool = True) -> None:
+        """End the outputs; ``complete`` False (the run failed): the CSV stays ``.partial``."""
         self._stop.set()
-        if self.stream is not sys.stdout:
+        if self.stream is not sys.stdout and not self.stream.closed:
             self.stream.close()
+            if complete:
+                import os
+
+                os.replace(self.partial, self.out)
+            else:
+                self.log(f"the run failed: its estimates so far are in {self.partial}")
         if self.link is not None:
             self._watch.join(timeout=1)
             if self.link.autopilot_alive:

@@ -424,3 +424,30 @@ def test_the_constant_velocity_model_sends_velocity_to_the_autopilot(sim_inside,
         assert len(sim.gps_velocities) == len(sim.gps_inputs) > 100
         v = np.array([g[2:4] for g in sim.gps_velocities])                   # heading 0: N = x, E = y
     assert abs(np.median(np.hypot(v[:, 0], v[:, 1])) - speed) < 0.5 * speed + 0.02, speed
+
+
+def test_localize_out_is_renamed_at_the_end_and_a_failed_run_leaves_the_old_file(sim_inside, tmp_path, monkeypatch):
+    """Issue 12: `localize --out` truncated an existing file even when the run failed, and a
+    killed run left a partial CSV under the final name."""
+    import hippoloc.replay as replay_module
+    from hippoloc.errors import HippolocError
+    from hippoloc.pipeline import Estimate
+
+    ds = load_dataset(sim_inside)
+    out = tmp_path / "est.csv"
+    localize_dataset(ds, realtime=False, out=out, log=lambda *a: None)
+    rows = np.loadtxt(out, delimiter=",", skiprows=1)
+    assert len(rows) > 100 and not (tmp_path / "est.csv.partial").exists()
+    before = out.read_bytes()
+
+    def failing_replay(ds, method, on_estimate=None, **kw):
+        for k in range(5):
+            on_estimate(Estimate(0.1 * k, np.array([1.0, 1.0]), np.eye(2) * 1e-4))
+        raise HippolocError("the recording broke off")
+
+    monkeypatch.setattr(replay_module, "replay", failing_replay)
+    with pytest.raises(HippolocError, match="broke off"):
+        localize_dataset(ds, realtime=False, out=out, log=lambda *a: None)
+    assert out.read_bytes() == before                        # the old file as it was
+    partial = (tmp_path / "est.csv.partial").read_text().splitlines()
+    assert partial[0].startswith("t_s,") and len(partial) == 6
