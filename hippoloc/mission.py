@@ -100,12 +100,29 @@ def load_mission(path: str | Path) -> Mission:
                 raise t.error("duration_s", "must be >= 0")
         if action == "mode":
             kw["mode"] = t.get("mode", "str")
+            _check_mode_name(t, kw["mode"])
         t.finish()
         steps.append(Step(action, **kw))
     top.finish()
     if not steps:
         raise top.error("step", "the mission has no steps")
     return Mission(path, tuple(size), margin, disarm, lost, tuple(steps))
+
+
+def _check_mode_name(t, name: str) -> None:
+    """A mode step names a mode some autopilot has (generic or its own): checked at load, so
+    that --dry-run catches a typo; against the connected autopilot's table before anything is
+    sent (MissionRunner.run)."""
+    from .drivers.autopilot_modes import resolve
+
+    errors = []
+    for autopilot in ("ardupilot", "px4"):
+        try:
+            resolve(autopilot, name)
+            return
+        except HippolocError as exc:
+            errors.append(str(exc))
+    raise t.error("mode", f"{name!r} is no mode of ArduSub or PX4 ({'; '.join(errors)})")
 
 
 class MissionRunner:
@@ -236,6 +253,14 @@ class MissionRunner:
     def run(self) -> None:
         """All steps; whatever ends them, the vehicle is left neutral (and disarmed if the
         mission says so). A failed step raises its one-line error after that."""
+        from .drivers.autopilot_modes import resolve
+
+        for k, step in enumerate(self.mission.steps):    # before anything is sent
+            if step.action == "mode":
+                try:
+                    resolve(self.link.autopilot or "ardupilot", step.mode)
+                except HippolocError as exc:
+                    raise HippolocError(f"step {k + 1}: {exc}; nothing was sent") from None
         if not self.px4:
             self.link.keep_alive(True)
         try:

@@ -226,3 +226,28 @@ def test_a_refused_arming_names_what_the_autopilot_said(tmp_path):
         link.close()
         sim.stop()
     assert not sim.armed
+
+
+def test_a_mode_the_autopilot_does_not_have_is_caught_before_anything_is_sent(tmp_path, capsys):
+    """Issue 12: an unknown mode name passed --dry-run and failed only after arming and
+    driving. A name no autopilot has fails at load (so --dry-run); a name the connected one
+    does not have (SURFACE on PX4) fails before the first command."""
+    from hippoloc.cli import main
+
+    m = _mission(tmp_path, '[[step]]\naction = "arm"\n[[step]]\naction = "mode"\nmode = "FLYY"')
+    assert main(["command", str(m), "--dry-run"]) == 2
+    e = capsys.readouterr().err.strip()
+    assert len(e.splitlines()) == 1 and "step[1].mode: 'FLYY' is no mode of ArduSub or PX4" in e
+    mission = load_mission(_mission(tmp_path, '[[step]]\naction = "arm"\n[[step]]\naction = "mode"\nmode = "SURFACE"'))
+    port = _port()
+    sim = VehicleSim(f"udpin:127.0.0.1:{port}", "px4").start()
+    link = MavlinkLink(f"udpout:127.0.0.1:{port}")
+    try:
+        link.wait_autopilot(5.0)
+        with pytest.raises(HippolocError, match="step 2: px4 has no mode 'SURFACE'.*nothing was sent"):
+            MissionRunner(link, mission, log=lambda m: None).run()
+        time.sleep(0.2)
+        assert not sim.armed and sim.mode_changes == []
+    finally:
+        link.close()
+        sim.stop()
