@@ -406,7 +406,7 @@ def _parser() -> argparse.ArgumentParser:
                         description="Read a dataset's I/Q as replay does and write one row per "
                                     "reading and beacon: t_s, beacon, rss_db, snr_db, offset_hz, "
                                     "valid, reason (ok, low snr, wide, two tones, unstable, "
-                                    "clipped; docs/em.md).",
+                                    "clipped; docs/em-signal-chain.md).",
                         epilog=EXAMPLES["rss"], formatter_class=fmt)
     rs.add_argument("dataset", type=Path, help="dataset directory with [iq]")
     rs.add_argument("--out", type=Path, required=True, help="CSV to write")
