@@ -35,7 +35,7 @@ A flagged reading is missing (NaN) for the filters and carries its reason (``rea
 Power is in dB relative to full scale (a full-scale complex tone is 0 dB), the unit of Gamma.
 Speed (bench/bench_rss.py): bytes are converted and windowed in one ufunc pass, 64 segments
 at a time so that the work stays in cache, transformed in single precision, and only the bins
-of the search windows are squared and summed; the per-beacon statistics are vectorised.
+of the search windows are squared (compiled); the per-beacon statistics are compiled too.
 """
 
 from __future__ import annotations
@@ -90,18 +90,6 @@ def _quantile_to_mean(n_segments: int, q: float = FLOOR_QUANTILE) -> float:
     return float(n_segments / gamma_dist.ppf(q, n_segments))
 
 
-def _merge_runs(windows: list[tuple[int, int]], max_gap: int = 64) -> list[tuple[int, int]]:
-    """Contiguous FFT-bin runs [lo, hi) covering every search window; windows less than
-    ``max_gap`` bins apart share a run, so that a few large slices replace many small ones."""
-    runs: list[list[int]] = []
-    for lo, hi in sorted(windows):
-        if runs and lo - runs[-1][1] < max_gap:
-            runs[-1][1] = max(runs[-1][1], hi)
-        else:
-            runs.append([lo, hi])
-    return [(a, b) for a, b in runs]
-
-
 class RssExtractor:
     """Turns I/Q blocks into :class:`RssReading` for the beacons of ``em``."""
 
@@ -121,43 +109,31 @@ class RssExtractor:
         return max(self.nfft, n - n % self.nfft)
 
     def _layout(self, fs: float, fc: float):
-        """FFT-bin runs to accumulate, and for each beacon (run, offset in the run) of the start
-        of its search window; every window is ``width`` bins with the nominal bin in the middle."""
+        """Each beacon's search window: its first FFT bin (FFT order) and the common ``width``
+        in bins, with the nominal bin in the middle."""
         key = (fs, fc)
         if key not in self._layout_cache:
             bin_hz = fs / self.nfft
             half = int(np.ceil(self.em.processing.search_window_hz / bin_hz))
             width = 2 * half + 1
-            windows = []
+            starts = []
             for b in self.em.beacons:
                 k0 = int(round((b.frequency_hz - fc) / bin_hz))
                 if abs(k0) + half >= self.nfft // 2:
                     raise ValueError(f"beacon {b.id} search window leaves the band")
-                lo = (k0 - half) % self.nfft   # in FFT order; windows never straddle DC
-                windows.append((lo, lo + width))
-            runs = _merge_runs(windows)
-            where = []
-            for lo, _ in windows:
-                r = next(i for i, (a, b) in enumerate(runs) if a <= lo < b)
-                where.append((r, lo - runs[r][0]))
-            self._layout_cache[key] = (runs, where, width)
+                starts.append((k0 - half) % self.nfft)   # in FFT order; windows never straddle DC
+            self._layout_cache[key] = (np.array(starts, np.int64), width)
         return self._layout_cache[key]
 
-    def window_power(self, block: IQBlock, per_segment: bool = False) -> tuple[np.ndarray, int]:
-        """Mean power per bin (full-scale units) in each beacon's search window, (N, width),
-        and the number of segments averaged; with ``per_segment`` also the power of every
-        segment, ((N, width), (segments, N, width)), for the tests of a tone's stability."""
-        runs, where, width = self._layout(block.sample_rate_hz, block.center_frequency_hz)
+    def window_power(self, block: IQBlock) -> tuple[tuple[np.ndarray, np.ndarray], int]:
+        """Power per bin (full-scale units) in each beacon's search window: the mean over the
+        segments (N, width), the power of every segment (segments, N, width) for the tests of
+        a tone's stability, and the number of segments."""
+        starts, width = self._layout(block.sample_rate_hz, block.center_frequency_hz)
         n_seg = block.n_samples // self.nfft
         raw = block.data[: n_seg * 2 * self.nfft].reshape(n_seg, 2 * self.nfft)
         unit = 1.0 / (self.nfft * self._win_power * 127.5**2)
-        if per_segment:
-            # each beacon window's bins of each segment, squared straight into place; the mean
-            # follows from them (only the windows' bins: no squares of the gaps between them)
-            starts = np.array([runs[r][0] + o for r, o in where], np.int64)
-            per = np.empty((n_seg, len(starts), width), np.float32)
-        else:
-            acc = [np.zeros(b - a, np.float64) for a, b in runs]
+        per = np.empty((n_seg, starts.size, width), np.float32)
         for s in range(0, n_seg, SEGMENTS_PER_CHUNK):
             chunk = raw[s:s + SEGMENTS_PER_CHUNK]
             c = chunk.shape[0]
@@ -166,26 +142,17 @@ class RssExtractor:
             # two Hann neighbours, which no search window reaches, and one pass is saved.
             np.multiply(chunk, self._window_iq, out=buf)
             spec = scipy.fft.fft(buf.view(np.complex64), axis=1, overwrite_x=True, workers=1)
-            if per_segment:
-                _square_windows(spec, starts, width, per[s:s + c])
-            else:
-                for (lo, hi), a in zip(runs, acc):
-                    part = spec[:, lo:hi]
-                    a += np.einsum("ij,ij->j", part.real, part.real)
-                    a += np.einsum("ij,ij->j", part.imag, part.imag)
-        if per_segment:
-            powers = per.sum(axis=0, dtype=np.float64) * (unit / max(n_seg, 1))
-            per *= np.float32(unit)
-            return (powers, per), n_seg
-        powers = np.array([acc[r][o:o + width] for r, o in where]) * (unit / max(n_seg, 1))
-        return powers, n_seg
+            _square_windows(spec, starts, width, per[s:s + c])
+        powers = per.sum(axis=0, dtype=np.float64) * (unit / max(n_seg, 1))
+        per *= np.float32(unit)
+        return (powers, per), n_seg
 
     def process(self, block: IQBlock) -> RssReading | None:
         """One reading from one block; None if the block is shorter than one segment."""
         n_seg = block.n_samples // self.nfft
         if n_seg == 0:
             return None
-        (p, P), n_seg = self.window_power(block, per_segment=True)   # (N, width), (segments, N, width)
+        (p, P), n_seg = self.window_power(block)      # (N, width), (segments, N, width)
         n, width = p.shape
         half = (width - 1) // 2
         peak = np.argmax(p, axis=1)
