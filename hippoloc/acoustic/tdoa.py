@@ -283,7 +283,6 @@ class TdoaExtractor:
         hi_n = int(np.floor((keep_hi + self.margin) * self.fs))
         self.keep = None if lo_n <= 0 and hi_n >= self.win else (max(lo_n, 0), min(hi_n, self.win))
         self.phase = schedule_start_s
-        self.phase_found_s: float | None = None     # the blind search's result, for the summary
         self.burst_match: float | None = None       # known mode: bursts.burst_match on the start
         self.t_origin: float | None = None      # time of the recording's first sample
         self.stats = ExtractorStats()
@@ -351,7 +350,6 @@ class TdoaExtractor:
                 if buf.size < 4 * self.n * self.T * self.fs:
                     continue
                 self.phase = self._find_phase(buf)
-                self.phase_found_s = self.phase
             if slot_t is None:
                 slot_t = self.phase
             while True:
@@ -474,14 +472,16 @@ class TdoaExtractor:
         lo, hi = int(max(1, centre - half)), int(min(valid - 2, centre + half))
         return (lo, hi) if hi - lo >= 4 else None
 
-    def _analytic(self, half_spectrum: np.ndarray) -> np.ndarray:
-        full = np.zeros(self.win, np.complex64)
-        n = half_spectrum.size
-        full[0] = half_spectrum[0]
-        full[1:n] = 2 * half_spectrum[1:n]
+    def _analytic(self, half_spectrum: np.ndarray, dtype=np.complex64) -> np.ndarray:
+        """The analytic signal of a real signal given by its half spectrum (along the last
+        axis; several rows at once)."""
+        full = np.zeros(half_spectrum.shape[:-1] + (self.win,), dtype)
+        n = half_spectrum.shape[-1]
+        full[..., 0] = half_spectrum[..., 0]
+        full[..., 1:n] = 2 * half_spectrum[..., 1:n]
         if self.win % 2 == 0:
-            full[n - 1] = half_spectrum[n - 1]
-        return scipy.fft.ifft(full, workers=1)
+            full[..., n - 1] = half_spectrum[..., n - 1]
+        return scipy.fft.ifft(full, axis=-1, workers=1)
 
     def _envelope_arrival(self, z: np.ndarray, valid: int, gate=None) -> tuple[float, float] | None:
         env = np.abs(z[:valid])
@@ -714,14 +714,7 @@ class TdoaExtractor:
         """Direct path of narrow-band correlations: the earliest envelope peak above
         ``peak_fraction`` of the highest (within the delay spread before it), then the carrier
         peak of the correlation nearest to it for the fine lag."""
-        n = self.win
-        full = np.zeros((cross.shape[0], n), np.complex128)
-        h = cross.shape[1]
-        full[:, 0] = cross[:, 0]
-        full[:, 1:h] = 2 * cross[:, 1:h]
-        if n % 2 == 0:
-            full[:, h - 1] = cross[:, h - 1]
-        z = scipy.fft.ifft(full, axis=1, workers=1)
+        z = self._analytic(cross, np.complex128)
         zs = np.concatenate([z[:, -L:], z[:, :L + 1]], axis=1)
         env = np.abs(zs)
         # the envelope's pick, as _peaks_rows does it on the envelope
