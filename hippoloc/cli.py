@@ -545,9 +545,10 @@ def _replay(args) -> int:
     process = args.process_model.replace("-", "_")
     if process == "constant_velocity" and args.method != "ekf":
         raise HippolocError("--process-model constant-velocity works with --method ekf only")
-    if args.smooth and process != "random_walk":
-        raise HippolocError("--smooth: the smoother has the random-walk process model only; "
-                            "drop --process-model constant-velocity")
+    if args.smooth:
+        from .replay import check_smoothable
+
+        check_smoothable(process)
     result = replay(ds, args.method, args.dims, args.calibration, args.process_noise,
                     args.particles, args.seed, progress=bar, tdoa_settings=tdoa,
                     surface_echo=args.surface_echo, start_near=args.start_near, process=process)

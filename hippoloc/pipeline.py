@@ -152,13 +152,17 @@ class Localizer:
             pairs = (start_set() if self.method == "ekf" and start_set is not None
                      and self._rejected_in_row >= self.restart_after_rejected else None)
             if pairs is not None:
-                self._start_ekf(t_s, pairs, robust_start)
-                self._filter.update(model, z)
-                c.restarts += 1
+                self._restart(t_s, pairs, model, z, robust_start)
                 self._rejected_in_row = 0
         if self.method == "ekf":
             self._keep_in_box(t_s, model, z, start_set, robust_start)
         return self.estimate(t_s)
+
+    def _restart(self, t_s, pairs, model, z, robust_start) -> None:
+        """A new EKF from a grid search over ``pairs``, updated with the measurement at hand."""
+        self._start_ekf(t_s, pairs, robust_start)
+        self._filter.update(model, z)
+        self.counters.restarts += 1
 
     # beyond this outside the tank the EKF has diverged (a constant-velocity state running
     # away on a burst of bad TDOAs): it restarts; closer, its position is put back on the wall
@@ -178,9 +182,7 @@ class Localizer:
         if out.max() > self.OUTSIDE_RESTART_M and start_set is not None:
             pairs = start_set()
             if pairs is not None:
-                self._start_ekf(t_s, pairs, robust_start)
-                self._filter.update(model, z)
-                self.counters.restarts += 1
+                self._restart(t_s, pairs, model, z, robust_start)
                 return
         v = f.velocity
         if v is not None:

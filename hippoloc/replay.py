@@ -201,14 +201,13 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
             pairs_seen.add((i, j))
             z = m.tau_s + skew(m)
             sigma = tdoa_noise.sigma(m.sigma_s)
+            pair = tdoa_model.pair(i, j, sigma)
             if loc.started:
-                x = loc.estimate(t_s).x
-                pair = tdoa_model.pair(i, j, m.sigma_s)
-                H = pair.H(x)
-                Px = loc.estimate(t_s).P
-                tdoa_noise.observe(float(z - pair.h(x)[0]), float((H @ Px @ H.T).ravel()[0]), m.sigma_s)
+                now = loc.estimate(t_s)
+                H = pair.H(now.x)
+                tdoa_noise.observe(float(z - pair.h(now.x)[0]), float((H @ now.P @ H.T).ravel()[0]), m.sigma_s)
             sigmas.append(sigma)
-            est = loc.add_tdoa(t_s, tdoa_model.pair(i, j, sigma), z)
+            est = loc.add_tdoa(t_s, pair, z)
         if est is not None:
             estimates.append(est)
             segments.append(loc.counters.restarts)
@@ -253,16 +252,20 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
                         q_m2_per_s, process, segments)
 
 
+def check_smoothable(process: str) -> None:
+    """The smoother has the random-walk model only: one line otherwise (before a replay)."""
+    if process != "random_walk":
+        raise HippolocError("--smooth: the smoother has the random-walk process model only; "
+                            "drop --process-model constant-velocity")
+
+
 def smoothed(result: ReplayResult) -> ReplayResult:
     """The replay with its estimates smoothed (estimation/smoother.py; random-walk model)."""
     from dataclasses import replace
 
-    from .errors import HippolocError
     from .estimation.smoother import rts_random_walk
 
-    if result.process != "random_walk":
-        raise HippolocError("--smooth: the smoother has the random-walk process model only; "
-                            "drop --process-model constant-velocity")
+    check_smoothable(result.process)
     if not result.estimates:
         return result
     t, x, P = result.arrays()
