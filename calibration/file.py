@@ -9,10 +9,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 import tomli_w
 
 from ..atomic import write_text_atomic
+from ..config import tuner_gain_problem
 from ..errors import HippolocError
 from ..tomlcheck import TableReader, load_toml
 
@@ -98,8 +98,8 @@ def load_calibration(path: str | Path) -> RangeCalibration:
             raise ac.error("sound_speed_m_per_s", f"{speed} m/s is not a speed of sound in air or water")
         ac.finish()
     gain = top.get("receiver_gain_db", "float", None)
-    if gain is not None and not (np.isfinite(gain) and -5 <= gain <= 60):
-        raise top.error("receiver_gain_db", f"{gain} dB is no RTL-SDR tuner gain (0..50 dB)")
+    if gain is not None and tuner_gain_problem(gain):
+        raise top.error("receiver_gain_db", tuner_gain_problem(gain))
     beacons = []
     seen = set()
     for b in top.tables("beacons", required=speed is None):

@@ -67,6 +67,18 @@ class EMBeacon:
     frequency_hz: float
 
 
+RTL_SDR_RATE_HZ = (0.2e6, 3.2e6)          # what an RTL-SDR samples at
+RTL_SDR_CENTRE_HZ = (24e6, 1.766e9)       # what its R820T tuner reaches
+
+
+def tuner_gain_problem(gain_db: float) -> str | None:
+    """What is wrong with a tuner gain read from a file (None: nothing). The tuner's own steps
+    (em/tuner.py) decide what is set; this only refuses what no RTL-SDR tuner has."""
+    if not (np.isfinite(gain_db) and -5 <= gain_db <= 60):
+        return f"{gain_db} dB is no RTL-SDR tuner gain (0..50 dB)"
+    return None
+
+
 @dataclass(frozen=True)
 class EMReceiver:
     center_frequency_hz: float
@@ -75,12 +87,17 @@ class EMReceiver:
     ppm_correction: float = 0.0
 
     def __post_init__(self):
-        if not 0.2e6 <= self.sample_rate_hz <= 3.2e6:
+        lo, hi = RTL_SDR_RATE_HZ
+        if not lo <= self.sample_rate_hz <= hi:
             raise ConfigValueError("em.receiver.sample_rate_hz",
                                    "expected 0.2 to 3.2 MS/s (RTL-SDR range)")
-        if not 24e6 <= self.center_frequency_hz <= 1.766e9:
+        lo, hi = RTL_SDR_CENTRE_HZ
+        if not lo <= self.center_frequency_hz <= hi:
             raise ConfigValueError("em.receiver.center_frequency_hz",
                                    "expected 24 MHz to 1766 MHz (R820T tuner range)")
+        problem = tuner_gain_problem(self.gain_db)
+        if problem:
+            raise ConfigValueError("em.receiver.gain_db", problem)
 
 
 @dataclass(frozen=True)

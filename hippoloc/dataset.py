@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from .calibration.file import RangeCalibration, load_calibration
-from .config import TankConfig, load_tank_config
+from .config import RTL_SDR_CENTRE_HZ, RTL_SDR_RATE_HZ, TankConfig, load_tank_config, tuner_gain_problem
 from .csvio import read_numeric_csv
 from .errors import HippolocError
 from .iq.readers import IQRecording, open_cu8, open_sigmf
@@ -122,21 +122,22 @@ class Dataset:
 def _plausible_rate(fs: float, where: str, path) -> None:
     if not np.isfinite(fs) or fs <= 0:
         raise HippolocError(f"{where}: {fs} Hz, must be > 0", path)
-    if fs < 200e3:
+    lo, hi = RTL_SDR_RATE_HZ
+    if fs < lo:
         hint = f" ({fs:g} looks like kHz: {fs * 1e3:.0f} Hz?)" if 200 <= fs <= 3500 else ""
-        raise HippolocError(f"{where}: {fs:g} Hz is below any RTL-SDR rate (225 kHz to 3.2 MHz){hint}", path)
-    if fs > 3.5e6:
-        raise HippolocError(f"{where}: {fs:g} Hz is above any RTL-SDR rate (225 kHz to 3.2 MHz)", path)
+        raise HippolocError(f"{where}: {fs:g} Hz is below any RTL-SDR rate (0.2 to 3.2 MHz){hint}", path)
+    if fs > hi:
+        raise HippolocError(f"{where}: {fs:g} Hz is above any RTL-SDR rate (0.2 to 3.2 MHz)", path)
 
 
 def _plausible_centre(fc: float, where: str, path) -> None:
-    if not np.isfinite(fc) or not 20e6 <= fc <= 2e9:
+    if not np.isfinite(fc) or not RTL_SDR_CENTRE_HZ[0] <= fc <= RTL_SDR_CENTRE_HZ[1]:
         hint = ""
         if 20 <= fc <= 2000:
             hint = f" ({fc:g} looks like MHz: {fc * 1e6:.0f} Hz?)"
         elif 20e3 <= fc <= 2e6:
             hint = f" ({fc:g} looks like kHz: {fc * 1e3:.0f} Hz?)"
-        raise HippolocError(f"{where}: {fc:g} Hz is outside an RTL-SDR's 24 MHz to 1.8 GHz{hint}", path)
+        raise HippolocError(f"{where}: {fc:g} Hz is outside an RTL-SDR's 24 MHz to 1766 MHz{hint}", path)
 
 
 def _check_iq_against_tank(iq: IQEntry, tank, manifest: Path) -> None:
@@ -182,8 +183,8 @@ def load_dataset(directory: str | Path) -> Dataset:
         path = t.existing_path("path")
         fmt = t.get("format", "str", "cu8" if path.name.endswith(".cu8") else "sigmf")
         gain = t.get("gain_db", "float", None)
-        if gain is not None and not (np.isfinite(gain) and -5 <= gain <= 60):
-            raise t.error("gain_db", f"{gain} dB is no RTL-SDR tuner gain (0..50 dB)")
+        if gain is not None and tuner_gain_problem(gain):
+            raise t.error("gain_db", tuner_gain_problem(gain))
         if fmt == "cu8":
             iq = IQEntry(path, "cu8", t.get("sample_rate_hz", "float"),
                          t.get("center_frequency_hz", "float"), t.get("start_s", "float", 0.0), gain)

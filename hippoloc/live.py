@@ -187,7 +187,10 @@ class Sinks:
                 return
             # stamped with when the measurement was made, not when it is sent
             usec = int(round(t_meas * 1e6))
-            v3, Pv3 = self._velocity(est)
+            # the constant-velocity model's velocity in the tank frame (a 2-D state: vz 0)
+            v3 = Pv3 = None
+            if est.v is not None:
+                v3, Pv3 = (a[0] for a in tank_frame(est.v, est.Pv, 0.0))
             if self.geodetic is not None:
                 v_ned = None if v3 is None else self.geodetic.velocity_ned(v3)
                 v_sigma = None if v3 is None else float(np.sqrt(max(np.linalg.eigvalsh(Pv3).max(), 0.0)))
@@ -196,19 +199,6 @@ class Sinks:
                 # the constant-velocity model's velocity, so that the autopilot's EKF need not
                 # differentiate positions (FACTS.md: it lags a moving receiver without it)
                 self.link.send_velocity_estimate(usec, v3, Pv3)
-
-    @staticmethod
-    def _velocity(est):
-        """The estimate's velocity (3,) and covariance (3, 3) in the tank frame, or (None, None)
-        without the constant-velocity model; a 2-D state has vz = 0 with zero variance."""
-        if est.v is None:
-            return None, None
-        d = est.v.size
-        v3 = np.zeros(3)
-        v3[:d] = est.v
-        Pv3 = np.zeros((3, 3))
-        Pv3[:d, :d] = est.Pv
-        return v3, Pv3
 
     def close(self, complete: bool = True) -> None:
         """End the outputs; ``complete`` False (the run failed): the CSV stays ``.partial``."""

@@ -71,3 +71,10 @@ def test_geodetic_origin(tmp_path, tank_text):
     assert lat == pytest.approx(53.501, abs=2e-6) and lon == pytest.approx(9.9) and alt == -0.5
     with pytest.raises(HippolocError, match=r"geodetic\.latitude_deg: expected -90 to 90"):
         _load(tmp_path, tank_text + "\n[geodetic]\nlatitude_deg = 95.0\nlongitude_deg = 9.9\n")
+
+
+def test_a_receiver_gain_no_tuner_has_is_one_line(tmp_path, tank_text):
+    for bad, msg in (("nan", "expected a finite number"), ("80.0", "no RTL-SDR tuner gain"),
+                     ("-20.0", "no RTL-SDR tuner gain")):
+        with pytest.raises(HippolocError, match=rf"em\.receiver\.gain_db: .*{msg}"):
+            _load(tmp_path, tank_text.replace("gain_db = 20.0", f"gain_db = {bad}"))
