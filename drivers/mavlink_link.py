@@ -44,6 +44,13 @@ def _mavutil():
 ATTITUDE_UNKNOWN_VAR_RAD2 = math.pi ** 2
 
 
+def mavlink_text(field) -> str:
+    """A fixed-length MAVLink char field (a parameter id, a value's name) as text: bytes or str
+    depending on pymavlink's version, NUL-padded."""
+    text = field.decode() if isinstance(field, bytes) else str(field)
+    return text.rstrip("\x00")
+
+
 def covariance_21(P_xyz: np.ndarray) -> list[float]:
     """Upper triangle (row-major, 21 values) of the 6x6 pose covariance (x, y, z, roll, pitch,
     yaw) of VISION_POSITION_ESTIMATE: the position block from the estimate, no correlation
@@ -323,12 +330,10 @@ class MavlinkLink:
             elif kind == "COMMAND_ACK":
                 self._acks.put(msg)
             elif kind == "PARAM_VALUE" and msg.get_srcSystem() == self.target_system:
-                name = msg.param_id.decode() if isinstance(msg.param_id, bytes) else str(msg.param_id)
-                self._params.put((name.rstrip("\x00"), float(msg.param_value)))
+                self._params.put((mavlink_text(msg.param_id), float(msg.param_value)))
             elif kind == "NAMED_VALUE_FLOAT" and msg.get_srcSystem() == self.target_system:
-                name = msg.name.decode() if isinstance(msg.name, bytes) else str(msg.name)
                 where = None if self.position is None else self.position[1].copy()
-                self.named_values[name.rstrip("\x00")] = (time.monotonic(), float(msg.value), where)
+                self.named_values[mavlink_text(msg.name)] = (time.monotonic(), float(msg.value), where)
             elif kind == "STATUSTEXT" and msg.get_srcSystem() == self.target_system:
                 self.statustexts = (self.statustexts + [str(msg.text)])[-20:]
 

@@ -327,8 +327,9 @@ class VehicleSim:
             self.internal_errors |= self.INTERNAL_ERROR_CONSTRAINT_NAN
 
     def _param_value(self, conn, raw_name) -> None:
-        name = raw_name.decode() if isinstance(raw_name, bytes) else str(raw_name)
-        name = name.rstrip("\x00")
+        from .mavlink_link import mavlink_text
+
+        name = mavlink_text(raw_name)
         if name not in self.params:
             return                              # as an autopilot does: no answer
         names = list(self.params)
@@ -412,8 +413,9 @@ class VehicleSim:
                     for name in self.params:
                         self._param_value(conn, name)
                 elif kind == "PARAM_SET":
-                    name = msg.param_id.decode() if isinstance(msg.param_id, bytes) else str(msg.param_id)
-                    name = name.rstrip("\x00")
+                    from .mavlink_link import mavlink_text
+
+                    name = mavlink_text(msg.param_id)
                     value = float(msg.param_value)
                     if name in self.params and np.isfinite(value):
                         self.params[name] = value
