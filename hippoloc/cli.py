@@ -542,9 +542,7 @@ def _replay(args) -> int:
     from .acoustic.tdoa import TdoaSettings
 
     tdoa = TdoaSettings(mode=args.tdoa_mode, phat=args.phat, direct_path=not args.no_direct_path)
-    process = args.process_model.replace("-", "_")
-    if process == "constant_velocity" and args.method != "ekf":
-        raise HippolocError("--process-model constant-velocity works with --method ekf only")
+    process = _process_model(args)
     if args.smooth:
         from .replay import check_smoothable
 
@@ -757,7 +755,8 @@ def _burst(args) -> int:
     return 0
 
 
-def _localize_process(args) -> str:
+def _process_model(args) -> str:
+    """--process-model as the pipeline names it; the constant-velocity model is the EKF's."""
     process = args.process_model.replace("-", "_")
     if process == "constant_velocity" and args.method != "ekf":
         raise HippolocError("--process-model constant-velocity works with --method ekf only")
@@ -778,7 +777,7 @@ def _localize(args) -> int:
     localize_dataset(ds, args.realtime, args.speed, args.mavlink, args.out, args.method,
                      wait_autopilot_s=args.wait, signing_key=key,
                      geodetic=geodetic, q_m2_per_s=args.process_noise, start_near=args.start_near,
-                     process=_localize_process(args), **_failsafe_options(args))
+                     process=_process_model(args), **_failsafe_options(args))
     return 0
 
 
@@ -885,7 +884,7 @@ def _localize_live(args) -> int:
         with sigterm_as_interrupt():
             localize_live(tank, iq, audio, args.calibration, plane, args.method, on_estimate=sinks,
                           start_near=args.start_near, q_m2_per_s=args.process_noise,
-                          process=_localize_process(args))
+                          process=_process_model(args))
         complete = True
     except KeyboardInterrupt:
         log("stopped")
@@ -941,8 +940,7 @@ def _autopilot(args) -> int:
     from .autopilot_setup import setup
     from .drivers.mavlink_link import MavlinkLink, check_commanding
 
-    if not (np.isfinite(args.wait) and 0 < args.wait <= 600):
-        raise HippolocError(f"--wait must be 0 to 600 s, got {args.wait}")
+    _in_range(args.wait, "--wait", 1e-3, 600, "s")
     key = _signing_key(args)
     if not args.dry_run:
         check_commanding(args.mavlink, key, args.allow_unsigned)   # before the link opens
@@ -1058,7 +1056,7 @@ def _check_outputs(ds, *outputs) -> None:
         path = Path(path)
         _dataset_output(ds, path, flag)
         if flag == "--plot" and path.suffix.lower() not in PLOT_FORMATS:
-            raise HippolocError(f"--plot: give a {', '.join(PLOT_FORMATS)} file", path)
+            raise HippolocError(f"--plot: give a {', '.join(PLOT_FORMATS[:-1])} or {PLOT_FORMATS[-1]} file", path)
         if any(path.resolve() == other for other in paths):
             raise HippolocError(f"{flag}: the same file as another output", path)
         paths.append(path.resolve())
@@ -1075,7 +1073,7 @@ def _dataset_output(ds, out: Path, flag: str) -> None:
 
 def _dataset_files(ds):
     """Every file a dataset reads: manifest, tank, calibration, recordings, truth, depth."""
-    files = [ds.manifest_path, ds.tank.path if hasattr(ds.tank, "path") else None, ds.calibration_path,
+    files = [ds.manifest_path, ds.tank.path, ds.calibration_path,
              ds.rss_path, ds.truth_path, ds.depth_path, ds.true_model_path]
     if ds.iq is not None:
         files.append(ds.iq.path)
@@ -1090,7 +1088,7 @@ def _rss(args) -> int:
     from .progress import Progress
 
     ds = load_dataset(args.dataset)
-    _dataset_output(ds, args.out, "--out")
+    _check_outputs(ds, (args.out, "--out"))
     bar = Progress(f"rss {ds.name}")
     counts = write_rss_csv(args.out, rss_rows(ds, bar))
     bar.close()
@@ -1111,10 +1109,8 @@ def _spectrum(args) -> int:
 
     if args.fft_size < 64 or args.fft_size > 65536 or args.fft_size & (args.fft_size - 1):
         raise HippolocError(f"--fft-size must be a power of two from 64 to 65536, got {args.fft_size}")
-    if args.plot.suffix.lower() not in (".png", ".pdf", ".svg"):
-        raise HippolocError("--plot: give a .png, .pdf or .svg file", args.plot)
     ds = load_dataset(args.dataset)
-    _dataset_output(ds, args.plot, "--plot")
+    _check_outputs(ds, (args.plot, "--plot"))
     bar = Progress(f"spectrum {ds.name}")
     t, f, power = waterfall(ds, args.fft_size, progress=bar)
     bar.close()

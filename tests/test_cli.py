@@ -169,7 +169,7 @@ def test_outputs_never_destroy_inputs(dataset_copy, tmp_path, capsys):
          "the same file as another output"),
         (["calibrate", dataset_copy, "--out", dataset_copy / "dataset.toml"], "the dataset itself"),
         (["calibrate", dataset_copy, "--out", tmp_path / "cal.toml", "--plot", tmp_path / "x.xyz"],
-         ".png, .pdf, .svg"),
+         ".png, .pdf or .svg"),
     ]
     for args, msg in cases:
         _expect_error(args, msg, capsys)
