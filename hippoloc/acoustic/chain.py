@@ -122,9 +122,6 @@ def find_shift(ds, settings: TdoaSettings, c: float, model: TdoaModel, cycles: i
                         "with --start-near X Y", ds.audio.path)
 
 
-BURST_MATCH_MIN = 1.3
-
-
 def burst_hint(ds, settings: TdoaSettings, stats) -> str:
     """What to add to an error when the known-burst mode found (almost) nothing: the burst it
     looks for is probably not the one the beacons send."""
