@@ -190,6 +190,9 @@ def test_absurd_numbers_are_refused_before_any_work(dataset_copy, example_tank, 
         (["crlb", example_tank, "--resolution", "0.0011"], "grid points"),
         (["simulate", "acoustic", tmp_path / "s", "--duration", "1e9"], "--duration must be a finite number"),
         (["simulate", "acoustic", tmp_path / "s", "--fs", "inf"], "--fs must be a finite number"),
+        (["autopilot", "setup", "--autopilot", "ardusub", "--mavlink", "udpout:127.0.0.1:9",
+          "--wait", "nan"], "--wait must be a finite number"),
+        (["spectrum", dataset_copy, "--plot", tmp_path / "w.png", "--fft-size", "1000"], "power of two"),
     ]
     for args, msg in cases:
         _expect_error(args, msg, capsys)
