@@ -4,6 +4,7 @@ within 1 s, the readings, the failsafe and the link; a screenshot is kept in tes
 And the view fed by a replayed dataset and by the live path, read as the browser reads it."""
 
 import json
+import os
 import shutil
 import threading
 import time
@@ -21,9 +22,16 @@ ARTEFACTS = Path(__file__).resolve().parents[1] / "test-artefacts"
 CHROMIUM, CHROMEDRIVER = "/usr/bin/chromium", "/usr/bin/chromedriver"
 
 
+# .ci/run sets this: there the browser test must run, and a missing browser is a failure
+REQUIRE_BROWSER = os.environ.get("HIPPOLOC_REQUIRE_BROWSER") == "1"
+
+
 def _browser():
-    assert shutil.which("chromium") and shutil.which("chromedriver"), \
-        "Debian's chromium and chromium-driver are needed (.ci/run installs them)"
+    if not (shutil.which("chromium") and shutil.which("chromedriver")):
+        if REQUIRE_BROWSER:
+            pytest.fail("HIPPOLOC_REQUIRE_BROWSER=1 but Debian's chromium and chromium-driver are not installed")
+        pytest.skip("the browser test needs Chromium: apt install chromium chromium-driver, then run "
+                    "pytest tests/test_webview.py")
     from selenium import webdriver
     from selenium.webdriver.chrome.service import Service
 
