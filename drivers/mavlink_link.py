@@ -116,6 +116,14 @@ def check_commanding(url: str, signing_key: bytes | None, allow_unsigned: bool =
                             "give --signing-key, or --allow-unsigned")
 
 
+# What the control loops read, at the rate they ask for it: neither autopilot streams both
+# fast enough unasked (ArduSub LOCAL_POSITION_NED at 3 Hz and ATTITUDE_QUATERNION never; PX4's
+# GCS link LOCAL_POSITION_NED at 1 Hz; drivers/mavlink_vehicle_sim.py DEFAULT_STREAMS_S cites
+# both sources), so they request them with MAV_CMD_SET_MESSAGE_INTERVAL.
+STATE_MESSAGES = ("LOCAL_POSITION_NED", "ATTITUDE_QUATERNION")
+STATE_RATE_HZ = 20.0
+
+
 def offboard_warm_up(links, seconds: float = 1.5) -> None:
     """Neutral setpoints on every link for ``seconds``: PX4 enters OFFBOARD only after a
     setpoint stream at > 2 Hz for > 1 s (FACTS.md)."""
@@ -124,6 +132,38 @@ def offboard_warm_up(links, seconds: float = 1.5) -> None:
         for link in links:
             link.send_neutral()
         time.sleep(0.1)
+
+
+class NeutralSetpoints:
+    """A neutral setpoint stream from a background thread while the loop prepares (requests
+    its state, localizes, changes mode, arms): PX4 grants OFFBOARD only to a stream at > 2 Hz
+    running for > 1 s and leaves it when the stream stops (COM_OF_LOSS_T), however long the
+    preparation takes. ``ready()``: the stream has run long enough for the mode change."""
+
+    def __init__(self, links, rate_hz: float = 10.0, warm_up_s: float = 1.5):
+        self.links, self.period, self.warm_up_s = list(links), 1.0 / rate_hz, warm_up_s
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="neutral-setpoints", daemon=True)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            for link in self.links:
+                if link.autopilot_alive:
+                    link.send_neutral()
+            self._stop.wait(self.period)
+
+    def __enter__(self) -> "NeutralSetpoints":
+        self._t0 = time.monotonic()
+        self._thread.start()
+        return self
+
+    def ready(self) -> None:
+        """Wait until the stream has run for ``warm_up_s``."""
+        time.sleep(max(self._t0 + self.warm_up_s - time.monotonic(), 0.0))
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2)
 
 
 class MavlinkLink:
@@ -181,6 +221,7 @@ class MavlinkLink:
         import queue
 
         self._params: queue.Queue = queue.Queue()   # PARAM_VALUE (name, value) as they come
+        self._arrivals: dict = {}                    # state message -> (count, last monotonic time)
 
     def _heartbeats(self) -> None:
         mavutil = _mavutil()
@@ -324,13 +365,16 @@ class MavlinkLink:
                 self._last_heartbeat = time.monotonic()
                 self.armed = bool(msg.base_mode & 128)       # MAV_MODE_FLAG_SAFETY_ARMED
                 self.custom_mode = int(msg.custom_mode)
-            elif kind == "LOCAL_POSITION_NED":
+            elif kind == "LOCAL_POSITION_NED" and msg.get_srcSystem() == self.target_system:
                 now = time.monotonic()
                 self.position = (now, np.array([msg.x, msg.y, msg.z]))
                 self.velocity = (now, np.array([msg.vx, msg.vy, msg.vz]))
-            elif kind == "ATTITUDE_QUATERNION":
-                self.attitude = (time.monotonic(), np.array([msg.q1, msg.q2, msg.q3, msg.q4]),
+                self._count_arrival(kind, now)
+            elif kind == "ATTITUDE_QUATERNION" and msg.get_srcSystem() == self.target_system:
+                now = time.monotonic()
+                self.attitude = (now, np.array([msg.q1, msg.q2, msg.q3, msg.q4]),
                                  np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed]))
+                self._count_arrival(kind, now)
             elif kind == "COMMAND_ACK":
                 self._acks.put(msg)
             elif kind == "PARAM_VALUE" and msg.get_srcSystem() == self.target_system:
@@ -406,22 +450,28 @@ class MavlinkLink:
         self._last_target = p
         return True
 
-    def send_velocity(self, vxyz) -> None:
-        """A velocity setpoint; velocities are streamed (ArduSub drops one after 3 s)."""
+    def send_velocity(self, vxyz, yaw_rad: float | None = None) -> None:
+        """A velocity setpoint; velocities are streamed (ArduSub drops one after 3 s). With
+        ``yaw_rad`` the setpoint also carries the heading (tank frame, from x towards y): ArduSub
+        holds its heading under a yaw-less velocity (a vectored frame strafes, a HippoCampus
+        cannot), so a vehicle that must turn to its velocity needs it."""
         self._check_command()
-        self._local_setpoint(0b0000_1111_1100_0111, v=vxyz)   # velocity only
+        if yaw_rad is None or not math.isfinite(yaw_rad):
+            self._local_setpoint(0b0000_1111_1100_0111, v=vxyz)   # velocity only
+        else:
+            self._local_setpoint(0b0000_1011_1100_0111, v=vxyz, yaw=yaw_rad)   # velocity and yaw
         self._last_target = None            # after a velocity, a position target is new again
 
-    def _local_setpoint(self, type_mask: int, p=(0.0, 0.0, 0.0), v=(0.0, 0.0, 0.0)) -> None:
+    def _local_setpoint(self, type_mask: int, p=(0.0, 0.0, 0.0), v=(0.0, 0.0, 0.0), yaw: float = 0.0) -> None:
         """SET_POSITION_TARGET_LOCAL_NED in the local (tank) frame; ``type_mask`` says which of
-        position and velocity the autopilot is to use."""
+        position, velocity and yaw the autopilot is to use."""
         mavutil = _mavutil()
         x, y, z = (float(a) for a in p)
         vx, vy, vz = (float(a) for a in v)
         with self._lock:
             self.conn.mav.set_position_target_local_ned_send(
                 0, self.target_system, 1, mavutil.mavlink.MAV_FRAME_LOCAL_NED, type_mask,
-                x, y, z, vx, vy, vz, 0, 0, 0, 0, 0)
+                x, y, z, vx, vy, vz, 0, 0, 0, float(yaw), 0)
 
     def send_attitude_target(self, q_wxyz, thrust: float) -> None:
         """SET_ATTITUDE_TARGET: an attitude (unit quaternion, scalar first, NED) and a thrust in
@@ -455,6 +505,48 @@ class MavlinkLink:
             if ack.command == cmd:
                 return int(ack.result)
         return None
+
+    def request_message_interval(self, name: str, rate_hz: float, timeout_s: float = 2.0) -> None:
+        """Ask the autopilot to stream message ``name`` at ``rate_hz`` on this link
+        (MAV_CMD_SET_MESSAGE_INTERVAL); one clear error when it refuses or does not answer.
+        Not a command that moves anything, so it goes out over any link."""
+        mavutil = _mavutil()
+        msg_id = getattr(mavutil.mavlink, f"MAVLINK_MSG_ID_{name}")
+        for _ in range(2):           # a lost request or acknowledgement: once more
+            result = self._command(mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                                   [float(msg_id), 1e6 / rate_hz], timeout_s / 2)
+            if result is not None:
+                break
+        if result is None:
+            raise HippolocError(f"the autopilot did not answer the request for {name} at {rate_hz:g} Hz")
+        if result != mavutil.mavlink.MAV_RESULT_ACCEPTED:
+            raise HippolocError(f"the autopilot refused to stream {name} at {rate_hz:g} Hz (result {result})")
+
+    def request_state(self, rate_hz: float = STATE_RATE_HZ, timeout_s: float = 5.0) -> None:
+        """Request the state the control loops read (STATE_MESSAGES) and wait until each has
+        arrived at least three times since: a loop must not arm on a vehicle whose state it
+        does not get. The error names what is missing (an ArduSub sends LOCAL_POSITION_NED
+        only once its EKF has a position: positions must be reaching it)."""
+        self._arrivals.clear()
+        for name in STATE_MESSAGES:
+            self.request_message_interval(name, rate_hz)
+        deadline = time.monotonic() + timeout_s
+        while True:
+            missing = [n for n in STATE_MESSAGES if self._arrivals.get(n, (0, None))[0] < 3]
+            if not missing:
+                return
+            if time.monotonic() > deadline:
+                hint = (" (ArduPilot reports a position only once its EKF has one: are positions "
+                        "being sent, and `hippoloc autopilot setup` done?)"
+                        if "LOCAL_POSITION_NED" in missing and self.autopilot == "ardupilot" else "")
+                raise HippolocError(f"requested {', '.join(STATE_MESSAGES)} at {rate_hz:g} Hz, but no "
+                                    f"{' or '.join(missing)} arrived within {timeout_s:g} s{hint}")
+            time.sleep(0.02)
+
+    def _count_arrival(self, kind: str, now: float) -> None:
+        """How many of a state message arrived since request_state asked, and when last."""
+        n, _ = self._arrivals.get(kind, (0, now))
+        self._arrivals[kind] = (n + 1, now)
 
     def _param_answer(self, name: str, timeout_s: float) -> float | None:
         import queue

@@ -7,8 +7,9 @@ attitude targets are tracked by the geometric attitude law, velocities (sent, or
 the autopilot's own position logic below, with its speed and acceleration limits) by a
 velocity loop that points the vehicle along the force it needs. ``dynamics="kinematic"`` keeps
 the earlier point mass (a speed limit, an acceleration limit, a first-order velocity lag). It
-reports LOCAL_POSITION_NED and ATTITUDE_QUATERNION at 10 Hz, and its armed state and mode in
-its heartbeat. It records every VISION_POSITION_ESTIMATE, GPS_INPUT, setpoint, MANUAL_CONTROL
+streams what the autopilot streams by default (DEFAULT_STREAMS_S: ArduSub LOCAL_POSITION_NED
+at 3 Hz and no ATTITUDE_QUATERNION; PX4 LOCAL_POSITION_NED at 1 Hz) and what a client asked for
+on its link with MAV_CMD_SET_MESSAGE_INTERVAL, and its armed state and mode in its heartbeat. It records every VISION_POSITION_ESTIMATE, GPS_INPUT, setpoint, MANUAL_CONTROL
 and GCS heartbeat it receives (with the time it received it), and reproduces the autopilot
 behaviours of FACTS.md:
 
@@ -16,7 +17,11 @@ ArduSub
     disarms 3 s after the last pilot input (MANUAL_CONTROL) and 5 s after the last GCS
     heartbeat, both only from sysid 255; takes setpoints only in GUIDED (others are dropped
     silently); every SET_POSITION_TARGET restarts the trajectory from rest, so repeating one at
-    10 Hz stalls the vehicle; a velocity setpoint lapses after 3 s.
+    10 Hz stalls the vehicle; a velocity setpoint lapses after 3 s. A velocity setpoint steers
+    the heading only through its yaw field: with yaw ignored ArduSub holds the heading it had
+    (a vectored frame strafes; the HippoCampus, with no lateral thrust, moves only along its
+    own axis), with a yaw it turns there at 60 deg/s (ArduSub mode_guided.cpp
+    guided_set_yaw_state, config.h AUTO_YAW_SLEW_RATE).
 PX4
     enters OFFBOARD only after setpoints at > 2 Hz for > 1 s (else the mode change is denied),
     and leaves it for AUTO.LOITER (a failsafe) when setpoints stop for 1 s.
@@ -45,10 +50,24 @@ import numpy as np
 from .autopilot_modes import mode_name, mode_number
 
 MAX_SPEED_M_S = 0.3        # a HippoCampus-class vehicle: ~0.3 m/s cruising in a tank
+# What each autopilot streams unasked, as intervals (s); anything else only after a
+# MAV_CMD_SET_MESSAGE_INTERVAL. ArduSub: SR*_POSITION 3 Hz carries LOCAL_POSITION_NED,
+# SR*_EXTRA1 10 Hz carries ATTITUDE (Euler); ATTITUDE_QUATERNION is in no stream at all
+# (ArduPilot libraries/GCS_MAVLink/GCS_MAVLink_Parameters.cpp: AP_MAV_DEFAULT_STREAM_RATE_* for
+# APM_BUILD_ArduSub and STREAM_POSITION_msgs / STREAM_EXTRA1_msgs). PX4 on a normal-mode link
+# (the GCS port): LOCAL_POSITION_NED 1 Hz, ATTITUDE_QUATERNION 10 Hz (PX4
+# src/modules/mavlink/mavlink_main.cpp, configure_streams, MAVLINK_MODE_NORMAL).
+DEFAULT_STREAMS_S = {
+    "ardupilot": {"LOCAL_POSITION_NED": 1 / 3, "ATTITUDE": 0.1},
+    "px4": {"LOCAL_POSITION_NED": 1.0, "ATTITUDE_QUATERNION": 0.1},
+}
+YAW_SLEW_RAD_S = np.radians(60.0)     # ArduSub config.h AUTO_YAW_SLEW_RATE
+YAW_IGNORE = 1 << 10                  # POSITION_TARGET_TYPEMASK_YAW_IGNORE
 LOG_MAX = 20000            # received positions kept (a stream of 100k would otherwise be 60 MB)
 MAX_ACCEL_M_S2 = 0.2
 VELOCITY_LAG_S = 0.3
 TICK_S = 0.02
+MAX_CATCH_UP_S = 0.5
 
 
 def _vision_pos_err(cov) -> float:
@@ -184,8 +203,13 @@ class VehicleSim:
         self._manual = np.zeros(3)             # MANUAL_CONTROL as a velocity demand
         self._target = None                    # (start time, position) of the position trajectory
         self._velocity = None                  # (time, velocity) of the velocity setpoint
+        self._yaw_goal = None                  # ArduSub GUIDED: the heading it turns to (rad)
+        self._yaw_cmd = None                   # ... and where its 60 deg/s slew has got
         self._setpoint_times: deque = deque(maxlen=64)
         self._ekf = None                       # (route, ExternalNavEKF) once positions are fused
+        # per link, as an autopilot keeps stream rates per channel: message name -> interval (s)
+        self.streams = [dict(DEFAULT_STREAMS_S[self._ap]) for _ in self.conns]
+        self._stream_sent = [dict() for _ in self.conns]       # name -> time last sent
         self._threads = [threading.Thread(target=self._receive, args=(conn,), daemon=True) for conn in self.conns]
         self._threads += [threading.Thread(target=self._beat, daemon=True),
                           threading.Thread(target=self._run, daemon=True)]
@@ -223,24 +247,76 @@ class VehicleSim:
 
     # -- the vehicle ----------------------------------------------------------------------
     def _run(self) -> None:
-        """Failsafes, then one kinematic step, every TICK_S; LOCAL_POSITION_NED at 10 Hz."""
+        """Failsafes and steps of TICK_S until the vehicle's clock has caught up with the wall
+        clock, then the streams that are due. The vehicle moves in real time however late this
+        thread wakes on a loaded machine (a real autopilot's physics does not slow down with
+        its companion computer); a stall beyond MAX_CATCH_UP_S is lost, not replayed."""
         k = 0
+        sim_t = time.monotonic()
         while not self._stop.wait(TICK_S):
             now = time.monotonic()
+            sim_t = max(sim_t, now - MAX_CATCH_UP_S)
             with self._lock:
-                self._failsafe(now)
-                self._step(now)
+                while sim_t + TICK_S <= now:
+                    sim_t += TICK_S
+                    self._failsafe(sim_t)
+                    self._step(sim_t)
+                    k += 1
+                    if self._ekf is not None:
+                        self._ekf[1].inertial(sim_t, self.p, self.v)
+                    if self.sample_field is not None and k % 50 == 0:
+                        self._report_field(sim_t, self.p.copy())
                 p, v, q, w = self.p.copy(), self.v.copy(), self.q.copy(), self.w.copy()
-                if self._ekf is not None:
-                    self._ekf[1].inertial(now, p, v)
-            k += 1
-            if self.sample_field is not None and k % 50 == 0:
-                self._report_field(now, p)
-            if k % 5 == 0:
-                ms = int(now * 1000) & 0xFFFFFFFF
-                if self.report_position:
-                    self._broadcast(lambda c: c.mav.local_position_ned_send(ms, *p, *v))
-                self._broadcast(lambda c: c.mav.attitude_quaternion_send(ms, *q, *w))
+            self._send_streams(now, p, v, q, w)
+
+    def _send_streams(self, now: float, p, v, q, w) -> None:
+        """Each link's streams that are due (at most one message per name per tick)."""
+        from ..vehicle.attitude import euler_zyx
+
+        ms = int(now * 1000) & 0xFFFFFFFF
+        for conn, streams, sent in zip(self.conns, self.streams, self._stream_sent):
+            for name, interval in streams.items():
+                if now - sent.get(name, -np.inf) < interval - 0.5 * TICK_S:
+                    continue
+                sent[name] = now
+                try:
+                    if name == "LOCAL_POSITION_NED":
+                        if self.report_position:
+                            conn.mav.local_position_ned_send(ms, *p, *v)
+                    elif name == "ATTITUDE_QUATERNION":
+                        conn.mav.attitude_quaternion_send(ms, *q, *w)
+                    elif name == "ATTITUDE":
+                        roll, pitch, yaw = euler_zyx(q)
+                        conn.mav.attitude_send(ms, roll, pitch, yaw, *w)
+                except OSError:
+                    pass            # a link with no peer yet (udpin)
+
+    def _set_message_interval(self, conn, msg) -> int:
+        """MAV_CMD_SET_MESSAGE_INTERVAL on the link it came by: param1 the message id, param2
+        the interval in us, 0 = the default rate, -1 = stop (ArduPilot GCS_Common.cpp
+        GCS_MAVLINK::set_message_interval; PX4 answers the same way)."""
+        m = self._mavutil.mavlink
+        names = {m.MAVLINK_MSG_ID_LOCAL_POSITION_NED: "LOCAL_POSITION_NED",
+                 m.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: "ATTITUDE_QUATERNION",
+                 m.MAVLINK_MSG_ID_ATTITUDE: "ATTITUDE"}
+        if not (np.isfinite(msg.param1) and np.isfinite(msg.param2)):
+            return m.MAV_RESULT_DENIED
+        name = names.get(int(msg.param1))
+        interval_us = float(msg.param2)
+        if name is None or (interval_us < 0 and interval_us != -1):
+            return m.MAV_RESULT_DENIED
+        streams = self.streams[self.conns.index(conn)]
+        if interval_us == -1:
+            streams.pop(name, None)
+        elif interval_us == 0:
+            default = DEFAULT_STREAMS_S[self._ap].get(name)
+            if default is None:
+                streams.pop(name, None)
+            else:
+                streams[name] = default
+        else:
+            streams[name] = max(min(interval_us, 60e6), 1e3) / 1e6
+        return m.MAV_RESULT_ACCEPTED
 
     def _report_field(self, now: float, p) -> None:
         """One field sample at the vehicle's position: NAMED_VALUE_FLOAT (name <= 10 chars)."""
@@ -314,6 +390,11 @@ class VehicleSim:
             # PX4: normalised thrust; ArduSub reads it as a climb rate: no forward thrust
             thrust = att[2] * self.inner.full_thrust_n if self._ap == "px4" else 0.0
             u = self.inner.attitude(x, att[1], thrust)
+        elif self.armed and self._ap == "ardupilot" and self.mode == "GUIDED" and self._yaw_goal is not None:
+            # ArduSub's heading: the goal approached at AUTO_YAW_SLEW_RATE (60 deg/s)
+            err = (self._yaw_goal - self._yaw_cmd + np.pi) % (2 * np.pi) - np.pi
+            self._yaw_cmd += float(np.clip(err, -YAW_SLEW_RAD_S * TICK_S, YAW_SLEW_RAD_S * TICK_S))
+            u = self.inner.velocity_at_heading(x, self._demand(now), self._yaw_cmd)
         elif self.armed:
             u = self.inner.velocity(x, self._demand(now))
         else:
@@ -435,6 +516,7 @@ class VehicleSim:
             self.mode = name
             if name not in ("GUIDED", "OFFBOARD"):
                 self._target = self._velocity = self._attitude = None
+            self._yaw_goal = self._yaw_cmd = None
         self._ack(conn, msg.command, m.MAV_RESULT_ACCEPTED if ok else m.MAV_RESULT_DENIED)
 
     def _position_target(self, msg, now: float) -> None:
@@ -452,9 +534,19 @@ class VehicleSim:
         if not msg.type_mask & 0b111:           # position used
             self._target = (now, np.array([msg.x, msg.y, msg.z]))
             self._velocity = self._attitude = None
+            # Not modelled (yet): ArduSub holds the heading for a yaw-less position target too
+            # (guided_set_destination -> guided_set_yaw_state); here the vehicle turns to it.
+            self._yaw_goal = self._yaw_cmd = None
         elif not msg.type_mask & 0b111000:      # velocity used
             self._velocity = (now, np.array([msg.vx, msg.vy, msg.vz]))
             self._attitude = None
+            if self._ap == "ardupilot":
+                from ..vehicle.attitude import euler_zyx
+
+                if self._yaw_goal is None:        # velocity control starts: hold this heading
+                    self._yaw_goal = self._yaw_cmd = float(euler_zyx(self.q)[2])
+                if not msg.type_mask & YAW_IGNORE and np.isfinite(msg.yaw):
+                    self._yaw_goal = float(msg.yaw)
 
     def _receive(self, conn) -> None:
         m = self._mavutil.mavlink
@@ -537,6 +629,8 @@ class VehicleSim:
                         self.armed = msg.param1 > 0.5
                         self._last_pilot = self._last_gcs = now     # the clocks start at arming
                         self._ack(conn, msg.command, m.MAV_RESULT_ACCEPTED)
+                    elif msg.command == m.MAV_CMD_SET_MESSAGE_INTERVAL:
+                        self._ack(conn, msg.command, self._set_message_interval(conn, msg))
                     elif msg.command == m.MAV_CMD_DO_SET_MODE:
                         self._set_mode(conn, msg, now)
                     elif msg.command == m.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN and msg.param1 == 1:

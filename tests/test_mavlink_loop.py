@@ -37,12 +37,13 @@ def test_follow_over_mavlink_with_hippolocs_localization_and_a_dropped_stream(au
     sim = VehicleSim(f"udpin:127.0.0.1:{port}", autopilot, start_position_m=(0.8, 0.6, 0.5)).start()
     link = MavlinkLink(f"udpout:127.0.0.1:{port}")
     dropped = {}
-    t0 = time.monotonic()
 
     def stop():
-        # the loop's own clock: drop the autopilot's position reports at DROP_AT_S, end 2 s later
+        # the loop's own clock (from its first tick, after warm-up, localization, mode and
+        # arming): drop the autopilot's position reports at DROP_AT_S, end 2 s later
+        t0 = dropped.setdefault("t0", time.monotonic())
         t = time.monotonic() - t0
-        if t > DROP_AT_S and not dropped:
+        if t > DROP_AT_S and "t_wall" not in dropped:
             sim.report_position = False
             dropped["t_wall"] = time.monotonic()
         return t > DROP_AT_S + 2.0
@@ -50,7 +51,6 @@ def test_follow_over_mavlink_with_hippolocs_localization_and_a_dropped_stream(au
     logs = []
     try:
         link.wait_autopilot(5.0)
-        t0 = time.monotonic()
         run = follow_over_mavlink(path, default_vehicle(), link, "rhsc", "acoustic", tank=tank,
                                   log=logs.append, stop=stop)
     finally:
@@ -121,9 +121,11 @@ def test_a_fleet_explores_over_mavlink_and_goes_on_when_one_vehicle_dies():
             for i, (p, ap, x) in enumerate(zip(ports, ("px4", "ardusub", "px4"), (3.0, 5.0, 7.0)))]
     links = [MavlinkLink(f"udpout:127.0.0.1:{p}") for p in ports]
     killed = []
-    t0 = time.monotonic()
+    clock = {}
 
     def stop():
+        # the loop's own clock: from its first tick, after the state, mode and arming
+        t0 = clock.setdefault("t0", time.monotonic())
         if time.monotonic() - t0 > 8.0 and not killed:
             sims[1].stop()
             killed.append(True)
@@ -132,7 +134,6 @@ def test_a_fleet_explores_over_mavlink_and_goes_on_when_one_vehicle_dies():
     try:
         for link in links:
             link.wait_autopilot(5.0)
-        t0 = time.monotonic()
         run = explore_over_mavlink(sc, links, duration_s=14.0, log=lambda m: None, stop=stop)
     finally:
         for link in links:

@@ -47,6 +47,54 @@ def test_mode_tables_round_trip():
         resolve("ardupilot", "OFFBOARD")
 
 
+@pytest.mark.parametrize("autopilot, position_hz, quaternion", [("ardusub", 3.0, False), ("px4", 1.0, True)])
+def test_streams_are_the_autopilots_defaults_until_asked(autopilot, position_hz, quaternion):
+    """ArduSub streams LOCAL_POSITION_NED at 3 Hz and no ATTITUDE_QUATERNION unasked, PX4's GCS
+    link LOCAL_POSITION_NED at 1 Hz (sources cited at DEFAULT_STREAMS_S); what the control loops
+    read comes at their rate only once requested with MAV_CMD_SET_MESSAGE_INTERVAL."""
+    sim, link = _pair(autopilot)
+    counts = {}
+    try:
+        def count(seconds):
+            n0 = {k: link._arrivals.get(k, (0, 0))[0] for k in ("LOCAL_POSITION_NED", "ATTITUDE_QUATERNION")}
+            time.sleep(seconds)
+            return {k: link._arrivals.get(k, (0, 0))[0] - n0[k] for k in n0}
+
+        link._arrivals.clear()
+        counts["default"] = count(3.0)
+        link.request_state(rate_hz=20.0)
+        counts["asked"] = count(2.0)
+        # -1 stops a stream (ArduPilot's set_message_interval); 0 goes back to the default
+        link.request_message_interval("ATTITUDE_QUATERNION", 1.0)
+        link._command(511, [31.0, -1.0], 2.0)
+        counts["stopped"] = count(1.0)
+        with pytest.raises(HippolocError, match="refused to stream"):
+            link.request_message_interval("HIGHRES_IMU", 5.0)   # not one the test vehicle has
+    finally:
+        link.close()
+        sim.stop()
+    d = counts["default"]
+    # 3 s: ArduSub 9 +- 1 positions, PX4 3 +- 1 (a margin of one for the window's edges)
+    assert abs(d["LOCAL_POSITION_NED"] - 3 * position_hz) <= 1, counts
+    assert (d["ATTITUDE_QUATERNION"] > 20) == quaternion and (d["ATTITUDE_QUATERNION"] == 0) != quaternion, counts
+    # 2 s at 20 Hz: at least 30 of each even when the machine is loaded (the sender catches up)
+    assert counts["asked"]["LOCAL_POSITION_NED"] >= 30 and counts["asked"]["ATTITUDE_QUATERNION"] >= 30, counts
+    assert counts["stopped"]["ATTITUDE_QUATERNION"] <= 1 and counts["stopped"]["LOCAL_POSITION_NED"] >= 15, counts
+
+
+def test_a_loop_does_not_arm_without_the_state_it_reads():
+    """A vehicle that sends no position (an ArduSub whose EKF has none) is refused before
+    arming, with a line naming what is missing."""
+    sim, link = _pair("ardusub", report_position=False)
+    try:
+        with pytest.raises(HippolocError, match="no LOCAL_POSITION_NED arrived within 1 s.*positions"):
+            link.request_state(timeout_s=1.0)
+    finally:
+        link.close()
+        sim.stop()
+    assert not sim.armed
+
+
 def test_ardusub_modes_motion_and_the_position_target_restart():
     sim, link = _pair("ardusub", start_position_m=(1.0, 1.0, 0.5))
     try:
@@ -66,6 +114,8 @@ def test_ardusub_modes_motion_and_the_position_target_restart():
         link.send_position_target([1.5, 1.2, 0.6])
         assert _wait(lambda: np.linalg.norm(sim.p - [1.5, 1.2, 0.6]) < 0.02, 6.0), sim.p
         assert stalled < 0.05, stalled               # 2 s at up to 0.3 m/s would be 0.6 m
+        link.request_state()                         # unasked, ArduSub reports at 3 Hz only
+        time.sleep(0.2)
         assert link.position is not None and np.linalg.norm(link.position[1] - sim.p) < 0.05
         # an attitude target goes through; a bad one is refused before it is sent
         link.send_attitude_target([1, 0, 0, 0], 0.5)
@@ -221,3 +271,32 @@ def test_vehicle_sim_survives_what_a_real_autopilot_survives():
     finally:
         link.close()
         sim.stop()
+
+
+def test_ardusub_holds_its_heading_under_a_yawless_velocity_and_turns_to_a_given_yaw():
+    """ArduSub's GUIDED velocity control (mode_guided.cpp): a setpoint that ignores yaw leaves
+    the heading where it was, one with a yaw turns the vehicle there at 60 deg/s. The
+    HippoCampus cannot strafe, so a yaw-less velocity across its axis barely moves it."""
+    from hippoloc.vehicle.attitude import euler_zyx
+
+    sim, link = _pair("ardusub", start_position_m=(1.0, 1.0, 0.5))
+    try:
+        link.keep_alive(True)
+        assert link.set_mode("setpoints") == "GUIDED" and link.arm(True)
+        p0 = sim.p.copy()
+        for _ in range(30):                              # 3 s of +y, yaw ignored
+            link.send_velocity([0.0, 0.2, 0.0])
+            time.sleep(0.1)
+        yaw_held, moved_y = float(euler_zyx(sim.q)[2]), float(sim.p[1] - p0[1])
+        p1 = sim.p.copy()
+        for _ in range(40):                              # 4 s of +y with the yaw along it
+            link.send_velocity([0.0, 0.2, 0.0], yaw_rad=np.pi / 2)
+            time.sleep(0.1)
+        yaw_turned, moved_y2 = float(euler_zyx(sim.q)[2]), float(sim.p[1] - p1[1])
+    finally:
+        link.close()
+        sim.stop()
+    assert abs(yaw_held) < np.radians(10), np.degrees(yaw_held)
+    assert moved_y < 0.1, moved_y                        # 0.6 m had it turned (or strafed)
+    assert abs(yaw_turned - np.pi / 2) < np.radians(15), np.degrees(yaw_turned)
+    assert moved_y2 > 0.3, moved_y2

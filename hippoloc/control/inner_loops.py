@@ -11,6 +11,12 @@ hippoloc sends.
   d_v(v_des) v_des is turned into an attitude (the body x axis along c, roll zero, eq. 2.14)
   and a thrust along the body x axis (eq. 2.23); at a demand below HOVER_SPEED the vehicle
   keeps its heading level and brakes or creeps along its own axis (it cannot push sideways).
+- velocity target at a heading (``velocity_at_heading``): ArduSub's GUIDED velocity control
+  points the vehicle at the heading the autopilot decides (the setpoint's yaw, or the heading it
+  holds when the setpoint ignores yaw) and its position controller splits the force into
+  forward and lateral outputs (ArduSub mode_guided.cpp, guided_vel_control_run and
+  translate_pos_control_rp). A vectored frame strafes with the lateral part; the HippoCampus
+  has no lateral thrust, so only the forward part (and the pitch for depth) acts.
 """
 
 from __future__ import annotations
@@ -47,4 +53,17 @@ class InnerLoops:
             R_des = quat_to_rot(quat_from_euler(0.0, 0.0, yaw))
         else:
             R_des = attitude_from_force(c, np.array(0.0))
+        return np.r_[float(c @ R[:, 0]), self.ctrl.attitude_torque(x, R_des, np.zeros(3))]
+
+    def velocity_at_heading(self, x: np.ndarray, v_des, yaw_rad: float) -> np.ndarray:
+        """The velocity loop's force held at heading ``yaw_rad``: the attitude is that heading
+        with the pitch the force's vertical part asks for (at most 45 degrees), the thrust is
+        the force along the body x axis; the lateral part is lost."""
+        v_des = np.asarray(v_des, float)
+        R = quat_to_rot(x[QUAT])
+        v = R @ x[VEL]
+        c = self.model.mass * K_VEL * (v_des - v) + self.model.force(v_des, np.zeros(3))
+        along = c[0] * np.cos(yaw_rad) + c[1] * np.sin(yaw_rad)
+        pitch = float(np.clip(np.arctan2(-c[2], abs(along) + 1e-9), -np.pi / 4, np.pi / 4))
+        R_des = quat_to_rot(quat_from_euler(0.0, pitch, yaw_rad))
         return np.r_[float(c @ R[:, 0]), self.ctrl.attitude_torque(x, R_des, np.zeros(3))]

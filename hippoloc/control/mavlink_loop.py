@@ -70,14 +70,15 @@ def _state(link) -> tuple[np.ndarray, float] | None:
 
 def run_outer_loop(link, domain_m, step, localization: str = "autopilot", tank=None, seed: int = 0,
                    max_time_s: float = 60.0, lost_after_s: float = 0.5, max_sigma_m: float = 0.5,
-                   margin_m: float = 0.1, arm: bool = True, log=print, stop=None) -> LinkRun:
-    """The loop every outer controller over MAVLink shares: warm-up, arming, the setpoint mode,
-    then every Ts the state, the position (the autopilot's or hippoloc's localization), the
-    failsafes, and ``step(t, x_seen, x_autopilot)`` to send one setpoint (it returns True when
-    the task is done). ``stop()``: a test's or a signal's way to end early. However it ends,
-    the vehicle is left neutral (and disarmed if the loop armed it)."""
+                   margin_m: float = 0.1, arm: bool = True, log=print, stop=None, warm=None) -> LinkRun:
+    """The loop every outer controller over MAVLink shares: ``warm()`` (the controller's first
+    solve), the state requested and received, the localization's first position, the setpoint
+    mode, arming; then every Ts the state, the position (the autopilot's or hippoloc's
+    localization), the failsafes, and ``step(t, x_seen, x_autopilot)`` to send one setpoint (it
+    returns True when the task is done). ``stop()``: a test's or a signal's way to end early.
+    However it ends, the vehicle is left neutral (and disarmed if the loop armed it)."""
     from ..config import outside_inner_box
-    from ..drivers.mavlink_link import offboard_warm_up
+    from ..drivers.mavlink_link import NeutralSetpoints
 
     px4 = link.autopilot == "px4"
     Ts = 0.1
@@ -105,25 +106,34 @@ def run_outer_loop(link, domain_m, step, localization: str = "autopilot", tank=N
         link.hold()
 
     try:
-        t_loc0 = time.monotonic()            # the localization's clock
-        if px4:
-            offboard_warm_up([link])
-        if arm:
-            link.arm_or_fail()
-            armed_here = True
-        if loc is not None:
-            # localized before it sets off: measurements from the first reports until the
-            # Localizer has a position (a TDOA start needs a dozen slots)
-            deadline = time.monotonic() + 10.0
-            while True:
-                got = _state(link)
-                e = loc.step(time.monotonic() - t_loc0, got[0][:3]) if got is not None else None
-                if e is not None:
-                    break
-                if time.monotonic() > deadline:
-                    raise HippolocError("no position from hippoloc's localization within 10 s")
-                time.sleep(0.02)
-        link.set_mode("setpoints")
+        # Everything that can fail or take time comes before arming: the controller's first
+        # solve (numba compiles on the first call after install), the state the loop reads,
+        # the localization's first position, the mode; PX4 gets a neutral setpoint stream all
+        # the while, or it refuses OFFBOARD.
+        if warm is not None:
+            warm()
+        with NeutralSetpoints([link] if px4 else []) as neutral:
+            link.request_state()
+            t_loc0 = time.monotonic()            # the localization's clock
+            if loc is not None:
+                # localized before it sets off: measurements from the first reports until the
+                # Localizer has a position (a TDOA start needs a dozen slots)
+                deadline = time.monotonic() + 10.0
+                while True:
+                    got = _state(link)
+                    e = loc.step(time.monotonic() - t_loc0, got[0][:3]) if got is not None else None
+                    if e is not None:
+                        break
+                    if time.monotonic() > deadline:
+                        raise HippolocError("no position from hippoloc's localization within 10 s")
+                    time.sleep(0.02)
+            neutral.ready()
+            # the mode before arming: ArduSub refuses GUIDED without a position (a vehicle armed
+            # first would be armed for nothing), PX4 OFFBOARD without the stream
+            link.set_mode("setpoints")
+            if arm:
+                link.arm_or_fail()
+                armed_here = True
         t0 = next_tick = time.monotonic()
         while True:
             now = time.monotonic()
@@ -201,11 +211,18 @@ def follow_over_mavlink(path: WaypointPath, model, link, controller: str = "rhsc
             u1 = float(aux.inputs(xm)[0])
             link.send_attitude_target(q_cmd / np.linalg.norm(q_cmd), float(np.clip(u1 / full_thrust, 0, 1)))
         else:
-            link.send_velocity(v_cmd)
+            link.send_velocity(v_cmd, heading_of(v_cmd, xm))
         return False
 
+    def warm():
+        from ..vehicle.dynamics import rest_state
+
+        x = rest_state(np.asarray(path.waypoints_m[0], float))
+        (RHSC(model, path, RHSCSettings()) if controller == "rhsc" else ALOS(model, path)).control(x)
+        aux.inputs(x)
+
     run = run_outer_loop(link, path.domain_m, step, localization, tank, seed, max_time_s, log=log,
-                         stop=stop, **kw)
+                         stop=stop, warm=warm, **kw)
     true_m, seen_m = np.array(run.true_m), np.array(run.seen_m)
     if len(true_m):
         e = path.cross_track(true_m)
@@ -218,6 +235,17 @@ def follow_over_mavlink(path: WaypointPath, model, link, controller: str = "rhsc
                        "duration_s": float(run.t_s[-1]), "holds": len(run.holds),
                        "controller": controller, "autopilot": link.autopilot, "localization": localization}
     return run
+
+
+def heading_of(v_cmd, x) -> float:
+    """The heading for a velocity setpoint to ArduSub: along the commanded horizontal velocity
+    (ArduSub holds its heading under a yaw-less velocity, and a HippoCampus cannot strafe);
+    below 2 cm/s, where that direction is noise, the vehicle's own heading."""
+    from ..vehicle.attitude import euler_zyx
+
+    if np.hypot(v_cmd[0], v_cmd[1]) < 0.02:
+        return float(euler_zyx(x[3:7])[2])
+    return float(np.arctan2(v_cmd[1], v_cmd[0]))
 
 
 TRACK_START_S = 2.0      # the track summary counts from here: the vehicle starts at rest
@@ -263,7 +291,8 @@ def track_over_mavlink(traj, model, link, domain_m, localization: str = "autopil
             link.send_attitude_target(rot_to_quat(R_des), float(np.clip(u1 / full_thrust, 0, 1)))
         else:
             ra, _ = traj.derivatives(t + LEAD_S)
-            link.send_velocity(ra[1] - K_POSITION * (xm[:3] - r[0]))
+            v_cmd = ra[1] - K_POSITION * (xm[:3] - r[0])
+            link.send_velocity(v_cmd, heading_of(v_cmd, xm))
         return False
 
     run = run_outer_loop(link, domain_m, step, localization, tank, seed, traj.duration_s + 1.0,

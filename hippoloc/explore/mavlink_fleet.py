@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..errors import HippolocError
 from ..vehicle.attitude import euler_zyx
 from .fleet import WALL_COST_PER_M, wall_distance
 from .gmrf import GMRFBelief
@@ -42,7 +43,7 @@ class FleetRun:
 
 def explore_over_mavlink(scenario, links, duration_s: float | None = None, readmit_after_s: float = 3.0,
                          log=print, stop=None) -> FleetRun:
-    from ..drivers.mavlink_link import offboard_warm_up
+    from ..drivers.mavlink_link import NeutralSetpoints
 
     n = len(links)
     lat = scenario.lattice
@@ -57,6 +58,7 @@ def explore_over_mavlink(scenario, links, duration_s: float | None = None, readm
     back_since = [None] * n
     intended = [None] * n
     v_cmd = [np.zeros(3) for _ in range(n)]
+    yaw_cmd = [None] * n
     used = [dict() for _ in range(n)]          # name -> time of the sample last fused
     z0 = [None] * n
     t0 = time.monotonic()
@@ -75,10 +77,18 @@ def explore_over_mavlink(scenario, links, duration_s: float | None = None, readm
         for link in links:
             if link.autopilot != "px4":
                 link.keep_alive(True)
-        offboard_warm_up(links)
-        for i, link in enumerate(links):
-            link.arm_or_fail(f"vehicle {i + 1}: ")
-            link.set_mode("setpoints")
+        # as run_outer_loop: state requested and received, the mode, then arming, with a
+        # neutral setpoint stream to the PX4s all the while (OFFBOARD needs it)
+        with NeutralSetpoints([link for link in links if link.autopilot == "px4"]) as stream:
+            for i, link in enumerate(links):
+                try:
+                    link.request_state()
+                except HippolocError as exc:
+                    raise HippolocError(f"vehicle {i + 1}: {exc}") from None
+            stream.ready()
+            for i, link in enumerate(links):
+                link.set_mode("setpoints")
+                link.arm_or_fail(f"vehicle {i + 1}: ")
         t0 = next_plan = time.monotonic()
         while True:
             now = time.monotonic()
@@ -131,12 +141,13 @@ def explore_over_mavlink(scenario, links, duration_s: float | None = None, readm
                     a = states[i][2] + rate * s.dt_s
                     vz = 1.0 * (z0[i] - links[i].position[1][2])
                     v_cmd[i] = np.array([s.speed_m_s * np.cos(a), s.speed_m_s * np.sin(a), vz])
+                    yaw_cmd[i] = a         # ArduSub holds its heading unless told (send_velocity)
                 run.t_s.append(t)
                 run.total_variance.append(conc.total_variance())
                 run.paths.append(np.array([st[:2] if st is not None else (np.nan, np.nan) for st in states]))
             for i, link in enumerate(links):
                 if active[i] and link.autopilot_alive:
-                    link.send_velocity(v_cmd[i])
+                    link.send_velocity(v_cmd[i], yaw_cmd[i])
             time.sleep(max(1.0 / STREAM_HZ - (time.monotonic() - now), 0.0))
     finally:
         for link in links:
