@@ -196,6 +196,9 @@ class MavlinkLink:
         self._hb = threading.Thread(target=self._heartbeats, name="gcs-heartbeat", daemon=True)
         self._hb.start()
         self.sent = 0
+        self.last_position_sent = None   # (monotonic time, 3x3 covariance) of the last position sent
+        self.sim_truth = None            # (monotonic time, lat deg, lon deg, alt m, v_ned) of SIM_STATE
+        self.ignore_truth = False        # a study's switch: SIM_STATE no longer read (a sensor dies)
         self.heartbeat_timeout_s = 3.0
         self._last_heartbeat = -math.inf
         import queue
@@ -261,9 +264,10 @@ class MavlinkLink:
             return False
         return self.autopilot_alive
 
-    def _position_sent(self) -> None:
+    def _position_sent(self, P_xyz) -> None:
         self._last_sent = time.monotonic()
         self.sent += 1
+        self.last_position_sent = (self._last_sent, np.asarray(P_xyz, float).copy())
 
     def send_position(self, t_usec: int, p_xyz, P_xyz, force: bool = False) -> bool:
         """VISION_POSITION_ESTIMATE with the measurement time; False when rate-limited."""
@@ -275,7 +279,7 @@ class MavlinkLink:
         with self._lock:
             self.conn.mav.vision_position_estimate_send(int(t_usec), x, y, z, 0.0, 0.0, 0.0,
                                                         covariance_21(np.asarray(P_xyz, float)))
-        self._position_sent()
+        self._position_sent(P_xyz)
         return True
 
     def send_ekf_origin(self, lat_deg: float, lon_deg: float, alt_m: float) -> None:
@@ -315,7 +319,7 @@ class MavlinkLink:
             self.conn.mav.gps_input_send(int(t_usec), 0, ignore, week_ms, week, 3,
                                          int(round(lat_deg * 1e7)), int(round(lon_deg * 1e7)), float(alt_m),
                                          1.0, 1.0, vn, ve, vd, speed_acc, horiz, vert, 10)
-        self._position_sent()
+        self._position_sent(P)
         return True
 
     def send_velocity_estimate(self, t_usec: int, v_xyz, Pv_xyz) -> None:
@@ -375,6 +379,13 @@ class MavlinkLink:
                 self.attitude = (now, np.array([msg.q1, msg.q2, msg.q3, msg.q4]),
                                  np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed]))
                 self._count_arrival(kind, now)
+            elif kind == "SIM_STATE" and msg.get_srcSystem() == self.target_system and not self.ignore_truth:
+                # SITL's truth: lat_int/lon_int in degE7 (its float lat/lon carry degE7 too,
+                # libraries/SITL/SITL.cpp), so the integers are read
+                now = time.monotonic()
+                self.sim_truth = (now, msg.lat_int / 1e7, msg.lon_int / 1e7, float(msg.alt),
+                                  np.array([msg.vn, msg.ve, msg.vd]))
+                self._count_arrival(kind, now)
             elif kind == "COMMAND_ACK":
                 self._acks.put(msg)
             elif kind == "PARAM_VALUE" and msg.get_srcSystem() == self.target_system:
@@ -417,6 +428,22 @@ class MavlinkLink:
             self._local_setpoint(0b0000_1111_1100_0111, v=(0.0, 0.0, 0.0))
             self._last_target = None
         self.send_neutral()
+
+    def safe_hold(self) -> str:
+        """The hold after a position failsafe, one the autopilot keeps without a position:
+        ArduSub ALT_HOLD (depth from its pressure sensor, no horizontal loop: neutral sticks put
+        no thrust in; GUIDED at zero velocity would be flown on a dead-reckoned estimate that
+        drifts), MANUAL if ALT_HOLD is refused; PX4 a zero-velocity setpoint. Returns the mode."""
+        if self.autopilot == "px4":
+            self.hold()
+            return "OFFBOARD (zero velocity)"
+        self.send_neutral()
+        for mode in ("ALT_HOLD", "MANUAL"):
+            try:
+                return self.set_mode(mode)
+            except HippolocError:
+                continue
+        return "the current mode (ALT_HOLD and MANUAL refused)"
 
     def set_box(self, size_m, margin_m: float = 0.1) -> None:
         """Setpoints must lie in the tank box [0, size] shrunk by ``margin_m``."""
@@ -542,6 +569,21 @@ class MavlinkLink:
                 raise HippolocError(f"requested {', '.join(STATE_MESSAGES)} at {rate_hz:g} Hz, but no "
                                     f"{' or '.join(missing)} arrived within {timeout_s:g} s{hint}")
             time.sleep(0.02)
+
+    def request_truth(self, rate_hz: float = STATE_RATE_HZ, timeout_s: float = 3.0) -> bool:
+        """Ask for SIM_STATE, the simulator's truth, which only a simulated autopilot (SITL,
+        vehicle-sim) has: True once it arrives, False when the autopilot refuses or never
+        sends it (a real vehicle)."""
+        try:
+            self.request_message_interval("SIM_STATE", rate_hz)
+        except HippolocError:
+            return False
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.sim_truth is not None:
+                return True
+            time.sleep(0.02)
+        return False
 
     def _count_arrival(self, kind: str, now: float) -> None:
         """How many of a state message arrived since request_state asked, and when last."""

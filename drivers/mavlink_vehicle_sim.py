@@ -68,6 +68,8 @@ MAX_ACCEL_M_S2 = 0.2
 VELOCITY_LAG_S = 0.3
 TICK_S = 0.02
 MAX_CATCH_UP_S = 0.5
+PILOT_MODES = ("MANUAL", "STABILIZE", "ALT_HOLD", "ACRO")
+SITL_HOME = (-35.363261, 149.165230, 584.0)   # ArduPilot SITL's default location (CMAC)
 
 
 def _vision_pos_err(cov) -> float:
@@ -121,6 +123,21 @@ class VehicleSim:
     vehicle_file: str | None = None                       # the 6-DOF vehicle (default: the bundled one)
     attitude_timeout_s: float = 0.5                       # an attitude target older than this is dropped
     report_position: bool = True                          # False: LOCAL_POSITION_NED stops (a lost fix)
+    report_truth: bool = True                             # False: SIM_STATE stops (the simulator's truth)
+    # Where the autopilot's position comes from (ArduSub): "external", only from the positions
+    # it fuses (VISION_POSITION_ESTIMATE / GPS_INPUT by its parameters), as a real ArduSub in a
+    # tank, which has no GPS; "builtin", its own source (a DVL and a positioning system wired
+    # to it), which earlier rehearsals assumed. PX4 is always "builtin" here.
+    nav: str = "external"
+    # ArduSub dead reckoning after the last fused position: the EKF's estimate holds for a few
+    # seconds, then its velocity error grows as from an uncorrected accelerometer bias until
+    # aiding stops. Measured on ArduSub SITL (master of 2025-09, vectored frame, vehicle at
+    # rest, VISION_POSITION_ESTIMATE at 5 Hz then none): the reported position stayed within
+    # 5 cm for ~6 s, then ran off as 0.5 a (t - 6 s)^2 with a = 0.028 m/s^2 (0.23 m at 10 s,
+    # 1.4 m at 16 s). issue 18 saw "EKF3 IMU0 stopped aiding" 15 s after the loss.
+    dead_reckoning_hold_s: float = 6.0
+    dead_reckoning_bias_m_s2: object = 0.028        # m/s^2, or an (x, y, z) vector
+    aiding_timeout_s: float = 15.0
     # A simulated field (explore/fleet.TruthField) the vehicle samples at 1 Hz and reports as
     # NAMED_VALUE_FLOAT "conc", "flow_x", "flow_y" (with this noise variance); its flow also
     # carries the vehicle along
@@ -203,6 +220,17 @@ class VehicleSim:
         self._manual = np.zeros(3)             # MANUAL_CONTROL as a velocity demand
         self._target = None                    # (start time, position) of the position trajectory
         self._velocity = None                  # (time, velocity) of the velocity setpoint
+        if self.nav not in ("external", "builtin"):
+            raise ValueError("nav must be external or builtin")
+        self._last_fused = None                # ArduSub, nav external: when a position last fused
+        self._p_err = np.zeros(3)              # ... and its estimate's error since (dead reckoning)
+        self._v_err = np.zeros(3)
+        self._frozen = None                    # ... aiding stopped: the position it keeps
+        if np.ndim(self.dead_reckoning_bias_m_s2) == 0:      # a size: in a seeded direction
+            bias_dir = np.random.default_rng(self.system_id).normal(size=2)
+            self._bias = np.r_[bias_dir / np.linalg.norm(bias_dir) * self.dead_reckoning_bias_m_s2, 0.0]
+        else:                                                # the vector itself (x, y, z)
+            self._bias = np.asarray(self.dead_reckoning_bias_m_s2, float).reshape(3)
         self._yaw_goal = None                  # ArduSub GUIDED: the heading it turns to (rad)
         self._yaw_cmd = None                   # ... and where its 60 deg/s slew has got
         self._setpoint_times: deque = deque(maxlen=64)
@@ -260,29 +288,38 @@ class VehicleSim:
                 while sim_t + TICK_S <= now:
                     sim_t += TICK_S
                     self._failsafe(sim_t)
+                    self._dead_reckon(sim_t)
                     self._step(sim_t)
                     k += 1
                     if self._ekf is not None:
                         self._ekf[1].inertial(sim_t, self.p, self.v)
                     if self.sample_field is not None and k % 50 == 0:
                         self._report_field(sim_t, self.p.copy())
-                p, v, q, w = self.p.copy(), self.v.copy(), self.q.copy(), self.w.copy()
-            self._send_streams(now, p, v, q, w)
+                q, w = self.q.copy(), self.w.copy()
+                est = self.estimate(now)
+                est = None if est is None else (est[0].copy(), est[1].copy())
+                truth = (self.p.copy(), self.v.copy())
+            self._send_streams(now, est, truth, q, w)
 
-    def _send_streams(self, now: float, p, v, q, w) -> None:
-        """Each link's streams that are due (at most one message per name per tick)."""
+    def _send_streams(self, now: float, est, truth, q, w) -> None:
+        """Each link's streams that are due (at most one message per name per tick):
+        LOCAL_POSITION_NED the autopilot's estimate ``est`` (none without one), SIM_STATE the
+        simulator's ``truth``."""
         from ..vehicle.attitude import euler_zyx
 
         ms = int(now * 1000) & 0xFFFFFFFF
         for conn, streams, sent in zip(self.conns, self.streams, self._stream_sent):
-            for name, interval in streams.items():
+            for name, interval in list(streams.items()):   # the receiver may change them
                 if now - sent.get(name, -np.inf) < interval - 0.5 * TICK_S:
                     continue
                 sent[name] = now
                 try:
                     if name == "LOCAL_POSITION_NED":
-                        if self.report_position:
-                            conn.mav.local_position_ned_send(ms, *p, *v)
+                        if self.report_position and est is not None:
+                            conn.mav.local_position_ned_send(ms, *est[0], *est[1])
+                    elif name == "SIM_STATE":
+                        if self.report_truth:
+                            self._send_sim_state(conn, truth, q, w)
                     elif name == "ATTITUDE_QUATERNION":
                         conn.mav.attitude_quaternion_send(ms, *q, *w)
                     elif name == "ATTITUDE":
@@ -291,6 +328,23 @@ class VehicleSim:
                 except OSError:
                     pass            # a link with no peer yet (udpin)
 
+    def _send_sim_state(self, conn, truth, q, w) -> None:
+        """SIM_STATE as ArduPilot's SITL sends it (libraries/SITL/SITL.cpp sim_state_send):
+        the true attitude, and the true position as latitude and longitude (lat_int, lon_int in
+        degE7; the float fields carry degE7 too there), here from the client's EKF origin (else
+        SITL's default home), whose local frame is the tank's."""
+        from ..vehicle.attitude import euler_zyx
+
+        p, v = truth
+        lat0, lon0, alt0 = self.ekf_origins[-1][1:] if self.ekf_origins else SITL_HOME
+        r = 6378137.0
+        lat = lat0 + np.degrees(p[0] / r)
+        lon = lon0 + np.degrees(p[1] / (r * np.cos(np.radians(lat0))))
+        roll, pitch, yaw = (float(a) for a in euler_zyx(q))
+        conn.mav.sim_state_send(*(float(c) for c in q), roll, pitch, yaw, 0.0, 0.0, 0.0, *(float(c) for c in w),
+                                float(lat * 1e7), float(lon * 1e7), float(alt0 - p[2]), 0.0, 0.0,
+                                float(v[0]), float(v[1]), float(v[2]), int(round(lat * 1e7)), int(round(lon * 1e7)))
+
     def _set_message_interval(self, conn, msg) -> int:
         """MAV_CMD_SET_MESSAGE_INTERVAL on the link it came by: param1 the message id, param2
         the interval in us, 0 = the default rate, -1 = stop (ArduPilot GCS_Common.cpp
@@ -298,7 +352,8 @@ class VehicleSim:
         m = self._mavutil.mavlink
         names = {m.MAVLINK_MSG_ID_LOCAL_POSITION_NED: "LOCAL_POSITION_NED",
                  m.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: "ATTITUDE_QUATERNION",
-                 m.MAVLINK_MSG_ID_ATTITUDE: "ATTITUDE"}
+                 m.MAVLINK_MSG_ID_ATTITUDE: "ATTITUDE",
+                 m.MAVLINK_MSG_ID_SIM_STATE: "SIM_STATE"}     # a simulator's (SITL) message
         if not (np.isfinite(msg.param1) and np.isfinite(msg.param2)):
             return m.MAV_RESULT_DENIED
         name = names.get(int(msg.param1))
@@ -347,7 +402,60 @@ class VehicleSim:
             self.armed = False
             self.failsafes.append((now, reason))
 
+    # -- the autopilot's own estimate (ArduSub, nav external) -----------------------------
+    @property
+    def _external(self) -> bool:
+        return self._ap == "ardupilot" and self.nav == "external"
+
+    def position_ok(self, now: float) -> bool:
+        """ArduSub's position_ok (system.cpp): the EKF has a horizontal position: here, a
+        position fused within aiding_timeout_s (or the autopilot's own source)."""
+        if not self._external:
+            return True
+        return self._last_fused is not None and now - self._last_fused <= self.aiding_timeout_s
+
+    def estimate(self, now: float):
+        """(position, velocity) the autopilot believes and reports in LOCAL_POSITION_NED, or
+        None before it has one (ArduPilot sends no LOCAL_POSITION_NED without an EKF position:
+        GCS_MAVLINK::send_local_position)."""
+        if not self._external:
+            return self.p, self.v
+        if self._last_fused is None:
+            return None
+        if self._frozen is not None:            # EKF3 without aiding: a constant position
+            return self._frozen, np.zeros(3)
+        return self.p + self._p_err, self.v + self._v_err
+
+    def _dead_reckon(self, now: float) -> None:
+        """After the positions stop the estimate drifts: velocity error from the bias, position
+        error from the velocity error; when aiding stops the EKF keeps the position it has."""
+        if not self._external or self._last_fused is None:
+            return
+        since = now - self._last_fused
+        if since > self.aiding_timeout_s:
+            if self._frozen is None:
+                self._frozen = self.p + self._p_err
+                self.statustexts.append((now, "EKF3 IMU0 stopped aiding"))
+                self._broadcast(lambda c: c.mav.statustext_send(6, b"EKF3 IMU0 stopped aiding"))
+        elif since > self.dead_reckoning_hold_s:
+            self._v_err += self._bias * TICK_S
+            self._p_err += self._v_err * TICK_S
+
+    def _fused(self, now: float) -> None:
+        """A position reached the EKF: the estimate is pulled back to the truth (an
+        idealisation: ArduPilot's EKF converges over its gate and reset logic)."""
+        self._last_fused = now
+        self._p_err[:] = 0.0
+        self._v_err[:] = 0.0
+        self._frozen = None
+
     def _demand(self, now: float) -> np.ndarray:
+        """The velocity the autopilot asks for in its mode, for the true vehicle: its
+        controllers act on its estimate, so a velocity error in it is a true velocity the other
+        way (dead reckoning, ArduSub)."""
+        return self._demand_on_estimate(now) - (self._v_err if self._external and self.mode == "GUIDED" else 0.0)
+
+    def _demand_on_estimate(self, now: float) -> np.ndarray:
         """The velocity the autopilot asks for in its mode."""
         if not self.armed:
             return np.zeros(3)
@@ -357,7 +465,8 @@ class VehicleSim:
                 return self._velocity[1]
             if self._target is not None:
                 t0, target = self._target
-                d = target - self.p
+                est = self.estimate(now)
+                d = target - (self.p if est is None else est[0])
                 dist = float(np.linalg.norm(d))
                 if dist < 1e-4:
                     return np.zeros(3)
@@ -369,7 +478,7 @@ class VehicleSim:
             return np.zeros(3)
         if mode == "SURFACE":
             return np.array([0.0, 0.0, -0.2 if self.p[2] > 0 else 0.0])
-        if mode in ("MANUAL", "STABILIZE", "ALT_HOLD", "ACRO"):
+        if mode in PILOT_MODES:
             return self._manual
         return np.zeros(3)     # POSHOLD, AUTO.LOITER and the rest: hold
 
@@ -390,6 +499,14 @@ class VehicleSim:
             # PX4: normalised thrust; ArduSub reads it as a climb rate: no forward thrust
             thrust = att[2] * self.inner.full_thrust_n if self._ap == "px4" else 0.0
             u = self.inner.attitude(x, att[1], thrust)
+        elif self.armed and self.mode in PILOT_MODES and not np.any(self._manual):
+            # neutral sticks in a pilot mode: no thrust, attitude level at the heading it has;
+            # nothing brakes the vehicle but its drag (ArduSub's MANUAL / STABILIZE / ALT_HOLD
+            # run no horizontal position or velocity loop: mode_althold.cpp)
+            from ..vehicle.attitude import euler_zyx, quat_from_euler
+
+            level = quat_from_euler(0.0, 0.0, float(euler_zyx(x[3:7])[2]))
+            u = self.inner.attitude(x, level, 0.0)
         elif self.armed and self._ap == "ardupilot" and self.mode == "GUIDED" and self._yaw_goal is not None:
             # ArduSub's heading: the goal approached at AUTO_YAW_SLEW_RATE (60 deg/s)
             err = (self._yaw_goal - self._yaw_cmd + np.pi) % (2 * np.pi) - np.pi
@@ -504,6 +621,13 @@ class VehicleSim:
         custom = (p2 << 16) | (p3 << 24) if self._ap == "px4" else p2
         name = mode_name(self._ap, custom)
         ok = name != "?"
+        if ok and name == "GUIDED" and not self.position_ok(now):
+            # ArduSub mode.cpp Sub::set_mode: requires_GPS() && !position_ok() -> refused,
+            # MAV_RESULT_FAILED (GCS_MAVLINK::_set_mode_common)
+            self._say(conn, "Mode change failed: Guided requires position", now)
+            self.mode_changes.append((now, name, False))
+            self._ack(conn, msg.command, m.MAV_RESULT_FAILED)
+            return
         if ok and name == "OFFBOARD" and self.mode != "OFFBOARD":
             # PX4: a setpoint stream at > 2 Hz for > offboard_warmup_s, still going now
             ts = list(self._setpoint_times)
@@ -561,8 +685,9 @@ class VehicleSim:
                     cov = tuple(getattr(msg, "covariance", ()))
                     self.positions.append(Received(now, int(msg.usec), (msg.x, msg.y, msg.z), cov))
                     self._check_vision_covariance(conn, cov, now)
-                    if self.takes("vision"):
+                    if self.takes("vision") and np.all(np.isfinite([msg.x, msg.y, msg.z])):
                         self.positions_fused += 1
+                        self._fused(now)
                         self._fuse(now, "vision", (msg.x, msg.y), _vision_pos_err(cov), msg.usec / 1e6)
                 elif kind == "PARAM_REQUEST_READ":
                     self._param_value(conn, msg.param_id)
@@ -604,6 +729,7 @@ class VehicleSim:
                         vel = (msg.vn, msg.ve)
                     if self.takes("gps"):
                         self.positions_fused += 1
+                        self._fused(now)
                         self._fuse(now, "gps", self._local_ne(msg.lat / 1e7, msg.lon / 1e7),
                                    msg.horiz_accuracy, None, vel, msg.speed_accuracy)
                 elif kind == "VISION_SPEED_ESTIMATE":

@@ -363,6 +363,20 @@ class GeodeticOrigin:
         lon = self.longitude_deg + math.degrees(east / (r * math.cos(math.radians(self.latitude_deg))))
         return lat, lon, self.altitude_m - z
 
+    def from_geodetic(self, lat_deg: float, lon_deg: float, alt_m: float) -> np.ndarray:
+        """The tank-frame position of a geodetic one (to_geodetic's inverse, same
+        approximation): how a simulator's true latitude and longitude (SITL's SIM_STATE) become
+        tank coordinates."""
+        import math
+
+        r = 6378137.0
+        north = math.radians(lat_deg - self.latitude_deg) * r
+        east = math.radians(lon_deg - self.longitude_deg) * r * math.cos(math.radians(self.latitude_deg))
+        h = math.radians(self.heading_deg)
+        x = north * math.cos(h) + east * math.sin(h)
+        y = -north * math.sin(h) + east * math.cos(h)
+        return np.array([x, y, self.altitude_m - alt_m])
+
     def velocity_ned(self, v_tank):
         """(north, east, down) m/s of a tank-frame velocity (the tank's x axis is heading_deg
         clockwise from north, z down in both)."""

@@ -29,24 +29,35 @@ def _port() -> int:
 
 
 @pytest.mark.parametrize("autopilot", ["px4", "ardusub"])
-def test_follow_over_mavlink_with_hippolocs_localization_and_a_dropped_stream(autopilot):
+def test_follow_over_mavlink_with_hippolocs_localization_and_a_lost_position_source(autopilot):
+    """hippoloc's acoustic localization made from the simulator's truth (SIM_STATE), its
+    positions the only ones the (strict) ArduSub has; at DROP_AT_S the position source dies
+    (no more measurements): the loop must end the following and leave the vehicle in a hold
+    that needs no position. On ArduSub the old hold (zero velocity in GUIDED) is flown on a
+    dead-reckoned estimate whose velocity error grows at 0.1 m/s^2: the vehicle runs off."""
     path = WaypointPath(np.array([[0.8, 0.8, 0.5], [2.6, 0.8, 0.5], [2.6, 1.6, 0.6]]), 0.3,
                         (0.8, 0.6, 0.5), (4.0, 2.4, 1.2))
     tank = load_tank_config(REPO / "hippoloc" / "examples" / "tank.toml")
     port = _port()
-    sim = VehicleSim(f"udpin:127.0.0.1:{port}", autopilot, start_position_m=(0.8, 0.6, 0.5)).start()
+    # an EKF that dead-reckons worse than SITL's (drift from 1 s after the loss, 0.1 m/s^2, what
+    # issue 18's 1.5 m/s in 15 s implies; along the first leg, where the HippoCampus, which
+    # cannot strafe, would fly it): the hold must not depend on how good the EKF is
+    sim = VehicleSim(f"udpin:127.0.0.1:{port}", autopilot, start_position_m=(0.8, 0.6, 0.5),
+                     dead_reckoning_hold_s=1.0, dead_reckoning_bias_m_s2=(-0.1, 0.0, 0.0)).start()
     link = MavlinkLink(f"udpout:127.0.0.1:{port}")
-    dropped = {}
+    dropped, speeds = {}, []
 
     def stop():
         # the loop's own clock (from its first tick, after warm-up, localization, mode and
-        # arming): drop the autopilot's position reports at DROP_AT_S, end 2 s later
+        # arming): the position source dies at DROP_AT_S, the test ends 4 s later
         t0 = dropped.setdefault("t0", time.monotonic())
         t = time.monotonic() - t0
         if t > DROP_AT_S and "t_wall" not in dropped:
-            sim.report_position = False
+            sim.report_truth = False
             dropped["t_wall"] = time.monotonic()
-        return t > DROP_AT_S + 2.0
+        if "t_wall" in dropped:
+            speeds.append((time.monotonic() - dropped["t_wall"], float(np.linalg.norm(sim.v)), sim.p.copy()))
+        return t > DROP_AT_S + 4.0
 
     logs = []
     try:
@@ -57,15 +68,28 @@ def test_follow_over_mavlink_with_hippolocs_localization_and_a_dropped_stream(au
         link.close()
         sim.stop()
     s = run.summary
+    assert s["errors_against"] == "the simulator's truth (SIM_STATE)", s
     assert s["localization_rms_m"] < 0.05, s
     assert s["cross_track_rms_m"] <= 0.15, s
-    # the hold: the first neutral setpoint after the drop within 1 s, and nothing else after it
+    assert s["ended_by"].startswith("no position"), s
     drop = dropped["t_wall"]
-    neutral = [t for t in sim.targets if t[0] > drop and t[1] & 0b111 and np.allclose(t[5:8], 0.0)]
-    assert neutral and neutral[0][0] - drop <= 1.0, (neutral[:1], drop)
-    after = [t for t in sim.targets if t[0] > neutral[0][0] and not np.allclose(t[5:8], 0.0)]
-    assert not after and not [a for a in sim.attitude_targets if a[0] > neutral[0][0]]
-    assert any("no position" in m for m in logs)
+    assert any(m.startswith("failsafe: no position") for m in logs), logs
+    # nothing but neutral after the failsafe, which comes within lost_after_s (0.5 s) + the last
+    # estimate's age at the drop (up to a schedule cycle) + a tick of the drop
+    moving = [t for t in sim.targets if t[0] > drop + 1.5 and not np.allclose(t[5:8], 0.0)]
+    assert not moving and not [a for a in sim.attitude_targets if a[0] > drop + 1.5]
+    if autopilot == "ardusub":
+        changes = [(t, m) for t, m, ok in sim.mode_changes if ok and t > drop]
+        assert changes and changes[0][1] == "ALT_HOLD" and changes[0][0] - drop <= 1.5, sim.mode_changes
+    # no runaway: from the failsafe on the speed only falls (the HippoCampus model has only
+    # quadratic drag, so coasting from 0.3 m/s takes ~5 s to 0.05 m/s), below 0.15 m/s 3 s after
+    # the drop, and the vehicle stays within 1 m of where it was (~0.3 m on until the failsafe,
+    # ~0.4 m coasting; the old hold ran off at up to 1.5 m/s on the real ArduSub)
+    v = np.array([sp for dt, sp, _ in speeds])
+    after = v[[dt >= 1.5 for dt, _, _ in speeds]]
+    assert after.size and np.all(np.diff(after) <= 0.01), after
+    assert max(sp for dt, sp, _ in speeds if dt >= 3.0) < 0.15, speeds[-5:]
+    assert max(np.linalg.norm(p - speeds[0][2]) for _, _, p in speeds) < 1.0
     assert not sim.armed                               # disarmed at the end
 
 
@@ -116,8 +140,10 @@ def test_a_fleet_explores_over_mavlink_and_goes_on_when_one_vehicle_dies():
 
     sc = load_scenario(REPO / "hippoloc" / "examples" / "scenarios" / "thesis-table-4.1.toml")
     ports = [_port() for _ in range(3)]
+    # each vehicle has its own position source here (nav "builtin": a positioning system wired
+    # to its autopilot); the fleet plans on the autopilots' positions
     sims = [VehicleSim(f"udpin:127.0.0.1:{p}", ap, start_position_m=(x, 9.5, 0.5), sample_field=sc.truth,
-                       field_seed=i).start()
+                       field_seed=i, nav="builtin").start()
             for i, (p, ap, x) in enumerate(zip(ports, ("px4", "ardusub", "px4"), (3.0, 5.0, 7.0)))]
     links = [MavlinkLink(f"udpout:127.0.0.1:{p}") for p in ports]
     killed = []

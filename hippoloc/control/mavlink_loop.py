@@ -2,26 +2,29 @@
 MAVLink link (``hippoloc follow PATH --mavlink URL``): a PX4 or ArduSub, or ``hippoloc
 vehicle-sim``, which runs the autopilots' inner loops on the 6-DOF model.
 
-Every Ts the loop reads the autopilot's LOCAL_POSITION_NED and ATTITUDE_QUATERNION, localizes
-(``localization``: ``autopilot`` takes the autopilot's position; ``em``/``acoustic``/``fused``
-runs hippoloc's own Localizer on measurements made from that position with the tank's beacons,
-control/localization_loop.py, and sends its estimates back as VISION_POSITION_ESTIMATE), runs
-the path follower on the estimate and sends what the autopilot takes (docs/control.md):
+Every Ts the loop reads the autopilot's LOCAL_POSITION_NED and ATTITUDE_QUATERNION (requested:
+neither autopilot streams them fast enough unasked), localizes (``localization``: ``autopilot``
+takes the autopilot's position; ``em``/``acoustic``/``fused`` runs hippoloc's own Localizer on
+measurements made from the simulator's true position, SIM_STATE, with the tank's beacons,
+control/localization_loop.py, and sends its estimates to the autopilot as
+VISION_POSITION_ESTIMATE; refused on a vehicle that is not simulated), runs the path follower on
+the estimate and sends what the autopilot takes (docs/control.md):
 
 - PX4 (OFFBOARD): SET_ATTITUDE_TARGET: the attitude the follower's plan leads to four steps
   ahead (RHSC: its own prediction; ALOS: its desired pitch and course) and the surge law's
   thrust, normalised by the four thrusters' full thrust. Lost: the torques themselves (PX4's
   attitude loop makes its own), the roll law (PX4 holds roll 0 from the quaternion).
-- ArduSub (GUIDED): SET_POSITION_TARGET_LOCAL_NED velocity: the velocity the plan leads to
-  at the horizon's end (RHSC) or u_des along the desired pitch and course (ALOS). Lost: the attitude and thrust
-  feed-forward; ArduSub's velocity controller decides how to turn.
+- ArduSub (GUIDED): SET_POSITION_TARGET_LOCAL_NED velocity and yaw: the velocity the plan
+  leads to at the horizon's end (RHSC) or u_des along the desired pitch and course (ALOS), and
+  the heading along it (ArduSub holds its heading under a yaw-less velocity: a vectored frame
+  strafes, a HippoCampus cannot). Lost: the attitude and thrust feed-forward.
 
-Failsafes: no estimate for ``lost_after_s`` (default 0.5 s), an estimate sigma above
-``max_sigma_m``, an estimate outside the domain box less its margin, or the autopilot gone:
-the loop stops following and holds neutral (PX4: a zero-velocity setpoint; ArduSub: a zero
-velocity in GUIDED, which otherwise keeps the last one for 3 s, and a centred MANUAL_CONTROL)
-at every Ts until the position is back, and says why. The
-link's signing, keep-alives and tank-box checks apply as for missions.
+Failsafes (run_outer_loop): the autopilot gone holds neutral until it is back; a position lost
+for ``lost_after_s`` (default 0.5 s), a sigma above ``max_sigma_m`` or a position outside the
+domain box less its margin ends the following, in a hold the autopilot keeps without a
+position (ArduSub ALT_HOLD with neutral sticks). Errors in the summary are against the
+simulator's truth when the autopilot is simulated (``errors_against`` says which). The link's
+signing, keep-alives and tank-box checks apply as for missions.
 """
 
 from __future__ import annotations
@@ -47,10 +50,18 @@ LEAD_STEPS_ARDUSUB = 8
 @dataclass
 class LinkRun:
     t_s: list = field(default_factory=list)          # loop time since the start
-    true_m: list = field(default_factory=list)       # the autopilot's position
+    true_m: list = field(default_factory=list)       # the truth (SIM_STATE) where there is one, else the autopilot's position
     seen_m: list = field(default_factory=list)       # what the follower used
     holds: list = field(default_factory=list)        # (t_s, reason) of each neutral hold begun
     summary: dict = field(default_factory=dict)
+    against: str = "the autopilot's estimate (LOCAL_POSITION_NED)"   # what true_m is
+    ended_by: str | None = None                      # the failsafe that ended the run, if one did
+
+
+# After a position failsafe the loop holds this long (the vehicle coasting to rest in a mode
+# that needs no position) before it ends and disarms.
+FAILSAFE_HOLD_S = 5.0
+TRUTH = "the simulator's truth (SIM_STATE)"
 
 
 def _state(link) -> tuple[np.ndarray, float] | None:
@@ -68,20 +79,41 @@ def _state(link) -> tuple[np.ndarray, float] | None:
     return x, time.monotonic() - t_pos
 
 
+def _truth(link, origin, max_age_s: float):
+    """The simulator's true position in the tank frame (SIM_STATE from the tank's geodetic
+    origin), or None: no simulator, no origin, or older than ``max_age_s``."""
+    if origin is None or link.sim_truth is None or time.monotonic() - link.sim_truth[0] > max_age_s:
+        return None
+    return origin.from_geodetic(*link.sim_truth[1:4])
+
+
 def run_outer_loop(link, domain_m, step, localization: str = "autopilot", tank=None, seed: int = 0,
                    max_time_s: float = 60.0, lost_after_s: float = 0.5, max_sigma_m: float = 0.5,
                    margin_m: float = 0.1, arm: bool = True, log=print, stop=None, warm=None) -> LinkRun:
-    """The loop every outer controller over MAVLink shares: ``warm()`` (the controller's first
-    solve), the state requested and received, the localization's first position, the setpoint
-    mode, arming; then every Ts the state, the position (the autopilot's or hippoloc's
-    localization), the failsafes, and ``step(t, x_seen, x_autopilot)`` to send one setpoint (it
-    returns True when the task is done). ``stop()``: a test's or a signal's way to end early.
-    However it ends, the vehicle is left neutral (and disarmed if the loop armed it)."""
+    """The loop every outer controller over MAVLink shares.
+
+    Before arming: ``warm()`` (the controller's first solve), the simulator's truth if the
+    autopilot is simulated (SIM_STATE; simulated localization needs it and is refused without
+    it), the first position of hippoloc's localization (sent to the autopilot), the state the
+    loop reads (requested, and received), the start inside the box, the setpoint mode.
+
+    Then every Ts the state, the position (the autopilot's, or hippoloc's localization made
+    from the truth), the failsafes, and ``step(t, x_seen, x_autopilot)`` to send one setpoint
+    (it returns True when the task is done). ``stop()``: a test's or a signal's way to end
+    early. The position source is judged where this process knows it: hippoloc's own estimates,
+    or the positions this link has sent; only with neither, the age of the autopilot's report
+    (which a dead-reckoning ArduSub keeps fresh). A lost, uncertain or out-of-box position ends
+    the following for good: ArduSub goes to ALT_HOLD with neutral sticks (no position needed:
+    ModeAlthold::requires_GPS() is false; it holds depth and puts no horizontal thrust in, so the
+    vehicle coasts to rest, where a zero velocity in GUIDED would be flown on the drifting
+    dead-reckoned estimate), PX4 gets zero-velocity setpoints; after FAILSAFE_HOLD_S the loop
+    ends. However it ends, the vehicle is left neutral (and disarmed if the loop armed it)."""
     from ..config import outside_inner_box
     from ..drivers.mavlink_link import NeutralSetpoints
 
     px4 = link.autopilot == "px4"
     Ts = 0.1
+    origin = tank.geodetic if tank is not None else None
     loc = None
     if localization != "autopilot":
         from .localization_loop import SimulatedLocalization
@@ -89,11 +121,21 @@ def run_outer_loop(link, domain_m, step, localization: str = "autopilot", tank=N
         if tank is None:
             raise HippolocError(f"--localization {localization}: needs a tank config (the path's "
                                 "domain = a tank, or --tank)")
+        if origin is None:
+            raise HippolocError(f"--localization {localization} over MAVLink: the measurements are "
+                                "made from the simulator's true position (SIM_STATE, latitude and "
+                                "longitude), placed by the tank's [geodetic] origin, which this tank "
+                                "config lacks", tank.path)
         loc = SimulatedLocalization(tank, localization, np.random.default_rng(seed))
     run = LinkRun()
     link.set_box(domain_m, margin_m)
     if not px4:
         link.keep_alive(True)
+    if origin is not None:
+        # the EKF origin from the tank (ArduPilot fuses no vision position without one; PX4
+        # takes it too): the positions, the autopilot's local frame and the truth share it
+        link.ekf_origin = (origin.latitude_deg, origin.longitude_deg, origin.altitude_m)
+        link.send_ekf_origin(*link.ekf_origin)
     armed_here = False
     hold_reason = None
 
@@ -105,28 +147,65 @@ def run_outer_loop(link, domain_m, step, localization: str = "autopilot", tank=N
         hold_reason = reason
         link.hold()
 
+    def localize(t_loc: float, truth) -> tuple | None:
+        """One step of hippoloc's localization at the true position; its estimate (sent to
+        the autopilot as hippoloc sends positions) as (position now, sigma, age)."""
+        e = loc.step(t_loc, truth) if truth is not None else loc.last    # no truth: no measurement
+        if e is None:
+            return None
+        if e.t_s != localize.last_sent:
+            link.send_position(int(time.time() * 1e6), e.x, e.P)
+            localize.last_sent = e.t_s
+        return (e.x + e.v * (t_loc - e.t_s), float(np.sqrt(np.linalg.eigvalsh(e.P).max())), t_loc - e.t_s)
+    localize.last_sent = None
+
     try:
-        # Everything that can fail or take time comes before arming: the controller's first
-        # solve (numba compiles on the first call after install), the state the loop reads,
-        # the localization's first position, the mode; PX4 gets a neutral setpoint stream all
-        # the while, or it refuses OFFBOARD.
+        # Everything that can fail or take time comes before arming; PX4 gets a neutral
+        # setpoint stream all the while, or it refuses OFFBOARD.
         if warm is not None:
             warm()
         with NeutralSetpoints([link] if px4 else []) as neutral:
-            link.request_state()
+            has_truth = origin is not None and link.request_truth()
+            if has_truth:
+                run.against = TRUTH
+            elif loc is not None:
+                raise HippolocError(f"--localization {localization}: simulated measurements need a "
+                                    f"simulated vehicle (its true position, SIM_STATE), and the "
+                                    f"autopilot on {link.url} sends none; on a real vehicle run the "
+                                    "real localization (hippoloc localize --live --mavlink)")
             t_loc0 = time.monotonic()            # the localization's clock
             if loc is not None:
-                # localized before it sets off: measurements from the first reports until the
-                # Localizer has a position (a TDOA start needs a dozen slots)
+                # localized before it sets off (a TDOA start needs a dozen slots); the positions
+                # go to the autopilot, whose EKF has none before them
+                # and until it is as sure as the failsafe needs
                 deadline = time.monotonic() + 10.0
                 while True:
-                    got = _state(link)
-                    e = loc.step(time.monotonic() - t_loc0, got[0][:3]) if got is not None else None
-                    if e is not None:
+                    got_loc = localize(time.monotonic() - t_loc0, _truth(link, origin, lost_after_s))
+                    if got_loc is not None and got_loc[1] <= max_sigma_m:
                         break
                     if time.monotonic() > deadline:
-                        raise HippolocError("no position from hippoloc's localization within 10 s")
+                        raise HippolocError("no position from hippoloc's localization within 10 s" if got_loc is None
+                                            else f"hippoloc's localization still at sigma {got_loc[1]:.2f} m "
+                                                 f"after 10 s (the failsafe's limit: {max_sigma_m:g} m)")
                     time.sleep(0.02)
+            elif link.last_position_sent is None:
+                log("the failsafe judges the autopilot's own position: an autopilot that dead-reckons "
+                    "keeps it fresh after its positions stop (run hippoloc's localization in this "
+                    "process to judge the source itself)")
+            deadline = time.monotonic() + 5.0
+            while True:       # the state, and the localization kept going while it comes
+                try:
+                    link.request_state(timeout_s=min(5.0, max(deadline - time.monotonic(), 0.5)))
+                    break
+                except HippolocError:
+                    if loc is None or time.monotonic() > deadline:
+                        raise
+                    localize(time.monotonic() - t_loc0, _truth(link, origin, lost_after_s))
+            start = _truth(link, origin, 1.0) if has_truth else link.position[1]
+            why = outside_inner_box(start, domain_m, margin_m)
+            if why:
+                raise HippolocError(f"not starting: the vehicle at {why}; bring it inside "
+                                    "(dive it, or move it) first")
             neutral.ready()
             # the mode before arming: ArduSub refuses GUIDED without a position (a vehicle armed
             # first would be armed for nothing), PX4 OFFBOARD without the stream
@@ -135,46 +214,68 @@ def run_outer_loop(link, domain_m, step, localization: str = "autopilot", tank=N
                 link.arm_or_fail()
                 armed_here = True
         t0 = next_tick = time.monotonic()
+        failsafe_at = None
         while True:
             now = time.monotonic()
             t = now - t0
             if t > max_time_s or (stop is not None and stop()):
                 break
-            got = _state(link)
-            est_x, est_sigma = None, None
-            if got is not None:
-                x, age = got
-                if loc is not None and age <= lost_after_s:
-                    t_loc = now - t_loc0
-                    e = loc.step(t_loc, x[:3])
-                    if e is not None and t_loc - e.t_s <= lost_after_s:
-                        est_x = e.x + e.v * (t_loc - e.t_s)
-                        est_sigma = float(np.sqrt(np.linalg.eigvalsh(e.P).max()))
-                        link.send_position(int(time.time() * 1e6), e.x, e.P)
-                elif loc is None and age <= lost_after_s:
-                    est_x, est_sigma = x[:3], 0.0
-            if not link.autopilot_alive:
-                hold("the autopilot is silent", t)
-            elif est_x is None:
-                hold(f"no position for more than {lost_after_s:g} s", t)
-            elif est_sigma > max_sigma_m:
-                hold(f"position sigma {est_sigma:.2f} m above {max_sigma_m:g} m", t)
-            elif outside_inner_box(est_x, domain_m, margin_m):
-                hold("the vehicle is outside the domain box less its margin", t)
-            else:
-                if hold_reason is not None:
-                    log("position back: going on")
-                hold_reason = None
-                xm = x.copy()
-                xm[:3] = est_x
-                run.t_s.append(t), run.true_m.append(x[:3].copy()), run.seen_m.append(est_x.copy())
-                if step(t, xm, x):
+            if failsafe_at is not None:
+                if t - failsafe_at > FAILSAFE_HOLD_S:
                     break
+                link.send_neutral() if not px4 else link.hold()
+            else:
+                got = _state(link)
+                truth = _truth(link, origin, lost_after_s) if has_truth else None
+                est_x, est_sigma, age = None, None, None
+                if loc is not None:
+                    got_loc = localize(now - t_loc0, truth)
+                    if got_loc is not None:
+                        est_x, est_sigma, age = got_loc
+                elif got is not None:
+                    est_x, est_sigma, age = got[0][:3], 0.0, got[1]
+                    if link.last_position_sent is not None:       # positions this process sends
+                        t_sent, P = link.last_position_sent
+                        age = now - t_sent
+                        est_sigma = float(np.sqrt(max(np.linalg.eigvalsh(P).max(), 0.0))) if np.all(np.isfinite(P)) else np.inf
+                reason = None
+                if not link.autopilot_alive:
+                    hold("the autopilot is silent", t)
+                    reason = "silent"
+                elif est_x is None or age > lost_after_s:
+                    reason = f"no position for more than {lost_after_s:g} s"
+                elif est_sigma > max_sigma_m:
+                    reason = f"position sigma {est_sigma:.2f} m above {max_sigma_m:g} m"
+                elif outside_inner_box(est_x, domain_m, margin_m):
+                    reason = "the vehicle is outside the domain box less its margin"
+                elif got is None:
+                    hold("no state from the autopilot", t)
+                    reason = "silent"
+                if reason is None:
+                    if hold_reason is not None:
+                        log("autopilot back: going on")
+                    hold_reason = None
+                    x = got[0]
+                    xm = x.copy()
+                    xm[:3] = est_x
+                    if truth is not None or not has_truth:    # a sample is scored against one thing only
+                        run.t_s.append(t), run.seen_m.append(est_x.copy())
+                        run.true_m.append((truth if truth is not None else x[:3]).copy())
+                    if step(t, xm, x):
+                        break
+                elif reason != "silent":
+                    # a position failsafe: no more following; a hold the autopilot keeps
+                    # without a position
+                    log(f"failsafe: {reason}: following ended, holding in "
+                        f"{link.safe_hold()} with neutral sticks")
+                    run.holds.append((t, reason))
+                    run.ended_by = reason
+                    failsafe_at = t
             next_tick += Ts
             time.sleep(max(next_tick - time.monotonic(), 0.0))
     finally:
         try:
-            link.hold()
+            link.hold() if px4 or run.ended_by is None else link.send_neutral()
             if armed_here:
                 link.arm(False)
         except Exception:  # noqa: BLE001 - the link may be gone; nothing more to do
@@ -230,10 +331,13 @@ def follow_over_mavlink(path: WaypointPath, model, link, controller: str = "rhsc
         after = e[below[0]:] if below.size else e
         run.summary = {"cross_track_rms_m": float(np.sqrt(np.mean(after ** 2))),
                        "cross_track_max_m": float(after.max()),
-                       "localization_rms_m": float(np.sqrt(np.mean(np.sum((seen_m - true_m) ** 2, 1)))),
+                       # against the truth only: against the autopilot's own position it says nothing
+                       "localization_rms_m": (float(np.sqrt(np.mean(np.sum((seen_m - true_m) ** 2, 1))))
+                                              if run.against == TRUTH else None),
                        "reached_end": bool(path.finished(true_m[-1], path.next_segment(true_m[-1], ctrl.segment))),
                        "duration_s": float(run.t_s[-1]), "holds": len(run.holds),
-                       "controller": controller, "autopilot": link.autopilot, "localization": localization}
+                       "controller": controller, "autopilot": link.autopilot, "localization": localization,
+                       "errors_against": run.against, "ended_by": run.ended_by or "done"}
     return run
 
 
@@ -301,5 +405,6 @@ def track_over_mavlink(traj, model, link, domain_m, localization: str = "autopil
         err = np.array(errors)
         run.summary = {"position_rms_m": float(np.sqrt(np.mean(err ** 2))), "position_max_m": float(err.max()),
                        "counted_from_s": TRACK_START_S, "duration_s": float(run.t_s[-1]) if run.t_s else 0.0,
-                       "holds": len(run.holds), "autopilot": link.autopilot, "localization": localization}
+                       "holds": len(run.holds), "autopilot": link.autopilot, "localization": localization,
+                       "errors_against": run.against, "ended_by": run.ended_by or "done"}
     return run

@@ -1,0 +1,250 @@
+"""hippoloc's control loops on a real ArduSub: ArduPilot's software-in-the-loop build, started
+from a binary you built (``--binary``; nothing here builds it), vectored frame, in a private
+network namespace so that nothing outside this machine can reach its ports.
+
+    python studies/ardusub_sitl.py --binary ~/ardupilot/build/sitl/bin/ardusub \
+        --defaults ~/ardupilot/Tools/autotest/default_params/sub.parm [--case follow,track,failsafe]
+
+What it does, as a user would: the vehicle's home is the tank's start position (the example
+tank's [geodetic] origin plus the path's start), ``hippoloc autopilot setup --route vision``
+and a reboot, a dive to the start depth in ALT_HOLD, then
+
+- ``follow``: ``follow tank-loop`` (RHSC) with hippoloc's EM localization made from SITL's
+  own truth (SIM_STATE) and its noise, sent as hippoloc sends positions (the only positions the
+  EKF gets; GPS off): true cross-track RMS and maximum from SIM_STATE, path finished;
+- ``track``: ``track circle`` the same way: true position RMS;
+- ``failsafe``: ``follow`` again, and at 8 s the position source dies (the loop's localization
+  gets no more of the truth): time to ALT_HOLD, the true speed from SIM_STATE after it, the
+  farthest the vehicle gets and whether it stays in the tank.
+
+Without ``--binary`` (or with one that does not exist) it says so and exits 0: the project
+never ships or builds ArduPilot. The figures go to standard output and ``--out`` (JSON).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+TANK = REPO / "hippoloc" / "examples" / "tank.toml"
+PATH = REPO / "hippoloc" / "examples" / "paths" / "tank-loop.toml"
+KILL_AT_S = 8.0
+
+
+def in_private_network() -> bool:
+    """Re-run this script in a new network namespace with only loopback (SITL binds its TCP
+    ports on every interface); True when already there."""
+    if os.environ.get("HIPPOLOC_SITL_NETNS") == "1":
+        return True
+    if os.geteuid() != 0 or shutil.which("unshare") is None or shutil.which("ip") is None:
+        sys.exit("this study runs SITL in a private network namespace: run it as root with unshare and ip")
+    env = dict(os.environ, HIPPOLOC_SITL_NETNS="1")
+    cmd = ["unshare", "--net", "sh", "-c", 'ip link set lo up && exec "$0" "$@"', sys.executable, *sys.argv]
+    sys.exit(subprocess.call(cmd, env=env))
+
+
+def free_tcp_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Sitl:
+    """The ArduSub SITL binary in a scratch directory (its eeprom and logs), at ``home``."""
+
+    def __init__(self, binary: Path, defaults: Path | None, home, instance_dir: Path):
+        self.dir = instance_dir
+        lat, lon, alt = home
+        # a fresh directory is a fresh eeprom: no --wipe, which SITL's reboot would repeat,
+        # wiping what `autopilot setup` set before it took effect
+        cmd = [str(binary), "--model", "vectored", "--home", f"{lat:.9f},{lon:.9f},{alt:.3f},0",
+               "--speedup", "1"]
+        if defaults is not None:
+            cmd += ["--defaults", str(defaults)]
+        self.log = open(instance_dir / "sitl.log", "w")
+        self.proc = subprocess.Popen(cmd, cwd=instance_dir, stdout=self.log, stderr=subprocess.STDOUT)
+        self.url = "tcp:127.0.0.1:5760"
+
+    def stop(self) -> None:
+        self.proc.terminate()
+        try:
+            self.proc.wait(5)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+        self.log.close()
+
+
+def connect(url: str, log, tries: int = 30):
+    from hippoloc.drivers.mavlink_link import MavlinkLink
+
+    for _ in range(tries):
+        try:
+            link = MavlinkLink(url)
+            link.wait_autopilot(5.0)
+            return link
+        except Exception as exc:  # noqa: BLE001 - SITL still starting
+            last = exc
+            time.sleep(1.0)
+    raise RuntimeError(f"no SITL on {url}: {last}")
+
+
+def set_up(link, log) -> None:
+    """hippoloc autopilot setup --autopilot ardusub --route vision, and the reboot it asks."""
+    from hippoloc.autopilot_setup import setup
+
+    setup(link, "ardusub", "vision", apply=True, reboot=True, log=log)
+
+
+def dive(link, tank, depth_m: float, log, timeout_s: float = 40.0) -> None:
+    """Down to ``depth_m`` in MANUAL with the throttle stick, then ALT_HOLD neutral and disarm:
+    the control loop arms it again (in GUIDED) when it starts."""
+    from hippoloc.control.mavlink_loop import _truth
+
+    origin = tank.geodetic
+    link.keep_alive(True)
+    link.request_truth()
+    link.set_mode("MANUAL")
+    link.arm_or_fail("dive: ")
+    deadline = time.monotonic() + timeout_s
+    link.keep_alive(False)
+    while True:
+        p = _truth(link, origin, 1.0)
+        if p is not None and p[2] >= depth_m:
+            break
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"dive: not at {depth_m} m within {timeout_s} s (at {p})")
+        with link._lock:
+            link.conn.mav.manual_control_send(link.target_system, 0, 0, 250, 0, 0)   # down
+        time.sleep(0.1)
+    link.keep_alive(True)
+    link.set_mode("ALT_HOLD")
+    time.sleep(3.0)
+    log(f"dived to {_truth(link, origin, 1.0).round(3).tolist()} m, now in ALT_HOLD")
+
+
+def feeding(link, tank, seconds: float, seed: int = 0):
+    """hippoloc's EM localization from SIM_STATE for ``seconds`` with nothing commanding (the
+    EKF gets positions before the loop asks for its state)."""
+    from hippoloc.control.localization_loop import SimulatedLocalization
+    from hippoloc.control.mavlink_loop import _truth
+
+    loc = SimulatedLocalization(tank, "em", np.random.default_rng(seed))
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < seconds:
+        p = _truth(link, tank.geodetic, 0.5)
+        if p is not None:
+            e = loc.step(time.monotonic() - t0, p)
+            if e is not None:
+                link.send_position(int(time.time() * 1e6), e.x, e.P)
+        time.sleep(0.05)
+
+
+def run_case(case: str, args, log) -> dict:
+    from hippoloc.config import load_tank_config
+    from hippoloc.control.mavlink_loop import _truth, follow_over_mavlink, track_over_mavlink
+    from hippoloc.control.paths import load_path
+    from hippoloc.control.trajectories import Circle
+    from hippoloc.vehicle import default_vehicle
+
+    tank = load_tank_config(TANK)
+    path = load_path(PATH)
+    traj = Circle(center_m=(2.0, 1.2, 0.6), radius_m=0.8, period_s=20.0, revolutions=1.0)
+    start = np.asarray(path.start_m if case != "track" else traj.position(0.0), float)
+    home = tank.geodetic.to_geodetic([start[0], start[1], 0.0])
+    with tempfile.TemporaryDirectory(prefix=f"sitl-{case}-") as d:
+        sitl = Sitl(Path(args.binary), Path(args.defaults) if args.defaults else None, home, Path(d))
+        try:
+            link = connect(sitl.url, log)
+            set_up(link, log)
+            link.close()
+            time.sleep(3.0)                       # the reboot
+            link = connect(sitl.url, log)
+            link.ekf_origin = (tank.geodetic.latitude_deg, tank.geodetic.longitude_deg, tank.geodetic.altitude_m)
+            link.send_ekf_origin(*link.ekf_origin)
+            feeding(link, tank, 8.0, args.seed)   # the EKF takes the positions before the dive
+            dive(link, tank, start[2], log)
+            clock, track = {}, []
+
+            def stop():
+                t0 = clock.setdefault("t0", time.monotonic())
+                t = time.monotonic() - t0
+                p = _truth(link, tank.geodetic, 1.0)
+                v = link.sim_truth[4] if link.sim_truth is not None else np.full(3, np.nan)
+                track.append((t, *(p if p is not None else np.full(3, np.nan)), *v, link.mode or "?"))
+                if case == "failsafe" and t > KILL_AT_S and "killed" not in clock:
+                    link.ignore_truth = True      # the position source dies
+                    clock["killed"] = t
+                return case == "failsafe" and t > KILL_AT_S + 12.0
+
+            if case == "track":
+                run = track_over_mavlink(traj, default_vehicle(), link, tank.tank.size_m, "em", tank,
+                                         seed=args.seed, log=log, stop=stop)
+            else:
+                run = follow_over_mavlink(path, default_vehicle(), link, "rhsc", "em", tank, seed=args.seed,
+                                          margin_m=max(path.margin_m, 0.1), log=log, stop=stop)
+            link.close()
+        finally:
+            sitl.stop()
+    out = {"case": case, "summary": run.summary}
+    if case == "failsafe":
+        arr = np.array([r[:7] for r in track], float)
+        modes = [r[7] for r in track]
+        k = clock["killed"]
+        after = arr[arr[:, 0] >= k]
+        speed = np.linalg.norm(after[:, 4:7], axis=1)
+        hold_at = next((r[0] for r in track if r[0] >= k and r[7] == "ALT_HOLD"), None)
+        slow = [t - k for t, s in zip(after[:, 0], speed) if s < 0.05]
+        below_from = next((t - k for i, t in enumerate(after[:, 0]) if np.all(speed[i:] < 0.05)), None)
+        p_kill = after[0, 1:4]
+        size = np.asarray(tank.tank.size_m, float)
+        out["failsafe"] = {
+            "alt_hold_after_s": None if hold_at is None else hold_at - k,
+            "speed_at_kill_m_s": float(speed[0]),
+            "max_speed_after_m_s": float(np.nanmax(speed)),
+            "below_0.05_m_s_for_good_after_s": below_from,
+            "first_below_0.05_after_s": slow[0] if slow else None,
+            "farthest_from_kill_m": float(np.nanmax(np.linalg.norm(after[:, 1:4] - p_kill, axis=1))),
+            "left_the_tank": bool(np.any(after[:, 1:4] < 0) or np.any(after[:, 1:4] > size)),
+            "modes_after": sorted(set(m for (t, m) in zip(arr[:, 0], modes) if t >= k)),
+        }
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--binary", help="an ArduSub SITL binary you built (build/sitl/bin/ardusub)")
+    ap.add_argument("--defaults", help="its default parameters (Tools/autotest/default_params/sub.parm)")
+    ap.add_argument("--case", default="follow,track,failsafe")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", help="write the figures as JSON here")
+    args = ap.parse_args()
+    if not args.binary or not Path(args.binary).is_file():
+        print("skipped: no ArduSub SITL binary given (--binary PATH); this study never builds one")
+        return 0
+    in_private_network()
+    results = []
+    for case in args.case.split(","):
+        print(f"== {case}", flush=True)
+        res = run_case(case, args, lambda m: print("  " + m, flush=True))
+        print(json.dumps(res, indent=1, default=str), flush=True)
+        results.append(res)
+    if args.out:
+        Path(args.out).write_text(json.dumps(results, indent=1, default=str))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
