@@ -300,9 +300,9 @@ def _parser() -> argparse.ArgumentParser:
 
     vs = sub.add_parser("vehicle-sim", help="a MAVLink vehicle to test against",
                         description="A MAVLink vehicle in pure Python to rehearse against: heartbeats "
-                                    "as ArduSub or PX4, a simple kinematic vehicle moved by setpoints, "
-                                    "modes and pilot input (reported as LOCAL_POSITION_NED), and the "
-                                    "autopilots' failsafes and signing (drivers/mavlink_vehicle_sim.py).",
+                                    "as ArduSub or PX4, the 6-DOF vehicle moved by setpoints, modes and "
+                                    "pilot input, the autopilots' default streams, position rules, "
+                                    "failsafes and signing (drivers/mavlink_vehicle_sim.py).",
                         epilog=EXAMPLES["vehicle-sim"], formatter_class=fmt)
     vs.add_argument("--listen", action="append", metavar="URL",
                     help="pymavlink URL (default udpin:127.0.0.1:14550); give it again for another "
@@ -320,6 +320,10 @@ def _parser() -> argparse.ArgumentParser:
     vs.add_argument("--params", choices=("configured", "stock"), default="configured",
                     help="parameters set up for hippoloc's positions (default), or the firmware's "
                          "stock values, to rehearse `hippoloc autopilot setup`")
+    vs.add_argument("--nav", choices=("external", "builtin"), default="external",
+                    help="ArduSub's position: only the positions it is sent and fuses, as in a tank "
+                         "(default: no position, no GUIDED, dead reckoning after a loss), or a source "
+                         "of its own (a DVL and positioning system wired to it)")
 
     ap = sub.add_parser("autopilot", help="set an autopilot up to take hippoloc's positions",
                         description="Read the autopilot's parameters, show what must change for "
@@ -1080,7 +1084,7 @@ def _vehicle_sim(args) -> int:
         sim = VehicleSim(urls[0], args.autopilot, extra_urls=tuple(urls[1:]), signing_key=key,
                          start_position_m=tuple(args.start), sample_field=sample_field,
                          field_noise_var=noise, field_seed=args.seed, params_profile=args.params,
-                         allow_remote_listen=args.allow_remote_listen).start()
+                         allow_remote_listen=args.allow_remote_listen, nav=args.nav).start()
     except HippolocError:
         raise
     except Exception as exc:

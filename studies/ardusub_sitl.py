@@ -135,21 +135,37 @@ def dive(link, tank, depth_m: float, log, timeout_s: float = 40.0) -> None:
     log(f"dived to {_truth(link, origin, 1.0).round(3).tolist()} m, now in ALT_HOLD")
 
 
-def feeding(link, tank, seconds: float, seed: int = 0):
-    """hippoloc's EM localization from SIM_STATE for ``seconds`` with nothing commanding (the
-    EKF gets positions before the loop asks for its state)."""
-    from hippoloc.control.localization_loop import SimulatedLocalization
-    from hippoloc.control.mavlink_loop import _truth
+class Feeder:
+    """hippoloc's EM localization from SIM_STATE, its positions sent to the autopilot, from a
+    background thread: the EKF has positions while the vehicle is set up and dived, until the
+    control loop's own localization takes over."""
 
-    loc = SimulatedLocalization(tank, "em", np.random.default_rng(seed))
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < seconds:
-        p = _truth(link, tank.geodetic, 0.5)
-        if p is not None:
-            e = loc.step(time.monotonic() - t0, p)
-            if e is not None:
-                link.send_position(int(time.time() * 1e6), e.x, e.P)
-        time.sleep(0.05)
+    def __init__(self, link, tank, seed: int = 0):
+        import threading
+
+        from hippoloc.control.localization_loop import SimulatedLocalization
+
+        self.link, self.tank = link, tank
+        self.loc = SimulatedLocalization(tank, "em", np.random.default_rng(seed))
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        from hippoloc.control.mavlink_loop import _truth
+
+        t0 = time.monotonic()
+        while not self._stop.is_set():
+            p = _truth(self.link, self.tank.geodetic, 0.5)
+            if p is not None:
+                e = self.loc.step(time.monotonic() - t0, p)
+                if e is not None:
+                    self.link.send_position(int(time.time() * 1e6), e.x, e.P)
+            self._stop.wait(0.05)
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(2)
 
 
 def run_case(case: str, args, log) -> dict:
@@ -174,8 +190,11 @@ def run_case(case: str, args, log) -> dict:
             link = connect(sitl.url, log)
             link.ekf_origin = (tank.geodetic.latitude_deg, tank.geodetic.longitude_deg, tank.geodetic.altitude_m)
             link.send_ekf_origin(*link.ekf_origin)
-            feeding(link, tank, 8.0, args.seed)   # the EKF takes the positions before the dive
+            link.request_truth()
+            feeder = Feeder(link, tank, args.seed)
+            time.sleep(8.0)                       # the EKF takes the positions before the dive
             dive(link, tank, start[2], log)
+            feeder.stop()                         # the loop's own localization from here
             clock, track = {}, []
 
             def stop():

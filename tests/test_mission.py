@@ -9,6 +9,8 @@ import pytest
 
 pytest.importorskip("pymavlink", reason="pymavlink is part of the test extras")
 
+# Missions here rehearse on a vehicle with a position source of its own (nav "builtin"); a
+# stock ArduSub in a tank has none until positions reach it (tests/test_mavlink_loop.py)
 from hippoloc.drivers.mavlink_link import MavlinkLink  # noqa: E402
 from hippoloc.drivers.mavlink_vehicle_sim import VehicleSim  # noqa: E402
 from hippoloc.errors import HippolocError  # noqa: E402
@@ -52,7 +54,7 @@ action = "surface"
 @pytest.mark.parametrize("autopilot", ["ardusub", "px4"])
 def test_mission_runs_to_the_end_and_leaves_the_vehicle_disarmed(tmp_path, autopilot):
     port = _port()
-    sim = VehicleSim(f"udpin:127.0.0.1:{port}", autopilot, start_position_m=(1.0, 1.0, 0.5)).start()
+    sim = VehicleSim(f"udpin:127.0.0.1:{port}", autopilot, nav="builtin", start_position_m=(1.0, 1.0, 0.5)).start()
     link = MavlinkLink(f"udpout:127.0.0.1:{port}")
     logs = []
     try:
@@ -83,7 +85,7 @@ def test_mission_runs_to_the_end_and_leaves_the_vehicle_disarmed(tmp_path, autop
 
 def test_a_failed_step_leaves_the_vehicle_neutral_and_disarmed(tmp_path):
     port = _port()
-    sim = VehicleSim(f"udpin:127.0.0.1:{port}", "ardusub", start_position_m=(1.0, 1.0, 0.5)).start()
+    sim = VehicleSim(f"udpin:127.0.0.1:{port}", "ardusub", nav="builtin", start_position_m=(1.0, 1.0, 0.5)).start()
     link = MavlinkLink(f"udpout:127.0.0.1:{port}")
     steps = STEPS.replace('position_m = [1.3, 1.0, 0.5]', 'position_m = [3.0, 1.0, 0.5]\ntimeout_s = 0.5')
     try:
@@ -100,7 +102,7 @@ def test_a_failed_step_leaves_the_vehicle_neutral_and_disarmed(tmp_path):
 def test_a_lost_autopilot_pauses_the_mission_until_it_returns(tmp_path):
     port = _port()
     url = f"udpin:127.0.0.1:{port}"
-    sim = VehicleSim(url, "ardusub", start_position_m=(1.0, 1.0, 0.5)).start()
+    sim = VehicleSim(url, "ardusub", nav="builtin", start_position_m=(1.0, 1.0, 0.5)).start()
     link = MavlinkLink(f"udpout:127.0.0.1:{port}")
     link.heartbeat_timeout_s = 1.5
     steps = '''
@@ -133,7 +135,7 @@ position_m = [1.2, 1.0, 0.5]
     sim.stop()                                       # the vehicle goes away during the hold
     time.sleep(3.0)
     assert "autopilot heartbeat lost: mission paused" in logs
-    sim2 = VehicleSim(url, "ardusub", start_position_m=(1.0, 1.0, 0.5), armed=True).start()
+    sim2 = VehicleSim(url, "ardusub", nav="builtin", start_position_m=(1.0, 1.0, 0.5), armed=True).start()
     sim2.mode = "GUIDED"                             # it rebooted into GUIDED, armed
     try:
         assert done.wait(20), logs
@@ -184,7 +186,7 @@ def test_localize_and_a_mission_on_two_links_to_one_vehicle(tmp_path, sim_inside
     from hippoloc.live import localize_dataset
 
     p1, p2 = _port(), _port()
-    sim = VehicleSim(f"udpin:127.0.0.1:{p1}", "ardusub", extra_urls=(f"udpin:127.0.0.1:{p2}",),
+    sim = VehicleSim(f"udpin:127.0.0.1:{p1}", "ardusub", nav="builtin", extra_urls=(f"udpin:127.0.0.1:{p2}",),
                      start_position_m=(1.0, 1.0, 0.5)).start()
     link = MavlinkLink(f"udpout:127.0.0.1:{p2}")
     logs, errors = [], []
@@ -215,7 +217,7 @@ def test_localize_and_a_mission_on_two_links_to_one_vehicle(tmp_path, sim_inside
 
 def test_a_refused_arming_names_what_the_autopilot_said(tmp_path):
     port = _port()
-    sim = VehicleSim(f"udpin:127.0.0.1:{port}", "ardusub", internal_errors=0x400).start()
+    sim = VehicleSim(f"udpin:127.0.0.1:{port}", "ardusub", nav="builtin", internal_errors=0x400).start()
     link = MavlinkLink(f"udpout:127.0.0.1:{port}")
     try:
         link.wait_autopilot(5.0)

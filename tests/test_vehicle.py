@@ -16,6 +16,9 @@ from hippoloc.errors import HippolocError  # noqa: E402
 
 
 def _pair(autopilot, **kw):
+    # these tests are about modes, setpoints and streams, not where the position comes from:
+    # the vehicle has its own (nav "builtin"); tests/test_mavlink_loop.py covers "external"
+    kw.setdefault("nav", "builtin")
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
@@ -248,7 +251,7 @@ def test_vehicle_sim_survives_what_a_real_autopilot_survives():
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    sim = VehicleSim(f"udpin:127.0.0.1:{port}", "ardusub", dynamics="kinematic").start()
+    sim = VehicleSim(f"udpin:127.0.0.1:{port}", "ardusub", dynamics="kinematic", nav="builtin").start()
     link = MavlinkLink(f"udpout:127.0.0.1:{port}")
     try:
         link.wait_autopilot(5.0)
