@@ -76,7 +76,8 @@ class Sitl:
             cmd += ["--defaults", str(defaults)]
         self.log = open(instance_dir / "sitl.log", "w")
         self.proc = subprocess.Popen(cmd, cwd=instance_dir, stdout=self.log, stderr=subprocess.STDOUT)
-        self.url = "tcp:127.0.0.1:5760"
+        self.url = "tcp:127.0.0.1:5760"          # SERIAL0: hippoloc's link
+        self.url2 = "tcp:127.0.0.1:5762"         # SERIAL1: the study's observer
 
     def stop(self) -> None:
         self.proc.terminate()
@@ -177,7 +178,8 @@ def run_case(case: str, args, log) -> dict:
 
     tank = load_tank_config(TANK)
     path = load_path(PATH)
-    traj = Circle(center_m=(2.0, 1.2, 0.6), radius_m=0.8, period_s=20.0, revolutions=1.0)
+    traj = Circle(revolutions=1.0) if args.circle == "default" else \
+        Circle(center_m=(2.0, 1.2, 0.6), radius_m=0.8, period_s=20.0, revolutions=1.0)
     start = np.asarray(path.start_m if case != "track" else traj.position(0.0), float)
     home = tank.geodetic.to_geodetic([start[0], start[1], 0.0])
     with tempfile.TemporaryDirectory(prefix=f"sitl-{case}-") as d:
@@ -195,14 +197,18 @@ def run_case(case: str, args, log) -> dict:
             time.sleep(8.0)                       # the EKF takes the positions before the dive
             dive(link, tank, start[2], log)
             feeder.stop()                         # the loop's own localization from here
+            # an observer on SITL's second port: the truth and the mode, whatever the loop's
+            # link is made to ignore
+            observer = connect(sitl.url2, log)
+            observer.request_truth()
             clock, track = {}, []
 
             def stop():
                 t0 = clock.setdefault("t0", time.monotonic())
                 t = time.monotonic() - t0
-                p = _truth(link, tank.geodetic, 1.0)
-                v = link.sim_truth[4] if link.sim_truth is not None else np.full(3, np.nan)
-                track.append((t, *(p if p is not None else np.full(3, np.nan)), *v, link.mode or "?"))
+                p = _truth(observer, tank.geodetic, 1.0)
+                v = observer.sim_truth[4] if observer.sim_truth is not None else np.full(3, np.nan)
+                track.append((t, *(p if p is not None else np.full(3, np.nan)), *v, observer.mode or "?"))
                 if case == "failsafe" and t > KILL_AT_S and "killed" not in clock:
                     link.ignore_truth = True      # the position source dies
                     clock["killed"] = t
@@ -214,7 +220,13 @@ def run_case(case: str, args, log) -> dict:
             else:
                 run = follow_over_mavlink(path, default_vehicle(), link, "rhsc", "em", tank, seed=args.seed,
                                           margin_m=max(path.margin_m, 0.1), log=log, stop=stop)
+            if case == "failsafe":                # after the loop: the vehicle disarmed, coasting
+                t_end = time.monotonic() + 6.0
+                while time.monotonic() < t_end:
+                    stop()
+                    time.sleep(0.1)
             link.close()
+            observer.close()
         finally:
             sitl.stop()
     out = {"case": case, "summary": run.summary}
@@ -223,7 +235,8 @@ def run_case(case: str, args, log) -> dict:
         modes = [r[7] for r in track]
         k = clock["killed"]
         after = arr[arr[:, 0] >= k]
-        speed = np.linalg.norm(after[:, 4:7], axis=1)
+        speed = np.linalg.norm(after[:, 4:6], axis=1)        # horizontal: disarmed, it floats up
+        rise = -after[:, 6]
         hold_at = next((r[0] for r in track if r[0] >= k and r[7] == "ALT_HOLD"), None)
         slow = [t - k for t, s in zip(after[:, 0], speed) if s < 0.05]
         below_from = next((t - k for i, t in enumerate(after[:, 0]) if np.all(speed[i:] < 0.05)), None)
@@ -238,6 +251,8 @@ def run_case(case: str, args, log) -> dict:
             "farthest_from_kill_m": float(np.nanmax(np.linalg.norm(after[:, 1:4] - p_kill, axis=1))),
             "left_the_tank": bool(np.any(after[:, 1:4] < 0) or np.any(after[:, 1:4] > size)),
             "modes_after": sorted(set(m for (t, m) in zip(arr[:, 0], modes) if t >= k)),
+            "max_rise_m_s": float(np.nanmax(rise)),
+            "speed_after_s": [(round(float(t - k), 1), round(float(v), 3)) for t, v in zip(after[::5, 0], speed[::5])],
         }
     return out
 
@@ -248,6 +263,8 @@ def main() -> int:
     ap.add_argument("--defaults", help="its default parameters (Tools/autotest/default_params/sub.parm)")
     ap.add_argument("--case", default="follow,track,failsafe")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--circle", choices=("default", "slow"), default="default",
+                    help="track's circle: `track circle`'s (0.8 m radius, 8 s period: 0.63 m/s) or a 20 s one")
     ap.add_argument("--out", help="write the figures as JSON here")
     args = ap.parse_args()
     if not args.binary or not Path(args.binary).is_file():

@@ -39,17 +39,18 @@ def test_follow_over_mavlink_with_hippolocs_localization_and_a_lost_position_sou
                         (0.8, 0.6, 0.5), (4.0, 2.4, 1.2))
     tank = load_tank_config(REPO / "hippoloc" / "examples" / "tank.toml")
     port = _port()
-    # an EKF that dead-reckons worse than SITL's (drift from 1 s after the loss, 0.1 m/s^2, what
-    # issue 18's 1.5 m/s in 15 s implies; along the first leg, where the HippoCampus, which
-    # cannot strafe, would fly it): the hold must not depend on how good the EKF is
+    # an EKF that dead-reckons worse than SITL's (good for 3 s instead of ~6 s, then drifting at
+    # 0.1 m/s^2, what issue 18's 1.5 m/s in 15 s implies; along the first leg, where the
+    # HippoCampus, which cannot strafe, flies it): the loop's brake (1.5 s) must end in time
     sim = VehicleSim(f"udpin:127.0.0.1:{port}", autopilot, start_position_m=(0.8, 0.6, 0.5),
-                     dead_reckoning_hold_s=1.0, dead_reckoning_bias_m_s2=(-0.1, 0.0, 0.0)).start()
+                     dead_reckoning_hold_s=3.0, dead_reckoning_bias_m_s2=(-0.1, 0.0, 0.0)).start()
     link = MavlinkLink(f"udpout:127.0.0.1:{port}")
     dropped, speeds = {}, []
 
     def stop():
         # the loop's own clock (from its first tick, after warm-up, localization, mode and
-        # arming): the position source dies at DROP_AT_S, the test ends 4 s later
+        # arming): the position source dies at DROP_AT_S, the test ends 6.5 s later (the loop's
+        # brake and hold are over by then: it has ended and disarmed)
         t0 = dropped.setdefault("t0", time.monotonic())
         t = time.monotonic() - t0
         if t > DROP_AT_S and "t_wall" not in dropped:
@@ -57,7 +58,7 @@ def test_follow_over_mavlink_with_hippolocs_localization_and_a_lost_position_sou
             dropped["t_wall"] = time.monotonic()
         if "t_wall" in dropped:
             speeds.append((time.monotonic() - dropped["t_wall"], float(np.linalg.norm(sim.v)), sim.p.copy()))
-        return t > DROP_AT_S + 4.0
+        return t > DROP_AT_S + 6.5
 
     logs = []
     try:
@@ -74,13 +75,15 @@ def test_follow_over_mavlink_with_hippolocs_localization_and_a_lost_position_sou
     assert s["ended_by"].startswith("no position"), s
     drop = dropped["t_wall"]
     assert any(m.startswith("failsafe: no position") for m in logs), logs
-    # nothing but neutral after the failsafe, which comes within lost_after_s (0.5 s) + the last
-    # estimate's age at the drop (up to a schedule cycle) + a tick of the drop
+    assert autopilot == "px4" or any(m.startswith("braked for 1.5 s: holding in ALT_HOLD") for m in logs), logs
+    # nothing but neutral (zero velocity while braking) after the failsafe, which comes within
+    # lost_after_s (0.5 s) + the last estimate's age at the drop (up to a schedule cycle) + a tick
     moving = [t for t in sim.targets if t[0] > drop + 1.5 and not np.allclose(t[5:8], 0.0)]
     assert not moving and not [a for a in sim.attitude_targets if a[0] > drop + 1.5]
     if autopilot == "ardusub":
         changes = [(t, m) for t, m, ok in sim.mode_changes if ok and t > drop]
-        assert changes and changes[0][1] == "ALT_HOLD" and changes[0][0] - drop <= 1.5, sim.mode_changes
+        # the brake (1.5 s) after the failsafe, which comes within 1.5 s of the drop
+        assert changes and changes[0][1] == "ALT_HOLD" and changes[0][0] - drop <= 3.2, sim.mode_changes
     # no runaway: from the failsafe on the speed only falls (the HippoCampus model has only
     # quadratic drag, so coasting from 0.3 m/s takes ~5 s to 0.05 m/s), below 0.15 m/s 3 s after
     # the drop, and the vehicle stays within 1 m of where it was (~0.3 m on until the failsafe,

@@ -58,9 +58,13 @@ class LinkRun:
     ended_by: str | None = None                      # the failsafe that ended the run, if one did
 
 
-# After a position failsafe the loop holds this long (the vehicle coasting to rest in a mode
-# that needs no position) before it ends and disarms.
+# After a position failsafe the loop holds this long before it ends and disarms. ArduSub first
+# brakes for BRAKE_S at zero velocity in GUIDED, on its EKF's dead reckoning, which stays good
+# for seconds after the positions stop (ArduSub SITL: the reported position within 5 cm for
+# ~6 s, then drifting; drivers/mavlink_vehicle_sim.py), then goes to ALT_HOLD: coasting alone
+# took 5.5 s from 0.27 m/s to below 0.05 m/s there, braking first is what meets 3 s.
 FAILSAFE_HOLD_S = 5.0
+BRAKE_S = 1.5
 TRUTH = "the simulator's truth (SIM_STATE)"
 
 
@@ -103,7 +107,8 @@ def run_outer_loop(link, domain_m, step, localization: str = "autopilot", tank=N
     early. The position source is judged where this process knows it: hippoloc's own estimates,
     or the positions this link has sent; only with neither, the age of the autopilot's report
     (which a dead-reckoning ArduSub keeps fresh). A lost, uncertain or out-of-box position ends
-    the following for good: ArduSub goes to ALT_HOLD with neutral sticks (no position needed:
+    the following for good: ArduSub brakes for BRAKE_S (zero velocity in GUIDED, on its EKF's
+    still good dead reckoning), then goes to ALT_HOLD with neutral sticks (no position needed:
     ModeAlthold::requires_GPS() is false; it holds depth and puts no horizontal thrust in, so the
     vehicle coasts to rest, where a zero velocity in GUIDED would be flown on the drifting
     dead-reckoned estimate), PX4 gets zero-velocity setpoints; after FAILSAFE_HOLD_S the loop
@@ -214,7 +219,7 @@ def run_outer_loop(link, domain_m, step, localization: str = "autopilot", tank=N
                 link.arm_or_fail()
                 armed_here = True
         t0 = next_tick = time.monotonic()
-        failsafe_at = None
+        failsafe_at, braked = None, False
         while True:
             now = time.monotonic()
             t = now - t0
@@ -223,7 +228,15 @@ def run_outer_loop(link, domain_m, step, localization: str = "autopilot", tank=N
             if failsafe_at is not None:
                 if t - failsafe_at > FAILSAFE_HOLD_S:
                     break
-                link.send_neutral() if not px4 else link.hold()
+                if px4:
+                    link.hold()
+                elif t - failsafe_at < BRAKE_S:
+                    link.hold()                  # zero velocity in GUIDED: braking
+                else:
+                    if not braked:
+                        log(f"braked for {BRAKE_S:g} s: holding in {link.safe_hold()} with neutral sticks")
+                        braked = True
+                    link.send_neutral()
             else:
                 got = _state(link)
                 truth = _truth(link, origin, lost_after_s) if has_truth else None
@@ -264,10 +277,10 @@ def run_outer_loop(link, domain_m, step, localization: str = "autopilot", tank=N
                     if step(t, xm, x):
                         break
                 elif reason != "silent":
-                    # a position failsafe: no more following; a hold the autopilot keeps
-                    # without a position
-                    log(f"failsafe: {reason}: following ended, holding in "
-                        f"{link.safe_hold()} with neutral sticks")
+                    # a position failsafe: no more following; a brake, then a hold the
+                    # autopilot keeps without a position
+                    log(f"failsafe: {reason}: following ended, braking")
+                    link.hold()
                     run.holds.append((t, reason))
                     run.ended_by = reason
                     failsafe_at = t
