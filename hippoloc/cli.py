@@ -31,7 +31,7 @@ EXAMPLES = {
                  "  hippoloc localize --live --tank datasets/acoustic-reverb-water/tank.toml "
                  "--fake-mic datasets/acoustic-reverb-water --start-near 1.2 0.9 --depth 0.5 --record rec"),
     "vehicle-sim": "example:\n  hippoloc vehicle-sim --listen udpin:127.0.0.1:14550 --autopilot ardusub",
-    "command": ("example:\n  hippoloc vehicle-sim --listen udpin:127.0.0.1:14550 &\n"
+    "command": ("example:\n  hippoloc vehicle-sim --listen udpin:127.0.0.1:14550 --nav builtin &\n"
                 "  hippoloc command hippoloc/examples/mission.toml --mavlink udpout:127.0.0.1:14550"),
     "check": "example:\n  hippoloc check my-tank.toml\n  hippoloc check datasets/em-rectangle-inside",
     "rss": "example:\n  hippoloc rss datasets/em-rectangle-inside --out rss.csv",
