@@ -174,7 +174,12 @@ class MavlinkLink:
         self.url = url
         from .mavlink_url import check_listen
 
-        check_listen(url, allow_remote_listen)
+        ep = check_listen(url, allow_remote_listen)
+        if ep.broadcast and signing_key is None and not allow_unsigned_commands:
+            # its heartbeats would go to every host on the network, and the first to answer
+            # would become the peer
+            raise HippolocError(f"refusing to broadcast unsigned MAVLink over {url!r}: give a "
+                                "signing key, or --allow-unsigned")
         self.signed = signing_key is not None
         self.may_command = commanding_allowed(url, self.signed, allow_unsigned_commands)
         try:
@@ -182,6 +187,14 @@ class MavlinkLink:
                                                    source_component=GCS_COMPONENT_ID,
                                                    dialect="ardupilotmega", autoreconnect=True)
         except Exception as exc:  # pymavlink raises OSError, SerialException, ValueError...
+            raise HippolocError(f"cannot open MAVLink connection {url!r}: {exc}") from None
+        from .mavlink_peer import restrict_to_peer
+        from .mavlink_url import parse_mavlink_url
+
+        try:
+            restrict_to_peer(self.conn, parse_mavlink_url(url))     # only the peer is heard
+        except OSError as exc:
+            self.conn.close()
             raise HippolocError(f"cannot open MAVLink connection {url!r}: {exc}") from None
         if signing_key is not None:
             from .mavlink_signing import setup_signing
@@ -252,6 +265,9 @@ class MavlinkLink:
                               mavutil.mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot"}.get(msg.autopilot, "other")
             self.target_system = msg.get_srcSystem()
             self._last_heartbeat = time.monotonic()
+            from .mavlink_peer import pin
+
+            pin(self.conn)          # a listening link: the autopilot's address only, from now on
             self._reader = threading.Thread(target=self._read, name="mavlink-reader", daemon=True)
             self._reader.start()
             return self.autopilot

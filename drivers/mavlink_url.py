@@ -112,3 +112,15 @@ def check_listen(url: str, allow_remote_listen: bool = False, flag: str = "--all
         raise HippolocError(f"refusing to listen on {url!r} ({where}), beyond this machine: listen "
                             f"on 127.0.0.1, or allow it with {flag}")
     return ep
+
+
+def check_local(url: str, allow_remote: bool = False, flag: str = "--allow-remote-listen") -> MavlinkEndpoint:
+    """The endpoint, or one error when its traffic would leave this machine at all (listening
+    beyond loopback, sending to another host, broadcasting): for the test vehicle, which
+    stands in for an autopilot and must not answer or reach anyone else unasked."""
+    ep = check_listen(url, allow_remote, flag)
+    if not ep.local and not allow_remote:
+        what = "broadcast" if ep.broadcast else f"talk to {ep.host}"
+        raise HippolocError(f"refusing to {what} over {url!r}, beyond this machine: use 127.0.0.1, "
+                            f"or allow it with {flag}")
+    return ep

@@ -187,14 +187,20 @@ class VehicleSim:
         self.params = sim_params(self._ap, self.params_profile)      # what PARAM_* see
         self._active = dict(self.params)                             # what the firmware runs on
         self._lock = threading.Lock()
-        from .mavlink_url import check_listen
+        from .mavlink_url import check_local
 
         for u in (self.url, *self.extra_urls):
-            check_listen(u, self.allow_remote_listen)
+            check_local(u, self.allow_remote_listen)     # nothing beyond this machine unasked
         self.conns = [mavutil.mavlink_connection(u, source_system=self.system_id, source_component=1,
                                                  dialect="ardupilotmega")
                       for u in (self.url, *self.extra_urls)]
         self.conn = self.conns[0]
+        from .mavlink_peer import restrict_to_peer
+        from .mavlink_url import parse_mavlink_url
+
+        for u, conn in zip((self.url, *self.extra_urls), self.conns):
+            restrict_to_peer(conn, parse_mavlink_url(u))       # only its client is heard
+        self._pinned = [False] * len(self.conns)
         if self.signing_key is not None:
             # Unsigned heartbeats and positions pass (ArduPilot, too, accepts some traffic
             # unsigned); an unsigned or wrongly signed command is dropped. pymavlink drops
@@ -709,6 +715,12 @@ class VehicleSim:
                 elif kind == "HEARTBEAT" and msg.get_srcSystem() == 255:
                     self.gcs_heartbeats += 1
                     self._last_gcs = now
+                    i = self.conns.index(conn)
+                    if not self._pinned[i]:
+                        from .mavlink_peer import pin
+
+                        pin(conn)           # the first GCS is this link's client from now on
+                        self._pinned[i] = True
                 elif kind == "SET_POSITION_TARGET_LOCAL_NED":
                     self._position_target(msg, now)
                 elif kind == "SET_ATTITUDE_TARGET":

@@ -152,9 +152,121 @@ def test_nothing_listens_beyond_loopback_unasked(url, capsys):
     assert check_listen(url, allow_remote_listen=True).listens
 
 
+@pytest.mark.parametrize("url, message", [
+    ("udpbcast:255.255.255.255:14599", "refusing to broadcast"),
+    ("udpout:10.0.0.1:14599", "refusing to talk to 10.0.0.1"),       # nothing is sent: refused first
+])
+def test_the_test_vehicle_reaches_nobody_beyond_this_machine_unasked(url, message, capsys):
+    """Issue 18: vehicle-sim took --listen udpbcast:255.255.255.255 and udpout:10.0.0.1
+    without --allow-remote-listen."""
+    with pytest.raises(HippolocError, match=message):
+        VehicleSim(url, "ardusub")
+    assert main(["vehicle-sim", "--listen", url]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0] and "--allow-remote-listen" in err[0]
+
+
+def test_no_unsigned_broadcast_from_hippolocs_link(capsys):
+    """Its heartbeats would reach every host on the network (doctor's too)."""
+    with pytest.raises(HippolocError, match="refusing to broadcast unsigned"):
+        MavlinkLink("udpbcast:255.255.255.255:14599")
+    tank = str(__import__("pathlib").Path(__file__).resolve().parents[1] / "hippoloc" / "examples" / "tank.toml")
+    assert main(["doctor", "--tank", tank, "--mavlink", "udpbcast:255.255.255.255:14599"]) != 0
+    said = capsys.readouterr()
+    assert "refusing to broadcast unsigned" in said.out + said.err
+
+
 def test_localize_over_a_network_without_signing_is_refused_before_sending(sim_inside, capsys):
     """Its failsafe hold and --disarm-on-exit are commands (nothing is sent: the URL is a
     TEST-NET address and the refusal comes before the link opens)."""
     assert main(["localize", "--source", str(sim_inside), "--mavlink", "udpout:192.0.2.7:14550"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "without MAVLink signing" in err[0] and "neutral hold" in err[0]
+
+
+# Run in a private network namespace (only loopback): a stranger on 127.0.0.2 and one on
+# another port of 127.0.0.1 send forged frames to both ends of an established link.
+STRANGER_SCRIPT = r"""
+import json, os, socket, sys, time
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import ardupilotmega as mav
+from hippoloc.drivers.mavlink_link import MavlinkLink
+from hippoloc.drivers.mavlink_vehicle_sim import VehicleSim
+
+def free_port():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+def forge(sysid, build):
+    m = mav.MAVLink(None, srcSystem=sysid, srcComponent=1)
+    return build(m).pack(m)
+
+as_autopilot = [
+    forge(1, lambda m: m.heartbeat_encode(mav.MAV_TYPE_SUBMARINE, mav.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                          mav.MAV_MODE_FLAG_SAFETY_ARMED | 1, 4, mav.MAV_STATE_ACTIVE)),
+    forge(1, lambda m: m.local_position_ned_encode(0, 9.0, 9.0, 9.0, 0, 0, 0)),
+    forge(1, lambda m: m.statustext_encode(3, b"stranger")),
+]
+as_gcs = [
+    forge(255, lambda m: m.heartbeat_encode(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 4)),
+    forge(255, lambda m: m.command_long_encode(1, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)),
+]
+result = {}
+for case in ("link-udpout", "link-udpin"):
+    p = free_port()
+    if case == "link-udpout":
+        sim = VehicleSim(f"udpin:127.0.0.1:{p}", "ardusub", nav="builtin").start()
+        link = MavlinkLink(f"udpout:127.0.0.1:{p}")
+    else:
+        link = MavlinkLink(f"udpin:127.0.0.1:{p}")
+        sim = VehicleSim(f"udpout:127.0.0.1:{p}", "ardusub", nav="builtin").start()
+    link.wait_autopilot(5.0)
+    link.request_state()
+    time.sleep(0.5)
+    link_addr = link.conn.port.getsockname() if case == "link-udpout" else ("127.0.0.1", p)
+    sim_addr = ("127.0.0.1", p) if case == "link-udpout" else sim.conn.port.getsockname()
+    strangers = []
+    for host in ("127.0.0.2", "127.0.0.1"):
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind((host, 0))
+        strangers.append(s)
+    t_end = time.monotonic() + 2.0
+    while time.monotonic() < t_end:
+        for s in strangers:
+            for frame in as_autopilot:
+                s.sendto(frame, link_addr)
+            for frame in as_gcs:
+                s.sendto(frame, sim_addr)
+        time.sleep(0.05)
+    result[case] = {"link_armed": link.armed, "link_position": link.position[1].tolist(),
+                    "link_texts": link.statustexts, "sim_armed": sim.armed,
+                    "sim_p": sim.p.tolist(), "alive": link.autopilot_alive}
+    link.close()
+    sim.stop()
+print(json.dumps(result))
+"""
+
+
+def test_a_strangers_frames_on_either_end_of_a_link_are_ignored():
+    """Issue 18: on an unsigned loopback link a stranger's heartbeat was taken as the
+    autopilot's. Both ends now hear their peer only (drivers/mavlink_peer.py)."""
+    import json
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    if os.geteuid() != 0 or shutil.which("unshare") is None or shutil.which("ip") is None:
+        pytest.skip("needs a private network namespace: run as root with unshare and ip (CI does)")
+    repo = Path(__file__).resolve().parents[1]
+    out = subprocess.run(["unshare", "--net", "sh", "-c", 'ip link set lo up && exec "$0" "$@"',
+                          sys.executable, "-c", STRANGER_SCRIPT], capture_output=True, text=True,
+                         timeout=120, cwd=repo, env=dict(os.environ, PYTHONPATH=str(repo)))
+    assert out.returncode == 0, out.stderr[-2000:]
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    for case, r in result.items():
+        assert r["alive"] and not r["link_armed"], (case, r)        # the forged armed heartbeat
+        assert max(abs(v) for v in r["link_position"]) < 5.0, (case, r)   # the forged x = 9 m
+        assert "stranger" not in r["link_texts"], (case, r)
+        assert not r["sim_armed"], (case, r)                       # the forged ARM command
