@@ -88,10 +88,16 @@ def needs_reboot(autopilot: str, name: str) -> bool:
                for r in reqs)
 
 
+TEST_VEHICLE_PARAM = "HL_TEST_VEHICLE"
+
+
 def sim_params(autopilot: str, profile: str) -> dict:
     """The test vehicle's parameters: 'stock' (the firmware defaults) or 'configured' (set up
     for vision positions)."""
     params = {k: float(v) for k, v in STOCK[autopilot].items()}
+    # only the test vehicle has it: how `localize --source` tells a rehearsal from a vehicle
+    # that would fly the recording's positions (hippoloc/live.py)
+    params[TEST_VEHICLE_PARAM] = 1.0
     if profile == "configured":
         params.update({r.name: float(r.value) for r in REQUIREMENTS[(autopilot, "vision")]})
     elif profile != "stock":

@@ -9,10 +9,11 @@ default) a stranger's heartbeat was taken as the autopilot's (issue 18). Here:
   through (loopback for 127.0.0.1, not every interface) and connected to HOST:PORT, so the
   kernel delivers only the peer's datagrams;
 - ``udpin:`` (a listening link, whose peer is not known in advance): once ``pin()`` is called
-  with the peer that was accepted (the autopilot's first heartbeat, or the GCS's), the socket
-  is connected to it and the client list cut to it; datagrams from anyone else are dropped by
-  the kernel from then on. Before that the first sender is whoever comes first: signing is the
-  protection there.
+  for the peer that was accepted (the autopilot's first heartbeat, or the GCS's), datagrams
+  from anyone else are dropped and the client list is cut to it. A peer silent for
+  REPIN_AFTER_S (a restarted client comes back from a new port) frees the link for the next
+  one to be accepted. Before a pin, and after such a silence, whoever comes first is taken:
+  signing is the protection there.
 
 TCP links are one connection to one peer already; serial links have no strangers.
 """
@@ -20,20 +21,39 @@ TCP links are one connection to one peer already; serial links have no strangers
 from __future__ import annotations
 
 import socket
+import time
 
 
-class _RecordingSocket:
-    """The UDP socket of a pymavlink link, recording the sender of the last datagram read (a
-    socket.socket takes no new attributes, hence the wrapper)."""
+# How long a pinned peer may be silent before another may take its place: the ArduSub GCS
+# failsafe's 5 s, after which the vehicle has given that peer up anyway.
+REPIN_AFTER_S = 5.0
+
+
+class _PeerSocket:
+    """The UDP socket of a listening pymavlink link: records the sender of each datagram and,
+    once pinned, drops those of anyone but the peer (a socket.socket takes no new attributes,
+    hence the wrapper)."""
 
     def __init__(self, sock: socket.socket):
         self._sock = sock
         self.last_from = None
+        self.peer = None
+        self.heard = 0.0
+        self.dropped = 0
 
     def recvfrom(self, n):
-        data, addr = self._sock.recvfrom(n)
-        self.last_from = addr
-        return data, addr
+        while True:
+            data, addr = self._sock.recvfrom(n)
+            now = time.monotonic()
+            if self.peer is not None and addr != self.peer:
+                if now - self.heard <= REPIN_AFTER_S:
+                    self.dropped += 1
+                    continue              # a stranger: not parsed, not answered
+                self.peer = None          # the peer is gone: the next one accepted takes over
+            if addr == self.peer:
+                self.heard = now
+            self.last_from = addr
+            return data, addr
 
     def __getattr__(self, name):
         return getattr(self._sock, name)
@@ -41,7 +61,7 @@ class _RecordingSocket:
 
 def _udp_socket(conn):
     port = getattr(conn, "port", None)
-    sock = port._sock if isinstance(port, _RecordingSocket) else port
+    sock = port._sock if isinstance(port, _PeerSocket) else port
     return sock if isinstance(sock, socket.socket) and sock.type == socket.SOCK_DGRAM else None
 
 
@@ -53,26 +73,25 @@ def restrict_to_peer(conn, endpoint) -> None:
     if sock is None or endpoint.transport != "udp" or endpoint.broadcast:
         return
     if endpoint.listens:
-        conn.port = _RecordingSocket(sock)
+        conn.port = _PeerSocket(sock)
         return
     peer = socket.getaddrinfo(endpoint.host, endpoint.port, socket.AF_INET, socket.SOCK_DGRAM)[0][4]
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
         probe.connect(peer)                      # no packet: the kernel only picks the route
         local = probe.getsockname()[0]
     sock.bind((local, 0))
-    sock.connect(peer)
+    sock.connect(peer)                           # the kernel drops everyone else's datagrams
 
 
 def pin(conn) -> tuple | None:
-    """A listening UDP link: from now on only the sender of the datagram just read (the peer
-    just accepted) is heard and answered. Returns that address (None: nothing to pin)."""
+    """A listening UDP link: the sender of the datagram just read (the peer just accepted) is
+    the only one heard and answered from now on (until it is silent for REPIN_AFTER_S). Returns
+    that address (None: nothing to pin, or already pinned to it)."""
     port = getattr(conn, "port", None)
-    if not isinstance(port, _RecordingSocket) or port.last_from is None:
+    if not isinstance(port, _PeerSocket) or port.last_from is None or port.peer == port.last_from:
         return None
-    addr = port.last_from
-    port._sock.connect(addr)
+    port.peer, port.heard = port.last_from, time.monotonic()
     if hasattr(conn, "clients"):
-        conn.clients = {addr}
-        conn.clients_last_alive = {addr: conn.clients_last_alive.get(addr, 0.0)}
-    conn.port = port._sock                       # pinned: no more recording needed
-    return addr
+        conn.clients = {port.peer}
+        conn.clients_last_alive = {port.peer: time.time()}
+    return port.peer

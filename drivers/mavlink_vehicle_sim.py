@@ -200,7 +200,6 @@ class VehicleSim:
 
         for u, conn in zip((self.url, *self.extra_urls), self.conns):
             restrict_to_peer(conn, parse_mavlink_url(u))       # only its client is heard
-        self._pinned = [False] * len(self.conns)
         if self.signing_key is not None:
             # Unsigned heartbeats and positions pass (ArduPilot, too, accepts some traffic
             # unsigned); an unsigned or wrongly signed command is dropped. pymavlink drops
@@ -715,12 +714,9 @@ class VehicleSim:
                 elif kind == "HEARTBEAT" and msg.get_srcSystem() == 255:
                     self.gcs_heartbeats += 1
                     self._last_gcs = now
-                    i = self.conns.index(conn)
-                    if not self._pinned[i]:
-                        from .mavlink_peer import pin
+                    from .mavlink_peer import pin
 
-                        pin(conn)           # the first GCS is this link's client from now on
-                        self._pinned[i] = True
+                    pin(conn)               # the GCS heard is this link's client from now on
                 elif kind == "SET_POSITION_TARGET_LOCAL_NED":
                     self._position_target(msg, now)
                 elif kind == "SET_ATTITUDE_TARGET":

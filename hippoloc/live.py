@@ -60,7 +60,7 @@ def localize_dataset(ds, realtime: bool = True, speed: float = 1.0, mavlink_url:
     sinks = sinks_with_view(open_view(web, ds.tank, ds.truth(), web_remote, log),
                             out, mavlink_url, wall_time, ds.plane_depth_m, rate_limit_hz, signing_key,
                             wait_autopilot_s, log, geodetic=geodetic, ekf_origin=ekf_origin_of(ds.tank),
-                            **failsafe)
+                            recorded=True, **failsafe)
     view = sinks.view
 
     def pace(t_s: float) -> None:
@@ -136,7 +136,7 @@ class Sinks:
                  signing_key=None, wait_autopilot_s=10.0, log=print, lost_after_s: float = 0.5,
                  geodetic=None, max_sigma_m: float | None = None, disarm_on_exit: bool = False,
                  allow_unsigned_commands: bool = False, ekf_origin=None, max_age_s: float = 1.0,
-                 view=None):
+                 view=None, recorded: bool = False):
         import threading
 
         self.view = view                  # the live web view (hippoloc/ops/webview.py), or None
@@ -146,6 +146,7 @@ class Sinks:
         self.geodetic = geodetic          # set: positions go out as GPS_INPUT from this origin
         self.log = log
         self.link = None
+        self.recording_to_vehicle = False  # a recording fed to a vehicle that would fly it
         self.lost_after_s = lost_after_s
         self.max_sigma_m = max_sigma_m
         self.disarm_on_exit = disarm_on_exit
@@ -168,6 +169,18 @@ class Sinks:
             self.link = MavlinkLink(mavlink_url, rate_limit_hz=rate_limit_hz, signing_key=signing_key,
                                     allow_unsigned_commands=allow_unsigned_commands)
             log(f"autopilot: {self.link.wait_autopilot(wait_autopilot_s)} on {mavlink_url}")
+            # Positions from a recording do not follow the vehicle: an armed autopilot flying
+            # them is driven by the recording (issue 18: 123 m at up to 2 m/s under a mission).
+            # hippoloc's test vehicle moves by its own model; any other autopilot gets them
+            # only while it is disarmed (a bench test of its EKF).
+            self.recording_to_vehicle = False
+            if recorded:
+                from .drivers.autopilot_params import TEST_VEHICLE_PARAM
+
+                self.recording_to_vehicle = self.link.get_param(TEST_VEHICLE_PARAM, timeout_s=1.5) is None
+                if self.recording_to_vehicle:
+                    log("a recording's positions to a vehicle that is not hippoloc's test vehicle: "
+                        "sent only while it is disarmed")
             if self.link.autopilot == "ardupilot" and geodetic is None:
                 # VISION_POSITION_ESTIMATE needs an EKF origin; the tank's [geodetic] origin when
                 # the config has one (the compass declination is computed from it)
@@ -224,6 +237,10 @@ class Sinks:
             self.failsafe = False
             self.log("localization back")
         if self.link is not None:
+            if self.recording_to_vehicle and self.link.armed:
+                raise HippolocError("the vehicle armed while fed a recording's positions, which do not "
+                                    "follow it: stopped sending (rehearse missions and loops against "
+                                    "`hippoloc vehicle-sim`; a real vehicle needs `localize --live`)")
             t_meas = self.wall_time(est.t_s)
             if time.time() - t_meas > self.max_age_s:
                 self.stale += 1

@@ -9,8 +9,8 @@ What it does, as a user would: the vehicle's home is the tank's start position (
 tank's [geodetic] origin plus the path's start), ``hippoloc autopilot setup --route vision``
 and a reboot, a dive to the start depth in ALT_HOLD, then
 
-- ``follow``: ``follow tank-loop`` (RHSC) with hippoloc's EM localization made from SITL's
-  own truth (SIM_STATE) and its noise, sent as hippoloc sends positions (the only positions the
+- ``follow``: ``follow tank-loop`` (RHSC) with hippoloc's localization (``--localization``, EM
+  by default) made from SITL's own truth (SIM_STATE) and its noise, sent as hippoloc sends positions (the only positions the
   EKF gets; GPS off): true cross-track RMS and maximum from SIM_STATE, path finished;
 - ``track``: ``track circle`` the same way: true position RMS;
 - ``failsafe``: ``follow`` again, and at 8 s the position source dies (the loop's localization
@@ -123,7 +123,7 @@ def dive(link, tank, depth_m: float, log, timeout_s: float = 40.0) -> None:
     link.keep_alive(False)
     while True:
         p = _truth(link, origin, 1.0)
-        if p is not None and p[2] >= depth_m:
+        if p is not None and p[2] >= depth_m - 0.1:     # it goes on ~0.1 m after the stick
             break
         if time.monotonic() > deadline:
             raise RuntimeError(f"dive: not at {depth_m} m within {timeout_s} s (at {p})")
@@ -215,10 +215,10 @@ def run_case(case: str, args, log) -> dict:
                 return case == "failsafe" and t > KILL_AT_S + 12.0
 
             if case == "track":
-                run = track_over_mavlink(traj, default_vehicle(), link, tank.tank.size_m, "em", tank,
+                run = track_over_mavlink(traj, default_vehicle(), link, tank.tank.size_m, args.localization, tank,
                                          seed=args.seed, log=log, stop=stop)
             else:
-                run = follow_over_mavlink(path, default_vehicle(), link, "rhsc", "em", tank, seed=args.seed,
+                run = follow_over_mavlink(path, default_vehicle(), link, "rhsc", args.localization, tank, seed=args.seed,
                                           margin_m=max(path.margin_m, 0.1), log=log, stop=stop)
             if case == "failsafe":                # after the loop: the vehicle disarmed, coasting
                 t_end = time.monotonic() + 6.0
@@ -263,14 +263,24 @@ def main() -> int:
     ap.add_argument("--defaults", help="its default parameters (Tools/autotest/default_params/sub.parm)")
     ap.add_argument("--case", default="follow,track,failsafe")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--localization", choices=("em", "acoustic", "fused"), default="em",
+                    help="hippoloc's localization made from SIM_STATE during the loops (default em)")
     ap.add_argument("--circle", choices=("default", "slow"), default="default",
                     help="track's circle: `track circle`'s (0.8 m radius, 8 s period: 0.63 m/s) or a 20 s one")
+    ap.add_argument("--k-position", type=float, help="track: ArduSub's position gain (1/s) instead of mavlink_loop.K_POSITION")
+    ap.add_argument("--lead", type=float, help="track: ArduSub's reference lead (s) instead of mavlink_loop.LEAD_S")
     ap.add_argument("--out", help="write the figures as JSON here")
     args = ap.parse_args()
     if not args.binary or not Path(args.binary).is_file():
         print("skipped: no ArduSub SITL binary given (--binary PATH); this study never builds one")
         return 0
     in_private_network()
+    import hippoloc.control.mavlink_loop as loop
+
+    if args.k_position is not None:
+        loop.K_POSITION = args.k_position
+    if args.lead is not None:
+        loop.LEAD_S = args.lead
     results = []
     for case in args.case.split(","):
         print(f"== {case}", flush=True)

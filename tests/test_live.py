@@ -60,6 +60,58 @@ def test_realtime_dataset_to_vehicle_over_udp(sim_inside, tmp_path):
     assert sim.ekf_origins[0][0] <= got[0].t_wall
 
 
+def test_a_recording_stops_feeding_a_vehicle_that_arms(sim_inside, capsys):
+    """Issue 18: a recording's positions fed to a real ArduSub while a mission ran drove it
+    123 m. To a vehicle that is not the test vehicle (here vehicle-sim without its
+    HL_TEST_VEHICLE parameter, as a real autopilot has none) they go only while it is
+    disarmed: when it arms, localize stops sending and exits with one line."""
+    from hippoloc.cli import main
+
+    from hippoloc.drivers.mavlink_link import MavlinkLink
+
+    port, port2 = _free_udp_port(), _free_udp_port()
+    sim = VehicleSim(f"udpin:127.0.0.1:{port}", "ardusub", extra_urls=(f"udpin:127.0.0.1:{port2}",))
+    del sim.params["HL_TEST_VEHICLE"]
+    sim.start()
+    done = {}
+    mission = MavlinkLink(f"udpout:127.0.0.1:{port2}")      # a mission's link, as in docs/mission.md
+
+    def arm_later():
+        mission.wait_autopilot(5.0)
+        mission.keep_alive(True)
+        while len(sim.positions) < 20:
+            time.sleep(0.02)
+        done["n_at_arm"], done["t_arm"] = len(sim.positions), time.monotonic()
+        done["armed"] = mission.arm(True)
+
+    import threading
+
+    threading.Thread(target=arm_later, daemon=True).start()
+    try:
+        # at 5x the recording lasts seconds after the arming, which the 1 Hz heartbeat tells
+        code = main(["localize", "--source", str(sim_inside), "--realtime", "--speed", "5",
+                     "--mavlink", f"udpout:127.0.0.1:{port}"])
+    finally:
+        mission.close()
+        sim.stop()
+    err = [line for line in capsys.readouterr().err.strip().splitlines() if "error:" in line]
+    assert code == 2 and len(err) == 1 and "armed while fed a recording" in err[0], (err, done, len(sim.positions), sim.params.get("HL_TEST_VEHICLE"))
+    # the heartbeat says "armed" within a second; nothing is sent after that
+    late = [g for g in sim.positions if g.t_wall > done["t_arm"] + 1.2]
+    assert not late and len(sim.positions) < done["n_at_arm"] + 60
+
+
+def test_a_recording_feeds_the_test_vehicle_armed_or_not(sim_inside):
+    port = _free_udp_port()
+    sim = VehicleSim(f"udpin:127.0.0.1:{port}", "ardusub", armed=True).start()
+    try:
+        localize_dataset(load_dataset(sim_inside), realtime=True, speed=40.0,
+                         mavlink_url=f"udpout:127.0.0.1:{port}", rate_limit_hz=0.0, log=lambda *a: None)
+    finally:
+        sim.stop()
+    assert len(sim.positions) > 100
+
+
 def test_localize_live_without_a_tank_is_refused_with_one_line(capsys):
     from hippoloc.cli import main
 

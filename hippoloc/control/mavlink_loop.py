@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import HippolocError
-from ..vehicle.attitude import quat_to_rot
+from ..vehicle.attitude import euler_zyx, quat_to_rot
 from ..vehicle.dynamics import STATE_SIZE
 from .paths import WaypointPath
 
@@ -312,7 +312,7 @@ def follow_over_mavlink(path: WaypointPath, model, link, controller: str = "rhsc
         max_time_s = 2 * path.length_m / path.speed_m_s + 20.0
 
     def step(t, xm, x):
-        if path.finished(x[:3], path.next_segment(xm[:3], ctrl.segment)):
+        if path.finished(xm[:3], path.next_segment(xm[:3], ctrl.segment)):   # as the follower knows it
             return True
         ctrl.control(xm)
         if controller == "rhsc":
@@ -325,7 +325,9 @@ def follow_over_mavlink(path: WaypointPath, model, link, controller: str = "rhsc
             u1 = float(aux.inputs(xm)[0])
             link.send_attitude_target(q_cmd / np.linalg.norm(q_cmd), float(np.clip(u1 / full_thrust, 0, 1)))
         else:
-            link.send_velocity(v_cmd, heading_of(v_cmd, xm))
+            # the heading of the plan (RHSC: its predicted attitude there; ALOS: its desired
+            # course): a HippoCampus points where it is going to push
+            link.send_velocity(v_cmd, float(euler_zyx(q_cmd / np.linalg.norm(q_cmd))[2]))
         return False
 
     def warm():
@@ -369,7 +371,7 @@ TRACK_START_S = 2.0      # the track summary counts from here: the vehicle start
 # ArduSub's velocity setpoint: r_dot_des(t + LEAD_S) - K_POSITION (p - r_des(t)). Its velocity
 # loop lags a turning velocity; measured on the circle against vehicle-sim (position RMS):
 # K 1, no lead 0.23 m; K 2 0.13 m; K 1, lead 0.4 s 0.07 m; K 2, lead 0.4 s 0.044 m.
-K_POSITION = 2.0         # 1/s
+K_POSITION = 3.0         # 1/s
 LEAD_S = 0.4
 
 
@@ -385,22 +387,20 @@ def track_over_mavlink(traj, model, link, domain_m, localization: str = "autopil
     px4 = link.autopilot == "px4"
     ctrl = GeometricController(model)
     full_thrust = 4 * model.max_thrust_n
-    errors = []
-
     def step(t, xm, x):
         if t > traj.duration_s:
             return True
         r, phi = traj.derivatives(t)
-        if t >= TRACK_START_S:
-            errors.append(np.linalg.norm(x[:3] - r[0]))
+        # the force the trajectory needs, with the feedback (eq. 2.14): PX4's attitude, and
+        # ArduSub's heading (a HippoCampus turns to push; on a circle the push leads the velocity)
+        vel = quat_to_rot(xm[3:7]) @ xm[7:10]
+        e_r = xm[:3] - r[0]
+        n = np.linalg.norm(e_r)
+        if n > ctrl.gains.max_position_error_m:
+            e_r *= ctrl.gains.max_position_error_m / n
+        c = (ctrl.model.mass * (-ctrl.gains.k_r * e_r - ctrl.gains.k_v * (vel - r[1]))
+             + ctrl.model.force(r[1], r[2]))
         if px4:
-            vel = quat_to_rot(xm[3:7]) @ xm[7:10]
-            e_r = xm[:3] - r[0]
-            n = np.linalg.norm(e_r)
-            if n > ctrl.gains.max_position_error_m:
-                e_r *= ctrl.gains.max_position_error_m / n
-            c = (ctrl.model.mass * (-ctrl.gains.k_r * e_r - ctrl.gains.k_v * (vel - r[1]))
-                 + ctrl.model.force(r[1], r[2]))
             R_des = attitude_from_force(c, np.asarray(phi[0]))
             u1 = float(c @ quat_to_rot(xm[3:7])[:, 0])
             from ..vehicle.attitude import rot_to_quat
@@ -409,14 +409,22 @@ def track_over_mavlink(traj, model, link, domain_m, localization: str = "autopil
         else:
             ra, _ = traj.derivatives(t + LEAD_S)
             v_cmd = ra[1] - K_POSITION * (xm[:3] - r[0])
-            link.send_velocity(v_cmd, heading_of(v_cmd, xm))
+            link.send_velocity(v_cmd, float(np.arctan2(c[1], c[0])) if np.hypot(c[0], c[1]) > 1e-6
+                               else heading_of(v_cmd, xm))
         return False
 
     run = run_outer_loop(link, domain_m, step, localization, tank, seed, traj.duration_s + 1.0,
                          log=log, stop=stop, **kw)
-    if errors:
-        err = np.array(errors)
+    # the errors of the recorded positions (the truth where the autopilot is simulated, run.against),
+    # not of the autopilot's own report, which the step sees
+    t_s = np.array(run.t_s)
+    counted = t_s >= TRACK_START_S
+    if counted.any():
+        ref = np.array([traj.derivatives(t)[0][0] for t in t_s[counted]])
+        d = np.array(run.true_m)[counted] - ref
+        err, horiz = np.linalg.norm(d, axis=1), np.hypot(d[:, 0], d[:, 1])
         run.summary = {"position_rms_m": float(np.sqrt(np.mean(err ** 2))), "position_max_m": float(err.max()),
+                       "horizontal_rms_m": float(np.sqrt(np.mean(horiz ** 2))),
                        "counted_from_s": TRACK_START_S, "duration_s": float(run.t_s[-1]) if run.t_s else 0.0,
                        "holds": len(run.holds), "autopilot": link.autopilot, "localization": localization,
                        "errors_against": run.against, "ended_by": run.ended_by or "done"}
