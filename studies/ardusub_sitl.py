@@ -269,6 +269,7 @@ def main() -> int:
                     help="track's circle: `track circle`'s (0.8 m radius, 8 s period: 0.63 m/s) or a 20 s one")
     ap.add_argument("--k-position", type=float, help="track: ArduSub's position gain (1/s) instead of mavlink_loop.K_POSITION")
     ap.add_argument("--lead", type=float, help="track: ArduSub's reference lead (s) instead of mavlink_loop.LEAD_S")
+    ap.add_argument("--brake", type=float, help="failsafe: ArduSub's brake (s) instead of mavlink_loop.BRAKE_S")
     ap.add_argument("--out", help="write the figures as JSON here")
     args = ap.parse_args()
     if not args.binary or not Path(args.binary).is_file():
@@ -281,6 +282,8 @@ def main() -> int:
         loop.K_POSITION = args.k_position
     if args.lead is not None:
         loop.LEAD_S = args.lead
+    if args.brake is not None:
+        loop.BRAKE_S = args.brake
     results = []
     for case in args.case.split(","):
         print(f"== {case}", flush=True)

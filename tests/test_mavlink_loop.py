@@ -144,9 +144,12 @@ def test_a_fleet_explores_over_mavlink_and_goes_on_when_one_vehicle_dies():
     sc = load_scenario(REPO / "hippoloc" / "examples" / "scenarios" / "thesis-table-4.1.toml")
     ports = [_port() for _ in range(3)]
     # each vehicle has its own position source here (nav "builtin": a positioning system wired
-    # to its autopilot); the fleet plans on the autopilots' positions
+    # to its autopilot); the fleet plans on the autopilots' positions. The point-mass vehicles:
+    # three 6-DOF simulators in Python starve the planner of CPU on a loaded 2-core machine
+    # (variance ratio 0.82-0.90 against 0.65-0.76 unloaded); point masses give 0.67-0.68 either
+    # way, and this test is about planning and losing a vehicle, not the 6-DOF model
     sims = [VehicleSim(f"udpin:127.0.0.1:{p}", ap, start_position_m=(x, 9.5, 0.5), sample_field=sc.truth,
-                       field_seed=i, nav="builtin").start()
+                       field_seed=i, nav="builtin", dynamics="kinematic").start()
             for i, (p, ap, x) in enumerate(zip(ports, ("px4", "ardusub", "px4"), (3.0, 5.0, 7.0)))]
     links = [MavlinkLink(f"udpout:127.0.0.1:{p}") for p in ports]
     killed = []

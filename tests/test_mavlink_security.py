@@ -258,6 +258,9 @@ def test_a_strangers_frames_on_either_end_of_a_link_are_ignored():
     from pathlib import Path
 
     if os.geteuid() != 0 or shutil.which("unshare") is None or shutil.which("ip") is None:
+        if os.environ.get("HIPPOLOC_REQUIRE_NETNS") == "1":
+            pytest.fail("HIPPOLOC_REQUIRE_NETNS=1 but no private network namespace can be made here "
+                        "(root, unshare and ip are needed)")
         pytest.skip("needs a private network namespace: run as root with unshare and ip (CI does)")
     repo = Path(__file__).resolve().parents[1]
     out = subprocess.run(["unshare", "--net", "sh", "-c", 'ip link set lo up && exec "$0" "$@"',

@@ -82,7 +82,7 @@ def explore_over_mavlink(scenario, links, duration_s: float | None = None, readm
         with NeutralSetpoints([link for link in links if link.autopilot == "px4"]) as stream:
             for i, link in enumerate(links):
                 try:
-                    link.request_state()
+                    link.request_state(rate_hz=2 * STREAM_HZ)    # it commands at STREAM_HZ, plans at 1 Hz
                 except HippolocError as exc:
                     raise HippolocError(f"vehicle {i + 1}: {exc}") from None
             stream.ready()
