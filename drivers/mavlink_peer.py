@@ -34,8 +34,9 @@ class _PeerSocket:
     once pinned, drops those of anyone but the peer (a socket.socket takes no new attributes,
     hence the wrapper)."""
 
-    def __init__(self, sock: socket.socket):
+    def __init__(self, sock: socket.socket, repin_after_s: float = REPIN_AFTER_S):
         self._sock = sock
+        self.repin_after_s = repin_after_s
         self.last_from = None
         self.peer = None
         self.heard = 0.0
@@ -46,7 +47,7 @@ class _PeerSocket:
             data, addr = self._sock.recvfrom(n)
             now = time.monotonic()
             if self.peer is not None and addr != self.peer:
-                if now - self.heard <= REPIN_AFTER_S:
+                if now - self.heard <= self.repin_after_s:
                     self.dropped += 1
                     continue              # a stranger: not parsed, not answered
                 self.peer = None          # the peer is gone: the next one accepted takes over
@@ -65,7 +66,7 @@ def _udp_socket(conn):
     return sock if isinstance(sock, socket.socket) and sock.type == socket.SOCK_DGRAM else None
 
 
-def restrict_to_peer(conn, endpoint) -> None:
+def restrict_to_peer(conn, endpoint, repin_after_s: float = REPIN_AFTER_S) -> None:
     """Right after the link is opened (nothing sent yet): an outgoing UDP link bound to the
     interface its peer is reached through and connected to the peer; a listening one records
     who sends, for ``pin``."""
@@ -73,7 +74,7 @@ def restrict_to_peer(conn, endpoint) -> None:
     if sock is None or endpoint.transport != "udp" or endpoint.broadcast:
         return
     if endpoint.listens:
-        conn.port = _PeerSocket(sock)
+        conn.port = _PeerSocket(sock, repin_after_s)
         return
     peer = socket.getaddrinfo(endpoint.host, endpoint.port, socket.AF_INET, socket.SOCK_DGRAM)[0][4]
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:

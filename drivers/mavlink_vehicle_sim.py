@@ -69,6 +69,7 @@ VELOCITY_LAG_S = 0.3
 TICK_S = 0.02
 MAX_CATCH_UP_S = 0.5
 PILOT_MODES = ("MANUAL", "STABILIZE", "ALT_HOLD", "ACRO")
+GCS_REPIN_S = 1.5
 SITL_HOME = (-35.363261, 149.165230, 584.0)   # ArduPilot SITL's default location (CMAC)
 
 
@@ -199,7 +200,9 @@ class VehicleSim:
         from .mavlink_url import parse_mavlink_url
 
         for u, conn in zip((self.url, *self.extra_urls), self.conns):
-            restrict_to_peer(conn, parse_mavlink_url(u))       # only its client is heard
+            # only its client is heard; a new one (the next command) once the last one has
+            # missed its 1 Hz heartbeat by half a period
+            restrict_to_peer(conn, parse_mavlink_url(u), repin_after_s=GCS_REPIN_S)
         if self.signing_key is not None:
             # Unsigned heartbeats and positions pass (ArduPilot, too, accepts some traffic
             # unsigned); an unsigned or wrongly signed command is dropped. pymavlink drops
@@ -268,14 +271,21 @@ class VehicleSim:
                 pass
 
     # -- what the vehicle says ------------------------------------------------------------
-    def _beat(self) -> None:
+    def _heartbeat(self, conn) -> None:
         m = self._mavutil.mavlink
         ap = m.MAV_AUTOPILOT_PX4 if self._ap == "px4" else m.MAV_AUTOPILOT_ARDUPILOTMEGA
+        base = m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (m.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
+        custom = mode_number(self._ap, self.mode)[2]
+        state = m.MAV_STATE_ACTIVE if self.armed else m.MAV_STATE_STANDBY
+        try:
+            conn.mav.heartbeat_send(m.MAV_TYPE_SUBMARINE, ap, base, custom, state)
+        except OSError:
+            pass                         # a link with no peer yet (udpin)
+
+    def _beat(self) -> None:
         while not self._stop.is_set():
-            base = m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (m.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
-            custom = mode_number(self._ap, self.mode)[2]
-            state = m.MAV_STATE_ACTIVE if self.armed else m.MAV_STATE_STANDBY
-            self._broadcast(lambda c: c.mav.heartbeat_send(m.MAV_TYPE_SUBMARINE, ap, base, custom, state))
+            for conn in self.conns:
+                self._heartbeat(conn)
             self._stop.wait(1.0)
 
     # -- the vehicle ----------------------------------------------------------------------
@@ -716,7 +726,8 @@ class VehicleSim:
                     self._last_gcs = now
                     from .mavlink_peer import pin
 
-                    pin(conn)               # the GCS heard is this link's client from now on
+                    if pin(conn) is not None:     # a new client: it hears the vehicle at once
+                        self._heartbeat(conn)
                 elif kind == "SET_POSITION_TARGET_LOCAL_NED":
                     self._position_target(msg, now)
                 elif kind == "SET_ATTITUDE_TARGET":

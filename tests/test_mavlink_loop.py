@@ -15,6 +15,7 @@ from hippoloc.control.mavlink_loop import follow_over_mavlink  # noqa: E402
 from hippoloc.control.paths import WaypointPath  # noqa: E402
 from hippoloc.drivers.mavlink_link import MavlinkLink  # noqa: E402
 from hippoloc.drivers.mavlink_vehicle_sim import VehicleSim  # noqa: E402
+from hippoloc.errors import HippolocError  # noqa: E402
 from hippoloc.vehicle import default_vehicle  # noqa: E402
 
 from conftest import REPO  # noqa: E402
@@ -179,3 +180,48 @@ def test_a_fleet_explores_over_mavlink_and_goes_on_when_one_vehicle_dies():
     assert run.total_variance[-1] < 0.8 * run.total_variance[0]
     assert run.total_variance[-1] < 1.3 * in_process, (run.total_variance[-1], in_process)
     assert not sims[0].armed and not sims[2].armed
+
+
+def test_simulated_localization_needs_a_simulated_vehicle_and_a_start_in_the_box():
+    """Issue 18: over a real autopilot the simulated localization was made from the autopilot's
+    own estimate and sent back as positions (the vehicle ran 70 m off while hippoloc reported
+    centimetres); and a vehicle at the surface was 'outside the box' for the whole run, which
+    ended with exit 0 and an empty summary. Both are refused now, before anything is armed."""
+    path = WaypointPath(np.array([[0.8, 0.8, 0.5], [2.6, 0.8, 0.5]]), 0.3, (0.8, 0.6, 0.5), (4.0, 2.4, 1.2))
+    tank = load_tank_config(REPO / "hippoloc" / "examples" / "tank.toml")
+    for kw, match in (({"report_truth": False}, "need a simulated vehicle"),
+                      ({"start_position_m": (0.8, 0.6, 0.0), "nav": "builtin"}, "not starting: the vehicle at")):
+        port = _port()
+        sim = VehicleSim(f"udpin:127.0.0.1:{port}", "ardusub", **{"start_position_m": (0.8, 0.6, 0.5), **kw}).start()
+        link = MavlinkLink(f"udpout:127.0.0.1:{port}")
+        try:
+            link.wait_autopilot(5.0)
+            localization = "acoustic" if "report_truth" in kw else "autopilot"
+            with pytest.raises(HippolocError, match=match):
+                follow_over_mavlink(path, default_vehicle(), link, "rhsc", localization, tank=tank,
+                                    log=lambda m: None)
+        finally:
+            link.close()
+            sim.stop()
+        assert not [a for a in sim.mode_changes if a[1] == "GUIDED"] and not sim.armed, kw
+
+
+def test_guided_is_refused_without_a_position():
+    """ArduSub's Sub::set_mode: GUIDED requires a position (a stock ArduSub in a tank has none
+    until positions reach its EKF); once they do, it is accepted."""
+    port = _port()
+    sim = VehicleSim(f"udpin:127.0.0.1:{port}", "ardusub").start()
+    link = MavlinkLink(f"udpout:127.0.0.1:{port}")
+    try:
+        link.wait_autopilot(5.0)
+        with pytest.raises(HippolocError, match="mode GUIDED refused by the autopilot: failed"):
+            link.set_mode("setpoints")
+        assert "Guided requires position" in " ".join(link.statustexts)
+        link.ekf_origin = (53.4609, 9.9695, 0.0)
+        for _ in range(5):
+            link.send_position(int(time.time() * 1e6), sim.p, np.eye(3) * 1e-4, force=True)
+            time.sleep(0.05)
+        assert link.set_mode("setpoints") == "GUIDED"
+    finally:
+        link.close()
+        sim.stop()
