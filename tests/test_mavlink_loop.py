@@ -225,3 +225,14 @@ def test_guided_is_refused_without_a_position():
     finally:
         link.close()
         sim.stop()
+
+
+def test_the_sitl_study_without_a_binary_says_so():
+    """studies/ardusub_sitl.py needs an ArduSub SITL binary the user built; without one it
+    says so and exits 0 (the project ships and builds none)."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, str(REPO / "studies" / "ardusub_sitl.py")], capture_output=True,
+                         text=True, timeout=60)
+    assert out.returncode == 0 and out.stdout.startswith("skipped: no ArduSub SITL binary"), out
