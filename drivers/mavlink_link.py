@@ -124,16 +124,6 @@ STATE_MESSAGES = ("LOCAL_POSITION_NED", "ATTITUDE_QUATERNION")
 STATE_RATE_HZ = 20.0
 
 
-def offboard_warm_up(links, seconds: float = 1.5) -> None:
-    """Neutral setpoints on every link for ``seconds``: PX4 enters OFFBOARD only after a
-    setpoint stream at > 2 Hz for > 1 s (FACTS.md)."""
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
-        for link in links:
-            link.send_neutral()
-        time.sleep(0.1)
-
-
 class NeutralSetpoints:
     """A neutral setpoint stream from a background thread while the loop prepares (requests
     its state, localizes, changes mode, arms): PX4 grants OFFBOARD only to a stream at > 2 Hz
