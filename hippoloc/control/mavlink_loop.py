@@ -66,6 +66,10 @@ class LinkRun:
 FAILSAFE_HOLD_S = 5.0
 BRAKE_S = 1.5
 TRUTH = "the simulator's truth (SIM_STATE)"
+# A measurement is made from a truth no older than this (SIM_STATE comes at 20 Hz): a sensor
+# that stops, stops measuring at once, not lost_after_s later (which doubled the failsafe's
+# reaction on SITL: 1.0-1.1 s from the loss)
+TRUTH_MAX_AGE_S = 0.2
 
 
 def _state(link) -> tuple[np.ndarray, float] | None:
@@ -185,7 +189,7 @@ def run_outer_loop(link, domain_m, step, localization: str = "autopilot", tank=N
                 # and until it is as sure as the failsafe needs
                 deadline = time.monotonic() + 10.0
                 while True:
-                    got_loc = localize(time.monotonic() - t_loc0, _truth(link, origin, lost_after_s))
+                    got_loc = localize(time.monotonic() - t_loc0, _truth(link, origin, TRUTH_MAX_AGE_S))
                     if got_loc is not None and got_loc[1] <= max_sigma_m:
                         break
                     if time.monotonic() > deadline:
@@ -205,7 +209,7 @@ def run_outer_loop(link, domain_m, step, localization: str = "autopilot", tank=N
                 except HippolocError:
                     if loc is None or time.monotonic() > deadline:
                         raise
-                    localize(time.monotonic() - t_loc0, _truth(link, origin, lost_after_s))
+                    localize(time.monotonic() - t_loc0, _truth(link, origin, TRUTH_MAX_AGE_S))
             start = _truth(link, origin, 1.0) if has_truth else link.position[1]
             why = outside_inner_box(start, domain_m, margin_m)
             if why:
@@ -239,7 +243,7 @@ def run_outer_loop(link, domain_m, step, localization: str = "autopilot", tank=N
                     link.send_neutral()
             else:
                 got = _state(link)
-                truth = _truth(link, origin, lost_after_s) if has_truth else None
+                truth = _truth(link, origin, TRUTH_MAX_AGE_S) if has_truth else None
                 est_x, est_sigma, age = None, None, None
                 if loc is not None:
                     got_loc = localize(now - t_loc0, truth)
