@@ -111,7 +111,7 @@ def test_arrival_order_interleaves_live_sources_and_passes_errors_on():
 
 
 def test_live_acoustic_localizes_and_records_the_bundled_dataset(tmp_path):
-    """The bundled reverberant dataset (117 kHz) through the live path at 4x real time: no
+    """The bundled reverberant dataset (117 kHz) through the live path in real time: no
     schedule start and no first beacon are known live, the rectangle's half-turn symmetry is
     resolved by a rough start position; the WAV recorded on the way equals the input."""
     from hippoloc.dataset import load_dataset
@@ -124,8 +124,10 @@ def test_live_acoustic_localizes_and_records_the_bundled_dataset(tmp_path):
     x = ds.audio.open(0).read_all()[: int(10 * 117000)]
     tank = ds.tank
     receiver = replace(tank.acoustic.receiver, sample_rate_hz=117000.0)
+    # real time, as live: at 4x a loaded 2-core machine fell behind (19-36 of 552 blocks
+    # overflowed under the full suite), which says nothing about the live path
     src = MicrophoneSource(receiver, block_frames=2048,
-                           stream_factory=lambda cb, n: FakeInputStream(x, 117000.0, cb, n, speed=4))
+                           stream_factory=lambda cb, n: FakeInputStream(x, 117000.0, cb, n, speed=1))
     rec = LiveAudioRecording(src, WavRecorder(tmp_path / "audio.wav", 117000))
     estimates = []
     localize_live(tank, audio=rec, plane_depth_m=0.5, on_estimate=estimates.append, start_near=(1.2, 0.9))
