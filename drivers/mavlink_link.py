@@ -423,6 +423,13 @@ class MavlinkLink:
             with self._lock:
                 self.conn.mav.manual_control_send(self.target_system, 0, 0, 500, 0, 0)   # z 500: neutral
 
+    def send_manual(self, x: int = 0, y: int = 0, z: int = 500, r: int = 0) -> None:
+        """A MANUAL_CONTROL (the pilot's sticks: x forward, y right, r yaw in -1000..1000; z the
+        throttle, 0..1000, 500 neutral for ArduSub), e.g. a dive in MANUAL."""
+        self._check_command()
+        with self._lock:
+            self.conn.mav.manual_control_send(self.target_system, int(x), int(y), int(z), int(r), 0)
+
     def hold(self) -> None:
         """A neutral hold that stops the vehicle whatever mode it is in: PX4, a zero-velocity
         setpoint (send_neutral); ArduSub, a zero velocity as well (in GUIDED it keeps the last

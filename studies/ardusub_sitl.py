@@ -103,7 +103,8 @@ def connect(url: str, log, tries: int = 30):
 
 
 def set_up(link, log) -> None:
-    """hippoloc autopilot setup --autopilot ardusub --route vision, and the reboot it asks."""
+    """hippoloc autopilot setup --autopilot ardusub --route vision, and the reboot it asks
+    (no --velocity: the loops send positions only, control/localization_loop.PositionFeed)."""
     from hippoloc.autopilot_setup import setup
 
     setup(link, "ardusub", "vision", apply=True, reboot=True, log=log)
@@ -127,8 +128,7 @@ def dive(link, tank, depth_m: float, log, timeout_s: float = 40.0) -> None:
             break
         if time.monotonic() > deadline:
             raise RuntimeError(f"dive: not at {depth_m} m within {timeout_s} s (at {p})")
-        with link._lock:
-            link.conn.mav.manual_control_send(link.target_system, 0, 0, 250, 0, 0)   # down
+        link.send_manual(z=250)                          # down
         time.sleep(0.1)
     link.keep_alive(True)
     link.set_mode("ALT_HOLD")
@@ -144,10 +144,10 @@ class Feeder:
     def __init__(self, link, tank, seed: int = 0):
         import threading
 
-        from hippoloc.control.localization_loop import SimulatedLocalization
+        from hippoloc.control.localization_loop import PositionFeed, SimulatedLocalization
 
         self.link, self.tank = link, tank
-        self.loc = SimulatedLocalization(tank, "em", np.random.default_rng(seed))
+        self.feed = PositionFeed(link, SimulatedLocalization(tank, "em", np.random.default_rng(seed)))
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
@@ -157,11 +157,7 @@ class Feeder:
 
         t0 = time.monotonic()
         while not self._stop.is_set():
-            p = _truth(self.link, self.tank.geodetic, 0.5)
-            if p is not None:
-                e = self.loc.step(time.monotonic() - t0, p)
-                if e is not None:
-                    self.link.send_position(int(time.time() * 1e6), e.x, e.P)
+            self.feed.step(time.monotonic() - t0, _truth(self.link, self.tank.geodetic, 0.5))
             self._stop.wait(0.05)
 
     def stop(self) -> None:
@@ -201,14 +197,22 @@ def run_case(case: str, args, log) -> dict:
             # link is made to ignore
             observer = connect(sitl.url2, log)
             observer.request_truth()
-            clock, track = {}, []
+            observer.request_message_interval("LOCAL_POSITION_NED", 10.0)   # the EKF's own velocity
+            clock, track, sent = {}, [], []
+            send_velocity = link.send_velocity
+
+            def recorded_velocity(v, yaw_rad=None):   # what the loop commanded, for the trace
+                sent.append((time.monotonic() - clock.get("t0", time.monotonic()), *np.asarray(v, float), yaw_rad))
+                return send_velocity(v, yaw_rad)
+            link.send_velocity = recorded_velocity
 
             def stop():
                 t0 = clock.setdefault("t0", time.monotonic())
                 t = time.monotonic() - t0
                 p = _truth(observer, tank.geodetic, 1.0)
                 v = observer.sim_truth[4] if observer.sim_truth is not None else np.full(3, np.nan)
-                track.append((t, *(p if p is not None else np.full(3, np.nan)), *v, observer.mode or "?"))
+                ekf_v = observer.velocity[1] if observer.velocity is not None else np.full(3, np.nan)
+                track.append((t, *(p if p is not None else np.full(3, np.nan)), *v, observer.mode or "?", *ekf_v))
                 if case == "failsafe" and t > KILL_AT_S and "killed" not in clock:
                     link.ignore_truth = True      # the position source dies
                     clock["killed"] = t
@@ -230,6 +234,10 @@ def run_case(case: str, args, log) -> dict:
         finally:
             sitl.stop()
     out = {"case": case, "summary": run.summary}
+    if args.trace:
+        out["trace"] = {"t_s": run.t_s, "true_m": np.asarray(run.true_m).tolist(),
+                        "seen_m": np.asarray(run.seen_m).tolist(), "holds": run.holds,
+                        "velocity_sent": sent, "observer": [r[:7] + r[8:] for r in track]}
     if case == "failsafe":
         arr = np.array([r[:7] for r in track], float)
         modes = [r[7] for r in track]
@@ -270,7 +278,10 @@ def main() -> int:
     ap.add_argument("--k-position", type=float, help="track: ArduSub's position gain (1/s) instead of mavlink_loop.K_POSITION")
     ap.add_argument("--lead", type=float, help="track: ArduSub's reference lead (s) instead of mavlink_loop.LEAD_S")
     ap.add_argument("--brake", type=float, help="failsafe: ArduSub's brake (s) instead of mavlink_loop.BRAKE_S")
+    ap.add_argument("--brake-gain", type=float, help="failsafe: the brake's gain against the EKF's velocity "
+                    "instead of mavlink_loop.BRAKE_GAIN (0: a zero velocity)")
     ap.add_argument("--out", help="write the figures as JSON here")
+    ap.add_argument("--trace", action="store_true", help="with --out: the runs' samples too (loop, setpoints, observer)")
     args = ap.parse_args()
     if not args.binary or not Path(args.binary).is_file():
         print("skipped: no ArduSub SITL binary given (--binary PATH); this study never builds one")
@@ -284,6 +295,8 @@ def main() -> int:
         loop.LEAD_S = args.lead
     if args.brake is not None:
         loop.BRAKE_S = args.brake
+    if args.brake_gain is not None:
+        loop.BRAKE_GAIN = args.brake_gain
     results = []
     for case in args.case.split(","):
         print(f"== {case}", flush=True)

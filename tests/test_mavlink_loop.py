@@ -11,7 +11,7 @@ import pytest
 pytest.importorskip("pymavlink", reason="pymavlink is part of the test extras")
 
 from hippoloc.config import load_tank_config  # noqa: E402
-from hippoloc.control.mavlink_loop import follow_over_mavlink  # noqa: E402
+from hippoloc.control.mavlink_loop import BRAKE_MAX_M_S, brake, follow_over_mavlink  # noqa: E402
 from hippoloc.control.paths import WaypointPath  # noqa: E402
 from hippoloc.drivers.mavlink_link import MavlinkLink  # noqa: E402
 from hippoloc.drivers.mavlink_vehicle_sim import VehicleSim  # noqa: E402
@@ -77,10 +77,15 @@ def test_follow_over_mavlink_with_hippolocs_localization_and_a_lost_position_sou
     drop = dropped["t_wall"]
     assert any(m.startswith("failsafe: no position") for m in logs), logs
     assert autopilot == "px4" or any(m.startswith("braked for 1.5 s: holding in ALT_HOLD") for m in logs), logs
-    # nothing but neutral (zero velocity while braking) after the failsafe, which comes within
-    # lost_after_s (0.5 s) + the last estimate's age at the drop (up to a schedule cycle) + a tick
-    moving = [t for t in sim.targets if t[0] > drop + 1.5 and not np.allclose(t[5:8], 0.0)]
-    assert not moving and not [a for a in sim.attitude_targets if a[0] > drop + 1.5]
+    # after the failsafe, which comes within lost_after_s (0.5 s) + the last estimate's age at
+    # the drop (up to a schedule cycle) + a tick: PX4 nothing but zero velocity; ArduSub only
+    # its brake (horizontal, at most BRAKE_MAX_M_S) until ALT_HOLD, nothing moving after
+    late = [t for t in sim.targets if t[0] > drop + 1.5]
+    assert not [a for a in sim.attitude_targets if a[0] > drop + 1.5]
+    if autopilot == "px4":
+        assert all(np.allclose(t[5:8], 0.0) for t in late), late[:3]
+    else:
+        assert all(np.hypot(t[5], t[6]) <= BRAKE_MAX_M_S + 1e-6 and t[7] == 0.0 for t in late), late[:3]
     if autopilot == "ardusub":
         changes = [(t, m) for t, m, ok in sim.mode_changes if ok and t > drop]
         # the brake (1.5 s) after the failsafe, which comes within 1.5 s of the drop
@@ -236,3 +241,34 @@ def test_the_sitl_study_without_a_binary_says_so():
     out = subprocess.run([sys.executable, str(REPO / "studies" / "ardusub_sitl.py")], capture_output=True,
                          text=True, timeout=60)
     assert out.returncode == 0 and out.stdout.startswith("skipped: no ArduSub SITL binary"), out
+
+
+class _LinkSeen:
+    """What brake() reads of a link (the EKF's velocity report) and what it sends."""
+
+    def __init__(self, velocity):
+        self.velocity = velocity
+        self.sent = []
+
+    def send_velocity(self, v, yaw_rad=None):
+        self.sent.append(np.asarray(v, float))
+
+    def send_neutral(self):
+        pass
+
+
+def test_the_brake_opposes_the_dead_reckoned_velocity_bounded_and_only_while_it_is_fresh():
+    """ArduSub's GUIDED loop given zero left 0.06 m/s to drag on SITL; the brake opposes the
+    EKF's velocity (gain 1), caps it at BRAKE_MAX_M_S, never pushes in depth, and sends zero on
+    a report older than 0.5 s (either side of the cap and of the age)."""
+    now = time.monotonic()
+    slow = _LinkSeen((now, np.array([0.06, -0.02, 0.05])))
+    assert np.allclose(brake(slow), [-0.06, 0.02, 0.0]) and np.allclose(slow.sent[-1], [-0.06, 0.02, 0.0])
+    fast = _LinkSeen((now, np.array([0.3, 0.4, 0.0])))
+    v = brake(fast)
+    assert np.isclose(np.hypot(v[0], v[1]), BRAKE_MAX_M_S) and np.allclose(v[:2] / BRAKE_MAX_M_S, [-0.6, -0.8])
+    just = _LinkSeen((now, np.array([BRAKE_MAX_M_S * 0.99, 0.0, 0.0])))
+    assert np.isclose(brake(just)[0], -BRAKE_MAX_M_S * 0.99)
+    assert np.allclose(brake(_LinkSeen((now - 0.4, np.array([0.1, 0.0, 0.0])))), [-0.1, 0, 0])
+    assert np.allclose(brake(_LinkSeen((now - 0.6, np.array([0.1, 0.0, 0.0])))), 0.0)
+    assert np.allclose(brake(_LinkSeen(None)), 0.0)

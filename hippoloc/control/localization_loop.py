@@ -96,3 +96,33 @@ class SimulatedLocalization:
         while t < -1e-9:
             self.step(t, position_of(t))
             t += dt_s
+
+
+class PositionFeed:
+    """hippoloc's simulated localization feeding an autopilot, as `localize --live` feeds one:
+    each new estimate goes out as a position (VISION_POSITION_ESTIMATE, stamped with its
+    measurement time), with ``velocity`` also the constant-velocity model's velocity
+    (VISION_SPEED_ESTIMATE). Off by default: the control loop's filter (q = 1 m^2/s^3, tuned for
+    the controller) has a velocity error of 0.28 m/s RMS with EM (0.07 acoustic; 0.1 m/s at a
+    30 cm/s crawl), and on ArduSub SITL, fused (EK3_SRC1_VELXY 6), it left the vehicle at
+    0.17-0.19 m/s through the failsafe's zero-velocity brake, against 0.06-0.07 m/s without."""
+
+    def __init__(self, link, loc: SimulatedLocalization, velocity: bool = False):
+        self.link, self.loc, self.velocity = link, loc, velocity
+        self.last_sent_t_s = None       # the measurement time of the estimate last sent
+
+    def step(self, t_s: float, truth) -> tuple | None:
+        """Measurements at the true position (none without a truth: a dead sensor); the
+        estimate as (position at t_s, its largest sigma, its age), or None before the first."""
+        e = self.loc.step(t_s, truth) if truth is not None else self.loc.last
+        if e is None:
+            return None
+        if e.t_s != self.last_sent_t_s:
+            import time
+
+            usec = int((time.time() - (t_s - e.t_s)) * 1e6)
+            if self.link.send_position(usec, e.x, e.P) and self.velocity and e.v is not None:
+                self.link.send_velocity_estimate(usec, e.v, e.Pv)
+            self.last_sent_t_s = e.t_s
+        return (e.x + (e.v if e.v is not None else 0.0) * (t_s - e.t_s),
+                float(np.sqrt(max(np.linalg.eigvalsh(e.P).max(), 0.0))), t_s - e.t_s)

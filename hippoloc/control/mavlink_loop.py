@@ -59,17 +59,38 @@ class LinkRun:
 
 
 # After a position failsafe the loop holds this long before it ends and disarms. ArduSub first
-# brakes for BRAKE_S at zero velocity in GUIDED, on its EKF's dead reckoning, which stays good
-# for seconds after the positions stop (ArduSub SITL: the reported position within 5 cm for
-# ~6 s, then drifting; drivers/mavlink_vehicle_sim.py), then goes to ALT_HOLD: coasting alone
-# took 5.5 s from 0.27 m/s to below 0.05 m/s there, braking first is what meets 3 s.
+# brakes for BRAKE_S in GUIDED, on its EKF's dead reckoning, which stays good for seconds after
+# the positions stop (ArduSub SITL: the reported position within 5 cm for ~6 s, then drifting;
+# drivers/mavlink_vehicle_sim.py), then goes to ALT_HOLD: coasting alone took 5.5 s from
+# 0.27 m/s to below 0.05 m/s there, braking first is what meets 3 s.
 FAILSAFE_HOLD_S = 5.0
 BRAKE_S = 1.5
+# The brake is active: ArduSub's GUIDED velocity loop, given zero, took the last 0.06 m/s off
+# only as slowly as drag does (SITL: 0.062 -> 0.052 m/s in 1.2 s, its EKF's velocity tracking
+# the truth within 0.02 m/s meanwhile), so the setpoint opposes the EKF's dead-reckoned velocity
+# with this gain, at most BRAKE_MAX_M_S.
+BRAKE_GAIN = 1.0
+BRAKE_MAX_M_S = 0.15
 TRUTH = "the simulator's truth (SIM_STATE)"
 # A measurement is made from a truth no older than this (SIM_STATE comes at 20 Hz): a sensor
 # that stops, stops measuring at once, not lost_after_s later (which doubled the failsafe's
 # reaction on SITL: 1.0-1.1 s from the loss)
 TRUTH_MAX_AGE_S = 0.2
+
+
+def brake(link) -> np.ndarray:
+    """One brake setpoint for ArduSub in GUIDED: a horizontal velocity against the EKF's own
+    (dead-reckoned) velocity, BRAKE_GAIN times it, at most BRAKE_MAX_M_S; zero without a
+    fresh velocity. Returns what was sent."""
+    v = np.zeros(3)
+    if link.velocity is not None and time.monotonic() - link.velocity[0] < 0.5:
+        v[:2] = -BRAKE_GAIN * np.asarray(link.velocity[1], float)[:2]
+        n = np.hypot(v[0], v[1])
+        if n > BRAKE_MAX_M_S:
+            v[:2] *= BRAKE_MAX_M_S / n
+    link.send_velocity(v)
+    link.send_neutral()
+    return v
 
 
 def _state(link) -> tuple[np.ndarray, float] | None:
@@ -111,8 +132,8 @@ def run_outer_loop(link, domain_m, step, localization: str = "autopilot", tank=N
     early. The position source is judged where this process knows it: hippoloc's own estimates,
     or the positions this link has sent; only with neither, the age of the autopilot's report
     (which a dead-reckoning ArduSub keeps fresh). A lost, uncertain or out-of-box position ends
-    the following for good: ArduSub brakes for BRAKE_S (zero velocity in GUIDED, on its EKF's
-    still good dead reckoning), then goes to ALT_HOLD with neutral sticks (no position needed:
+    the following for good: ArduSub brakes for BRAKE_S (brake(): against its EKF's still good
+    dead-reckoned velocity, in GUIDED), then goes to ALT_HOLD with neutral sticks (no position needed:
     ModeAlthold::requires_GPS() is false; it holds depth and puts no horizontal thrust in, so the
     vehicle coasts to rest, where a zero velocity in GUIDED would be flown on the drifting
     dead-reckoned estimate), PX4 gets zero-velocity setpoints; after FAILSAFE_HOLD_S the loop
@@ -125,7 +146,7 @@ def run_outer_loop(link, domain_m, step, localization: str = "autopilot", tank=N
     origin = tank.geodetic if tank is not None else None
     loc = None
     if localization != "autopilot":
-        from .localization_loop import SimulatedLocalization
+        from .localization_loop import PositionFeed, SimulatedLocalization
 
         if tank is None:
             raise HippolocError(f"--localization {localization}: needs a tank config (the path's "
@@ -135,7 +156,9 @@ def run_outer_loop(link, domain_m, step, localization: str = "autopilot", tank=N
                                 "made from the simulator's true position (SIM_STATE, latitude and "
                                 "longitude), placed by the tank's [geodetic] origin, which this tank "
                                 "config lacks", tank.path)
-        loc = SimulatedLocalization(tank, localization, np.random.default_rng(seed))
+        # hippoloc's localization at the true position, each estimate sent to the autopilot as
+        # hippoloc sends positions (with its velocity)
+        loc = PositionFeed(link, SimulatedLocalization(tank, localization, np.random.default_rng(seed)))
     run = LinkRun()
     link.set_box(domain_m, margin_m)
     if not px4:
@@ -156,17 +179,6 @@ def run_outer_loop(link, domain_m, step, localization: str = "autopilot", tank=N
         hold_reason = reason
         link.hold()
 
-    def localize(t_loc: float, truth) -> tuple | None:
-        """One step of hippoloc's localization at the true position; its estimate (sent to
-        the autopilot as hippoloc sends positions) as (position now, sigma, age)."""
-        e = loc.step(t_loc, truth) if truth is not None else loc.last    # no truth: no measurement
-        if e is None:
-            return None
-        if e.t_s != localize.last_sent:
-            link.send_position(int(time.time() * 1e6), e.x, e.P)
-            localize.last_sent = e.t_s
-        return (e.x + e.v * (t_loc - e.t_s), float(np.sqrt(np.linalg.eigvalsh(e.P).max())), t_loc - e.t_s)
-    localize.last_sent = None
 
     try:
         # Everything that can fail or take time comes before arming; PX4 gets a neutral
@@ -189,7 +201,7 @@ def run_outer_loop(link, domain_m, step, localization: str = "autopilot", tank=N
                 # and until it is as sure as the failsafe needs
                 deadline = time.monotonic() + 10.0
                 while True:
-                    got_loc = localize(time.monotonic() - t_loc0, _truth(link, origin, TRUTH_MAX_AGE_S))
+                    got_loc = loc.step(time.monotonic() - t_loc0, _truth(link, origin, TRUTH_MAX_AGE_S))
                     if got_loc is not None and got_loc[1] <= max_sigma_m:
                         break
                     if time.monotonic() > deadline:
@@ -209,7 +221,7 @@ def run_outer_loop(link, domain_m, step, localization: str = "autopilot", tank=N
                 except HippolocError:
                     if loc is None or time.monotonic() > deadline:
                         raise
-                    localize(time.monotonic() - t_loc0, _truth(link, origin, TRUTH_MAX_AGE_S))
+                    loc.step(time.monotonic() - t_loc0, _truth(link, origin, TRUTH_MAX_AGE_S))
             start = _truth(link, origin, 1.0) if has_truth else link.position[1]
             why = outside_inner_box(start, domain_m, margin_m)
             if why:
@@ -235,7 +247,7 @@ def run_outer_loop(link, domain_m, step, localization: str = "autopilot", tank=N
                 if px4:
                     link.hold()
                 elif t - failsafe_at < BRAKE_S:
-                    link.hold()                  # zero velocity in GUIDED: braking
+                    brake(link)                  # against the dead-reckoned velocity, in GUIDED
                 else:
                     if not braked:
                         log(f"braked for {BRAKE_S:g} s: holding in {link.safe_hold()} with neutral sticks")
@@ -246,7 +258,7 @@ def run_outer_loop(link, domain_m, step, localization: str = "autopilot", tank=N
                 truth = _truth(link, origin, TRUTH_MAX_AGE_S) if has_truth else None
                 est_x, est_sigma, age = None, None, None
                 if loc is not None:
-                    got_loc = localize(now - t_loc0, truth)
+                    got_loc = loc.step(now - t_loc0, truth)
                     if got_loc is not None:
                         est_x, est_sigma, age = got_loc
                 elif got is not None:
