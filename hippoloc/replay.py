@@ -72,7 +72,7 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
     0.01 with EM data alone (~0.2 m/s at 5 Hz) and 3e-3 with audio (13 TDOAs a second, each
     precise to millimetres; with 0.01, EM readings between TDOAs pulled a fused estimate to
     12 mm RMSE, with 3e-3 it stays at 6 mm, the TDOAs' own 5 mm)."""
-    from .acoustic.tdoa import TdoaSettings
+    from .acoustic.tdoa import RAW_SIDE_PEAK_MARGIN, TdoaSettings
 
     dims, plane = _dims_and_plane(ds, dims)
     has_em = ds.iq is not None or ds.rss_path is not None
@@ -231,7 +231,7 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
             why = "every slot is clipped" if st.slots and st.slots == st.clipped_slots else "no TDOA could be formed"
             raise HippolocError(f"no usable TDOAs: {why} ({st.slots} slots, {st.silent_slots} silent, "
                                 f"{st.clipped_slots} clipped)", ds.audio.path)
-        hint = chain.burst_hint(ds, settings, st)
+        hint = chain.burst_hint(ds, settings, st, ex.burst_match)
         if hint:
             raise HippolocError("no usable TDOAs" + hint, ds.audio.path)
         sched = ds.tank.acoustic.schedule
@@ -249,6 +249,13 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
                     "sound_speed_m_per_s": acoustic["sound_speed_m_per_s"]}
         if ex.burst_match is not None:
             acoustic["burst_match"] = ex.burst_match
+        # which direct-path detector ran and why: the correlation's largest side peak against
+        # RAW_SIDE_PEAK_MARGIN x peak_fraction (acoustic/tdoa.py)
+        acoustic["detector"] = (st.detector if not (st.envelope_batches and st.raw_batches)
+                                else f"envelope in {st.envelope_batches}, raw in {st.raw_batches} batches")
+        if st.side_peak is not None:
+            acoustic["detector_side_peak"] = round(st.side_peak, 3)
+            acoustic["detector_envelope_from_side_peak"] = round(RAW_SIDE_PEAK_MARGIN * settings.peak_fraction, 3)
     if loc.counters.readings == 0:
         src = ds.iq.path if ds.iq else (ds.rss_path or ds.audio.path)
         raise HippolocError("empty recording: no block long enough for one reading", src)

@@ -11,7 +11,7 @@ import pytest
 pytest.importorskip("pymavlink", reason="pymavlink is part of the test extras")
 
 from hippoloc.config import load_tank_config  # noqa: E402
-from hippoloc.control.mavlink_loop import BRAKE_MAX_M_S, brake, follow_over_mavlink  # noqa: E402
+from hippoloc.control.mavlink_loop import BRAKE_GAIN, BRAKE_MAX_M_S, brake, course_state, follow_over_mavlink  # noqa: E402
 from hippoloc.control.paths import WaypointPath  # noqa: E402
 from hippoloc.drivers.mavlink_link import MavlinkLink  # noqa: E402
 from hippoloc.drivers.mavlink_vehicle_sim import VehicleSim  # noqa: E402
@@ -259,16 +259,38 @@ class _LinkSeen:
 
 def test_the_brake_opposes_the_dead_reckoned_velocity_bounded_and_only_while_it_is_fresh():
     """ArduSub's GUIDED loop given zero left 0.06 m/s to drag on SITL; the brake opposes the
-    EKF's velocity (gain 1), caps it at BRAKE_MAX_M_S, never pushes in depth, and sends zero on
-    a report older than 0.5 s (either side of the cap and of the age)."""
+    EKF's velocity (BRAKE_GAIN times it), caps it at BRAKE_MAX_M_S, never pushes in depth, and
+    sends zero on a report older than 0.5 s (either side of the cap and of the age)."""
+    g, cap = BRAKE_GAIN, BRAKE_MAX_M_S
     now = time.monotonic()
-    slow = _LinkSeen((now, np.array([0.06, -0.02, 0.05])))
-    assert np.allclose(brake(slow), [-0.06, 0.02, 0.0]) and np.allclose(slow.sent[-1], [-0.06, 0.02, 0.0])
+    slow = _LinkSeen((now, np.array([0.03, -0.01, 0.05])))
+    assert np.allclose(brake(slow), [-0.03 * g, 0.01 * g, 0.0]) and np.allclose(slow.sent[-1], brake(slow))
     fast = _LinkSeen((now, np.array([0.3, 0.4, 0.0])))
     v = brake(fast)
-    assert np.isclose(np.hypot(v[0], v[1]), BRAKE_MAX_M_S) and np.allclose(v[:2] / BRAKE_MAX_M_S, [-0.6, -0.8])
-    just = _LinkSeen((now, np.array([BRAKE_MAX_M_S * 0.99, 0.0, 0.0])))
-    assert np.isclose(brake(just)[0], -BRAKE_MAX_M_S * 0.99)
-    assert np.allclose(brake(_LinkSeen((now - 0.4, np.array([0.1, 0.0, 0.0])))), [-0.1, 0, 0])
-    assert np.allclose(brake(_LinkSeen((now - 0.6, np.array([0.1, 0.0, 0.0])))), 0.0)
+    assert np.isclose(np.hypot(v[0], v[1]), cap) and np.allclose(v[:2] / cap, [-0.6, -0.8])
+    assert np.isclose(brake(_LinkSeen((now, np.array([cap * 0.99 / g, 0.0, 0.0]))))[0], -cap * 0.99)
+    assert np.isclose(brake(_LinkSeen((now, np.array([cap * 1.01 / g, 0.0, 0.0]))))[0], -cap)
+    assert np.allclose(brake(_LinkSeen((now - 0.4, np.array([0.05, 0.0, 0.0])))), [-0.05 * g, 0, 0])
+    assert np.allclose(brake(_LinkSeen((now - 0.6, np.array([0.05, 0.0, 0.0])))), 0.0)
     assert np.allclose(brake(_LinkSeen(None)), 0.0)
+
+
+def test_rhsc_on_an_ardusub_plans_from_the_course_not_from_a_strafing_attitude():
+    """A vectored ArduSub moving sideways to its heading is shown to RHSC as a HippoCampus
+    along its velocity (the same world velocity, all of it surge); at rest (below
+    COURSE_MIN_M_S, either side) its own attitude stands."""
+    from hippoloc.control.mavlink_loop import COURSE_MIN_M_S
+    from hippoloc.vehicle.attitude import euler_zyx, quat_from_euler, quat_to_rot
+
+    x = np.zeros(13)
+    x[3:7] = quat_from_euler(0.0, 0.0, np.pi)           # heading -x
+    x[7:10] = (0.0, -0.3, 0.05)                          # body: to its right (world +y) and down
+    x[10:13] = (0.0, 0.0, 0.4)
+    xc = course_state(x)
+    assert np.allclose(quat_to_rot(xc[3:7]) @ xc[7:10], quat_to_rot(x[3:7]) @ x[7:10])
+    roll, pitch, yaw = euler_zyx(xc[3:7])
+    assert np.isclose(yaw, np.pi / 2) and pitch < 0 and np.isclose(roll, 0.0)
+    assert np.allclose(xc[8:13], 0.0) and np.isclose(xc[7], np.linalg.norm(x[7:10]))
+    for speed, same in ((COURSE_MIN_M_S * 0.9, True), (COURSE_MIN_M_S * 1.1, False)):
+        x[7:10] = (0.0, -speed, 0.0)
+        assert np.array_equal(course_state(x), x) == same

@@ -113,26 +113,43 @@ def find_shift(ds, settings: TdoaSettings, c: float, model: TdoaModel, cycles: i
             if shift is not None:
                 return shift
     if too_few:
-        raise HippolocError("too few good TDOAs at the start of the recording to tell which "
-                            "beacon sends first; give audio.first_beacon in the manifest or "
-                            "--start-near X Y" + burst_hint(ds, settings, ex.stats), ds.audio.path)
+        st = ex.stats
+        good = st.tdoas - st.poor - st.outliers
+        # the stage that failed is the arrivals: say what it saw, and only then what to give
+        raise HippolocError(f"too few good TDOAs in the first {max_cycles} schedule cycles to tell "
+                            f"which beacon sends first ({good} of {st.tdoas} good)"
+                            + (burst_hint(ds, settings, st, ex.burst_match) or
+                               " (a wrong schedule, or a recording without the bursts?)")
+                            + "; or give audio.first_beacon in the manifest"
+                            + ("" if near is not None else " or --start-near X Y"), ds.audio.path)
     raise HippolocError("cannot tell from the recording which beacon sends first (the beacon "
                         "layout looks the same from the receiver under another assignment); "
                         "give audio.first_beacon in the manifest, or where the receiver starts "
                         "with --start-near X Y", ds.audio.path)
 
 
-def burst_hint(ds, settings: TdoaSettings, stats) -> str:
-    """What to add to an error when the known-burst mode found (almost) nothing: the burst it
-    looks for is probably not the one the beacons send."""
+def burst_hint(ds, settings: TdoaSettings, stats, match: float | None = None) -> str:
+    """What to add to an error when the known-burst mode found (almost) nothing, by what the
+    recording shows: ``match`` (bursts.burst_match on its first seconds) says whether the
+    configured burst is in it at all. Where it stands out, the burst is the beacons' and the
+    arrivals are what failed; where it does not, the burst is probably not the one sent."""
+    from .bursts import BURST_MATCH_MIN
+
     if settings.mode != "known" or stats.tdoas == 0 or stats.poor < 0.8 * stats.tdoas:
         return ""
     sched = ds.tank.acoustic.schedule
     what = (f"burst_file {sched.burst_file.name}" if sched.burst_file is not None
             else f"the '{sched.burst}' design with burst_seed {sched.burst_seed}")
-    return (f" ({stats.poor} of {stats.tdoas} TDOAs too poor: the recording does not seem to hold "
-            f"the burst configured, {what}; give the beacons' own burst as "
-            "acoustic.schedule.burst_file, or use --tdoa-mode xcorr)")
+    poor = f"{stats.poor} of {stats.tdoas} TDOAs too poor"
+    if match is not None and np.isfinite(match) and match >= BURST_MATCH_MIN:
+        return (f" ({poor} in the arrival stage, though the configured burst, {what}, is in the "
+                f"recording: match {match:.2f}, at least {BURST_MATCH_MIN}; its arrivals are "
+                "smeared (a reverberant room, an echo not modelled): try --surface-echo off, "
+                "or --tdoa-mode xcorr)")
+    seen = f"match {match:.2f}, below {BURST_MATCH_MIN}" if match is not None and np.isfinite(match) else "not checked"
+    return (f" ({poor}: the configured burst, {what}, does not stand out of the recording "
+            f"({seen}); give the beacons' own burst as acoustic.schedule.burst_file, or use "
+            "--tdoa-mode xcorr)")
 
 
 def surface_echo(beacons_m: np.ndarray, c: float, position_of):

@@ -98,6 +98,41 @@ class ExtractorStats:
     tdoas: int = 0
     poor: int = 0
     outliers: int = 0
+    # which direct-path detector ran (known mode: once, from the burst; xcorr: per batch, from
+    # the pairs' spectrum) and the evidence: the largest side peak of the correlation's shape
+    detector: str = ""
+    side_peak: float | None = None
+    envelope_batches: int = 0
+    raw_batches: int = 0
+
+
+# The direct path is the earliest local maximum above peak_fraction of the strongest. On the raw
+# correlation that rule holds only where the correlation's own shape (the burst's
+# autocorrelation) has no side peak near that share: a thesis burst's first carrier cycle sat at
+# 0.501 of the main peak, so the rule took it (94 us, 14 cm early) while a bandwidth threshold
+# (0.35 of the centre) said "wide-band". The envelope has no cycle peaks and works for any burst;
+# the raw correlation (half the cost) is kept for shapes whose every side peak is below this
+# share of the fraction, a margin that noise and a room's echoes do not cross.
+RAW_SIDE_PEAK_MARGIN = 0.7
+
+
+def side_peak_ratio(power: np.ndarray, win: int) -> float:
+    """The largest positive local maximum of the autocorrelation of a signal with half-spectrum
+    power ``power`` (length win // 2 + 1) outside its main lobe, as a share of the main peak;
+    1.0 for a shape with no main lobe at all (no zero crossing)."""
+    ac = scipy.fft.irfft(np.asarray(power, np.float64), win)
+    if not ac[0] > 0:
+        return 1.0
+    half = ac[: win // 2] / ac[0]
+    below = np.flatnonzero(half <= 0.0)
+    if not below.size:
+        return 1.0
+    seg = half[below[0]:]
+    if seg.size < 3:
+        return 0.0
+    mid = seg[1:-1]
+    peaks = mid[(mid >= seg[:-2]) & (mid >= seg[2:]) & (mid > 0)]
+    return float(peaks.max()) if peaks.size else 0.0
 
 
 def fft_size(n: int) -> int:
@@ -311,11 +346,14 @@ class TdoaExtractor:
         f = np.fft.rfftfreq(self.win, 1 / self.fs)
         self.carrier_hz = float((f * power).sum() / power.sum())
         bandwidth = float(np.sqrt(((f - self.carrier_hz) ** 2 * power).sum() / power.sum()))
-        # A narrow-band burst's correlation has carrier-period peaks of nearly equal height:
-        # its direct path must be found on the envelope. A wide-band burst's peak is sharp,
-        # and the real matched filter output (half the cost) suffices.
-        self.narrowband = bandwidth < 0.35 * self.carrier_hz
+        # The detector from the burst's own autocorrelation (RAW_SIDE_PEAK_MARGIN): a burst
+        # whose correlation has carrier-cycle peaks near the direct-path share is searched on
+        # the envelope; one with a sharp peak on the real matched filter output (half the cost)
+        side = side_peak_ratio(power, self.win)
+        self.narrowband = side >= RAW_SIDE_PEAK_MARGIN * self.s.peak_fraction
         self.bandwidth_hz = bandwidth
+        self.stats.side_peak = side
+        self.stats.detector = "envelope" if self.narrowband else "raw"
 
     def beacon_of(self, slot: int) -> int:
         return (slot + self.shift) % self.n
@@ -681,6 +719,10 @@ class TdoaExtractor:
             allowed[r] = (lags >= lo) & (lags <= hi)
             info.append((i, j, spacing))
         narrow = self._narrowband_cross(cross)
+        if narrow:
+            self.stats.envelope_batches += 1
+        else:
+            self.stats.raw_batches += 1
         if narrow and s.direct_path:
             picks, heights = self._envelope_peaks_rows(cross, slab, L, allowed, narrow)
         else:
@@ -697,18 +739,20 @@ class TdoaExtractor:
                 yield m
 
     def _narrowband_cross(self, cross: np.ndarray) -> float:
-        """The carrier (Hz) when the pairs' common spectrum is narrow-band (RMS bandwidth below
-        0.35 of its centre, as the thesis' JONSWAP burst: 2 kHz about 10 kHz), else 0. Then
-        the correlation has carrier-period peaks of nearly equal height and the direct path
-        must be found on its envelope."""
+        """The carrier (Hz, the pairs' spectral centre) when the correlation's shape, from the
+        pairs' mean spectrum, has side peaks near the direct-path share (side_peak_ratio,
+        RAW_SIDE_PEAK_MARGIN): its direct path is then found on the envelope; else 0."""
         power = np.abs(cross).mean(axis=0) * self.band
         total = float(power.sum())
         if total <= 0:
             return 0.0
         f = np.fft.rfftfreq(self.win, 1 / self.fs)
         centre = float((f * power).sum() / total)
-        width = float(np.sqrt(((f - centre) ** 2 * power).sum() / total))
-        return centre if width < 0.35 * centre else 0.0
+        side = side_peak_ratio(power, self.win)
+        self.stats.side_peak = side
+        narrow = side >= RAW_SIDE_PEAK_MARGIN * self.s.peak_fraction
+        self.stats.detector = "envelope" if narrow else "raw"
+        return max(centre, 1.0) if narrow else 0.0
 
     def _envelope_peaks_rows(self, cross, slab, L, allowed, carrier_hz):
         """Direct path of narrow-band correlations: the earliest envelope peak above

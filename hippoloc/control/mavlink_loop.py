@@ -45,6 +45,28 @@ from .paths import WaypointPath
 # 0.08 m; ArduSub velocity at 2 / 4 / 8 steps: 0.30 / 0.09 / 0.04 m.
 LEAD_STEPS_PX4 = 4
 LEAD_STEPS_ARDUSUB = 8
+COURSE_MIN_M_S = 0.05    # below this the course is noise: the vehicle's own attitude stands
+
+
+def course_state(x: np.ndarray) -> np.ndarray:
+    """The state RHSC plans from on an ArduSub: a vectored ArduSub strafes, RHSC's model (a
+    HippoCampus) cannot, so a state with the vehicle's own yaw and a sideways body velocity
+    is one the model never reaches, and its plan from there turned the wrong way at a corner
+    (SITL, tank-loop's second corner: -y commanded for a +y leg, out of the box in 3 s). The
+    vehicle is shown to RHSC as it moves: body x along its velocity (pitch from the vertical
+    part, no roll), the whole speed as surge, no rotation."""
+    from ..vehicle.attitude import quat_from_euler
+
+    v = quat_to_rot(x[3:7]) @ x[7:10]
+    speed = float(np.linalg.norm(v))
+    if np.hypot(v[0], v[1]) < COURSE_MIN_M_S:
+        return x
+    xc = x.copy()
+    # NED (z down): a positive pitch points the nose up, a climb is a negative vz
+    xc[3:7] = quat_from_euler(0.0, float(np.arctan2(-v[2], np.hypot(v[0], v[1]))), float(np.arctan2(v[1], v[0])))
+    xc[7:10] = (speed, 0.0, 0.0)
+    xc[10:13] = 0.0
+    return xc
 
 
 @dataclass
@@ -68,7 +90,9 @@ BRAKE_S = 1.5
 # The brake is active: ArduSub's GUIDED velocity loop, given zero, took the last 0.06 m/s off
 # only as slowly as drag does (SITL: 0.062 -> 0.052 m/s in 1.2 s, its EKF's velocity tracking
 # the truth within 0.02 m/s meanwhile), so the setpoint opposes the EKF's dead-reckoned velocity
-# with this gain, at most BRAKE_MAX_M_S.
+# with this gain, at most BRAKE_MAX_M_S. SITL, below 0.05 m/s for good after the loss: gain 0
+# 2.8-3.2 s; gain 1 0.9 / 1.8 / 2.5 s (EM seeds 0-2), 1.5 s (acoustic); gain 2 0.9 s on seed 2
+# but 4.3 s on seed 4, where it overshot (0.05 m/s at 1 s, 0.11 m/s backwards at 1.5 s).
 BRAKE_GAIN = 1.0
 BRAKE_MAX_M_S = 0.15
 TRUTH = "the simulator's truth (SIM_STATE)"
@@ -330,6 +354,8 @@ def follow_over_mavlink(path: WaypointPath, model, link, controller: str = "rhsc
     def step(t, xm, x):
         if path.finished(xm[:3], path.next_segment(xm[:3], ctrl.segment)):   # as the follower knows it
             return True
+        if not px4:
+            xm = course_state(xm)
         ctrl.control(xm)
         if controller == "rhsc":
             ahead = ctrl.predict(xm, ctrl.plan)[LEAD_STEPS_PX4 if px4 else LEAD_STEPS_ARDUSUB]
