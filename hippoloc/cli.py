@@ -70,6 +70,10 @@ def _link_options(p, allow_help: str = "allow commanding over a network link wit
     p.add_argument("--wait", type=float, default=10.0, help=f"seconds to wait for {wait_for} (default 10)")
 
 
+RECOMMENDED_BURST_S = 0.03      # docs/acoustic.md: the wide-band burst, 30 ms in a 75 ms slot
+RECOMMENDED_BURST_SEED = 7      # hippoloc/examples/tank.toml's burst_seed
+
+
 def _parser() -> argparse.ArgumentParser:
     fmt = argparse.RawDescriptionHelpFormatter
     p = _OneLineParser(
@@ -144,8 +148,12 @@ def _parser() -> argparse.ArgumentParser:
                         epilog=EXAMPLES["burst"], formatter_class=fmt)
     bu.add_argument("--design", choices=("thesis", "wideband"), help="one design (default: both)")
     bu.add_argument("--fs", type=float, default=117e3, help="sample rate in Hz (default 117000)")
-    bu.add_argument("--duration", type=float, default=0.06, help="burst length in s (default 0.06)")
-    bu.add_argument("--seed", type=int, default=0, help="burst seed (default 0)")
+    # the defaults are the recommended design (docs/acoustic.md, the example tank): wide-band,
+    # 30 ms in a 75 ms slot, seed 7
+    bu.add_argument("--duration", type=float, default=RECOMMENDED_BURST_S,
+                    help=f"burst length in s (default {RECOMMENDED_BURST_S:g}, the recommended design's)")
+    bu.add_argument("--seed", type=int, default=RECOMMENDED_BURST_SEED,
+                    help=f"burst seed (default {RECOMMENDED_BURST_SEED}, the example tank's)")
     bu.add_argument("--sound-speed", type=float, default=1482.0, help="m/s, for the path length (default 1482)")
     bu.add_argument("--write", metavar="WAV", help="write the burst (one --design, default wideband) as a "
                          "32-bit float WAV for programming beacons; give it back as "
@@ -610,6 +618,26 @@ def _simulate(args) -> int:
 READINGS_USED_MIN = 0.5      # below: replay warns (and --strict fails)
 
 
+def rejection_reasons(summary: dict) -> str:
+    """Where the readings a replay did not use went, by the stage that rejected them (the
+    counts, not a guess at the cause)."""
+    parts = []
+    if summary.get("tdoas") is not None:
+        parts.append(f"of {summary['tdoas']} TDOAs the extractor flagged {summary.get('tdoas_poor', 0)} "
+                     f"as too poor a peak and {summary.get('tdoas_outlier', 0)} as outliers"
+                     + (f" ({summary['slots_clipped']} slots clipped, {summary['slots_silent']} silent)"
+                        if summary.get("slots_clipped") or summary.get("slots_silent") else ""))
+    elif summary.get("rejected_missing"):
+        parts.append(f"{summary['rejected_missing']} beacon readings flagged by the extractor (below the "
+                     "SNR threshold, clipped, wide or two-toned)")
+    if summary.get("rejected_gated"):
+        parts.append(f"{summary['rejected_gated']} rejected by the filter's innovation gate (they disagree "
+                     "with the estimate: a calibration or tank config that does not fit the recording)")
+    if summary.get("clipped_readings"):
+        parts.append(f"{summary['clipped_readings']} readings clipped")
+    return "; ".join(parts) if parts else "the readings were incomplete"
+
+
 def _fmt(v) -> str:
     return f"{v:.4f}" if isinstance(v, float) else str(v)
 
@@ -658,15 +686,21 @@ def _replay(args) -> int:
                         "--tdoa-mode xcorr")
     if result.estimates and summary["readings"] and not summary["readings_used"]:
         # estimates that no reading moved are the start guess: figures of nothing
-        raise HippolocError(f"none of the {summary['readings']} readings was used (all gated or "
-                            "incomplete): a wrong calibration, tank config or schedule is likely; "
-                            "nothing written", ds.manifest_path)
+        raise HippolocError(f"none of the {summary['readings']} readings was used "
+                            f"({rejection_reasons(summary)}); nothing written", ds.manifest_path)
     # no estimates with outputs asked for is an error (below), one line: no warning before it
     fails = not result.estimates and (args.out or args.plot)
     if summary["readings"] and summary["readings_used_fraction"] < READINGS_USED_MIN and not fails:
         warnings.append(f"only {summary['readings_used']} of {summary['readings']} readings used "
-                        f"({100 * summary['readings_used_fraction']:.0f} %): the rest were gated or "
-                        "incomplete; a wrong calibration, tank config or schedule is likely")
+                        f"({100 * summary['readings_used_fraction']:.0f} %): {rejection_reasons(summary)}")
+    closures = summary.get("clock_closures", 0)
+    if closures and summary.get("clock_closures_implausible", 0) > 0.2 * closures:
+        from .acoustic.tdoa import MAX_DRIFT_PPM
+
+        warnings.append(f"{ds.audio.path}: the clock-drift tracker refused "
+                        f"{summary['clock_closures_implausible']} of {closures} schedule cycles as a "
+                        f"drift beyond +-{MAX_DRIFT_PPM:g} ppm, which no pair of crystals has: the "
+                        "TDOAs are biased (reverberation, a reflection taken for the direct path)")
     if summary.get("estimates_without_truth"):
         n = summary["estimates_without_truth"]
         warnings.append(f"{ds.truth_path}: the ground truth does not cover {n} estimate(s) "
@@ -1181,8 +1215,10 @@ def _dataset_output(ds, out: Path, flag: str) -> None:
     """An output may not be a directory, nor a file of the dataset it is made from."""
     if out.is_dir():
         raise HippolocError(f"{flag}: is a directory, give a file name", out)
+    # the files the manifest and its tank config name, not every file beside them: a previous
+    # run's output in the dataset's folder is no file of the dataset, and a re-run replaces it
     inputs = {Path(p).resolve() for p in _dataset_files(ds)}
-    if out.resolve() in inputs or (out.exists() and out.resolve().parent == Path(ds.manifest_path).resolve().parent):
+    if out.resolve() in inputs:
         raise HippolocError(f"{flag}: would overwrite a file of the dataset itself", out)
 
 
@@ -1194,6 +1230,9 @@ def _dataset_files(ds):
         files.append(ds.iq.path)
     if ds.audio is not None:
         files.append(ds.audio.path)
+    acoustic = getattr(ds.tank, "acoustic", None)
+    if acoustic is not None and acoustic.schedule.burst_file is not None:
+        files.append(acoustic.schedule.burst_file)
     return [f for f in files if f is not None]
 
 

@@ -246,6 +246,9 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
                     "first_beacon": sched.order[ex.shift % len(sched.order)],
                     "slot_period_s": ex.period,
                     "clock_drift_ppm": (ex.period / sched.slot_s - 1) * 1e6,
+                    # cycle closures the drift tracker took, and those it refused as a drift
+                    # beyond MAX_DRIFT_PPM (biased TDOAs, not a clock)
+                    "clock_closures": st.closures, "clock_closures_implausible": st.closures_implausible,
                     "sound_speed_m_per_s": acoustic["sound_speed_m_per_s"]}
         if ex.burst_match is not None:
             acoustic["burst_match"] = ex.burst_match

@@ -5,6 +5,7 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from hippoloc.cli import main
@@ -177,6 +178,17 @@ def test_outputs_never_destroy_inputs(dataset_copy, tmp_path, capsys):
     assert {p.name: p.read_bytes() for p in dataset_copy.iterdir() if p.is_file()} == before
 
 
+def test_a_replay_into_its_datasets_folder_can_be_run_again(dataset_copy, capsys):
+    """Issue 19: `replay DIR --out DIR/est.csv` worked once, then refused ("would overwrite a
+    file of the dataset itself"): a previous run's output is no file of the dataset. The
+    dataset's own files stay refused (test_outputs_never_destroy_inputs)."""
+    out = dataset_copy / "est.csv"
+    assert main(["replay", str(dataset_copy), "--out", str(out)]) == 0
+    first = out.read_bytes()
+    assert main(["replay", str(dataset_copy), "--out", str(out)]) == 0
+    assert out.read_bytes() == first and "error" not in capsys.readouterr().err
+
+
 def test_absurd_numbers_are_refused_before_any_work(dataset_copy, example_tank, tmp_path, capsys):
     """Issue 12: NaN, inf and absurd numbers on the command line passed and failed later (or
     hung: `--resolution 1e-9` built 1e18 grid points, `--live --duration nan` never stopped)."""
@@ -260,3 +272,17 @@ def test_an_empty_directory_never_becomes_a_file_and_a_full_disk_is_one_line(tmp
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "No space left on device" in err[0]
     assert out.read_text() == "previous\n" and [p.name for p in tmp_path.iterdir() if p.name.endswith(".tmp")] == []
+
+
+def test_the_default_burst_is_the_recommended_one(tmp_path, example_tank):
+    """Issue 19: `hippoloc burst --write burst.wav` wrote a 60 ms burst of seed 0 while the docs
+    and the example tank recommend 30 ms of seed 7: the default is now the example tank's."""
+    from hippoloc.acoustic.bursts import load_burst_file, make_burst
+    from hippoloc.config import load_tank_config
+
+    out = tmp_path / "burst.wav"
+    assert main(["burst", "--write", str(out)]) == 0
+    sched = load_tank_config(example_tank).acoustic.schedule
+    want = make_burst(sched.burst, 117e3, sched.burst_duration_s, sched.burst_seed)
+    got = load_burst_file(out, 117e3)
+    assert got.size == want.size and np.corrcoef(got, want)[0, 1] > 0.999

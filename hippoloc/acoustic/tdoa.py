@@ -104,6 +104,16 @@ class ExtractorStats:
     side_peak: float | None = None
     envelope_batches: int = 0
     raw_batches: int = 0
+    closures: int = 0              # cycle closures the slot-period tracker took
+    closures_implausible: int = 0  # ... and those it refused: a drift no pair of clocks has
+
+
+# The beacons' and the receiver's clocks are crystals, each within +-100 ppm of nominal: their
+# relative drift is within +-200 ppm. A cycle closure implying more than this is not a drift
+# but biased TDOAs (a reflection taken for the direct path, a wrong schedule): the tracker
+# refuses it rather than follow it (it ran to -8020 ppm in a reverberant room), and keeps the
+# tracked period within the bound.
+MAX_DRIFT_PPM = 200.0
 
 
 # The direct path is the earliest local maximum above peak_fraction of the strongest. On the raw
@@ -816,8 +826,13 @@ class TdoaExtractor:
                     self._recent.clear()
                     return
                 closure -= (r1 - r0) / self.c
-            self.period += self.s.drift_gain * closure / self.n
             self._recent.clear()
+            self.stats.closures += 1
+            # closure / n is this cycle's estimate of the period's error
+            if abs(self.period + closure / self.n - self.T) > MAX_DRIFT_PPM * 1e-6 * self.T:
+                self.stats.closures_implausible += 1
+                return
+            self.period += self.s.drift_gain * closure / self.n
 
     def _confidence(self, m: TdoaMeasurement) -> None:
         """The thesis' confidence interval: a TDOA far from what the recent TDOAs of its pair

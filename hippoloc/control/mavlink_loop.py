@@ -392,6 +392,10 @@ def follow_over_mavlink(path: WaypointPath, model, link, controller: str = "rhsc
                        "localization_rms_m": (float(np.sqrt(np.mean(np.sum((seen_m - true_m) ** 2, 1))))
                                               if run.against == TRUTH else None),
                        "reached_end": bool(path.finished(true_m[-1], path.next_segment(true_m[-1], ctrl.segment))),
+                       # how far the truth was short of the end when the loop stopped (the
+                       # follower ends on its estimate: short by up to the localization's error)
+                       "end_shortfall_m": float(max(0.0, path.segment(path.segments - 1)[2]
+                                                    - path.along(true_m[-1], path.segments - 1))),
                        "duration_s": float(run.t_s[-1]), "holds": len(run.holds),
                        "controller": controller, "autopilot": link.autopilot, "localization": localization,
                        "errors_against": run.against, "ended_by": run.ended_by or "done"}

@@ -75,7 +75,10 @@ def burst_family(kind: str, fs: float, duration_s: float, rng, **kw) -> np.ndarr
         x = scipy.signal.chirp(t, kw.get("f0", 5e3), duration_s, kw.get("f1", 30e3), method="linear")
         x *= scipy.signal.windows.tukey(n, 0.05)
     elif kind == "mls":
-        chips = scipy.signal.max_len_seq(kw.get("order", 9), seed=rng.integers(0, 2, kw.get("order", 9)))[0]
+        order = kw.get("order", 9)
+        state = rng.integers(0, 2, order)
+        state[0] = 1                                   # a register of zeros stays zero
+        chips = scipy.signal.max_len_seq(order, state=state)[0]
         chip_hz, carrier = kw.get("chip_hz", 10e3), kw.get("carrier_hz", 20e3)
         idx = np.minimum((t * chip_hz).astype(int) % chips.size, chips.size - 1)
         x = (2.0 * chips[idx] - 1.0) * np.cos(2 * np.pi * carrier * t)
