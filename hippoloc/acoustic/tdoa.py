@@ -52,6 +52,10 @@ class TdoaSettings:
     mode: str = "known"
     phat: bool = False
     direct_path: bool = True
+    # xcorr: the earliest peak above peak_fraction instead of the highest. On pyroomacoustics
+    # rooms (studies/room_family.py) the highest was far better in every reverberant member
+    # (walls 0.24: 0.58 cm against 55 cm; walls 0.58: 8.3 against 189 cm)
+    xcorr_direct_path: bool = False
     clock_tolerance_s: float = 2e-4       # added to d_ij / c in the lag search
     margin_s: float = 5e-4                # window guard beyond the largest delay spread
     min_quality: float = 0.15             # below: the TDOA is flagged poor and not used (xcorr)
@@ -661,17 +665,18 @@ class TdoaExtractor:
                 out[r] = (picks[i], heights[i] / (self.burst_norm * np.sqrt(energy[r])))
         return out
 
-    def _peaks_rows(self, V: np.ndarray, allowed: np.ndarray | None = None):
+    def _peaks_rows(self, V: np.ndarray, allowed: np.ndarray | None = None, earliest: bool | None = None):
         """Row-wise ``_peak``: sub-sample position and height of the chosen peak of each row
-        (the highest, or with ``direct_path`` the earliest local maximum above the share of
-        the highest within the largest delay spread before it); ``allowed`` masks lags."""
+        (the highest, or with ``earliest`` (default: ``direct_path``) the earliest local
+        maximum above the share of the highest within the largest delay spread before it);
+        ``allowed`` masks lags."""
         s = self.s
         W = V if allowed is None else np.where(allowed, V, -np.inf)
         top = np.argmax(W, axis=1)
         n_rows, n = W.shape
         rows = np.arange(n_rows)
         pick = top.copy()
-        if s.direct_path:
+        if s.direct_path if earliest is None else earliest:
             frac = s.known_peak_fraction if s.mode == "known" else s.peak_fraction
             thresh = frac * W[rows, top]
             mid = W[:, 1:-1]
@@ -733,10 +738,14 @@ class TdoaExtractor:
             self.stats.envelope_batches += 1
         else:
             self.stats.raw_batches += 1
-        if narrow and s.direct_path:
-            picks, heights = self._envelope_peaks_rows(cross, slab, L, allowed, narrow)
+        # the earliest peak is the direct path of a matched filter, not of a cross-correlation
+        # of two reverberant slots, whose earliest peaks are cross terms (the direct path of
+        # one against a reflection in the other): off by default (xcorr_direct_path)
+        earliest = s.direct_path and s.xcorr_direct_path
+        if narrow:
+            picks, heights = self._envelope_peaks_rows(cross, slab, L, allowed, narrow, earliest)
         else:
-            picks, heights = self._peaks_rows(slab, allowed)
+            picks, heights = self._peaks_rows(slab, allowed, earliest)
         for r, (a, b) in enumerate(pairs):
             i, j, spacing = info[r]
             if picks[r] is None:
@@ -764,7 +773,7 @@ class TdoaExtractor:
         self.stats.detector = "envelope" if narrow else "raw"
         return max(centre, 1.0) if narrow else 0.0
 
-    def _envelope_peaks_rows(self, cross, slab, L, allowed, carrier_hz):
+    def _envelope_peaks_rows(self, cross, slab, L, allowed, carrier_hz, earliest: bool = True):
         """Direct path of narrow-band correlations: the earliest envelope peak above
         ``peak_fraction`` of the highest (within the delay spread before it), then the carrier
         peak of the correlation nearest to it for the fine lag."""
@@ -772,7 +781,7 @@ class TdoaExtractor:
         zs = np.concatenate([z[:, -L:], z[:, :L + 1]], axis=1)
         env = np.abs(zs)
         # the envelope's pick, as _peaks_rows does it on the envelope
-        env_pick, _ = self._peaks_rows(env, allowed)
+        env_pick, _ = self._peaks_rows(env, allowed, earliest)
         half = max(2, int(round(0.5 * self.fs / carrier_hz)))
         picks, heights = [], []
         for r, pe in enumerate(env_pick):

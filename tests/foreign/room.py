@@ -249,3 +249,47 @@ sigma_m = 0.01
 dimensions = 2
 plane_depth_m = {room.depth_m()}
 """)
+
+
+BURST_KINDS = ("jonswap", "thesis", "chirp", "mls", "wideband")
+
+
+def family_member(seed: int) -> dict:
+    """One member of the test family (issue 19), drawn from ``seed``: a burst design (JONSWAP-
+    like sums of sinusoids of relative width 0.2-0.6, hippoloc's thesis design of any seed,
+    linear chirps, MLS-BPSK, hippoloc's wide-band design), a room (anechoic or walls 0.1-0.95,
+    surface -0.7 to -0.98, tanks from 2 x 1 x 1 to 10 x 5 x 3 m), SNR 10-30 dB, drift -50..+50
+    ppm, speed 0-0.3 m/s. The recording starts mid-slot (make_room_recording)."""
+    rng = np.random.default_rng(10_000 + seed)
+    kind = BURST_KINDS[seed % len(BURST_KINDS)]
+    L = float(rng.uniform(2.0, 10.0))
+    size = (round(L, 2), round(float(rng.uniform(1.0, min(5.0, L))), 2), round(float(rng.uniform(1.0, 3.0)), 2))
+    walls = None if rng.random() < 0.2 else round(float(rng.uniform(0.1, 0.95)), 2)
+    room = Room(size_m=size, walls=walls, surface=round(float(rng.uniform(-0.98, -0.7)), 2),
+                max_order=12 if max(size) < 5 else 8)
+    spec = {"kind": kind}
+    if kind == "jonswap":
+        spec["width"] = round(float(rng.uniform(0.2, 0.6)), 2)
+    elif kind == "chirp":
+        f0 = float(rng.uniform(3e3, 10e3))
+        spec.update(f0=f0, f1=float(rng.uniform(f0 + 5e3, 40e3)))
+    elif kind == "mls":
+        spec.update(chip_hz=float(rng.uniform(4e3, 15e3)), carrier_hz=float(rng.uniform(15e3, 30e3)))
+    elif kind in ("thesis", "wideband"):
+        spec["seed"] = int(rng.integers(0, 1000))
+    return {"seed": seed, "room": room, "burst": spec, "snr_db": round(float(rng.uniform(10, 30)), 1),
+            "drift_ppm": round(float(rng.uniform(-50, 50)), 1), "speed": round(float(rng.uniform(0.0, 0.3)), 3),
+            "burst_s": 0.075 if kind != "wideband" else 0.03}
+
+
+def member_burst(member: dict, fs: int = 117000) -> np.ndarray:
+    """The member's burst; hippoloc's own designs (thesis, wideband) from hippoloc itself, as a
+    user of them would make them, the others from this module."""
+    spec = dict(member["burst"])
+    kind = spec.pop("kind")
+    if kind in ("thesis", "wideband"):
+        from hippoloc.acoustic.bursts import make_burst
+
+        b = make_burst(kind, fs, member["burst_s"], spec["seed"])
+        return b / np.sqrt(np.mean(b ** 2))
+    return burst_family(kind, fs, member["burst_s"], np.random.default_rng(member["seed"]), **spec)

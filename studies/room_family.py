@@ -1,0 +1,124 @@
+"""The acoustic chain on a family of pyroomacoustics recordings (tests/foreign/room.py, issue
+19): bursts of five families, rooms from anechoic to walls 0.95, tanks 2 x 1 x 1 to 10 x 5 x 3
+m, SNR 10-30 dB, drift -50..+50 ppm, speeds 0-0.3 m/s, recordings starting mid-slot. Per
+member and chain: RMSE, p95, 2-sigma coverage, share of estimates outside the tank, the drift
+reported against the truth, or the one-line error. On Dask (hippoloc/explore/campaigns.py).
+
+Chains: `baseline` (xcorr, the highest correlation peak, the schedule known: first beacon and
+start given), `xcorr` (blind: schedule searched, direct-path detector), `known` (the beacons'
+burst given as its file), each with the defaults otherwise; `--process-model` for all.
+
+Run:  python studies/room_family.py [--members 40] [--duration 8] [--scheduler tcp://HOST:8786]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))
+
+CHAINS = ("baseline", "xcorr", "known")
+
+
+def one_member(task):
+    """(member seed, duration, process) -> rows (one per chain)."""
+    import dataclasses
+
+    from foreign.room import family_member, make_room_recording, member_burst
+    from hippoloc.acoustic.tdoa import TdoaSettings
+    from hippoloc.dataset import load_dataset
+    from hippoloc.replay import replay, summarize
+
+    seed, duration, process = task
+    m = family_member(seed)
+    room = m["room"]
+    rows = []
+    with tempfile.TemporaryDirectory() as d:
+        info = make_room_recording(Path(d), room, member_burst(m), duration_s=duration, snr_db=m["snr_db"],
+                                   drift_ppm=m["drift_ppm"], speed=m["speed"], seed=seed)
+        ds = load_dataset(Path(d))
+        start = (0.3 * room.size_m[0], 0.3 * room.size_m[1])
+        for chain in CHAINS:
+            kw = {"process": process} if process else {}
+            dsc = ds
+            if chain == "baseline":
+                kw["tdoa_settings"] = TdoaSettings(mode="xcorr", direct_path=False)
+                dsc = dataclasses.replace(ds, audio=dataclasses.replace(
+                    ds.audio, first_beacon=info["first_beacon"], schedule_start_s=info["schedule_start_s"]))
+            elif chain == "xcorr":
+                kw["tdoa_settings"] = TdoaSettings(mode="xcorr")
+            try:
+                r = replay(dsc, start_near=start, **kw)
+                s = summarize(r, ds.truth())
+                _, x, _ = r.arrays()
+                size = np.asarray(room.size_m[:2])
+                outside = float(np.mean(np.any((x[:, :2] < 0) | (x[:, :2] > size), axis=1)))
+                rows.append({"member": seed, "chain": chain, "rmse_m": s.get("rmse_m"), "p95_m": s.get("p95_m"),
+                             "within_2sigma": s.get("within_2sigma"), "outside": outside,
+                             "drift_error_ppm": r.acoustic["clock_drift_ppm"] - m["drift_ppm"],
+                             "detector": r.acoustic.get("detector"), "error": None})
+            except Exception as exc:                 # a study reports what failed and goes on
+                rows.append({"member": seed, "chain": chain, "rmse_m": None, "p95_m": None,
+                             "within_2sigma": None, "outside": None, "drift_error_ppm": None,
+                             "detector": None, "error": str(exc).splitlines()[0][-160:]})
+    return m, rows
+
+
+def describe(m: dict) -> str:
+    b = m["burst"]
+    burst = b["kind"] + (f" {b['width']}" if "width" in b else "")
+    room = "anechoic" if m["room"].walls is None else f"walls {m['room'].walls}"
+    size = "x".join(f"{v:g}" for v in m["room"].size_m)
+    return f"{burst:<12} {room:<11} {size:<16} {m['snr_db']:4.0f} dB {m['drift_ppm']:+5.0f} ppm {m['speed']:.2f} m/s"
+
+
+def main():
+    from hippoloc.explore.campaigns import run_campaign
+
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--members", type=int, default=40)
+    ap.add_argument("--first", type=int, default=0, help="the first member's seed")
+    ap.add_argument("--duration", type=float, default=8.0)
+    ap.add_argument("--process-model", choices=("random-walk", "constant-velocity"), default=None,
+                    help="the filter's process model (default: replay's default)")
+    ap.add_argument("--scheduler", help="a Dask scheduler address (default: a LocalCluster)")
+    a = ap.parse_args()
+    process = a.process_model.replace("-", "_") if a.process_model else None
+    tasks = [(s, a.duration, process) for s in range(a.first, a.first + a.members)]
+    results = run_campaign(one_member, tasks, a.scheduler)
+    cm = lambda v: "   -   " if v is None else f"{100 * v:7.2f}"  # noqa: E731
+    print(f"{'member':>6} {'burst':<12} {'room':<11} {'tank':<16} {'SNR':>7} {'drift':>9} {'speed':>8} | "
+          + " | ".join(f"{c + ' RMSE/p95 cm':>22}" for c in CHAINS))
+    worse, exit2 = [], []
+    for m, rows in sorted(results, key=lambda r: r[0]["seed"]):
+        by = {r["chain"]: r for r in rows}
+        cells = []
+        for c in CHAINS:
+            r = by[c]
+            cells.append(f"{'exit 2':>22}" if r["error"] else f"{cm(r['rmse_m'])} {cm(r['p95_m'])} {r['within_2sigma']:5.2f}")
+        print(f"{m['seed']:6d} {describe(m)} | " + " | ".join(cells))
+        base = by["baseline"]
+        for c in ("xcorr", "known"):
+            r = by[c]
+            if r["error"] and not base["error"]:
+                exit2.append((m["seed"], c, r["error"]))
+            elif not r["error"] and not base["error"] and r["rmse_m"] > 1.1 * base["rmse_m"]:
+                worse.append((m["seed"], c, r["rmse_m"], base["rmse_m"]))
+    print(f"(columns: RMSE, p95 in cm, 2-sigma coverage; {a.duration:g} s each; members {a.first}.."
+          f"{a.first + a.members - 1}; process model {process or 'default'})")
+    print(f"worse than the baseline by more than 10 %: {len(worse)}; exit 2 where the baseline gave positions: {len(exit2)}")
+    for w in worse:
+        print(f"  member {w[0]} {w[1]}: {100 * w[2]:.2f} cm against {100 * w[3]:.2f} cm")
+    for e in exit2:
+        print(f"  member {e[0]} {e[1]}: {e[2]}")
+
+
+if __name__ == "__main__":
+    main()
