@@ -176,9 +176,11 @@ def _parser() -> argparse.ArgumentParser:
     rp.add_argument("--process-noise", type=float, default=None,
                     help="random-walk intensity q in m^2/s (default 0.01 with EM data alone, ~0.2 m/s "
                          "at 5 Hz; 3e-3 with acoustic data)")
-    rp.add_argument("--process-model", choices=("random-walk", "constant-velocity"), default="random-walk",
-                    help="the EKF's motion model (default random-walk, the thesis'); constant-velocity "
-                         "also estimates the velocity, --process-noise is then in m^2/s^3 (default 0.01)")
+    rp.add_argument("--process-model", choices=("random-walk", "constant-velocity"), default=None,
+                    help="the EKF's motion model (default: constant-velocity for an acoustic recording, "
+                         "whose 2-sigma coverage the thesis' random walk leaves at 0.4-0.6; random-walk "
+                         "otherwise and with --smooth); constant-velocity also estimates the velocity, "
+                         "--process-noise is then in m^2/s^3 (default 0.01)")
     rp.add_argument("--tdoa-mode", choices=("known", "xcorr"), default="known",
                     help="acoustic: matched filter with the known burst (default) or the thesis' "
                          "cross-correlation of consecutive slots")
@@ -618,6 +620,20 @@ def _simulate(args) -> int:
 READINGS_USED_MIN = 0.5      # below: replay warns (and --strict fails)
 
 
+def drift_bound_note(summary: dict) -> str:
+    """One clause when the clock-drift tracker spent more than a fifth of its cycles at its
+    bound or refusing closures: the drift it would follow is one no pair of crystals has."""
+    from .acoustic.tdoa import MAX_DRIFT_PPM
+
+    closures = summary.get("clock_closures", 0)
+    bad = summary.get("clock_closures_implausible", 0) + summary.get("clock_closures_at_bound", 0)
+    if not closures or bad <= 0.2 * closures:
+        return ""
+    return (f"the clock-drift tracker was at its +-{MAX_DRIFT_PPM:g} ppm bound or refused the cycle in "
+            f"{bad} of {closures} schedule cycles: a drift no pair of crystals has, so the TDOAs are "
+            "biased (reverberation, a reflection taken for the direct path) or the slot length is wrong")
+
+
 def rejection_reasons(summary: dict) -> str:
     """Where the readings a replay did not use went, by the stage that rejected them (the
     counts, not a guess at the cause)."""
@@ -658,7 +674,7 @@ def _replay(args) -> int:
     from .acoustic.tdoa import TdoaSettings
 
     tdoa = TdoaSettings(mode=args.tdoa_mode, phat=args.phat, direct_path=not args.no_direct_path)
-    process = _process_model(args)
+    process = _process_model(args, audio=ds.audio is not None)
     if args.smooth:
         from .replay import check_smoothable
 
@@ -672,8 +688,8 @@ def _replay(args) -> int:
         from .replay import smoothed
 
         result = smoothed(result)
-    summary = {"dataset": ds.name, "method": args.method, "smoothed": bool(args.smooth),
-               **summarize(result, truth)}
+    summary = {"dataset": ds.name, "method": args.method, "process_model": process.replace("_", "-"),
+               "smoothed": bool(args.smooth), **summarize(result, truth)}
     if args.smooth and "rmse_m" in filtered:
         summary["filter_rmse_m"] = filtered["rmse_m"]
     from .acoustic.bursts import BURST_MATCH_MIN
@@ -693,14 +709,9 @@ def _replay(args) -> int:
     if summary["readings"] and summary["readings_used_fraction"] < READINGS_USED_MIN and not fails:
         warnings.append(f"only {summary['readings_used']} of {summary['readings']} readings used "
                         f"({100 * summary['readings_used_fraction']:.0f} %): {rejection_reasons(summary)}")
-    closures = summary.get("clock_closures", 0)
-    if closures and summary.get("clock_closures_implausible", 0) > 0.2 * closures:
-        from .acoustic.tdoa import MAX_DRIFT_PPM
-
-        warnings.append(f"{ds.audio.path}: the clock-drift tracker refused "
-                        f"{summary['clock_closures_implausible']} of {closures} schedule cycles as a "
-                        f"drift beyond +-{MAX_DRIFT_PPM:g} ppm, which no pair of crystals has: the "
-                        "TDOAs are biased (reverberation, a reflection taken for the direct path)")
+    drift = drift_bound_note(summary)
+    if drift:
+        warnings.append(f"{ds.audio.path}: {drift}")
     if summary.get("estimates_without_truth"):
         n = summary["estimates_without_truth"]
         warnings.append(f"{ds.truth_path}: the ground truth does not cover {n} estimate(s) "
@@ -892,8 +903,14 @@ def _burst(args) -> int:
     return 0
 
 
-def _process_model(args) -> str:
-    """--process-model as the pipeline names it; the constant-velocity model is the EKF's."""
+def _process_model(args, audio: bool = False) -> str:
+    """--process-model as the pipeline names it; the constant-velocity model is the EKF's. Not
+    given: constant-velocity for an acoustic recording with the EKF (2-sigma coverage 0.80-0.93
+    on the pyroomacoustics family in known mode, against 0.4-0.75 with the random walk, and
+    lower errors for a moving receiver: studies/room_family.py), else the random walk."""
+    if args.process_model is None:
+        smooth = getattr(args, "smooth", False)
+        return "constant_velocity" if audio and args.method == "ekf" and not smooth else "random_walk"
     process = args.process_model.replace("-", "_")
     if process == "constant_velocity" and args.method != "ekf":
         raise HippolocError("--process-model constant-velocity works with --method ekf only")

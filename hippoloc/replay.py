@@ -249,6 +249,7 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
                     # cycle closures the drift tracker took, and those it refused as a drift
                     # beyond MAX_DRIFT_PPM (biased TDOAs, not a clock)
                     "clock_closures": st.closures, "clock_closures_implausible": st.closures_implausible,
+                    "clock_closures_at_bound": st.closures_at_bound,
                     "sound_speed_m_per_s": acoustic["sound_speed_m_per_s"]}
         if ex.burst_match is not None:
             acoustic["burst_match"] = ex.burst_match

@@ -137,6 +137,12 @@ def burst_hint(ds, settings: TdoaSettings, stats, match: float | None = None) ->
 
     if settings.mode != "known" or stats.tdoas == 0 or stats.poor < 0.8 * stats.tdoas:
         return ""
+    if stats.closures and stats.closures_implausible + stats.closures_at_bound > 0.2 * stats.closures:
+        from .tdoa import MAX_DRIFT_PPM
+
+        return (f" ({stats.poor} of {stats.tdoas} TDOAs too poor while the clock-drift tracker sat at "
+                f"its +-{MAX_DRIFT_PPM:g} ppm bound: the slots drift faster than crystals do; check "
+                "acoustic.schedule.slot_s and the sample rate)")
     sched = ds.tank.acoustic.schedule
     what = (f"burst_file {sched.burst_file.name}" if sched.burst_file is not None
             else f"the '{sched.burst}' design with burst_seed {sched.burst_seed}")

@@ -109,14 +109,15 @@ class ExtractorStats:
     envelope_batches: int = 0
     raw_batches: int = 0
     closures: int = 0              # cycle closures the slot-period tracker took
-    closures_implausible: int = 0  # ... and those it refused: a drift no pair of clocks has
+    closures_implausible: int = 0  # ... refused: a drift far beyond what two crystals have
+    closures_at_bound: int = 0     # ... that left the period at the bound (MAX_DRIFT_PPM)
 
 
 # The beacons' and the receiver's clocks are crystals, each within +-100 ppm of nominal: their
-# relative drift is within +-200 ppm. A cycle closure implying more than this is not a drift
-# but biased TDOAs (a reflection taken for the direct path, a wrong schedule): the tracker
-# refuses it rather than follow it (it ran to -8020 ppm in a reverberant room), and keeps the
-# tracked period within the bound.
+# relative drift is within +-200 ppm. The tracked period is kept within that bound (it ran to
+# -8020 ppm in a reverberant room, following biased TDOAs), and a cycle closure implying three
+# times as much is refused outright as biased TDOAs (a reflection taken for the direct path, a
+# wrong schedule), not a drift.
 MAX_DRIFT_PPM = 200.0
 
 
@@ -349,6 +350,7 @@ class TdoaExtractor:
         self._pending: dict[tuple[int, int], list] = {}
         self._offsets: deque = deque(maxlen=4 * n_beacons)   # emission offsets for the gate
         self._recent: deque = deque(maxlen=n_beacons)   # consecutive TDOAs for the cycle closure
+        self._closures_used = 0
 
     def _set_burst(self, burst: np.ndarray) -> None:
         """The known-burst mode's matched filter and what follows from the burst's spectrum."""
@@ -837,11 +839,22 @@ class TdoaExtractor:
                 closure -= (r1 - r0) / self.c
             self._recent.clear()
             self.stats.closures += 1
-            # closure / n is this cycle's estimate of the period's error
-            if abs(self.period + closure / self.n - self.T) > MAX_DRIFT_PPM * 1e-6 * self.T:
+            # closure / n is this cycle's estimate of the period's error: one that puts the
+            # period far beyond what crystals allow is refused; the period itself is kept
+            # within MAX_DRIFT_PPM (counted: a tracker at its bound is reported)
+            bound = MAX_DRIFT_PPM * 1e-6 * self.T
+            if abs(self.period + closure / self.n - self.T) > 3 * bound:
                 self.stats.closures_implausible += 1
                 return
-            self.period += self.s.drift_gain * closure / self.n
+            # a running mean over the first cycles (the drift found within seconds, not the
+            # 33 cycles of the slow gain's time constant), then the slow gain for tracking
+            self._closures_used += 1
+            gain = max(1.0 / (self._closures_used + 1), self.s.drift_gain)
+            period = self.period + gain * closure / self.n
+            if abs(period - self.T) > bound:
+                period = self.T + np.sign(period - self.T) * bound
+                self.stats.closures_at_bound += 1
+            self.period = period
 
     def _confidence(self, m: TdoaMeasurement) -> None:
         """The thesis' confidence interval: a TDOA far from what the recent TDOAs of its pair
