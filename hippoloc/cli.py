@@ -180,7 +180,7 @@ def _parser() -> argparse.ArgumentParser:
                     help="the EKF's motion model (default: constant-velocity for an acoustic recording, "
                          "whose 2-sigma coverage the thesis' random walk leaves at 0.4-0.6; random-walk "
                          "otherwise and with --smooth); constant-velocity also estimates the velocity, "
-                         "--process-noise is then in m^2/s^3 (default 0.01)")
+                         "--process-noise is then in m^2/s^3 (default 0.1 with audio, 0.01 with EM alone)")
     rp.add_argument("--tdoa-mode", choices=("known", "xcorr"), default="known",
                     help="acoustic: matched filter with the known burst (default) or the thesis' "
                          "cross-correlation of consecutive slots")

@@ -77,7 +77,11 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
     dims, plane = _dims_and_plane(ds, dims)
     has_em = ds.iq is not None or ds.rss_path is not None
     if q_m2_per_s is None and process == "constant_velocity":
-        q_m2_per_s = 0.01               # m^2/s^3 (docs/replay.md: good on both bundled datasets)
+        # m^2/s^3 (docs/replay.md): 0.01 with EM data alone; with audio 0.1: on the
+        # pyroomacoustics family (a receiver turning square corners at up to 0.25 m/s) 0.01
+        # lagged and restarted at the corners (97, 23, 21 cm RMSE on three members against
+        # 1.3, 2.3, 1.7 cm), and the bundled acoustic dataset is the same with either (0.24 cm)
+        q_m2_per_s = 0.1 if ds.audio is not None else 0.01
     if q_m2_per_s is None:
         q_m2_per_s = 3e-3 if ds.audio is not None else 0.01
     size = np.asarray(ds.tank.tank.size_m)

@@ -87,10 +87,11 @@ def main():
     ap.add_argument("--first", type=int, default=0, help="the first member's seed")
     ap.add_argument("--duration", type=float, default=8.0)
     ap.add_argument("--process-model", choices=("random-walk", "constant-velocity"), default=None,
-                    help="the filter's process model (default: replay's default)")
+                    help="the filter's process model (default constant-velocity, `replay`'s for audio)")
     ap.add_argument("--scheduler", help="a Dask scheduler address (default: a LocalCluster)")
     a = ap.parse_args()
-    process = a.process_model.replace("-", "_") if a.process_model else None
+    # replay's default for an acoustic recording (hippoloc.cli._process_model)
+    process = (a.process_model or "constant-velocity").replace("-", "_")
     tasks = [(s, a.duration, process) for s in range(a.first, a.first + a.members)]
     results = run_campaign(one_member, tasks, a.scheduler)
     cm = lambda v: "   -   " if v is None else f"{100 * v:7.2f}"  # noqa: E731

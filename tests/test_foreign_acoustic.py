@@ -61,16 +61,17 @@ def test_gapless_reverberant_tank_stays_inside_and_within_30cm(tmp_path):
     _foreign(tmp_path, with_burst_file=True, duration_s=12.0, seed=2, walls=0.84, surface=-0.95)
     ds = load_dataset(tmp_path)
     for echo in ("off", "auto"):                    # auto, the default: the echo fit in water
-        r = replay(ds, start_near=NEAR, surface_echo=echo)
+        # the thesis-like burst takes the envelope detector, whose paths (CLEAN) include the
+        # surface echo: the echo model is not needed and the two give the same (p95 1.8 cm;
+        # before CLEAN 30 cm without the echo fit, 3 cm with it)
+        r = replay(ds, start_near=NEAR, surface_echo=echo, process="constant_velocity")
         t, x, err = _errors(r, ds.truth())
-        assert np.percentile(err, 95) <= (0.30 if echo == "off" else 0.03), (echo, np.percentile(err, 95))
+        assert np.percentile(err, 95) <= 0.03, (echo, np.percentile(err, 95))
         assert np.all((x[:, 0] >= 0) & (x[:, 0] <= TANK[0]) & (x[:, 1] >= 0) & (x[:, 1] <= TANK[1]))
-        if echo == "off":
-            # the TDOA noise the filter is told follows what the innovations show: 2-sigma
-            # coverage near its 0.865 (0.52 before, with the extractor's own scatter only).
-            # With the echo fit the TDOAs are so good that the random walk's lag behind the
-            # moving receiver dominates and coverage drops to ~0.64 (docs/acoustic.md)
-            assert 0.7 <= summarize(r, ds.truth())["within_2sigma"] <= 0.97
+        # the TDOA noise the filter is told follows what the innovations show: 2-sigma
+        # coverage near its 0.865 with the default (constant-velocity) model: 0.78 here (the
+        # random walk: 0.98, its noise then over-told as the TDOAs got better)
+        assert 0.7 <= summarize(r, ds.truth())["within_2sigma"] <= 0.95
 
 
 def test_walls_095_with_the_surface_echo_fit_within_10cm(tmp_path):
@@ -105,15 +106,17 @@ def test_the_start_covariance_is_what_the_start_knows():
 
 
 def test_a_burst_the_beacons_do_not_send_is_named(tmp_path, capsys):
-    """The default known-burst mode on beacons that send another burst of the same band: a
-    warning that says so and what to do, and burst_match in the summary."""
+    """The default known-burst mode on beacons that send another burst of the same band: the
+    arrivals fail (26 of 27 TDOAs too poor with the envelope detector the thesis design takes),
+    and the one error line says why by the burst match, and what to do; nothing is written.
+    (Before the detector followed the burst's side peak, this ran on the raw correlation and
+    ended with exit 0, a warning and positions made from the wrong burst.)"""
     _foreign(tmp_path, with_burst_file=False, duration_s=6.0, seed=4)
     rc = main(["replay", str(tmp_path), "--start-near", *map(str, NEAR),
                "--summary-json", str(tmp_path / "s.json")])
     err = capsys.readouterr().err
-    assert rc == 0
-    assert "does not stand out" in err and "burst_file" in err
-    assert json.loads((tmp_path / "s.json").read_text())["burst_match"] < 1.3
+    assert rc == 2 and len(err.splitlines()) == 1 and not (tmp_path / "s.json").exists()
+    assert "does not stand out" in err and "burst_file" in err and "match 0." in err
 
 
 def test_burst_write_and_burst_file_round_trip(tmp_path, capsys):

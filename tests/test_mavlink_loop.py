@@ -294,3 +294,25 @@ def test_rhsc_on_an_ardusub_plans_from_the_course_not_from_a_strafing_attitude()
     for speed, same in ((COURSE_MIN_M_S * 0.9, True), (COURSE_MIN_M_S * 1.1, False)):
         x[7:10] = (0.0, -speed, 0.0)
         assert np.array_equal(course_state(x), x) == same
+
+
+def test_a_truth_is_measured_only_while_fresh_either_side_of_its_age_limit():
+    """TRUTH_MAX_AGE_S: SIM_STATE comes at 20 Hz; a truth older than 0.2 s is a dead sensor and
+    makes no measurement (the failsafe then comes lost_after_s after the loss, not later)."""
+    from types import SimpleNamespace
+
+    from hippoloc.config import GeodeticOrigin
+    from hippoloc.control.mavlink_loop import TRUTH_MAX_AGE_S, _truth
+
+    origin = GeodeticOrigin(47.0, 8.0, 400.0)
+    lat, lon, alt = origin.to_geodetic([1.0, 2.0, 0.5])
+    now = time.monotonic()
+    for age, fresh in ((0.5 * TRUTH_MAX_AGE_S, True), (0.95 * TRUTH_MAX_AGE_S, True),
+                       (1.05 * TRUTH_MAX_AGE_S, False), (3 * TRUTH_MAX_AGE_S, False)):
+        link = SimpleNamespace(sim_truth=(now - age, lat, lon, alt, np.zeros(3)))
+        p = _truth(link, origin, TRUTH_MAX_AGE_S)
+        assert (p is not None) == fresh, age
+        if fresh:
+            assert np.allclose(p, [1.0, 2.0, 0.5], atol=1e-3)
+    assert _truth(SimpleNamespace(sim_truth=None), origin, TRUTH_MAX_AGE_S) is None
+    assert _truth(SimpleNamespace(sim_truth=(now, lat, lon, alt, np.zeros(3))), None, TRUTH_MAX_AGE_S) is None

@@ -56,6 +56,9 @@ class TdoaSettings:
     # rooms (studies/room_family.py) the highest was far better in every reverberant member
     # (walls 0.24: 0.58 cm against 55 cm; walls 0.58: 8.3 against 189 cm)
     xcorr_direct_path: bool = False
+    # known mode, envelope detector: the matched filter output taken apart into paths (CLEAN)
+    # before the direct path is chosen, instead of the earliest envelope peak
+    clean: bool = True
     clock_tolerance_s: float = 2e-4       # added to d_ij / c in the lag search
     margin_s: float = 5e-4                # window guard beyond the largest delay spread
     min_quality: float = 0.15             # below: the TDOA is flagged poor and not used (xcorr)
@@ -129,6 +132,20 @@ MAX_DRIFT_PPM = 200.0
 # the raw correlation (half the cost) is kept for shapes whose every side peak is below this
 # share of the fraction, a margin that noise and a room's echoes do not cross.
 RAW_SIDE_PEAK_MARGIN = 0.7
+
+# CLEAN (known mode, envelope detector): a narrow-band burst's correlation lobe is wide (the
+# thesis' burst: ~0.3 ms, 45 cm of path), so the direct path and the first reflections merge in
+# the envelope and its "earliest peak above half" lands on their sum, late, or on a carrier
+# cycle of it (pyroomacoustics, walls 0.84: TDOA errors in steps of ~190 us). The output is
+# taken apart into paths instead: the strongest is found, its share (the burst's own analytic
+# autocorrelation, scaled and shifted to it) subtracted, and so on, until what is left is below
+# CLEAN_STOP of the first; the direct path is then the earliest path of at least CLEAN_FRACTION
+# of the strongest (in the tracking gate once there is one). The surface echo is one of those paths (no echo model
+# needed: a path is fitted only where the recording shows one).
+CLEAN_MAX_PATHS = 12
+CLEAN_STOP = 0.15
+CLEAN_FRACTION = 0.3
+CLEAN_LOBES = 3.0           # the template's half width, in envelope widths (1 / bandwidth)
 
 
 def side_peak_ratio(power: np.ndarray, win: int) -> float:
@@ -365,6 +382,13 @@ class TdoaExtractor:
         # The detector from the burst's own autocorrelation (RAW_SIDE_PEAK_MARGIN): a burst
         # whose correlation has carrier-cycle peaks near the direct-path share is searched on
         # the envelope; one with a sharp peak on the real matched filter output (half the cost)
+        # CLEAN's template: the burst's analytic autocorrelation, 1 at lag 0, lags -H..H
+        aa = self._analytic(power.astype(np.complex128), np.complex128)
+        aa /= aa[0].real
+        half = int(np.ceil(CLEAN_LOBES / max(bandwidth, 1.0) * self.fs))
+        half = min(half, self.win // 2 - 1)
+        self._clean_half = half
+        self._clean_template = np.concatenate([aa[-half:], aa[:half + 1]])     # lag -half .. half
         side = side_peak_ratio(power, self.win)
         self.narrowband = side >= RAW_SIDE_PEAK_MARGIN * self.s.peak_fraction
         self.bandwidth_hz = bandwidth
@@ -485,10 +509,14 @@ class TdoaExtractor:
             z = scipy.fft.irfft(product, self.win, workers=1)
         valid = max(self.win - int(round(self.burst_s * self.fs)) + 1, 3)  # lags where the burst fits
         gate = self._gate(k, t_window, valid)
-        best = self._envelope_arrival(z, valid, gate) if self.narrowband else self._peak(z, *(gate or (0, valid - 1)))
+        cleaned = self.narrowband and self.s.clean and self.s.direct_path
+        if cleaned:
+            best = self._clean_arrival(z, valid, gate)
+        else:
+            best = self._envelope_arrival(z, valid, gate) if self.narrowband else self._peak(z, *(gate or (0, valid - 1)))
         if best is not None:
             best = (best[0], best[1] / self.burst_norm)
-        if self.echo_model is not None:
+        if self.echo_model is not None and not cleaned:
             delay_s, gain = self.echo_model(self.beacon_of(k), t_window)
             # an echo further behind than a few correlation widths cannot move the direct peak
             if 0 < delay_s < 1.5 / self.bandwidth_hz and gain != 0:
@@ -567,6 +595,79 @@ class TdoaExtractor:
                 if abs(t - t_env) <= half:
                     return t, float(env[pick])
         return t_env, float(env[pick])
+
+    def _clean_arrival(self, z: np.ndarray, valid: int, gate=None) -> tuple[float, float] | None:
+        """The direct path of an analytic matched-filter output ``z`` by CLEAN (see
+        CLEAN_MAX_PATHS): (arrival in samples into the window, its path's peak height)."""
+        env = np.abs(z[:valid])
+        if gate is not None:
+            top = gate[0] + int(np.argmax(env[gate[0]:gate[1] + 1]))
+        else:
+            top = int(np.argmax(env))
+        H = self._clean_half
+        spread = int(np.ceil((self.max_spread_s + self.s.margin_s) * self.fs))
+        lo, hi = max(0, top - spread - H), min(valid, top + H + 1)
+        r = z[lo:hi].astype(np.complex128)
+        n = r.size
+        if n < 3:
+            return None
+        tpl = self._clean_template
+        lags = np.arange(-H, H + 1, dtype=np.float64)
+        paths = []                                  # (position in r, complex gain)
+        first = None
+        for _ in range(CLEAN_MAX_PATHS):
+            a = np.abs(r)
+            k = int(np.argmax(a))
+            if first is None:
+                first = a[k]
+            elif a[k] < CLEAN_STOP * first:
+                break
+            frac = self._parabola(a[k - 1], a[k], a[k + 1]) if 0 < k < n - 1 else 0.0
+            # the template at the path's sub-sample position: r[k] = g * tpl(-frac)
+            at0 = np.interp(-frac, lags, tpl.real) + 1j * np.interp(-frac, lags, tpl.imag)
+            g = r[k] / at0 if abs(at0) > 1e-9 else r[k]
+            paths.append((k + frac, g))
+            j0, j1 = max(0, k - H), min(n, k + H + 1)
+            sh = np.arange(j0, j1) - k - frac
+            r[j0:j1] -= g * (np.interp(sh, lags, tpl.real) + 1j * np.interp(sh, lags, tpl.imag))
+        self._last_paths = [(lo + p, g) for p, g in paths]     # for a look at what was fitted
+        if not paths:
+            return None
+        # where the direct path may be: inside the tracking gate once there is one, else
+        # within the delay spread before the strongest path; the earliest path there of at
+        # least CLEAN_FRACTION of the strongest path there (paths taken apart: the direct path
+        # is the strongest single path but for reflections that arrive together and merge)
+        if gate is not None:
+            region = (gate[0] - lo, gate[1] - lo)
+        else:
+            t_top = max(paths, key=lambda p: abs(p[1]))[0]
+            region = (t_top - spread, t_top)
+        inside = [p for p in paths if region[0] <= p[0] <= region[1]]
+        if not inside:
+            return None
+        ref = max(abs(g) for _, g in inside)
+        pos, g = min((p for p in inside if abs(p[1]) >= CLEAN_FRACTION * ref), key=lambda p: p[0])
+        # the fine time: the carrier peak nearest to it of the output with the other paths
+        # taken out (what is left plus this path alone)
+        k = int(round(pos))
+        j0, j1 = max(0, k - H), min(n, k + H + 1)
+        sh = np.arange(j0, j1) - pos
+        alone = r[j0:j1] + g * (np.interp(sh, lags, tpl.real) + 1j * np.interp(sh, lags, tpl.imag))
+        half = max(2, int(round(0.5 * self.fs / max(self.carrier_hz, 1.0))))
+        c0 = k - j0
+        a0, a1 = max(1, c0 - half), min(alone.size - 2, c0 + half)
+        t = pos
+        if a1 > a0:
+            re = alone.real
+            local = a0 + int(np.argmax(re[a0:a1 + 1]))
+            if re[local] > 0:
+                tc = local + self._parabola(re[local - 1], re[local], re[local + 1])
+                if abs(tc - c0 - (pos - k)) <= half:
+                    t = j0 + tc
+        t_win = lo + t
+        if t_win <= 0 or t_win >= valid - 1:
+            return None
+        return float(t_win), float(abs(g))
 
     @staticmethod
     def _parabola(y0: float, y1: float, y2: float) -> float:
