@@ -27,21 +27,43 @@ sys.path.insert(0, str(ROOT / "tests"))
 CHAINS = ("baseline", "xcorr", "known")
 
 
+THESIS_ROOMS = {"anechoic": None, "walls 0.32": 0.32, "walls 0.84": 0.84, "walls 0.95": 0.95}
+
+
+def thesis_member(room_name: str, seed: int) -> dict:
+    """Issue 19's setup: the thesis' acoustic design (every beacon the same JONSWAP-shaped 75 ms
+    burst, sums of sinusoids from tests/foreign/acoustic.py, in gapless 75 ms slots), a 4 x 3 x
+    1.5 m tank with a -0.95 surface, SNR 20 dB, the receiver's clock 20 ppm off, 0.1 m/s."""
+    from foreign.room import Room
+
+    return {"seed": seed, "room": Room(size_m=(4.0, 3.0, 1.5), walls=THESIS_ROOMS[room_name], surface=-0.95),
+            "burst": {"kind": "thesis-sinusoids"}, "snr_db": 20.0, "drift_ppm": 20.0, "speed": 0.1,
+            "burst_s": 0.075, "name": room_name}
+
+
 def one_member(task):
-    """(member seed, duration, process) -> rows (one per chain)."""
+    """(member seed or (room name, seed), duration, process) -> rows (one per chain)."""
     import dataclasses
 
+    from foreign.acoustic import sinusoid_burst
     from foreign.room import family_member, make_room_recording, member_burst
     from hippoloc.acoustic.tdoa import TdoaSettings
     from hippoloc.dataset import load_dataset
     from hippoloc.replay import replay, summarize
 
-    seed, duration, process = task
-    m = family_member(seed)
+    which, duration, process = task
+    if isinstance(which, tuple):
+        m = thesis_member(*which)
+        burst = sinusoid_burst(117000, 0.075, np.random.default_rng(m["seed"]))
+        seed = m["seed"]
+    else:
+        seed = which
+        m = family_member(seed)
+        burst = member_burst(m)
     room = m["room"]
     rows = []
     with tempfile.TemporaryDirectory() as d:
-        info = make_room_recording(Path(d), room, member_burst(m), duration_s=duration, snr_db=m["snr_db"],
+        info = make_room_recording(Path(d), room, burst, duration_s=duration, snr_db=m["snr_db"],
                                    drift_ppm=m["drift_ppm"], speed=m["speed"], seed=seed)
         ds = load_dataset(Path(d))
         start = (0.3 * room.size_m[0], 0.3 * room.size_m[1])
@@ -88,8 +110,12 @@ def main():
     ap.add_argument("--duration", type=float, default=8.0)
     ap.add_argument("--process-model", choices=("random-walk", "constant-velocity"), default=None,
                     help="the filter's process model (default constant-velocity, `replay`'s for audio)")
+    ap.add_argument("--thesis", action="store_true",
+                    help="issue 19's thesis setup instead: four rooms x seeds 1..--members")
     ap.add_argument("--scheduler", help="a Dask scheduler address (default: a LocalCluster)")
     a = ap.parse_args()
+    if a.thesis:
+        return thesis_table(a)
     # replay's default for an acoustic recording (hippoloc.cli._process_model)
     process = (a.process_model or "constant-velocity").replace("-", "_")
     tasks = [(s, a.duration, process) for s in range(a.first, a.first + a.members)]
@@ -119,6 +145,24 @@ def main():
         print(f"  member {w[0]} {w[1]}: {100 * w[2]:.2f} cm against {100 * w[3]:.2f} cm")
     for e in exit2:
         print(f"  member {e[0]} {e[1]}: {e[2]}")
+
+
+def thesis_table(a) -> None:
+    from hippoloc.explore.campaigns import run_campaign
+
+    process = (a.process_model or "constant-velocity").replace("-", "_")
+    tasks = [((room, seed), a.duration, process) for room in THESIS_ROOMS for seed in range(1, a.members + 1)]
+    results = run_campaign(one_member, tasks, a.scheduler)
+    print(f"{'room':<11} {'seed':>4} | " + " | ".join(f"{c + ' RMSE/p95 cm, 2-sigma, outside':>34}" for c in CHAINS))
+    for m, rows in results:
+        by = {r["chain"]: r for r in rows}
+        cells = []
+        for c in CHAINS:
+            r = by[c]
+            cells.append(f"{'exit 2':>34}" if r["error"] else
+                         f"{100 * r['rmse_m']:8.2f} {100 * r['p95_m']:8.2f} {r['within_2sigma']:6.2f} {r['outside']:6.3f}   ")
+        print(f"{m['name']:<11} {m['seed']:4d} | " + " | ".join(cells))
+    print(f"(the thesis' design, sums-of-sinusoids JONSWAP burst; {a.duration:g} s each; process model {process})")
 
 
 if __name__ == "__main__":
