@@ -280,6 +280,8 @@ def main() -> int:
     ap.add_argument("--brake", type=float, help="failsafe: ArduSub's brake (s) instead of mavlink_loop.BRAKE_S")
     ap.add_argument("--brake-gain", type=float, help="failsafe: the brake's gain against the EKF's velocity "
                     "instead of mavlink_loop.BRAKE_GAIN (0: a zero velocity)")
+    ap.add_argument("--q", type=float, help="the loop's localization filter's process noise (m^2/s^3) "
+                    "instead of localization_loop.SimulatedLocalization's default")
     ap.add_argument("--out", help="write the figures as JSON here")
     ap.add_argument("--trace", action="store_true", help="with --out: the runs' samples too (loop, setpoints, observer)")
     args = ap.parse_args()
@@ -297,6 +299,12 @@ def main() -> int:
         loop.BRAKE_S = args.brake
     if args.brake_gain is not None:
         loop.BRAKE_GAIN = args.brake_gain
+    if args.q is not None:
+        import functools
+
+        import hippoloc.control.localization_loop as ll
+
+        ll.SimulatedLocalization.__init__ = functools.partialmethod(ll.SimulatedLocalization.__init__, q=args.q)
     results = []
     for case in args.case.split(","):
         print(f"== {case}", flush=True)
