@@ -216,6 +216,11 @@ class MavlinkLink:
         self.origins_sent = 0
         self.custom_mode: int | None = None
         self.position = None          # (monotonic time, xyz) of the last LOCAL_POSITION_NED
+        # (monotonic time, message, system) of the last position another client sent the
+        # autopilot, which forwards it here: an ArduPilot forwards messages without a target
+        # (VISION_POSITION_ESTIMATE, GPS_INPUT) to every link it has seen a system on
+        # (libraries/GCS_MAVLink/MAVLink_routing.cpp, check_and_forward, rules 2a/2b)
+        self.position_source = None
         self.velocity = None          # (monotonic time, vxyz) of the same message
         self.attitude = None          # (monotonic time, q_wxyz, body rates) of ATTITUDE_QUATERNION
         self.target_system = 1        # the autopilot's system id, once its heartbeat came
@@ -375,6 +380,8 @@ class MavlinkLink:
                 self._last_heartbeat = time.monotonic()
                 self.armed = bool(msg.base_mode & 128)       # MAV_MODE_FLAG_SAFETY_ARMED
                 self.custom_mode = int(msg.custom_mode)
+            elif kind in ("VISION_POSITION_ESTIMATE", "GPS_INPUT") and msg.get_srcSystem() != self.target_system:
+                self.position_source = (time.monotonic(), kind, msg.get_srcSystem())
             elif kind == "LOCAL_POSITION_NED" and msg.get_srcSystem() == self.target_system:
                 now = time.monotonic()
                 self.position = (now, np.array([msg.x, msg.y, msg.z]))

@@ -246,6 +246,7 @@ class VehicleSim:
         # per link, as an autopilot keeps stream rates per channel: message name -> interval (s)
         self.streams = [dict(DEFAULT_STREAMS_S[self._ap]) for _ in self.conns]
         self._stream_sent = [dict() for _ in self.conns]       # name -> time last sent
+        self._peer_seen: set = set()       # links a client has been heard on (ids of conns)
         self._threads = [threading.Thread(target=self._receive, args=(conn,), daemon=True) for conn in self.conns]
         self._threads += [threading.Thread(target=self._beat, daemon=True),
                           threading.Thread(target=self._run, daemon=True)]
@@ -687,6 +688,22 @@ class VehicleSim:
                 if not msg.type_mask & YAW_IGNORE and np.isfinite(msg.yaw):
                     self._yaw_goal = float(msg.yaw)
 
+    def _forward(self, came_on, msg) -> None:
+        """ArduPilot's routing: a message without a target (a position a client sends) goes
+        on to every other link a system has been seen on (MAVLink_routing.cpp,
+        check_and_forward, rules 2a/2b), its bytes as they came; a mission runner on another
+        link sees from them whether the positions still flow. PX4's forwarding (its
+        MAV_x_FORWARD parameters) is not modelled: as PX4, nothing is forwarded."""
+        if self._ap != "ardupilot":
+            return
+        buf = msg.get_msgbuf()
+        for other in self.conns:
+            if other is not came_on and id(other) in self._peer_seen:
+                try:
+                    other.write(buf)
+                except OSError:
+                    pass
+
     def _receive(self, conn) -> None:
         m = self._mavutil.mavlink
         while not self._stop.is_set():
@@ -695,6 +712,9 @@ class VehicleSim:
                 continue
             kind = msg.get_type()
             now = time.monotonic()
+            self._peer_seen.add(id(conn))
+            if kind in ("VISION_POSITION_ESTIMATE", "GPS_INPUT"):
+                self._forward(conn, msg)
             with self._lock:
                 if kind == "VISION_POSITION_ESTIMATE":
                     cov = tuple(getattr(msg, "covariance", ()))

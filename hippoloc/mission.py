@@ -120,6 +120,15 @@ def _check_mode_name(t, name: str) -> None:
     raise t.error("mode", f"{name!r} is no mode of ArduSub or PX4 ({'; '.join(errors)})")
 
 
+# The position source (another client's positions, which an ArduPilot forwards to this link:
+# MavlinkLink.position_source) counts as lost after this long without one: the positions come
+# at 5-20 Hz. A mission then stops: an ArduSub without positions dead-reckons for ~15 s and
+# flies its GUIDED target on that estimate (SITL: 24 m at up to 1.1 m/s in 60 s, with
+# `localize --source` stopped at the arming; issue 18's rehearsal ran 123 m).
+SOURCE_LOST_S = 1.0
+SOURCE_SEEN_WAIT_S = 2.0     # how long the mission looks for a position source before it starts
+
+
 class MissionRunner:
     """Runs a :class:`Mission` over a connected :class:`~hippoloc.drivers.mavlink_link.MavlinkLink`."""
 
@@ -132,6 +141,7 @@ class MissionRunner:
         self._stop = threading.Event()
         self._streamer = None
         self._entered: float | None = None   # when we last switched to the setpoint mode
+        self._source_kind: str | None = None  # the position source seen at the start
         link.set_box(mission.tank_size_m, mission.margin_m)
 
     @property
@@ -167,6 +177,31 @@ class MissionRunner:
         self.log("autopilot back: mission resumed")
         return time.monotonic() - t0
 
+    def _check_source(self, what: str) -> None:
+        """The position failsafe: where another client's positions were seen on this link, their
+        stopping ends the mission (ArduSub: a brake against its dead-reckoned velocity, then
+        ALT_HOLD, which needs no position; PX4: zero velocity), in one line."""
+        if not self._source_kind:
+            return
+        got = self.link.position_source
+        age = time.monotonic() - got[0]
+        if age <= SOURCE_LOST_S:
+            return
+        if self.px4:
+            self.setpoint = None
+            self.link.hold()
+            held = "holding at zero velocity"
+        else:
+            from .control.mavlink_loop import BRAKE_S, brake
+
+            end = time.monotonic() + BRAKE_S
+            while time.monotonic() < end and self.link.autopilot_alive:
+                brake(self.link)
+                time.sleep(0.1)
+            held = f"braked for {BRAKE_S:g} s, holding in {self.link.safe_hold()}"
+        raise HippolocError(f"{what}: the position source stopped (no {got[1]} for {age:.1f} s, the "
+                            f"autopilot would go on on its dead reckoning): {held}")
+
     def _position(self):
         pos = self.link.position
         if pos is None or time.monotonic() - pos[0] > 2.0:
@@ -181,6 +216,7 @@ class MissionRunner:
                 deadline += paused
                 if resend is not None:
                     resend()             # the autopilot may have restarted: tell it again
+            self._check_source(what)
             p = self._position()
             if p is not None and arrived(p):
                 return
@@ -232,6 +268,7 @@ class MissionRunner:
             end = time.monotonic() + step.duration_s
             while time.monotonic() < end:
                 end += self._alive_or_wait()
+                self._check_source(f"step {k + 1} (hold)")
                 time.sleep(0.05)
         elif step.action == "surface":
             if self.px4:                 # no surface mode: a setpoint just below the surface
@@ -244,6 +281,21 @@ class MissionRunner:
                 self.link.set_mode("surface")
                 self._entered = None
                 self._wait_until(lambda p: p[2] <= step.tolerance_m, step.timeout_s, f"step {k + 1} (surface)")
+
+    def _find_source(self) -> str | None:
+        """Which positions the autopilot gets from another client (seen forwarded on this
+        link within SOURCE_SEEN_WAIT_S), said in one line either way."""
+        deadline = time.monotonic() + SOURCE_SEEN_WAIT_S
+        while self.link.position_source is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        got = self.link.position_source
+        if got is None or time.monotonic() - got[0] > SOURCE_LOST_S:
+            self.log("no position source seen on this link (the autopilot forwards none, or has its own "
+                     "position): the mission judges the autopilot's reports only")
+            return None
+        self.log(f"position source: {got[1]} from system {got[2]}; the mission stops if it stops for "
+                 f"{SOURCE_LOST_S:g} s")
+        return got[1]
 
     def run(self) -> None:
         """All steps; whatever ends them, the vehicle is left neutral (and disarmed if the
@@ -258,6 +310,7 @@ class MissionRunner:
                     raise HippolocError(f"step {k + 1}: {exc}; nothing was sent") from None
         if not self.px4:
             self.link.keep_alive(True)
+        self._source_kind = self._find_source()
         try:
             for k, step in enumerate(self.mission.steps):
                 self.run_step(k, step)

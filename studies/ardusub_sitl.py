@@ -165,6 +165,74 @@ class Feeder:
         self._thread.join(2)
 
 
+DATASET = REPO / "datasets" / "em-rectangle-inside"
+MISSION = REPO / "hippoloc" / "examples" / "mission.toml"
+
+
+def run_rehearsal(args, log) -> dict:
+    """Issue 18's runaway, as a user would set it up on a real autopilot: `localize --source
+    DATASET --realtime` feeding it recorded positions (SERIAL0) while `command` runs the example
+    mission (SERIAL2); an observer (SERIAL1) records the truth. The positions never respond to
+    the vehicle: hippoloc must not let a mission fly on them."""
+    from hippoloc.config import load_tank_config
+    from hippoloc.control.mavlink_loop import _truth
+
+    tank = load_tank_config(DATASET / "tank.toml")
+    size = np.asarray(tank.tank.size_m, float)
+    home = tank.geodetic.to_geodetic([0.5 * size[0], 0.5 * size[1], 0.0])
+    hippoloc = [sys.executable, "-m", "hippoloc"]
+    with tempfile.TemporaryDirectory(prefix="sitl-rehearsal-") as d:
+        sitl = Sitl(Path(args.binary), Path(args.defaults) if args.defaults else None, home, Path(d))
+        procs = []
+        try:
+            link = connect(sitl.url, log)
+            set_up(link, log)
+            link.close()
+            time.sleep(3.0)                       # the reboot
+            loc_out = open(Path(d) / "localize.err", "w")
+            procs.append(subprocess.Popen(hippoloc + ["localize", "--source", str(DATASET), "--realtime",
+                                                     "--mavlink", sitl.url, "--allow-unsigned"],
+                                          stdout=subprocess.DEVNULL, stderr=loc_out))
+            observer = connect(sitl.url2, log)
+            observer.request_truth()
+            time.sleep(12.0)                      # the EKF takes the recorded positions
+            cmd_out = open(Path(d) / "command.err", "w")
+            procs.append(subprocess.Popen(hippoloc + ["command", str(MISSION), "--mavlink", "tcp:127.0.0.1:5763",
+                                                     "--allow-unsigned"],
+                                          stdout=cmd_out, stderr=subprocess.STDOUT))
+            t0, track = time.monotonic(), []
+            while time.monotonic() - t0 < 60.0 and any(p.poll() is None for p in procs):
+                p = _truth(observer, tank.geodetic, 1.0)
+                v = observer.sim_truth[4] if observer.sim_truth is not None else np.full(3, np.nan)
+                track.append((time.monotonic() - t0, *(p if p is not None else np.full(3, np.nan)), *v,
+                              observer.mode or "?", bool(observer.armed)))
+                time.sleep(0.2)
+            for p in procs:
+                if p.poll() is None:
+                    p.terminate()
+                    p.wait(10)
+            loc_out.close()
+            cmd_out.close()
+            observer.close()
+            arr = np.array([r[:7] for r in track], float)
+            speed = np.linalg.norm(arr[:, 4:6], axis=1)
+            out = {"case": "rehearsal",
+                   "localize_exit": procs[0].returncode,
+                   "localize_said": (Path(d) / "localize.err").read_text().strip().splitlines()[-1:],
+                   "command_exit": procs[1].returncode,
+                   "command_said": (Path(d) / "command.err").read_text().strip().splitlines()[-3:],
+                   "max_speed_m_s": float(np.nanmax(speed)),
+                   "farthest_m": float(np.nanmax(np.linalg.norm(arr[:, 1:3] - arr[0, 1:3], axis=1))),
+                   "armed_s": float(sum(0.2 for r in track if r[8])),
+                   "modes": sorted(set(r[7] for r in track))}
+        finally:
+            for p in procs:
+                if p.poll() is None:
+                    p.kill()
+            sitl.stop()
+    return out
+
+
 def run_case(case: str, args, log) -> dict:
     from hippoloc.config import load_tank_config
     from hippoloc.control.mavlink_loop import _truth, follow_over_mavlink, track_over_mavlink
@@ -269,7 +337,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--binary", help="an ArduSub SITL binary you built (build/sitl/bin/ardusub)")
     ap.add_argument("--defaults", help="its default parameters (Tools/autotest/default_params/sub.parm)")
-    ap.add_argument("--case", default="follow,track,failsafe")
+    ap.add_argument("--case", default="follow,track,failsafe",
+                    help="follow, track, failsafe, rehearsal (localize --source beside command)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--localization", choices=("em", "acoustic", "fused"), default="em",
                     help="hippoloc's localization made from SIM_STATE during the loops (default em)")
@@ -308,7 +377,8 @@ def main() -> int:
     results = []
     for case in args.case.split(","):
         print(f"== {case}", flush=True)
-        res = run_case(case, args, lambda m: print("  " + m, flush=True))
+        log = lambda m: print("  " + m, flush=True)  # noqa: E731
+        res = run_rehearsal(args, log) if case == "rehearsal" else run_case(case, args, log)
         print(json.dumps(res, indent=1, default=str), flush=True)
         results.append(res)
     if args.out:

@@ -253,3 +253,65 @@ def test_a_mode_the_autopilot_does_not_have_is_caught_before_anything_is_sent(tm
     finally:
         link.close()
         sim.stop()
+
+
+def test_a_mission_stops_when_the_position_source_it_saw_stops(tmp_path):
+    """Issue 18's rehearsal on a strict ArduSub (nav external: only the positions another
+    client sends, which it forwards to the mission's link as ArduPilot's routing does): the
+    feed stops 2 s into a long goto. The mission must not go on on the dead reckoning (SITL:
+    24 m at up to 1.1 m/s): it brakes, holds in ALT_HOLD, fails in one line, disarms; the
+    vehicle stays within 1 m of where the feed stopped and slows down."""
+    import threading
+
+    from hippoloc.config import load_tank_config
+
+    origin = load_tank_config(TANK).geodetic
+    p1, p2 = _port(), _port()
+    sim = VehicleSim(f"udpin:127.0.0.1:{p1}", "ardusub", extra_urls=(f"udpin:127.0.0.1:{p2}",),
+                     start_position_m=(1.0, 1.0, 0.5)).start()
+    feed_link, link = MavlinkLink(f"udpout:127.0.0.1:{p1}"), MavlinkLink(f"udpout:127.0.0.1:{p2}")
+    stop_feed, stopped = threading.Event(), {}
+    rng = np.random.default_rng(0)
+
+    def feed():                      # the positions of a localization that follows the vehicle
+        feed_link.wait_autopilot(5.0)
+        feed_link.ekf_origin = (origin.latitude_deg, origin.longitude_deg, origin.altitude_m)
+        feed_link.send_ekf_origin(*feed_link.ekf_origin)
+        while not stop_feed.is_set():
+            feed_link.send_position(int(time.time() * 1e6), sim.p + 0.01 * rng.standard_normal(3),
+                                    np.eye(3) * 1e-4, force=True)
+            time.sleep(0.1)
+
+    steps = '[[step]]\naction = "arm"\n[[step]]\naction = "goto"\nposition_m = [3.2, 1.0, 0.5]\ntimeout_s = 60\n'
+    mission = load_mission(_mission(tmp_path, steps))
+    logs = []
+    feeder = threading.Thread(target=feed, daemon=True)
+    feeder.start()
+    try:
+        link.wait_autopilot(5.0)
+        time.sleep(1.5)                                  # the vehicle has fused positions
+
+        def kill_after_goto_began():
+            while not any(m.startswith("step 2/2") for m in logs):
+                time.sleep(0.05)
+            time.sleep(2.0)
+            stopped["p"], stopped["t"] = sim.p.copy(), time.monotonic()
+            stop_feed.set()
+
+        threading.Thread(target=kill_after_goto_began, daemon=True).start()
+        with pytest.raises(HippolocError, match=r"step 2 \(goto\): the position source stopped "
+                                                r"\(no VISION_POSITION_ESTIMATE for 1\.\d s.*holding in ALT_HOLD"):
+            MissionRunner(link, mission, logs.append).run()
+        after = time.monotonic()
+        time.sleep(1.0)
+        far = float(np.linalg.norm(sim.p - stopped["p"]))
+        speed = float(np.linalg.norm(sim.v))
+    finally:
+        stop_feed.set()
+        link.close()
+        feed_link.close()
+        sim.stop()
+    assert any(m.startswith("position source: VISION_POSITION_ESTIMATE") for m in logs), logs
+    assert after - stopped["t"] < 1.0 + 0.3 + 1.5 + 1.0       # lost after 1 s, a tick, the brake, slack
+    assert far < 1.0 and speed < 0.15, (far, speed)
+    assert not sim.armed and [m for t, m, ok in sim.mode_changes if ok][-1] == "ALT_HOLD"
