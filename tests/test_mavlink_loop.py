@@ -316,3 +316,57 @@ def test_a_truth_is_measured_only_while_fresh_either_side_of_its_age_limit():
             assert np.allclose(p, [1.0, 2.0, 0.5], atol=1e-3)
     assert _truth(SimpleNamespace(sim_truth=None), origin, TRUTH_MAX_AGE_S) is None
     assert _truth(SimpleNamespace(sim_truth=(now, lat, lon, alt, np.zeros(3))), None, TRUTH_MAX_AGE_S) is None
+
+
+def test_the_loop_judges_a_position_source_another_process_sends():
+    """`follow` on the autopilot's position while `localize --live` (another client) feeds the
+    autopilot: the loop sees those positions forwarded on its own link (ArduPilot's routing) and
+    ends the following within lost_after_s + a tick when they stop, although the strict ArduSub
+    keeps reporting a dead-reckoned LOCAL_POSITION_NED."""
+    import threading
+
+    path = WaypointPath(np.array([[0.8, 0.8, 0.5], [3.0, 0.8, 0.5]]), 0.3, (0.8, 0.6, 0.5), (4.0, 2.4, 1.2))
+    tank = load_tank_config(REPO / "hippoloc" / "examples" / "tank.toml")
+    origin = tank.geodetic
+    p1, p2 = _port(), _port()
+    sim = VehicleSim(f"udpin:127.0.0.1:{p1}", "ardusub", extra_urls=(f"udpin:127.0.0.1:{p2}",),
+                     start_position_m=(0.8, 0.6, 0.5)).start()
+    feed_link, link = MavlinkLink(f"udpout:127.0.0.1:{p1}"), MavlinkLink(f"udpout:127.0.0.1:{p2}")
+    stop_feed, when = threading.Event(), {}
+    rng = np.random.default_rng(1)
+
+    def feed():
+        feed_link.wait_autopilot(5.0)
+        feed_link.ekf_origin = (origin.latitude_deg, origin.longitude_deg, origin.altitude_m)
+        feed_link.send_ekf_origin(*feed_link.ekf_origin)
+        while not stop_feed.is_set():
+            feed_link.send_position(int(time.time() * 1e6), sim.p + 0.01 * rng.standard_normal(3),
+                                    np.eye(3) * 1e-4, force=True)
+            time.sleep(0.1)
+
+    def stop():
+        t0 = when.setdefault("t0", time.monotonic())
+        if time.monotonic() - t0 > 3.0 and not stop_feed.is_set():
+            when["stopped"] = time.monotonic()
+            stop_feed.set()
+        return time.monotonic() - t0 > 12.0
+
+    threading.Thread(target=feed, daemon=True).start()
+    logs = []
+    try:
+        link.wait_autopilot(5.0)
+        time.sleep(1.5)                                  # the vehicle has fused positions
+        run = follow_over_mavlink(path, default_vehicle(), link, "rhsc", "autopilot", tank=tank,
+                                  log=logs.append, stop=stop)
+    finally:
+        stop_feed.set()
+        link.close()
+        feed_link.close()
+        sim.stop()
+    assert any("judges the position source the autopilot forwards (VISION_POSITION_ESTIMATE" in m for m in logs), logs
+    assert run.ended_by == "no position for more than 0.5 s", (run.ended_by, logs)
+    # lost_after_s (0.5 s) after the last position, plus ticks; 2 s of slack for a loaded
+    # machine is still far below the 6 s the strict ArduSub's dead reckoning stays good (the
+    # old loop, judging LOCAL_POSITION_NED, never ended at all)
+    failsafe_t = run.holds[-1][0] + when["t0"]
+    assert failsafe_t - when["stopped"] < 2.0, failsafe_t - when["stopped"]

@@ -234,9 +234,17 @@ def run_outer_loop(link, domain_m, step, localization: str = "autopilot", tank=N
                                                  f"after 10 s (the failsafe's limit: {max_sigma_m:g} m)")
                     time.sleep(0.02)
             elif link.last_position_sent is None:
-                log("the failsafe judges the autopilot's own position: an autopilot that dead-reckons "
-                    "keeps it fresh after its positions stop (run hippoloc's localization in this "
-                    "process to judge the source itself)")
+                # another client's positions, forwarded by the autopilot (MavlinkLink.position_source)
+                t_end = time.monotonic() + 2.0
+                while link.position_source is None and time.monotonic() < t_end:
+                    time.sleep(0.05)
+                if link.position_source is not None:
+                    log(f"the failsafe judges the position source the autopilot forwards "
+                        f"({link.position_source[1]} from system {link.position_source[2]})")
+                else:
+                    log("the failsafe judges the autopilot's own position: an autopilot that dead-reckons "
+                        "keeps it fresh after its positions stop (run hippoloc's localization in this "
+                        "process to judge the source itself)")
             deadline = time.monotonic() + 5.0
             while True:       # the state, and the localization kept going while it comes
                 try:
@@ -291,6 +299,8 @@ def run_outer_loop(link, domain_m, step, localization: str = "autopilot", tank=N
                         t_sent, P = link.last_position_sent
                         age = now - t_sent
                         est_sigma = float(np.sqrt(max(np.linalg.eigvalsh(P).max(), 0.0))) if np.all(np.isfinite(P)) else np.inf
+                    elif link.position_source is not None:        # another client's, forwarded
+                        age = max(age, now - link.position_source[0])
                 reason = None
                 if not link.autopilot_alive:
                     hold("the autopilot is silent", t)
