@@ -120,8 +120,10 @@ def plot_spectrum(path, t_s, f_hz, power_db, bands, title: str) -> None:
                                      gridspec_kw={"height_ratios": [3, 1]})
     f_mhz = f_hz / 1e6
     lo, hi = np.percentile(power_db, [5, 99.9])
-    ax_w.imshow(power_db, aspect="auto", origin="upper", cmap="viridis", vmin=lo, vmax=hi,
-                extent=(f_mhz[0], f_mhz[-1], t_s[-1], t_s[0]), interpolation="nearest")
+    im = ax_w.imshow(power_db, aspect="auto", origin="upper", cmap="viridis", vmin=lo, vmax=hi,
+                     extent=(f_mhz[0], f_mhz[-1], t_s[-1], t_s[0]), interpolation="nearest")
+    # what a colour means: the scale, on both panels' right so that they keep one x axis
+    fig.colorbar(im, ax=[ax_w, ax_m], label="power (dBFS per bin)", shrink=0.75, pad=0.02)
     ax_w.set_ylabel("time (s)")
     ax_w.set_title(title)
     mean = 10 * np.log10(np.mean(10 ** (power_db / 10), axis=0))

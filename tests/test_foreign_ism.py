@@ -108,7 +108,7 @@ def test_rss_and_spectrum_commands(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "B2: 0 of 20 readings valid" in text and "B1: 20 of 20 readings valid" in text
     lines = out.read_text().splitlines()
-    assert lines[0] == "t_s,beacon,rss_db,snr_db,offset_hz,valid,reason"
+    assert lines[0] == "t_s,beacon,rss_db,snr_db,offset_hz,valid,reason,power_db"
     b2 = [l.split(",") for l in lines[1:] if l.split(",")[1] == "B2"]
     assert len(b2) == 20 and all(r[2] == "" and r[5] == "0" and r[6] in ("wide", "two tones") for r in b2)
     b1 = [l.split(",") for l in lines[1:] if l.split(",")[1] == "B1"]
@@ -214,3 +214,36 @@ def test_an_audio_rate_by_mistake_is_one_line(tmp_path, value, msg):
     (tmp_path / "dataset.toml").write_text(re.sub(r"sample_rate_hz = .*", f"sample_rate_hz = {value}", text))
     with pytest.raises(HippolocError, match=msg):
         load_dataset(tmp_path)
+
+
+@pytest.mark.parametrize("tuner_offset_hz", [0.0, 500.0, 1000.0, 2700.0, -3900.0])
+def test_offset_hz_is_interpolated_between_bins(tmp_path, tuner_offset_hz):
+    """offset_hz is the peak's offset from the beacon's nominal frequency, not a whole number of
+    2 kHz bins: on the independent synthesizer's tones, within 150 Hz (0.075 bin) of the true
+    offset, at a bin centre, a quarter, half a bin off and further (issue 19)."""
+    rs = _readings(make_capture(tmp_path, 0.5, BEACONS, [-30, -35, -40, -45],
+                                tuner_offset_hz=tuner_offset_hz, seed=5))
+    off = np.array([r.offset_hz for r in rs])
+    assert np.all(np.abs(off - tuner_offset_hz) < 150), (tuner_offset_hz, off.mean(axis=0))
+
+
+def test_rejected_readings_show_the_power_that_was_there(tmp_path):
+    """`hippoloc rss`: an FSK key fob in B3's window flags its readings (rss_db empty, as the
+    filters take it) while power_db shows what was in the channel; a beacon that is off is
+    "low snr" with the channel's noise as its power (issue 19)."""
+    import csv
+
+    from hippoloc.cli import main
+
+    d = make_capture(tmp_path / "ds", 1.0, BEACONS, [-30, -35, -40, None],
+                     fsk=[Fsk(434.20e6 + 20e3, -38, [(0.0, 1.0)])], seed=6)
+    shutil.copy(BUNDLED / "tank.toml", d / "tank.toml")
+    assert main(["rss", str(d), "--out", str(tmp_path / "rss.csv")]) == 0
+    rows = list(csv.DictReader(open(tmp_path / "rss.csv")))
+    flagged = [r for r in rows if r["valid"] == "0" and r["reason"] != "low snr"]
+    assert flagged and all(r["rss_db"] == "" and r["power_db"] != "" for r in flagged)
+    assert all(-60 < float(r["power_db"]) < -20 for r in flagged)
+    ok = [r for r in rows if r["valid"] == "1"]
+    assert ok and all(abs(float(r["power_db"]) - float(r["rss_db"])) < 1e-3 for r in ok)
+    off = [r for r in rows if r["beacon"] == "B4"]
+    assert all(r["reason"] == "low snr" and r["rss_db"] == "" and float(r["power_db"]) < -65 for r in off)

@@ -78,6 +78,9 @@ class RssReading:
     clipped_fraction: float   # share of I/Q bytes at 0 or 255 (ADC clipping)
     reasons: tuple = ()       # (N,) "ok", or why the reading is missing: "low snr", "wide",
                               # "two tones", "unstable", "clipped"
+    power_db: np.ndarray | None = None   # (N,) the channel's power above the floor (dBFS) as
+                              # measured, flagged or not: what a user looks at when a reading
+                              # was rejected; NaN where nothing was above the floor
 
     @property
     def valid(self) -> np.ndarray:
@@ -179,8 +182,25 @@ class RssExtractor:
         rss = np.where(good, 10 * np.log10(np.where(good, np.maximum(signal, 1e-30), 1.0)), np.nan)
         t_mid = block.t0_s + 0.5 * n_seg * self.nfft / block.sample_rate_hz
         bin_hz = block.sample_rate_hz / self.nfft
-        return RssReading(t_mid, rss, snr, (peak - half) * bin_hz, clipped,
-                          tuple(REASONS[c] for c in code))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            power = np.where(signal > 0, 10 * np.log10(np.maximum(signal, 1e-30)), np.nan)
+        return RssReading(t_mid, rss, snr, (peak - half + _peak_fraction(p, peak)) * bin_hz, clipped,
+                          tuple(REASONS[c] for c in code), power)
+
+
+def _peak_fraction(p: np.ndarray, peak: np.ndarray) -> np.ndarray:
+    """Sub-bin position of each window's peak: a parabola through the log powers of the peak
+    bin and its neighbours (a Hann-windowed tone's main lobe is close to a Gaussian, whose log
+    is exactly a parabola); 0 at a window's edge or where a neighbour holds no power."""
+    n, width = p.shape
+    rows = np.arange(n)
+    inner = (peak > 0) & (peak < width - 1)
+    k = np.clip(peak, 1, width - 2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        y0, y1, y2 = (np.log(np.maximum(p[rows, k + d], 1e-300)) for d in (-1, 0, 1))
+        den = y0 - 2 * y1 + y2
+        frac = np.where(inner & (den < 0), 0.5 * (y0 - y2) / den, 0.0)
+    return np.clip(np.nan_to_num(frac), -0.5, 0.5)
 
 
 OK, LOW_SNR, WIDE, TWO_TONES, UNSTABLE, CLIPPED = range(6)

@@ -12,7 +12,7 @@ from ..atomic import atomic_path
 from ..errors import HippolocError
 from .rss import CHANNEL_HALF_BINS, RssExtractor
 
-RSS_COLUMNS = ["t_s", "beacon", "rss_db", "snr_db", "offset_hz", "valid", "reason"]
+RSS_COLUMNS = ["t_s", "beacon", "rss_db", "snr_db", "offset_hz", "valid", "reason", "power_db"]
 
 
 def _iq(ds):
@@ -25,7 +25,9 @@ def _iq(ds):
 
 
 def rss_rows(ds, progress=None):
-    """(t_s, beacon id, rss_db, snr_db, offset_hz, valid, reason) per reading and beacon."""
+    """(t_s, beacon id, rss_db, snr_db, offset_hz, valid, reason, power_db) per reading and
+    beacon: rss_db only where the reading is valid, power_db (the channel's power as measured)
+    on every row, so that a rejected reading shows what was there."""
     rec = _iq(ds)
     ex = RssExtractor(ds.tank.em)
     block = ex.block_samples(rec.sample_rate_hz)
@@ -39,7 +41,7 @@ def rss_rows(ds, progress=None):
             continue
         for b, bid in enumerate(ids):
             yield (r.t_s, bid, float(r.rss_db[b]), float(r.snr_db[b]), float(r.offset_hz[b]),
-                   r.reasons[b] == "ok", r.reasons[b])
+                   r.reasons[b] == "ok", r.reasons[b], float(r.power_db[b]))
 
 
 def write_rss_csv(path: Path, rows) -> dict:
@@ -47,11 +49,13 @@ def write_rss_csv(path: Path, rows) -> dict:
     counts: dict = {}
     with atomic_path(Path(path)) as tmp, open(tmp, "w", newline="") as f:
         f.write(",".join(RSS_COLUMNS) + "\n")
-        for t, bid, rss, snr, off, valid, reason in rows:
+        for t, bid, rss, snr, off, valid, reason, power in rows:
             counts[(bid, reason)] = counts.get((bid, reason), 0) + 1
             rss_s = "" if np.isnan(rss) else f"{rss:.3f}"
+            # empty: no power above the floor in the channel at all (SNR minus infinity)
             snr_s = "" if not np.isfinite(snr) else f"{snr:.2f}"
-            f.write(f"{t:.6f},{bid},{rss_s},{snr_s},{off:.1f},{int(valid)},{reason}\n")
+            power_s = "" if not np.isfinite(power) else f"{power:.3f}"
+            f.write(f"{t:.6f},{bid},{rss_s},{snr_s},{off:.1f},{int(valid)},{reason},{power_s}\n")
     return counts
 
 
