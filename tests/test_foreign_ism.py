@@ -247,3 +247,27 @@ def test_rejected_readings_show_the_power_that_was_there(tmp_path):
     assert ok and all(abs(float(r["power_db"]) - float(r["rss_db"])) < 1e-3 for r in ok)
     off = [r for r in rows if r["beacon"] == "B4"]
     assert all(r["reason"] == "low snr" and r["rss_db"] == "" and float(r["power_db"]) < -65 for r in off)
+
+
+@pytest.mark.parametrize("rel_db,baud,max_valid,max_err_db", [
+    (-20.0, 4800.0, 20, 0.1),       # weak: every reading kept, barely moved
+    (-12.0, 300.0, 20, 0.3),
+    (0.0, 1200.0, 0, 0.0),          # as strong as the beacon: every reading flagged ...
+    (0.0, 9600.0, 0, 0.0),
+    (0.0, 300.0, 5, 2.0),           # ... but for a few of the slowest keying, bounded
+])
+def test_a_co_channel_fsk_is_caught_or_its_error_bounded(tmp_path, rel_db, baud, max_valid, max_err_db):
+    """Issue 19: an FSK key fob with one tone 300 Hz from B3's carrier, for 1 s. Readings it
+    moves are flagged (unstable: its keying changes the channel's power; the spread over the
+    whole reading catches keying slower than the segments, which successive differences miss);
+    what still passes is bounded: 2 dB at equal power and 300 baud (before the spread test: 12
+    of 20 readings passed, up to 1.9 dB), 0.3 dB at -12 dB, 0.1 dB at -20 dB."""
+    level = -40.0
+    d = make_capture(tmp_path, 2.0, BEACONS, [-30, -35, level, -45],
+                     fsk=[Fsk(BEACONS[2] + 38.5e3 + 300.0, level + rel_db, [(0.5, 1.5)], baud=baud)], seed=7)
+    rs = _readings(d)
+    during = [r for r in rs if 0.5 <= r.t_s - 0.025 and r.t_s + 0.025 <= 1.5]
+    valid = [r for r in during if np.isfinite(r.rss_db[2])]
+    assert len(during) == 20 and len(valid) <= max_valid, [r.reasons[2] for r in during]
+    assert all(abs(r.rss_db[2] - level) <= max_err_db for r in valid), [r.rss_db[2] for r in valid]
+    assert all(r.reasons[2] in ("unstable", "wide", "two tones") for r in during if not np.isfinite(r.rss_db[2]))
