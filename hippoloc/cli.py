@@ -643,9 +643,11 @@ def rejection_reasons(summary: dict) -> str:
                      f"as too poor a peak and {summary.get('tdoas_outlier', 0)} as outliers"
                      + (f" ({summary['slots_clipped']} slots clipped, {summary['slots_silent']} silent)"
                         if summary.get("slots_clipped") or summary.get("slots_silent") else ""))
+    elif summary.get("em_flagged"):
+        parts.append(f"{sum(summary['em_flagged'].values())} beacon readings flagged by the extractor ("
+                     + ", ".join(f"{why} {n}" for why, n in summary["em_flagged"].items()) + ")")
     elif summary.get("rejected_missing"):
-        parts.append(f"{summary['rejected_missing']} beacon readings flagged by the extractor (below the "
-                     "SNR threshold, clipped, wide or two-toned)")
+        parts.append(f"{summary['rejected_missing']} beacon readings missing in the RSS file")
     if summary.get("rejected_gated"):
         parts.append(f"{summary['rejected_gated']} rejected by the filter's innovation gate (they disagree "
                      "with the estimate: a calibration or tank config that does not fit the recording)")
@@ -735,8 +737,10 @@ def _replay(args) -> int:
                         + (f", RMSE {summary['rmse_m'] * 100:.1f} cm" if "rmse_m" in summary else ""))
     elif args.out or args.plot:
         if ds.iq or ds.rss_path:
-            raise HippolocError("no estimates: no reading had enough beacons above the SNR threshold",
-                                ds.iq.path if ds.iq else ds.rss_path)
+            why = (", ".join(f"{r} {n}" for r, n in summary["em_flagged"].items()) if summary.get("em_flagged")
+                   else "below the SNR threshold or missing")
+            raise HippolocError(f"no estimates: no reading had enough valid beacons (beacon readings "
+                                f"flagged: {why})", ds.iq.path if ds.iq else ds.rss_path)
         raise HippolocError("no estimates: no TDOA passed the quality and consistency checks",
                             ds.audio.path)
     if args.summary_json:

@@ -94,10 +94,11 @@ class Dataset:
 
         return read_rss_csv(self.rss_path, self.tank.em.ids)
 
-    def iter_rss(self, progress=None):
+    def iter_rss(self, progress=None, reasons: dict | None = None):
         """RSS readings as (t_s, rss_db, snr_db, clipped_fraction), extracted from the I/Q or
         read from the RSS file (SNR NaN when the file has none), and a function giving the
-        recording's duration once they have been read."""
+        recording's duration once they have been read. ``reasons``: a dict that counts why
+        the extractor flagged beacon readings ("low snr", "wide", ...), as they are read."""
         if self.iq is None:
             t, rss, snr = self.rss()
             snr = np.full_like(rss, np.nan) if snr is None else snr
@@ -116,6 +117,10 @@ class Dataset:
                 if progress:
                     progress(k + 1, total)
                 if reading is not None:
+                    if reasons is not None:
+                        for why in reading.reasons:
+                            if why != "ok":
+                                reasons[why] = reasons.get(why, 0) + 1
                     yield reading.t_s, reading.rss_db, reading.snr_db, reading.clipped_fraction
 
         return gen(), (lambda: rec.duration_s)

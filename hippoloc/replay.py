@@ -39,6 +39,7 @@ class ReplayResult:
     q_m2_per_s: float | None = None      # the process noise the filter ran with
     process: str = "random_walk"
     segments: list = field(default_factory=list)   # per estimate: filter restarts before it
+    em_flagged: dict = field(default_factory=dict)  # EM beacon readings flagged, by reason
 
     def arrays(self):
         t = np.array([e.t_s for e in self.estimates])
@@ -96,11 +97,12 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
         cal = cal.at_gain(ds.recording_gain_db(), cal_path)
     depth = ds.depth()          # read (and so checked) even when a 2-D replay does not use it
     sources, durations = [], []
+    em_flagged: dict = {}          # why the EM extractor flagged beacon readings, counted
     rss_model = None
     if has_em:
         rss_model = RssModel.from_config(ds.tank.em, ds.tank.water, cal, dims=dims, plane_z_m=plane,
                                          calibration_path=cal_path)
-        readings, dur = ds.iter_rss(progress if ds.audio is None else None)
+        readings, dur = ds.iter_rss(progress if ds.audio is None else None, em_flagged)
         sources.append(((t, 0, "rss", (z, clip, snr)) for t, z, snr, clip in readings))
         durations.append(dur)
     acoustic = None
@@ -271,7 +273,7 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
                         rss_model, tdoa_model, sorted(pairs_seen),
                         float(np.median(sigmas)) if sigmas else None,
                         ds.depth_sigma_m if (depth is not None and dims == 3) else None, acoustic,
-                        q_m2_per_s, process, segments)
+                        q_m2_per_s, process, segments, em_flagged)
 
 
 def check_smoothable(process: str) -> None:
@@ -311,6 +313,9 @@ def summarize(result: ReplayResult, truth: dict | None) -> dict:
         "estimates_clamped": c.clamped,
         "clipped_readings": result.clipped_readings,
     }
+    if result.em_flagged:
+        # why the EM extractor flagged beacon readings (rejected_missing's reasons)
+        s["em_flagged"] = dict(sorted(result.em_flagged.items()))
     if result.acoustic:
         s.update(result.acoustic)
     if truth is None or not result.estimates:

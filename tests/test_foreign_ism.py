@@ -82,6 +82,22 @@ def test_no_estimate_from_interference_alone(tmp_path):
     assert r.estimates == [] and r.counters.readings_used == 0
 
 
+def test_no_estimate_names_the_reasons_the_readings_were_flagged(tmp_path, capsys):
+    """Issue 19: replay's refusal blamed "the SNR threshold" when the readings were wide, two-
+    toned or unstable (interference, no beacon on): the one line now gives the counts by reason."""
+    from hippoloc.cli import main
+
+    d = tmp_path / "ds"
+    make_capture(d, 2.0, BEACONS, [None] * 4,
+                 fsk=[Fsk(434.05e6 + 10e3, -30, [(0, 2)])], ook=[Ook(433.92e6, -30, [(0, 2)])], seed=4)
+    shutil.copy(BUNDLED / "tank.toml", d / "tank.toml")
+    out = tmp_path / "e.csv"
+    assert main(["replay", str(d), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and not out.exists()
+    assert "no estimates" in err and "low snr" in err and any(w in err for w in ("wide", "two tones", "unstable"))
+
+
 @pytest.mark.parametrize("seed", [5])
 def test_the_floor_is_not_lifted_by_a_wide_burst_in_the_history(tmp_path, seed):
     """A wide transmitter filling B1's window for 0.4 s of 2 s: the noise floor tracked over
@@ -252,16 +268,16 @@ def test_rejected_readings_show_the_power_that_was_there(tmp_path):
 @pytest.mark.parametrize("rel_db,baud,max_valid,max_err_db", [
     (-20.0, 4800.0, 20, 0.1),       # weak: every reading kept, barely moved
     (-12.0, 300.0, 20, 0.3),
-    (0.0, 1200.0, 0, 0.0),          # as strong as the beacon: every reading flagged ...
-    (0.0, 9600.0, 0, 0.0),
-    (0.0, 300.0, 5, 2.0),           # ... but for a few of the slowest keying, bounded
+    (0.0, 9600.0, 0, 0.0),          # as strong as the beacon: fast keying flagged ...
+    (0.0, 1200.0, 2, 2.0),
+    (0.0, 300.0, 14, 2.0),          # ... but for the slowest keying: most pass, bounded
 ])
 def test_a_co_channel_fsk_is_caught_or_its_error_bounded(tmp_path, rel_db, baud, max_valid, max_err_db):
     """Issue 19: an FSK key fob with one tone 300 Hz from B3's carrier, for 1 s. Readings it
-    moves are flagged (unstable: its keying changes the channel's power; the spread over the
-    whole reading catches keying slower than the segments, which successive differences miss);
-    what still passes is bounded: 2 dB at equal power and 300 baud (before the spread test: 12
-    of 20 readings passed, up to 1.9 dB), 0.3 dB at -12 dB, 0.1 dB at -20 dB."""
+    moves are flagged (unstable: its keying changes the channel's power from segment to
+    segment); what still passes is bounded: at equal power and 300 baud 12 of 20 readings pass
+    within 2 dB (keying slower than the segments: not caught), 0.3 dB at -12 dB, 0.1 dB at
+    -20 dB; at equal power 1 of 20 passes at 1200 baud (1.9 dB), none at 9600."""
     level = -40.0
     d = make_capture(tmp_path, 2.0, BEACONS, [-30, -35, level, -45],
                      fsk=[Fsk(BEACONS[2] + 38.5e3 + 300.0, level + rel_db, [(0.5, 1.5)], baud=baud)], seed=7)

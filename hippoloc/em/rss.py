@@ -23,9 +23,9 @@ power into the search windows that a plain peak-over-median SNR takes for a beac
   ``RING_MAX`` of the channel's (``reason = "wide"``);
 - one tone: no second peak within ``SECOND_PEAK_DB`` of it elsewhere in the window (an FSK
   pair; ``"two tones"``);
-- stable over the reading: its power from one FFT segment to the next, and its spread over the
-  whole reading (interquartile range), vary no more than the noise explains (plus
-  ``STABLE_SHARE``), and in each quarter of the reading the peak stays
+- stable over the reading: its power from one FFT segment to the next varies no more than the
+  noise explains (plus ``STABLE_SHARE``; successive differences, so a slow change of level is
+  no keying), and in each quarter of the reading the peak stays
   within a bin (an OOK, a keyed FSK tone or a burst does not; ``"unstable"``);
 - not clipped: a reading with more than ``CLIP_MAX`` of its bytes at 0 or 255 is rejected for
   every beacon (``"clipped"``): clipping products are everywhere in its spectrum.
@@ -303,13 +303,12 @@ def _tone_tests(p, P, peak, floor, snr_min_ratio):
         jitter = 0.5 * d2[d2.size // 2] / 0.455
         expected = 2 * s_core * f + 3 * f * f
         varies = jitter > 8 * expected + (STABLE_SHARE * s_core) ** 2
-        # ... and the spread of the segments' powers over the whole reading (interquartile
-        # range as a sigma): keying slower than the segments (a 300-baud FSK tone on the
-        # beacon's carrier changes level every ~7 segments) leaves most successive
-        # differences zero, and passed with errors up to 1.9 dB (tests/test_foreign_ism.py)
-        srt = np.sort(cs)
-        spread = (srt[(3 * n_seg) // 4] - srt[n_seg // 4]) / 1.349
-        varies = varies or spread * spread > 8 * expected + (STABLE_SHARE * s_core) ** 2
+        # Not caught: keying slower than the segments (a 300-baud FSK tone on the beacon's
+        # carrier) leaves most successive differences zero; at the beacon's own level 12 of
+        # 20 readings passed, within 1.9 dB (tests/test_foreign_ism.py). A spread test over the
+        # whole reading caught most of them but also flagged 72 of 76 live readings of
+        # hippoloc's simulated dataset, whose level steps within a live block; a slow fade of a
+        # moving receiver must stay a valid reading.
         # and in each quarter of the reading the peak stays within a bin of the reading's
         m = n_seg // QUARTERS
         moved = False
