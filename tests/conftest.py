@@ -34,3 +34,21 @@ def dataset_copy(sim_inside, tmp_path) -> Path:
 @pytest.fixture
 def tank_text(example_tank) -> str:
     return example_tank.read_text()
+
+
+def feed_true_positions(sim, link, origin, stop, seed: int = 0, sigma_m: float = 0.01) -> None:
+    """Another client's positions (a localization that follows the vehicle): the simulated
+    vehicle's truth plus ``sigma_m`` of noise at 10 Hz over ``link``, from the tank's EKF
+    origin, until the event ``stop`` is set. Run it in a thread."""
+    import time
+
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    link.wait_autopilot(5.0)
+    link.ekf_origin = (origin.latitude_deg, origin.longitude_deg, origin.altitude_m)
+    link.send_ekf_origin(*link.ekf_origin)
+    while not stop.is_set():
+        link.send_position(int(time.time() * 1e6), sim.p + sigma_m * rng.standard_normal(3),
+                           np.eye(3) * sigma_m ** 2, force=True)
+        time.sleep(0.1)

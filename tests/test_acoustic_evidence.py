@@ -19,7 +19,7 @@ pytest.importorskip("pyroomacoustics", reason="pyroomacoustics is part of the te
 from foreign.room import Room, burst_family, make_room_recording  # noqa: E402
 from hippoloc.acoustic import chain  # noqa: E402
 from hippoloc.acoustic.bursts import BURST_MATCH_MIN  # noqa: E402
-from hippoloc.acoustic.tdoa import (MAX_DRIFT_PPM, RAW_SIDE_PEAK_MARGIN, ExtractorStats, TdoaSettings,  # noqa: E402
+from hippoloc.acoustic.tdoa import (RAW_SIDE_PEAK_MARGIN, ExtractorStats, TdoaSettings,  # noqa: E402
                                     fft_size, side_peak_ratio)
 from hippoloc.cli import main  # noqa: E402
 from hippoloc.dataset import load_dataset  # noqa: E402

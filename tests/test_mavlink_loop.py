@@ -18,7 +18,7 @@ from hippoloc.drivers.mavlink_vehicle_sim import VehicleSim  # noqa: E402
 from hippoloc.errors import HippolocError  # noqa: E402
 from hippoloc.vehicle import default_vehicle  # noqa: E402
 
-from conftest import REPO  # noqa: E402
+from conftest import REPO, feed_true_positions  # noqa: E402
 
 DROP_AT_S = 6.5
 
@@ -333,16 +333,7 @@ def test_the_loop_judges_a_position_source_another_process_sends():
                      start_position_m=(0.8, 0.6, 0.5)).start()
     feed_link, link = MavlinkLink(f"udpout:127.0.0.1:{p1}"), MavlinkLink(f"udpout:127.0.0.1:{p2}")
     stop_feed, when = threading.Event(), {}
-    rng = np.random.default_rng(1)
 
-    def feed():
-        feed_link.wait_autopilot(5.0)
-        feed_link.ekf_origin = (origin.latitude_deg, origin.longitude_deg, origin.altitude_m)
-        feed_link.send_ekf_origin(*feed_link.ekf_origin)
-        while not stop_feed.is_set():
-            feed_link.send_position(int(time.time() * 1e6), sim.p + 0.01 * rng.standard_normal(3),
-                                    np.eye(3) * 1e-4, force=True)
-            time.sleep(0.1)
 
     def stop():
         t0 = when.setdefault("t0", time.monotonic())
@@ -351,7 +342,7 @@ def test_the_loop_judges_a_position_source_another_process_sends():
             stop_feed.set()
         return time.monotonic() - t0 > 12.0
 
-    threading.Thread(target=feed, daemon=True).start()
+    threading.Thread(target=feed_true_positions, args=(sim, feed_link, origin, stop_feed, 1), daemon=True).start()
     logs = []
     try:
         link.wait_autopilot(5.0)

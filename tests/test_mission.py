@@ -16,7 +16,7 @@ from hippoloc.drivers.mavlink_vehicle_sim import VehicleSim  # noqa: E402
 from hippoloc.errors import HippolocError  # noqa: E402
 from hippoloc.mission import MissionRunner, load_mission  # noqa: E402
 
-from conftest import REPO  # noqa: E402
+from conftest import REPO, feed_true_positions  # noqa: E402
 
 TANK = REPO / "hippoloc" / "examples" / "tank.toml"
 
@@ -271,21 +271,12 @@ def test_a_mission_stops_when_the_position_source_it_saw_stops(tmp_path):
                      start_position_m=(1.0, 1.0, 0.5)).start()
     feed_link, link = MavlinkLink(f"udpout:127.0.0.1:{p1}"), MavlinkLink(f"udpout:127.0.0.1:{p2}")
     stop_feed, stopped = threading.Event(), {}
-    rng = np.random.default_rng(0)
 
-    def feed():                      # the positions of a localization that follows the vehicle
-        feed_link.wait_autopilot(5.0)
-        feed_link.ekf_origin = (origin.latitude_deg, origin.longitude_deg, origin.altitude_m)
-        feed_link.send_ekf_origin(*feed_link.ekf_origin)
-        while not stop_feed.is_set():
-            feed_link.send_position(int(time.time() * 1e6), sim.p + 0.01 * rng.standard_normal(3),
-                                    np.eye(3) * 1e-4, force=True)
-            time.sleep(0.1)
 
     steps = '[[step]]\naction = "arm"\n[[step]]\naction = "goto"\nposition_m = [3.2, 1.0, 0.5]\ntimeout_s = 60\n'
     mission = load_mission(_mission(tmp_path, steps))
     logs = []
-    feeder = threading.Thread(target=feed, daemon=True)
+    feeder = threading.Thread(target=feed_true_positions, args=(sim, feed_link, origin, stop_feed, 0), daemon=True)
     feeder.start()
     try:
         link.wait_autopilot(5.0)
