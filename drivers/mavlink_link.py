@@ -430,6 +430,15 @@ class MavlinkLink:
             with self._lock:
                 self.conn.mav.manual_control_send(self.target_system, 0, 0, 500, 0, 0)   # z 500: neutral
 
+    def wait_position_source(self, timeout_s: float, fresh_s: float) -> tuple | None:
+        """``position_source`` once it has come (waiting up to ``timeout_s``), or None when none
+        came or the last is older than ``fresh_s``: whether another client feeds the autopilot."""
+        deadline = time.monotonic() + timeout_s
+        while self.position_source is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        got = self.position_source
+        return None if got is None or time.monotonic() - got[0] > fresh_s else got
+
     def send_manual(self, x: int = 0, y: int = 0, z: int = 500, r: int = 0) -> None:
         """A MANUAL_CONTROL (the pilot's sticks: x forward, y right, r yaw in -1000..1000; z the
         throttle, 0..1000, 500 neutral for ArduSub), e.g. a dive in MANUAL."""

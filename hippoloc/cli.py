@@ -622,16 +622,22 @@ READINGS_USED_MIN = 0.5      # below: replay warns (and --strict fails)
 
 def drift_bound_note(summary: dict) -> str:
     """One clause when the clock-drift tracker spent more than a fifth of its cycles at its
-    bound or refusing closures: the drift it would follow is one no pair of crystals has."""
-    from .acoustic.tdoa import MAX_DRIFT_PPM
+    bound or refusing closures (acoustic.tdoa.drift_implausible)."""
+    from .acoustic.tdoa import MAX_DRIFT_PPM, drift_implausible
 
     closures = summary.get("clock_closures", 0)
-    bad = summary.get("clock_closures_implausible", 0) + summary.get("clock_closures_at_bound", 0)
-    if not closures or bad <= 0.2 * closures:
+    refused, at_bound = summary.get("clock_closures_implausible", 0), summary.get("clock_closures_at_bound", 0)
+    if not drift_implausible(closures, refused, at_bound):
         return ""
+    bad = refused + at_bound
     return (f"the clock-drift tracker was at its +-{MAX_DRIFT_PPM:g} ppm bound or refused the cycle in "
             f"{bad} of {closures} schedule cycles: a drift no pair of crystals has, so the TDOAs are "
             "biased (reverberation, a reflection taken for the direct path) or the slot length is wrong")
+
+
+def _counted(counts: dict) -> str:
+    """{"wide": 3, "low snr": 5} as "wide 3, low snr 5"."""
+    return ", ".join(f"{why} {n}" for why, n in counts.items())
 
 
 def rejection_reasons(summary: dict) -> str:
@@ -644,8 +650,8 @@ def rejection_reasons(summary: dict) -> str:
                      + (f" ({summary['slots_clipped']} slots clipped, {summary['slots_silent']} silent)"
                         if summary.get("slots_clipped") or summary.get("slots_silent") else ""))
     elif summary.get("em_flagged"):
-        parts.append(f"{sum(summary['em_flagged'].values())} beacon readings flagged by the extractor ("
-                     + ", ".join(f"{why} {n}" for why, n in summary["em_flagged"].items()) + ")")
+        parts.append(f"{sum(summary['em_flagged'].values())} beacon readings flagged by the extractor "
+                     f"({_counted(summary['em_flagged'])})")
     elif summary.get("rejected_missing"):
         parts.append(f"{summary['rejected_missing']} beacon readings missing in the RSS file")
     if summary.get("rejected_gated"):
@@ -737,8 +743,7 @@ def _replay(args) -> int:
                         + (f", RMSE {summary['rmse_m'] * 100:.1f} cm" if "rmse_m" in summary else ""))
     elif args.out or args.plot:
         if ds.iq or ds.rss_path:
-            why = (", ".join(f"{r} {n}" for r, n in summary["em_flagged"].items()) if summary.get("em_flagged")
-                   else "below the SNR threshold or missing")
+            why = _counted(summary["em_flagged"]) if summary.get("em_flagged") else "below the SNR threshold or missing"
             raise HippolocError(f"no estimates: no reading had enough valid beacons (beacon readings "
                                 f"flagged: {why})", ds.iq.path if ds.iq else ds.rss_path)
         raise HippolocError("no estimates: no TDOA passed the quality and consistency checks",

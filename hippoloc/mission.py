@@ -285,11 +285,8 @@ class MissionRunner:
     def _find_source(self) -> str | None:
         """Which positions the autopilot gets from another client (seen forwarded on this
         link within SOURCE_SEEN_WAIT_S), said in one line either way."""
-        deadline = time.monotonic() + SOURCE_SEEN_WAIT_S
-        while self.link.position_source is None and time.monotonic() < deadline:
-            time.sleep(0.05)
-        got = self.link.position_source
-        if got is None or time.monotonic() - got[0] > SOURCE_LOST_S:
+        got = self.link.wait_position_source(SOURCE_SEEN_WAIT_S, SOURCE_LOST_S)
+        if got is None:
             self.log("no position source seen on this link (the autopilot forwards none, or has its own "
                      "position): the mission judges the autopilot's reports only")
             return None

@@ -73,7 +73,7 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
     0.01 with EM data alone (~0.2 m/s at 5 Hz) and 3e-3 with audio (13 TDOAs a second, each
     precise to millimetres; with 0.01, EM readings between TDOAs pulled a fused estimate to
     12 mm RMSE, with 3e-3 it stays at 6 mm, the TDOAs' own 5 mm)."""
-    from .acoustic.tdoa import RAW_SIDE_PEAK_MARGIN, TdoaSettings
+    from .acoustic.tdoa import TdoaSettings, envelope_from_side_peak
 
     dims, plane = _dims_and_plane(ds, dims)
     has_em = ds.iq is not None or ds.rss_path is not None
@@ -260,12 +260,12 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
         if ex.burst_match is not None:
             acoustic["burst_match"] = ex.burst_match
         # which direct-path detector ran and why: the correlation's largest side peak against
-        # RAW_SIDE_PEAK_MARGIN x peak_fraction (acoustic/tdoa.py)
+        # the share from which the envelope runs (acoustic/tdoa.py)
         acoustic["detector"] = (st.detector if not (st.envelope_batches and st.raw_batches)
                                 else f"envelope in {st.envelope_batches}, raw in {st.raw_batches} batches")
         if st.side_peak is not None:
             acoustic["detector_side_peak"] = round(st.side_peak, 3)
-            acoustic["detector_envelope_from_side_peak"] = round(RAW_SIDE_PEAK_MARGIN * settings.peak_fraction, 3)
+            acoustic["detector_envelope_from_side_peak"] = round(envelope_from_side_peak(settings), 3)
     if loc.counters.readings == 0:
         src = ds.iq.path if ds.iq else (ds.rss_path or ds.audio.path)
         raise HippolocError("empty recording: no block long enough for one reading", src)

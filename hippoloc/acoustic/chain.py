@@ -10,7 +10,7 @@ from ..errors import HippolocError
 from .bursts import load_burst_file, make_burst
 from .model import TdoaModel
 from .simulate import sound_speed_for
-from .tdoa import TdoaExtractor, TdoaSettings
+from .tdoa import TdoaExtractor, TdoaSettings, drift_implausible
 
 SURFACE_REFLECTION = -0.95
 BURST_BAND_HZ = {"thesis": (4e3, 25e3), "wideband": (5e3, 40e3)}
@@ -137,7 +137,7 @@ def burst_hint(ds, settings: TdoaSettings, stats, match: float | None = None) ->
 
     if settings.mode != "known" or stats.tdoas == 0 or stats.poor < 0.8 * stats.tdoas:
         return ""
-    if stats.closures and stats.closures_implausible + stats.closures_at_bound > 0.2 * stats.closures:
+    if drift_implausible(stats.closures, stats.closures_implausible, stats.closures_at_bound):
         from .tdoa import MAX_DRIFT_PPM
 
         return (f" ({stats.poor} of {stats.tdoas} TDOAs too poor while the clock-drift tracker sat at "

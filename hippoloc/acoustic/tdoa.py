@@ -122,6 +122,13 @@ class ExtractorStats:
 # times as much is refused outright as biased TDOAs (a reflection taken for the direct path, a
 # wrong schedule), not a drift.
 MAX_DRIFT_PPM = 200.0
+DRIFT_WARN_SHARE = 0.2     # cycles at the bound or refused beyond this share: said (replay)
+
+
+def drift_implausible(closures: int, refused: int, at_bound: int) -> bool:
+    """The clock-drift tracker spent more than DRIFT_WARN_SHARE of its cycles at its bound or
+    refusing closures: the drift it would follow is one no pair of crystals has."""
+    return bool(closures) and refused + at_bound > DRIFT_WARN_SHARE * closures
 
 
 # The direct path is the earliest local maximum above peak_fraction of the strongest. On the raw
@@ -140,12 +147,17 @@ RAW_SIDE_PEAK_MARGIN = 0.7
 # taken apart into paths instead: the strongest is found, its share (the burst's own analytic
 # autocorrelation, scaled and shifted to it) subtracted, and so on, until what is left is below
 # CLEAN_STOP of the first; the direct path is then the earliest path of at least CLEAN_FRACTION
-# of the strongest (in the tracking gate once there is one). The surface echo is one of those paths (no echo model
-# needed: a path is fitted only where the recording shows one).
+# of the strongest (in the tracking gate once there is one). The surface echo is one of those
+# paths (no echo model needed: a path is fitted only where the recording shows one).
 CLEAN_MAX_PATHS = 12
 CLEAN_STOP = 0.15
 CLEAN_FRACTION = 0.3
 CLEAN_LOBES = 3.0           # the template's half width, in envelope widths (1 / bandwidth)
+
+
+def envelope_from_side_peak(settings: "TdoaSettings") -> float:
+    """The side-peak share from which the envelope detector runs (RAW_SIDE_PEAK_MARGIN)."""
+    return RAW_SIDE_PEAK_MARGIN * settings.peak_fraction
 
 
 def side_peak_ratio(power: np.ndarray, win: int) -> float:
@@ -382,18 +394,24 @@ class TdoaExtractor:
         # The detector from the burst's own autocorrelation (RAW_SIDE_PEAK_MARGIN): a burst
         # whose correlation has carrier-cycle peaks near the direct-path share is searched on
         # the envelope; one with a sharp peak on the real matched filter output (half the cost)
-        # CLEAN's template: the burst's analytic autocorrelation, 1 at lag 0, lags -H..H
-        aa = self._analytic(power.astype(np.complex128), np.complex128)
-        aa /= aa[0].real
-        half = int(np.ceil(CLEAN_LOBES / max(bandwidth, 1.0) * self.fs))
-        half = min(half, self.win // 2 - 1)
-        self._clean_half = half
-        self._clean_template = np.concatenate([aa[-half:], aa[:half + 1]])     # lag -half .. half
-        side = side_peak_ratio(power, self.win)
-        self.narrowband = side >= RAW_SIDE_PEAK_MARGIN * self.s.peak_fraction
+        self.narrowband = self._decide_detector(power)
         self.bandwidth_hz = bandwidth
+        if self.narrowband:
+            # CLEAN's template: the burst's analytic autocorrelation, 1 at lag 0, lags -H..H
+            aa = self._analytic(power.astype(np.complex128), np.complex128)
+            aa /= aa[0].real
+            half = min(int(np.ceil(CLEAN_LOBES / max(bandwidth, 1.0) * self.fs)), self.win // 2 - 1)
+            self._clean_half = half
+            self._clean_template = np.concatenate([aa[-half:], aa[:half + 1]])     # lag -half .. half
+
+    def _decide_detector(self, power: np.ndarray) -> bool:
+        """True (envelope) where the correlation shape of this half-spectrum power has a side
+        peak of at least envelope_from_side_peak; the evidence goes into the stats."""
+        side = side_peak_ratio(power, self.win)
+        narrow = side >= envelope_from_side_peak(self.s)
         self.stats.side_peak = side
-        self.stats.detector = "envelope" if self.narrowband else "raw"
+        self.stats.detector = "envelope" if narrow else "raw"
+        return narrow
 
     def beacon_of(self, slot: int) -> int:
         return (slot + self.shift) % self.n
@@ -613,6 +631,10 @@ class TdoaExtractor:
             return None
         tpl = self._clean_template
         lags = np.arange(-H, H + 1, dtype=np.float64)
+
+        def template_at(shifts):                    # the template between its lags
+            return np.interp(shifts, lags, tpl.real) + 1j * np.interp(shifts, lags, tpl.imag)
+
         paths = []                                  # (position in r, complex gain)
         first = None
         for _ in range(CLEAN_MAX_PATHS):
@@ -624,13 +646,11 @@ class TdoaExtractor:
                 break
             frac = self._parabola(a[k - 1], a[k], a[k + 1]) if 0 < k < n - 1 else 0.0
             # the template at the path's sub-sample position: r[k] = g * tpl(-frac)
-            at0 = np.interp(-frac, lags, tpl.real) + 1j * np.interp(-frac, lags, tpl.imag)
+            at0 = template_at(-frac)
             g = r[k] / at0 if abs(at0) > 1e-9 else r[k]
             paths.append((k + frac, g))
             j0, j1 = max(0, k - H), min(n, k + H + 1)
-            sh = np.arange(j0, j1) - k - frac
-            r[j0:j1] -= g * (np.interp(sh, lags, tpl.real) + 1j * np.interp(sh, lags, tpl.imag))
-        self._last_paths = [(lo + p, g) for p, g in paths]     # for a look at what was fitted
+            r[j0:j1] -= g * template_at(np.arange(j0, j1) - k - frac)
         if not paths:
             return None
         # where the direct path may be: inside the tracking gate once there is one, else
@@ -651,8 +671,7 @@ class TdoaExtractor:
         # taken out (what is left plus this path alone)
         k = int(round(pos))
         j0, j1 = max(0, k - H), min(n, k + H + 1)
-        sh = np.arange(j0, j1) - pos
-        alone = r[j0:j1] + g * (np.interp(sh, lags, tpl.real) + 1j * np.interp(sh, lags, tpl.imag))
+        alone = r[j0:j1] + g * template_at(np.arange(j0, j1) - pos)
         half = max(2, int(round(0.5 * self.fs / max(self.carrier_hz, 1.0))))
         c0 = k - j0
         a0, a1 = max(1, c0 - half), min(alone.size - 2, c0 + half)
@@ -870,11 +889,7 @@ class TdoaExtractor:
             return 0.0
         f = np.fft.rfftfreq(self.win, 1 / self.fs)
         centre = float((f * power).sum() / total)
-        side = side_peak_ratio(power, self.win)
-        self.stats.side_peak = side
-        narrow = side >= RAW_SIDE_PEAK_MARGIN * self.s.peak_fraction
-        self.stats.detector = "envelope" if narrow else "raw"
-        return max(centre, 1.0) if narrow else 0.0
+        return max(centre, 1.0) if self._decide_detector(power) else 0.0
 
     def _envelope_peaks_rows(self, cross, slab, L, allowed, carrier_hz, earliest: bool = True):
         """Direct path of narrow-band correlations: the earliest envelope peak above

@@ -14,6 +14,8 @@ plane ambiguous in z).
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from ..errors import HippolocError
@@ -118,8 +120,6 @@ class PositionFeed:
         if e is None:
             return None
         if e.t_s != self.last_sent_t_s:
-            import time
-
             usec = int((time.time() - (t_s - e.t_s)) * 1e6)
             if self.link.send_position(usec, e.x, e.P) and self.velocity and e.v is not None:
                 self.link.send_velocity_estimate(usec, e.v, e.Pv)

@@ -29,6 +29,7 @@ signing, keep-alives and tank-box checks apply as for missions.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -235,12 +236,10 @@ def run_outer_loop(link, domain_m, step, localization: str = "autopilot", tank=N
                     time.sleep(0.02)
             elif link.last_position_sent is None:
                 # another client's positions, forwarded by the autopilot (MavlinkLink.position_source)
-                t_end = time.monotonic() + 2.0
-                while link.position_source is None and time.monotonic() < t_end:
-                    time.sleep(0.05)
-                if link.position_source is not None:
+                source = link.wait_position_source(2.0, math.inf)
+                if source is not None:
                     log(f"the failsafe judges the position source the autopilot forwards "
-                        f"({link.position_source[1]} from system {link.position_source[2]})")
+                        f"({source[1]} from system {source[2]})")
                 else:
                     log("the failsafe judges the autopilot's own position: an autopilot that dead-reckons "
                         "keeps it fresh after its positions stop (run hippoloc's localization in this "

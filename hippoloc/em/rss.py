@@ -178,12 +178,12 @@ class RssExtractor:
             clipped = (np.count_nonzero(used == 0) + np.count_nonzero(used == 255)) / used.size
         if clipped > CLIP_MAX:
             code[:] = CLIPPED
-        good = code == OK
-        rss = np.where(good, 10 * np.log10(np.where(good, np.maximum(signal, 1e-30), 1.0)), np.nan)
+        # the power as measured, and the RSS: the same where the reading is valid (a valid
+        # reading has its SNR above the threshold, so power above the floor)
+        power = np.where(signal > 0, 10 * np.log10(np.maximum(signal, 1e-30)), np.nan)
+        rss = np.where(code == OK, power, np.nan)
         t_mid = block.t0_s + 0.5 * n_seg * self.nfft / block.sample_rate_hz
         bin_hz = block.sample_rate_hz / self.nfft
-        with np.errstate(divide="ignore", invalid="ignore"):
-            power = np.where(signal > 0, 10 * np.log10(np.maximum(signal, 1e-30)), np.nan)
         return RssReading(t_mid, rss, snr, (peak - half + _peak_fraction(p, peak)) * bin_hz, clipped,
                           tuple(REASONS[c] for c in code), power)
 
