@@ -196,13 +196,20 @@ def make_recording(out: Path, *, duration_s: float = 20.0, fs: float = 117e3, sl
 
 
 def write_manifest(out: Path, fs: float, slot_s: float, burst_file: str | None = None,
-                   extra_audio: str = "") -> None:
-    beacons = "\n".join(f'[[acoustic.beacons]]\nid = "A{i + 1}"\nposition_m = [{b[0]}, {b[1]}, {b[2]}]\n'
-                        for i, b in enumerate(BEACONS))
+                   extra_audio: str = "", *, size_m=TANK, beacons=BEACONS, burst_s: float | None = None,
+                   plane_depth_m: float = DEPTH_M, name: str = "foreign-gapless",
+                   tank_name: str = "thesis-square") -> None:
+    """tank.toml and dataset.toml for a recording in ``out``: a gapless thesis schedule
+    (``burst_s`` defaults to the slot) of the four ``beacons`` in a tank of ``size_m``, no
+    schedule start and no first beacon; the receiver's plane at ``plane_depth_m``. Also
+    tests/foreign/room.py's (the format, not the physics, is shared)."""
+    lines = "\n".join(f'[[acoustic.beacons]]\nid = "A{i + 1}"\nposition_m = [{b[0]:.6g}, {b[1]:.6g}, {b[2]:.6g}]\n'
+                      for i, b in enumerate(beacons))
     burst_line = f'burst_file = "{burst_file}"\n' if burst_file else ""
+    L, W, H = size_m
     (out / "tank.toml").write_text(f"""[tank]
-name = "thesis-square"
-size_m = [{TANK[0]}, {TANK[1]}, {TANK[2]}]
+name = "{tank_name}"
+size_m = [{L}, {W}, {H}]
 
 [water]
 temperature_c = 20.0
@@ -211,15 +218,15 @@ salinity_psu = 0.0
 [acoustic]
 channel = 0
 
-{beacons}
+{lines}
 [acoustic.schedule]
 slot_s = {slot_s}
 order = ["A1", "A2", "A3", "A4"]
 burst = "thesis"
-burst_s = {slot_s}
+burst_s = {slot_s if burst_s is None else f"{burst_s:.6g}"}
 {burst_line}""")
     (out / "dataset.toml").write_text(f"""format_version = 1
-name = "foreign-gapless"
+name = "{name}"
 tank = "tank.toml"
 
 [audio]
@@ -236,5 +243,5 @@ sigma_m = 0.01
 
 [estimation]
 dimensions = 2
-plane_depth_m = {DEPTH_M}
+plane_depth_m = {plane_depth_m}
 """)

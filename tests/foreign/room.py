@@ -1,6 +1,7 @@
 """Acoustic recordings from pyroomacoustics, the field's room-acoustics library (issue 19): a
 third source of test data beside hippoloc's simulator and the image-source generator in
-``foreign/acoustic.py``, sharing no code with either.
+``foreign/acoustic.py``, sharing none of their signal code (only the latter's writer of the
+dataset's manifest).
 
 - Rooms: ``pyroomacoustics.ShoeBox`` with its image-source model and its own fractional-delay
   RIR synthesis (tanks of any size; the walls' and floor's pressure reflection coefficient
@@ -202,53 +203,12 @@ def make_room_recording(out: Path, room: Room, burst: np.ndarray, *, fs: int = 1
     if burst_file:
         pcm_b = np.clip(np.round(burst / np.max(np.abs(burst)) * 32767 * 0.9), -32768, 32767).astype(np.int16)
         scipy.io.wavfile.write(out / "burst.wav", fs, pcm_b)
-    _write_manifest(out, room, beacons, fs, slot_s, burst.size / fs, "burst.wav" if burst_file else None)
+    from .acoustic import write_manifest       # the dataset format, shared; nothing of its physics
+
+    write_manifest(out, fs, slot_s, "burst.wav" if burst_file else None, size_m=room.size_m, beacons=beacons,
+                   burst_s=burst.size / fs, plane_depth_m=room.depth_m(), name="pyroomacoustics-room",
+                   tank_name="pyroomacoustics-room")
     return {"schedule_start_s": t0 - period, "first_beacon": f"A{(first - 1) % 4 + 1}", "drift_ppm": drift_ppm}
-
-
-def _write_manifest(out: Path, room: Room, beacons, fs, slot_s, burst_s, burst_file) -> None:
-    lines = "\n".join(f'[[acoustic.beacons]]\nid = "A{i + 1}"\nposition_m = [{b[0]:.4f}, {b[1]:.4f}, {b[2]:.4f}]\n'
-                      for i, b in enumerate(beacons))
-    bf = f'burst_file = "{burst_file}"\n' if burst_file else ""
-    L, W, H = room.size_m
-    (out / "tank.toml").write_text(f"""[tank]
-name = "pyroomacoustics-room"
-size_m = [{L}, {W}, {H}]
-
-[water]
-temperature_c = 20.0
-salinity_psu = 0.0
-
-[acoustic]
-channel = 0
-
-{lines}
-[acoustic.schedule]
-slot_s = {slot_s}
-order = ["A1", "A2", "A3", "A4"]
-burst = "thesis"
-burst_s = {burst_s:.6g}
-{bf}""")
-    (out / "dataset.toml").write_text(f"""format_version = 1
-name = "pyroomacoustics-room"
-tank = "tank.toml"
-
-[audio]
-path = "audio.wav"
-sample_rate_hz = {fs}
-medium = "water"
-
-[ground_truth]
-path = "truth.csv"
-
-[depth]
-path = "depth.csv"
-sigma_m = 0.01
-
-[estimation]
-dimensions = 2
-plane_depth_m = {room.depth_m()}
-""")
 
 
 BURST_KINDS = ("jonswap", "thesis", "chirp", "mls", "wideband")
