@@ -153,27 +153,37 @@ def write_burst_file(path: Path, burst: np.ndarray, fs: float) -> None:
 BURST_MATCH_MIN = 1.3
 
 
-def burst_match(x: np.ndarray, burst: np.ndarray, surrogates: int = 4) -> float:
-    """Is this burst in the audio ``x``? The highest matched-filter envelope with the burst,
-    over the highest with surrogates of it: the same spectrum with random phases (seeded). A
-    burst that is there stands out of what its spectrum alone explains (7.6 anechoic, 1.6-4.5
-    in reverberant tanks, measured on two seconds); another burst of the same band does not
-    (0.95). Below BURST_MATCH_MIN replay warns."""
-    from scipy.signal import hilbert
-
-    x = np.asarray(x, np.float64)
+def match_spectra(burst: np.ndarray, n: int, surrogates: int = 4) -> np.ndarray:
+    """The matched filters of burst_match at window length ``n``: row 0 the burst's conjugate
+    spectrum, then ``surrogates`` of it (the same spectrum with random phases, seeded)."""
     b = np.asarray(burst, np.float64)
-    if x.size < 2 * b.size:
-        return float("nan")
-    n = x.size + b.size
-    X = np.fft.rfft(x, n)
-
-    def peak(y):
-        z = np.fft.irfft(X * np.conj(np.fft.rfft(y, n)), n)[: x.size - b.size]
-        return float(np.abs(hilbert(z)).max())
-
     rng = np.random.default_rng(0)
     B = np.abs(np.fft.rfft(b))
-    other = max(peak(np.fft.irfft(B * np.exp(2j * np.pi * rng.uniform(size=B.size)), b.size))
-                for _ in range(surrogates))
-    return peak(b) / other if other > 0 else float("nan")
+    rows = [b] + [np.fft.irfft(B * np.exp(2j * np.pi * rng.uniform(size=B.size)), b.size)
+                  for _ in range(surrogates)]
+    return np.conj(np.fft.rfft(np.stack(rows), n, axis=1))
+
+
+def match_peaks(window_specs: np.ndarray, filters: np.ndarray, valid: int) -> np.ndarray:
+    """The highest matched-filter envelope (lags 0..valid-1) of each filter of match_spectra
+    over the windows whose rfft are the rows of ``window_specs``: one value per filter. The
+    envelope is the magnitude of the inverse FFT of the one-sided cross spectrum (the analytic
+    signal's spectrum up to the factor 2 that the ratio cancels)."""
+    import scipy.fft
+
+    n = 2 * (window_specs.shape[1] - 1)
+    product = window_specs[:, None, :] * filters[None, :, :]
+    env = np.abs(scipy.fft.ifft(product, n, axis=2, workers=1)[..., :valid])
+    return env.max(axis=(0, 2))
+
+
+def burst_match(peaks: np.ndarray) -> float:
+    """Is this burst in the audio? The highest matched-filter envelope with the burst over the
+    highest with its surrogates (match_peaks over the slot windows of the first two seconds).
+    A burst that is there stands out of what its spectrum alone explains; another burst of the
+    same band does not. Measured on pyroomacoustics rooms (4 x 3 x 1.5 m, JONSWAP bursts, seed
+    3): the beacons' burst 6.4 anechoic, 6.0 walls 0.32, 3.1 walls 0.84; another JONSWAP burst
+    1.10 / 1.25 / 0.87 (the whole-recording form this replaced: 6.8 / 6.1 / 3.1 and 1.00 /
+    1.12 / 0.91). Below BURST_MATCH_MIN replay warns."""
+    other = float(np.max(peaks[1:]))
+    return float(peaks[0]) / other if other > 0 else float("nan")

@@ -304,6 +304,9 @@ def learned_burst(x: np.ndarray, fs: float, slot_s: float, burst_s: float, gaple
     return burst / np.sqrt(np.mean(burst**2))
 
 
+MATCH_SECONDS = 2.0     # the burst check's share of the recording (bursts.burst_match)
+
+
 class TdoaExtractor:
     """Streams TDOAs out of an audio recording (see the module docstring)."""
 
@@ -363,6 +366,8 @@ class TdoaExtractor:
         self.keep = None if lo_n <= 0 and hi_n >= self.win else (max(lo_n, 0), min(hi_n, self.win))
         self.phase = schedule_start_s
         self.burst_match: float | None = None       # known mode: bursts.burst_match on the start
+        self._match_filters = None
+        self._match_windows = 0
         self.t_origin: float | None = None      # time of the recording's first sample
         self.stats = ExtractorStats()
         self._burst = None
@@ -425,18 +430,12 @@ class TdoaExtractor:
         buf_start = 0
         k = 0
         slot_t = None
-        head: list = []             # the first 2 s, for the burst check
         for blk in self.rec.iter_blocks(block_frames):
             if self.t_origin is None:
                 # sample 0's time: TDOAs are stamped on the recording's (or the live run's)
                 # clock, shared with the other sources, not on a count from the first sample
                 self.t_origin = blk.t0_s
             buf = np.concatenate([buf, blk.samples])
-            if self.burst_match is None and self.s.mode == "known" and not self.learn:
-                head.append(blk.samples)
-                if sum(h.size for h in head) >= 2.0 * self.fs:
-                    self._check_burst(head)
-                    head = []
             if self._burst is None and self.learn:
                 if buf.size < LEARN_CYCLES * self.n * self.T * self.fs:
                     continue
@@ -470,13 +469,21 @@ class TdoaExtractor:
             if keep_from > 0:
                 buf = buf[keep_from:]
                 buf_start += keep_from
-        if self.burst_match is None and head:
-            self._check_burst(head)             # a recording shorter than 2 s
 
-    def _check_burst(self, head: list) -> None:
-        from .bursts import burst_match
+    def _check_burst(self, specs: np.ndarray) -> None:
+        """bursts.burst_match over the slot windows of the first two seconds, from the
+        windows' spectra the chain computes anyway (on the whole 2 s of audio at once it cost
+        twice the rest of a known-burst replay, bench_tdoa)."""
+        from .bursts import burst_match, match_peaks, match_spectra
 
-        self.burst_match = burst_match(np.concatenate(head)[: int(2.0 * self.fs)], self._burst)
+        if self._match_filters is None:
+            self._match_filters = match_spectra(self._burst, self.win)
+            self._match_peaks = np.zeros(self._match_filters.shape[0])
+        valid = max(self.win - self._burst.size + 1, 1)
+        self._match_peaks = np.maximum(self._match_peaks,
+                                       match_peaks(specs, self._match_filters, valid))
+        self._match_windows += specs.shape[0]
+        self.burst_match = burst_match(self._match_peaks)
 
     def _find_phase(self, buf: np.ndarray) -> float:
         """The schedule's phase from the first cycles of audio (see the window margins)."""
@@ -742,6 +749,8 @@ class TdoaExtractor:
                 self._prev = None
             return
         specs = scipy.fft.rfft(X[rows], axis=1, workers=1)
+        if s.mode == "known" and not self.learn and self._match_windows * self.T < MATCH_SECONDS:
+            self._check_burst(specs)
         spec_of = {r: specs[i] for i, r in enumerate(rows)}
         arrivals = {}
         if s.mode == "known":
