@@ -76,7 +76,10 @@ def test_water_50khz_without_reverberation_reaches_10mm(tmp_path):
 
 
 def test_air_47khz_reaches_5mm(tmp_path):
-    s = _run(_sim(tmp_path, "a", medium="air", duration_s=12, seed=3))
+    # with the CLI's process model for audio (constant velocity): 2.2 mm. The random walk lags
+    # the moving receiver: 5.2 mm since TDOAs are stamped at the bursts' energy centroid (4.5
+    # mm before, when the early stamp at the slot start happened to offset that lag)
+    s = _run(_sim(tmp_path, "a", medium="air", duration_s=12, seed=3), process="constant_velocity")
     assert s["rmse_m"] <= 0.005, s
 
 

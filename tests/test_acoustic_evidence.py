@@ -148,3 +148,32 @@ def test_the_family_generator_keeps_its_physics(tmp_path):
     anechoic = dataclasses.replace(room, walls=None)
     r0, _ = room_rir(anechoic, src, mic, FS)
     assert abs(r0[k]) < 0.05 * np.max(np.abs(r0))
+
+
+def test_a_tdoa_is_stamped_at_the_bursts_energy_centroid(tmp_path):
+    """A correlation peak measures the delay averaged over the burst's energy: for a receiver
+    whose range changes during a 75 ms burst (continuously, sample by sample, not the fixed
+    position per burst of the room generators), the matched filter's peak is the delay at the
+    burst's energy centroid, not at its start; the extractor stamps its TDOAs there."""
+    from foreign.acoustic import sinusoid_burst
+
+    b = sinusoid_burst(FS, 0.075, np.random.default_rng(1))
+    n = np.arange(b.size + 4000)
+    alpha = 0.3 / 1482.0                      # a 0.3 m/s range rate, in samples per sample
+    tau = 500.0 + alpha * n                   # the delay at each received sample
+    y = np.interp(n - tau, np.arange(b.size), b, left=0.0, right=0.0)
+    size = 1 << 15
+    r = np.fft.irfft(np.fft.rfft(y, size) * np.conj(np.fft.rfft(b, size)), size)
+    k = int(np.argmax(r))
+    peak = k + 0.5 * (r[k - 1] - r[k + 1]) / (r[k - 1] - 2 * r[k] + r[k + 1])
+    energy = b ** 2
+    centroid = float(np.sum(np.arange(b.size) * energy) / energy.sum())
+    at_centroid = 500.0 + alpha * (500.0 + centroid)
+    at_start = 500.0 + alpha * 500.0
+    assert abs(peak - at_centroid) < 0.02 < 0.5 < abs(peak - at_start)
+
+    make_room_recording(tmp_path, ROOM, b, duration_s=1.0, seed=1)
+    ex = chain.make_extractor(load_dataset(tmp_path), TdoaSettings(), 1482.0)
+    for _ in ex.run():
+        pass
+    assert ex.centroid_s == pytest.approx(centroid / FS, rel=1e-3)

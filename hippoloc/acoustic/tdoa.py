@@ -86,7 +86,7 @@ class TdoaSettings:
 
 @dataclass
 class TdoaMeasurement:
-    t_s: float          # time of the later arrival (receiver clock, recording time)
+    t_s: float          # time of the later burst's energy centroid at the receiver (see centroid_s)
     slot: int           # slot index of the later burst
     prev_slot: int
     i: int              # beacon index of the earlier slot
@@ -322,6 +322,11 @@ class TdoaExtractor:
         self.T = slot_s
         self.period = slot_s                    # T', tracked
         self.burst_s = burst_s
+        # A TDOA is stamped at the later burst's energy centroid, not its start: a correlation
+        # peak measures the delay averaged over the burst's energy, so for a moving receiver
+        # it is the range at that instant (with the thesis' 75 ms bursts at 0.1 m/s the start
+        # is 3.8 mm off, as much as the whole error budget in a clean room)
+        self.centroid_s = 0.5 * burst_s
         self.n = n_beacons
         self.beacons = np.asarray(beacons_m, float)
         self.c = sound_speed
@@ -391,6 +396,8 @@ class TdoaExtractor:
         self._burst = burst
         self.burst_spec = np.conj(scipy.fft.rfft(burst.astype(np.float32), self.win))
         self.burst_norm = float(np.sqrt(np.sum(burst.astype(np.float64) ** 2)))
+        energy = burst.astype(np.float64) ** 2
+        self.centroid_s = float(np.sum(np.arange(burst.size) * energy) / max(np.sum(energy), 1e-300)) / self.fs
         self.burst_ac = scipy.fft.irfft(np.abs(self.burst_spec.astype(np.complex128)) ** 2, self.win)
         power = np.abs(self.burst_spec) ** 2
         f = np.fft.rfftfreq(self.win, 1 / self.fs)
@@ -932,7 +939,7 @@ class TdoaExtractor:
     def _finish(self, ka, kb, i, j, start_b, tau, quality) -> TdoaMeasurement:
         s = self.s
         self.stats.tdoas += 1
-        m = TdoaMeasurement(self.t_origin + start_b / self.fs + self.margin, kb, ka, i, j, float(tau),
+        m = TdoaMeasurement(self.t_origin + start_b / self.fs + self.margin + self.centroid_s, kb, ka, i, j, float(tau),
                             self.sigma_floor_s, float(quality))
         self._track_period(m)
         if quality < (s.min_quality_known if s.mode == "known" else s.min_quality):
