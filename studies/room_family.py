@@ -25,19 +25,20 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
 CHAINS = ("baseline", "xcorr", "known")
+THESIS_CHAINS = CHAINS + ("learned",)
 
 
 THESIS_ROOMS = {"anechoic": None, "walls 0.32": 0.32, "walls 0.84": 0.84, "walls 0.95": 0.95}
 
 
-def thesis_member(room_name: str, seed: int) -> dict:
+def thesis_member(room_name: str, seed: int, burst: str = "thesis-sinusoids") -> dict:
     """Issue 19's setup: the thesis' acoustic design (every beacon the same JONSWAP-shaped 75 ms
     burst, sums of sinusoids from tests/foreign/acoustic.py, in gapless 75 ms slots), a 4 x 3 x
     1.5 m tank with a -0.95 surface, SNR 20 dB, the receiver's clock 20 ppm off, 0.1 m/s."""
     from foreign.room import Room
 
     return {"seed": seed, "room": Room(size_m=(4.0, 3.0, 1.5), walls=THESIS_ROOMS[room_name], surface=-0.95),
-            "burst": {"kind": "thesis-sinusoids"}, "snr_db": 20.0, "drift_ppm": 20.0, "speed": 0.1,
+            "burst": {"kind": burst}, "snr_db": 20.0, "drift_ppm": 20.0, "speed": 0.1,
             "burst_s": 0.075, "name": room_name}
 
 
@@ -52,10 +53,17 @@ def one_member(task):
     from hippoloc.replay import replay, summarize
 
     which, duration, process = task
+    chains = CHAINS
     if isinstance(which, tuple):
         m = thesis_member(*which)
-        burst = sinusoid_burst(117000, 0.075, np.random.default_rng(m["seed"]))
+        if m["burst"]["kind"] == "wideband":           # hippoloc's recommended design, 30 ms
+            from hippoloc.acoustic.bursts import make_burst
+
+            burst = make_burst("wideband", 117000, 0.030, 7)
+        else:
+            burst = sinusoid_burst(117000, 0.075, np.random.default_rng(m["seed"]))
         seed = m["seed"]
+        chains = THESIS_CHAINS
     else:
         seed = which
         m = family_member(seed)
@@ -67,9 +75,13 @@ def one_member(task):
                                    drift_ppm=m["drift_ppm"], speed=m["speed"], seed=seed)
         ds = load_dataset(Path(d))
         start = (0.3 * room.size_m[0], 0.3 * room.size_m[1])
-        for chain in CHAINS:
+        for chain in chains:
             kw = {"process": process} if process else {}
             dsc = ds
+            if chain == "learned":                   # no file: burst = "learned"
+                sched = dataclasses.replace(ds.tank.acoustic.schedule, burst="learned", burst_file=None)
+                dsc = dataclasses.replace(ds, tank=dataclasses.replace(
+                    ds.tank, acoustic=dataclasses.replace(ds.tank.acoustic, schedule=sched)))
             if chain == "baseline":
                 kw["tdoa_settings"] = TdoaSettings(mode="xcorr", direct_path=False)
                 dsc = dataclasses.replace(ds, audio=dataclasses.replace(
@@ -80,6 +92,8 @@ def one_member(task):
                 r = replay(dsc, start_near=start, **kw)
                 s = summarize(r, ds.truth())
                 _, x, _ = r.arrays()
+                if "rmse_m" not in s:
+                    raise RuntimeError("no estimates")
                 size = np.asarray(room.size_m[:2])
                 outside = float(np.mean(np.any((x[:, :2] < 0) | (x[:, :2] > size), axis=1)))
                 rows.append({"member": seed, "chain": chain, "rmse_m": s.get("rmse_m"), "p95_m": s.get("p95_m"),
@@ -112,6 +126,8 @@ def main():
                     help="the filter's process model (default constant-velocity, `replay`'s for audio)")
     ap.add_argument("--thesis", action="store_true",
                     help="issue 19's thesis setup instead: four rooms x seeds 1..--members")
+    ap.add_argument("--burst", choices=("thesis", "wideband"), default="thesis",
+                    help="with --thesis: the beacons' burst (wideband: hippoloc's recommended design)")
     ap.add_argument("--scheduler", help="a Dask scheduler address (default: a LocalCluster)")
     a = ap.parse_args()
     if a.thesis:
@@ -151,18 +167,23 @@ def thesis_table(a) -> None:
     from hippoloc.explore.campaigns import run_campaign
 
     process = (a.process_model or "constant-velocity").replace("-", "_")
-    tasks = [((room, seed), a.duration, process) for room in THESIS_ROOMS for seed in range(1, a.members + 1)]
+    kind = "wideband" if a.burst == "wideband" else "thesis-sinusoids"
+    tasks = [((room, seed, kind), a.duration, process) for room in THESIS_ROOMS for seed in range(1, a.members + 1)]
     results = run_campaign(one_member, tasks, a.scheduler)
-    print(f"{'room':<11} {'seed':>4} | " + " | ".join(f"{c + ' RMSE/p95 cm, 2-sigma, outside':>34}" for c in CHAINS))
+    print(f"{'room':<11} {'seed':>4} | " + " | ".join(f"{c + ' RMSE/p95 cm, 2-sigma, outside, drift err':>44}"
+                                                  for c in THESIS_CHAINS))
     for m, rows in results:
         by = {r["chain"]: r for r in rows}
         cells = []
-        for c in CHAINS:
+        for c in THESIS_CHAINS:
             r = by[c]
-            cells.append(f"{'exit 2':>34}" if r["error"] else
-                         f"{100 * r['rmse_m']:8.2f} {100 * r['p95_m']:8.2f} {r['within_2sigma']:6.2f} {r['outside']:6.3f}   ")
+            cells.append(f"{'exit 2':>44}" if r["error"] else
+                         f"{100 * r['rmse_m']:8.2f} {100 * r['p95_m']:8.2f} {r['within_2sigma']:6.2f} "
+                         f"{r['outside']:6.3f} {r['drift_error_ppm']:+7.1f}   ")
         print(f"{m['name']:<11} {m['seed']:4d} | " + " | ".join(cells))
-    print(f"(the thesis' design, sums-of-sinusoids JONSWAP burst; {a.duration:g} s each; process model {process})")
+    what = ("hippoloc's wide-band design, 30 ms, seed 7" if a.burst == "wideband"
+            else "the thesis' design, sums-of-sinusoids JONSWAP burst")
+    print(f"({what}; {a.duration:g} s each; process model {process}; drift error in ppm, reported - true)")
 
 
 if __name__ == "__main__":

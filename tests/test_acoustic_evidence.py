@@ -179,45 +179,11 @@ def test_a_tdoa_is_stamped_at_the_bursts_energy_centroid(tmp_path):
     assert ex.centroid_s == pytest.approx(centroid / FS, rel=1e-3)
 
 
-def _folded(peaks, n=8775, floor=0.02):
-    """A slot-folded envelope: a flat floor and unit-width peaks {index: height}."""
-    f = np.full(n, floor)
-    for i, h in peaks.items():
-        f[i - 1: i + 2] = [0.5 * h, h, 0.5 * h]
-    return f
-
-
-def test_the_schedule_onset_is_the_first_direct_path_not_the_strongest_cluster():
-    """_onset, the blind phase with a known burst: the first arrival out of the floor, though
-    the highest peak (a cluster of reflections) comes later than the beacons' delay spread;
-    direct paths closer together than the quiet run do not end the search early; an arrival
-    just above the log-midpoint level between floor and top counts, one just below does not."""
-    from hippoloc.acoustic.tdoa import _onset
-
-    fs = 117000
-    quiet = int((2.3e-3 + 1e-3) * fs)                 # spread + ONSET_QUIET_S
-    direct = {4500: 0.55, 4650: 0.46, 4720: 0.67, 4760: 0.69}     # 0.6-2.2 ms apart
-    # then reflections, as measured on walls 0.95: never back to the floor, the highest 6.5 ms
-    # after the first direct path
-    echoes = {i: 0.3 for i in range(4800, 5270, 60)} | {5150: 0.95, 5270: 1.0}
-    f = _folded({**direct, **echoes})
-    assert _onset(f, int(np.argmax(f)), quiet, 8775 // 2) == 4500
-    level = np.sqrt(np.percentile(f, 10) * 1.0)       # 0.141
-    for h, expect in ((1.05 * level, 4500), (0.95 * level, 4650)):
-        g = _folded({**direct, **echoes, 4500: h})
-        assert _onset(g, 5270, quiet, 8775 // 2) == expect, h
-    # a stronger cluster after a quiet run longer than the spread plus ONSET_QUIET_S is taken
-    # for the first arrivals (the rule's limit, said in its docstring)
-    assert _onset(_folded({**direct, 5270: 1.0}), 5270, quiet, 8775 // 2) == 5270
-    # no quiet run before the arrivals within half a slot: no onset claimed
-    busy = _folded({i: 0.3 for i in range(1200, 5300, 200)} | {5270: 1.0})
-    assert _onset(busy, 5270, quiet, 8775 // 2) is None
-
-
 def test_the_blind_phase_holds_in_a_tank_with_walls_095(tmp_path):
     """pyroomacoustics, the thesis' 4 x 3 x 1.5 m tank with walls 0.95 and its 75 ms burst in
     gapless slots: the phase found is the first direct path (within 0.3 ms of the true slot
-    start plus the nearest beacon's delay); the earliest-peak-above-half rule was 5.5 ms late
+    start plus the nearest beacon's delay); the earliest peak above half within one delay
+    spread of the strongest (a reflection 6.5 ms after the first direct path) was 5.5 ms late
     there and the replay 90 cm off."""
     from foreign.acoustic import sinusoid_burst
 

@@ -200,44 +200,7 @@ def envelope_phase(x: np.ndarray, fs: float, slot_s: float, burst_s: float) -> f
     return float(np.argmax(energy) / fs)
 
 
-ONSET_QUIET_S = 1e-3     # beyond the beacons' delay spread, the quiet before the first arrival
-
-
-def _onset(folded: np.ndarray, top: int, quiet: int, back: int) -> int | None:
-    """The first direct path in a slot-folded matched-filter envelope (index, modulo the slot),
-    or None where the envelope shows no onset.
-
-    The direct paths are the earliest arrivals: before the first of them the folded envelope
-    holds only noise and the decayed tails of earlier slots, and no beacon's direct path can
-    come more than the beacons' delay spread after another's. So the onset is where the
-    envelope rises out of that floor: going back from the highest peak (at most ``back``
-    samples), the last crossing of the level halfway on a log scale between the floor (the
-    10th percentile over the slot) and the highest peak that ``quiet`` samples below it
-    precede (the delay spread plus ONSET_QUIET_S: the gaps between beacons' direct paths are
-    shorter). The phase is the first local maximum above that level from there. In a
-    reverberant tank the highest peak is a cluster of reflections: walls 0.95 (pyroomacoustics,
-    4 x 3 x 1.5 m) 6.5 ms after the first direct path, which an earliest-peak-above-half rule
-    within the delay spread missed by 5.5 ms. Its limit: a cluster stronger than every direct
-    path that follows them after a quiet gap longer than the spread plus ONSET_QUIET_S is taken
-    for the first arrivals (in a room the reflections fill that gap)."""
-    n = folded.size
-    floor = float(np.percentile(folded, 10))
-    level = np.sqrt(max(floor, 1e-12 * folded[top]) * folded[top])
-    if back <= quiet or level >= folded[top]:
-        return None
-    idx = (top - back + np.arange(back + 1)) % n
-    above = folded[idx] >= level
-    run = np.concatenate([[0], np.cumsum(above)])
-    p = np.arange(quiet, back + 1)
-    starts = p[above[p] & (run[p] - run[p - quiet] == 0)]
-    if starts.size == 0:
-        return None
-    first = int(starts[-1])
-    seg = np.append(folded[idx], -np.inf)             # the top itself is a maximum
-    for q in range(first, back + 1):
-        if seg[q] >= level and seg[q] >= seg[q - 1] and seg[q] >= seg[q + 1]:
-            return int(idx[q])
-    return int(idx[first])
+PHASE_SEARCH_SPREADS = 3.0     # burst_phase looks back this many beacon delay spreads
 
 
 def burst_phase(x: np.ndarray, fs: float, slot_s: float, burst: np.ndarray, spread_s: float,
@@ -246,7 +209,8 @@ def burst_phase(x: np.ndarray, fs: float, slot_s: float, burst: np.ndarray, spre
     arrival. The matched filter's envelope, folded modulo the slot over the audio given, has one
     peak per beacon at (slot start + its delay); the earliest significant one within the delay
     spread before the highest is the phase. Unlike the energy envelope this finds gapless
-    schedules, where the energy is the same all through the slot."""
+    schedules, where the energy is the same all through the slot. "Within the delay spread"
+    is within PHASE_SEARCH_SPREADS of it (a reflection can be the strongest arrival)."""
     n_slot = int(round(slot_s * fs))
     nb = burst.size
     k = (x.size - nb) // n_slot
@@ -262,10 +226,13 @@ def burst_phase(x: np.ndarray, fs: float, slot_s: float, burst: np.ndarray, spre
         z = np.abs(hilbert(z))
     folded = (z.reshape(k, n_slot) ** 2).sum(0)
     top = int(np.argmax(folded))
-    onset = _onset(folded, top, int(np.ceil((spread_s + ONSET_QUIET_S) * fs)), n_slot // 2)
-    if onset is not None:
-        return onset / fs
-    span = int(np.ceil(spread_s * fs)) + 1
+    # In a reverberant tank the strongest arrival may be a reflection, whose path exceeds the
+    # direct one by up to about twice the tank's diagonal (the beacons' spread its proxy):
+    # walls 0.95 (pyroomacoustics, 4 x 3 x 1.5 m) 6.5 ms after the first direct path, which a
+    # search over the spread alone missed (5.5 ms late, the replay 90 cm off). So the search
+    # goes back three spreads; the folded envelope's decayed tails and a wide-band burst's
+    # sidelobes stay far below half of its peak there (0.02-0.05 measured).
+    span = int(np.ceil(PHASE_SEARCH_SPREADS * spread_s * fs)) + 1
     idx = (top - span + np.arange(span + 1)) % n_slot           # the spread before the peak
     seg = folded[idx]
     thresh = 0.5 * folded[top]
