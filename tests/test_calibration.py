@@ -141,7 +141,9 @@ def test_speed_of_sound_calibration_corrects_a_wrong_temperature(tmp_path, capsy
     assert "temperature_c = 20.0" in tank
     (d / "tank.toml").write_text(tank.replace("temperature_c = 20.0", "temperature_c = 12.0"))
     wrong = load_dataset(d)
-    before = summarize(replay(wrong), wrong.truth())           # formula c at 12 degC: 1456 m/s
+    # the CLI's process model for audio (constant velocity; the random walk's lag is a bias of its
+    # own: 10.8 mm before, 5.8 mm after)
+    before = summarize(replay(wrong, process="constant_velocity"), wrong.truth())   # c at 12 degC: 1456 m/s
     cal = tmp_path / "cal.toml"
     js = tmp_path / "s.json"
     assert main(["calibrate", str(d), "--out", str(cal), "--summary-json", str(js)]) == 0
@@ -149,6 +151,6 @@ def test_speed_of_sound_calibration_corrects_a_wrong_temperature(tmp_path, capsy
     assert abs(a["sound_speed_m_per_s"] - 1482.36) < max(4 * a["sound_speed_se_m_per_s"], 1.0), a
     assert a["formula_sound_speed_m_per_s"] < 1460
     assert "speed of sound from" in capsys.readouterr().out
-    after = summarize(replay(wrong, calibration_path=cal), wrong.truth())
+    after = summarize(replay(wrong, calibration_path=cal, process="constant_velocity"), wrong.truth())
     assert after["sound_speed_m_per_s"] == pytest.approx(a["sound_speed_m_per_s"])
     assert after["rmse_m"] < 0.5 * before["rmse_m"], (before["rmse_m"], after["rmse_m"])
