@@ -123,6 +123,13 @@ def test_pi_gmrf_explores_faster_than_a_random_walk_small_seeded():
 SCENARIO = __import__("conftest").REPO / "hippoloc" / "examples" / "scenarios" / "thesis-table-4.1.toml"
 
 
+def _short_scenario(tmp_path):
+    """The thesis case cut to 30 s: what the campaign tests check (resumption, Dask against
+    serial, the summary's keys) does not depend on the mission's length, and the whole case
+    made these two tests a fifth of the suite's time."""
+    return _scenario_file(tmp_path, "duration_s = 120.0", "duration_s = 30.0")
+
+
 def _scenario_file(tmp_path, old, new):
     text = SCENARIO.read_text()
     assert old in text
@@ -164,8 +171,9 @@ def test_campaign_on_dask_equals_serial_and_resumes_after_a_kill(tmp_path, capsy
     from hippoloc.cli import main
     from hippoloc.explore.campaigns import explore_campaign
 
-    serial = explore_campaign(SCENARIO, ["pi", "greedy"], 3, tmp_path / "serial", serial=True)
-    dask = explore_campaign(SCENARIO, ["pi", "greedy"], 3, tmp_path / "dask", workers=2)
+    scenario = _short_scenario(tmp_path)
+    serial = explore_campaign(scenario, ["pi", "greedy"], 3, tmp_path / "serial", serial=True)
+    dask = explore_campaign(scenario, ["pi", "greedy"], 3, tmp_path / "dask", workers=2)
     assert serial == dask and len(serial) == 6
     # a campaign killed after 4 runs, the 5th line cut short: the re-run keeps the 4, does 2
     runs = tmp_path / "killed" / "runs.jsonl"
@@ -178,21 +186,21 @@ def test_campaign_on_dask_equals_serial_and_resumes_after_a_kill(tmp_path, capsy
     orig = camp.explore_run
     camp.explore_run = lambda t: calls.append(t[1:]) or orig(t)
     try:
-        again = explore_campaign(SCENARIO, ["pi", "greedy"], 3, tmp_path / "killed", serial=True)
+        again = explore_campaign(scenario, ["pi", "greedy"], 3, tmp_path / "killed", serial=True)
     finally:
         camp.explore_run = orig
     assert again == serial and len(calls) == 2 and not done & set(calls)
     assert len(runs.read_text().splitlines()) == 6
     # the command: summary keys per controller
     out = tmp_path / "s.json"
-    assert main(["explore", "campaign", str(SCENARIO), "--runs", "3", "--controllers", "pi,greedy",
+    assert main(["explore", "campaign", str(scenario), "--runs", "3", "--controllers", "pi,greedy",
                  "--out", str(tmp_path / "serial"), "--serial", "--summary-json", str(out)]) == 0
     s = json.loads(out.read_text())
     for c in ("pi", "greedy"):
         assert {"runs", "total_variance_p25", "total_variance_p50", "total_variance_p75",
                 "crossing_time_p50_s", "rmse_p50"} <= set(s[c]) and s[c]["runs"] == 3
     capsys.readouterr()
-    assert main(["explore", "campaign", str(SCENARIO), "--controllers", "pi,boat", "--out", str(tmp_path / "x")]) == 2
+    assert main(["explore", "campaign", str(scenario), "--controllers", "pi,boat", "--out", str(tmp_path / "x")]) == 2
     assert "--controllers 'pi,boat': expected" in capsys.readouterr().err
 
 
@@ -283,9 +291,10 @@ def test_a_campaign_killed_for_real_resumes_with_only_the_missing_runs(tmp_path)
 
     from hippoloc.explore.campaigns import explore_campaign
 
+    scenario = _short_scenario(tmp_path)
     out = tmp_path / "c"
     runs = out / "runs.jsonl"
-    proc = subprocess.Popen([sys.executable, "-m", "hippoloc", "explore", "campaign", str(SCENARIO), "--runs", "6",
+    proc = subprocess.Popen([sys.executable, "-m", "hippoloc", "explore", "campaign", str(scenario), "--runs", "6",
                              "--controllers", "pi", "--out", str(out), "--serial"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 120
@@ -300,9 +309,9 @@ def test_a_campaign_killed_for_real_resumes_with_only_the_missing_runs(tmp_path)
         except json.JSONDecodeError:              # the kill may cut the last line short
             pass
     assert 2 <= len(before) < 6
-    again = explore_campaign(SCENARIO, ["pi"], 6, out, serial=True)
+    again = explore_campaign(scenario, ["pi"], 6, out, serial=True)
     assert [r["seed"] for r in again] == list(range(6))
     for r in before:                                  # what the killed run wrote is kept as it was
         assert r in again
-    fresh = explore_campaign(SCENARIO, ["pi"], 6, tmp_path / "fresh", serial=True)
+    fresh = explore_campaign(scenario, ["pi"], 6, tmp_path / "fresh", serial=True)
     assert again == fresh

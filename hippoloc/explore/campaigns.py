@@ -90,12 +90,16 @@ def _done(runs_file: Path) -> list[dict]:
     return out
 
 
-def _append(f, rec: dict) -> None:
+def _append(f, rec: dict) -> dict:
+    """Write one record as a line; return it as the file now holds it (never crossed: null),
+    so that a campaign's records are the same whether computed now or read back."""
     from ..atomic import json_safe
 
-    f.write(json.dumps(json_safe(rec), allow_nan=False) + "\n")     # never crossed: null
+    line = json.dumps(json_safe(rec), allow_nan=False)
+    f.write(line + "\n")
     f.flush()
     os.fsync(f.fileno())
+    return json.loads(line)
 
 
 def explore_campaign(scenario_path, controllers, runs: int, out_dir, scheduler: str | None = None,
@@ -122,9 +126,7 @@ def explore_campaign(scenario_path, controllers, runs: int, out_dir, scheduler: 
     with open(runs_file, "a") as f:
         if serial or not tasks:
             for t in tasks:
-                rec = explore_run(t)
-                _append(f, rec)
-                records.append(rec)
+                records.append(_append(f, explore_run(t)))
                 if progress:
                     progress(len(records), total)
         else:
@@ -134,9 +136,7 @@ def explore_campaign(scenario_path, controllers, runs: int, out_dir, scheduler: 
             try:
                 futures = client.map(explore_run, tasks, pure=False)
                 for fut in as_completed(futures):
-                    rec = fut.result()
-                    _append(f, rec)
-                    records.append(rec)
+                    records.append(_append(f, fut.result()))
                     if progress:
                         progress(len(records), total)
             finally:
