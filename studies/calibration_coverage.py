@@ -28,14 +28,23 @@ from hippoloc.em.simulate import EMSimSettings, simulate_em  # noqa: E402
 
 def errors_in_se(seed: int, method: str = "robust", **sim) -> tuple[np.ndarray, np.ndarray]:
     """(alpha error, Gamma error) per beacon, each in units of its fitted standard error."""
+    return errors_by_method(seed, (method,), **sim)[method]
+
+
+def errors_by_method(seed: int, methods, **sim) -> dict:
+    """errors_in_se for each fitting method on one simulated grid (the simulation is most of
+    the cost: made once for all methods)."""
     with tempfile.TemporaryDirectory() as tmp:
         d = simulate_em(Path(tmp) / "cal", EMSimSettings("calibration-grid", seed=seed, **sim))
         ds = load_dataset(d)
-        result = calibrate(ds, method)
         true = {b.id: b for b in load_calibration(ds.true_model_path).beacons}
-    za = np.array([(f.alpha_np_per_m - true[f.id].alpha_np_per_m) / f.alpha_se for f in result.fits])
-    zg = np.array([(f.gamma_db - true[f.id].gamma_db) / f.gamma_se for f in result.fits])
-    return za, zg
+        out = {}
+        for method in methods:
+            result = calibrate(ds, method)
+            out[method] = (
+                np.array([(f.alpha_np_per_m - true[f.id].alpha_np_per_m) / f.alpha_se for f in result.fits]),
+                np.array([(f.gamma_db - true[f.id].gamma_db) / f.gamma_se for f in result.fits]))
+    return out
 
 
 def coverage(seeds: range) -> dict:
@@ -48,9 +57,11 @@ def coverage(seeds: range) -> dict:
 
 def reflection_bias(seeds: range, fraction: float = 0.1, bias_db: float = 6.0) -> dict:
     out = {}
-    for method in ("robust", "plain"):
-        z = np.array([np.concatenate(errors_in_se(s, method, reflection_fraction=fraction,
-                                                  reflection_bias_db=bias_db)) for s in seeds])
+    methods = ("robust", "plain")
+    per_seed = [errors_by_method(s, methods, reflection_fraction=fraction, reflection_bias_db=bias_db)
+                for s in seeds]
+    for method in methods:
+        z = np.array([np.concatenate(e[method]) for e in per_seed])
         n = z.shape[1] // 2
         # The bias of the fit in standard errors: the mean error over seeds, per parameter.
         out[method] = {"alpha_bias_se": float(np.abs(z[:, :n].mean(0)).max()),
