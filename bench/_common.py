@@ -30,7 +30,7 @@ def example_problem(steps: int, seed: int = 0):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     from hippoloc.config import load_tank_config
     from hippoloc.em.model import RssModel
-    from hippoloc.em.simulate import example_tank_path
+    from hippoloc.config import example_tank_path
 
     tank = load_tank_config(example_tank_path())
     model = RssModel.from_config(tank.em, tank.water, dims=2, plane_z_m=0.4)

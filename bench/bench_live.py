@@ -25,9 +25,10 @@ from hippoloc.config import load_tank_config  # noqa: E402
 from hippoloc.drivers.fake_rtlsdr import FakeRtlSdr  # noqa: E402
 from hippoloc.drivers.rtlsdr_source import RtlSdrSource  # noqa: E402
 from hippoloc.em.model import RssModel  # noqa: E402
-from hippoloc.em.simulate import example_tank_path, synthesize_burst  # noqa: E402
-from hippoloc.live import Sinks, localize_live  # noqa: E402
-from hippoloc.live_inputs import LiveIQRecording  # noqa: E402
+from hippoloc.config import example_tank_path  # noqa: E402
+from hippoloc.em.simulate import synthesize_burst  # noqa: E402
+from hippoloc.localization.live import Sinks, localize_live  # noqa: E402
+from hippoloc.localization.live_inputs import LiveIQRecording  # noqa: E402
 
 
 def main():

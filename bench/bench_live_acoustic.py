@@ -24,8 +24,8 @@ sys.path.insert(0, str(REPO))
 from hippoloc.dataset import load_dataset  # noqa: E402
 from hippoloc.drivers.fake_microphone import FakeInputStream  # noqa: E402
 from hippoloc.drivers.microphone_source import MicrophoneSource  # noqa: E402
-from hippoloc.live import localize_live  # noqa: E402
-from hippoloc.live_inputs import LiveAudioRecording  # noqa: E402
+from hippoloc.localization.live import localize_live  # noqa: E402
+from hippoloc.localization.live_inputs import LiveAudioRecording  # noqa: E402
 
 
 def run(ds, x, batch: int):

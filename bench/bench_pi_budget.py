@@ -39,9 +39,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from hippoloc.config import load_tank_config  # noqa: E402
 from hippoloc.em.model import RssModel  # noqa: E402
 from hippoloc.em.rss import RssExtractor  # noqa: E402
-from hippoloc.em.simulate import example_tank_path, synthesize_burst  # noqa: E402
+from hippoloc.config import example_tank_path  # noqa: E402
+from hippoloc.em.simulate import synthesize_burst  # noqa: E402
 from hippoloc.ops.doctor import acoustic_cost, em_cost  # noqa: E402  (what `hippoloc doctor` times)
-from hippoloc.pipeline import EMLocalizer  # noqa: E402
+from hippoloc.localization.localizer import EMLocalizer  # noqa: E402
 
 PI_SYSBENCH = {"Pi 4": 1477.83, "Pi 5": 2737.49}     # leoncode.co.uk, sysbench 1.0.20, 1 thread
 
@@ -62,8 +63,8 @@ def live_path_cost(tank, seconds: float) -> float:
     second to the last (the first pays imports and the filter's start)."""
     from hippoloc.drivers.fake_rtlsdr import FakeRtlSdr
     from hippoloc.drivers.rtlsdr_source import RtlSdrSource
-    from hippoloc.live import localize_live
-    from hippoloc.live_inputs import LiveIQRecording
+    from hippoloc.localization.live import localize_live
+    from hippoloc.localization.live_inputs import LiveIQRecording
 
     em = tank.em
     fs, fc = em.receiver.sample_rate_hz, em.receiver.center_frequency_hz

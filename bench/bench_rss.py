@@ -20,7 +20,8 @@ import scipy.signal
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from hippoloc.config import load_tank_config  # noqa: E402
 from hippoloc.em.rss import RssExtractor  # noqa: E402
-from hippoloc.em.simulate import example_tank_path, synthesize_burst  # noqa: E402
+from hippoloc.config import example_tank_path  # noqa: E402
+from hippoloc.em.simulate import synthesize_burst  # noqa: E402
 from hippoloc.iq.blocks import IQBlock  # noqa: E402
 
 

@@ -96,7 +96,7 @@ def sim_params(autopilot: str, profile: str) -> dict:
     for vision positions)."""
     params = {k: float(v) for k, v in STOCK[autopilot].items()}
     # only the test vehicle has it: how `localize --source` tells a rehearsal from a vehicle
-    # that would fly the recording's positions (hippoloc/live.py)
+    # that would fly the recording's positions (hippoloc/localization/live.py)
     params[TEST_VEHICLE_PARAM] = 1.0
     if profile == "configured":
         params.update({r.name: float(r.value) for r in REQUIREMENTS[(autopilot, "vision")]})

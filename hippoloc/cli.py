@@ -495,7 +495,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from .live import sigterm_as_interrupt
+    from .localization.live import sigterm_as_interrupt
 
     args = _parser().parse_args(argv)
     try:
@@ -671,7 +671,7 @@ def _replay(args) -> int:
     from .csvio import estimate_rows, tank_frame, write_estimates
     from .dataset import load_dataset
     from .progress import Progress
-    from .replay import replay, summarize
+    from .localization.replay import replay, summarize
 
     _in_range(args.particles, "--particles", 1, 1_000_000, "")      # 1e6: ~50 MB of state
     _in_range(args.process_noise, "--process-noise", 1e-12, 1e3, "")
@@ -684,7 +684,7 @@ def _replay(args) -> int:
     tdoa = TdoaSettings(mode=args.tdoa_mode, phat=args.phat, direct_path=not args.no_direct_path)
     process = _process_model(args, audio=ds.audio is not None)
     if args.smooth:
-        from .replay import check_smoothable
+        from .localization.replay import check_smoothable
 
         check_smoothable(process)
     result = replay(ds, args.method, args.dims, args.calibration, args.process_noise,
@@ -693,7 +693,7 @@ def _replay(args) -> int:
     bar.close()
     filtered = summarize(result, truth)
     if args.smooth:
-        from .replay import smoothed
+        from .localization.replay import smoothed
 
         result = smoothed(result)
     summary = {"dataset": ds.name, "method": args.method, "process_model": process.replace("_", "-"),
@@ -928,7 +928,7 @@ def _process_model(args, audio: bool = False) -> str:
 
 def _localize(args) -> int:
     from .dataset import load_dataset
-    from .live import localize_dataset
+    from .localization.live import localize_dataset
 
     _in_range(args.wait, "--wait", 1e-3, 600, "s")
     if args.live:
@@ -976,9 +976,9 @@ def _localize_live(args) -> int:
     import time
 
     from .config import load_tank_config
-    from .live import (default_plane_depth, ekf_origin_of, localize_live, open_view, sigterm_as_interrupt,
+    from .localization.live import (default_plane_depth, ekf_origin_of, localize_live, open_view, sigterm_as_interrupt,
                        sinks_with_view)
-    from .live_inputs import LiveAudioRecording, LiveIQRecording, mic_source, sdr_source
+    from .localization.live_inputs import LiveAudioRecording, LiveIQRecording, mic_source, sdr_source
     from .recording.manifest import write_live_manifest
 
     if args.tank is None:
@@ -1078,7 +1078,7 @@ def _localize_live(args) -> int:
 
 
 def _command(args) -> int:
-    from .mission import MissionRunner, load_mission
+    from .control.mission import MissionRunner, load_mission
 
     mission = load_mission(args.mission)
     log = lambda m: print(m, file=sys.stderr)  # noqa: E731
@@ -1092,7 +1092,7 @@ def _command(args) -> int:
     from .drivers.mavlink_link import MavlinkLink, check_commanding
 
     check_commanding(args.mavlink, key, args.allow_unsigned)   # before the link opens
-    from .live import sigterm_as_interrupt
+    from .localization.live import sigterm_as_interrupt
 
     link = MavlinkLink(args.mavlink, signing_key=key, allow_unsigned_commands=args.allow_unsigned)
     try:
@@ -1108,7 +1108,7 @@ def _command(args) -> int:
 
 
 def _autopilot(args) -> int:
-    from .autopilot_setup import setup
+    from .ops.autopilot_setup import setup
     from .drivers.mavlink_link import MavlinkLink, check_commanding
 
     _in_range(args.wait, "--wait", 1e-3, 600, "s")

@@ -579,3 +579,11 @@ def _build_acoustic(a: TableReader | None) -> AcousticConfig | None:
         r.finish()
     a.finish()
     return AcousticConfig(beacons=tuple(beacons), schedule=schedule, channel=channel, receiver=receiver)
+
+
+def example_tank_path() -> Path:
+    """The tank config bundled with the package (hippoloc/examples/tank.toml): every
+    simulator's and command's default tank."""
+    from importlib import resources
+
+    return Path(str(resources.files("hippoloc") / "examples" / "tank.toml"))

@@ -25,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from hippoloc.acoustic.simulate import AcousticSimSettings, simulate_acoustic  # noqa: E402
 from hippoloc.acoustic.tdoa import TdoaSettings  # noqa: E402
 from hippoloc.dataset import load_dataset  # noqa: E402
-from hippoloc.replay import replay, summarize  # noqa: E402
+from hippoloc.localization.replay import replay, summarize  # noqa: E402
 
 VARIANTS = {
     "thesis": (TdoaSettings(mode="xcorr", direct_path=False), "off"),

@@ -105,7 +105,7 @@ def connect(url: str, log, tries: int = 30):
 def set_up(link, log) -> None:
     """hippoloc autopilot setup --autopilot ardusub --route vision, and the reboot it asks
     (no --velocity: the loops send positions only, control/localization_loop.PositionFeed)."""
-    from hippoloc.autopilot_setup import setup
+    from hippoloc.ops.autopilot_setup import setup
 
     setup(link, "ardusub", "vision", apply=True, reboot=True, log=log)
 

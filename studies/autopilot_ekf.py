@@ -22,7 +22,7 @@ sys.path.insert(0, str(ROOT))
 
 from hippoloc.dataset import load_dataset  # noqa: E402
 from hippoloc.drivers.autopilot_ekf import ExternalNavEKF  # noqa: E402
-from hippoloc.replay import replay  # noqa: E402
+from hippoloc.localization.replay import replay  # noqa: E402
 
 CASES = (  # (label, route, process model, EK3_POSNE_M_NSE, velocity fused)
     ("vision, random walk", "vision", "random_walk", None, False),

@@ -20,7 +20,7 @@ from foreign.acoustic import TANK, make_recording, write_manifest  # noqa: E402
 from hippoloc.acoustic.bursts import write_burst_file  # noqa: E402
 from hippoloc.acoustic.tdoa import TdoaSettings  # noqa: E402
 from hippoloc.dataset import load_dataset  # noqa: E402
-from hippoloc.replay import replay, summarize  # noqa: E402
+from hippoloc.localization.replay import replay, summarize  # noqa: E402
 
 CASES = {"anechoic": dict(), "walls 0.84 + surface": dict(walls=0.84, surface=-0.95),
          "walls 0.95 + surface": dict(walls=0.95, surface=-0.95)}

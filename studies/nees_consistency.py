@@ -26,9 +26,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from hippoloc.config import load_tank_config  # noqa: E402
 from hippoloc.em.model import RssModel  # noqa: E402
-from hippoloc.em.simulate import example_tank_path  # noqa: E402
-from hippoloc.pipeline import EMLocalizer  # noqa: E402
-from hippoloc.trajectories import random_walk_path  # noqa: E402
+from hippoloc.config import example_tank_path  # noqa: E402
+from hippoloc.localization.localizer import EMLocalizer  # noqa: E402
+from hippoloc.simulation.receiver_paths import random_walk_path  # noqa: E402
 
 WARMUP_S = 5.0
 CV_Q = 1e-4        # m^2/s^3, runs of CV_DURATION_S: speeds of ~0.05 m/s, most motions stay in the tank

@@ -50,7 +50,7 @@ def one_member(task):
     from foreign.room import family_member, make_room_recording, member_burst
     from hippoloc.acoustic.tdoa import TdoaSettings
     from hippoloc.dataset import load_dataset
-    from hippoloc.replay import replay, summarize
+    from hippoloc.localization.replay import replay, summarize
 
     which, duration, process = task
     chains = CHAINS

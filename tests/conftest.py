@@ -3,7 +3,8 @@ from pathlib import Path
 
 import pytest
 
-from hippoloc.em.simulate import EMSimSettings, example_tank_path, simulate_em
+from hippoloc.config import example_tank_path
+from hippoloc.em.simulate import EMSimSettings, simulate_em
 
 REPO = Path(__file__).resolve().parents[1]
 

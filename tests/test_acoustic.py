@@ -13,7 +13,7 @@ from hippoloc.acoustic.sound_speed import air_sound_speed, estimate_sound_speed,
 from hippoloc.acoustic.tdoa import TdoaSettings
 from hippoloc.cli import main
 from hippoloc.dataset import load_dataset
-from hippoloc.replay import replay, summarize
+from hippoloc.localization.replay import replay, summarize
 
 
 def test_sound_speed_formulas():

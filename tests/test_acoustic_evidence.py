@@ -23,7 +23,7 @@ from hippoloc.acoustic.tdoa import (RAW_SIDE_PEAK_MARGIN, ExtractorStats, TdoaSe
                                     fft_size, side_peak_ratio)
 from hippoloc.cli import main  # noqa: E402
 from hippoloc.dataset import load_dataset  # noqa: E402
-from hippoloc.replay import replay, summarize  # noqa: E402
+from hippoloc.localization.replay import replay, summarize  # noqa: E402
 
 FS = 117000
 ROOM = Room(size_m=(2.4, 2.4, 1.0))

@@ -14,7 +14,7 @@ from hippoloc.dataset import load_dataset
 from hippoloc.em import ursm
 from hippoloc.em.simulate import EMSimSettings, simulate_em
 from hippoloc.errors import HippolocError
-from hippoloc.replay import replay, summarize
+from hippoloc.localization.replay import replay, summarize
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "studies"))
 from calibration_coverage import coverage, reflection_bias  # noqa: E402

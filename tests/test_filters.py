@@ -9,7 +9,7 @@ from hippoloc.em.model import RssModel
 from hippoloc.estimation.depth import DepthModel
 from hippoloc.estimation.ekf import PositionEKF
 from hippoloc.estimation.pf import systematic_counts, systematic_resample
-from hippoloc.pipeline import EMLocalizer
+from hippoloc.localization.localizer import EMLocalizer
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "studies"))
 from nees_consistency import consistency  # noqa: E402
@@ -125,8 +125,8 @@ def test_constant_velocity_ekf_estimates_the_velocity_and_predicts_the_position(
 def test_a_3d_start_takes_the_depth_sensor_so_coplanar_beacons_do_not_mirror_it():
     """Four EM beacons in one plane (z = 0.4) see z = 0.75 and its mirror z = 0.05 alike; the
     start must take the depth reading that came before the first RSS reading."""
-    from hippoloc.em.simulate import example_tank_path
-    from hippoloc.pipeline import Localizer
+    from hippoloc.config import example_tank_path
+    from hippoloc.localization.localizer import Localizer
 
     tank = load_tank_config(example_tank_path())
     model = RssModel.from_config(tank.em, tank.water, dims=3)

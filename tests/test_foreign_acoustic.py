@@ -13,7 +13,7 @@ from hippoloc.acoustic.bursts import load_burst_file, make_burst, write_burst_fi
 from hippoloc.cli import main
 from hippoloc.dataset import load_dataset
 from hippoloc.errors import HippolocError
-from hippoloc.replay import replay, summarize
+from hippoloc.localization.replay import replay, summarize
 
 FS, SLOT = 117e3, 0.075
 NEAR = (0.8, 0.8)                 # the receiver starts at (0.7, 0.7); the square is symmetric
@@ -92,7 +92,7 @@ def test_the_start_covariance_is_what_the_start_knows():
     """TDOAs fix a start to millimetres: the EKF starts with that (plus half a grid step), not
     with 0.3 m; a start the measurements barely fix is capped at 0.3 m."""
     from hippoloc.acoustic.model import TdoaModel
-    from hippoloc.pipeline import Localizer
+    from hippoloc.localization.localizer import Localizer
 
     beacons = np.array([[0.5, 0.3, 0.3], [2.1, 0.3, 0.3], [2.1, 2.1, 0.3], [0.5, 2.1, 0.3]])
     model = TdoaModel(beacons, 1482.0, 2, 0.5, ("A1", "A2", "A3", "A4"))

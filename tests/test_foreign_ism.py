@@ -15,7 +15,7 @@ from hippoloc.config import load_tank_config
 from hippoloc.dataset import load_dataset
 from hippoloc.em.rss import RssExtractor
 from hippoloc.iq import open_cu8
-from hippoloc.replay import replay
+from hippoloc.localization.replay import replay
 
 BUNDLED = Path(__file__).resolve().parents[1] / "datasets" / "em-rectangle-inside"
 TANK = load_tank_config(BUNDLED / "tank.toml")
@@ -173,7 +173,7 @@ def test_a_replay_at_another_gain_is_compensated(tmp_path, capsys):
     higher. With the gain in the manifest the calibration's Gamma moves by the tuner steps and
     the position is right; told the wrong gain, it is not."""
     from hippoloc.cli import main
-    from hippoloc.replay import summarize
+    from hippoloc.localization.replay import summarize
 
     right = load_dataset(_gain_dataset(tmp_path / "a", 30.0, 30.0))
     wrong = load_dataset(_gain_dataset(tmp_path / "b", 30.0, 20.0))

@@ -12,7 +12,7 @@ from hippoloc.em.model import RssModel
 from hippoloc.em.simulate import EMSimSettings, synthesize_burst, true_range_model
 from hippoloc.estimation.crlb import crlb_map, crlb_path, crlb_point
 from hippoloc.iq import open_cu8
-from hippoloc.replay import replay, summarize
+from hippoloc.localization.replay import replay, summarize
 
 MANIFEST = """format_version = 1
 tank = "tank.toml"

@@ -11,7 +11,7 @@ pytest.importorskip("pymavlink", reason="pymavlink is part of the test extras")
 
 from hippoloc.dataset import load_dataset  # noqa: E402
 from hippoloc.drivers.mavlink_vehicle_sim import VehicleSim  # noqa: E402
-from hippoloc.live import localize_dataset  # noqa: E402
+from hippoloc.localization.live import localize_dataset  # noqa: E402
 
 
 def _free_udp_port() -> int:
@@ -200,8 +200,8 @@ def test_signing_key_file_and_network_rules(tmp_path):
 
 
 def test_stopping_the_source_commands_neutral_within_a_second():
-    from hippoloc.live import Sinks
-    from hippoloc.pipeline import Estimate
+    from hippoloc.localization.live import Sinks
+    from hippoloc.localization.localizer import Estimate
 
     port = _free_udp_port()
     sim = VehicleSim(f"udpin:127.0.0.1:{port}", "ardusub").start()
@@ -258,8 +258,8 @@ def test_a_vanished_vehicle_stops_the_link_until_it_returns():
 
 def test_gps_input_from_the_tank_origin():
     from hippoloc.config import GeodeticOrigin
-    from hippoloc.live import Sinks
-    from hippoloc.pipeline import Estimate
+    from hippoloc.localization.live import Sinks
+    from hippoloc.localization.localizer import Estimate
 
     origin = GeodeticOrigin(53.5, 9.9, 2.0, heading_deg=90.0)     # tank x points east
     port = _free_udp_port()
@@ -382,8 +382,8 @@ def test_localize_bad_inputs(sim_inside, tmp_path, capsys):
 
 
 def test_an_uncertain_estimate_stops_positions_and_holds_then_disarm_on_exit():
-    from hippoloc.live import Sinks
-    from hippoloc.pipeline import Estimate
+    from hippoloc.localization.live import Sinks
+    from hippoloc.localization.localizer import Estimate
 
     port = _free_udp_port()
     sim = VehicleSim(f"udpin:127.0.0.1:{port}", "ardusub").start()
@@ -415,8 +415,8 @@ def test_an_uncertain_estimate_stops_positions_and_holds_then_disarm_on_exit():
 
 
 def test_stale_estimates_are_not_sent():
-    from hippoloc.live import Sinks
-    from hippoloc.pipeline import Estimate
+    from hippoloc.localization.live import Sinks
+    from hippoloc.localization.localizer import Estimate
 
     port = _free_udp_port()
     sim = VehicleSim(f"udpin:127.0.0.1:{port}", "ardusub").start()
@@ -437,7 +437,7 @@ def test_stale_estimates_are_not_sent():
 def test_ardupilot_without_a_geodetic_origin_is_refused_before_anything_is_sent():
     """ArduPilot ignores an EKF origin at 0 N 0 E (FACTS.md): its positions would never be used."""
     from hippoloc.errors import HippolocError
-    from hippoloc.live import Sinks
+    from hippoloc.localization.live import Sinks
 
     port = _free_udp_port()
     sim = VehicleSim(f"udpin:127.0.0.1:{port}", "ardusub").start()
@@ -481,9 +481,9 @@ def test_the_constant_velocity_model_sends_velocity_to_the_autopilot(sim_inside,
 def test_localize_out_is_renamed_at_the_end_and_a_failed_run_leaves_the_old_file(sim_inside, tmp_path, monkeypatch):
     """Issue 12: `localize --out` truncated an existing file even when the run failed, and a
     killed run left a partial CSV under the final name."""
-    import hippoloc.replay as replay_module
+    import hippoloc.localization.replay as replay_module
     from hippoloc.errors import HippolocError
-    from hippoloc.pipeline import Estimate
+    from hippoloc.localization.localizer import Estimate
 
     ds = load_dataset(sim_inside)
     out = tmp_path / "est.csv"

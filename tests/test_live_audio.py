@@ -13,7 +13,7 @@ from hippoloc.config import AcousticReceiver, load_tank_config
 from hippoloc.drivers.fake_microphone import FakeInputStream
 from hippoloc.drivers.microphone_source import MicrophoneSource, open_input_stream
 from hippoloc.errors import HippolocError
-from hippoloc.live_inputs import arrival_order
+from hippoloc.localization.live_inputs import arrival_order
 
 from conftest import REPO
 
@@ -115,8 +115,8 @@ def test_live_acoustic_localizes_and_records_the_bundled_dataset(tmp_path):
     schedule start and no first beacon are known live, the rectangle's half-turn symmetry is
     resolved by a rough start position; the WAV recorded on the way equals the input."""
     from hippoloc.dataset import load_dataset
-    from hippoloc.live import localize_live
-    from hippoloc.live_inputs import LiveAudioRecording
+    from hippoloc.localization.live import localize_live
+    from hippoloc.localization.live_inputs import LiveAudioRecording
     from hippoloc.recording.wav import WavRecorder
     import soundfile
 
@@ -238,8 +238,8 @@ def test_live_em_and_acoustic_fused(tmp_path):
     from hippoloc.drivers.rtlsdr_source import RtlSdrSource
     from hippoloc.em.model import RssModel
     from hippoloc.em.simulate import synthesize_burst
-    from hippoloc.live import localize_live
-    from hippoloc.live_inputs import LiveAudioRecording, LiveIQRecording
+    from hippoloc.localization.live import localize_live
+    from hippoloc.localization.live_inputs import LiveAudioRecording, LiveIQRecording
 
     seconds = 5.0
     ds = load_dataset(simulate_acoustic(tmp_path / "ac", AcousticSimSettings(sample_rate_hz=50e3,
@@ -330,8 +330,8 @@ def test_live_acoustic_through_lost_audio():
     estimate degrades gently (measured over the whole bundled recording: 0 % 6.2 mm RMSE,
     2 % 6.6 mm, 5 % 7.8 mm, 14 % 9.5 mm)."""
     from hippoloc.dataset import load_dataset
-    from hippoloc.live import localize_live
-    from hippoloc.live_inputs import LiveAudioRecording
+    from hippoloc.localization.live import localize_live
+    from hippoloc.localization.live_inputs import LiveAudioRecording
 
     ds = load_dataset(BUNDLED)
     x = ds.audio.open(0).read_all()[: int(10 * 117000)]
@@ -378,8 +378,8 @@ def test_a_killed_fused_recording_knows_where_its_audio_starts(sim_inside, tmp_p
 
 def test_a_microphone_that_goes_silent_ends_the_live_run_with_one_error():
     from hippoloc.dataset import load_dataset
-    from hippoloc.live import localize_live
-    from hippoloc.live_inputs import LiveAudioRecording
+    from hippoloc.localization.live import localize_live
+    from hippoloc.localization.live_inputs import LiveAudioRecording
 
     ds = load_dataset(BUNDLED)
     x = ds.audio.open(0).read_all()

@@ -7,8 +7,8 @@ from hippoloc.config import load_tank_config
 from hippoloc.drivers.fake_rtlsdr import FakeRtlSdr
 from hippoloc.drivers.rtlsdr_source import RtlSdrSource
 from hippoloc.em.simulate import synthesize_burst
-from hippoloc.live import localize_live
-from hippoloc.live_inputs import LiveIQRecording
+from hippoloc.localization.live import localize_live
+from hippoloc.localization.live_inputs import LiveIQRecording
 
 
 def _recording(tank, seconds=0.6, seed=0):

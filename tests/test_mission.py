@@ -14,7 +14,7 @@ pytest.importorskip("pymavlink", reason="pymavlink is part of the test extras")
 from hippoloc.drivers.mavlink_link import MavlinkLink  # noqa: E402
 from hippoloc.drivers.mavlink_vehicle_sim import VehicleSim  # noqa: E402
 from hippoloc.errors import HippolocError  # noqa: E402
-from hippoloc.mission import MissionRunner, load_mission  # noqa: E402
+from hippoloc.control.mission import MissionRunner, load_mission  # noqa: E402
 
 from conftest import REPO, feed_true_positions  # noqa: E402
 
@@ -183,7 +183,7 @@ def test_localize_and_a_mission_on_two_links_to_one_vehicle(tmp_path, sim_inside
     import threading
 
     from hippoloc.dataset import load_dataset
-    from hippoloc.live import localize_dataset
+    from hippoloc.localization.live import localize_dataset
 
     p1, p2 = _port(), _port()
     sim = VehicleSim(f"udpin:127.0.0.1:{p1}", "ardusub", nav="builtin", extra_urls=(f"udpin:127.0.0.1:{p2}",),

@@ -8,7 +8,7 @@ import numpy as np
 
 from foreign.acoustic import make_recording
 from hippoloc.dataset import load_dataset
-from hippoloc.replay import replay, summarize
+from hippoloc.localization.replay import replay, summarize
 
 BUNDLED = Path(__file__).resolve().parents[1] / "datasets" / "acoustic-reverb-water"
 

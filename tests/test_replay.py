@@ -5,7 +5,7 @@ import pytest
 
 from hippoloc.dataset import load_dataset
 from hippoloc.em.simulate import EMSimSettings, simulate_em
-from hippoloc.replay import replay, summarize
+from hippoloc.localization.replay import replay, summarize
 
 
 @pytest.mark.parametrize("method", ["ekf", "pf"])

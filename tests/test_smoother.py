@@ -10,7 +10,7 @@ from foreign.iq import moving_receiver_dataset
 from hippoloc.cli import main
 from hippoloc.dataset import load_dataset
 from hippoloc.estimation.smoother import rts_random_walk
-from hippoloc.replay import replay, smoothed, summarize
+from hippoloc.localization.replay import replay, smoothed, summarize
 
 BUNDLED = Path(__file__).resolve().parents[1] / "datasets"
 

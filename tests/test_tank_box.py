@@ -3,7 +3,7 @@ outside on a burst of bad TDOAs in a very reverberant tank (studies/foreign_acou
 
 import numpy as np
 
-from hippoloc.pipeline import Localizer
+from hippoloc.localization.localizer import Localizer
 
 
 class Fix:

@@ -109,7 +109,7 @@ def _events(url, n, timeout_s=20):
 def test_the_view_with_a_replayed_dataset(sim_inside, tmp_path):
     """localize --source --realtime --web: estimates with the truth beside them, RSS readings."""
     from hippoloc.dataset import load_dataset
-    from hippoloc.live import localize_dataset
+    from hippoloc.localization.live import localize_dataset
 
     urls = []
     run = threading.Thread(target=localize_dataset, args=(load_dataset(sim_inside),),

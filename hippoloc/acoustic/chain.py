@@ -65,7 +65,7 @@ def find_shift(ds, settings: TdoaSettings, c: float, model: TdoaModel, cycles: i
     (the rectangle) is ambiguous everywhere: the half-cycle shift fits the mirrored position
     equally well. Then ``near`` (where the receiver roughly is, x and y) picks the assignment whose position is
     nearest to it."""
-    from ..pipeline import grid_initial_guess
+    from ..localization.localizer import grid_initial_guess
 
     order = schedule_order(ds)
     n = len(order)

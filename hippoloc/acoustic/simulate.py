@@ -24,7 +24,7 @@ from ..config import TankConfig
 from ..csvio import write_csv_atomic
 from ..errors import HippolocError
 from ..tomlcheck import load_toml
-from ..trajectories import Path as TrajPath, rectangle, waypoint_path
+from ..simulation.receiver_paths import Path as TrajPath, rectangle, waypoint_path
 from .bursts import make_burst
 from .sound_speed import air_sound_speed, water_sound_speed
 
@@ -123,7 +123,7 @@ def scenario_path(tank: TankConfig, name: str, z: float, duration_s: float | Non
 
 def simulate_acoustic(out_dir: str | Path, settings: AcousticSimSettings, tank_path=None,
                       progress=None) -> Path:
-    from ..simoutput import prepare
+    from ..simulation.output import prepare
 
     out_dir, tank_path, tank = prepare(out_dir, tank_path, "acoustic")
     ac = tank.acoustic

@@ -214,7 +214,7 @@ def track(traj, vehicle: VehicleParams, sensing: Sensing = Sensing(), seed: int 
     localization = None
     if sensing.localizer:
         from ..config import load_tank_config
-        from ..em.simulate import example_tank_path
+        from ..config import example_tank_path
         from .localization_loop import SimulatedLocalization
 
         localization = SimulatedLocalization(tank or load_tank_config(example_tank_path()), sensing.name, rng,

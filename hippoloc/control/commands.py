@@ -63,7 +63,7 @@ def _connect(args, log):
 
 def run_track_mavlink(args, vehicle, traj, log) -> int:
     from ..config import load_tank_config
-    from ..em.simulate import example_tank_path
+    from ..config import example_tank_path
     from .mavlink_loop import track_over_mavlink
 
     localization = "autopilot" if args.localization == "ideal" else args.localization
@@ -79,7 +79,7 @@ def run_track_mavlink(args, vehicle, traj, log) -> int:
 def _over_link(args, log, title: str, run_on) -> int:
     """Connect, run ``run_on(link)`` with SIGTERM taken as Ctrl-C (the loop leaves the vehicle
     neutral either way), print and write the summary."""
-    from ..live import sigterm_as_interrupt
+    from ..localization.live import sigterm_as_interrupt
 
     link = _connect(args, log)
     try:

@@ -31,7 +31,7 @@ class SimulatedLocalization:
         from ..acoustic.model import TdoaModel
         from ..em.model import RssModel
         from ..estimation.depth import DepthModel
-        from ..pipeline import Localizer
+        from ..localization.localizer import Localizer
 
         self.kind = kind
         self.rng = rng

@@ -12,7 +12,6 @@ from __future__ import annotations
 import datetime as _dt
 import shutil
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +24,7 @@ from ..config import TankConfig
 from ..csvio import write_csv_atomic
 from ..errors import HippolocError
 from ..iq.writer import SigmfWriter
-from ..trajectories import Path as TrajPath, random_walk_path, rectangle, waypoint_path
+from ..simulation.receiver_paths import Path as TrajPath, random_walk_path, rectangle, waypoint_path
 from . import ursm
 from .model import RssModel
 
@@ -59,10 +58,6 @@ class EMSimSettings:
             raise HippolocError("reading rate and burst length must be > 0")
         if not 0.0 <= self.reflection_fraction <= 1.0:
             raise HippolocError(f"reflection fraction must be in [0, 1], got {self.reflection_fraction}")
-
-
-def example_tank_path() -> Path:
-    return Path(str(resources.files("hippoloc") / "examples" / "tank.toml"))
 
 
 def true_range_model(tank: TankConfig, settings: EMSimSettings, rng: np.random.Generator) -> RangeCalibration:
@@ -147,7 +142,7 @@ def synthesize_burst(rss_db: np.ndarray, offsets_hz: np.ndarray, fs: float, n: i
 def simulate_em(out_dir: str | Path, settings: EMSimSettings, tank_path: str | Path | None = None,
                 progress=None) -> Path:
     """Write a simulated EM dataset to ``out_dir`` (which must not exist or be empty)."""
-    from ..simoutput import prepare
+    from ..simulation.output import prepare
 
     out_dir, tank_path, tank = prepare(out_dir, tank_path, "em")
     rng = np.random.default_rng(settings.seed)

@@ -49,7 +49,7 @@ def run_explore_mavlink(args, sc, log) -> int:
 
     from ..atomic import write_json_atomic
     from ..drivers.mavlink_link import MavlinkLink, check_commanding
-    from ..live import sigterm_as_interrupt
+    from ..localization.live import sigterm_as_interrupt
     from .mavlink_fleet import explore_over_mavlink
 
     urls = [u.strip() for u in args.mavlink.split(",") if u.strip()]

@@ -116,7 +116,7 @@ def _tuner(receiver, probes) -> str:
 
 
 def _autopilot(probes, url, wait_s, key, route) -> str:
-    from ..autopilot_setup import AUTOPILOTS
+    from .autopilot_setup import AUTOPILOTS
     from ..drivers.autopilot_params import requirements
 
     wanted = {ap: requirements(ap, route if not (ap == "px4" and route == "gps") else "vision")

@@ -5,12 +5,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .config import TankConfig, load_tank_config
-from .errors import HippolocError
+from ..config import TankConfig, load_tank_config
+from ..errors import HippolocError
 
 
 def prepare(out_dir: str | Path, tank_path: str | Path | None, section: str) -> tuple[Path, Path, TankConfig]:
-    from .em.simulate import example_tank_path
+    from ..config import example_tank_path
 
     out_dir = Path(out_dir)
     if out_dir.exists() and (not out_dir.is_dir() or any(out_dir.iterdir())):

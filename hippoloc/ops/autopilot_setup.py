@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .errors import HippolocError
+from ..errors import HippolocError
 
 AUTOPILOTS = {"ardusub": "ardupilot", "px4": "px4"}
 
@@ -37,7 +37,7 @@ def setup(link, autopilot: str, route: str, apply: bool, reboot: bool, log,
     """Read, compare and (with ``apply``) set the parameters ``route`` needs (with ``velocity``:
     and those that make the EKF fuse the velocity sent); returns the rows as read back.
     ``link``: a MavlinkLink whose autopilot has answered."""
-    from .drivers.autopilot_params import requirements
+    from ..drivers.autopilot_params import requirements
 
     family = AUTOPILOTS[autopilot]
     if link.autopilot != family:

@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import HippolocError
-from .tomlcheck import TableReader, load_toml
+from ..errors import HippolocError
+from ..tomlcheck import TableReader, load_toml
 
 FORMAT_VERSION = 1
 ACTIONS = ("arm", "disarm", "mode", "goto", "hold", "surface")
@@ -61,7 +61,7 @@ MAX_STEP_S = 12 * 3600.0
 
 def load_mission(path: str | Path) -> Mission:
     """Read and check a mission file; every waypoint must lie in the tank box less the margin."""
-    from .config import load_tank_config, outside_inner_box
+    from ..config import load_tank_config, outside_inner_box
 
     path = Path(path)
     top = TableReader(load_toml(path, "mission"), path)
@@ -108,7 +108,7 @@ def _check_mode_name(t, name: str) -> None:
     """A mode step names a mode some autopilot has (generic or its own): checked at load, so
     that --dry-run catches a typo; against the connected autopilot's table before anything is
     sent (MissionRunner.run)."""
-    from .drivers.autopilot_modes import resolve
+    from ..drivers.autopilot_modes import resolve
 
     errors = []
     for autopilot in ("ardupilot", "px4"):
@@ -192,7 +192,7 @@ class MissionRunner:
             self.link.hold()
             held = "holding at zero velocity"
         else:
-            from .control.mavlink_loop import BRAKE_S, brake
+            from ..control.mavlink_loop import BRAKE_S, brake
 
             end = time.monotonic() + BRAKE_S
             while time.monotonic() < end and self.link.autopilot_alive:
@@ -297,7 +297,7 @@ class MissionRunner:
     def run(self) -> None:
         """All steps; whatever ends them, the vehicle is left neutral (and disarmed if the
         mission says so). A failed step raises its one-line error after that."""
-        from .drivers.autopilot_modes import resolve
+        from ..drivers.autopilot_modes import resolve
 
         for k, step in enumerate(self.mission.steps):    # before anything is sent
             if step.action == "mode":

@@ -13,10 +13,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .estimation.crlb import information_inverse
-from .estimation.depth import DepthModel
-from .estimation.ekf import PositionEKF
-from .estimation.pf import ParticleFilter
+from ..estimation.crlb import information_inverse
+from ..estimation.depth import DepthModel
+from ..estimation.ekf import PositionEKF
+from ..estimation.pf import ParticleFilter
 
 METHODS = ("ekf", "pf")
 

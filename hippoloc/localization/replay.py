@@ -1,7 +1,7 @@
 """Replay a recorded or simulated dataset: extraction, estimation, summary against truth.
 
 EM readings (from I/Q or an RSS file), TDOAs (from audio) and depth samples are merged in time
-order into one :class:`~hippoloc.pipeline.Localizer`; a dataset with both audio and I/Q fuses
+order into one :class:`~hippoloc.localization.localizer.Localizer`; a dataset with both audio and I/Q fuses
 both.
 """
 
@@ -13,12 +13,12 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.stats import chi2
 
-from .calibration.file import load_calibration
-from .dataset import Dataset
-from .em.model import RssModel
-from .errors import HippolocError
-from .estimation.depth import DepthModel
-from .pipeline import Counters, Estimate, Localizer
+from ..calibration.file import load_calibration
+from ..dataset import Dataset
+from ..em.model import RssModel
+from ..errors import HippolocError
+from ..estimation.depth import DepthModel
+from .localizer import Counters, Estimate, Localizer
 
 WARMUP_S = 1.0  # estimates before this time after the first one are left out of the error figures
 
@@ -63,7 +63,7 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
     """Run every chain the dataset has. ``pace(t_s)`` is called before each measurement (the
     live path plays a dataset at recording speed with it) and ``on_estimate(estimate)`` after
     each estimate (the live path's sinks). ``merge(*sources)`` orders the sources' measurements
-    (default: by time; live sources are merged in arrival order, hippoloc.live_inputs).
+    (default: by time; live sources are merged in arrival order, hippoloc.localization.live_inputs).
     ``start_near`` (x, y): roughly where the receiver starts, for telling which beacon sends
     first where the beacon layout alone cannot (chain.find_shift); ``first_beacon_search_s``:
     how long to keep trying to tell it (default: the first 8 cycles only; live, where the
@@ -73,7 +73,7 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
     0.01 with EM data alone (~0.2 m/s at 5 Hz) and 3e-3 with audio (13 TDOAs a second, each
     precise to millimetres; with 0.01, EM readings between TDOAs pulled a fused estimate to
     12 mm RMSE, with 3e-3 it stays at 6 mm, the TDOAs' own 5 mm)."""
-    from .acoustic.tdoa import TdoaSettings, envelope_from_side_peak
+    from ..acoustic.tdoa import TdoaSettings, envelope_from_side_peak
 
     dims, plane = _dims_and_plane(ds, dims)
     has_em = ds.iq is not None or ds.rss_path is not None
@@ -108,8 +108,8 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
     acoustic = None
     tdoa_model, pairs_seen, sigmas = None, set(), []
     if ds.audio is not None:
-        from .acoustic import chain
-        from .acoustic.model import TdoaModel
+        from ..acoustic import chain
+        from ..acoustic.model import TdoaModel
 
         settings = tdoa_settings or TdoaSettings()
         c = chain.sound_speed(ds, cal)
@@ -184,7 +184,7 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
         sources.append(((float(t), 2, "depth", d) for t, d in zip(depth["t_s"], depth["depth_m"])))
 
     estimates, clipped, segments = [], 0, []
-    from .estimation.noise_scale import NoiseScale
+    from ..estimation.noise_scale import NoiseScale
 
     tdoa_noise = NoiseScale()
     merged = merge(*sources) if merge is not None else heapq.merge(*sources, key=lambda e: (e[0], e[1]))
@@ -287,7 +287,7 @@ def smoothed(result: ReplayResult) -> ReplayResult:
     """The replay with its estimates smoothed (estimation/smoother.py; random-walk model)."""
     from dataclasses import replace
 
-    from .estimation.smoother import rts_random_walk
+    from ..estimation.smoother import rts_random_walk
 
     check_smoothable(result.process)
     if not result.estimates:

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .csvio import ESTIMATE_COLUMNS, estimate_rows, tank_frame
-from .errors import HippolocError
+from ..csvio import ESTIMATE_COLUMNS, estimate_rows, tank_frame
+from ..errors import HippolocError
 
 
 @contextlib.contextmanager
@@ -107,7 +107,7 @@ def open_view(web: str | None, tank, truth=None, allow_remote: bool = False, log
     """The live web view on ``web`` ([ADDR:]PORT), started; None without ``web``."""
     if web is None:
         return None
-    from .ops.webview import LiveView
+    from ..ops.webview import LiveView
 
     return LiveView(web, tank, truth=truth, allow_remote=allow_remote, log=log).start()
 
@@ -160,7 +160,7 @@ class Sinks:
         self._last = time.monotonic()
         self._stop = threading.Event()
         if mavlink_url:
-            from .drivers.mavlink_link import MavlinkLink, check_commanding
+            from ..drivers.mavlink_link import MavlinkLink, check_commanding
 
             # the failsafe's neutral hold and --disarm-on-exit are commands: signed, or over a
             # loopback or serial link, or explicitly allowed; refused before anything is sent
@@ -175,7 +175,7 @@ class Sinks:
             # only while it is disarmed (a bench test of its EKF).
             self.recording_to_vehicle = False
             if recorded:
-                from .drivers.autopilot_params import TEST_VEHICLE_PARAM
+                from ..drivers.autopilot_params import TEST_VEHICLE_PARAM
 
                 self.recording_to_vehicle = self.link.get_param(TEST_VEHICLE_PARAM, timeout_s=1.5) is None
                 if self.recording_to_vehicle:
@@ -305,11 +305,11 @@ def localize_live(tank, iq=None, audio=None, calibration_path=None, plane_depth_
                   q_m2_per_s: float | None = None, process: str = "random_walk", on_measurement=None):
     """Live localization from an RTL-SDR source and/or a microphone source (real or fake),
     through replay's pipeline: ``iq`` and ``audio`` are LiveIQRecording / LiveAudioRecording
-    (hippoloc.live_inputs), merged in arrival order; estimates go to ``on_estimate`` as they
+    (hippoloc.localization.live_inputs), merged in arrival order; estimates go to ``on_estimate`` as they
     come. TDOAs are extracted in batches of ``tdoa_batch`` slots, not replay's 32, since a
     TDOA waits for its batch: with one, an acoustic estimate is 53 ms old when it comes out
     (median at 117 kHz, bench/bench_live_acoustic.py; 195 ms with batches of 4). Returns the ReplayResult."""
-    from .acoustic.tdoa import TdoaSettings
+    from ..acoustic.tdoa import TdoaSettings
     from .live_inputs import arrival_order, live_dataset
     from .replay import replay
 

@@ -24,8 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .dataset import Dataset
-from .errors import HippolocError
+from ..dataset import Dataset
+from ..errors import HippolocError
 
 
 @dataclass
@@ -212,14 +212,14 @@ def arrival_order(*sources, stop=None):
 def sdr_source(tank, origin: float, log, fake_dataset=None):
     """The RTL-SDR source for ``tank``'s [em.receiver], one reading per block; with
     ``fake_dataset``, a fake dongle playing that dataset's I/Q at real-time pace."""
-    from .drivers.rtlsdr_source import RtlSdrSource
-    from .em.rss import RssExtractor
+    from ..drivers.rtlsdr_source import RtlSdrSource
+    from ..em.rss import RssExtractor
 
     block = RssExtractor(tank.em).block_samples(tank.em.receiver.sample_rate_hz)
     factory = None
     if fake_dataset is not None:
-        from .dataset import load_dataset
-        from .drivers.fake_rtlsdr import FakeRtlSdr
+        from ..dataset import load_dataset
+        from ..drivers.fake_rtlsdr import FakeRtlSdr
 
         ds = load_dataset(fake_dataset)
         if ds.iq is None:
@@ -235,13 +235,13 @@ def mic_source(tank, origin: float, log, fake_dataset=None):
     input stream playing that dataset's audio (at its own rate) at real-time pace."""
     from dataclasses import replace
 
-    from .drivers.microphone_source import MicrophoneSource
+    from ..drivers.microphone_source import MicrophoneSource
 
     receiver = tank.acoustic.receiver
     factory = None
     if fake_dataset is not None:
-        from .dataset import load_dataset
-        from .drivers.fake_microphone import FakeInputStream
+        from ..dataset import load_dataset
+        from ..drivers.fake_microphone import FakeInputStream
 
         ds = load_dataset(fake_dataset)
         if ds.audio is None:
@@ -254,7 +254,7 @@ def mic_source(tank, origin: float, log, fake_dataset=None):
             receiver = replace(receiver, sample_rate_hz=rec.sample_rate_hz, channels=1)
         factory = lambda cb, n: FakeInputStream(samples, rec.sample_rate_hz, cb, n)  # noqa: E731
         return MicrophoneSource(receiver, 0, stream_factory=factory, clock_origin=origin)
-    from .drivers.microphone_source import sounddevice_module
+    from ..drivers.microphone_source import sounddevice_module
 
     sounddevice_module()           # fails now, in one line, rather than after connecting
     return MicrophoneSource(receiver, tank.acoustic.channel, clock_origin=origin)
