@@ -1,0 +1,214 @@
+"""Sources of measurements: each turns one part of a dataset (recorded or live) into
+time-stamped measurements ``(t_s, priority, kind, payload)`` and fuses its own kind into the
+Localizer. The run that assembles them (replay, live) merges them in time order and knows
+nothing of what each one is; a source knows nothing of who listens to the estimates.
+
+- :class:`EmSource`: RSS readings from the I/Q (or an RSS file), the range model.
+- :class:`AcousticSource`: TDOAs from the audio, with the two pieces of feedback the chain takes
+  from the localizer's estimates (the surface echo's geometry; range changes that keep the
+  slot-period tracker free of the receiver's motion), the correction of each TDOA for the
+  receiver's motion between its two arrivals, and the noise its innovations show.
+- :class:`DepthSource`: the depth sensor's samples (3-D estimation).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..em.model import RssModel
+from ..errors import HippolocError
+from ..estimation.noise_scale import NoiseScale
+
+# Ties between sources at the same time: EM readings first, then TDOAs, then depth.
+RSS, TDOA, DEPTH = 0, 1, 2
+
+
+class EmSource:
+    """The dataset's EM readings; ``flagged`` counts the readings the extractor flagged, by
+    reason; ``clipped`` the readings with clipped samples, as they are fused."""
+
+    kind = "rss"
+
+    def __init__(self, ds, cal, cal_path, dims: int, plane, progress=None):
+        self.model = RssModel.from_config(ds.tank.em, ds.tank.water, cal, dims=dims, plane_z_m=plane,
+                                          calibration_path=cal_path)
+        self.flagged: dict = {}
+        readings, self.duration = ds.iter_rss(progress, self.flagged)
+        self.measurements = ((t, RSS, "rss", (z, clip, snr)) for t, z, snr, clip in readings)
+        self.clipped = 0
+
+    def fuse(self, loc, t_s: float, payload, on_measurement=None):
+        z, clip, snr = payload
+        self.clipped += int(clip > 1e-3)
+        if on_measurement is not None:
+            on_measurement("rss", t_s, {"rss_db": z, "snr_db": snr})
+        return loc.add_rss(t_s, self.model, z)
+
+
+class DepthSource:
+    kind = "depth"
+
+    def __init__(self, depth: dict):
+        self.measurements = ((float(t), DEPTH, "depth", d) for t, d in zip(depth["t_s"], depth["depth_m"]))
+
+    def fuse(self, loc, t_s: float, payload, on_measurement=None):
+        loc.add_depth(t_s, payload)
+        return None
+
+
+class AcousticSource:
+    """The dataset's TDOAs. Building it finds which beacon sends first where the manifest does
+    not say (chain.find_shift, from the first cycles); ``observe`` takes each estimate (the
+    feedback); ``summary`` raises the acoustic chain's one-line errors or returns its figures."""
+
+    kind = "tdoa"
+    HISTORY = 256          # estimates kept for the feedback (trimmed by half when full)
+
+    def __init__(self, ds, loc, cal, dims: int, plane, depth: dict | None, settings,
+                 surface_echo: str = "auto", start_near=None, first_beacon_search_s: float | None = None,
+                 progress=None):
+        from ..acoustic import chain
+        from ..acoustic.model import TdoaModel
+
+        self.ds, self.loc, self.settings = ds, loc, settings
+        self.c = chain.sound_speed(ds, cal)
+        self.order = chain.schedule_order(ds)
+        self.beacons = np.array([b.position_m for b in ds.tank.acoustic.beacons])
+        self.model = TdoaModel(self.beacons, self.c, dims, plane, tuple(b.id for b in ds.tank.acoustic.beacons))
+        self._dims, self._depth = dims, depth
+        max_cycles = (int(first_beacon_search_s / (ds.tank.acoustic.schedule.slot_s * len(self.order)))
+                      if first_beacon_search_s else None)
+        shift = None if ds.audio.first_beacon else chain.find_shift(ds, settings, self.c, self.model,
+                                                                     max_cycles=max_cycles, near=start_near)
+        self.history: list = []   # (t, position) of past estimates, for the slot-period tracker
+        use_echo = surface_echo == "on" or (surface_echo == "auto" and ds.audio.medium == "water")
+        echo = (chain.surface_echo(self.beacons[self.order], self.c, self._position_of)
+                if use_echo and settings.mode == "known" else None)
+        self.extractor = chain.make_extractor(ds, settings, self.c, shift, echo, self._range_of)
+        rec = self.extractor.rec
+        self.duration = lambda: rec.duration_s
+        n_slots = int(rec.duration_s / ds.tank.acoustic.schedule.slot_s)
+        self.measurements = self._tdoas(progress, n_slots)
+        self.noise = NoiseScale()
+        self.pairs_seen: set = set()
+        self.sigmas: list = []
+
+    # -- the feedback the chain takes from the estimates -----------------------------------
+    def _position_of(self, t_s):
+        if not self.loc.started:
+            return None
+        p = self.model.positions(self.loc.estimate(t_s).x)
+        if self._dims == 2 or self._depth is None:
+            return p
+        return np.array([p[0], p[1], np.interp(t_s, self._depth["t_s"], self._depth["depth_m"])])
+
+    def _range_of(self, k: int, t_s: float):
+        """Range from the estimated position at t_s to the k-th beacon of the schedule."""
+        history = self.history
+        if len(history) < 2 or t_s < history[0][0]:
+            return None
+        ts = [h[0] for h in history[-64:]]
+        ps = np.array([h[1] for h in history[-64:]])
+        p = np.array([np.interp(t_s, ts, ps[:, a]) for a in range(3)])
+        return float(np.linalg.norm(p - self.beacons[self.order[k]]))
+
+    def _velocity(self):
+        """The receiver's velocity over the last second of estimates (least squares)."""
+        history = self.history
+        recent = [h for h in history[-40:] if h[0] >= history[-1][0] - 1.0] if history else []
+        if len(recent) < 4:
+            return None
+        ts = np.array([h[0] for h in recent])
+        ps = np.array([h[1] for h in recent])
+        A = np.column_stack([np.ones_like(ts), ts - ts[-1]])
+        return np.linalg.lstsq(A, ps, rcond=None)[0][1]
+
+    def _skew(self, m) -> float:
+        """A TDOA compares arrivals one or more slots apart, while the receiver moves: the
+        earlier beacon's range is brought forward to the later arrival's time, so that the
+        model's single position applies (a correction the thesis does not make)."""
+        v = self._velocity()
+        if v is None:
+            return 0.0
+        p = self.history[-1][1]
+        b = self.beacons[self.order[m.i]]
+        u = (p - b) / max(np.linalg.norm(p - b), 1e-6)
+        dt = (m.slot - m.prev_slot) * self.extractor.period
+        return -float(u @ v) * dt / self.c     # tau + (R_i(t_i) - R_i(t_j)) / c
+
+    def observe(self, t_s: float, position) -> None:
+        self.history.append((t_s, position))
+        if len(self.history) > self.HISTORY:
+            del self.history[: self.HISTORY // 2]
+
+    # -- measurements -----------------------------------------------------------------------
+    def _tdoas(self, progress, n_slots: int):
+        for m in self.extractor.run():
+            if progress:
+                progress(min(m.slot, n_slots), n_slots)
+            yield m.t_s, TDOA, "tdoa", m
+
+    def fuse(self, loc, t_s: float, m, on_measurement=None):
+        if on_measurement is not None:
+            ids = [self.ds.tank.acoustic.beacons[self.order[k]].id for k in (m.i, m.j)]
+            on_measurement("tdoa", t_s, {"pair": ids, "flag": m.flag, "sigma_us": float(m.sigma_s) * 1e6})
+        if m.flag != "ok":
+            loc.counters.readings += 1
+            loc.counters.beacon_readings += 1
+            loc.counters.missing += 1
+            return None
+        i, j = self.order[m.i], self.order[m.j]
+        self.pairs_seen.add((i, j))
+        z = m.tau_s + self._skew(m)
+        sigma = self.noise.sigma(m.sigma_s)
+        pair = self.model.pair(i, j, sigma)
+        if loc.started:
+            now = loc.estimate(t_s)
+            H = pair.H(now.x)
+            self.noise.observe(float(z - pair.h(now.x)[0]), float((H @ now.P @ H.T).ravel()[0]), m.sigma_s)
+        self.sigmas.append(sigma)
+        return loc.add_tdoa(t_s, pair, z)
+
+    # -- after the run ----------------------------------------------------------------------
+    def summary(self) -> dict:
+        """The chain's figures for the replay's summary, or its one-line error where it
+        produced nothing usable."""
+        from ..acoustic import chain
+        from ..acoustic.tdoa import envelope_from_side_peak
+
+        ds, ex = self.ds, self.extractor
+        st = ex.stats
+        if st.tdoas == 0 or st.slots == st.clipped_slots:
+            why = "every slot is clipped" if st.slots and st.slots == st.clipped_slots else "no TDOA could be formed"
+            raise HippolocError(f"no usable TDOAs: {why} ({st.slots} slots, {st.silent_slots} silent, "
+                                f"{st.clipped_slots} clipped)", ds.audio.path)
+        hint = chain.burst_hint(ds, self.settings, st, ex.burst_match)
+        if hint:
+            raise HippolocError("no usable TDOAs" + hint, ds.audio.path)
+        sched = ds.tank.acoustic.schedule
+        # The schedule as found (or as the manifest gave it): slot 0 begins at
+        # schedule_start_s on the recording's clock, sent by first_beacon; the slot period is
+        # measured in the receiver's clock, so clock_drift_ppm > 0 means the beacons' slots are
+        # longer than nominal there (the beacon controller's clock runs slow against the
+        # receiver's).
+        out = {"slots": st.slots, "slots_silent": st.silent_slots, "slots_clipped": st.clipped_slots,
+               "tdoas": st.tdoas, "tdoas_poor": st.poor, "tdoas_outlier": st.outliers,
+               "schedule_start_s": ex.phase, "schedule_found": ex.blind,
+               "first_beacon": sched.order[ex.shift % len(sched.order)],
+               "slot_period_s": ex.period,
+               "clock_drift_ppm": (ex.period / sched.slot_s - 1) * 1e6,
+               # cycle closures the drift tracker took, and those it refused as a drift
+               # beyond MAX_DRIFT_PPM (biased TDOAs, not a clock)
+               "clock_closures": st.closures, "clock_closures_implausible": st.closures_implausible,
+               "clock_closures_at_bound": st.closures_at_bound,
+               "sound_speed_m_per_s": self.c}
+        if ex.burst_match is not None:
+            out["burst_match"] = ex.burst_match
+        # which direct-path detector ran and why: the correlation's largest side peak against
+        # the share from which the envelope runs (acoustic/tdoa.py)
+        out["detector"] = (st.detector if not (st.envelope_batches and st.raw_batches)
+                           else f"envelope in {st.envelope_batches}, raw in {st.raw_batches} batches")
+        if st.side_peak is not None:
+            out["detector_side_peak"] = round(st.side_peak, 3)
+            out["detector_envelope_from_side_peak"] = round(envelope_from_side_peak(self.settings), 3)
+        return out
