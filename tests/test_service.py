@@ -86,7 +86,7 @@ def test_the_shipped_files(tmp_path):
                          .replace("User=pi", "User=root"))
         _verify(local)
     cmd = _exec_start(example)
-    from hippoloc.cli import _parser
+    from hippoloc.cli import parser as _parser
 
     args = _parser().parse_args(cmd[3:])
     assert args.live and args.em and args.record.name == "{start}"

@@ -11,6 +11,8 @@ import numpy as np
 from ..errors import HippolocError
 from ..vehicle.attitude import euler_zyx
 from ..vehicle.dynamics import POS, QUAT, RATE, VEL
+import sys
+from ..commandline import EXAMPLES, check_seed, in_range, link_options, signing_key
 
 CSV_HEADER = "t,x,y,z,qw,qx,qy,qz,u,v,w,p,q,r,roll_deg,pitch_deg,yaw_deg,x_seen,y_seen,z_seen,u1,u2,u3,u4,saturated"
 
@@ -176,3 +178,118 @@ def run_follow(args, log=print) -> int:
     if not res.summary["reached_end"]:
         log("warning: the vehicle did not reach the end of the path within the time limit")
     return 0
+
+
+def loop_options(sp) -> None:
+    """The options track and follow share."""
+    sp.add_argument("--vehicle", type=Path, help="vehicle file (TOML, docs/vehicle.md; default: "
+                                                 "the bundled HippoCampus)")
+    sp.add_argument("--seed", type=int, default=0, help="seed of the position noise (default 0)")
+    sp.add_argument("--mavlink", metavar="URL", help="command a vehicle over MAVLink (follow; "
+                                                     "docs/control.md says what each autopilot gets)")
+    sp.add_argument("--out", type=Path, help="time series CSV (state, what the controller saw, inputs)")
+    sp.add_argument("--plot", type=Path, help="figure (PNG/PDF/SVG)")
+    sp.add_argument("--summary-json", type=Path, help="the summary as JSON (docs/control.md)")
+    link_options(sp)
+
+
+def add_command_parser(sub, fmt) -> None:
+    cm = sub.add_parser("command", help="run a scripted mission (arm, waypoints, hold, surface)",
+                        description="Run a mission file (docs/mission.md) over MAVLink: arm, go "
+                                    "through waypoints, hold, surface. Progress comes from the "
+                                    "autopilot's LOCAL_POSITION_NED. Whatever ends it, the vehicle "
+                                    "is left neutral, then disarmed if the mission says so.",
+                        epilog=EXAMPLES["command"], formatter_class=fmt)
+    cm.add_argument("mission", type=Path, help="mission file (TOML)")
+    cm.add_argument("--mavlink", metavar="URL", help="the autopilot (pymavlink URL); required unless --dry-run")
+    link_options(cm)
+    cm.add_argument("--dry-run", action="store_true", help="check the mission and list its steps")
+
+    cm.set_defaults(func=_command)
+
+
+def add_track_parser(sub, fmt) -> None:
+    tr = sub.add_parser("track", help="track a trajectory with the geometric controller (simulated)",
+                        description="Geometric tracking on SO(3) (thesis 2.3) with flatness "
+                                    "feed-forward, on the in-process 6-DOF simulator: the circle of "
+                                    "eq. 2.25, a figure eight, or a trajectory CSV (t,x,y,z[,roll]).",
+                        epilog=EXAMPLES["track"], formatter_class=fmt)
+    tr.add_argument("trajectory", help="circle, figure8, or a CSV file")
+    tr.add_argument("--localization", default="ideal", metavar="ideal|noise:SIGMA",
+                    help="the controller's position: the true one, or 10 Hz fixes with SIGMA m noise")
+    tr.add_argument("--radius", type=float, default=0.8, help="circle radius (m; default 0.8, fits the example tank)")
+    tr.add_argument("--revolutions", type=float, default=2.0, help="circle revolutions (default 2)")
+    tr.add_argument("--tank", type=Path, help="with --mavlink: the tank (box, beacons; default the example tank)")
+    loop_options(tr)
+    tr.set_defaults(func=_track)
+
+
+def add_follow_parser(sub, fmt) -> None:
+    fo = sub.add_parser("follow", help="follow a waypoint path with RHSC or ALOS (simulated)",
+                        description="Path following (thesis 2.4) on the in-process 6-DOF simulator: "
+                                    "receding horizon sliding control, or the 3-D ALOS baseline. "
+                                    "Scenarios: ideal (exact model, no limits) and realistic (C_A "
+                                    "dropped and damping 50 %% off in the controller, 0.2 m position "
+                                    "noise, |u3|, |u4| <= 0.5 N m).",
+                        epilog=EXAMPLES["follow"], formatter_class=fmt)
+    fo.add_argument("path", type=Path, help="path file (TOML, docs/control.md)")
+    fo.add_argument("--controller", choices=("rhsc", "alos"), default="rhsc")
+    fo.add_argument("--scenario", choices=("ideal", "realistic"), default="ideal")
+    loop_options(fo)
+    fo.add_argument("--localization", choices=("autopilot", "em", "acoustic", "fused"), default=None,
+                    help="hippoloc's own localization on the tank's beacons (measurements made from "
+                         "the true position; in process it replaces the scenario's noisy fixes), or "
+                         "with --mavlink the autopilot's LOCAL_POSITION_NED (the default there)")
+    fo.add_argument("--tank", type=Path, help="with --localization: the tank config (default: the path's domain)")
+    fo.set_defaults(func=_follow)
+
+
+COMMANDS = {"command": add_command_parser, "track": add_track_parser, "follow": add_follow_parser}
+
+
+def _command(args) -> int:
+    from ..control.mission import MissionRunner, load_mission
+
+    mission = load_mission(args.mission)
+    log = lambda m: print(m, file=sys.stderr)  # noqa: E731
+    if args.dry_run:
+        for k, step in enumerate(mission.steps):
+            print(f"step {k + 1}/{len(mission.steps)}: {step.describe()}")
+        return 0
+    if not args.mavlink:
+        raise HippolocError("--mavlink URL is required (or --dry-run)")
+    key = signing_key(args)
+    from ..drivers.mavlink_link import MavlinkLink, check_commanding
+
+    check_commanding(args.mavlink, key, args.allow_unsigned)   # before the link opens
+    from ..localization.live import sigterm_as_interrupt
+
+    link = MavlinkLink(args.mavlink, signing_key=key, allow_unsigned_commands=args.allow_unsigned)
+    try:
+        with sigterm_as_interrupt():
+            log(f"autopilot: {link.wait_autopilot(args.wait)} on {args.mavlink}")
+            MissionRunner(link, mission, log).run()
+    except KeyboardInterrupt:
+        log("stopped: vehicle left neutral")
+        return 130
+    finally:
+        link.close()
+    return 0
+
+
+def _track(args) -> int:
+    from ..control.commands import run_track
+
+    in_range(args.radius, "--radius", 1e-2, 100.0, "m")
+    in_range(args.revolutions, "--revolutions", 1e-3, 1000.0, "")
+    check_seed(args)
+    args.signing_key_bytes = signing_key(args) if args.mavlink else None
+    return run_track(args, log=lambda m: print(m, file=sys.stderr) if args.mavlink else print(m))
+
+
+def _follow(args) -> int:
+    from ..control.commands import run_follow
+
+    check_seed(args)
+    args.signing_key_bytes = signing_key(args) if args.mavlink else None
+    return run_follow(args, log=lambda m: print(m, file=sys.stderr) if args.mavlink else print(m))

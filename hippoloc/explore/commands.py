@@ -6,6 +6,9 @@ import numpy as np
 
 from ..errors import HippolocError
 from .fleet import CONTROLLERS
+import sys
+from pathlib import Path
+from ..commandline import EXAMPLES, check_seed, link_options, signing_key
 
 
 def _controllers(text: str) -> list[str]:
@@ -114,3 +117,51 @@ def run_campaign_command(args, log=print) -> int:
     if args.plot:
         plot_campaign(records, sc.pi.dt_s, sc.crossing_variance, args.plot)
     return 0
+
+
+def add_explore_parser(sub, fmt) -> None:
+    ex = sub.add_parser("explore", help="explore a field with a fleet: one run, or a Monte Carlo campaign",
+                        description="PI-GMRF field exploration (thesis chapter 4, docs/explore.md) on "
+                                    "the in-process fleet, against the random-walk, lawnmower and "
+                                    "greedy baselines.", epilog=EXAMPLES["explore"], formatter_class=fmt)
+    exsub = ex.add_subparsers(dest="explore_command", required=True, metavar="run|campaign")
+    er = exsub.add_parser("run", help="one run of a scenario", epilog=EXAMPLES["explore"], formatter_class=fmt)
+    er.add_argument("scenario", type=Path, help="scenario file (TOML)")
+    er.add_argument("--controller", default="pi", help="pi (default), random, lawnmower or greedy")
+    er.add_argument("--seed", type=int, default=0)
+    er.add_argument("--plot", type=Path, help="figure: the truth with the paths, total variance over time")
+    er.add_argument("--summary-json", type=Path)
+    er.add_argument("--mavlink", metavar="URL1,URL2,...", help="the fleet over MAVLink, one link per vehicle "
+                                                                "(field samples as NAMED_VALUE_FLOAT, docs/explore.md)")
+    er.add_argument("--duration", type=float, help="with --mavlink: seconds (default: the scenario's)")
+    link_options(er, wait_for="each autopilot")
+    ec = exsub.add_parser("campaign", help="many seeded runs per controller, on Dask",
+                          epilog=EXAMPLES["explore"], formatter_class=fmt)
+    ec.add_argument("scenario", type=Path, help="scenario file (TOML)")
+    ec.add_argument("--runs", type=int, default=100, help="seeds 0..runs-1 per controller (default 100)")
+    ec.add_argument("--controllers", default="pi,random,lawnmower,greedy")
+    ec.add_argument("--out", type=Path, required=True, help="folder for runs.jsonl (resumable) and summary.json")
+    ec.add_argument("--dask", metavar="ADDRESS", help="an existing Dask scheduler (default: a LocalCluster)")
+    ec.add_argument("--workers", type=int, help="LocalCluster worker processes (default: one per core)")
+    ec.add_argument("--serial", action="store_true", help="no Dask: one run after another in this process")
+    ec.add_argument("--summary-json", type=Path)
+    ec.add_argument("--plot", type=Path, help="median and IQR of the total variance over time (Fig. 4.7)")
+    ec.add_argument("--progress", action="store_true", default=None, help="show a progress bar")
+    ex.set_defaults(func=_explore)
+
+
+COMMANDS = {"explore": add_explore_parser}
+
+
+def _explore(args) -> int:
+    from ..explore.commands import run_campaign_command, run_explore
+
+    if args.explore_command == "run":
+        check_seed(args)
+        if args.duration is not None and not 0 < args.duration < np.inf:
+            raise HippolocError(f"--duration must be finite and > 0, got {args.duration}")
+        args.signing_key_bytes = signing_key(args) if args.mavlink else None
+        return run_explore(args, log=(lambda m: print(m, file=sys.stderr)) if args.mavlink else print)
+    if args.workers is not None and args.workers < 1:
+        raise HippolocError(f"--workers must be >= 1, got {args.workers}")
+    return run_campaign_command(args)

@@ -68,8 +68,8 @@ def _systemd_quote(arg: str) -> str:
 
 
 def build_unit(o: ServiceOptions) -> str:
-    from ..cli import _parser
     from ..config import load_tank_config
+    from ..localization.commands import localize_parser
 
     o.tank = _absolute(o.tank, "--tank")
     o.record_root = _absolute(o.record_root, "--record-root")
@@ -87,7 +87,7 @@ def build_unit(o: ServiceOptions) -> str:
     said = io.StringIO()
     try:
         with contextlib.redirect_stderr(said):
-            _parser().parse_args(cmd[3:])         # localize's options, as it will read them
+            localize_parser().parse_args(cmd[3:])   # localize's options, as it will read them
     except SystemExit:
         why = said.getvalue().strip().removeprefix("hippoloc: error: ")
         raise HippolocError(f"the localize options do not parse ({why})") from None

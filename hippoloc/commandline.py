@@ -1,0 +1,265 @@
+"""What the commands share (the command-line's helpers, its examples, the output policy's
+checks) and the `check` command, which validates the root's formats (tank config, dataset)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from .errors import HippolocError
+
+
+def add_check_parser(sub, fmt) -> None:
+    ck = sub.add_parser("check", help="validate a tank config or a dataset",
+                        description="Load and validate a tank config (TOML) or a dataset "
+                                    "directory and print what it holds.",
+                        epilog=EXAMPLES["check"], formatter_class=fmt)
+    ck.add_argument("path", type=Path, help="tank config file or dataset directory")
+    ck.set_defaults(func=_check)
+
+
+COMMANDS = {"check": add_check_parser}
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """Command-line mistakes in one line, like every other error (argparse prints its usage
+    first; --help still shows it)."""
+
+    def error(self, message):
+        self.exit(2, f"hippoloc: error: {self.prog}: {message} (see {self.prog} --help)\n")
+
+
+EXAMPLES = {
+    "doctor": ("example:\n  hippoloc doctor --tank tank.toml --mavlink udpout:192.168.2.2:14550 "
+               "--signing-key ~/.hippoloc/key --record /var/lib/hippoloc"),
+    "simulate": "example:\n  hippoloc simulate em out/rect --scenario rectangle-inside --seed 1",
+    "replay": ("example:\n  hippoloc replay datasets/em-rectangle-inside --method pf "
+               "--out estimates.csv --plot replay.png --summary-json summary.json"),
+    "crlb": "example:\n  hippoloc crlb datasets/em-rectangle-inside/tank.toml --plot crlb.png",
+    "calibrate": ("example:\n  hippoloc simulate em cal --scenario calibration-grid\n"
+                  "  hippoloc calibrate cal --out calibration.toml --plot fit.png"),
+    "burst": "example:\n  hippoloc burst --fs 117000\n  hippoloc burst --design thesis --fs 50000 --duration 0.075\n"
+             "  hippoloc burst --design thesis --fs 117000 --duration 0.075 --write burst.wav",
+    "acoustic": ("example:\n  hippoloc simulate acoustic out/tank --reverb --seed 1 --duration 20\n"
+                 "  hippoloc simulate acoustic out/air --medium air --burst thesis"),
+    "localize": ("example:\n  hippoloc vehicle-sim --listen udpin:127.0.0.1:14550 &\n"
+                 "  hippoloc localize --source datasets/em-rectangle-inside --realtime "
+                 "--mavlink udpout:127.0.0.1:14550 --out estimates.csv\n"
+                 "  hippoloc localize --live --tank datasets/acoustic-reverb-water/tank.toml "
+                 "--fake-mic datasets/acoustic-reverb-water --start-near 1.2 0.9 --depth 0.5 --record rec"),
+    "vehicle-sim": "example:\n  hippoloc vehicle-sim --listen udpin:127.0.0.1:14550 --autopilot ardusub",
+    "command": ("example:\n  hippoloc vehicle-sim --listen udpin:127.0.0.1:14550 --nav builtin &\n"
+                "  hippoloc command hippoloc/examples/mission.toml --mavlink udpout:127.0.0.1:14550"),
+    "check": "example:\n  hippoloc check my-tank.toml\n  hippoloc check datasets/em-rectangle-inside",
+    "rss": "example:\n  hippoloc rss datasets/em-rectangle-inside --out rss.csv",
+    "autopilot": ("example:\n  hippoloc autopilot setup --autopilot ardusub --route vision "
+                  "--mavlink udpout:192.168.2.2:14550 --dry-run\n"
+                  "  hippoloc autopilot setup --autopilot ardusub --mavlink udpout:127.0.0.1:14550 --reboot"),
+    "spectrum": "example:\n  hippoloc spectrum datasets/em-rectangle-inside --plot waterfall.png",
+    "explore": ("example:\n  hippoloc explore run hippoloc/examples/scenarios/thesis-table-4.1.toml --plot run.png\n"
+                "  hippoloc explore campaign hippoloc/examples/scenarios/thesis-table-4.1.toml --runs 100 "
+                "--controllers pi,random,lawnmower,greedy --out campaign --plot fig4.7.png"),
+    "track": ("example:\n  hippoloc track circle --plot circle.png --summary-json circle.json\n"
+              "  hippoloc track my-trajectory.csv --vehicle hippoloc/examples/vehicle-hippo3.toml "
+              "--localization noise:0.05 --out run.csv"),
+    "follow": ("example:\n  hippoloc follow hippoloc/examples/paths/thesis-table-2.1.toml "
+               "--controller rhsc --scenario realistic --seed 1 --plot follow.png\n"
+               "  hippoloc follow hippoloc/examples/paths/tank-loop.toml --controller alos\n"
+               "  hippoloc vehicle-sim --autopilot px4 --start 0.8 0.6 0.5 &\n"
+               "  hippoloc follow hippoloc/examples/paths/tank-loop.toml --mavlink udpout:127.0.0.1:14550 "
+               "--localization acoustic"),
+}
+
+
+def link_options(p, allow_help: str = "allow commanding over a network link without signing",
+                  wait_for: str = "the autopilot") -> None:
+    """--signing-key, --allow-unsigned and --wait of the commands that command a vehicle."""
+    p.add_argument("--signing-key", type=Path, help="MAVLink 2 signing key file (32 bytes, mode 600)")
+    p.add_argument("--allow-unsigned", action="store_true", help=allow_help)
+    p.add_argument("--wait", type=float, default=10.0, help=f"seconds to wait for {wait_for} (default 10)")
+
+
+RECOMMENDED_BURST_S = 0.03      # docs/acoustic.md: the wide-band burst, 30 ms in a 75 ms slot
+
+
+RECOMMENDED_BURST_SEED = 7      # hippoloc/examples/tank.toml's burst_seed
+
+
+def in_range(value, flag: str, lo: float, hi: float, unit: str) -> None:
+    """A number from the command line: finite and within [lo, hi], else one line (None passes)."""
+    if value is None:
+        return
+    if not np.isfinite(value) or not lo <= value <= hi:
+        u = f" {unit}" if unit else ""
+        raise HippolocError(f"{flag} must be a finite number from {lo:g} to {hi:g}{u}, got {value}")
+
+
+def check_seed(args) -> None:
+    if args.seed < 0:
+        raise HippolocError(f"--seed must be >= 0, got {args.seed}")
+
+
+def signing_key(args) -> bytes | None:
+    if not args.signing_key:
+        return None
+    from .drivers.mavlink_link import load_signing_key
+
+    return load_signing_key(args.signing_key)
+
+
+PLOT_FORMATS = (".png", ".pdf", ".svg")
+
+
+def check_outputs(ds, *outputs) -> None:
+    """(path or None, flag) pairs: each a new or replaceable file, not one of the dataset's."""
+    paths = []
+    for path, flag in outputs:
+        if path is None:
+            continue
+        path = Path(path)
+        dataset_output(ds, path, flag)
+        if flag == "--plot" and path.suffix.lower() not in PLOT_FORMATS:
+            raise HippolocError(f"--plot: give a {', '.join(PLOT_FORMATS[:-1])} or {PLOT_FORMATS[-1]} file", path)
+        if any(path.resolve() == other for other in paths):
+            raise HippolocError(f"{flag}: the same file as another output", path)
+        paths.append(path.resolve())
+
+
+def dataset_output(ds, out: Path, flag: str) -> None:
+    """An output may not be a directory, nor a file of the dataset it is made from."""
+    if out.is_dir():
+        raise HippolocError(f"{flag}: is a directory, give a file name", out)
+    # the files the manifest and its tank config name, not every file beside them: a previous
+    # run's output in the dataset's folder is no file of the dataset, and a re-run replaces it
+    inputs = {Path(p).resolve() for p in dataset_files(ds)}
+    if out.resolve() in inputs:
+        raise HippolocError(f"{flag}: would overwrite a file of the dataset itself", out)
+
+
+def dataset_files(ds):
+    """Every file a dataset reads: manifest, tank, calibration, recordings, truth, depth."""
+    files = [ds.manifest_path, ds.tank.path, ds.calibration_path,
+             ds.rss_path, ds.truth_path, ds.depth_path, ds.true_model_path]
+    if ds.iq is not None:
+        files.append(ds.iq.path)
+    if ds.audio is not None:
+        files.append(ds.audio.path)
+    acoustic = getattr(ds.tank, "acoustic", None)
+    if acoustic is not None and acoustic.schedule.burst_file is not None:
+        files.append(acoustic.schedule.burst_file)
+    return [f for f in files if f is not None]
+
+
+def process_model(args, audio: bool = False) -> str:
+    """--process-model as the pipeline names it; the constant-velocity model is the EKF's. Not
+    given: constant-velocity for an acoustic recording with the EKF (2-sigma coverage 0.80-0.93
+    on the pyroomacoustics family in known mode, against 0.4-0.75 with the random walk, and
+    lower errors for a moving receiver: studies/room_family.py), else the random walk."""
+    if args.process_model is None:
+        smooth = getattr(args, "smooth", False)
+        return "constant_velocity" if audio and args.method == "ekf" and not smooth else "random_walk"
+    process = args.process_model.replace("-", "_")
+    if process == "constant_velocity" and args.method != "ekf":
+        raise HippolocError("--process-model constant-velocity works with --method ekf only")
+    return process
+
+
+READINGS_USED_MIN = 0.5      # below: replay warns (and --strict fails)
+
+
+def drift_bound_note(summary: dict) -> str:
+    """One clause when the clock-drift tracker spent more than a fifth of its cycles at its
+    bound or refusing closures (acoustic.tdoa.drift_implausible)."""
+    from .acoustic.tdoa import MAX_DRIFT_PPM, drift_implausible
+
+    closures = summary.get("clock_closures", 0)
+    refused, at_bound = summary.get("clock_closures_implausible", 0), summary.get("clock_closures_at_bound", 0)
+    if not drift_implausible(closures, refused, at_bound):
+        return ""
+    bad = refused + at_bound
+    return (f"the clock-drift tracker was at its +-{MAX_DRIFT_PPM:g} ppm bound or refused the cycle in "
+            f"{bad} of {closures} schedule cycles: a drift no pair of crystals has, so the TDOAs are "
+            "biased (reverberation, a reflection taken for the direct path) or the slot length is wrong")
+
+
+def counted(counts: dict) -> str:
+    """{"wide": 3, "low snr": 5} as "wide 3, low snr 5"."""
+    return ", ".join(f"{why} {n}" for why, n in counts.items())
+
+
+def rejection_reasons(summary: dict) -> str:
+    """Where the readings a replay did not use went, by the stage that rejected them (the
+    counts, not a guess at the cause)."""
+    parts = []
+    if summary.get("tdoas") is not None:
+        parts.append(f"of {summary['tdoas']} TDOAs the extractor flagged {summary.get('tdoas_poor', 0)} "
+                     f"as too poor a peak and {summary.get('tdoas_outlier', 0)} as outliers"
+                     + (f" ({summary['slots_clipped']} slots clipped, {summary['slots_silent']} silent)"
+                        if summary.get("slots_clipped") or summary.get("slots_silent") else ""))
+    elif summary.get("em_flagged"):
+        parts.append(f"{sum(summary['em_flagged'].values())} beacon readings flagged by the extractor "
+                     f"({counted(summary['em_flagged'])})")
+    elif summary.get("rejected_missing"):
+        parts.append(f"{summary['rejected_missing']} beacon readings missing in the RSS file")
+    if summary.get("rejected_gated"):
+        parts.append(f"{summary['rejected_gated']} rejected by the filter's innovation gate (they disagree "
+                     "with the estimate: a calibration or tank config that does not fit the recording)")
+    if summary.get("clipped_readings"):
+        parts.append(f"{summary['clipped_readings']} readings clipped")
+    return "; ".join(parts) if parts else "the readings were incomplete"
+
+
+def format_value(v) -> str:
+    return f"{v:.4f}" if isinstance(v, float) else str(v)
+
+
+def failsafe_options(args) -> dict:
+    in_range(args.lost_after, "--lost-after", 1e-3, 3600.0, "s")
+    in_range(args.max_sigma, "--max-sigma", 1e-4, 100.0, "m")
+    return {"lost_after_s": args.lost_after, "max_sigma_m": args.max_sigma,
+            "disarm_on_exit": args.disarm_on_exit, "allow_unsigned_commands": args.allow_unsigned}
+
+
+def geodetic(args, tank):
+    if args.position_message != "gps":
+        return None
+    if tank.geodetic is None:
+        raise HippolocError("--position-message gps needs a [geodetic] origin in the tank config "
+                            "(docs/tank-config.md)", tank.path)
+    return tank.geodetic
+
+
+def _check(args) -> int:
+    from .config import load_tank_config
+    from .dataset import load_dataset
+
+    if args.path.is_dir():
+        ds = load_dataset(args.path)
+        truth = ds.truth()
+        ds.depth()
+        if ds.calibration_path:
+            ds.calibration().for_ids(ds.tank.em.ids, ds.calibration_path)
+        parts = []
+        if ds.iq is not None:
+            rec = ds.iq.open()
+            parts.append(f"{len(rec.captures)} capture(s), {rec.n_samples} samples at "
+                         f"{rec.sample_rate_hz / 1e6:g} MS/s over {rec.duration_s:.1f} s")
+        if ds.rss_path is not None:
+            parts.append(f"{ds.rss()[0].size} RSS readings")
+        if ds.audio is not None:
+            rec = ds.audio.open(ds.tank.acoustic.channel)
+            parts.append(f"audio: {rec.duration_s:.1f} s at {rec.sample_rate_hz / 1e3:g} kHz ({ds.audio.medium})")
+        if truth:
+            parts.append(f"{truth['t_s'].size} ground-truth rows")
+        print(f"dataset {ds.name}: " + ", ".join(parts))
+        return 0
+    cfg = load_tank_config(args.path)
+    parts = [f"tank {cfg.tank.name or args.path.name} {cfg.tank.size_m} m"]
+    if cfg.em:
+        parts.append(f"{len(cfg.em.beacons)} EM beacons")
+    if cfg.acoustic:
+        parts.append(f"{len(cfg.acoustic.beacons)} acoustic beacons")
+    print(f"{args.path}: ok: " + ", ".join(parts))
+    return 0

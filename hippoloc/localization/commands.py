@@ -1,0 +1,354 @@
+"""``hippoloc replay`` and ``hippoloc localize``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import HippolocError
+from ..commandline import EXAMPLES, READINGS_USED_MIN, check_outputs, counted, failsafe_options, format_value, geodetic, in_range, process_model, signing_key, drift_bound_note, rejection_reasons
+
+
+def add_replay_parser(sub, fmt) -> None:
+    rp = sub.add_parser("replay", help="localize from a dataset and compare with its ground truth",
+                        description="Run RSS extraction and estimation on a dataset, write the "
+                                    "estimates and print a summary (against ground truth when "
+                                    "the dataset has it).",
+                        epilog=EXAMPLES["replay"], formatter_class=fmt)
+    rp.add_argument("dataset", type=Path, help="dataset directory (with dataset.toml)")
+    rp.add_argument("--method", choices=("ekf", "pf"), default="ekf", help="estimator (default ekf)")
+    rp.add_argument("--out", type=Path, help="estimates CSV to write")
+    rp.add_argument("--plot", type=Path, help="figure of truth and estimates (PNG, PDF, SVG)")
+    rp.add_argument("--summary-json", type=Path, help="write the summary figures as JSON")
+    rp.add_argument("--calibration", type=Path,
+                    help="calibration file (default: the dataset's, else the config prior)")
+    rp.add_argument("--dims", type=int, choices=(2, 3), help="estimate in 2-D or 3-D (default: manifest)")
+    rp.add_argument("--particles", type=int, default=2000, help="particles for --method pf (default 2000)")
+    rp.add_argument("--process-noise", type=float, default=None,
+                    help="random-walk intensity q in m^2/s (default 0.01 with EM data alone, ~0.2 m/s "
+                         "at 5 Hz; 3e-3 with acoustic data)")
+    rp.add_argument("--process-model", choices=("random-walk", "constant-velocity"), default=None,
+                    help="the EKF's motion model (default: constant-velocity for an acoustic recording, "
+                         "whose 2-sigma coverage the thesis' random walk leaves at 0.4-0.6; random-walk "
+                         "otherwise and with --smooth); constant-velocity also estimates the velocity, "
+                         "--process-noise is then in m^2/s^3 (default 0.1 with audio, 0.01 with EM alone)")
+    rp.add_argument("--tdoa-mode", choices=("known", "xcorr"), default="known",
+                    help="acoustic: matched filter with the known burst (default) or the thesis' "
+                         "cross-correlation of consecutive slots")
+    rp.add_argument("--phat", action="store_true", help="acoustic xcorr: PHAT weighting")
+    rp.add_argument("--no-direct-path", action="store_true",
+                    help="acoustic: take the highest correlation peak, not the earliest significant one")
+    rp.add_argument("--surface-echo", choices=("auto", "on", "off"), default="auto",
+                    help="acoustic known mode: fit the surface echo jointly; auto (default): in "
+                         "water, where it measured better in three of four cases (docs/acoustic.md)")
+    rp.add_argument("--start-near", type=float, nargs=2, metavar=("X", "Y"),
+                    help="acoustic without audio.first_beacon: roughly where the receiver starts (m), "
+                         "to tell which beacon sends first when the layout is symmetric")
+    rp.add_argument("--seed", type=int, default=0, help="particle filter seed (default 0)")
+    rp.add_argument("--smooth", action="store_true",
+                    help="offline Rauch-Tung-Striebel smoothing of the estimates (random-walk "
+                         "model; on the PF's mean and covariance); the summary and --out are "
+                         "then the smoothed ones, filter_rmse_m the filter's")
+    rp.add_argument("--strict", action="store_true",
+                    help="fail (exit 2, nothing written) on any warning: fewer than half the "
+                         "readings used, a configured burst not found in the recording")
+    rp.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                    help="show a progress bar (default: on a terminal)")
+    rp.set_defaults(func=_replay)
+
+
+def add_localize_parser(sub, fmt) -> None:
+    lo = sub.add_parser("localize", help="localize live, or play a dataset through the live path",
+                        description="Run the localization pipeline as it runs live and stream the "
+                                    "estimates (CSV, and VISION_POSITION_ESTIMATE over MAVLink). "
+                                    "--source plays a recorded dataset; --live reads an RTL-SDR "
+                                    "and/or a microphone (or --fake-sdr / --fake-mic DATASET).",
+                        epilog=EXAMPLES["localize"], formatter_class=fmt)
+    src = lo.add_mutually_exclusive_group(required=True)
+    src.add_argument("--source", type=Path, metavar="DATASET", help="play this dataset")
+    src.add_argument("--live", action="store_true", help="live input (needs --tank): EM from an RTL-SDR "
+                                                          "and/or TDOAs from a microphone")
+    lo.add_argument("--realtime", action="store_true", help="at recording speed (default: as fast as possible)")
+    lo.add_argument("--speed", type=float, default=1.0, help="with --realtime: times recording speed (default 1)")
+    lo.add_argument("--mavlink", metavar="URL", help="send positions to an autopilot (pymavlink URL, "
+                                                      "e.g. udpout:127.0.0.1:14550)")
+    lo.add_argument("--out", default="-", help="estimates CSV (default: standard output)")
+    lo.add_argument("--method", choices=("ekf", "pf"), default="ekf", help="estimator (default ekf)")
+    lo.add_argument("--signing-key", type=Path, help="MAVLink 2 signing key file (32 bytes, mode 600)")
+    lo.add_argument("--wait", type=float, default=10.0, metavar="S",
+                    help="with --mavlink: seconds to wait for the autopilot's heartbeat (default 10)")
+    lo.add_argument("--position-message", choices=("vision", "gps"), default="vision",
+                    help="VISION_POSITION_ESTIMATE (local frame, default) or GPS_INPUT from the tank "
+                         "config's [geodetic] origin, as an underwater GPS sends it")
+    lo.add_argument("--process-model", choices=("random-walk", "constant-velocity"), default="random-walk",
+                    help="constant-velocity (EKF): also estimates the velocity, sent to the autopilot "
+                         "as VISION_SPEED_ESTIMATE or in GPS_INPUT (vn, ve, vd)")
+    lo.add_argument("--process-noise", type=float, default=None, metavar="Q",
+                    help="random-walk intensity q in m^2/s (default as replay: 0.01 with EM alone, 3e-3 with acoustic)")
+    lo.add_argument("--lost-after", type=float, default=0.5, metavar="S",
+                    help="failsafe: no estimate for S seconds -> neutral hold (default 0.5)")
+    lo.add_argument("--max-sigma", type=float, metavar="M",
+                    help="failsafe: position sigma above M metres -> no positions, neutral hold")
+    lo.add_argument("--disarm-on-exit", action="store_true",
+                    help="disarm the vehicle when localize stops (after the neutral command)")
+    lo.add_argument("--allow-unsigned", action="store_true",
+                    help="allow commands (neutral hold, disarm) over a network link without signing")
+    lo.add_argument("--web", metavar="[ADDR:]PORT",
+                    help="serve the live view (docs/raspberry-pi.md): tank, position, 2-sigma ellipse, "
+                         "trail, readings, failsafe, link; loopback unless --web-remote")
+    lo.add_argument("--web-remote", action="store_true", help="let --web listen beyond this machine")
+    lo.add_argument("--tank", type=Path, help="--live: the tank config (receiver settings, beacons)")
+    lo.add_argument("--calibration", type=Path, help="--live: calibration file (default: the config prior)")
+    lo.add_argument("--fake-sdr", type=Path, metavar="DATASET",
+                    help="--live: play this dataset's I/Q through a fake dongle at real-time pace")
+    lo.add_argument("--em", action="store_true", help="--live: EM from the RTL-SDR (default when the "
+                                                       "config has [em])")
+    lo.add_argument("--acoustic", action="store_true", help="--live: TDOAs from the microphone "
+                                                             "([acoustic.receiver]; default without [em])")
+    lo.add_argument("--fake-mic", type=Path, metavar="DATASET",
+                    help="--live: play this dataset's audio through a fake input stream at real-time pace")
+    lo.add_argument("--start-near", type=float, nargs=2, metavar=("X", "Y"),
+                    help="acoustic without a known first beacon: roughly where the receiver starts (m), "
+                         "to tell which beacon sends first when the layout is symmetric (a rectangle)")
+    lo.add_argument("--depth", type=float, metavar="M",
+                    help="--live: the receiver's depth for 2-D estimation (default: the beacons' mean depth)")
+    lo.add_argument("--duration", type=float, help="--live: stop after this many seconds")
+    lo.add_argument("--record", type=Path, metavar="DIR",
+                    help="--live: record into DIR while localizing, as a dataset (I/Q as SigMF, audio "
+                         "as WAV; readable up to the last flush after a crash); {start} in DIR "
+                         "becomes the UTC start time (a new directory at every start)")
+    lo.set_defaults(func=_localize)
+
+
+COMMANDS = {"replay": add_replay_parser, "localize": add_localize_parser}
+
+
+def _replay(args) -> int:
+    from ..atomic import write_json_atomic
+    from ..csvio import estimate_rows, tank_frame, write_estimates
+    from ..dataset import load_dataset
+    from ..progress import Progress
+    from ..localization.replay import replay, summarize
+
+    in_range(args.particles, "--particles", 1, 1_000_000, "")      # 1e6: ~50 MB of state
+    in_range(args.process_noise, "--process-noise", 1e-12, 1e3, "")
+    ds = load_dataset(args.dataset)
+    check_outputs(ds, (args.out, "--out"), (args.plot, "--plot"), (args.summary_json, "--summary-json"))
+    truth = ds.truth()
+    bar = Progress(f"replay {ds.name}", args.progress)
+    from ..acoustic.tdoa import TdoaSettings
+
+    tdoa = TdoaSettings(mode=args.tdoa_mode, phat=args.phat, direct_path=not args.no_direct_path)
+    process = process_model(args, audio=ds.audio is not None)
+    if args.smooth:
+        from ..localization.replay import check_smoothable
+
+        check_smoothable(process)
+    result = replay(ds, args.method, args.dims, args.calibration, args.process_noise,
+                    args.particles, args.seed, progress=bar, tdoa_settings=tdoa,
+                    surface_echo=args.surface_echo, start_near=args.start_near, process=process)
+    bar.close()
+    filtered = summarize(result, truth)
+    if args.smooth:
+        from ..localization.replay import smoothed
+
+        result = smoothed(result)
+    summary = {"dataset": ds.name, "method": args.method, "process_model": process.replace("_", "-"),
+               "smoothed": bool(args.smooth), **summarize(result, truth)}
+    if args.smooth and "rmse_m" in filtered:
+        summary["filter_rmse_m"] = filtered["rmse_m"]
+    from ..acoustic.bursts import BURST_MATCH_MIN
+
+    warnings = []
+    if summary.get("burst_match", np.inf) < BURST_MATCH_MIN:
+        warnings.append(f"{ds.audio.path}: the configured burst does not stand out of the recording "
+                        f"(burst_match {summary['burst_match']:.2f} < {BURST_MATCH_MIN}): the beacons "
+                        "probably send another one; give it as acoustic.schedule.burst_file, or use "
+                        "--tdoa-mode xcorr")
+    if result.estimates and summary["readings"] and not summary["readings_used"]:
+        # estimates that no reading moved are the start guess: figures of nothing
+        raise HippolocError(f"none of the {summary['readings']} readings was used "
+                            f"({rejection_reasons(summary)}); nothing written", ds.manifest_path)
+    # no estimates with outputs asked for is an error (below), one line: no warning before it
+    fails = not result.estimates and (args.out or args.plot)
+    if summary["readings"] and summary["readings_used_fraction"] < READINGS_USED_MIN and not fails:
+        warnings.append(f"only {summary['readings_used']} of {summary['readings']} readings used "
+                        f"({100 * summary['readings_used_fraction']:.0f} %): {rejection_reasons(summary)}")
+    drift = drift_bound_note(summary)
+    if drift:
+        warnings.append(f"{ds.audio.path}: {drift}")
+    if summary.get("estimates_without_truth"):
+        n = summary["estimates_without_truth"]
+        warnings.append(f"{ds.truth_path}: the ground truth does not cover {n} estimate(s) "
+                        + ("(none at all: no error figures)" if "rmse_m" not in summary else
+                           "(left out of the error figures)"))
+    for w in warnings:
+        print(f"hippoloc: warning: {w}", file=sys.stderr)
+    if warnings and args.strict:
+        raise HippolocError(f"--strict: {len(warnings)} warning(s), nothing written")
+    if result.estimates:
+        t, x, P = result.arrays()
+        p3, P3 = tank_frame(x, P, ds.plane_depth_m)
+        if args.out:
+            write_estimates(args.out, estimate_rows(t, p3, P3))
+        if args.plot:
+            from ..plots import plot_replay
+
+            beacons = ds.tank.em.positions if result.rss_model is not None else result.tdoa_model.beacons_m
+            plot_replay(args.plot, ds.tank.tank.size_m, beacons, t, p3, truth,
+                        f"{ds.name}, {args.method.upper()}"
+                        + (f", RMSE {summary['rmse_m'] * 100:.1f} cm" if "rmse_m" in summary else ""))
+    elif args.out or args.plot:
+        if ds.iq or ds.rss_path:
+            why = counted(summary["em_flagged"]) if summary.get("em_flagged") else "below the SNR threshold or missing"
+            raise HippolocError(f"no estimates: no reading had enough valid beacons (beacon readings "
+                                f"flagged: {why})", ds.iq.path if ds.iq else ds.rss_path)
+        raise HippolocError("no estimates: no TDOA passed the quality and consistency checks",
+                            ds.audio.path)
+    if args.summary_json:
+        write_json_atomic(args.summary_json, summary)
+    width = max(len(k) for k in summary)
+    for k, v in summary.items():
+        print(f"{k:<{width}}  {format_value(v)}")
+    return 0
+
+
+def _localize(args) -> int:
+    from ..dataset import load_dataset
+    from ..localization.live import localize_dataset
+
+    in_range(args.wait, "--wait", 1e-3, 600, "s")
+    if args.live:
+        return _localize_live(args)
+    in_range(args.speed, "--speed", 1e-3, 1e4, "")
+    in_range(args.process_noise, "--process-noise", 1e-12, 1e3, "")
+    key = signing_key(args)
+    ds = load_dataset(args.source)
+    origin = geodetic(args, ds.tank)
+    localize_dataset(ds, args.realtime, args.speed, args.mavlink, args.out, args.method,
+                     wait_autopilot_s=args.wait, signing_key=key,
+                     geodetic=origin, q_m2_per_s=args.process_noise, start_near=args.start_near,
+                     process=process_model(args), web=args.web, web_remote=args.web_remote,
+                     **failsafe_options(args))
+    return 0
+
+
+def _localize_live(args) -> int:
+    """EM from an RTL-SDR and/or TDOAs from a microphone (or fakes playing a dataset's I/Q and
+    audio), through replay's pipeline; estimates to CSV and MAVLink as they come."""
+    import time
+
+    from ..config import load_tank_config
+    from ..localization.live import (default_plane_depth, ekf_origin_of, localize_live, open_view, sigterm_as_interrupt,
+                       sinks_with_view)
+    from ..localization.live_inputs import LiveAudioRecording, LiveIQRecording, mic_source, sdr_source
+    from ..recording.manifest import write_live_manifest
+
+    if args.tank is None:
+        raise HippolocError("--live needs --tank TANK.toml (the receiver settings and the beacons)")
+    tank = load_tank_config(args.tank)
+    use_em = args.em or args.fake_sdr is not None
+    use_ac = args.acoustic or args.fake_mic is not None
+    if not (use_em or use_ac):
+        use_em, use_ac = tank.em is not None, tank.em is None
+    if use_em and tank.em is None:
+        raise HippolocError("--live --em: the tank config has no [em] section", args.tank)
+    if use_ac and tank.acoustic is None:
+        raise HippolocError("--live --acoustic: the tank config has no [acoustic] section", args.tank)
+    in_range(args.duration, "--duration", 1e-3, 1e7, "s")
+    in_range(args.process_noise, "--process-noise", 1e-12, 1e3, "")
+    if args.calibration is not None:
+        from ..calibration.file import load_calibration
+
+        load_calibration(args.calibration)          # checked before any device is opened
+    if args.record is not None and "{start}" in str(args.record):
+        # a service restarted after a failure records into a new directory each time
+        args.record = Path(str(args.record).replace(
+            "{start}", time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())))
+    if args.record is not None and any((args.record / name).exists()
+                                       for name in ("dataset.toml", "em.sigmf-data", "audio.wav")):
+        raise HippolocError("a recording is already there; choose another --record directory", args.record)
+    key = signing_key(args)
+    log = lambda m: print(m, file=sys.stderr)  # noqa: E731
+    origin = time.monotonic()          # t = 0 of every source's time stamps
+    wall0 = time.time()
+    iq = audio = None
+    if use_em:
+        iq = LiveIQRecording(sdr_source(tank, origin, log, args.fake_sdr), stop_after_s=args.duration)
+    if use_ac:
+        audio = LiveAudioRecording(mic_source(tank, origin, log, args.fake_mic), stop_after_s=args.duration)
+    plane = args.depth if args.depth is not None else default_plane_depth(tank, with_em=use_em)
+    # the autopilot first: if it is not there, nothing has been recorded or written
+    sinks = sinks_with_view(open_view(args.web, tank, None, args.web_remote, log),
+                            args.out, args.mavlink, lambda t: wall0 + t, plane, signing_key=key, log=log,
+                            wait_autopilot_s=args.wait, geodetic=geodetic(args, tank),
+                            ekf_origin=ekf_origin_of(tank), **failsafe_options(args))
+    view = sinks.view
+    recorders = []
+    if args.record is not None:
+        from ..recording.sigmf import SigmfRecorder
+        from ..recording.wav import WavRecorder
+
+        try:
+            args.record.mkdir(parents=True, exist_ok=True)
+            if iq is not None:
+                iq.recorder = SigmfRecorder(args.record / "em", tank.em.receiver.sample_rate_hz)
+                recorders.append(iq.recorder)
+            if audio is not None:
+                audio.recorder = WavRecorder(args.record / "audio.wav", int(audio.sample_rate_hz))
+                recorders.append(audio.recorder)
+            write_live_manifest(args.record, args.tank, tank, iq is not None, audio and audio.sample_rate_hz, plane)
+            if iq is not None and audio is not None:
+                def with_audio_start(_t0: float) -> None:
+                    # replay puts I/Q time 0 at its first sample; the audio started elsewhere on
+                    # the shared clock (earlier: the acoustic chain reads first). Written as soon
+                    # as both are known, so that a crash leaves it in the manifest.
+                    t_iq, t_audio = iq.first_t0_s, audio.source.t0_s
+                    if t_iq is not None and t_audio is not None:
+                        write_live_manifest(args.record, args.tank, tank, True, audio.sample_rate_hz, plane,
+                                            audio_start_s=t_audio - t_iq)
+
+                iq.on_first_block = audio.on_first_block = with_audio_start
+        except OSError as exc:
+            sinks.close(complete=False)
+            raise HippolocError(f"cannot record there: {exc.strerror or exc}", args.record) from None
+    complete = False
+    try:
+        with sigterm_as_interrupt():
+            localize_live(tank, iq, audio, args.calibration, plane, args.method, on_estimate=sinks,
+                          start_near=args.start_near, q_m2_per_s=args.process_noise,
+                          process=process_model(args),
+                          on_measurement=view.measurement if view is not None else None)
+        complete = True
+    except KeyboardInterrupt:
+        log("stopped")
+        complete = True
+    finally:
+        for rec in (iq, audio):
+            if rec is not None:
+                rec.source.stop()
+        sinks.close(complete)
+        for r in recorders:
+            r.close()
+        if iq is not None and iq.source.stats.blocks:
+            st = iq.source.stats
+            log(f"RTL-SDR: {st.blocks} blocks, {st.dropped_blocks} dropped, {st.reconnects} reconnects")
+        if audio is not None and audio.source.stats.blocks:
+            st = audio.source.stats
+            log(f"audio: {st.blocks} blocks, {st.overflows} overflows, "
+                f"{st.lost_frames / audio.sample_rate_hz:.3f} s lost (filled with silence)")
+    return 0
+
+
+def localize_parser() -> argparse.ArgumentParser:
+    """A parser of `hippoloc localize ...` alone, as the command line reads it (install-service
+    checks the options it writes into a unit with it)."""
+    from ..commandline import OneLineParser
+
+    fmt = argparse.RawDescriptionHelpFormatter
+    p = OneLineParser(prog="hippoloc", formatter_class=fmt)
+    add_localize_parser(p.add_subparsers(dest="command", required=True, metavar="COMMAND"), fmt)
+    return p
