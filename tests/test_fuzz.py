@@ -35,7 +35,7 @@ def test_the_judge_catches_what_it_must(base, tmp_path, monkeypatch):
     """The judge itself: a traceback, a hang, two error lines and a NaN output are findings."""
     import time
 
-    import hippoloc.cli as cli
+    import hippoloc.commandline as cli              # where the check command's code lives
 
     case = fuzzing.make_case(base, tmp_path / "c", "tank", 1)      # `hippoloc check TANK`
     assert case.argv[0] == "check"

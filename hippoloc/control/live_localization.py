@@ -1,0 +1,90 @@
+"""hippoloc's live localization inside the control loop's process (`follow --live`): the live
+inputs (an RTL-SDR, real, fake or synthesized), the Localizer and the controller in one process,
+with one clock and one MAVLink link.
+
+The live pipeline (localization.live.localize_live) runs in a thread from the run's start;
+the control loop asks for the latest estimate every tick (``step``, the interface of
+localization_loop.PositionFeed). The controller acts on that estimate, and its covariance and
+age gate the loop's failsafes; each new estimate also goes to the autopilot over the loop's own
+link (VISION_POSITION_ESTIMATE, stamped with its measurement time), sent from the loop's thread,
+so that the link has one writer. A sensor that stops (a dongle unplugged, a stream that ends,
+an input that fails) stops the estimates, and the loop's lost-position failsafe takes it from
+there, as for any lost position.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+
+
+class LiveLocalization:
+    def __init__(self, tank, link, iq=None, calibration_path=None, plane_depth_m: float | None = None,
+                 process: str = "constant_velocity", q_m2_per_s: float | None = None, depth_of=None,
+                 log=print, origin: float | None = None, wall0: float | None = None):
+        """``iq``: a LiveIQRecording (localization.live_inputs) whose source stamps its blocks
+        from ``origin`` (time.monotonic() at its start). ``depth_of()``: the vehicle's depth
+        (the autopilot's pressure sensor) for the estimate's z, which EM's plane leaves out."""
+        from ..localization.live import default_plane_depth
+
+        self.tank, self.link, self.iq = tank, link, iq
+        self.calibration_path = calibration_path
+        self.plane = plane_depth_m if plane_depth_m is not None else default_plane_depth(tank, with_em=True)
+        self.process, self.q = process, q_m2_per_s
+        self.depth_of = depth_of or (lambda: self.plane)
+        self.log = log
+        self.origin = time.monotonic() if origin is None else origin
+        self.wall0 = time.time() if wall0 is None else wall0
+        self._lock = threading.Lock()
+        self.last = None                 # the latest estimate
+        self.estimates = 0
+        self.error: BaseException | None = None
+        self.ended_at: float | None = None
+        self._sent_t_s = None
+        self._thread = threading.Thread(target=self._run, name="live-localization", daemon=True)
+
+    def start(self) -> "LiveLocalization":
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        from ..localization.live import localize_live
+
+        try:
+            localize_live(self.tank, self.iq, None, self.calibration_path, self.plane, "ekf",
+                          on_estimate=self._on_estimate, q_m2_per_s=self.q, process=self.process)
+        except BaseException as exc:  # noqa: BLE001 - reported by the loop's failsafe and the log
+            self.error = exc
+            self.log(f"live localization stopped: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}")
+        finally:
+            self.ended_at = time.monotonic()
+
+    def _on_estimate(self, e) -> None:
+        with self._lock:
+            self.last = e
+            self.estimates += 1
+
+    def stop(self) -> None:
+        if self.iq is not None:
+            self.iq.source.stop()
+        self._thread.join(timeout=5)
+
+    def step(self, t_s: float, truth=None) -> tuple | None:
+        """The latest estimate as (position now, its largest sigma, its age), or None before
+        the first; a new one is sent to the autopilot first."""
+        with self._lock:
+            e = self.last
+        if e is None:
+            return None
+        if e.t_s != self._sent_t_s:
+            x3 = np.r_[e.x[:2], self.depth_of()]
+            P3 = np.diag([e.P[0, 0], e.P[1, 1], 0.01 ** 2])
+            P3[:2, :2] = e.P[:2, :2]
+            self.link.send_position(int((self.wall0 + e.t_s) * 1e6), x3, P3)
+            self._sent_t_s = e.t_s
+        age = (time.monotonic() - self.origin) - e.t_s
+        v = e.v if e.v is not None else np.zeros(2)
+        x = np.r_[e.x[:2] + v[:2] * age, self.depth_of()]
+        return x, float(np.sqrt(max(np.linalg.eigvalsh(e.P[:2, :2]).max(), 0.0))), age
