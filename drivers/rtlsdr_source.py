@@ -79,6 +79,7 @@ class RtlSdrSource:
         nbytes = 2 * self.block_samples
         block_s = self.block_samples / self.fs
         retries = 0
+        read_failures = 0     # reads failed in a row, each after a (re)open
         dev = None
         t_start = None
         received = 0          # samples accounted for (received or declared lost)
@@ -102,14 +103,27 @@ class RtlSdrSource:
             try:
                 data = dev.read_bytes(nbytes)
             except Exception as exc:
-                self.log(f"RTL-SDR stopped answering ({exc}); reopening")
+                read_failures += 1
                 try:
                     dev.close()
                 except Exception:
                     pass
                 dev = None
                 self.stats.reconnects += 1
+                if read_failures == 1:
+                    self.log(f"RTL-SDR stopped answering ({exc}); reopening")
+                    continue
+                # it opens but does not read (a flaky cable, a dongle half gone): the open's
+                # backoff, not a reopen per microsecond with a line each
+                if read_failures > self.max_retries:
+                    self._error = HippolocError(f"RTL-SDR opens but does not read after {read_failures - 1} "
+                                                f"reopens: {exc}")
+                    break
+                wait = self.backoff_s[min(read_failures - 2, len(self.backoff_s) - 1)]
+                self.log(f"RTL-SDR still not answering ({exc}); reopening in {wait:g} s")
+                self._stop.wait(wait)
                 continue
+            read_failures = 0
             now = time.monotonic()
             if t_start is None:
                 t_start = now - block_s

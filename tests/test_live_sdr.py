@@ -52,6 +52,34 @@ def test_fake_dongle_with_drops_and_an_unplug(example_tank):
     assert result.counters.readings == src.stats.blocks
 
 
+def test_a_dongle_that_opens_but_never_reads_is_retried_with_backoff_then_given_up(example_tank):
+    """A device whose every read fails right after it opens (a flaky cable, a half-gone dongle):
+    the source reopens once at once, then with the open's backoff, and gives up after
+    max_retries with one error; it used to reopen in a tight loop, a log line each time
+    (400,000 lines in a rehearsal's few seconds)."""
+    import pytest
+
+    from hippoloc.errors import HippolocError
+
+    tank = load_tank_config(example_tank)
+
+    class Dead:
+        def read_bytes(self, n):
+            raise OSError("LIBUSB_ERROR_IO")
+
+        def close(self):
+            pass
+
+    logs = []
+    src = RtlSdrSource(tank.em.receiver, 102400, device_factory=Dead, backoff_s=(0.02, 0.04),
+                       max_retries=4, log=logs.append)
+    with pytest.raises(HippolocError, match="opens but does not read after 4 reopens"):
+        for _ in src.blocks():
+            pass
+    assert src.stats.reconnects == 5 and len(logs) == 4, logs      # the fifth failure is the error
+    assert "stopped answering" in logs[0] and all("still not answering" in m for m in logs[1:])
+
+
 def test_a_killed_live_recording_is_readable(sim_inside, tmp_path):
     import os
     import signal

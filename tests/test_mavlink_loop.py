@@ -361,3 +361,72 @@ def test_the_loop_judges_a_position_source_another_process_sends():
     # old loop, judging LOCAL_POSITION_NED, never ended at all)
     failsafe_t = run.holds[-1][0] + when["t0"]
     assert failsafe_t - when["stopped"] < 2.0, failsafe_t - when["stopped"]
+
+
+def test_follow_live_on_a_synthesized_dongle_and_the_dongle_unplugged():
+    """`follow --live --synthesize` in one process: the RTL-SDR's I/Q made from vehicle-sim's
+    true position (em/synthesizer.py), the live RSS chain, the Localizer and RHSC, positions to
+    the autopilot and setpoints on one link. The dongle unplugged mid-run (every read and
+    reopen fails from then on) is a lost position: the following ends and the vehicle is held
+    within 1 s of the unplug."""
+    import types
+
+    import hippoloc.em.synthesizer as synthesizer
+    from hippoloc.control.commands import live_inputs
+    from hippoloc.control.paths import load_path
+
+    wpath = load_path(REPO / "hippoloc" / "examples" / "paths" / "tank-loop.toml")
+    tank = load_tank_config(wpath.tank_file)
+    port = _port()
+    sim = VehicleSim(f"udpin:127.0.0.1:{port}", "px4", start_position_m=tuple(wpath.waypoints_m[0])).start()
+    link = MavlinkLink(f"udpout:127.0.0.1:{port}")
+    args = types.SimpleNamespace(synthesize=True, seed=1, calibration=None, process_noise=1.0, mavlink="udp")
+    build = live_inputs(args, tank, lambda m: None, float(np.mean(wpath.waypoints_m[:, 2])))
+    made = []
+
+    def build_and_unplug(link_, truth_of):
+        live = build(link_, truth_of)
+        made.append(live)
+        return live
+
+    original = synthesizer.SynthesizedRtlSdr.__init__
+
+    def unplugging(self, *a, **k):
+        original(self, *a, **k, unplug_after_s=9.0)
+        made.append(self)
+
+    logs = []
+    synthesizer.SynthesizedRtlSdr.__init__ = unplugging
+    try:
+        link.wait_autopilot(5.0)
+        run = follow_over_mavlink(wpath, default_vehicle(), link, "rhsc", "live", tank=tank,
+                                  log=lambda m: logs.append((time.monotonic(), m)), live=build_and_unplug,
+                                  margin_m=max(wpath.margin_m, 0.1))
+    finally:
+        synthesizer.SynthesizedRtlSdr.__init__ = original
+        link.close()
+        sim.stop()
+    dongle = next(m for m in made if isinstance(m, synthesizer.SynthesizedRtlSdr))
+    live = next(m for m in made if not isinstance(m, synthesizer.SynthesizedRtlSdr))
+    s = run.summary
+    assert s["localization"] == "live" and s["errors_against"].startswith("the simulator's truth"), s
+    assert live.estimates > 50                        # the live chain made the positions
+    assert s["localization_rms_m"] < 0.2 and s["cross_track_rms_m"] < 0.15, s
+    assert s["ended_by"].startswith("no position"), s
+    held = [t for t, m in logs if m.startswith("failsafe: no position")]
+    assert held and 0 < held[0] - dongle.unplug_at < 1.0, (held, dongle.unplug_at)
+
+
+@pytest.mark.parametrize("extra, said", [
+    ([], "--live commands a vehicle: give it --mavlink URL"),
+    (["--mavlink", "udpout:127.0.0.1:9", "--allow-unsigned", "--acoustic"], "follow --live --acoustic: not yet"),
+    (["--mavlink", "udpout:127.0.0.1:9", "--allow-unsigned", "--localization", "em"],
+     "--live runs hippoloc's live localization; --localization em"),
+])
+def test_follow_live_refusals_are_one_line(extra, said, capsys):
+    from hippoloc.cli import main
+
+    path = REPO / "hippoloc" / "examples" / "paths" / "tank-loop.toml"
+    assert main(["follow", str(path), "--live", *extra]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and said in err[0], err

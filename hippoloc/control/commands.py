@@ -126,12 +126,57 @@ def run_track(args, log=print) -> int:
     return 0
 
 
+def live_inputs(args, tank, log, plane_depth_m: float | None = None):
+    """``follow --live``: the factory run_outer_loop calls with its link, building hippoloc's
+    live localization on the tank's EM beacons in this process (live_localization.py): a real
+    RTL-SDR, or with ``--synthesize`` one whose I/Q is made from the simulator's true position
+    (em/synthesizer.py, a rehearsal). EM alone is 2-D: the estimate is made in the plane at
+    ``plane_depth_m`` (the path's mean depth; the autopilot's depth sensor gives z)."""
+    import time
+
+    from ..localization.live_inputs import LiveIQRecording, sdr_source
+    from .live_localization import LiveLocalization
+
+    calibration = None
+    if args.calibration is not None:
+        from ..calibration.file import load_calibration
+
+        calibration = load_calibration(args.calibration)
+
+    def build(link, truth_of):
+        factory = None
+        if args.synthesize:
+            if truth_of is None:
+                raise HippolocError("--synthesize: the signals are made from the simulator's true position "
+                                    f"(SIM_STATE), which the autopilot on {args.mavlink} does not send "
+                                    "(or the tank config has no [geodetic] origin to place it)")
+            from ..em.synthesizer import SynthesizedRtlSdr
+
+            dongle = SynthesizedRtlSdr(tank, truth_of, np.random.default_rng(args.seed), calibration)
+            factory = dongle.open         # one device: an unplugged one stays unplugged
+        origin = time.monotonic()
+        iq = LiveIQRecording(sdr_source(tank, origin, log, device_factory=factory))
+        depth_of = lambda: float(link.position[1][2]) if link.position is not None else None  # noqa: E731
+        return LiveLocalization(tank, link, iq, args.calibration, plane_depth_m, q_m2_per_s=args.process_noise,
+                                depth_of=depth_of, log=log, origin=origin)
+    return build
+
+
 def run_follow_mavlink(args, vehicle, wpath, log) -> int:
     """``follow --mavlink``: hippoloc's outer loop, the vehicle over the link (mavlink_loop.py)."""
     from ..config import load_tank_config
     from .mavlink_loop import follow_over_mavlink
 
     tank = None
+    live = None
+    if args.live:
+        if args.localization not in (None, "live"):
+            raise HippolocError(f"--live runs hippoloc's live localization; --localization {args.localization} "
+                                "is the simulated stand-in for it: give one of the two")
+        if args.acoustic:
+            raise HippolocError("follow --live --acoustic: not yet; the live loop takes the EM beacons "
+                                "(--em) for now (`localize --live --acoustic` feeds the autopilot instead)")
+        args.localization = "live"
     args.localization = args.localization or "autopilot"
     if args.localization != "autopilot":
         tank_file = args.tank or wpath.tank_file
@@ -139,11 +184,15 @@ def run_follow_mavlink(args, vehicle, wpath, log) -> int:
             raise HippolocError(f"--localization {args.localization} needs the tank's beacons: give "
                                 "--tank, or name the tank in the path file's [domain]")
         tank = load_tank_config(tank_file)
+    if args.live:
+        if tank.em is None:
+            raise HippolocError("follow --live --em: the tank config has no [em] section", tank.path)
+        live = live_inputs(args, tank, log, float(np.mean(wpath.waypoints_m[:, 2])))
     return _over_link(args, log, f"follow {wpath.name} with {args.controller} over {args.mavlink} "
                                  f"(localization {args.localization})",
                       lambda link: follow_over_mavlink(wpath, vehicle, link, args.controller, args.localization,
                                                        tank, seed=args.seed, margin_m=max(wpath.margin_m, 0.1),
-                                                       log=log))
+                                                       log=log, live=live))
 
 
 def run_follow(args, log=print) -> int:
@@ -158,6 +207,9 @@ def run_follow(args, log=print) -> int:
             raise HippolocError("--mavlink: --scenario, --out and --plot are for the in-process "
                                 "simulator (the vehicle is real, or vehicle-sim)")
         return run_follow_mavlink(args, vehicle, wpath, log)
+    if args.live:
+        raise HippolocError("--live commands a vehicle: give it --mavlink URL (for the in-process "
+                            "simulator, --localization em|acoustic|fused)")
     tank, localization = None, None
     if args.localization == "autopilot":
         raise HippolocError("--localization autopilot is for --mavlink runs (in process there is no autopilot)")
@@ -240,7 +292,18 @@ def add_follow_parser(sub, fmt) -> None:
                     help="hippoloc's own localization on the tank's beacons (measurements made from "
                          "the true position; in process it replaces the scenario's noisy fixes), or "
                          "with --mavlink the autopilot's LOCAL_POSITION_NED (the default there)")
-    fo.add_argument("--tank", type=Path, help="with --localization: the tank config (default: the path's domain)")
+    fo.add_argument("--tank", type=Path, help="with --localization or --live: the tank config (default: the "
+                                              "path's domain)")
+    fo.add_argument("--live", action="store_true",
+                    help="with --mavlink: hippoloc's live localization in this process, on the same link "
+                         "(an RTL-SDR on the tank's EM beacons; docs/control.md)")
+    fo.add_argument("--em", action="store_true", help="with --live: the EM beacons (the default)")
+    fo.add_argument("--acoustic", action="store_true", help="with --live: the acoustic beacons (not yet)")
+    fo.add_argument("--synthesize", action="store_true",
+                    help="with --live: a rehearsal; the dongle's I/Q made from the simulator's true position")
+    fo.add_argument("--calibration", type=Path, help="with --live: the tank's EM calibration")
+    fo.add_argument("--process-noise", type=float, default=1.0,
+                    help="with --live: the filter's white acceleration, m^2/s^3 (default 1: tuned for control)")
     fo.set_defaults(func=_follow)
 
 
@@ -278,8 +341,6 @@ def _command(args) -> int:
 
 
 def _track(args) -> int:
-    from ..control.commands import run_track
-
     in_range(args.radius, "--radius", 1e-2, 100.0, "m")
     in_range(args.revolutions, "--revolutions", 1e-3, 1000.0, "")
     check_seed(args)
@@ -288,8 +349,6 @@ def _track(args) -> int:
 
 
 def _follow(args) -> int:
-    from ..control.commands import run_follow
-
     check_seed(args)
     args.signing_key_bytes = signing_key(args) if args.mavlink else None
     return run_follow(args, log=lambda m: print(m, file=sys.stderr) if args.mavlink else print(m))

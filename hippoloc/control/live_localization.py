@@ -33,7 +33,7 @@ class LiveLocalization:
         self.calibration_path = calibration_path
         self.plane = plane_depth_m if plane_depth_m is not None else default_plane_depth(tank, with_em=True)
         self.process, self.q = process, q_m2_per_s
-        self.depth_of = depth_of or (lambda: self.plane)
+        self._depth_of = depth_of or (lambda: None)
         self.log = log
         self.origin = time.monotonic() if origin is None else origin
         self.wall0 = time.time() if wall0 is None else wall0
@@ -65,6 +65,10 @@ class LiveLocalization:
         with self._lock:
             self.last = e
             self.estimates += 1
+
+    def depth_of(self) -> float:
+        d = self._depth_of()
+        return self.plane if d is None else d
 
     def stop(self) -> None:
         if self.iq is not None:

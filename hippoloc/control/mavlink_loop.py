@@ -143,12 +143,15 @@ def _truth(link, origin, max_age_s: float):
 
 def run_outer_loop(link, domain_m, step, localization: str = "autopilot", tank=None, seed: int = 0,
                    max_time_s: float = 60.0, lost_after_s: float = 0.5, max_sigma_m: float = 0.5,
-                   margin_m: float = 0.1, arm: bool = True, log=print, stop=None, warm=None) -> LinkRun:
+                   margin_m: float = 0.1, arm: bool = True, log=print, stop=None, warm=None,
+                   live=None) -> LinkRun:
     """The loop every outer controller over MAVLink shares.
 
     Before arming: ``warm()`` (the controller's first solve), the simulator's truth if the
     autopilot is simulated (SIM_STATE; simulated localization needs it and is refused without
-    it), the first position of hippoloc's localization (sent to the autopilot), the state the
+    it), the first position of hippoloc's localization (sent to the autopilot; with
+    ``localization="live"``, ``live(link, truth_of)`` builds it: live_localization.py, its
+    inputs real or made from ``truth_of()``, the simulator's true position), the state the
     loop reads (requested, and received), the start inside the box, the setpoint mode.
 
     Then every Ts the state, the position (the autopilot's, or hippoloc's localization made
@@ -170,7 +173,10 @@ def run_outer_loop(link, domain_m, step, localization: str = "autopilot", tank=N
     Ts = 0.1
     origin = tank.geodetic if tank is not None else None
     loc = None
-    if localization != "autopilot":
+    if localization == "live":
+        if live is None:
+            raise HippolocError("localization 'live' needs its inputs (follow --live)")
+    elif localization != "autopilot":
         from .localization_loop import PositionFeed, SimulatedLocalization
 
         if tank is None:
@@ -214,7 +220,9 @@ def run_outer_loop(link, domain_m, step, localization: str = "autopilot", tank=N
             has_truth = origin is not None and link.request_truth()
             if has_truth:
                 run.against = TRUTH
-            elif loc is not None:
+            if live is not None:
+                loc = live(link, (lambda: _truth(link, origin, TRUTH_MAX_AGE_S)) if has_truth else None).start()
+            elif not has_truth and loc is not None:
                 raise HippolocError(f"--localization {localization}: simulated measurements need a "
                                     f"simulated vehicle (its true position, SIM_STATE), and the "
                                     f"autopilot on {link.url} sends none; on a real vehicle run the "
@@ -342,6 +350,8 @@ def run_outer_loop(link, domain_m, step, localization: str = "autopilot", tank=N
                 link.arm(False)
         except Exception:  # noqa: BLE001 - the link may be gone; nothing more to do
             pass
+        if live is not None and loc is not None:
+            loc.stop()                  # the live inputs and their thread
     return run
 
 

@@ -6,8 +6,8 @@ replaced.
 Each read of n bytes is n/2 samples of the tank's EM beacons as tones at their frequencies
 from the tuner's centre, the tuner's crystal error added (``ppm_error``), each at the level the
 range model gives at the true position plus its fading (RssModel.sample: the prior's sigma per
-reading), receiver noise and a DC offset, through the dongle's 8-bit quantizer (synthesize_burst,
-the simulator's). Reads are paced at the sample rate, as a dongle delivers them. Faults:
+reading), receiver noise and a DC offset, through the dongle's 8-bit quantizer (as the
+simulator's synthesize_burst makes them). Reads are paced at the sample rate, as a dongle delivers them. Faults:
 ``unplug_after_s`` makes every read after that time fail as an unplugged dongle's does (the
 source's reconnects then fail too), and no true position (the simulator silent) gives noise.
 
@@ -22,7 +22,7 @@ import time
 import numpy as np
 
 from .model import RssModel
-from .simulate import EMSimSettings, synthesize_burst
+from .simulate import EMSimSettings
 
 
 class SynthesizedRtlSdr:
@@ -42,10 +42,21 @@ class SynthesizedRtlSdr:
         self.t0 = clock()
         self.unplug_at = None if unplug_after_s is None else self.t0 + unplug_after_s
         self._t_next = None
+        self._base = None
         self.reads = 0
 
+    def unplugged(self) -> bool:
+        return self.unplug_at is not None and self.clock() >= self.unplug_at
+
+    def open(self) -> "SynthesizedRtlSdr":
+        """The source's device factory: this device, or the error an unplugged dongle's open
+        gives."""
+        if self.unplugged():
+            raise OSError("usb_claim_interface error -4 (synthesized dongle unplugged)")
+        return self
+
     def read_bytes(self, n: int) -> np.ndarray:
-        if self.unplug_at is not None and self.clock() >= self.unplug_at:
+        if self.unplugged():
             raise OSError("LIBUSB_ERROR_NO_DEVICE (synthesized dongle unplugged)")
         if self._t_next is None:
             self._t_next = self.clock()
@@ -57,7 +68,28 @@ class SynthesizedRtlSdr:
         p = self.position_of()
         rss = (self.model.sample(np.asarray(p, float), self.rng) if p is not None
                else np.full(self.offsets_hz.size, -200.0))
-        return synthesize_burst(rss, self.offsets_hz, self.fs, n // 2, self.rng, self.noise_dbfs, self.dc_offset)
+        return self._block(rss, n // 2)
+
+    def _block(self, rss_db: np.ndarray, m: int) -> np.ndarray:
+        """cu8 bytes (2m,): synthesize_burst's signal and quantizer, made cheaply enough to
+        run beside the pipeline in real time (2 MS/s): the tones as one matrix product of
+        precomputed phasors, carried on phase-continuously from block to block, and the
+        receiver noise a random stretch of a precomputed bank (a rehearsal needs noise of the
+        right level, not fresh noise)."""
+        if self._base is None or self._base.shape[1] != m:
+            t = np.arange(m) / self.fs
+            self._base = np.exp(2j * np.pi * np.outer(self.offsets_hz, t)).astype(np.complex64)
+            self._advance = np.exp(2j * np.pi * self.offsets_hz * m / self.fs)
+            self._phase = np.exp(2j * np.pi * self.rng.uniform(size=self.offsets_hz.size))
+            std = np.sqrt(10 ** (self.noise_dbfs / 10) / 2)
+            bank = std * (self.rng.standard_normal(4 * m) + 1j * self.rng.standard_normal(4 * m))
+            self._noise = (bank + self.dc_offset).astype(np.complex64)
+        amp = (10 ** (np.asarray(rss_db) / 20) * self._phase).astype(np.complex64)
+        self._phase = self._phase * self._advance
+        k = int(self.rng.integers(0, 3 * m))
+        x = amp @ self._base + self._noise[k:k + m]
+        iq = x.view(np.float32)                          # interleaved I, Q
+        return np.clip(np.rint(127.5 + 127.5 * iq), 0, 255).astype(np.uint8)
 
     def close(self) -> None:
         pass

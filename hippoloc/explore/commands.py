@@ -154,8 +154,6 @@ COMMANDS = {"explore": add_explore_parser}
 
 
 def _explore(args) -> int:
-    from ..explore.commands import run_campaign_command, run_explore
-
     if args.explore_command == "run":
         check_seed(args)
         if args.duration is not None and not 0 < args.duration < np.inf:

@@ -209,14 +209,15 @@ def arrival_order(*sources, stop=None):
             t.join(timeout=5)
 
 
-def sdr_source(tank, origin: float, log, fake_dataset=None):
+def sdr_source(tank, origin: float, log, fake_dataset=None, device_factory=None):
     """The RTL-SDR source for ``tank``'s [em.receiver], one reading per block; with
-    ``fake_dataset``, a fake dongle playing that dataset's I/Q at real-time pace."""
+    ``fake_dataset``, a fake dongle playing that dataset's I/Q at real-time pace; with
+    ``device_factory``, the device it makes (em/synthesizer.py's, in a rehearsal)."""
     from ..drivers.rtlsdr_source import RtlSdrSource
     from ..em.rss import RssExtractor
 
     block = RssExtractor(tank.em).block_samples(tank.em.receiver.sample_rate_hz)
-    factory = None
+    factory = device_factory
     if fake_dataset is not None:
         from ..dataset import load_dataset
         from ..drivers.fake_rtlsdr import FakeRtlSdr
