@@ -419,7 +419,6 @@ def test_follow_live_on_a_synthesized_dongle_and_the_dongle_unplugged():
 
 @pytest.mark.parametrize("extra, said", [
     ([], "--live commands a vehicle: give it --mavlink URL"),
-    (["--mavlink", "udpout:127.0.0.1:9", "--allow-unsigned", "--acoustic"], "follow --live --acoustic: not yet"),
     (["--mavlink", "udpout:127.0.0.1:9", "--allow-unsigned", "--localization", "em"],
      "--live runs hippoloc's live localization; --localization em"),
 ])

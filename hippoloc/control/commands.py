@@ -126,15 +126,17 @@ def run_track(args, log=print) -> int:
     return 0
 
 
-def live_inputs(args, tank, log, plane_depth_m: float | None = None):
+def live_inputs(args, tank, log, plane_depth_m: float | None = None, start_near=None):
     """``follow --live``: the factory run_outer_loop calls with its link, building hippoloc's
-    live localization on the tank's EM beacons in this process (live_localization.py): a real
-    RTL-SDR, or with ``--synthesize`` one whose I/Q is made from the simulator's true position
-    (em/synthesizer.py, a rehearsal). EM alone is 2-D: the estimate is made in the plane at
-    ``plane_depth_m`` (the path's mean depth; the autopilot's depth sensor gives z)."""
+    live localization in this process (live_localization.py) on the tank's EM beacons
+    (``args.em``: an RTL-SDR) and/or its acoustic beacons (``args.acoustic``: a microphone);
+    with ``args.synthesize``, a rehearsal: the dongle's I/Q and the microphone's audio made from
+    the simulator's true position (em/synthesizer.py, acoustic/synthesizer.py). The estimate is
+    made in the plane at ``plane_depth_m`` (the path's mean depth; the autopilot's depth sensor
+    gives z); ``start_near``: where the vehicle starts, for the acoustic schedule."""
     import time
 
-    from ..localization.live_inputs import LiveIQRecording, sdr_source
+    from ..localization.live_inputs import LiveAudioRecording, LiveIQRecording, mic_source, sdr_source
     from .live_localization import LiveLocalization
 
     calibration = None
@@ -144,21 +146,31 @@ def live_inputs(args, tank, log, plane_depth_m: float | None = None):
         calibration = load_calibration(args.calibration)
 
     def build(link, truth_of):
-        factory = None
-        if args.synthesize:
-            if truth_of is None:
-                raise HippolocError("--synthesize: the signals are made from the simulator's true position "
-                                    f"(SIM_STATE), which the autopilot on {args.mavlink} does not send "
-                                    "(or the tank config has no [geodetic] origin to place it)")
-            from ..em.synthesizer import SynthesizedRtlSdr
-
-            dongle = SynthesizedRtlSdr(tank, truth_of, np.random.default_rng(args.seed), calibration)
-            factory = dongle.open         # one device: an unplugged one stays unplugged
+        if args.synthesize and truth_of is None:
+            raise HippolocError("--synthesize: the signals are made from the simulator's true position "
+                                f"(SIM_STATE), which the autopilot on {args.mavlink} does not send "
+                                "(or the tank config has no [geodetic] origin to place it)")
+        rng = np.random.default_rng(args.seed)
         origin = time.monotonic()
-        iq = LiveIQRecording(sdr_source(tank, origin, log, device_factory=factory))
+        iq = audio = None
+        if args.em:
+            factory = None
+            if args.synthesize:
+                from ..em.synthesizer import SynthesizedRtlSdr
+
+                dongle = SynthesizedRtlSdr(tank, truth_of, rng, calibration)
+                factory = dongle.open         # one device: an unplugged one stays unplugged
+            iq = LiveIQRecording(sdr_source(tank, origin, log, device_factory=factory))
+        if args.acoustic:
+            stream = None
+            if args.synthesize:
+                from ..acoustic.synthesizer import SynthesizedInputStream
+
+                stream = lambda cb, n: SynthesizedInputStream(tank, truth_of, rng, cb, n)  # noqa: E731
+            audio = LiveAudioRecording(mic_source(tank, origin, log, stream_factory=stream))
         depth_of = lambda: float(link.position[1][2]) if link.position is not None else None  # noqa: E731
         return LiveLocalization(tank, link, iq, args.calibration, plane_depth_m, q_m2_per_s=args.process_noise,
-                                depth_of=depth_of, log=log, origin=origin)
+                                depth_of=depth_of, log=log, origin=origin, audio=audio, start_near=start_near)
     return build
 
 
@@ -173,9 +185,6 @@ def run_follow_mavlink(args, vehicle, wpath, log) -> int:
         if args.localization not in (None, "live"):
             raise HippolocError(f"--live runs hippoloc's live localization; --localization {args.localization} "
                                 "is the simulated stand-in for it: give one of the two")
-        if args.acoustic:
-            raise HippolocError("follow --live --acoustic: not yet; the live loop takes the EM beacons "
-                                "(--em) for now (`localize --live --acoustic` feeds the autopilot instead)")
         args.localization = "live"
     args.localization = args.localization or "autopilot"
     if args.localization != "autopilot":
@@ -185,9 +194,13 @@ def run_follow_mavlink(args, vehicle, wpath, log) -> int:
                                 "--tank, or name the tank in the path file's [domain]")
         tank = load_tank_config(tank_file)
     if args.live:
-        if tank.em is None:
-            raise HippolocError("follow --live --em: the tank config has no [em] section", tank.path)
-        live = live_inputs(args, tank, log, float(np.mean(wpath.waypoints_m[:, 2])))
+        if not (args.em or args.acoustic):
+            args.em, args.acoustic = tank.em is not None, tank.em is None
+        for kind in ("em", "acoustic"):
+            if getattr(args, kind) and getattr(tank, kind) is None:
+                raise HippolocError(f"follow --live --{kind}: the tank config has no [{kind}] section", tank.path)
+        live = live_inputs(args, tank, log, float(np.mean(wpath.waypoints_m[:, 2])),
+                           tuple(wpath.waypoints_m[0][:2]))
     return _over_link(args, log, f"follow {wpath.name} with {args.controller} over {args.mavlink} "
                                  f"(localization {args.localization})",
                       lambda link: follow_over_mavlink(wpath, vehicle, link, args.controller, args.localization,
@@ -297,8 +310,9 @@ def add_follow_parser(sub, fmt) -> None:
     fo.add_argument("--live", action="store_true",
                     help="with --mavlink: hippoloc's live localization in this process, on the same link "
                          "(an RTL-SDR on the tank's EM beacons; docs/control.md)")
-    fo.add_argument("--em", action="store_true", help="with --live: the EM beacons (the default)")
-    fo.add_argument("--acoustic", action="store_true", help="with --live: the acoustic beacons (not yet)")
+    fo.add_argument("--em", action="store_true", help="with --live: the EM beacons (an RTL-SDR; the default "
+                                                     "where the tank has them)")
+    fo.add_argument("--acoustic", action="store_true", help="with --live: the acoustic beacons (a microphone)")
     fo.add_argument("--synthesize", action="store_true",
                     help="with --live: a rehearsal; the dongle's I/Q made from the simulator's true position")
     fo.add_argument("--calibration", type=Path, help="with --live: the tank's EM calibration")

@@ -1,5 +1,5 @@
 """hippoloc's live localization inside the control loop's process (`follow --live`): the live
-inputs (an RTL-SDR, real, fake or synthesized), the Localizer and the controller in one process,
+inputs (an RTL-SDR and/or a microphone, real or synthesized), the Localizer and the controller in one process,
 with one clock and one MAVLink link.
 
 The live pipeline (localization.live.localize_live) runs in a thread from the run's start;
@@ -23,15 +23,19 @@ import numpy as np
 class LiveLocalization:
     def __init__(self, tank, link, iq=None, calibration_path=None, plane_depth_m: float | None = None,
                  process: str = "constant_velocity", q_m2_per_s: float | None = None, depth_of=None,
-                 log=print, origin: float | None = None, wall0: float | None = None):
-        """``iq``: a LiveIQRecording (localization.live_inputs) whose source stamps its blocks
-        from ``origin`` (time.monotonic() at its start). ``depth_of()``: the vehicle's depth
-        (the autopilot's pressure sensor) for the estimate's z, which EM's plane leaves out."""
+                 log=print, origin: float | None = None, wall0: float | None = None, audio=None,
+                 start_near=None):
+        """``iq``, ``audio``: a LiveIQRecording and a LiveAudioRecording (localization.live_inputs),
+        either or both, whose sources stamp their blocks from ``origin`` (time.monotonic() at
+        their start). ``depth_of()``: the vehicle's depth (the autopilot's pressure sensor) for
+        the estimate's z, which the plane leaves out. ``start_near``: where the vehicle starts
+        (x, y), for telling which beacon sends first."""
         from ..localization.live import default_plane_depth
 
-        self.tank, self.link, self.iq = tank, link, iq
+        self.tank, self.link, self.iq, self.audio = tank, link, iq, audio
+        self.start_near = start_near
         self.calibration_path = calibration_path
-        self.plane = plane_depth_m if plane_depth_m is not None else default_plane_depth(tank, with_em=True)
+        self.plane = plane_depth_m if plane_depth_m is not None else default_plane_depth(tank, with_em=iq is not None)
         self.process, self.q = process, q_m2_per_s
         self._depth_of = depth_of or (lambda: None)
         self.log = log
@@ -53,8 +57,9 @@ class LiveLocalization:
         from ..localization.live import localize_live
 
         try:
-            localize_live(self.tank, self.iq, None, self.calibration_path, self.plane, "ekf",
-                          on_estimate=self._on_estimate, q_m2_per_s=self.q, process=self.process)
+            localize_live(self.tank, self.iq, self.audio, self.calibration_path, self.plane, "ekf",
+                          on_estimate=self._on_estimate, q_m2_per_s=self.q, process=self.process,
+                          start_near=self.start_near)
         except BaseException as exc:  # noqa: BLE001 - reported by the loop's failsafe and the log
             self.error = exc
             self.log(f"live localization stopped: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}")
@@ -71,8 +76,9 @@ class LiveLocalization:
         return self.plane if d is None else d
 
     def stop(self) -> None:
-        if self.iq is not None:
-            self.iq.source.stop()
+        for rec in (self.iq, self.audio):
+            if rec is not None:
+                rec.source.stop()
         self._thread.join(timeout=5)
 
     def step(self, t_s: float, truth=None) -> tuple | None:

@@ -231,14 +231,19 @@ def sdr_source(tank, origin: float, log, fake_dataset=None, device_factory=None)
     return RtlSdrSource(tank.em.receiver, block, device_factory=factory, log=log, clock_origin=origin)
 
 
-def mic_source(tank, origin: float, log, fake_dataset=None):
+def mic_source(tank, origin: float, log, fake_dataset=None, stream_factory=None):
     """The microphone source for ``tank``'s [acoustic.receiver]; with ``fake_dataset``, a fake
-    input stream playing that dataset's audio (at its own rate) at real-time pace."""
+    input stream playing that dataset's audio (at its own rate) at real-time pace; with
+    ``stream_factory`` (callback, blocksize) -> stream, the one it makes (one channel:
+    acoustic/synthesizer.py's, in a rehearsal)."""
     from dataclasses import replace
 
     from ..drivers.microphone_source import MicrophoneSource
 
     receiver = tank.acoustic.receiver
+    if stream_factory is not None:
+        return MicrophoneSource(replace(receiver, channels=1), 0, stream_factory=stream_factory,
+                                clock_origin=origin)
     factory = None
     if fake_dataset is not None:
         from ..dataset import load_dataset
