@@ -77,7 +77,8 @@ def main():
             yield b
 
     LiveIQRecording.iter_blocks = counting
-    args = types.SimpleNamespace(synthesize=True, seed=1, calibration=None, process_noise=1.0, mavlink="udp")
+    args = types.SimpleNamespace(synthesize=True, seed=1, calibration=None, process_noise=1.0, mavlink="udp",
+                                 em=True, acoustic=False)
     build = live_inputs(args, tank, lambda m: None, float(np.mean(wpath.waypoints_m[:, 2])))
 
     def instrumented(link, truth_of):

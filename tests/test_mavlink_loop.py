@@ -380,7 +380,8 @@ def test_follow_live_on_a_synthesized_dongle_and_the_dongle_unplugged():
     port = _port()
     sim = VehicleSim(f"udpin:127.0.0.1:{port}", "px4", start_position_m=tuple(wpath.waypoints_m[0])).start()
     link = MavlinkLink(f"udpout:127.0.0.1:{port}")
-    args = types.SimpleNamespace(synthesize=True, seed=1, calibration=None, process_noise=1.0, mavlink="udp")
+    args = types.SimpleNamespace(synthesize=True, seed=1, calibration=None, process_noise=1.0, mavlink="udp",
+                                 em=True, acoustic=False)
     build = live_inputs(args, tank, lambda m: None, float(np.mean(wpath.waypoints_m[:, 2])))
     made = []
 
