@@ -2,10 +2,12 @@
 
 vehicle-sim (PX4) runs in its own process, as the autopilot would; this process runs the
 synthesized dongle (em/synthesizer.py), the live RTL-SDR source, RSS extraction at the tank's
-20 readings a second, the Localizer, RHSC at 10 Hz and the MAVLink link, on `tank-loop`.
+20 readings a second, with ``--inputs fused`` (the default) also the synthesized microphone and
+the TDOA chain on the acoustic schedule, the Localizer, RHSC at 10 Hz and the MAVLink link, on
+`tank-loop`.
 
-  CPU       this process's CPU seconds per second of the run, less the synthesizer's (timed
-            in its own reads, thread CPU time): hippoloc's share; target <= 0.3 of one core
+  CPU       this process's CPU seconds per second of the run, less the synthesizers' (timed
+            in their own blocks, thread CPU time): hippoloc's share; target <= 0.3 of one core
   latency   from a block's arrival (the dongle's read returning) to the first setpoint sent
             after the estimate made from it; p50 and p99, target p99 <= 100 ms
 
@@ -26,6 +28,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+import hippoloc.acoustic.synthesizer as audio_synthesizer  # noqa: E402
 import hippoloc.em.synthesizer as synthesizer  # noqa: E402
 from hippoloc.config import load_tank_config  # noqa: E402
 from hippoloc.control.commands import live_inputs  # noqa: E402
@@ -39,6 +42,8 @@ from hippoloc.vehicle import default_vehicle  # noqa: E402
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=20.0)
+    ap.add_argument("--inputs", choices=("em", "fused"), default="fused",
+                    help="the EM beacons alone, or with the acoustic schedule (the target's case)")
     a = ap.parse_args()
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
@@ -67,6 +72,15 @@ def main():
         arrivals.append(time.monotonic())
         return out
 
+    audio_block = audio_synthesizer.SynthesizedInputStream._block
+
+    def timed_audio_block(self, n0):
+        c = time.thread_time()
+        out = audio_block(self, n0)
+        synth_cpu[0] += time.thread_time() - c
+        return out
+
+    audio_synthesizer.SynthesizedInputStream._block = timed_audio_block
     synthesizer.SynthesizedRtlSdr._block = timed_block
     synthesizer.SynthesizedRtlSdr.read_bytes = arriving
     iter_blocks = LiveIQRecording.iter_blocks
@@ -78,8 +92,9 @@ def main():
 
     LiveIQRecording.iter_blocks = counting
     args = types.SimpleNamespace(synthesize=True, seed=1, calibration=None, process_noise=1.0, mavlink="udp",
-                                 em=True, acoustic=False)
-    build = live_inputs(args, tank, lambda m: None, float(np.mean(wpath.waypoints_m[:, 2])))
+                                 em=True, acoustic=a.inputs == "fused")
+    build = live_inputs(args, tank, lambda m: None, float(np.mean(wpath.waypoints_m[:, 2])),
+                        tuple(wpath.waypoints_m[0][:2]))
 
     def instrumented(link, truth_of):
         live = build(link, truth_of)
@@ -144,7 +159,7 @@ def main():
         if made and made[-1][0] < len(arrivals):
             lat.append(t_sent - arrivals[made[-1][0]])
     lat = np.array(lat) * 1e3
-    print(f"follow --live --synthesize on vehicle-sim (PX4, another process), tank-loop, {wall:.1f} s "
+    print(f"follow --live --synthesize ({a.inputs}) on vehicle-sim (PX4, another process), tank-loop, {wall:.1f} s "
           f"of following, ended by {run.ended_by or 'the time limit'}")
     print(f"  blocks read {len(arrivals)}, taken {len(taken)}; estimates {len(estimates)}; setpoints after a new "
           f"estimate {len(lat)}")
