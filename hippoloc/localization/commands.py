@@ -126,6 +126,32 @@ def add_localize_parser(sub, fmt) -> None:
 COMMANDS = {"replay": add_replay_parser, "localize": add_localize_parser}
 
 
+def replay_warnings(ds, summary: dict, fails: bool) -> list[str]:
+    """What a replay's figures show that its user should hear of (each one line): a burst that
+    is not in the recording, few readings used (not when the run ``fails`` anyway), a drift
+    tracker at its bound, estimates the ground truth does not cover."""
+    from ..acoustic.bursts import BURST_MATCH_MIN
+
+    warnings = []
+    if summary.get("burst_match", np.inf) < BURST_MATCH_MIN:
+        warnings.append(f"{ds.audio.path}: the configured burst does not stand out of the recording "
+                        f"(burst_match {summary['burst_match']:.2f} < {BURST_MATCH_MIN}): the beacons "
+                        "probably send another one; give it as acoustic.schedule.burst_file, or use "
+                        "--tdoa-mode xcorr")
+    if summary["readings"] and summary["readings_used_fraction"] < READINGS_USED_MIN and not fails:
+        warnings.append(f"only {summary['readings_used']} of {summary['readings']} readings used "
+                        f"({100 * summary['readings_used_fraction']:.0f} %): {rejection_reasons(summary)}")
+    drift = drift_bound_note(summary)
+    if drift:
+        warnings.append(f"{ds.audio.path}: {drift}")
+    if summary.get("estimates_without_truth"):
+        n = summary["estimates_without_truth"]
+        warnings.append(f"{ds.truth_path}: the ground truth does not cover {n} estimate(s) "
+                        + ("(none at all: no error figures)" if "rmse_m" not in summary else
+                           "(left out of the error figures)"))
+    return warnings
+
+
 def _replay(args) -> int:
     from ..atomic import write_json_atomic
     from ..csvio import estimate_rows, tank_frame, write_estimates
@@ -160,31 +186,12 @@ def _replay(args) -> int:
                "smoothed": bool(args.smooth), **summarize(result, truth)}
     if args.smooth and "rmse_m" in filtered:
         summary["filter_rmse_m"] = filtered["rmse_m"]
-    from ..acoustic.bursts import BURST_MATCH_MIN
-
-    warnings = []
-    if summary.get("burst_match", np.inf) < BURST_MATCH_MIN:
-        warnings.append(f"{ds.audio.path}: the configured burst does not stand out of the recording "
-                        f"(burst_match {summary['burst_match']:.2f} < {BURST_MATCH_MIN}): the beacons "
-                        "probably send another one; give it as acoustic.schedule.burst_file, or use "
-                        "--tdoa-mode xcorr")
     if result.estimates and summary["readings"] and not summary["readings_used"]:
         # estimates that no reading moved are the start guess: figures of nothing
         raise HippolocError(f"none of the {summary['readings']} readings was used "
                             f"({rejection_reasons(summary)}); nothing written", ds.manifest_path)
     # no estimates with outputs asked for is an error (below), one line: no warning before it
-    fails = not result.estimates and (args.out or args.plot)
-    if summary["readings"] and summary["readings_used_fraction"] < READINGS_USED_MIN and not fails:
-        warnings.append(f"only {summary['readings_used']} of {summary['readings']} readings used "
-                        f"({100 * summary['readings_used_fraction']:.0f} %): {rejection_reasons(summary)}")
-    drift = drift_bound_note(summary)
-    if drift:
-        warnings.append(f"{ds.audio.path}: {drift}")
-    if summary.get("estimates_without_truth"):
-        n = summary["estimates_without_truth"]
-        warnings.append(f"{ds.truth_path}: the ground truth does not cover {n} estimate(s) "
-                        + ("(none at all: no error figures)" if "rmse_m" not in summary else
-                           "(left out of the error figures)"))
+    warnings = replay_warnings(ds, summary, fails=not result.estimates and bool(args.out or args.plot))
     for w in warnings:
         print(f"hippoloc: warning: {w}", file=sys.stderr)
     if warnings and args.strict:
@@ -236,6 +243,43 @@ def _localize(args) -> int:
     return 0
 
 
+def _start_recorders(args, tank, iq, audio, plane: float, sinks) -> list:
+    """``--record DIR``: the inputs recorded as they come (SigMF I/Q, WAV audio) into a
+    directory that is a dataset from the start; the recorders, to close at the end. A directory
+    that cannot be written ends the run before it starts (the sinks closed, one line)."""
+    from ..recording.manifest import write_live_manifest
+
+    recorders = []
+    if args.record is not None:
+        from ..recording.sigmf import SigmfRecorder
+        from ..recording.wav import WavRecorder
+
+        try:
+            args.record.mkdir(parents=True, exist_ok=True)
+            if iq is not None:
+                iq.recorder = SigmfRecorder(args.record / "em", tank.em.receiver.sample_rate_hz)
+                recorders.append(iq.recorder)
+            if audio is not None:
+                audio.recorder = WavRecorder(args.record / "audio.wav", int(audio.sample_rate_hz))
+                recorders.append(audio.recorder)
+            write_live_manifest(args.record, args.tank, tank, iq is not None, audio and audio.sample_rate_hz, plane)
+            if iq is not None and audio is not None:
+                def with_audio_start(_t0: float) -> None:
+                    # replay puts I/Q time 0 at its first sample; the audio started elsewhere on
+                    # the shared clock (earlier: the acoustic chain reads first). Written as soon
+                    # as both are known, so that a crash leaves it in the manifest.
+                    t_iq, t_audio = iq.first_t0_s, audio.source.t0_s
+                    if t_iq is not None and t_audio is not None:
+                        write_live_manifest(args.record, args.tank, tank, True, audio.sample_rate_hz, plane,
+                                            audio_start_s=t_audio - t_iq)
+
+                iq.on_first_block = audio.on_first_block = with_audio_start
+        except OSError as exc:
+            sinks.close(complete=False)
+            raise HippolocError(f"cannot record there: {exc.strerror or exc}", args.record) from None
+    return recorders
+
+
 def _localize_live(args) -> int:
     """EM from an RTL-SDR and/or TDOAs from a microphone (or fakes playing a dataset's I/Q and
     audio), through replay's pipeline; estimates to CSV and MAVLink as they come."""
@@ -245,7 +289,6 @@ def _localize_live(args) -> int:
     from ..localization.live import (default_plane_depth, ekf_origin_of, localize_live, open_view, sigterm_as_interrupt,
                        sinks_with_view)
     from ..localization.live_inputs import LiveAudioRecording, LiveIQRecording, mic_source, sdr_source
-    from ..recording.manifest import write_live_manifest
 
     if args.tank is None:
         raise HippolocError("--live needs --tank TANK.toml (the receiver settings and the beacons)")
@@ -287,34 +330,7 @@ def _localize_live(args) -> int:
                             wait_autopilot_s=args.wait, geodetic=geodetic(args, tank),
                             ekf_origin=ekf_origin_of(tank), **failsafe_options(args))
     view = sinks.view
-    recorders = []
-    if args.record is not None:
-        from ..recording.sigmf import SigmfRecorder
-        from ..recording.wav import WavRecorder
-
-        try:
-            args.record.mkdir(parents=True, exist_ok=True)
-            if iq is not None:
-                iq.recorder = SigmfRecorder(args.record / "em", tank.em.receiver.sample_rate_hz)
-                recorders.append(iq.recorder)
-            if audio is not None:
-                audio.recorder = WavRecorder(args.record / "audio.wav", int(audio.sample_rate_hz))
-                recorders.append(audio.recorder)
-            write_live_manifest(args.record, args.tank, tank, iq is not None, audio and audio.sample_rate_hz, plane)
-            if iq is not None and audio is not None:
-                def with_audio_start(_t0: float) -> None:
-                    # replay puts I/Q time 0 at its first sample; the audio started elsewhere on
-                    # the shared clock (earlier: the acoustic chain reads first). Written as soon
-                    # as both are known, so that a crash leaves it in the manifest.
-                    t_iq, t_audio = iq.first_t0_s, audio.source.t0_s
-                    if t_iq is not None and t_audio is not None:
-                        write_live_manifest(args.record, args.tank, tank, True, audio.sample_rate_hz, plane,
-                                            audio_start_s=t_audio - t_iq)
-
-                iq.on_first_block = audio.on_first_block = with_audio_start
-        except OSError as exc:
-            sinks.close(complete=False)
-            raise HippolocError(f"cannot record there: {exc.strerror or exc}", args.record) from None
+    recorders = _start_recorders(args, tank, iq, audio, plane, sinks)
     complete = False
     try:
         with sigterm_as_interrupt():
