@@ -14,13 +14,50 @@ from pathlib import Path
 from typing import Iterator
 
 
+def special_kind(path: str | Path) -> str | None:
+    """What ``path`` is when it is not a regular file, a directory or nothing: "device" (a
+    character or block device: /dev/null, a serial port), "FIFO" or "socket"; through links."""
+    import stat
+
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        return None
+    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
+        return "device"
+    if stat.S_ISFIFO(mode):
+        return "FIFO"
+    if stat.S_ISSOCK(mode):
+        return "socket"
+    return None
+
+
+def check_special_output(final: str | Path) -> str | None:
+    """A special file as an output: a device or FIFO is written in place (streamed, never
+    replaced: as root, replacing /dev/null by a regular file breaks the machine); a socket is
+    refused in one line. Returns the kind, or None for an ordinary output."""
+    kind = special_kind(final)
+    if kind == "socket":
+        from .errors import HippolocError
+
+        raise HippolocError("is a socket, not a file an output can be written to", final)
+    return kind
+
+
 @contextlib.contextmanager
 def atomic_path(final: str | Path) -> Iterator[Path]:
     """Yield a temporary path next to ``final``; rename it to ``final`` on success.
 
     On an exception the temporary file or directory is removed and ``final`` is untouched.
+    Where ``final`` is a device or a FIFO (check_special_output), the temporary is made in the
+    system's temporary directory, not beside the device, and on success its bytes are written
+    into ``final`` in place, which stays what it was; on an exception nothing reaches it.
     """
     final = Path(final)
+    if check_special_output(final):
+        with _through_temporary(final) as tmp:
+            yield tmp
+        return
     final.parent.mkdir(parents=True, exist_ok=True)
     sweep_stale(final)
     # the writer's PID in the name: a run killed outright (kill -9, a power cut) cannot remove
@@ -43,6 +80,22 @@ def atomic_path(final: str | Path) -> Iterator[Path]:
         elif tmp.exists():
             tmp.unlink()
         raise
+
+
+@contextlib.contextmanager
+def _through_temporary(final: Path) -> Iterator[Path]:
+    d = Path(tempfile.mkdtemp(prefix="hippoloc-out."))
+    tmp = d / final.name
+    try:
+        yield tmp
+        if tmp.is_dir():
+            from .errors import HippolocError
+
+            raise HippolocError(f"is a {special_kind(final)}: a directory output cannot be written there", final)
+        with open(tmp, "rb") as src, open(final, "wb") as dst:     # in place: no rename
+            shutil.copyfileobj(src, dst)
+    finally:
+        shutil.rmtree(d, ignore_errors=True)
 
 
 def _pid_alive(pid: int) -> bool:

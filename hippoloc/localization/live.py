@@ -198,8 +198,16 @@ class Sinks:
         # end, --duration, Ctrl-C, SIGTERM): a run that fails leaves an existing file as it was,
         # and a killed one its rows under a name that says they are partial.
         self.out = None if out in (None, "-") else Path(out)
-        self.partial = None if self.out is None else self.out.with_name(self.out.name + ".partial")
-        self.stream = sys.stdout if self.out is None else open(self.partial, "w", buffering=1)
+        from ..atomic import check_special_output
+
+        if self.out is not None and check_special_output(self.out):
+            # a device or FIFO is streamed into in place: never a ".partial" beside a device,
+            # never a rename over it
+            self.partial = None
+            self.stream = open(self.out, "w", buffering=1)
+        else:
+            self.partial = None if self.out is None else self.out.with_name(self.out.name + ".partial")
+            self.stream = sys.stdout if self.out is None else open(self.partial, "w", buffering=1)
         self.stream.write(",".join(ESTIMATE_COLUMNS) + "\n")
 
     def _lost_reason(self) -> str | None:
@@ -274,7 +282,9 @@ class Sinks:
         self._stop.set()
         if self.stream is not sys.stdout and not self.stream.closed:
             self.stream.close()
-            if complete:
+            if self.partial is None:
+                pass                          # streamed into a device or FIFO: nothing to rename
+            elif complete:
                 import os
 
                 os.replace(self.partial, self.out)

@@ -1,0 +1,91 @@
+"""An output that is a device, a FIFO or a socket (issue 21): a device or FIFO is written in
+place and stays what it was, with no temporary beside it; a socket is refused in one line.
+(As root, replacing /dev/null by a regular file breaks the machine.)"""
+
+import os
+import socket
+import stat
+import threading
+
+import pytest
+
+from hippoloc.atomic import special_kind, write_json_atomic, write_text_atomic
+from hippoloc.cli import main
+from hippoloc.errors import HippolocError
+
+from conftest import REPO
+
+
+def _read_fifo(path, got):
+    with open(path, "rb") as f:
+        got.append(f.read())
+
+
+def test_a_fifo_output_is_written_in_place_and_stays_a_fifo(tmp_path):
+    fifo = tmp_path / "out.json"
+    os.mkfifo(fifo)
+    got = []
+    reader = threading.Thread(target=_read_fifo, args=(fifo, got))
+    reader.start()
+    write_json_atomic(fifo, {"a": 1})
+    reader.join(timeout=10)
+    assert got == [b'{\n  "a": 1\n}\n']
+    assert stat.S_ISFIFO(os.stat(fifo).st_mode)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.json"]      # no temporary beside it
+
+
+def test_a_failed_write_to_a_fifo_sends_nothing(tmp_path):
+    from hippoloc.atomic import atomic_path
+
+    fifo = tmp_path / "out.csv"
+    os.mkfifo(fifo)
+    with pytest.raises(RuntimeError):
+        with atomic_path(fifo) as tmp:
+            tmp.write_text("half")
+            raise RuntimeError("the run failed")
+    assert stat.S_ISFIFO(os.stat(fifo).st_mode) and list(tmp_path.iterdir()) == [fifo]
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="making a device node needs root (CI runs as root)")
+def test_a_device_output_stays_a_device(tmp_path):
+    null = tmp_path / "null"
+    os.mknod(null, stat.S_IFCHR | 0o666, os.makedev(1, 3))          # what /dev/null is
+    assert special_kind(null) == "device"
+    write_text_atomic(null, "estimates\n")
+    assert stat.S_ISCHR(os.stat(null).st_mode) and list(tmp_path.iterdir()) == [null]
+
+
+def test_a_socket_output_is_refused_in_one_line(tmp_path, capsys):
+    sock_path = tmp_path / "s.csv"
+    s = socket.socket(socket.AF_UNIX)
+    s.bind(str(sock_path))
+    try:
+        with pytest.raises(HippolocError, match="is a socket"):
+            write_text_atomic(sock_path, "x")
+        code = main(["replay", str(REPO / "datasets" / "em-rectangle-inside"), "--out", str(sock_path),
+                     "--no-progress"])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert code == 2 and len(err) == 1 and "is a socket" in err[0], err
+        assert stat.S_ISSOCK(os.stat(sock_path).st_mode)
+    finally:
+        s.close()
+
+
+def test_replay_out_into_a_fifo(tmp_path):
+    fifo = tmp_path / "est.csv"
+    os.mkfifo(fifo)
+    got = []
+    reader = threading.Thread(target=_read_fifo, args=(fifo, got))
+    reader.start()
+    assert main(["replay", str(REPO / "datasets" / "em-rectangle-inside"), "--out", str(fifo), "--no-progress"]) == 0
+    reader.join(timeout=30)
+    assert got and got[0].startswith(b"t_s,") and got[0].count(b"\n") > 10
+    assert stat.S_ISFIFO(os.stat(fifo).st_mode)
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="making a device node needs root (CI runs as root)")
+def test_localize_streams_into_a_device_without_a_partial_beside_it(tmp_path):
+    null = tmp_path / "null"
+    os.mknod(null, stat.S_IFCHR | 0o666, os.makedev(1, 3))
+    assert main(["localize", "--source", str(REPO / "datasets" / "em-rectangle-inside"), "--out", str(null)]) == 0
+    assert stat.S_ISCHR(os.stat(null).st_mode) and list(tmp_path.iterdir()) == [null]
