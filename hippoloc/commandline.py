@@ -4,6 +4,7 @@ checks) and the `check` command, which validates the root's formats (tank config
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 
 import numpy as np
@@ -112,14 +113,38 @@ def signing_key(args) -> bytes | None:
 PLOT_FORMATS = (".png", ".pdf", ".svg")
 
 
-def check_outputs(ds, *outputs) -> None:
-    """(path or None, flag) pairs: each a new or replaceable file, not one of the dataset's."""
+def same_file(a: Path, b: Path) -> bool:
+    """One file under two names: the same resolved path, or (both there) the same inode,
+    through symbolic and hard links."""
+    a, b = Path(a), Path(b)
+    if a.resolve() == b.resolve():
+        return True
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+def check_outputs(ds, *outputs, inputs=()) -> None:
+    """(path or None, flag) pairs: each a new or replaceable file, not one of the dataset's
+    (``ds``, or None) nor any of ``inputs`` (the other files the run reads: a calibration, a
+    path, a trajectory, a vehicle or tank file), by path and by inode."""
+    from .atomic import check_special_output
+
     paths = []
     for path, flag in outputs:
         if path is None:
             continue
         path = Path(path)
-        dataset_output(ds, path, flag)
+        if check_special_output(path):
+            continue                      # a device or FIFO: written in place, never replaced
+        if ds is not None:
+            dataset_output(ds, path, flag)
+        elif path.is_dir():
+            raise HippolocError(f"{flag}: is a directory, give a file name", path)
+        for given in inputs:
+            if given is not None and same_file(path, Path(given)):
+                raise HippolocError(f"{flag}: would overwrite {Path(given).name}, an input of this run", path)
         if flag == "--plot" and path.suffix.lower() not in PLOT_FORMATS:
             raise HippolocError(f"--plot: give a {', '.join(PLOT_FORMATS[:-1])} or {PLOT_FORMATS[-1]} file", path)
         if any(path.resolve() == other for other in paths):
@@ -133,8 +158,7 @@ def dataset_output(ds, out: Path, flag: str) -> None:
         raise HippolocError(f"{flag}: is a directory, give a file name", out)
     # the files the manifest and its tank config name, not every file beside them: a previous
     # run's output in the dataset's folder is no file of the dataset, and a re-run replaces it
-    inputs = {Path(p).resolve() for p in dataset_files(ds)}
-    if out.resolve() in inputs:
+    if any(same_file(out, Path(p)) for p in dataset_files(ds)):
         raise HippolocError(f"{flag}: would overwrite a file of the dataset itself", out)
 
 

@@ -12,7 +12,7 @@ from ..errors import HippolocError
 from ..vehicle.attitude import euler_zyx
 from ..vehicle.dynamics import POS, QUAT, RATE, VEL
 import sys
-from ..commandline import EXAMPLES, check_seed, in_range, link_options, signing_key
+from ..commandline import EXAMPLES, check_outputs, check_seed, in_range, link_options, signing_key
 
 CSV_HEADER = "t,x,y,z,qw,qx,qy,qz,u,v,w,p,q,r,roll_deg,pitch_deg,yaw_deg,x_seen,y_seen,z_seen,u1,u2,u3,u4,saturated"
 
@@ -114,6 +114,9 @@ def run_track(args, log=print) -> int:
         traj = FigureEight()
     else:
         traj = load_trajectory_csv(args.trajectory)
+    trajectory_file = None if args.trajectory in ("circle", "figure8") else args.trajectory
+    check_outputs(None, (args.out, "--out"), (args.plot, "--plot"), (args.summary_json, "--summary-json"),
+                  inputs=(trajectory_file, args.vehicle, getattr(args, "tank", None)))
     if args.mavlink:
         if args.out or args.plot:
             raise HippolocError("--mavlink: --out and --plot are for the in-process simulator")
@@ -215,6 +218,8 @@ def run_follow(args, log=print) -> int:
 
     vehicle = _vehicle(args.vehicle)
     wpath = load_path(args.path)
+    check_outputs(None, (args.out, "--out"), (args.plot, "--plot"), (args.summary_json, "--summary-json"),
+                  inputs=(args.path, wpath.tank_file, args.vehicle, args.tank, getattr(args, "calibration", None)))
     if args.mavlink:
         if args.scenario != "ideal" or args.out or args.plot:
             raise HippolocError("--mavlink: --scenario, --out and --plot are for the in-process "

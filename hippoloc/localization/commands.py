@@ -162,7 +162,8 @@ def _replay(args) -> int:
     in_range(args.particles, "--particles", 1, 1_000_000, "")      # 1e6: ~50 MB of state
     in_range(args.process_noise, "--process-noise", 1e-12, 1e3, "")
     ds = load_dataset(args.dataset)
-    check_outputs(ds, (args.out, "--out"), (args.plot, "--plot"), (args.summary_json, "--summary-json"))
+    check_outputs(ds, (args.out, "--out"), (args.plot, "--plot"), (args.summary_json, "--summary-json"),
+                  inputs=(args.calibration,))
     truth = ds.truth()
     bar = Progress(f"replay {ds.name}", args.progress)
     from ..acoustic.tdoa import TdoaSettings
@@ -234,6 +235,7 @@ def _localize(args) -> int:
     in_range(args.process_noise, "--process-noise", 1e-12, 1e3, "")
     key = signing_key(args)
     ds = load_dataset(args.source)
+    check_outputs(ds, (args.out, "--out"))
     origin = geodetic(args, ds.tank)
     localize_dataset(ds, args.realtime, args.speed, args.mavlink, args.out, args.method,
                      wait_autopilot_s=args.wait, signing_key=key,
