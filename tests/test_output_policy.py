@@ -62,3 +62,21 @@ def test_follow_and_track_will_not_overwrite_their_inputs(tmp_path, capsys):
     _one_line(capsys, "an input of this run")
     assert (path.read_bytes(), (tmp_path / "tank.toml").read_bytes()) == before
     assert traj.read_text().startswith("t,x,y,z")
+
+
+@pytest.mark.parametrize("argv, said", [
+    (["burst", "--duration", "1e-320"], "--duration must be a finite number from 0.0001 to 10 s"),
+    (["burst", "--fs", "1e-320"], "--fs must be a finite number from 1000 to 1e+07 Hz"),
+    (["burst", "--fs", "1000", "--duration", "0.001"], "a burst needs at least 16"),
+    (["burst", "--sound-speed", "1"], "--sound-speed must be a finite number from 300 to 1700 m/s"),
+    (["command", str(REPO / "hippoloc" / "examples" / "mission.toml"), "--mavlink", "udpout:127.0.0.1:9",
+      "--allow-unsigned", "--wait", "inf"], "--wait must be a finite number"),
+    (["follow", str(PATH), "--wait", "1e300"], "--wait must be a finite number"),
+    (["track", "circle", "--wait", "inf"], "--wait must be a finite number"),
+    (["localize", "--live", "--tank", str(REPO / "hippoloc" / "examples" / "tank.toml"), "--fake-sdr",
+      str(DATASET), "--depth", "nan"], "--depth must be a finite number from 0 to 1.2 m"),
+])
+def test_absurd_numbers_on_the_command_line_are_one_line(argv, said, capsys):
+    """Numbers that made a traceback or a wait without end (issue 21): refused before anything runs."""
+    assert main(argv) == 2
+    _one_line(capsys, said)

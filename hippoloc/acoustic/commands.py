@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-import numpy as np
 
 from ..errors import HippolocError
-from ..commandline import EXAMPLES, RECOMMENDED_BURST_S, RECOMMENDED_BURST_SEED
+from ..commandline import EXAMPLES, RECOMMENDED_BURST_S, RECOMMENDED_BURST_SEED, in_range
 
 
 def add_burst_parser(sub, fmt) -> None:
@@ -36,10 +35,15 @@ COMMANDS = {"burst": add_burst_parser}
 def _burst(args) -> int:
     from ..acoustic.bursts import DESIGNS, autocorrelation_stats, make_burst
 
-    if not (np.isfinite(args.fs) and np.isfinite(args.duration)) or args.fs <= 0 or args.duration <= 0:
-        raise HippolocError("--fs and --duration must be finite and > 0")
-    if args.fs > 10e6 or args.duration > 10:
-        raise HippolocError("--fs above 10 MHz or --duration above 10 s is no beacon burst")
+    # a beacon burst: sampled from audio rates to an SDR's, a tenth of a millisecond to 10 s,
+    # and at least 16 samples (1e-320 s or Hz made an FFT of no points: a traceback)
+    in_range(args.fs, "--fs", 1e3, 10e6, "Hz")
+    in_range(args.duration, "--duration", 1e-4, 10.0, "s")
+    if args.fs * args.duration < 16:
+        raise HippolocError(f"--duration {args.duration:g} s at --fs {args.fs:g} Hz is {args.fs * args.duration:.1f} "
+                            "samples: a burst needs at least 16")
+    # between air's (about 330 m/s cold) and sea water's (about 1560 m/s): the path lengths
+    in_range(args.sound_speed, "--sound-speed", 300.0, 1700.0, "m/s")
     if args.write:
         from pathlib import Path
 

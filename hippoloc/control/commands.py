@@ -332,6 +332,7 @@ COMMANDS = {"command": add_command_parser, "track": add_track_parser, "follow": 
 def _command(args) -> int:
     from ..control.mission import MissionRunner, load_mission
 
+    in_range(args.wait, "--wait", 1e-3, 600, "s")         # inf waited for ever
     mission = load_mission(args.mission)
     log = lambda m: print(m, file=sys.stderr)  # noqa: E731
     if args.dry_run:
@@ -360,6 +361,7 @@ def _command(args) -> int:
 
 
 def _track(args) -> int:
+    in_range(args.wait, "--wait", 1e-3, 600, "s")
     in_range(args.radius, "--radius", 1e-2, 100.0, "m")
     in_range(args.revolutions, "--revolutions", 1e-3, 1000.0, "")
     check_seed(args)
@@ -368,6 +370,8 @@ def _track(args) -> int:
 
 
 def _follow(args) -> int:
+    in_range(args.wait, "--wait", 1e-3, 600, "s")
+    in_range(args.process_noise, "--process-noise", 1e-6, 1e3, "m^2/s^3")
     check_seed(args)
     args.signing_key_bytes = signing_key(args) if args.mavlink else None
     return run_follow(args, log=lambda m: print(m, file=sys.stderr) if args.mavlink else print(m))

@@ -325,6 +325,8 @@ def _localize_live(args) -> int:
         iq = LiveIQRecording(sdr_source(tank, origin, log, args.fake_sdr), stop_after_s=args.duration)
     if use_ac:
         audio = LiveAudioRecording(mic_source(tank, origin, log, args.fake_mic), stop_after_s=args.duration)
+    # the receiver's plane inside the tank (inf, nan or 1e300 failed later: a traceback)
+    in_range(args.depth, "--depth", 0.0, float(tank.tank.size_m[2]), "m")
     plane = args.depth if args.depth is not None else default_plane_depth(tank, with_em=use_em)
     # the autopilot first: if it is not there, nothing has been recorded or written
     sinks = sinks_with_view(open_view(args.web, tank, None, args.web_remote, log),
