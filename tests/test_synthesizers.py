@@ -84,3 +84,18 @@ def test_the_synthesized_microphone_replays_to_its_position_and_drift(tmp_path):
     assert s["tdoas"] > 40 and s["tdoas_poor"] == 0, s
     assert np.linalg.norm(r.estimates[-1].x - truth[:2]) < 0.01, r.estimates[-1].x
     assert abs(s["clock_drift_ppm"] - 10.0) < 2.0, s["clock_drift_ppm"]
+
+
+def test_the_synthesized_microphone_needs_the_beacons_burst():
+    """A schedule whose burst is to be learned gives the synthesizer nothing to send: one line."""
+    import dataclasses
+
+    import pytest
+
+    from hippoloc.errors import HippolocError
+
+    tank = load_tank_config(example_tank_path())
+    sched = dataclasses.replace(tank.acoustic.schedule, burst="learned")
+    tank = dataclasses.replace(tank, acoustic=dataclasses.replace(tank.acoustic, schedule=sched))
+    with pytest.raises(HippolocError, match="burst is to be learned"):
+        SynthesizedInputStream(tank, lambda: None, np.random.default_rng(0), None, 2048)

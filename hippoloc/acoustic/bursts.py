@@ -137,6 +137,17 @@ def load_burst_file(path: Path, fs: float, channel: int = 0) -> np.ndarray:
     return x / rms
 
 
+def schedule_burst(schedule, fs: float) -> np.ndarray | None:
+    """The burst a tank's [acoustic.schedule] says its beacons send, at sample rate ``fs``: its
+    burst_file, else its design from its seed; None where it is to be learned from the
+    recording (burst = "learned")."""
+    if schedule.burst_file is not None:
+        return load_burst_file(schedule.burst_file, fs)
+    if schedule.burst == "learned":
+        return None
+    return make_burst(schedule.burst, fs, schedule.burst_duration_s, schedule.burst_seed)
+
+
 def write_burst_file(path: Path, burst: np.ndarray, fs: float) -> None:
     """A burst as a 32-bit float WAV scaled to a 0.9 peak (the beacons' gain sets the level),
     written under a temporary name and renamed."""

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import HippolocError
-from .bursts import load_burst_file, make_burst
+from .bursts import schedule_burst
 from .model import TdoaModel
 from .simulate import sound_speed_for
 from .tdoa import TdoaExtractor, TdoaSettings, drift_implausible
@@ -39,12 +39,7 @@ def make_extractor(ds, settings: TdoaSettings, c: float, shift: int | None = Non
     order = schedule_order(ds)
     beacons = np.array([b.position_m for b in ac.beacons])[order]   # in schedule order
     learn = sched.burst == "learned" and settings.mode == "known"
-    if sched.burst_file is not None:
-        burst = load_burst_file(sched.burst_file, fs)
-    elif sched.burst == "learned":
-        burst = None                 # learned from the recording by the extractor
-    else:
-        burst = make_burst(sched.burst, fs, sched.burst_duration_s, sched.burst_seed)
+    burst = schedule_burst(sched, fs)            # None: learned from the recording by the extractor
     lo, hi = BURST_BAND_HZ.get(sched.burst, (0, fs / 2))
     if shift is None:
         shift = list(sched.order).index(ds.audio.first_beacon) if ds.audio.first_beacon else 0

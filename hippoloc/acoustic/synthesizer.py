@@ -26,19 +26,22 @@ import numpy as np
 class SynthesizedInputStream:
     def __init__(self, tank, position_of, rng: np.random.Generator, callback, blocksize: int,
                  snr_db: float = 30.0, drift_ppm: float = 10.0, stall_after_s: float | None = None):
-        from .bursts import load_burst_file, make_burst
+        from ..errors import HippolocError
+        from .bursts import schedule_burst
         from .simulate import sound_speed_for
 
         ac = tank.acoustic
         sched = ac.schedule
         self.fs = float(ac.receiver.sample_rate_hz)
-        self.burst = (load_burst_file(sched.burst_file, self.fs) if sched.burst_file is not None
-                      else make_burst(sched.burst, self.fs, sched.burst_duration_s, sched.burst_seed))
+        self.burst = schedule_burst(sched, self.fs)
+        if self.burst is None:
+            raise HippolocError("--synthesize: the beacons' burst is to be learned (burst = \"learned\"); "
+                                "the synthesizer needs it: give its design or burst_file", tank.path)
         ids = [b.id for b in ac.beacons]
         positions = np.array([b.position_m for b in ac.beacons])
         self.sender = positions[[ids.index(b) for b in sched.order]]      # by slot, cyclic
         self.slot = sched.slot_s * (1 + drift_ppm * 1e-6)                  # in the receiver's clock
-        self.c = sound_speed_for(tank, "water")
+        self.c = sound_speed_for(tank, ac.receiver.medium)
         self.position_of = position_of
         self.rng = rng
         self.callback = callback
@@ -55,7 +58,6 @@ class SynthesizedInputStream:
         self._pending: list = []          # (first sample, samples) of bursts still being heard
         self._next_slot = 0
         self._stop = threading.Event()
-        self.finished = False
         self._thread = threading.Thread(target=self._run, name="synthesized-audio-input", daemon=True)
 
     def _emit_until(self, n_end: int) -> None:

@@ -405,9 +405,9 @@ class TdoaExtractor:
         """The known-burst mode's matched filter and what follows from the burst's spectrum."""
         self._burst = burst
         self.burst_spec = np.conj(scipy.fft.rfft(burst.astype(np.float32), self.win))
-        self.burst_norm = float(np.sqrt(np.sum(burst.astype(np.float64) ** 2)))
         energy = burst.astype(np.float64) ** 2
-        self.centroid_s = float(np.sum(np.arange(burst.size) * energy) / max(np.sum(energy), 1e-300)) / self.fs
+        self.burst_norm = float(np.sqrt(energy.sum()))
+        self.centroid_s = float(np.sum(np.arange(burst.size) * energy) / max(energy.sum(), 1e-300)) / self.fs
         self.burst_ac = scipy.fft.irfft(np.abs(self.burst_spec.astype(np.complex128)) ** 2, self.win)
         power = np.abs(self.burst_spec) ** 2
         f = np.fft.rfftfreq(self.win, 1 / self.fs)

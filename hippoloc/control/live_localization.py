@@ -44,8 +44,6 @@ class LiveLocalization:
         self._lock = threading.Lock()
         self.last = None                 # the latest estimate
         self.estimates = 0
-        self.error: BaseException | None = None
-        self.ended_at: float | None = None
         self._sent_t_s = None
         self._thread = threading.Thread(target=self._run, name="live-localization", daemon=True)
 
@@ -61,10 +59,7 @@ class LiveLocalization:
                           on_estimate=self._on_estimate, q_m2_per_s=self.q, process=self.process,
                           start_near=self.start_near)
         except BaseException as exc:  # noqa: BLE001 - reported by the loop's failsafe and the log
-            self.error = exc
             self.log(f"live localization stopped: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}")
-        finally:
-            self.ended_at = time.monotonic()
 
     def _on_estimate(self, e) -> None:
         with self._lock:

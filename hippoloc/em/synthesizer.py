@@ -43,7 +43,6 @@ class SynthesizedRtlSdr:
         self.unplug_at = None if unplug_after_s is None else self.t0 + unplug_after_s
         self._t_next = None
         self._base = None
-        self.reads = 0
 
     def unplugged(self) -> bool:
         return self.unplug_at is not None and self.clock() >= self.unplug_at
@@ -64,7 +63,6 @@ class SynthesizedRtlSdr:
         delay = self._t_next - self.clock()
         if delay > 0:
             time.sleep(delay)
-        self.reads += 1
         p = self.position_of()
         rss = (self.model.sample(np.asarray(p, float), self.rng) if p is not None
                else np.full(self.offsets_hz.size, -200.0))
