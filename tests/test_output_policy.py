@@ -73,6 +73,7 @@ def test_follow_and_track_will_not_overwrite_their_inputs(tmp_path, capsys):
       "--allow-unsigned", "--wait", "inf"], "--wait must be a finite number"),
     (["follow", str(PATH), "--wait", "1e300"], "--wait must be a finite number"),
     (["track", "circle", "--wait", "inf"], "--wait must be a finite number"),
+    (["follow", str(PATH), "--live", "--process-noise", "nan"], "--process-noise must be a finite number"),
     (["localize", "--live", "--tank", str(REPO / "hippoloc" / "examples" / "tank.toml"), "--fake-sdr",
       str(DATASET), "--depth", "nan"], "--depth must be a finite number from 0 to 1.2 m"),
 ])
