@@ -430,3 +430,55 @@ def test_follow_live_refusals_are_one_line(extra, said, capsys):
     assert main(["follow", str(path), "--live", *extra]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and said in err[0], err
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardusub"])
+def test_wait_armed_arms_nothing_follows_once_the_operator_arms_and_ends_on_a_disarm(autopilot):
+    """The arming gate of a boot-time service (follow --wait-armed): the loop localizes and
+    sends positions but neither arms nor sets the mode; the operator arms from another client
+    (a ground station on a second link); the loop sets the mode and follows; the operator's
+    disarm ends it. Without the operator it arms nothing, ever, and ends when stopped."""
+    import threading
+
+    path = WaypointPath(np.array([[0.8, 0.8, 0.5], [3.0, 0.8, 0.5]]), 0.3, (0.8, 0.7, 0.5), (4.0, 2.4, 1.2))
+    tank = load_tank_config(REPO / "hippoloc" / "examples" / "tank.toml")
+    p1, p2 = _port(), _port()
+    sim = VehicleSim(f"udpin:127.0.0.1:{p1}", autopilot, start_position_m=(0.8, 0.7, 0.5),
+                     extra_urls=(f"udpin:127.0.0.1:{p2}",)).start()
+    link, operator = MavlinkLink(f"udpout:127.0.0.1:{p1}"), MavlinkLink(f"udpout:127.0.0.1:{p2}")
+    logs, out, stopping = [], {}, threading.Event()
+    try:
+        link.wait_autopilot(5.0), operator.wait_autopilot(5.0)
+        th = threading.Thread(target=lambda: out.setdefault("run", follow_over_mavlink(
+            path, default_vehicle(), link, "rhsc", "em", tank=tank, log=logs.append, stop=stopping.is_set,
+            wait_armed=True)))
+        th.start()
+        deadline = time.monotonic() + 20
+        while not any(m.startswith("waiting for the operator") for m in logs) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(1.5)                       # waiting: positions sent, nothing armed, nothing moved
+        assert not sim.armed and sim.mode not in ("GUIDED", "OFFBOARD"), (sim.armed, sim.mode)
+        assert np.allclose(sim.p, (0.8, 0.7, 0.5), atol=0.02), sim.p
+        assert operator.arm(True)             # the operator arms
+        while np.linalg.norm(sim.p[:2] - (0.8, 0.7)) < 0.3 and time.monotonic() < deadline + 20:
+            time.sleep(0.1)
+        assert sim.mode in ("GUIDED", "OFFBOARD") and sim.p[0] > 1.0, (sim.mode, sim.p)   # following
+        assert operator.arm(False)            # the operator disarms
+        th.join(10)
+        assert not th.is_alive()
+        run = out["run"]
+        assert run.ended_by == "disarmed by the operator", run.ended_by
+        assert run.summary["reached_end"] is False
+        # the same gate without an operator: stopped after 1.5 s, never armed
+        logs.clear()
+        th = threading.Thread(target=lambda: out.update(run2=follow_over_mavlink(
+            path, default_vehicle(), link, "rhsc", "em", tank=tank, log=logs.append,
+            stop=lambda: any(m.startswith("waiting") for m in logs) and time.sleep(1.5) is None,
+            wait_armed=True)))
+        th.start()
+        th.join(30)
+        assert not sim.armed and out["run2"].t_s == [] and "stopped before the vehicle was armed" in logs
+    finally:
+        stopping.set()
+        link.close(), operator.close()
+        sim.stop()

@@ -111,3 +111,66 @@ def test_the_setup_script_says_what_the_doc_says(tmp_path):
         assert step in out, step
     doc = (REPO / "docs" / "raspberry-pi.md").read_text()
     assert "sudo sh deploy/setup-pi.sh" in doc and "hippoloc install-service" in doc and "hippoloc doctor" in doc
+
+
+def test_install_service_follow_writes_the_loop_with_its_arming_gate_and_it_starts_with_fakes(tmp_path, example_tank):
+    """`install-service --follow`: the unit runs `follow PATH --live --wait-armed` (the loop on
+    the vehicle; docs/raspberry-pi.md); systemd accepts it; its command, with the synthesizer
+    for the dongle (-- --synthesize) and vehicle-sim for the autopilot, localizes and waits,
+    arms nothing, follows once the operator arms from a second link, records, and exits 0 at
+    the path's end with the operator's vehicle in a hold that needs no position."""
+    import json
+    import socket
+
+    from hippoloc.drivers.mavlink_link import MavlinkLink
+    from hippoloc.drivers.mavlink_vehicle_sim import VehicleSim
+
+    def port():
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.bind(("127.0.0.1", 0))
+            return s.getsockname()[1]
+
+    path = tmp_path / "short.toml"
+    path.write_text(f'format_version = 1\nname = "short"\nspeed_m_s = 0.3\nstart_m = [0.8, 0.8, 0.5]\n'
+                    f'[domain]\ntank = "{example_tank}"\nmargin_m = 0.3\n'
+                    '[[waypoint]]\nposition_m = [0.8, 0.8, 0.5]\n[[waypoint]]\nposition_m = [2.0, 0.8, 0.5]\n')
+    units, rec = tmp_path / "units", tmp_path / "recordings"
+    units.mkdir()
+    p1, p2 = port(), port()
+    assert main(["install-service", "--follow", str(path), "--tank", str(example_tank), "--user", "root",
+                 "--mavlink", f"udpout:127.0.0.1:{p1}", "--record-root", str(rec), "--unit-dir", str(units),
+                 "--", "--synthesize", "--summary-json", str(tmp_path / "s.json")]) == 0
+    unit = units / "hippoloc-follow.service"
+    text = unit.read_text()
+    if shutil.which("systemd-analyze"):
+        _verify(unit)
+    cmd = _exec_start(text)
+    assert cmd[3:5] == ["follow", str(path)] and "--wait-armed" in cmd and "--live" in cmd
+    sim = VehicleSim(f"udpin:127.0.0.1:{p1}", "ardusub", start_position_m=(0.8, 0.8, 0.5),
+                     extra_urls=(f"udpin:127.0.0.1:{p2}",)).start()
+    operator = MavlinkLink(f"udpout:127.0.0.1:{p2}")
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, cwd=tmp_path,
+                            env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    said = []
+    try:
+        operator.wait_autopilot(5.0)
+        for line in proc.stderr:
+            said.append(line)
+            if line.startswith("waiting for the operator"):
+                break
+        time.sleep(1.0)
+        assert not sim.armed and proc.poll() is None, said      # it waits, armed nothing
+        assert operator.arm(True)
+        said += proc.stderr.readlines()
+        assert proc.wait(timeout=90) == 0, "".join(said)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        operator.close()
+        sim.stop()
+    summary = json.loads((tmp_path / "s.json").read_text())
+    assert summary["ended_by"] == "done" and summary["reached_end"] and summary["localization"] == "live", summary
+    assert summary["cross_track_rms_m"] < 0.2, summary
+    assert sim.armed and sim.mode == "ALT_HOLD", (sim.armed, sim.mode)     # the operator's, held
+    runs = list(rec.iterdir())
+    assert len(runs) == 1 and (runs[0] / "dataset.toml").exists() and (runs[0] / "em.sigmf-data").stat().st_size > 0

@@ -3,6 +3,7 @@ print the summary, write the CSV, the figure and the summary JSON (each atomical
 
 from __future__ import annotations
 
+import argparse
 import math
 from pathlib import Path
 
@@ -69,13 +70,23 @@ def run_track_mavlink(args, vehicle, traj, log) -> int:
     from .mavlink_loop import track_over_mavlink
 
     localization = "autopilot" if args.localization == "ideal" else args.localization
-    if localization not in ("autopilot", "em", "acoustic", "fused"):
+    if args.live:
+        if localization != "autopilot":
+            raise HippolocError(f"--live runs hippoloc's live localization; --localization {args.localization} "
+                                "is the simulated stand-in for it: give one of the two")
+        localization = "live"
+    elif localization not in ("autopilot", "em", "acoustic", "fused"):
         raise HippolocError(f"--localization {args.localization}: over MAVLink expected ideal (the "
                             "autopilot's position), em, acoustic or fused")
     tank = load_tank_config(args.tank or example_tank_path())
+    live = None
+    if args.live:
+        r0 = traj.position(0.0)
+        live = _live(args, tank, log, float(r0[2]), tuple(r0[:2]))
     return _over_link(args, log, f"track over {args.mavlink} (localization {localization})",
                       lambda link: track_over_mavlink(traj, vehicle, link, tank.tank.size_m, localization,
-                                                      tank, seed=args.seed, log=log))
+                                                      tank, seed=args.seed, log=log, live=live,
+                                                      wait_armed=args.wait_armed))
 
 
 def _over_link(args, log, title: str, run_on) -> int:
@@ -116,11 +127,14 @@ def run_track(args, log=print) -> int:
         traj = load_trajectory_csv(args.trajectory)
     trajectory_file = None if args.trajectory in ("circle", "figure8") else args.trajectory
     check_outputs(None, (args.out, "--out"), (args.plot, "--plot"), (args.summary_json, "--summary-json"),
-                  inputs=(trajectory_file, args.vehicle, getattr(args, "tank", None)))
+                  inputs=(trajectory_file, args.vehicle, getattr(args, "tank", None),
+                          getattr(args, "calibration", None)))
     if args.mavlink:
         if args.out or args.plot:
             raise HippolocError("--mavlink: --out and --plot are for the in-process simulator")
         return run_track_mavlink(args, vehicle, traj, log)
+    if args.live or args.wait_armed:
+        raise HippolocError(f"--{'live' if args.live else 'wait-armed'} commands a vehicle: give it --mavlink URL")
     sensing = Sensing.parse(args.localization)
     res = track(traj, vehicle, sensing, seed=args.seed)
     log(f"track {args.trajectory} ({vehicle.name}, localization {sensing.name}, seed {args.seed}):")
@@ -130,7 +144,7 @@ def run_track(args, log=print) -> int:
 
 
 def live_inputs(args, tank, log, plane_depth_m: float | None = None, start_near=None):
-    """``follow --live``: the factory run_outer_loop calls with its link, building hippoloc's
+    """``follow --live``, ``track --live``: the factory run_outer_loop calls with its link, building hippoloc's
     live localization in this process (live_localization.py) on the tank's EM beacons
     (``args.em``: an RTL-SDR) and/or its acoustic beacons (``args.acoustic``: a microphone);
     with ``args.synthesize``, a rehearsal: the dongle's I/Q and the microphone's audio made from
@@ -139,6 +153,8 @@ def live_inputs(args, tank, log, plane_depth_m: float | None = None, start_near=
     gives z); ``start_near``: where the vehicle starts, for the acoustic schedule."""
     import time
 
+    from ..localization.commands import start_recorders
+    from ..localization.live import default_plane_depth
     from ..localization.live_inputs import LiveAudioRecording, LiveIQRecording, mic_source, sdr_source
     from .live_localization import LiveLocalization
 
@@ -172,9 +188,26 @@ def live_inputs(args, tank, log, plane_depth_m: float | None = None, start_near=
                 stream = lambda cb, n: SynthesizedInputStream(tank, truth_of, rng, cb, n)  # noqa: E731
             audio = LiveAudioRecording(mic_source(tank, origin, log, stream_factory=stream))
         depth_of = lambda: float(link.position[1][2]) if link.position is not None else None  # noqa: E731
-        return LiveLocalization(tank, link, iq, args.calibration, plane_depth_m, q_m2_per_s=args.process_noise,
-                                depth_of=depth_of, log=log, origin=origin, audio=audio, start_near=start_near)
+        plane = plane_depth_m if plane_depth_m is not None else default_plane_depth(tank, with_em=iq is not None)
+        recorders = start_recorders(getattr(args, "record", None), tank.path, tank, iq, audio, plane)
+        return LiveLocalization(tank, link, iq, args.calibration, plane, q_m2_per_s=args.process_noise,
+                                depth_of=depth_of, log=log, origin=origin, audio=audio, start_near=start_near,
+                                recorders=recorders)
     return build
+
+
+def _live(args, tank, log, plane_depth_m: float, start_near):
+    """--live's inputs after its checks: the tank's EM beacons by default where it has them,
+    else its acoustic ones; a kind the tank lacks is refused."""
+    if not (args.em or args.acoustic):
+        args.em, args.acoustic = tank.em is not None, tank.em is None
+    for kind in ("em", "acoustic"):
+        if getattr(args, kind) and getattr(tank, kind) is None:
+            raise HippolocError(f"{args.command} --live --{kind}: the tank config has no [{kind}] section", tank.path)
+    from ..localization.commands import record_directory
+
+    args.record = record_directory(args.record)
+    return live_inputs(args, tank, log, plane_depth_m, start_near)
 
 
 def run_follow_mavlink(args, vehicle, wpath, log) -> int:
@@ -197,18 +230,12 @@ def run_follow_mavlink(args, vehicle, wpath, log) -> int:
                                 "--tank, or name the tank in the path file's [domain]")
         tank = load_tank_config(tank_file)
     if args.live:
-        if not (args.em or args.acoustic):
-            args.em, args.acoustic = tank.em is not None, tank.em is None
-        for kind in ("em", "acoustic"):
-            if getattr(args, kind) and getattr(tank, kind) is None:
-                raise HippolocError(f"follow --live --{kind}: the tank config has no [{kind}] section", tank.path)
-        live = live_inputs(args, tank, log, float(np.mean(wpath.waypoints_m[:, 2])),
-                           tuple(wpath.waypoints_m[0][:2]))
+        live = _live(args, tank, log, float(np.mean(wpath.waypoints_m[:, 2])), tuple(wpath.waypoints_m[0][:2]))
     return _over_link(args, log, f"follow {wpath.name} with {args.controller} over {args.mavlink} "
                                  f"(localization {args.localization})",
                       lambda link: follow_over_mavlink(wpath, vehicle, link, args.controller, args.localization,
                                                        tank, seed=args.seed, margin_m=max(wpath.margin_m, 0.1),
-                                                       log=log, live=live))
+                                                       log=log, live=live, wait_armed=args.wait_armed))
 
 
 def run_follow(args, log=print) -> int:
@@ -225,9 +252,9 @@ def run_follow(args, log=print) -> int:
             raise HippolocError("--mavlink: --scenario, --out and --plot are for the in-process "
                                 "simulator (the vehicle is real, or vehicle-sim)")
         return run_follow_mavlink(args, vehicle, wpath, log)
-    if args.live:
-        raise HippolocError("--live commands a vehicle: give it --mavlink URL (for the in-process "
-                            "simulator, --localization em|acoustic|fused)")
+    if args.live or args.wait_armed:
+        raise HippolocError(f"--{'live' if args.live else 'wait-armed'} commands a vehicle: give it --mavlink "
+                            "URL (for the in-process simulator, --localization em|acoustic|fused)")
     tank, localization = None, None
     if args.localization == "autopilot":
         raise HippolocError("--localization autopilot is for --mavlink runs (in process there is no autopilot)")
@@ -260,6 +287,9 @@ def loop_options(sp) -> None:
     sp.add_argument("--out", type=Path, help="time series CSV (state, what the controller saw, inputs)")
     sp.add_argument("--plot", type=Path, help="figure (PNG/PDF/SVG)")
     sp.add_argument("--summary-json", type=Path, help="the summary as JSON (docs/control.md)")
+    sp.add_argument("--wait-armed", action="store_true",
+                    help="with --mavlink: arm nothing; localize and wait for the operator to arm the "
+                         "vehicle, then start (a disarm ends the run): the gate of a boot-time service")
     link_options(sp)
 
 
@@ -291,6 +321,7 @@ def add_track_parser(sub, fmt) -> None:
     tr.add_argument("--revolutions", type=float, default=2.0, help="circle revolutions (default 2)")
     tr.add_argument("--tank", type=Path, help="with --mavlink: the tank (box, beacons; default the example tank)")
     loop_options(tr)
+    live_options(tr)
     tr.set_defaults(func=_track)
 
 
@@ -312,18 +343,38 @@ def add_follow_parser(sub, fmt) -> None:
                          "with --mavlink the autopilot's LOCAL_POSITION_NED (the default there)")
     fo.add_argument("--tank", type=Path, help="with --localization or --live: the tank config (default: the "
                                               "path's domain)")
-    fo.add_argument("--live", action="store_true",
+    live_options(fo)
+    fo.set_defaults(func=_follow)
+
+
+def live_options(sp) -> None:
+    """The options of hippoloc's live localization in the loop's process (follow, track)."""
+    sp.add_argument("--live", action="store_true",
                     help="with --mavlink: hippoloc's live localization in this process, on the same link "
                          "(an RTL-SDR on the tank's EM beacons; docs/control.md)")
-    fo.add_argument("--em", action="store_true", help="with --live: the EM beacons (an RTL-SDR; the default "
+    sp.add_argument("--em", action="store_true", help="with --live: the EM beacons (an RTL-SDR; the default "
                                                      "where the tank has them)")
-    fo.add_argument("--acoustic", action="store_true", help="with --live: the acoustic beacons (a microphone)")
-    fo.add_argument("--synthesize", action="store_true",
-                    help="with --live: a rehearsal; the dongle's I/Q made from the simulator's true position")
-    fo.add_argument("--calibration", type=Path, help="with --live: the tank's EM calibration")
-    fo.add_argument("--process-noise", type=float, default=1.0,
+    sp.add_argument("--acoustic", action="store_true", help="with --live: the acoustic beacons (a microphone)")
+    sp.add_argument("--synthesize", action="store_true",
+                    help="with --live: a rehearsal; the dongle's I/Q and the microphone's audio made from "
+                         "the simulator's true position")
+    sp.add_argument("--calibration", type=Path, help="with --live: the tank's EM calibration")
+    sp.add_argument("--process-noise", type=float, default=1.0,
                     help="with --live: the filter's white acceleration, m^2/s^3 (default 1: tuned for control)")
-    fo.set_defaults(func=_follow)
+    sp.add_argument("--record", type=Path, metavar="DIR",
+                    help="with --live: record the inputs as they come (a dataset: SigMF I/Q, WAV audio); "
+                         "{start} in DIR becomes the UTC start time")
+
+
+def follow_parser() -> argparse.ArgumentParser:
+    """A parser of `hippoloc follow ...` alone (install-service checks the options it writes
+    into a unit with it)."""
+    from ..commandline import OneLineParser
+
+    fmt = argparse.RawDescriptionHelpFormatter
+    p = OneLineParser(prog="hippoloc", formatter_class=fmt)
+    add_follow_parser(p.add_subparsers(dest="command", required=True, metavar="COMMAND"), fmt)
+    return p
 
 
 COMMANDS = {"command": add_command_parser, "track": add_track_parser, "follow": add_follow_parser}
@@ -364,6 +415,7 @@ def _track(args) -> int:
     in_range(args.wait, "--wait", 1e-3, 600, "s")
     in_range(args.radius, "--radius", 1e-2, 100.0, "m")
     in_range(args.revolutions, "--revolutions", 1e-3, 1000.0, "")
+    in_range(args.process_noise, "--process-noise", 1e-6, 1e3, "m^2/s^3")
     check_seed(args)
     args.signing_key_bytes = signing_key(args) if args.mavlink else None
     return run_track(args, log=lambda m: print(m, file=sys.stderr) if args.mavlink else print(m))

@@ -24,16 +24,18 @@ class LiveLocalization:
     def __init__(self, tank, link, iq=None, calibration_path=None, plane_depth_m: float | None = None,
                  process: str = "constant_velocity", q_m2_per_s: float | None = None, depth_of=None,
                  log=print, origin: float | None = None, wall0: float | None = None, audio=None,
-                 start_near=None):
+                 start_near=None, recorders=()):
         """``iq``, ``audio``: a LiveIQRecording and a LiveAudioRecording (localization.live_inputs),
         either or both, whose sources stamp their blocks from ``origin`` (time.monotonic() at
         their start). ``depth_of()``: the vehicle's depth (the autopilot's pressure sensor) for
         the estimate's z, which the plane leaves out. ``start_near``: where the vehicle starts
-        (x, y), for telling which beacon sends first."""
+        (x, y), for telling which beacon sends first. ``recorders``: the inputs' recorders
+        (follow --record), closed at the stop."""
         from ..localization.live import default_plane_depth
 
         self.tank, self.link, self.iq, self.audio = tank, link, iq, audio
         self.start_near = start_near
+        self.recorders = list(recorders)
         self.calibration_path = calibration_path
         self.plane = plane_depth_m if plane_depth_m is not None else default_plane_depth(tank, with_em=iq is not None)
         self.process, self.q = process, q_m2_per_s
@@ -75,6 +77,8 @@ class LiveLocalization:
             if rec is not None:
                 rec.source.stop()
         self._thread.join(timeout=5)
+        for r in self.recorders:
+            r.close()
 
     def step(self, t_s: float, truth=None) -> tuple | None:
         """The latest estimate as (position now, its largest sigma, its age), or None before

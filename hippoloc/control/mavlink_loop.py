@@ -144,215 +144,302 @@ def _truth(link, origin, max_age_s: float):
 def run_outer_loop(link, domain_m, step, localization: str = "autopilot", tank=None, seed: int = 0,
                    max_time_s: float = 60.0, lost_after_s: float = 0.5, max_sigma_m: float = 0.5,
                    margin_m: float = 0.1, arm: bool = True, log=print, stop=None, warm=None,
-                   live=None) -> LinkRun:
-    """The loop every outer controller over MAVLink shares.
+                   live=None, wait_armed: bool = False) -> LinkRun:
+    """The loop every outer controller over MAVLink shares (OuterLoop says what it does);
+    ``step(t, x_seen, x_autopilot)`` sends one setpoint and returns True when the task is
+    done. ``wait_armed``: the arming gate of an unattended start (a boot-time service): the
+    loop localizes and sends positions, but arms nothing; it waits for the operator to arm
+    the vehicle, then sets the mode and starts, and a disarm ends it."""
+    return OuterLoop(link, domain_m, step, localization, tank, seed, max_time_s, lost_after_s, max_sigma_m,
+                     margin_m, arm and not wait_armed, log, stop, warm, live, wait_armed).run()
 
-    Before arming: ``warm()`` (the controller's first solve), the simulator's truth if the
+
+def _simulated_feed(link, localization: str, tank, seed: int):
+    """hippoloc's localization at the simulator's true position (``--localization
+    em|acoustic|fused``), each estimate sent to the autopilot as hippoloc sends positions;
+    None for the autopilot's own position or the live localization."""
+    if localization == "autopilot" or localization == "live":
+        return None
+    from .localization_loop import PositionFeed, SimulatedLocalization
+
+    if tank is None:
+        raise HippolocError(f"--localization {localization}: needs a tank config (the path's "
+                            "domain = a tank, or --tank)")
+    if tank.geodetic is None:
+        raise HippolocError(f"--localization {localization} over MAVLink: the measurements are "
+                            "made from the simulator's true position (SIM_STATE, latitude and "
+                            "longitude), placed by the tank's [geodetic] origin, which this tank "
+                            "config lacks", tank.path)
+    return PositionFeed(link, SimulatedLocalization(tank, localization, np.random.default_rng(seed)))
+
+
+class OuterLoop:
+    """Before arming: ``warm()`` (the controller's first solve), the simulator's truth if the
     autopilot is simulated (SIM_STATE; simulated localization needs it and is refused without
     it), the first position of hippoloc's localization (sent to the autopilot; with
     ``localization="live"``, ``live(link, truth_of)`` builds it: live_localization.py, its
     inputs real or made from ``truth_of()``, the simulator's true position), the state the
-    loop reads (requested, and received), the start inside the box, the setpoint mode.
+    loop reads (requested, and received), the start inside the box, the setpoint mode (or,
+    with ``wait_armed``, the operator's arming, then the mode).
 
-    Then every Ts the state, the position (the autopilot's, or hippoloc's localization made
-    from the truth), the failsafes, and ``step(t, x_seen, x_autopilot)`` to send one setpoint
-    (it returns True when the task is done). ``stop()``: a test's or a signal's way to end
-    early. The position source is judged where this process knows it: hippoloc's own estimates,
-    or the positions this link has sent; only with neither, the age of the autopilot's report
-    (which a dead-reckoning ArduSub keeps fresh). A lost, uncertain or out-of-box position ends
-    the following for good: ArduSub brakes for BRAKE_S (brake(): against its EKF's still good
-    dead-reckoned velocity, in GUIDED), then goes to ALT_HOLD with neutral sticks (no position needed:
-    ModeAlthold::requires_GPS() is false; it holds depth and puts no horizontal thrust in, so the
-    vehicle coasts to rest, where a zero velocity in GUIDED would be flown on the drifting
-    dead-reckoned estimate), PX4 gets zero-velocity setpoints; after FAILSAFE_HOLD_S the loop
-    ends. However it ends, the vehicle is left neutral (and disarmed if the loop armed it)."""
-    from ..config import outside_inner_box
-    from ..drivers.mavlink_link import NeutralSetpoints
+    Then every Ts the state, the position (the autopilot's, or hippoloc's localization), the
+    failsafes, and ``step``. ``stop()``: a test's or a signal's way to end early. The position
+    source is judged where this process knows it: hippoloc's own estimates, or the positions
+    this link has sent; only with neither, the age of the autopilot's report (which a
+    dead-reckoning ArduSub keeps fresh). A lost, uncertain or out-of-box position ends the
+    following for good: ArduSub brakes for BRAKE_S (brake(): against its EKF's still good
+    dead-reckoned velocity, in GUIDED), then goes to ALT_HOLD with neutral sticks (no position
+    needed: ModeAlthold::requires_GPS() is false; it holds depth and puts no horizontal thrust
+    in, so the vehicle coasts to rest, where a zero velocity in GUIDED would be flown on the
+    drifting dead-reckoned estimate), PX4 gets zero-velocity setpoints; after FAILSAFE_HOLD_S
+    the loop ends. However it ends, the vehicle is left neutral (and disarmed if the loop armed
+    it)."""
 
-    px4 = link.autopilot == "px4"
     Ts = 0.1
-    origin = tank.geodetic if tank is not None else None
-    loc = None
-    if localization == "live":
-        if live is None:
+
+    def __init__(self, link, domain_m, step, localization, tank, seed, max_time_s, lost_after_s, max_sigma_m,
+                 margin_m, arm, log, stop, warm, live, wait_armed):
+        if localization == "live" and live is None:
             raise HippolocError("localization 'live' needs its inputs (follow --live)")
-    elif localization != "autopilot":
-        from .localization_loop import PositionFeed, SimulatedLocalization
+        self.link, self.domain_m, self.step, self.localization = link, domain_m, step, localization
+        self.max_time_s, self.lost_after_s, self.max_sigma_m, self.margin_m = max_time_s, lost_after_s, max_sigma_m, margin_m
+        self.arm, self.log, self.stop, self.warm, self.live, self.wait_armed = arm, log, stop, warm, live, wait_armed
+        self.px4 = link.autopilot == "px4"
+        self.origin = tank.geodetic if tank is not None else None
+        self.loc = _simulated_feed(link, localization, tank, seed)
+        self.run_ = LinkRun()
+        self.has_truth = False
+        self.hold_reason = None
+        self.failsafe_at, self.braked = None, False
+        self.started = False                      # the setpoint mode set: following began
+        self.t_loc0 = time.monotonic()            # the localization's clock
 
-        if tank is None:
-            raise HippolocError(f"--localization {localization}: needs a tank config (the path's "
-                                "domain = a tank, or --tank)")
-        if origin is None:
-            raise HippolocError(f"--localization {localization} over MAVLink: the measurements are "
-                                "made from the simulator's true position (SIM_STATE, latitude and "
-                                "longitude), placed by the tank's [geodetic] origin, which this tank "
-                                "config lacks", tank.path)
-        # hippoloc's localization at the true position, each estimate sent to the autopilot as
-        # hippoloc sends positions (with its velocity)
-        loc = PositionFeed(link, SimulatedLocalization(tank, localization, np.random.default_rng(seed)))
-    run = LinkRun()
-    link.set_box(domain_m, margin_m)
-    if not px4:
-        link.keep_alive(True)
-    if origin is not None:
-        # the EKF origin from the tank (ArduPilot fuses no vision position without one; PX4
-        # takes it too): the positions, the autopilot's local frame and the truth share it
-        link.ekf_origin = (origin.latitude_deg, origin.longitude_deg, origin.altitude_m)
-        link.send_ekf_origin(*link.ekf_origin)
-    armed_here = False
-    hold_reason = None
+    def truth(self, max_age_s: float = TRUTH_MAX_AGE_S):
+        return _truth(self.link, self.origin, max_age_s)
 
-    def hold(reason: str, t: float) -> None:
-        nonlocal hold_reason
-        if hold_reason != reason:
-            log(f"neutral hold: {reason}")
-            run.holds.append((t, reason))
-        hold_reason = reason
-        link.hold()
+    def hold(self, reason: str, t: float) -> None:
+        if self.hold_reason != reason:
+            self.log(f"neutral hold: {reason}")
+            self.run_.holds.append((t, reason))
+        self.hold_reason = reason
+        self.link.hold()
 
+    def run(self) -> LinkRun:
+        from ..drivers.mavlink_link import NeutralSetpoints
 
-    try:
-        # Everything that can fail or take time comes before arming; PX4 gets a neutral
-        # setpoint stream all the while, or it refuses OFFBOARD.
-        if warm is not None:
-            warm()
-        with NeutralSetpoints([link] if px4 else []) as neutral:
-            has_truth = origin is not None and link.request_truth()
-            if has_truth:
-                run.against = TRUTH
-            if live is not None:
-                loc = live(link, (lambda: _truth(link, origin, TRUTH_MAX_AGE_S)) if has_truth else None).start()
-            elif not has_truth and loc is not None:
-                raise HippolocError(f"--localization {localization}: simulated measurements need a "
-                                    f"simulated vehicle (its true position, SIM_STATE), and the "
-                                    f"autopilot on {link.url} sends none; on a real vehicle run the "
-                                    "real localization (hippoloc localize --live --mavlink)")
-            t_loc0 = time.monotonic()            # the localization's clock
-            if loc is not None:
-                # localized before it sets off (a TDOA start needs a dozen slots); the positions
-                # go to the autopilot, whose EKF has none before them
-                # and until it is as sure as the failsafe needs
-                deadline = time.monotonic() + 10.0
-                while True:
-                    got_loc = loc.step(time.monotonic() - t_loc0, _truth(link, origin, TRUTH_MAX_AGE_S))
-                    if got_loc is not None and got_loc[1] <= max_sigma_m:
-                        break
-                    if time.monotonic() > deadline:
-                        raise HippolocError("no position from hippoloc's localization within 10 s" if got_loc is None
-                                            else f"hippoloc's localization still at sigma {got_loc[1]:.2f} m "
-                                                 f"after 10 s (the failsafe's limit: {max_sigma_m:g} m)")
-                    time.sleep(0.02)
-            elif link.last_position_sent is None:
-                # another client's positions, forwarded by the autopilot (MavlinkLink.position_source)
-                source = link.wait_position_source(2.0, math.inf)
-                if source is not None:
-                    log(f"the failsafe judges the position source the autopilot forwards "
-                        f"({source[1]} from system {source[2]})")
-                else:
-                    log("the failsafe judges the autopilot's own position: an autopilot that dead-reckons "
-                        "keeps it fresh after its positions stop (run hippoloc's localization in this "
-                        "process to judge the source itself)")
-            deadline = time.monotonic() + 5.0
-            while True:       # the state, and the localization kept going while it comes
-                try:
-                    link.request_state(timeout_s=min(5.0, max(deadline - time.monotonic(), 0.5)))
-                    break
-                except HippolocError:
-                    if loc is None or time.monotonic() > deadline:
-                        raise
-                    loc.step(time.monotonic() - t_loc0, _truth(link, origin, TRUTH_MAX_AGE_S))
-            start = _truth(link, origin, 1.0) if has_truth else link.position[1]
-            why = outside_inner_box(start, domain_m, margin_m)
-            if why:
-                raise HippolocError(f"not starting: the vehicle at {why}; bring it inside "
-                                    "(dive it, or move it) first")
-            neutral.ready()
-            # the mode before arming: ArduSub refuses GUIDED without a position (a vehicle armed
-            # first would be armed for nothing), PX4 OFFBOARD without the stream
-            link.set_mode("setpoints")
-            if arm:
-                link.arm_or_fail()
-                armed_here = True
-        t0 = next_tick = time.monotonic()
-        failsafe_at, braked = None, False
-        while True:
-            now = time.monotonic()
-            t = now - t0
-            if t > max_time_s or (stop is not None and stop()):
-                break
-            if failsafe_at is not None:
-                if t - failsafe_at > FAILSAFE_HOLD_S:
-                    break
-                if px4:
-                    link.hold()
-                elif t - failsafe_at < BRAKE_S:
-                    brake(link)                  # against the dead-reckoned velocity, in GUIDED
-                else:
-                    if not braked:
-                        log(f"braked for {BRAKE_S:g} s: holding in {link.safe_hold()} with neutral sticks")
-                        braked = True
-                    link.send_neutral()
-            else:
-                got = _state(link)
-                truth = _truth(link, origin, TRUTH_MAX_AGE_S) if has_truth else None
-                est_x, est_sigma, age = None, None, None
-                if loc is not None:
-                    got_loc = loc.step(now - t_loc0, truth)
-                    if got_loc is not None:
-                        est_x, est_sigma, age = got_loc
-                elif got is not None:
-                    est_x, est_sigma, age = got[0][:3], 0.0, got[1]
-                    if link.last_position_sent is not None:       # positions this process sends
-                        t_sent, P = link.last_position_sent
-                        age = now - t_sent
-                        est_sigma = float(np.sqrt(max(np.linalg.eigvalsh(P).max(), 0.0))) if np.all(np.isfinite(P)) else np.inf
-                    elif link.position_source is not None:        # another client's, forwarded
-                        age = max(age, now - link.position_source[0])
-                reason = None
-                if not link.autopilot_alive:
-                    hold("the autopilot is silent", t)
-                    reason = "silent"
-                elif est_x is None or age > lost_after_s:
-                    reason = f"no position for more than {lost_after_s:g} s"
-                elif est_sigma > max_sigma_m:
-                    reason = f"position sigma {est_sigma:.2f} m above {max_sigma_m:g} m"
-                elif outside_inner_box(est_x, domain_m, margin_m):
-                    reason = "the vehicle is outside the domain box less its margin"
-                elif got is None:
-                    hold("no state from the autopilot", t)
-                    reason = "silent"
-                if reason is None:
-                    if hold_reason is not None:
-                        log("autopilot back: going on")
-                    hold_reason = None
-                    x = got[0]
-                    xm = x.copy()
-                    xm[:3] = est_x
-                    if truth is not None or not has_truth:    # a sample is scored against one thing only
-                        run.t_s.append(t), run.seen_m.append(est_x.copy())
-                        run.true_m.append((truth if truth is not None else x[:3]).copy())
-                    if step(t, xm, x):
-                        break
-                elif reason != "silent":
-                    # a position failsafe: no more following; a brake, then a hold the
-                    # autopilot keeps without a position
-                    log(f"failsafe: {reason}: following ended, braking")
-                    link.hold()
-                    run.holds.append((t, reason))
-                    run.ended_by = reason
-                    failsafe_at = t
-            next_tick += Ts
-            time.sleep(max(next_tick - time.monotonic(), 0.0))
-    finally:
+        link = self.link
+        link.set_box(self.domain_m, self.margin_m)
+        if not self.px4:
+            link.keep_alive(True)
+        if self.origin is not None:
+            # the EKF origin from the tank (ArduPilot fuses no vision position without one; PX4
+            # takes it too): the positions, the autopilot's local frame and the truth share it
+            o = self.origin
+            link.ekf_origin = (o.latitude_deg, o.longitude_deg, o.altitude_m)
+            link.send_ekf_origin(*link.ekf_origin)
+        armed_here = False
         try:
-            link.hold() if px4 or run.ended_by is None else link.send_neutral()
-            if armed_here:
-                link.arm(False)
-        except Exception:  # noqa: BLE001 - the link may be gone; nothing more to do
-            pass
-        if live is not None and loc is not None:
-            loc.stop()                  # the live inputs and their thread
-    return run
+            # Everything that can fail or take time comes before arming; PX4 gets a neutral
+            # setpoint stream all the while, or it refuses OFFBOARD.
+            if self.warm is not None:
+                self.warm()
+            with NeutralSetpoints([link] if self.px4 else []) as neutral:
+                self._localized()
+                self._state_and_start()
+                neutral.ready()
+                if self.wait_armed and not self._operator_armed():
+                    return self.run_
+                # the mode before arming: ArduSub refuses GUIDED without a position (a vehicle
+                # armed first would be armed for nothing), PX4 OFFBOARD without the stream
+                link.set_mode("setpoints")
+                self.started = True
+                if self.arm:
+                    link.arm_or_fail()
+                    armed_here = True
+            self._ticks()
+        finally:
+            try:
+                link.hold() if self.px4 or self.run_.ended_by is None else link.send_neutral()
+                if armed_here:
+                    link.arm(False)
+                elif self.started and not self.px4 and link.armed:
+                    # the operator's vehicle stays armed, and this process's positions end with
+                    # it: a hold that needs none (GUIDED would fly a drifting dead reckoning)
+                    self.log(f"the operator's vehicle left armed in {link.safe_hold()} with neutral sticks")
+            except Exception:  # noqa: BLE001 - the link may be gone; nothing more to do
+                pass
+            if self.live is not None and self.loc is not None:
+                self.loc.stop()                  # the live inputs and their thread
+        return self.run_
+
+    def _localized(self) -> None:
+        """The truth where the autopilot is simulated; hippoloc's localization built and as
+        sure as the failsafe needs (its positions go to the autopilot, whose EKF has none
+        before them), or the position source the failsafe will judge."""
+        link = self.link
+        self.has_truth = self.origin is not None and link.request_truth()
+        if self.has_truth:
+            self.run_.against = TRUTH
+        if self.live is not None:
+            self.loc = self.live(link, self.truth if self.has_truth else None).start()
+        elif not self.has_truth and self.loc is not None:
+            raise HippolocError(f"--localization {self.localization}: simulated measurements need a "
+                                f"simulated vehicle (its true position, SIM_STATE), and the "
+                                f"autopilot on {link.url} sends none; on a real vehicle run the "
+                                "real localization (hippoloc localize --live --mavlink)")
+        self.t_loc0 = time.monotonic()
+        if self.loc is not None:
+            # localized before it sets off (a TDOA start needs a dozen slots)
+            deadline = time.monotonic() + 10.0
+            while True:
+                got_loc = self._loc_step()
+                if got_loc is not None and got_loc[1] <= self.max_sigma_m:
+                    return
+                if time.monotonic() > deadline:
+                    raise HippolocError("no position from hippoloc's localization within 10 s" if got_loc is None
+                                        else f"hippoloc's localization still at sigma {got_loc[1]:.2f} m "
+                                             f"after 10 s (the failsafe's limit: {self.max_sigma_m:g} m)")
+                time.sleep(0.02)
+        elif link.last_position_sent is None:
+            # another client's positions, forwarded by the autopilot (MavlinkLink.position_source)
+            source = link.wait_position_source(2.0, math.inf)
+            if source is not None:
+                self.log(f"the failsafe judges the position source the autopilot forwards "
+                         f"({source[1]} from system {source[2]})")
+            else:
+                self.log("the failsafe judges the autopilot's own position: an autopilot that dead-reckons "
+                         "keeps it fresh after its positions stop (run hippoloc's localization in this "
+                         "process to judge the source itself)")
+
+    def _loc_step(self):
+        return self.loc.step(time.monotonic() - self.t_loc0, self.truth())
+
+    def _state_and_start(self) -> None:
+        """The state the loop reads (the localization kept going while it comes), and a
+        start inside the box."""
+        link = self.link
+        deadline = time.monotonic() + 5.0
+        while True:
+            try:
+                link.request_state(timeout_s=min(5.0, max(deadline - time.monotonic(), 0.5)))
+                break
+            except HippolocError:
+                if self.loc is None or time.monotonic() > deadline:
+                    raise
+                self._loc_step()
+        start = self.truth(1.0) if self.has_truth else link.position[1]
+        from ..config import outside_inner_box
+
+        why = outside_inner_box(start, self.domain_m, self.margin_m)
+        if why:
+            raise HippolocError(f"not starting: the vehicle at {why}; bring it inside "
+                                "(dive it, or move it) first")
+
+    def _operator_armed(self) -> bool:
+        """The arming gate: positions keep going to the autopilot (and PX4's neutral stream
+        with them) until the operator arms the vehicle. False when stopped first."""
+        self.log("waiting for the operator to arm the vehicle (the loop arms nothing itself)")
+        while not self.link.armed:
+            if self.stop is not None and self.stop():
+                self.log("stopped before the vehicle was armed")
+                return False
+            if self.loc is not None:
+                self._loc_step()
+            time.sleep(0.05)
+        self.log("armed by the operator: starting")
+        return True
+
+    def _ticks(self) -> None:
+        t0 = next_tick = time.monotonic()
+        while True:
+            t = time.monotonic() - t0
+            if t > self.max_time_s or (self.stop is not None and self.stop()):
+                return
+            if self.failsafe_at is not None:
+                if t - self.failsafe_at > FAILSAFE_HOLD_S:
+                    return
+                self._failsafe_tick(t)
+            elif self._tick(t):
+                return
+            next_tick += self.Ts
+            time.sleep(max(next_tick - time.monotonic(), 0.0))
+
+    def _failsafe_tick(self, t: float) -> None:
+        link = self.link
+        if self.px4:
+            link.hold()
+        elif t - self.failsafe_at < BRAKE_S:
+            brake(link)                  # against the dead-reckoned velocity, in GUIDED
+        else:
+            if not self.braked:
+                self.log(f"braked for {BRAKE_S:g} s: holding in {link.safe_hold()} with neutral sticks")
+                self.braked = True
+            link.send_neutral()
+
+    def _position(self, now: float, got, truth):
+        """The position the follower acts on: (position, its largest sigma, its age), or Nones."""
+        link = self.link
+        if self.loc is not None:
+            got_loc = self.loc.step(now - self.t_loc0, truth)
+            return got_loc if got_loc is not None else (None, None, None)
+        if got is None:
+            return None, None, None
+        est_x, est_sigma, age = got[0][:3], 0.0, got[1]
+        if link.last_position_sent is not None:       # positions this process sends
+            t_sent, P = link.last_position_sent
+            age = now - t_sent
+            est_sigma = float(np.sqrt(max(np.linalg.eigvalsh(P).max(), 0.0))) if np.all(np.isfinite(P)) else np.inf
+        elif link.position_source is not None:        # another client's, forwarded
+            age = max(age, now - link.position_source[0])
+        return est_x, est_sigma, age
+
+    def _tick(self, t: float) -> bool:
+        """One tick of following: the failsafes, or one step. True when the task is done or
+        the operator disarmed."""
+        from ..config import outside_inner_box
+
+        link, run = self.link, self.run_
+        now = time.monotonic()
+        got = _state(link)
+        truth = self.truth() if self.has_truth else None
+        est_x, est_sigma, age = self._position(now, got, truth)
+        reason = None
+        if self.wait_armed and not link.armed and link.autopilot_alive:
+            self.log("disarmed by the operator: following ended")
+            run.ended_by = "disarmed by the operator"
+            return True
+        if not link.autopilot_alive:
+            self.hold("the autopilot is silent", t)
+            reason = "silent"
+        elif est_x is None or age > self.lost_after_s:
+            reason = f"no position for more than {self.lost_after_s:g} s"
+        elif est_sigma > self.max_sigma_m:
+            reason = f"position sigma {est_sigma:.2f} m above {self.max_sigma_m:g} m"
+        elif outside_inner_box(est_x, self.domain_m, self.margin_m):
+            reason = "the vehicle is outside the domain box less its margin"
+        elif got is None:
+            self.hold("no state from the autopilot", t)
+            reason = "silent"
+        if reason is None:
+            if self.hold_reason is not None:
+                self.log("autopilot back: going on")
+            self.hold_reason = None
+            x = got[0]
+            xm = x.copy()
+            xm[:3] = est_x
+            if truth is not None or not self.has_truth:    # a sample is scored against one thing only
+                run.t_s.append(t), run.seen_m.append(est_x.copy())
+                run.true_m.append((truth if truth is not None else x[:3]).copy())
+            return bool(self.step(t, xm, x))
+        if reason != "silent":
+            # a position failsafe: no more following; a brake, then a hold the autopilot
+            # keeps without a position
+            self.log(f"failsafe: {reason}: following ended, braking")
+            link.hold()
+            run.holds.append((t, reason))
+            run.ended_by = reason
+            self.failsafe_at = t
+        return False
 
 
 def follow_over_mavlink(path: WaypointPath, model, link, controller: str = "rhsc",

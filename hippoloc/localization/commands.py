@@ -245,26 +245,39 @@ def _localize(args) -> int:
     return 0
 
 
-def _start_recorders(args, tank, iq, audio, plane: float, sinks) -> list:
+def record_directory(record: Path | None) -> Path | None:
+    """``--record DIR`` as it will be written: ``{start}`` replaced by the UTC start time (a
+    service restarted after a failure records into a new directory each time); refused where a
+    recording already is."""
+    import time
+
+    if record is not None and "{start}" in str(record):
+        record = Path(str(record).replace("{start}", time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())))
+    if record is not None and any((record / name).exists() for name in ("dataset.toml", "em.sigmf-data", "audio.wav")):
+        raise HippolocError("a recording is already there; choose another --record directory", record)
+    return record
+
+
+def start_recorders(record: Path | None, tank_path, tank, iq, audio, plane: float, on_fail=None) -> list:
     """``--record DIR``: the inputs recorded as they come (SigMF I/Q, WAV audio) into a
     directory that is a dataset from the start; the recorders, to close at the end. A directory
-    that cannot be written ends the run before it starts (the sinks closed, one line)."""
+    that cannot be written ends the run before it starts (``on_fail()``, then one line)."""
     from ..recording.manifest import write_live_manifest
 
     recorders = []
-    if args.record is not None:
+    if record is not None:
         from ..recording.sigmf import SigmfRecorder
         from ..recording.wav import WavRecorder
 
         try:
-            args.record.mkdir(parents=True, exist_ok=True)
+            record.mkdir(parents=True, exist_ok=True)
             if iq is not None:
-                iq.recorder = SigmfRecorder(args.record / "em", tank.em.receiver.sample_rate_hz)
+                iq.recorder = SigmfRecorder(record / "em", tank.em.receiver.sample_rate_hz)
                 recorders.append(iq.recorder)
             if audio is not None:
-                audio.recorder = WavRecorder(args.record / "audio.wav", int(audio.sample_rate_hz))
+                audio.recorder = WavRecorder(record / "audio.wav", int(audio.sample_rate_hz))
                 recorders.append(audio.recorder)
-            write_live_manifest(args.record, args.tank, tank, iq is not None, audio and audio.sample_rate_hz, plane)
+            write_live_manifest(record, tank_path, tank, iq is not None, audio and audio.sample_rate_hz, plane)
             if iq is not None and audio is not None:
                 def with_audio_start(_t0: float) -> None:
                     # replay puts I/Q time 0 at its first sample; the audio started elsewhere on
@@ -272,13 +285,14 @@ def _start_recorders(args, tank, iq, audio, plane: float, sinks) -> list:
                     # as both are known, so that a crash leaves it in the manifest.
                     t_iq, t_audio = iq.first_t0_s, audio.source.t0_s
                     if t_iq is not None and t_audio is not None:
-                        write_live_manifest(args.record, args.tank, tank, True, audio.sample_rate_hz, plane,
+                        write_live_manifest(record, tank_path, tank, True, audio.sample_rate_hz, plane,
                                             audio_start_s=t_audio - t_iq)
 
                 iq.on_first_block = audio.on_first_block = with_audio_start
         except OSError as exc:
-            sinks.close(complete=False)
-            raise HippolocError(f"cannot record there: {exc.strerror or exc}", args.record) from None
+            if on_fail is not None:
+                on_fail()
+            raise HippolocError(f"cannot record there: {exc.strerror or exc}", record) from None
     return recorders
 
 
@@ -309,13 +323,7 @@ def _localize_live(args) -> int:
         from ..calibration.file import load_calibration
 
         load_calibration(args.calibration)          # checked before any device is opened
-    if args.record is not None and "{start}" in str(args.record):
-        # a service restarted after a failure records into a new directory each time
-        args.record = Path(str(args.record).replace(
-            "{start}", time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())))
-    if args.record is not None and any((args.record / name).exists()
-                                       for name in ("dataset.toml", "em.sigmf-data", "audio.wav")):
-        raise HippolocError("a recording is already there; choose another --record directory", args.record)
+    args.record = record_directory(args.record)
     key = signing_key(args)
     log = lambda m: print(m, file=sys.stderr)  # noqa: E731
     origin = time.monotonic()          # t = 0 of every source's time stamps
@@ -334,7 +342,8 @@ def _localize_live(args) -> int:
                             wait_autopilot_s=args.wait, geodetic=geodetic(args, tank),
                             ekf_origin=ekf_origin_of(tank), **failsafe_options(args))
     view = sinks.view
-    recorders = _start_recorders(args, tank, iq, audio, plane, sinks)
+    recorders = start_recorders(args.record, args.tank, tank, iq, audio, plane,
+                                lambda: sinks.close(complete=False))
     complete = False
     try:
         with sigterm_as_interrupt():

@@ -65,11 +65,12 @@ def add_autopilot_parser(sub, fmt) -> None:
 
 
 def add_install_service_parser(sub, fmt) -> None:
-    sv = sub.add_parser("install-service", help="a systemd unit running `localize --live` at boot",
+    sv = sub.add_parser("install-service", help="a systemd unit running `localize --live` (or `follow --live`) at boot",
                         description="Write a systemd unit that runs `hippoloc localize --live` at "
                                     "boot with these options, restarts it on failure and keeps "
-                                    "every recording (docs/raspberry-pi.md). Options after -- go "
-                                    "to localize as they are.",
+                                    "every recording (docs/raspberry-pi.md); with --follow, `follow PATH --live "
+                                    "--wait-armed` instead. Options after -- go "
+                                    "to the command as they are.",
                         epilog=("example:\n  sudo .venv/bin/hippoloc install-service --tank /etc/hippoloc/tank.toml "
                                 "--user pi --record-root /var/lib/hippoloc/recordings "
                                 "--mavlink udpout:192.168.2.2:14550 --signing-key /etc/hippoloc/key -- --em"),
@@ -80,7 +81,10 @@ def add_install_service_parser(sub, fmt) -> None:
     sv.add_argument("--mavlink", metavar="URL")
     sv.add_argument("--signing-key", type=Path)
     sv.add_argument("--out", type=Path, help="estimates CSV")
-    sv.add_argument("--name", default="hippoloc-localize", help="unit name (default hippoloc-localize)")
+    sv.add_argument("--follow", type=Path, metavar="PATH",
+                    help="install the loop on the vehicle instead: `follow PATH --live --wait-armed` (it "
+                         "follows once the operator arms the vehicle; needs --mavlink)")
+    sv.add_argument("--name", help="unit name (default hippoloc-localize, with --follow hippoloc-follow)")
     sv.add_argument("--unit-dir", type=Path, default=Path("/etc/systemd/system"))
     sv.add_argument("--dry-run", action="store_true", help="print the unit, write nothing")
     sv.add_argument("localize_options", nargs=argparse.REMAINDER,
@@ -169,8 +173,9 @@ def _install_service(args) -> int:
     extra = list(args.localize_options)
     if extra[:1] == ["--"]:
         extra = extra[1:]
+    name = args.name or ("hippoloc-follow" if args.follow else "hippoloc-localize")
     opts = ServiceOptions(args.tank, args.user, args.record_root, args.mavlink, args.signing_key,
-                          args.out, extra, args.name)
+                          args.out, extra, name, follow=args.follow)
     install(opts, args.unit_dir, args.dry_run)
     return 0
 

@@ -4,6 +4,14 @@ with the operator's options, restarts it on failure and keeps every recording (a
 atomically into the unit directory and the commands to enable it are printed
 (docs/raspberry-pi.md).
 
+``--follow PATH`` installs the loop on the vehicle instead: ``hippoloc follow PATH --live
+--wait-armed --mavlink URL`` (the live inputs, the Localizer, the controller and the failsafes
+in one process on one link). A unit that starts at boot must not command a vehicle nobody is
+watching, so the command always carries ``--wait-armed``: it localizes and sends positions
+from boot, and follows only once the operator has armed the vehicle (from the ground
+station); a disarm ends it. A path completed exits 0 and is not restarted; a failure (the
+autopilot not up yet) restarts and waits for the operator again.
+
 Why these settings: ``Restart=on-failure`` with ``RestartSec=5`` (a dongle replugged or an
 autopilot rebooting is back within seconds; systemd's start limit stops a loop that fails at
 once); SIGTERM is localize's clean stop (recordings finalised, the vehicle left neutral), and
@@ -37,6 +45,7 @@ class ServiceOptions:
     extra: list = field(default_factory=list)   # further `localize` options, as given
     name: str = "hippoloc-localize"
     python: str = sys.executable           # the environment hippoloc is installed in
+    follow: Path | None = None             # install the loop on the vehicle: follow this path
 
 
 def _absolute(path: Path | None, flag: str) -> Path | None:
@@ -49,8 +58,11 @@ def _absolute(path: Path | None, flag: str) -> Path | None:
 
 
 def localize_command(o: ServiceOptions) -> list[str]:
-    """The command the unit runs (checked by localize's own parser before it is written)."""
-    cmd = [o.python, "-m", "hippoloc", "localize", "--live", "--tank", str(o.tank)]
+    """The command the unit runs (checked by the command's own parser before it is written)."""
+    if o.follow is not None:
+        cmd = [o.python, "-m", "hippoloc", "follow", str(o.follow), "--live", "--wait-armed", "--tank", str(o.tank)]
+    else:
+        cmd = [o.python, "-m", "hippoloc", "localize", "--live", "--tank", str(o.tank)]
     if o.record_root is not None:
         cmd += ["--record", str(o.record_root / "{start}")]
     if o.mavlink:
@@ -75,7 +87,17 @@ def build_unit(o: ServiceOptions) -> str:
     o.record_root = _absolute(o.record_root, "--record-root")
     o.signing_key = _absolute(o.signing_key, "--signing-key")
     o.out = _absolute(o.out, "--out")
+    o.follow = _absolute(o.follow, "--follow")
     load_tank_config(o.tank)                      # one line now, not at boot
+    if o.follow is not None:
+        from ..control.paths import load_path
+
+        load_path(o.follow)
+        if not o.mavlink:
+            raise HippolocError("--follow commands the vehicle: give --mavlink URL (the autopilot's link)")
+        if o.out is not None:
+            raise HippolocError("--follow: --out is localize's estimates CSV; follow writes its summary "
+                                "(-- --summary-json FILE) and records with --record-root")
     if o.signing_key is not None:
         from ..drivers.mavlink_link import load_signing_key
 
@@ -85,19 +107,23 @@ def build_unit(o: ServiceOptions) -> str:
     import io
 
     said = io.StringIO()
+    if o.follow is not None:
+        from ..control.commands import follow_parser as command_parser
+    else:
+        command_parser = localize_parser
     try:
         with contextlib.redirect_stderr(said):
-            localize_parser().parse_args(cmd[3:])   # localize's options, as it will read them
+            command_parser().parse_args(cmd[3:])   # the command's options, as it will read them
     except SystemExit:
         why = said.getvalue().strip().removeprefix("hippoloc: error: ")
-        raise HippolocError(f"the localize options do not parse ({why})") from None
+        raise HippolocError(f"the {cmd[3]} options do not parse ({why})") from None
     if not o.name.replace("-", "").replace("_", "").isalnum():
         raise HippolocError(f"--name {o.name!r}: letters, digits, - and _ only")
     workdir = o.record_root or Path(pwd.getpwnam(o.user).pw_dir if _user_exists(o.user) else "/")
     exec_start = " ".join(_systemd_quote(a) for a in cmd)
     return f"""# Written by `hippoloc install-service` (docs/raspberry-pi.md). Regenerate rather than edit.
 [Unit]
-Description=hippoloc live localization ({o.tank.name})
+Description={f"hippoloc follow {o.follow.name} on arming" if o.follow else "hippoloc live localization"} ({o.tank.name})
 Wants=network-online.target
 After=network-online.target
 
