@@ -482,3 +482,23 @@ def test_wait_armed_arms_nothing_follows_once_the_operator_arms_and_ends_on_a_di
         stopping.set()
         link.close(), operator.close()
         sim.stop()
+
+
+def test_ardusubs_velocity_is_slowed_while_its_heading_lags_the_one_sent():
+    """A HippoCampus pushes only along its nose and ArduSub slews its heading at 60 deg/s: the
+    setpoint's horizontal speed is cut by the cosine of the heading still to turn, never below
+    TURN_SPEED_MIN, and not at all once the heading is there (or for the vertical part)."""
+    from hippoloc.control.mavlink_loop import TURN_SPEED_MIN, turning_speed
+    from hippoloc.vehicle.attitude import quat_from_euler
+    from hippoloc.vehicle.dynamics import rest_state
+
+    x = rest_state(np.array([1.0, 1.0, 0.5]))
+    v = np.array([0.3, 0.0, 0.05])
+    for heading_deg, factor in [(0, 1.0), (30, np.cos(np.radians(30))), (60, 0.5),
+                                (70, max(np.cos(np.radians(70)), TURN_SPEED_MIN)), (90, TURN_SPEED_MIN),
+                                (180, TURN_SPEED_MIN), (-60, 0.5)]:
+        x[3:7] = quat_from_euler(0.0, 0.0, np.radians(heading_deg))
+        out = turning_speed(v, 0.0, x)
+        assert np.allclose(out[:2], v[:2] * factor) and out[2] == v[2], (heading_deg, out)
+    x[3:7] = quat_from_euler(0.0, 0.0, np.radians(179))
+    assert np.allclose(turning_speed(v, np.radians(-179), x)[:2], v[:2] * np.cos(np.radians(2)))   # across +-pi

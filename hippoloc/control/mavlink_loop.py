@@ -475,7 +475,8 @@ def follow_over_mavlink(path: WaypointPath, model, link, controller: str = "rhsc
         else:
             # the heading of the plan (RHSC: its predicted attitude there; ALOS: its desired
             # course): a HippoCampus points where it is going to push
-            link.send_velocity(v_cmd, float(euler_zyx(q_cmd / np.linalg.norm(q_cmd))[2]))
+            yaw_cmd = float(euler_zyx(q_cmd / np.linalg.norm(q_cmd))[2])
+            link.send_velocity(turning_speed(v_cmd, yaw_cmd, x), yaw_cmd)
         return False
 
     def warm():
@@ -506,6 +507,26 @@ def follow_over_mavlink(path: WaypointPath, model, link, controller: str = "rhsc
                        "controller": controller, "autopilot": link.autopilot, "localization": localization,
                        "errors_against": run.against, "ended_by": run.ended_by or "done"}
     return run
+
+
+# ArduSub turns its heading at 60 deg/s (AUTO_YAW_SLEW_RATE) and a HippoCampus pushes only
+# along its nose: at a 90-degree corner it goes on along the old leg for the 1.5 s the turn
+# takes. The velocity setpoint is slowed by the cosine of the heading still to turn, down to
+# this fraction. vehicle-sim's ArduSub, tank-loop, RHSC, live localization, seeds 1-3
+# (cross-track RMS): unslowed EM out of the box on all three, acoustic 0.106-0.122 m; floor 0.5
+# EM 0.045 / 0.098 / 0.096, acoustic 0.075 / 0.076 m; floor 0.3 EM 0.085 / 0.054 / 0.054,
+# acoustic 0.050 / 0.083 / 0.058 m.
+TURN_SPEED_MIN = 0.3
+
+
+def turning_speed(v_cmd, yaw_cmd: float, x) -> np.ndarray:
+    """ArduSub's velocity setpoint with its horizontal part slowed while the vehicle's heading
+    (its state ``x``) lags the heading ``yaw_cmd`` sent with it: times cos(the lag), at least
+    TURN_SPEED_MIN. The vertical part is left as it is (the depth changes of a path are slow)."""
+    err = (yaw_cmd - float(euler_zyx(x[3:7])[2]) + np.pi) % (2 * np.pi) - np.pi
+    v = np.array(v_cmd, float)
+    v[:2] *= max(np.cos(err), TURN_SPEED_MIN)
+    return v
 
 
 def heading_of(v_cmd, x) -> float:
