@@ -183,6 +183,8 @@ def _check_iq_against_tank(iq: IQEntry, tank, manifest: Path) -> None:
 
 
 def load_dataset(directory: str | Path) -> Dataset:
+    """The dataset in ``directory``, its manifest read section by section (one reader each),
+    every field checked: a problem is one line naming the file and the field."""
     root = Path(directory)
     if not root.is_dir():
         raise HippolocError("dataset directory not found", root)
@@ -193,27 +195,7 @@ def load_dataset(directory: str | Path) -> Dataset:
     top.get("description", "str", "")
     tank = load_tank_config(top.existing_path("tank"))
     calibration_path = top.existing_path("calibration") if top.has("calibration") else None
-
-    iq = None
-    t = top.table("iq", required=False)
-    if t is not None:
-        path = t.existing_path("path")
-        fmt = t.get("format", "str", "cu8" if path.name.endswith(".cu8") else "sigmf")
-        gain = t.get("gain_db", "float", None)
-        if gain is not None and tuner_gain_problem(gain):
-            raise t.error("gain_db", tuner_gain_problem(gain))
-        if fmt == "cu8":
-            iq = IQEntry(path, "cu8", t.get("sample_rate_hz", "float"),
-                         t.get("center_frequency_hz", "float"), t.get("start_s", "float", 0.0), gain)
-        elif fmt == "sigmf":
-            iq = IQEntry(path, "sigmf", gain_db=gain)
-        else:
-            raise t.error("format", f"{fmt!r} is not a known I/Q format (expected 'sigmf' or 'cu8')")
-        t.finish()
-        if tank.em is None:
-            raise HippolocError("the dataset has I/Q but its tank config has no [em] section", manifest)
-        _check_iq_against_tank(iq, tank, manifest)
-
+    iq = _iq_section(top, tank, manifest)
     rss_path = None
     r = top.table("rss", required=False)
     if r is not None:
@@ -221,35 +203,7 @@ def load_dataset(directory: str | Path) -> Dataset:
         r.finish()
         if tank.em is None:
             raise HippolocError("the dataset has RSS readings but its tank config has no [em] section", manifest)
-
-    audio = None
-    a = top.table("audio", required=False)
-    if a is not None:
-        if tank.acoustic is None:
-            raise HippolocError("the dataset has audio but its tank config has no [acoustic] section", manifest)
-        path = a.existing_path("path")
-        fs = a.get("sample_rate_hz", "float")
-        if fs <= 0:
-            raise a.error("sample_rate_hz", f"{fs:g} Hz, must be > 0")
-        if fs < 4000:
-            raise a.error("sample_rate_hz", f"{fs:g} Hz is no audio rate"
-                          + (f" ({fs:g} looks like kHz: {fs * 1e3:.0f} Hz?)" if fs >= 8 else ""))
-        if fs > 1e6:
-            raise a.error("sample_rate_hz", f"{fs:g} Hz is above any sound card's rate")
-        medium = a.get("medium", "str", "water")
-        if medium not in ("water", "air"):
-            raise a.error("medium", f"expected 'water' or 'air', got {medium!r}")
-        first = a.get("first_beacon", "str", None)
-        if first is not None and first not in tank.acoustic.schedule.order:
-            raise a.error("first_beacon", f"{first!r} is not in the schedule {list(tank.acoustic.schedule.order)}")
-        start = a.get("schedule_start_s", "float", None)
-        if start is not None and not abs(start) <= 1e6:
-            # (1e300 made the slot loop spin for ever: adding a slot no longer changed the time)
-            raise a.error("schedule_start_s", f"{start} s: must be within 1e6 s of the recording's "
-                          "start (slot 0's start on the recording's clock)")
-        audio = AudioEntry(path, fs, medium, a.get("start_s", "float", 0.0), start, first)
-        a.finish()
-
+    audio = _audio_section(top, tank, manifest)
     truth_path = None
     g = top.table("ground_truth", required=False)
     if g is not None:
@@ -261,16 +215,7 @@ def load_dataset(directory: str | Path) -> Dataset:
         depth_path = d.existing_path("path")
         depth_sigma = d.number("sigma_m", 0.0, 10.0, 0.01, "m", lo_open=True)
         d.finish()
-    dims, plane = 3, None
-    e = top.table("estimation", required=False)
-    if e is not None:
-        dims = e.get("dimensions", "int", 3)
-        if dims not in (2, 3):
-            raise e.error("dimensions", "expected 2 or 3")
-        plane = e.get("plane_depth_m", "float", None)
-        if dims == 2 and plane is None:
-            raise e.error("plane_depth_m", "required when dimensions = 2")
-        e.finish()
+    dims, plane = _estimation_section(top)
     prov = top.table("provenance", required=False)
     provenance = dict(prov.data) if prov is not None else {}
     true_model = None
@@ -281,3 +226,71 @@ def load_dataset(directory: str | Path) -> Dataset:
         raise HippolocError("the manifest names no recording ([iq], [rss] or [audio])", manifest)
     return Dataset(root, manifest, name, tank, iq, rss_path, audio, truth_path, depth_path, depth_sigma, dims,
                    plane, calibration_path, true_model, provenance)
+
+
+def _iq_section(top, tank, manifest) -> IQEntry | None:
+    t = top.table("iq", required=False)
+    if t is None:
+        return None
+    path = t.existing_path("path")
+    fmt = t.get("format", "str", "cu8" if path.name.endswith(".cu8") else "sigmf")
+    gain = t.get("gain_db", "float", None)
+    if gain is not None and tuner_gain_problem(gain):
+        raise t.error("gain_db", tuner_gain_problem(gain))
+    if fmt == "cu8":
+        iq = IQEntry(path, "cu8", t.get("sample_rate_hz", "float"),
+                     t.get("center_frequency_hz", "float"), t.get("start_s", "float", 0.0), gain)
+    elif fmt == "sigmf":
+        iq = IQEntry(path, "sigmf", gain_db=gain)
+    else:
+        raise t.error("format", f"{fmt!r} is not a known I/Q format (expected 'sigmf' or 'cu8')")
+    t.finish()
+    if tank.em is None:
+        raise HippolocError("the dataset has I/Q but its tank config has no [em] section", manifest)
+    _check_iq_against_tank(iq, tank, manifest)
+    return iq
+
+
+def _audio_section(top, tank, manifest) -> AudioEntry | None:
+    a = top.table("audio", required=False)
+    if a is None:
+        return None
+    if tank.acoustic is None:
+        raise HippolocError("the dataset has audio but its tank config has no [acoustic] section", manifest)
+    path = a.existing_path("path")
+    fs = a.get("sample_rate_hz", "float")
+    if fs <= 0:
+        raise a.error("sample_rate_hz", f"{fs:g} Hz, must be > 0")
+    if fs < 4000:
+        raise a.error("sample_rate_hz", f"{fs:g} Hz is no audio rate"
+                      + (f" ({fs:g} looks like kHz: {fs * 1e3:.0f} Hz?)" if fs >= 8 else ""))
+    if fs > 1e6:
+        raise a.error("sample_rate_hz", f"{fs:g} Hz is above any sound card's rate")
+    medium = a.get("medium", "str", "water")
+    if medium not in ("water", "air"):
+        raise a.error("medium", f"expected 'water' or 'air', got {medium!r}")
+    first = a.get("first_beacon", "str", None)
+    if first is not None and first not in tank.acoustic.schedule.order:
+        raise a.error("first_beacon", f"{first!r} is not in the schedule {list(tank.acoustic.schedule.order)}")
+    start = a.get("schedule_start_s", "float", None)
+    if start is not None and not abs(start) <= 1e6:
+        # (1e300 made the slot loop spin for ever: adding a slot no longer changed the time)
+        raise a.error("schedule_start_s", f"{start} s: must be within 1e6 s of the recording's "
+                      "start (slot 0's start on the recording's clock)")
+    audio = AudioEntry(path, fs, medium, a.get("start_s", "float", 0.0), start, first)
+    a.finish()
+    return audio
+
+
+def _estimation_section(top) -> tuple[int, float | None]:
+    dims, plane = 3, None
+    e = top.table("estimation", required=False)
+    if e is not None:
+        dims = e.get("dimensions", "int", 3)
+        if dims not in (2, 3):
+            raise e.error("dimensions", "expected 2 or 3")
+        plane = e.get("plane_depth_m", "float", None)
+        if dims == 2 and plane is None:
+            raise e.error("plane_depth_m", "required when dimensions = 2")
+        e.finish()
+    return dims, plane

@@ -117,7 +117,7 @@ def test_follow_over_mavlink_refuses_bad_combinations_before_opening_the_link(ca
         assert len(err.splitlines()) == 1 and message in err, err
 
 
-@pytest.mark.parametrize("autopilot", ["px4"])   # ArduSub's velocity path: the follow test above
+@pytest.mark.parametrize("autopilot", ["px4", "ardusub"])
 def test_track_the_circle_over_mavlink_on_hippolocs_acoustic_localization(autopilot):
     from hippoloc.control.mavlink_loop import track_over_mavlink
     from hippoloc.control.trajectories import Circle
@@ -133,11 +133,39 @@ def test_track_the_circle_over_mavlink_on_hippolocs_acoustic_localization(autopi
     finally:
         link.close()
         sim.stop()
-    assert run.summary["position_rms_m"] <= 0.1 and run.summary["holds"] == 0, run.summary
+    # ArduSub: a velocity loop from rest behind a reference leaving at 0.63 m/s, scored over
+    # 0.75 revolutions: its along-track lag counts (measured 0.101 m; cross-track 0.058 m)
+    assert run.summary["position_rms_m"] <= (0.1 if autopilot == "px4" else 0.15), run.summary
+    assert run.summary["holds"] == 0 and run.summary["cross_track_rms_m"] <= 0.1, run.summary
+    assert run.summary["cross_track_rms_m"] <= run.summary["position_rms_m"]
     if autopilot == "px4":
         assert len(sim.attitude_targets) > 40                     # 6 s at 10 Hz
+        assert run.summary["aligned_after_s"] == 0.0
     else:
-        assert sum(1 for t in sim.targets if t[1] == 0b0000_1111_1100_0111) > 40   # velocities
+        assert sum(1 for t in sim.targets if t[1] == 0b0000_1011_1100_0111) > 40   # velocities with a heading
+        # it turned to the circle's first course (+y, from heading 0 at 60 deg/s) first
+        assert 1.0 < run.summary["aligned_after_s"] < 3.0, run.summary
+
+
+def test_track_live_on_the_command_line_with_a_synthesized_dongle(tmp_path, capsys):
+    """`hippoloc track circle --mavlink URL --live --synthesize`: the tracker on hippoloc's live
+    EM localization in the same process, its summary against the simulator's truth."""
+    import json
+
+    from hippoloc.cli import main
+    from hippoloc.control.trajectories import Circle
+
+    port = _port()
+    sim = VehicleSim(f"udpin:127.0.0.1:{port}", "px4", start_position_m=tuple(Circle().position(0.0))).start()
+    try:
+        rc = main(["track", "circle", "--revolutions", "0.5", "--mavlink", f"udpout:127.0.0.1:{port}", "--live",
+                   "--synthesize", "--em", "--seed", "2", "--summary-json", str(tmp_path / "s.json")])
+    finally:
+        sim.stop()
+    assert rc == 0, capsys.readouterr().err
+    s = json.loads((tmp_path / "s.json").read_text())
+    assert s["localization"] == "live" and s["ended_by"] == "done" and s["errors_against"].startswith("the simulator"), s
+    assert s["position_rms_m"] < 0.15, s
 
 
 def test_a_fleet_explores_over_mavlink_and_goes_on_when_one_vehicle_dies():

@@ -541,11 +541,36 @@ def heading_of(v_cmd, x) -> float:
 
 
 TRACK_START_S = 2.0      # the track summary counts from here: the vehicle starts at rest
+# ArduSub turns to the reference's first course before the reference starts: a HippoCampus
+# pushes only along its nose, and turning at 60 deg/s while the circle's reference left at
+# 0.63 m/s put it 1.2 m behind (vehicle-sim, live acoustic: 0.54 m position RMS, caught up
+# only after 9 s). Aligned within ALIGN_TOLERANCE_RAD, or the reference starts anyway after
+# ALIGN_MAX_S.
+ALIGN_TOLERANCE_RAD = np.radians(10.0)
+ALIGN_MAX_S = 5.0
+
+
+def align_heading(link, traj, x, t: float) -> bool:
+    """One tick of turning on the spot to the reference's first course (ArduSub: zero
+    velocity, the heading). True once aligned (or ALIGN_MAX_S passed)."""
+    r, _ = traj.derivatives(min(0.5, traj.duration_s))
+    r0 = traj.position(0.0)
+    d = r[0] - r0                          # where the reference goes first
+    course = float(np.arctan2(d[1], d[0])) if np.hypot(d[0], d[1]) > 1e-6 else float(euler_zyx(x[3:7])[2])
+    err = (course - float(euler_zyx(x[3:7])[2]) + np.pi) % (2 * np.pi) - np.pi
+    if abs(err) < ALIGN_TOLERANCE_RAD or t > ALIGN_MAX_S:
+        return True
+    link.send_velocity(np.zeros(3), course)
+    return False
 # ArduSub's velocity setpoint: r_dot_des(t + LEAD_S) - K_POSITION (p - r_des(t)). Its velocity
 # loop lags a turning velocity; measured on the circle against vehicle-sim (position RMS):
 # K 1, no lead 0.23 m; K 2 0.13 m; K 1, lead 0.4 s 0.07 m; K 2, lead 0.4 s 0.044 m.
 K_POSITION = 3.0         # 1/s
 LEAD_S = 0.4
+# ... and the correction at most this: a vehicle behind its reference (ArduSub turning from its
+# start heading at 60 deg/s while the circle's reference leaves at 0.63 m/s) was sent K times
+# its lag, 3.5 m/s in 2 s, reached 1.2 m/s and left the tank (vehicle-sim, live EM and acoustic)
+CORRECTION_MAX_M_S = 0.3
 
 
 def track_over_mavlink(traj, model, link, domain_m, localization: str = "autopilot", tank=None,
@@ -553,14 +578,22 @@ def track_over_mavlink(traj, model, link, domain_m, localization: str = "autopil
     """Geometric trajectory tracking over the link: PX4 gets the geometric law's attitude
     (body x along the force the trajectory needs, eq. 2.14 with the feedback) and its thrust
     (eq. 2.23) normalised; ArduSub gets the reference velocity plus a position correction. The
-    reference time runs with the loop's clock from the start of the run."""
+    reference time runs with the loop's clock from the start of the run; on ArduSub from when
+    the vehicle has turned to the reference's first course (align_heading)."""
     from .geometric import GeometricController
     from .flatness import attitude_from_force
 
     px4 = link.autopilot == "px4"
     ctrl = GeometricController(model)
     full_thrust = 4 * model.max_thrust_n
-    def step(t, xm, x):
+    clock = {"t0": 0.0 if px4 else None}          # the reference's time 0 on the loop's clock
+
+    def step(t_loop, xm, x):
+        if clock["t0"] is None:
+            if not align_heading(link, traj, xm, t_loop):
+                return False
+            clock["t0"] = t_loop
+        t = t_loop - clock["t0"]
         if t > traj.duration_s:
             return True
         r, phi = traj.derivatives(t)
@@ -581,24 +614,35 @@ def track_over_mavlink(traj, model, link, domain_m, localization: str = "autopil
             link.send_attitude_target(rot_to_quat(R_des), float(np.clip(u1 / full_thrust, 0, 1)))
         else:
             ra, _ = traj.derivatives(t + LEAD_S)
-            v_cmd = ra[1] - K_POSITION * (xm[:3] - r[0])
-            link.send_velocity(v_cmd, float(np.arctan2(c[1], c[0])) if np.hypot(c[0], c[1]) > 1e-6
-                               else heading_of(v_cmd, xm))
+            correction = -K_POSITION * (xm[:3] - r[0])
+            n = np.linalg.norm(correction)
+            if n > CORRECTION_MAX_M_S:
+                correction *= CORRECTION_MAX_M_S / n
+            v_cmd = ra[1] + correction
+            yaw_cmd = float(np.arctan2(c[1], c[0])) if np.hypot(c[0], c[1]) > 1e-6 else heading_of(v_cmd, xm)
+            link.send_velocity(turning_speed(v_cmd, yaw_cmd, xm), yaw_cmd)
         return False
 
-    run = run_outer_loop(link, domain_m, step, localization, tank, seed, traj.duration_s + 1.0,
-                         log=log, stop=stop, **kw)
+    run = run_outer_loop(link, domain_m, step, localization, tank, seed,
+                         traj.duration_s + 1.0 + (0.0 if px4 else ALIGN_MAX_S), log=log, stop=stop, **kw)
     # the errors of the recorded positions (the truth where the autopilot is simulated, run.against),
-    # not of the autopilot's own report, which the step sees
-    t_s = np.array(run.t_s)
+    # not of the autopilot's own report, which the step sees; on the reference's clock
+    if clock["t0"] is None:
+        clock["t0"] = math.inf            # never aligned: nothing to score
+    t_s = np.array(run.t_s) - clock["t0"]
     counted = t_s >= TRACK_START_S
     if counted.any():
         ref = np.array([traj.derivatives(t)[0][0] for t in t_s[counted]])
         d = np.array(run.true_m)[counted] - ref
         err, horiz = np.linalg.norm(d, axis=1), np.hypot(d[:, 0], d[:, 1])
+        # the distance to the reference's curve, wherever along it (the along-track lag left out)
+        curve = np.array([traj.position(t) for t in np.arange(0.0, traj.duration_s, 0.02)])
+        cross = np.array([np.min(np.linalg.norm(curve - p, axis=1)) for p in np.array(run.true_m)[counted]])
         run.summary = {"position_rms_m": float(np.sqrt(np.mean(err ** 2))), "position_max_m": float(err.max()),
                        "horizontal_rms_m": float(np.sqrt(np.mean(horiz ** 2))),
-                       "counted_from_s": TRACK_START_S, "duration_s": float(run.t_s[-1]) if run.t_s else 0.0,
+                       "cross_track_rms_m": float(np.sqrt(np.mean(cross ** 2))),
+                       "counted_from_s": TRACK_START_S, "duration_s": float(t_s[-1]),
+                       "aligned_after_s": float(clock["t0"]),
                        "holds": len(run.holds), "autopilot": link.autopilot, "localization": localization,
                        "errors_against": run.against, "ended_by": run.ended_by or "done"}
     return run

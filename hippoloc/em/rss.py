@@ -239,7 +239,10 @@ def _window_floor(p, peak, to_mean):
 def _tone_tests(p, P, peak, floor, snr_min_ratio):
     """Per beacon: signal power in the channel above the floor, SNR (dB) and a reason code
     (module docstring). Compiled: on 4 x 51 bins numpy's per-call cost was most of a reading's
-    time (0.71 against 0.46 ms, bench/bench_rss.py)."""
+    time (0.71 against 0.46 ms, bench/bench_rss.py). Long (89 lines) on purpose: one compiled
+    loop over the beacons whose tests run in order and stop at the first that fails (SNR,
+    narrow, one tone, stable), each commented where it stands; split, the steps would pass
+    each beacon's sums from kernel to kernel for nothing."""
     n_seg, n, width = P.shape
     signal = np.empty(n)
     snr = np.empty(n)

@@ -164,6 +164,12 @@ def open_sigmf(path: str | Path) -> IQRecording:
     if not caps:
         raise HippolocError("no captures", meta_path)
     header = int(caps[0].get("core:header_bytes", 0)) if glob.get("core:dataset") else 0
+    total = _total_samples(glob, Path(data_path), header)
+    return IQRecording(Path(data_path), float(fs), _captures(caps, fs, total, meta_path, Path(data_path)), header)
+
+
+def _total_samples(glob: dict, data_path: Path, header: int) -> int:
+    """The samples the data file holds: up to the last flush for a recording of hippoloc's."""
     flushed = glob.get("hippoloc:flushed_samples")
     if isinstance(flushed, int) and flushed >= 0:
         # a recording by hippoloc.recording: valid up to its last flush, whatever follows
@@ -175,7 +181,13 @@ def open_sigmf(path: str | Path) -> IQRecording:
             raise HippolocError("empty recording: no samples", data_path)
         total = flushed
     else:
-        total = _sample_count(Path(data_path), header)
+        total = _sample_count(data_path, header)
+    return total
+
+
+def _captures(caps: list, fs: float, total: int, meta_path: Path, data_path: Path) -> tuple:
+    """The captures, each with its start time: from ``core:datetime`` when every capture has
+    one (gaps kept), else from the sample counts."""
     starts = [c.get("core:sample_start", 0) for c in caps]
     if starts != sorted(starts) or len(set(starts)) != len(starts):
         raise HippolocError("captures are not in increasing core:sample_start order", meta_path)
@@ -211,4 +223,4 @@ def open_sigmf(path: str | Path) -> IQRecording:
         else:
             t0 = start / fs
         captures.append(Capture(start, end - start, t0, float(c["core:frequency"])))
-    return IQRecording(Path(data_path), float(fs), tuple(captures), header)
+    return tuple(captures)
