@@ -62,6 +62,24 @@ def test_install_service_writes_a_unit_systemd_accepts_and_whose_command_runs(tm
     (["--user", "root", "--name", "bad name"], "letters, digits"),
     (["--user", "root", "--", "--no-such-localize-option"], "do not parse"),
     (["--user", "root", "--signing-key", "/nonexistent/key"], "signing key file not found"),
+    # issue 21: what parsed but failed at every start, restarting every 5 s
+    (["--user", "root", "--", "--max-sigma", "nan"], "would fail at every start: --max-sigma"),
+    (["--user", "root", "--", "--web", "0.0.0.0:8080"], "would fail at every start: --web '0.0.0.0:8080': refusing"),
+    (["--user", "root", "--mavlink", "udpout:192.168.2.2:14550"], "would fail at every start: refusing to command"),
+    (["--user", "root", "--", "--depth", "5"], "would fail at every start: --depth"),
+    (["--user", "root", "--", "--tank", "/etc/other.toml"], "-- --tank: install-service sets it itself"),
+    (["--user", "root", "--", "--record=/tmp/x"], "-- --record: install-service sets it itself"),
+    # a newline would have become a directive of its own (ExecStartPre=...)
+    (["--user", "root", "--record-root", "/tmp/rec\nExecStartPre=/bin/rm -rf /"], "a control character"),
+    (["--user", "root", "--out", "/tmp/e.csv\rx"], "a control character"),
+    (["--user", "root", "--follow", "/nonexistent/path.toml", "--mavlink", "udpout:127.0.0.1:14550"], "path.toml"),
+    (["--user", "root", "--follow", str(REPO / "hippoloc/examples/paths/tank-loop.toml")], "--follow commands the vehicle"),
+    (["--user", "root", "--follow", str(REPO / "hippoloc/examples/paths/tank-loop.toml"),
+      "--mavlink", "udpout:192.168.2.2:14550"], "would fail at every start: refusing to command"),
+    (["--user", "root", "--follow", str(REPO / "hippoloc/examples/paths/tank-loop.toml"),
+      "--mavlink", "udpout:127.0.0.1:14550", "--", "--process-noise", "inf"], "--process-noise"),
+    (["--user", "root", "--follow", str(REPO / "hippoloc/examples/paths/tank-loop.toml"),
+      "--mavlink", "udpout:127.0.0.1:14550", "--", "--wait-armed"], "-- --wait-armed: install-service sets it"),
 ])
 def test_install_service_refuses_in_one_line(tmp_path, example_tank, capsys, args, message):
     assert main(["install-service", "--tank", str(example_tank), "--unit-dir", str(tmp_path), *args]) == 2

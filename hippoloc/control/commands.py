@@ -196,14 +196,46 @@ def live_inputs(args, tank, log, plane_depth_m: float | None = None, start_near=
     return build
 
 
-def _live(args, tank, log, plane_depth_m: float, start_near):
-    """--live's inputs after its checks: the tank's EM beacons by default where it has them,
-    else its acoustic ones; a kind the tank lacks is refused."""
+def _live_kinds(args, tank) -> None:
+    """--live's inputs: the tank's EM beacons by default where it has them, else its acoustic
+    ones; a kind the tank lacks is refused."""
     if not (args.em or args.acoustic):
         args.em, args.acoustic = tank.em is not None, tank.em is None
     for kind in ("em", "acoustic"):
         if getattr(args, kind) and getattr(tank, kind) is None:
             raise HippolocError(f"{args.command} --live --{kind}: the tank config has no [{kind}] section", tank.path)
+
+
+def follow_preflight(args) -> None:
+    """The checks `follow` makes of its options before it opens a link or a device (the
+    options' ranges, the key, the path, commanding unsigned, the tank and its --live inputs,
+    the calibration); install-service runs them on the unit's command at install."""
+    from ..config import load_tank_config
+    from ..drivers.mavlink_link import check_commanding
+    from .paths import load_path
+
+    in_range(args.wait, "--wait", 1e-3, 600, "s")
+    in_range(args.process_noise, "--process-noise", 1e-6, 1e3, "m^2/s^3")
+    check_seed(args)
+    args.signing_key_bytes = signing_key(args) if args.mavlink else None
+    wpath = load_path(args.path)
+    if args.mavlink:
+        check_commanding(args.mavlink, args.signing_key_bytes, args.allow_unsigned)
+    if args.live:
+        tank_file = args.tank or wpath.tank_file
+        if tank_file is None:
+            raise HippolocError("--live needs the tank's beacons: give --tank, or name the tank in the path "
+                                "file's [domain]")
+        _live_kinds(args, load_tank_config(tank_file))
+        if args.calibration is not None:
+            from ..calibration.file import load_calibration
+
+            load_calibration(args.calibration)
+
+
+def _live(args, tank, log, plane_depth_m: float, start_near):
+    """--live's inputs after its checks."""
+    _live_kinds(args, tank)
     from ..localization.commands import record_directory
 
     args.record = record_directory(args.record)
@@ -422,8 +454,5 @@ def _track(args) -> int:
 
 
 def _follow(args) -> int:
-    in_range(args.wait, "--wait", 1e-3, 600, "s")
-    in_range(args.process_noise, "--process-noise", 1e-6, 1e3, "m^2/s^3")
-    check_seed(args)
-    args.signing_key_bytes = signing_key(args) if args.mavlink else None
+    follow_preflight(args)
     return run_follow(args, log=lambda m: print(m, file=sys.stderr) if args.mavlink else print(m))

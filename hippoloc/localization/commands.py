@@ -296,16 +296,14 @@ def start_recorders(record: Path | None, tank_path, tank, iq, audio, plane: floa
     return recorders
 
 
-def _localize_live(args) -> int:
-    """EM from an RTL-SDR and/or TDOAs from a microphone (or fakes playing a dataset's I/Q and
-    audio), through replay's pipeline; estimates to CSV and MAVLink as they come."""
-    import time
-
+def live_preflight(args):
+    """Every check `localize --live` makes of its options before it opens a device, a link or
+    a port (install-service runs it on the unit's command at install: a unit that fails at
+    every start, restarting every 5 s, is refused instead). Returns (tank, use EM, use
+    acoustic, the signing key)."""
     from ..config import load_tank_config
-    from ..localization.live import (default_plane_depth, ekf_origin_of, localize_live, open_view, sigterm_as_interrupt,
-                       sinks_with_view)
-    from ..localization.live_inputs import LiveAudioRecording, LiveIQRecording, mic_source, sdr_source
 
+    in_range(args.wait, "--wait", 1e-3, 600, "s")
     if args.tank is None:
         raise HippolocError("--live needs --tank TANK.toml (the receiver settings and the beacons)")
     tank = load_tank_config(args.tank)
@@ -323,8 +321,34 @@ def _localize_live(args) -> int:
         from ..calibration.file import load_calibration
 
         load_calibration(args.calibration)          # checked before any device is opened
-    args.record = record_directory(args.record)
+    if args.depth is not None:
+        in_range(args.depth, "--depth", 0.0, float(tank.tank.size_m[2]), "m")
+    failsafe_options(args)
     key = signing_key(args)
+    if args.web is not None:
+        from ..ops.webview import parse_web_address
+
+        parse_web_address(args.web, args.web_remote)
+    if args.mavlink:
+        from ..drivers.mavlink_link import check_commanding
+
+        check_commanding(args.mavlink, key, args.allow_unsigned,
+                         " (localize sends a neutral hold when localization is lost)")
+    geodetic(args, tank)
+    return tank, use_em, use_ac, key
+
+
+def _localize_live(args) -> int:
+    """EM from an RTL-SDR and/or TDOAs from a microphone (or fakes playing a dataset's I/Q and
+    audio), through replay's pipeline; estimates to CSV and MAVLink as they come."""
+    import time
+
+    from ..localization.live import (default_plane_depth, ekf_origin_of, localize_live, open_view, sigterm_as_interrupt,
+                       sinks_with_view)
+    from ..localization.live_inputs import LiveAudioRecording, LiveIQRecording, mic_source, sdr_source
+
+    tank, use_em, use_ac, key = live_preflight(args)
+    args.record = record_directory(args.record)
     log = lambda m: print(m, file=sys.stderr)  # noqa: E731
     origin = time.monotonic()          # t = 0 of every source's time stamps
     wall0 = time.time()

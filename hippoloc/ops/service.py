@@ -32,6 +32,11 @@ from pathlib import Path
 from ..errors import HippolocError
 
 UNIT_DIR = Path("/etc/systemd/system")
+# options the unit's command gets from install-service's own; given again after -- they were
+# written twice, and the command took the last
+SET_BY_SERVICE = {"--tank": "--tank", "--record": "--record-root", "--mavlink": "--mavlink",
+                  "--signing-key": "--signing-key", "--out": "--out", "--live": "(always there)",
+                  "--wait-armed": "(always there with --follow)"}
 
 
 @dataclass
@@ -106,24 +111,43 @@ def build_unit(o: ServiceOptions) -> str:
     import contextlib
     import io
 
+    for arg in cmd:
+        if any(ord(ch) < 32 or ord(ch) == 127 for ch in arg):
+            # a newline would end the ExecStart line and start a directive of its own
+            raise HippolocError(f"{arg!r}: a control character (newline, tab, ...) in the unit's "
+                                "command; systemd would read what follows it as a directive of its own")
+    for arg in o.extra:
+        name = arg.split("=", 1)[0]
+        if name in SET_BY_SERVICE:
+            raise HippolocError(f"-- {name}: install-service sets it itself (give it as install-service's "
+                                f"{SET_BY_SERVICE[name]}); a second one would silently replace the first")
     said = io.StringIO()
     if o.follow is not None:
-        from ..control.commands import follow_parser as command_parser
+        from ..control.commands import follow_parser as command_parser, follow_preflight as preflight
     else:
+        from ..localization.commands import live_preflight as preflight
+
         command_parser = localize_parser
     try:
         with contextlib.redirect_stderr(said):
-            command_parser().parse_args(cmd[3:])   # the command's options, as it will read them
+            args = command_parser().parse_args(cmd[3:])   # the command's options, as it will read them
     except SystemExit:
         why = said.getvalue().strip().removeprefix("hippoloc: error: ")
         raise HippolocError(f"the {cmd[3]} options do not parse ({why})") from None
+    try:
+        preflight(args)                 # what the command checks before it opens anything
+    except HippolocError as exc:
+        raise HippolocError(f"the unit's command would fail at every start: {exc}") from None
     if not o.name.replace("-", "").replace("_", "").isalnum():
         raise HippolocError(f"--name {o.name!r}: letters, digits, - and _ only")
     workdir = o.record_root or Path(pwd.getpwnam(o.user).pw_dir if _user_exists(o.user) else "/")
     exec_start = " ".join(_systemd_quote(a) for a in cmd)
+    workdir = str(workdir).replace("%", "%%")
+    title = (f"hippoloc follow {o.follow.name} on arming" if o.follow else "hippoloc live localization"
+             ) + f" ({o.tank.name})"
     return f"""# Written by `hippoloc install-service` (docs/raspberry-pi.md). Regenerate rather than edit.
 [Unit]
-Description={f"hippoloc follow {o.follow.name} on arming" if o.follow else "hippoloc live localization"} ({o.tank.name})
+Description={title.replace("%", "%%")}
 Wants=network-online.target
 After=network-online.target
 
