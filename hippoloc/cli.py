@@ -8,7 +8,7 @@ import argparse
 import sys
 
 from . import __version__
-from .commandline import OneLineParser
+from .commandline import OneLineParser, check_declared_outputs, classify_path_options
 from .errors import HippolocError
 
 # the packages whose commands these are, in the order `hippoloc --help` lists them
@@ -43,6 +43,7 @@ def parser() -> argparse.ArgumentParser:
 
     for add in command_parsers().values():
         add(sub, fmt)
+    classify_path_options(p)          # the output policy, by construction (commandline.py)
     return p
 
 
@@ -54,6 +55,7 @@ def main(argv: list[str] | None = None) -> int:
         # SIGTERM (a service manager, `kill`) takes Ctrl-C's way out: outputs finished or
         # removed, the vehicle left neutral
         with sigterm_as_interrupt():
+            check_declared_outputs(args)
             return args.func(args)
     except HippolocError as exc:
         print(f"hippoloc: error: {exc}", file=sys.stderr)

@@ -287,3 +287,69 @@ def _check(args) -> int:
         parts.append(f"{len(cfg.acoustic.beacons)} acoustic beacons")
     print(f"{args.path}: ok: " + ", ".join(parts))
     return 0
+
+
+# The output policy by construction (issue 21). Every option that names a file or a directory
+# is an output or an input, by its dest; the walk below classifies every command's options when
+# the parser is built, and main() checks each output given against every input given (by path
+# and by inode, through links) and against the other outputs, and refuses a socket, before the
+# command runs. A new command gets it without a line of its own; tests/test_output_policy.py
+# walks the parser and fails on a path option this table does not classify. What a command
+# knows beyond its options (a dataset's own files, a path's tank) it still checks itself
+# (check_outputs).
+OUTPUT_DESTS = frozenset({"out", "plot", "summary_json", "record", "record_root", "unit_dir", "dir", "write"})
+INPUT_DESTS = frozenset({"tank", "true_model", "dataset", "calibration", "sweep", "source", "signing_key",
+                         "fake_sdr", "fake_mic", "field", "mission", "vehicle", "trajectory", "path", "scenario",
+                         "follow"})
+
+
+def path_options(sp) -> tuple[list, list]:
+    """(outputs, inputs) of one command's parser: (dest, the flag to name it by) each."""
+    outputs, inputs = [], []
+    for a in sp._actions:
+        if isinstance(a, argparse._SubParsersAction) or a.dest in ("help", "version") or a.choices or a.nargs == 0:
+            continue                      # a flag, or one of a few words: no file
+        flag = a.option_strings[0] if a.option_strings else a.dest.upper()
+        if a.dest in OUTPUT_DESTS:
+            outputs.append((a.dest, flag))
+        elif a.dest in INPUT_DESTS:
+            inputs.append((a.dest, flag))
+    return outputs, inputs
+
+
+def classify_path_options(parser) -> None:
+    """Stamp every leaf command's parser with its outputs and inputs (``_path_options``)."""
+    for a in parser._actions:
+        if isinstance(a, argparse._SubParsersAction):
+            for child in a.choices.values():
+                if any(isinstance(b, argparse._SubParsersAction) for b in child._actions):
+                    classify_path_options(child)
+                else:
+                    child.set_defaults(_path_options=path_options(child))
+
+
+def check_declared_outputs(args) -> None:
+    """Before a command runs: no output is one of its inputs or another output, none a
+    socket (atomic.check_special_output); one line naming the output's option."""
+    from .atomic import check_special_output
+
+    outputs, inputs = getattr(args, "_path_options", ((), ()))
+    given_inputs = []
+    for dest, flag in inputs:
+        value = getattr(args, dest, None)
+        if isinstance(value, (str, Path)) and str(value) not in ("", "-"):
+            given_inputs.append((Path(value), flag))
+    seen = []
+    for dest, flag in outputs:
+        value = getattr(args, dest, None)
+        if not isinstance(value, (str, Path)) or str(value) in ("", "-") or "{start}" in str(value):
+            continue
+        path = Path(value)
+        check_special_output(path)
+        for given, in_flag in given_inputs:
+            if same_file(path, given):
+                raise HippolocError(f"{flag}: would overwrite {given.name} ({in_flag}), an input of this run", path)
+        for other, other_flag in seen:
+            if same_file(path, other):
+                raise HippolocError(f"{flag}: the same file as {other_flag}, another output", path)
+        seen.append((path, flag))

@@ -167,7 +167,7 @@ def test_outputs_never_destroy_inputs(dataset_copy, tmp_path, capsys):
         (["replay", dataset_copy, "--summary-json", dataset_copy / "dataset.toml"], "the dataset itself"),
         (["replay", dataset_copy, "--out", tmp_path], "is a directory"),
         (["replay", dataset_copy, "--out", tmp_path / "a.csv", "--summary-json", tmp_path / "a.csv"],
-         "the same file as another output"),
+         "another output"),
         (["calibrate", dataset_copy, "--out", dataset_copy / "dataset.toml"], "the dataset itself"),
         (["calibrate", dataset_copy, "--out", tmp_path / "cal.toml", "--plot", tmp_path / "x.xyz"],
          ".png, .pdf or .svg"),

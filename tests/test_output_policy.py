@@ -81,3 +81,109 @@ def test_absurd_numbers_on_the_command_line_are_one_line(argv, said, capsys):
     """Numbers that made a traceback or a wait without end (issue 21): refused before anything runs."""
     assert main(argv) == 2
     _one_line(capsys, said)
+
+
+def _leaves(parser, prefix=()):
+    import argparse
+
+    for a in parser._actions:
+        if isinstance(a, argparse._SubParsersAction):
+            for name, child in a.choices.items():
+                if any(isinstance(b, argparse._SubParsersAction) for b in child._actions):
+                    yield from _leaves(child, prefix + (name,))
+                else:
+                    yield prefix + (name,), child
+
+
+def test_every_path_option_of_every_command_is_classified_by_the_output_policy():
+    """By construction (issue 21): each option naming a file or directory is an output or an
+    input in commandline's table, so main() checks it before the command runs; a new option
+    that names a file (a Path type, or out/plot/write/record/summary in its name) and is in
+    neither fails here until it is classified."""
+    import re
+    from pathlib import Path
+
+    from hippoloc.cli import parser
+    from hippoloc.commandline import INPUT_DESTS, OUTPUT_DESTS
+
+    unclassified = []
+    for name, sp in _leaves(parser()):
+        for a in sp._actions:
+            takes_a_name = a.nargs != 0 and not a.choices       # not a flag, not one of a few words
+            names_a_file = a.type is Path or (takes_a_name and re.search(r"out|plot|write|record|summary|dir", a.dest))
+            if names_a_file and a.dest not in OUTPUT_DESTS | INPUT_DESTS:
+                unclassified.append((" ".join(name), a.dest))
+    assert unclassified == [], unclassified
+
+
+def _argv_aliasing(name, sp, out_dest, victim, alias):
+    """A command line of ``name`` that parses: every required argument the file ``victim`` (or
+    root for --user), the output ``out_dest`` the file ``alias``; where no required argument
+    is an input, the first optional input is given as ``victim``."""
+    from hippoloc.commandline import INPUT_DESTS, OUTPUT_DESTS
+
+    argv, gave_input = list(name), False
+    for a in sp._actions:
+        if a.dest == "help":
+            continue
+        positional = not a.option_strings
+        if a.dest == out_dest:
+            argv += ([str(alias)] if positional else [a.option_strings[0], str(alias)])
+        elif positional and a.nargs not in ("?", "*", "...") and not a.choices:
+            argv.append(str(victim))
+            gave_input |= a.dest in INPUT_DESTS
+        elif a.required and a.option_strings and a.dest in OUTPUT_DESTS:   # another output: a fresh name
+            argv += [a.option_strings[0], str(victim.with_name(f"other-{a.dest}.png"))]
+        elif a.required and a.option_strings:
+            argv += [a.option_strings[0], "root" if a.dest == "user" else str(victim)]
+            gave_input |= a.dest in INPUT_DESTS
+    if not gave_input:
+        first = next(a for a in sp._actions if a.dest in INPUT_DESTS and a.option_strings and not a.choices)
+        argv += [first.option_strings[0], str(victim)]
+    return argv
+
+
+def test_every_output_option_of_every_command_refuses_an_input_of_the_run(tmp_path, capsys):
+    """For every command and every output option it has (walked from the parser, not listed
+    by hand): the output aliased to an input of the same run (the file itself, a symbolic
+    link to it) is one line naming the output's option and exit 2, before anything runs; the
+    input is untouched."""
+    from hippoloc.cli import parser
+    from hippoloc.commandline import path_options
+
+    victim = tmp_path / "input.toml"
+    victim.write_text((REPO / "hippoloc" / "examples" / "tank.toml").read_text())
+    before = victim.read_bytes()
+    link = tmp_path / "link.toml"
+    link.symlink_to(victim)
+    checked = set()
+    for name, sp in _leaves(parser()):
+        outputs, inputs = path_options(sp)
+        if not inputs:
+            continue
+        for dest, flag in outputs:
+            for alias in (victim, link):
+                argv = _argv_aliasing(name, sp, dest, victim, alias)
+                assert main(argv) == 2, argv
+                err = capsys.readouterr().err.strip().splitlines()
+                assert len(err) == 1 and "an input of this run" in err[0] and flag in err[0], (argv, err)
+                checked.add((" ".join(name), flag))
+    assert victim.read_bytes() == before
+    commands = {c for c, _ in checked}
+    assert {"replay", "calibrate", "rss", "spectrum", "follow", "track", "crlb", "simulate em", "simulate acoustic",
+            "explore run", "explore campaign", "install-service", "localize"} <= commands, sorted(checked)
+    assert len(checked) >= 25, sorted(checked)
+
+
+def test_outputs_aliased_to_each_other_or_to_a_socket_are_refused(tmp_path, capsys):
+    import socket
+
+    out = tmp_path / "x.json"
+    assert main(["replay", str(DATASET), "--out", str(out), "--summary-json", str(out), "--no-progress"]) == 2
+    _one_line(capsys, "another output")
+    sock = tmp_path / "s.sock"
+    with socket.socket(socket.AF_UNIX) as s:
+        s.bind(str(sock))
+        assert main(["track", "circle", "--summary-json", str(sock)]) == 2
+        _one_line(capsys, "is a socket")
+    assert not out.exists()
