@@ -40,9 +40,9 @@ class WaypointPath:
             i = int(np.argmax(lengths < 1e-6)) + 1
             raise ConfigValueError(f"waypoint[{i}].position_m",
                                    "repeats the previous waypoint: a segment of zero length has no direction")
-        if not 0.0 < self.speed_m_s <= 2.0:
-            raise ConfigValueError("speed_m_s", f"{self.speed_m_s} m/s: expected 0 < speed <= 2 m/s "
-                                                "(a HippoCampus-class vehicle cruises at 0.5-1 m/s)")
+        from ..plausible import check
+
+        check(self.speed_m_s, "vehicle_speed", "speed_m_s")
 
     @property
     def segments(self) -> int:

@@ -100,8 +100,11 @@ def run_campaign_command(args, log=print) -> int:
     controllers = _controllers(args.controllers)
     if sc.belief == "sparse" and "greedy" in controllers:
         raise HippolocError("--controllers: greedy needs the dense belief ([grid] belief = \"dense\")")
-    if args.runs < 1:
-        raise HippolocError(f"--runs must be >= 1, got {args.runs}")
+    from ..plausible import TABLE
+
+    runs = TABLE["campaign_runs"]
+    if not runs.lo <= args.runs <= runs.hi:
+        raise HippolocError(f"--runs {args.runs}: expected {runs.lo:g}-{runs.hi:g} ({runs.why})")
     bar = Progress(f"campaign {sc.name}", args.progress)
     records = explore_campaign(args.scenario, controllers, args.runs, args.out, scheduler=args.dask,
                                serial=args.serial, workers=args.workers, progress=bar)

@@ -1,0 +1,48 @@
+"""One table of physical plausibility (issue 21): for each kind of number a reader takes, the
+range a legitimate input lies in, and why. A value outside is refused in one line naming the
+field, the value and the reason (``check``), before any work: a typo (1e-9 m/s, 1e6 m^2/s,
+2^70 runs) otherwise turned into a loop that never ends or a figure that means nothing.
+docs/plausibility.md lists the table; readers call ``check`` with their own field name.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Range:
+    lo: float
+    hi: float
+    unit: str
+    why: str
+    lo_open: bool = False          # lo itself excluded
+
+
+TABLE = {
+    # a HippoCampus-class vehicle cruises at 0.3-1 m/s; below 1 cm/s a tank path takes hours
+    # (follow's time limit is twice the path's length over its speed)
+    "vehicle_speed": Range(0.01, 2.0, "m/s", "a micro underwater vehicle moves at 0.01-2 m/s"),
+    # horizontal eddy diffusivity at 1-100 m scales (Okubo's diagram): ~1e-3 to 0.1 m^2/s; the
+    # explicit advection-diffusion step needs D dt / h^2 <= 0.2 on its 0.1 m grid, so 1e6 m^2/s
+    # meant 5e7 substeps a second (a hang); at 10 m^2/s the thesis scenario ran > 120 s, at 1
+    # about a tenth of that
+    "diffusion": Range(0.0, 1.0, "m^2/s", "horizontal diffusivity at a tank's or basin's scale is below 1 m^2/s"),
+    # tidal currents in ports reach 1-3 m/s; a micro AUV cannot work in faster water
+    "flow_speed": Range(0.0, 3.0, "m/s", "currents where a micro AUV works are below 3 m/s"),
+    # a Monte Carlo campaign's seeds per controller (each run is seconds of CPU)
+    "campaign_runs": Range(1, 100_000, "runs", "at most 1e5 seeds per controller (each run takes seconds)"),
+}
+
+
+def check(value: float, kind: str, field: str) -> float:
+    """``value`` if it lies in TABLE[kind]; else a ConfigValueError for ``field`` (a reader
+    turns it into one line naming its file)."""
+    from .tomlcheck import ConfigValueError
+
+    r = TABLE[kind]
+    ok = math.isfinite(value) and (value > r.lo if r.lo_open else value >= r.lo) and value <= r.hi
+    if not ok:
+        raise ConfigValueError(field, f"{value:g} {r.unit} is outside {r.lo:g}-{r.hi:g} {r.unit}: {r.why}")
+    return value

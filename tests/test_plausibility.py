@@ -1,0 +1,84 @@
+"""The plausibility table (hippoloc/plausible.py, issue 21): each range tested on both sides of
+its edges and in one line naming the file and field; the inputs that hung or crashed before."""
+
+import pytest
+
+from hippoloc.cli import main
+from hippoloc.plausible import TABLE, check
+from hippoloc.tomlcheck import ConfigValueError
+
+from conftest import REPO
+
+EXAMPLES = REPO / "hippoloc" / "examples"
+
+
+@pytest.mark.parametrize("kind", sorted(TABLE))
+def test_each_range_holds_at_its_edges(kind):
+    r = TABLE[kind]
+    assert check(r.hi, kind, "f") == r.hi
+    if not r.lo_open:
+        assert check(r.lo, kind, "f") == r.lo
+    for bad in (r.hi * 1.001 + 1e-9, r.lo - abs(r.lo) * 0.001 - 1e-9, float("nan"), float("inf")):
+        with pytest.raises(ConfigValueError, match=f"f: .*outside .*{r.why[:20]}"):
+            check(bad, kind, "f")
+
+
+def _one_line(capsys, *said):
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and all(s in err[0] for s in said), err
+
+
+@pytest.mark.parametrize("speed, ok", [("1e-9", False), ("0.0099", False), ("0.01", True), ("2.0", True),
+                                       ("2.01", False)])
+def test_a_path_speed_outside_a_vehicles_range_is_refused(tmp_path, capsys, speed, ok):
+    """speed_m_s = 1e-9 ran follow for 1e9 s (a hang)."""
+    from hippoloc.control.paths import load_path
+
+    text = (EXAMPLES / "paths" / "tank-loop.toml").read_text().replace("speed_m_s = 0.3", f"speed_m_s = {speed}")
+    path = tmp_path / "p.toml"
+    path.write_text(text.replace('"../tank.toml"', f'"{EXAMPLES / "tank.toml"}"'))
+    if ok:
+        assert load_path(path).speed_m_s == float(speed)
+        return
+    assert main(["follow", str(path)]) == 2
+    _one_line(capsys, "p.toml", "speed_m_s", "outside 0.01-2 m/s")
+
+
+@pytest.mark.parametrize("line, field", [("plumes = []", "truth.plumes: empty"),
+                                         ("diffusion_m2_s = 1e6", "truth.diffusion_m2_s"),
+                                         ("diffusion_m2_s = 1.01", "truth.diffusion_m2_s"),
+                                         ("flow_peak_m_s = 1e6", "truth.flow_peak_m_s"),
+                                         ("flow_peak_m_s = 3.01", "truth.flow_peak_m_s")])
+def test_a_scenario_that_hung_or_crashed_is_one_line(tmp_path, capsys, line, field):
+    """plumes = [] was a traceback (max of an empty array); diffusion 1e6 m^2/s a hang (5e7
+    substeps a second); a 1e6 m/s flow was taken."""
+    key = line.split(" =")[0]
+    lines = (EXAMPLES / "scenarios" / "advection-diffusion.toml").read_text().splitlines()
+    at = next((i for i, ln in enumerate(lines) if ln.startswith(key)), None)
+    if at is None:
+        at = next(i for i, ln in enumerate(lines) if ln.startswith("evolve")) + 1
+        lines.insert(at, line)
+    else:
+        lines[at] = line
+    path = tmp_path / "s.toml"
+    path.write_text("\n".join(lines) + "\n")
+    assert main(["explore", "run", str(path)]) == 2
+    _one_line(capsys, "s.toml", field)
+
+
+def test_a_scenario_at_the_diffusion_edge_loads(tmp_path):
+    from hippoloc.explore.scenario import load_scenario
+
+    text = (EXAMPLES / "scenarios" / "advection-diffusion.toml").read_text()
+    path = tmp_path / "s.toml"
+    path.write_text(text.replace("diffusion_m2_s = 0.01", "diffusion_m2_s = 1.0"))
+    assert load_scenario(path).diffusion_m2_s == 1.0
+
+
+@pytest.mark.parametrize("runs", ["0", "100001", str(2 ** 70)])
+def test_a_campaign_of_absurdly_many_runs_is_refused(tmp_path, capsys, runs):
+    """--runs 2^70 was a hang (the campaign started)."""
+    assert main(["explore", "campaign", str(EXAMPLES / "scenarios" / "thesis-table-4.1.toml"), "--runs", runs,
+                 "--out", str(tmp_path / "c")]) == 2
+    _one_line(capsys, f"--runs {runs}", "1-100000")
+    assert not (tmp_path / "c").exists()
