@@ -110,7 +110,7 @@ def test_bad_path_files_are_one_line(tmp_path, body, message):
 
 def test_path_file_speed_domain_and_tank(tmp_path):
     body = WP.format("1, 1, 1") + WP.format("2, 1, 1")
-    with pytest.raises(HippolocError, match="speed_m_s: 5.0 m/s: expected 0 < speed <= 2"):
+    with pytest.raises(HippolocError, match="speed_m_s: 5 m/s is outside 0.01-2 m/s"):
         load_path(_path_file(tmp_path, body, head='format_version = 1\nspeed_m_s = 5.0\n[domain]\nsize_m = [20.0, 12.0, 10.0]\n'))
     with pytest.raises(HippolocError, match="domain: missing table"):
         load_path(_path_file(tmp_path, body, head="format_version = 1\n"))

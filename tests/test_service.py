@@ -36,7 +36,7 @@ def test_install_service_writes_a_unit_systemd_accepts_and_whose_command_runs(tm
     rec = tmp_path / "recordings"
     assert main(["install-service", "--tank", str(sim_inside / "tank.toml"), "--user", "root",
                  "--record-root", str(rec), "--unit-dir", str(units), "--name", "hippoloc-test",
-                 "--", "--fake-sdr", str(sim_inside), "--duration", "2", "--out", str(tmp_path / "e.csv")]) == 0
+                 "--out", str(tmp_path / "e.csv"), "--", "--fake-sdr", str(sim_inside), "--duration", "2"]) == 0
     unit = units / "hippoloc-test.service"
     assert "systemctl daemon-reload && sudo systemctl enable --now hippoloc-test" in capsys.readouterr().out
     text = unit.read_text()
