@@ -345,7 +345,10 @@ def check_declared_outputs(args) -> None:
         if not isinstance(value, (str, Path)) or str(value) in ("", "-") or "{start}" in str(value):
             continue
         path = Path(value)
-        check_special_output(path)
+        if not check_special_output(path) and path.is_file() and not path.stat().st_mode & 0o222:
+            # a file nobody may write: its owner made it read-only, and the rename of a finished
+            # output would replace it all the same (as root, or in a writable directory)
+            raise HippolocError(f"{flag}: is read-only; remove it or make it writable to replace it", path)
         for given, in_flag in given_inputs:
             if same_file(path, given):
                 raise HippolocError(f"{flag}: would overwrite {given.name} ({in_flag}), an input of this run", path)

@@ -187,3 +187,16 @@ def test_outputs_aliased_to_each_other_or_to_a_socket_are_refused(tmp_path, caps
         assert main(["track", "circle", "--summary-json", str(sock)]) == 2
         _one_line(capsys, "is a socket")
     assert not out.exists()
+
+
+def test_a_read_only_output_is_not_replaced(tmp_path, capsys):
+    """A read-only file in a writable directory was replaced by the rename (issue 21)."""
+    out = tmp_path / "keep.json"
+    out.write_text("{}")
+    out.chmod(0o444)
+    assert main(["track", "circle", "--revolutions", "0.1", "--summary-json", str(out)]) == 2
+    _one_line(capsys, "--summary-json: is read-only")
+    assert out.read_text() == "{}"
+    out.chmod(0o644)                     # writable again: replaced
+    assert main(["track", "circle", "--revolutions", "0.1", "--summary-json", str(out)]) == 0
+    assert out.read_text() != "{}"

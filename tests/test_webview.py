@@ -173,3 +173,39 @@ def test_a_port_in_use_is_one_line(example_tank):
         port = s.getsockname()[1]
         with pytest.raises(HippolocError, match=f"--web 127.0.0.1:{port}: cannot listen"):
             LiveView(f"127.0.0.1:{port}", tank, log=lambda m: None).start()
+
+
+def test_a_flood_of_connections_cannot_take_the_pipelines_descriptors():
+    """~1,150 loopback connections took every descriptor of a service (1,024): accept failed
+    and the pipeline's next open ended the run (issue 21). The view holds at most
+    MAX_CONNECTIONS; the rest are closed as they are accepted, the listener survives, and once
+    the flood is gone a browser is served again."""
+    import socket
+    import urllib.request
+
+    pytest.importorskip("aiohttp")
+    from hippoloc.config import load_tank_config
+    from hippoloc.ops.webview import MAX_CONNECTIONS
+
+    view = LiveView("127.0.0.1:0", load_tank_config(ARTEFACTS.parent / "hippoloc" / "examples" / "tank.toml")).start()
+    flood = []
+    try:
+        for _ in range(3 * MAX_CONNECTIONS):
+            s = socket.create_connection(("127.0.0.1", view.port), timeout=5)
+            flood.append(s)
+        deadline = time.monotonic() + 10
+        while view.connections.refused < 2 * MAX_CONNECTIONS - 5 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert view.connections.active <= MAX_CONNECTIONS, view.connections.active
+        assert view.connections.refused >= 2 * MAX_CONNECTIONS - 5, view.connections.refused
+        for s in flood:
+            s.close()
+        flood.clear()
+        while view.connections.active > 0 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        with urllib.request.urlopen(f"http://127.0.0.1:{view.port}/state", timeout=5) as r:
+            assert r.status == 200 and b"snapshot" in r.read()
+    finally:
+        for s in flood:
+            s.close()
+        view.close()

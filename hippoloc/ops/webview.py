@@ -30,6 +30,37 @@ from ..errors import HippolocError
 
 TRAIL = 600                 # positions kept for the trail (a minute at 10 Hz)
 CLIENT_QUEUE = 256          # messages per browser before its oldest are dropped
+# At most this many connections at once; one more is closed as it is accepted. ~1,150 loopback
+# connections (a service's default limit is 1,024 descriptors) took every descriptor: accept
+# failed, and the pipeline's next file open ended the run ("Too many open files", exit 2). A
+# browser tab holds two or three; a tank's few watchers need far fewer than this.
+MAX_CONNECTIONS = 64
+
+
+class _Refused(asyncio.Protocol):
+    """A connection over MAX_CONNECTIONS: closed at once, its descriptor given back."""
+
+    def connection_made(self, transport) -> None:
+        transport.abort()
+
+
+class _BoundedConnections:
+    """The HTTP server's protocol factory, counting the connections it lets in."""
+
+    def __init__(self, server, limit: int):
+        self.server, self.limit, self.refused = server, limit, 0
+
+    @property
+    def active(self) -> int:
+        """The connections aiohttp's server holds (it adds each in connection_made and
+        drops it in connection_lost)."""
+        return len(self.server.connections)
+
+    def __call__(self):
+        if self.active >= self.limit:
+            self.refused += 1
+            return _Refused()
+        return self.server()
 
 
 def parse_web_address(text: str, allow_remote: bool = False) -> tuple[str, int]:
@@ -68,6 +99,7 @@ class LiveView:
         self._clients: set = set()
         self._tank = self._describe(tank)
         self._loop: asyncio.AbstractEventLoop | None = None
+        self.connections: _BoundedConnections | None = None   # the server's, once it listens
         self._ready = threading.Event()
         self._error: Exception | None = None
         self._thread = threading.Thread(target=self._serve, name="live-view", daemon=True)
@@ -177,9 +209,11 @@ class LiveView:
         runner = web.AppRunner(app, handle_signals=False)
         try:
             loop.run_until_complete(runner.setup())
-            site = web.TCPSite(runner, self.host, self.port)
-            loop.run_until_complete(site.start())
-            self.port = site._server.sockets[0].getsockname()[1]      # the real one for port 0
+            # aiohttp's own server (its TCPSite) under a bound on the connections it holds
+            self.connections = _BoundedConnections(runner.server, MAX_CONNECTIONS)
+            server = loop.run_until_complete(loop.create_server(self.connections, self.host, self.port,
+                                                                reuse_address=True))
+            self.port = server.sockets[0].getsockname()[1]      # the real one for port 0
         except OSError as exc:
             self._error = HippolocError(f"--web {self.host}:{self.port}: cannot listen ({exc.strerror or exc})")
             self._ready.set()
@@ -191,6 +225,7 @@ class LiveView:
             loop.run_forever()
         finally:
             poll.cancel()
+            server.close()
             loop.run_until_complete(runner.cleanup())
             loop.close()
 
