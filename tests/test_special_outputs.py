@@ -89,3 +89,43 @@ def test_localize_streams_into_a_device_without_a_partial_beside_it(tmp_path):
     os.mknod(null, stat.S_IFCHR | 0o666, os.makedev(1, 3))
     assert main(["localize", "--source", str(REPO / "datasets" / "em-rectangle-inside"), "--out", str(null)]) == 0
     assert stat.S_ISCHR(os.stat(null).st_mode) and list(tmp_path.iterdir()) == [null]
+
+
+def _small_filesystem(path):
+    """A 64 kB tmpfs at ``path`` (this machine's tests run as root), or None where mounting is
+    not allowed."""
+    import subprocess
+
+    path.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(path)], capture_output=True)
+    return path if r.returncode == 0 else None
+
+
+@pytest.mark.parametrize("argv_of", [
+    lambda d: ["burst", "--write", str(d / "b.wav"), "--duration", "2"],
+    lambda d: ["simulate", "acoustic", str(d / "ac"), "--duration", "5"],
+])
+def test_a_full_disk_while_writing_a_wav_is_one_line_and_leaves_nothing(tmp_path, capsys, monkeypatch, argv_of):
+    """libsndfile's "System error." on a full disk was a traceback (burst --write, simulate
+    acoustic; issue 21): one line naming the output, and no temporary left."""
+    import subprocess
+
+    small = _small_filesystem(tmp_path / "small")
+    try:
+        if small is None:            # no mount here: the disk made full the way libsndfile reports it
+            import shutil
+
+            import soundfile
+
+            def full(*a, **k):
+                raise soundfile.LibsndfileError(0, prefix="System error.")
+            monkeypatch.setattr(soundfile, "write", full)
+            monkeypatch.setattr(shutil, "disk_usage", lambda p: shutil._ntuple_diskusage(64 << 10, 64 << 10, 0))
+            small = tmp_path / "small"
+        assert main(argv_of(small)) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "cannot write the WAV: no space left on the device" in err[0], err
+        assert str(small) in err[0] and ".tmp" not in err[0]
+        assert list(small.iterdir()) == []
+    finally:
+        subprocess.run(["umount", str(tmp_path / "small")], capture_output=True)

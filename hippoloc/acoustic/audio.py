@@ -1,5 +1,6 @@
 """Streaming WAV input (soundfile/libsndfile): mono or multichannel, 16/24/32-bit integer or
-float, read one block at a time so that a long recording never sits in memory."""
+float, read one block at a time so that a long recording never sits in memory; and the one
+place a whole WAV is written (write_wav)."""
 
 from __future__ import annotations
 
@@ -10,6 +11,25 @@ from typing import Iterator
 import numpy as np
 
 from ..errors import HippolocError
+
+
+def write_wav(tmp: Path, final: Path, samples: np.ndarray, fs: int, **kw) -> None:
+    """``soundfile.write`` into ``tmp`` (an atomic_path temporary), a failure in one line
+    naming ``final``: libsndfile says only "System error." for a full disk (a traceback
+    before), so the free space is looked at to say so."""
+    import shutil
+
+    import soundfile
+
+    try:
+        soundfile.write(str(tmp), samples, fs, **kw)
+    except (soundfile.LibsndfileError, RuntimeError) as exc:
+        try:
+            full = shutil.disk_usage(Path(tmp).parent).free < samples.nbytes
+        except OSError:
+            full = False
+        why = "no space left on the device" if full else (str(exc).strip() or type(exc).__name__)
+        raise HippolocError(f"cannot write the WAV: {why}", final) from None
 
 
 @dataclass(frozen=True)

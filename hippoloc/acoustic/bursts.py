@@ -151,14 +151,13 @@ def schedule_burst(schedule, fs: float) -> np.ndarray | None:
 def write_burst_file(path: Path, burst: np.ndarray, fs: float) -> None:
     """A burst as a 32-bit float WAV scaled to a 0.9 peak (the beacons' gain sets the level),
     written under a temporary name and renamed."""
-    import soundfile
-
     from ..atomic import atomic_path
+    from .audio import write_wav
 
     peak = float(np.max(np.abs(burst)))
     with atomic_path(Path(path)) as tmp:
-        soundfile.write(str(tmp), (0.9 * burst / peak).astype(np.float32), int(round(fs)),
-                        subtype="FLOAT", format="WAV")
+        write_wav(tmp, Path(path), (0.9 * burst / peak).astype(np.float32), int(round(fs)),
+                  subtype="FLOAT", format="WAV")
 
 
 BURST_MATCH_MIN = 1.3

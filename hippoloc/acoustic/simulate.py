@@ -193,9 +193,10 @@ def simulate_acoustic(out_dir: str | Path, settings: AcousticSimSettings, tank_p
 
     with atomic_path(out_dir) as tmp:
         tmp.mkdir()
-        import soundfile
+        from .audio import write_wav
 
-        soundfile.write(str(tmp / "audio.wav"), y.astype(np.float32), int(round(fs)), subtype="PCM_16")
+        write_wav(tmp / "audio.wav", Path(out_dir) / "audio.wav", y.astype(np.float32), int(round(fs)),
+                  subtype="PCM_16")
         cfg = load_toml(tank_path)
         cfg["acoustic"]["schedule"]["burst"] = design
         (tmp / "tank.toml").write_text(tomli_w.dumps(cfg))
