@@ -147,8 +147,9 @@ class RangeModelPrior:
     noise_slope_db_per_m: float = 0.5
 
     def __post_init__(self):
-        if self.noise_sigma0_db <= 0:
-            raise ConfigValueError("em.prior.noise_sigma0_db", "must be > 0")
+        from .plausible import check
+
+        check(self.noise_sigma0_db, "rss_noise_sigma", "em.prior.noise_sigma0_db")
         if self.noise_slope_db_per_m < 0:
             raise ConfigValueError("em.prior.noise_slope_db_per_m", "must be >= 0")
 

@@ -31,6 +31,10 @@ TABLE = {
     "diffusion": Range(0.0, 1.0, "m^2/s", "horizontal diffusivity at a tank's or basin's scale is below 1 m^2/s"),
     # tidal currents in ports reach 1-3 m/s; a micro AUV cannot work in faster water
     "flow_speed": Range(0.0, 3.0, "m/s", "currents where a micro AUV works are below 3 m/s"),
+    # an RSS reading's noise at 0 m: fading and receiver noise in a tank are tenths of a dB to
+    # tens; calibration's fit floors it at 0.1 dB. 1e-12 dB made the filter's innovation
+    # covariance singular (LinAlgError in replay), 1e-300 a NEES of 552
+    "rss_noise_sigma": Range(0.01, 50.0, "dB", "an RSS reading's noise is 0.01-50 dB"),
     # a Monte Carlo campaign's seeds per controller (each run is seconds of CPU)
     "campaign_runs": Range(1, 100_000, "runs", "at most 1e5 seeds per controller (each run takes seconds)"),
 }

@@ -82,3 +82,25 @@ def test_a_campaign_of_absurdly_many_runs_is_refused(tmp_path, capsys, runs):
                  "--out", str(tmp_path / "c")]) == 2
     _one_line(capsys, f"--runs {runs}", "1-100000")
     assert not (tmp_path / "c").exists()
+
+
+@pytest.mark.parametrize("value, ok", [("1e-12", False), ("0.0099", False), ("0.01", True), ("50.0", True),
+                                       ("50.5", False)])
+def test_an_rss_noise_below_a_receivers_resolution_is_refused(tmp_path, capsys, value, ok):
+    """The tank's prior noise_sigma0_db = 1e-12 with slope 0 was a LinAlgError in replay
+    (check passed it); a calibration's 1e-300 a NEES of 552."""
+    text = (EXAMPLES / "tank.toml").read_text()
+    assert "noise_sigma0_db = 1.0" in text
+    tank = tmp_path / "tank.toml"
+    tank.write_text(text.replace("noise_sigma0_db = 1.0", f"noise_sigma0_db = {value}"))
+    rc = main(["check", str(tank)])
+    if ok:
+        assert rc == 0
+        return
+    assert rc == 2
+    _one_line(capsys, "tank.toml", "em.prior.noise_sigma0_db", "outside 0.01-50 dB")
+    cal = tmp_path / "cal.toml"
+    cal.write_text((REPO / "datasets" / "em-rectangle-inside" / "true-model.toml").read_text()
+                   .replace("noise_sigma0_db = 1.0", f"noise_sigma0_db = {value}"))
+    assert main(["replay", str(REPO / "datasets" / "em-rectangle-inside"), "--calibration", str(cal)]) == 2
+    _one_line(capsys, "cal.toml", "noise_sigma0_db", "outside 0.01-50 dB")
