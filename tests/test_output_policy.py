@@ -200,3 +200,14 @@ def test_a_read_only_output_is_not_replaced(tmp_path, capsys):
     out.chmod(0o644)                     # writable again: replaced
     assert main(["track", "circle", "--revolutions", "0.1", "--summary-json", str(out)]) == 0
     assert out.read_text() != "{}"
+
+
+def test_a_run_that_fails_before_any_estimate_leaves_no_partial_and_says_one_line(tmp_path, capsys):
+    """localize --source with a bad WAV printed two lines and left a header-only
+    est.csv.partial (issue 21): one line, nothing written."""
+    ds = tmp_path / "ds"
+    shutil.copytree(REPO / "datasets" / "acoustic-reverb-water", ds)
+    (ds / "audio.wav").write_bytes(b"RIFF" + bytes(96))
+    assert main(["localize", "--source", str(ds), "--out", str(tmp_path / "est.csv")]) == 2
+    _one_line(capsys, "audio.wav")
+    assert not (tmp_path / "est.csv").exists() and not (tmp_path / "est.csv.partial").exists()

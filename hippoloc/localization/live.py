@@ -140,6 +140,7 @@ class Sinks:
         import threading
 
         self.view = view                  # the live web view (hippoloc/ops/webview.py), or None
+        self.rows = 0                     # estimates written
 
         self.wall_time = wall_time
         self.plane = plane_depth_m
@@ -231,6 +232,7 @@ class Sinks:
 
     def __call__(self, est) -> None:
         p3, P3 = tank_frame(est.x, est.P, self.plane)
+        self.rows += 1
         self.stream.write(",".join(f"{v:.7g}" for v in estimate_rows(est.t_s, p3, P3)[0]) + "\n")
         p, P = p3[0], P3[0]
         if self.view is not None:
@@ -288,6 +290,10 @@ class Sinks:
                 import os
 
                 os.replace(self.partial, self.out)
+            elif self.rows == 0:
+                import os
+
+                os.remove(self.partial)       # a header alone: the error says all there is
             else:
                 self.log(f"the run failed: its estimates so far are in {self.partial}")
         if self.link is not None:
