@@ -211,3 +211,29 @@ def test_a_run_that_fails_before_any_estimate_leaves_no_partial_and_says_one_lin
     assert main(["localize", "--source", str(ds), "--out", str(tmp_path / "est.csv")]) == 2
     _one_line(capsys, "audio.wav")
     assert not (tmp_path / "est.csv").exists() and not (tmp_path / "est.csv.partial").exists()
+
+
+def test_a_live_recording_that_failed_before_its_first_block_leaves_nothing(tmp_path, capsys, monkeypatch):
+    """A failed live `--record rec/{0}` (no dongle) left rec/{0}/ with a manifest and an empty
+    recording (issue 21): the run's one error line, and the directories it made are gone;
+    a directory that was there before stays."""
+    import hippoloc.localization.live_inputs as live_inputs
+
+    real = live_inputs.sdr_source
+
+    def no_dongle(tank, origin, log, fake_dataset=None, device_factory=None):
+        def unplugged():
+            raise OSError("usb_open error -4")
+        src = real(tank, origin, log, device_factory=unplugged)
+        src.max_retries, src.backoff_s = 1, (0.01,)
+        return src
+
+    monkeypatch.setattr(live_inputs, "sdr_source", no_dongle)
+    kept = tmp_path / "kept"
+    kept.mkdir()
+    record = kept / "rec" / "{0}"
+    assert main(["localize", "--live", "--em", "--tank", str(REPO / "hippoloc" / "examples" / "tank.toml"),
+                 "--record", str(record), "--duration", "2"]) == 2
+    err = [ln for ln in capsys.readouterr().err.strip().splitlines() if ln.startswith("hippoloc: error")]
+    assert len(err) == 1 and "RTL-SDR" in err[0], err
+    assert kept.is_dir() and list(kept.iterdir()) == []

@@ -258,6 +258,34 @@ def record_directory(record: Path | None) -> Path | None:
     return record
 
 
+RECORDING_FILES = ("dataset.toml", "tank.toml", "em.sigmf-data", "em.sigmf-meta", "audio.wav")
+
+
+def _missing_dirs(record: Path | None) -> list:
+    """The directories a recording into ``record`` will make (it and its missing parents)."""
+    made = []
+    d = record
+    while d is not None and not d.exists() and d != d.parent:
+        made.append(d)
+        d = d.parent
+    return made
+
+
+def discard_empty_recording(record: Path | None, made_dirs: list) -> None:
+    """A run that failed before its first block recorded nothing: its manifest and empty
+    files go, and the directories it made (a failed `--record rec/x` left rec/x/ with an empty
+    recording in it)."""
+    if record is None:
+        return
+    for name in RECORDING_FILES:
+        (record / name).unlink(missing_ok=True)
+    for d in made_dirs:
+        try:
+            d.rmdir()                 # only if empty: nothing of anybody else's goes
+        except OSError:
+            break
+
+
 def start_recorders(record: Path | None, tank_path, tank, iq, audio, plane: float, on_fail=None) -> list:
     """``--record DIR``: the inputs recorded as they come (SigMF I/Q, WAV audio) into a
     directory that is a dataset from the start; the recorders, to close at the end. A directory
@@ -366,6 +394,7 @@ def _localize_live(args) -> int:
                             wait_autopilot_s=args.wait, geodetic=geodetic(args, tank),
                             ekf_origin=ekf_origin_of(tank), **failsafe_options(args))
     view = sinks.view
+    made_dirs = _missing_dirs(args.record)
     recorders = start_recorders(args.record, args.tank, tank, iq, audio, plane,
                                 lambda: sinks.close(complete=False))
     complete = False
@@ -386,6 +415,8 @@ def _localize_live(args) -> int:
         sinks.close(complete)
         for r in recorders:
             r.close()
+        if not complete and not any(rec is not None and rec.source.stats.blocks for rec in (iq, audio)):
+            discard_empty_recording(args.record, made_dirs)
         if iq is not None and iq.source.stats.blocks:
             st = iq.source.stats
             log(f"RTL-SDR: {st.blocks} blocks, {st.dropped_blocks} dropped, {st.reconnects} reconnects")
