@@ -101,18 +101,22 @@ def _small_filesystem(path):
     return path if r.returncode == 0 else None
 
 
-@pytest.mark.parametrize("argv_of", [
-    lambda d: ["burst", "--write", str(d / "b.wav"), "--duration", "2"],
-    lambda d: ["simulate", "acoustic", str(d / "ac"), "--duration", "5"],
+@pytest.mark.parametrize("argv_of, said", [
+    (lambda d: ["burst", "--write", str(d / "b.wav"), "--duration", "2"], "cannot write the WAV: no space left"),
+    (lambda d: ["simulate", "acoustic", str(d / "ac"), "--duration", "5"], "cannot write the WAV: no space left"),
+    (lambda d: ["simulate", "em", str(d / "em")], "em: cannot write the dataset: No space left on device"),
 ])
-def test_a_full_disk_while_writing_a_wav_is_one_line_and_leaves_nothing(tmp_path, capsys, monkeypatch, argv_of):
+def test_a_full_disk_is_one_line_naming_the_output_and_leaves_nothing(tmp_path, capsys, monkeypatch, argv_of, said):
     """libsndfile's "System error." on a full disk was a traceback (burst --write, simulate
-    acoustic; issue 21): one line naming the output, and no temporary left."""
+    acoustic), simulate em's named no file (issue 21): one line naming the output, and no
+    temporary left."""
     import subprocess
 
     small = _small_filesystem(tmp_path / "small")
     try:
         if small is None:            # no mount here: the disk made full the way libsndfile reports it
+            if argv_of(tmp_path)[0] == "simulate" and argv_of(tmp_path)[1] == "em":
+                pytest.skip("a full disk for numpy's writes needs a small filesystem (mount refused here)")
             import shutil
 
             import soundfile
@@ -124,7 +128,7 @@ def test_a_full_disk_while_writing_a_wav_is_one_line_and_leaves_nothing(tmp_path
             small = tmp_path / "small"
         assert main(argv_of(small)) == 2
         err = capsys.readouterr().err.strip().splitlines()
-        assert len(err) == 1 and "cannot write the WAV: no space left on the device" in err[0], err
+        assert len(err) == 1 and said in err[0], err
         assert str(small) in err[0] and ".tmp" not in err[0]
         assert list(small.iterdir()) == []
     finally:

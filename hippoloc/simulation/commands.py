@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..commandline import EXAMPLES, check_seed, in_range
+from ..errors import HippolocError
 
 
 def add_simulate_parser(sub, fmt) -> None:
@@ -68,6 +69,15 @@ def add_simulate_parser(sub, fmt) -> None:
 COMMANDS = {"simulate": add_simulate_parser}
 
 
+def _writing(out_dir, make):
+    """``make()``, a failure to write (a full disk: no file name in the error, or the
+    temporary's) named after the dataset being made, not after whatever was open then."""
+    try:
+        return make()
+    except OSError as exc:
+        raise HippolocError(f"cannot write the dataset: {exc.strerror or exc}", out_dir) from None
+
+
 def _simulate(args) -> int:
     from ..em.simulate import EMSimSettings, simulate_em
     from ..progress import Progress
@@ -85,7 +95,7 @@ def _simulate(args) -> int:
                                        snr_db=args.snr_db, drift_ppm=args.drift_ppm,
                                        duration_s=args.duration)
         bar = Progress("simulate")
-        out = simulate_acoustic(args.dir, settings, args.tank, progress=bar)
+        out = _writing(args.dir, lambda: simulate_acoustic(args.dir, settings, args.tank, progress=bar))
         bar.close()
         print(f"wrote {out} (acoustic, {args.medium}, scenario {args.scenario}, seed {args.seed})")
         return 0
@@ -107,7 +117,7 @@ def _simulate(args) -> int:
                              reflection_bias_db=args.reflection_bias_db,
                              true_model_path=str(args.true_model) if args.true_model else None)
     bar = Progress("simulate")
-    out = simulate_em(args.dir, settings, args.tank, progress=bar)
+    out = _writing(args.dir, lambda: simulate_em(args.dir, settings, args.tank, progress=bar))
     bar.close()
     print(f"wrote {out} (scenario {args.scenario}, seed {args.seed})")
     return 0
