@@ -45,22 +45,31 @@ class _Refused(asyncio.Protocol):
 
 
 class _BoundedConnections:
-    """The HTTP server's protocol factory, counting the connections it lets in."""
+    """The HTTP server's protocol factory, counting the connections it lets in from the
+    moment it makes their handler to their connection_lost: asyncio makes handlers for a
+    burst of accepts before any of them is connected, so aiohttp's own list of connections
+    (filled in connection_made) let a flood overshoot the bound under load (65 of 64)."""
 
     def __init__(self, server, limit: int):
-        self.server, self.limit, self.refused = server, limit, 0
+        from aiohttp.web_protocol import RequestHandler
 
-    @property
-    def active(self) -> int:
-        """The connections aiohttp's server holds (it adds each in connection_made and
-        drops it in connection_lost)."""
-        return len(self.server.connections)
+        bound = self
+
+        class CountedHandler(RequestHandler):
+            def connection_lost(self, exc):
+                bound.active -= 1
+                return super().connection_lost(exc)
+
+        # what aiohttp's Server.__call__ makes (aiohttp 3.x: the server, its loop, its kwargs)
+        self.make = lambda: CountedHandler(server, loop=server._loop, **server._kwargs)
+        self.limit, self.active, self.refused = limit, 0, 0
 
     def __call__(self):
         if self.active >= self.limit:
             self.refused += 1
             return _Refused()
-        return self.server()
+        self.active += 1
+        return self.make()
 
 
 def parse_web_address(text: str, allow_remote: bool = False) -> tuple[str, int]:
