@@ -35,6 +35,12 @@ TABLE = {
     # tens; calibration's fit floors it at 0.1 dB. 1e-12 dB made the filter's innovation
     # covariance singular (LinAlgError in replay), 1e-300 a NEES of 552
     "rss_noise_sigma": Range(0.01, 50.0, "dB", "an RSS reading's noise is 0.01-50 dB"),
+    # a micro underwater vehicle: the HippoCampus 1.47 kg, a BlueROV2 11 kg; grams or tonnes
+    # typed as kilograms fall outside
+    "vehicle_mass": Range(0.1, 500.0, "kg", "a micro underwater vehicle weighs 0.1-500 kg"),
+    # a propeller's drag torque over its thrust: ~0.01-0.05 m for small thrusters (the
+    # HippoCampus 0.0133); 1e6 m was taken
+    "torque_per_thrust": Range(0.0, 1.0, "m", "a propeller's torque per thrust is below 1 m", lo_open=True),
     # a Monte Carlo campaign's seeds per controller (each run is seconds of CPU)
     "campaign_runs": Range(1, 100_000, "runs", "at most 1e5 seeds per controller (each run takes seconds)"),
 }

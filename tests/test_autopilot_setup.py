@@ -16,7 +16,9 @@ def _port() -> int:
         return s.getsockname()[1]
 
 
-def _send_positions(url, n=3):
+def _send_positions(url, n=3, arrived=None):
+    """``n`` positions; then until ``arrived()`` (the vehicle has taken them: a loaded machine
+    took more than the fixed 0.3 s this waited before), at most 10 s."""
     link = MavlinkLink(url, rate_limit_hz=0.0)
     try:
         link.wait_autopilot(5.0)
@@ -24,7 +26,9 @@ def _send_positions(url, n=3):
         for _ in range(n):
             link.send_position(int(time.time() * 1e6), [1.0, 1.0, 0.5], [[1e-4, 0, 0], [0, 1e-4, 0], [0, 0, 1e-4]],
                                force=True)
-        time.sleep(0.3)
+        deadline = time.monotonic() + (10.0 if arrived is not None else 0.3)
+        while time.monotonic() < deadline and not (arrived is not None and arrived()):
+            time.sleep(0.05)
     finally:
         link.close()
 
@@ -34,7 +38,7 @@ def test_ardusub_stock_is_set_up_for_vision(capsys):
     url = f"udpout:127.0.0.1:{port}"
     sim = VehicleSim(f"udpin:127.0.0.1:{port}", "ardusub", params_profile="stock").start()
     try:
-        _send_positions(url)
+        _send_positions(url, arrived=lambda: len(sim.positions) >= 3)
         assert len(sim.positions) == 3 and sim.positions_fused == 0       # stock: not fused
         assert main(["autopilot", "setup", "--autopilot", "ardusub", "--mavlink", url, "--dry-run"]) == 0
         out = capsys.readouterr().out
@@ -52,7 +56,7 @@ def test_ardusub_stock_is_set_up_for_vision(capsys):
         assert main(["autopilot", "setup", "--autopilot", "ardusub", "--mavlink", url, "--reboot"]) == 0
         assert "rebooted the autopilot" in capsys.readouterr().out and sim.reboots == 1
         assert sim.takes("vision")
-        _send_positions(url)
+        _send_positions(url, arrived=lambda: sim.positions_fused >= 3 and len(sim.ekf_track) >= 3)
         assert sim.positions_fused == 3
         # ... into the model of its EKF (drivers/autopilot_ekf.py), which believes them
         assert len(sim.ekf_track) == 3 and sim.ekf_errors().max() < 1e-6

@@ -104,3 +104,32 @@ def test_an_rss_noise_below_a_receivers_resolution_is_refused(tmp_path, capsys, 
                    .replace("noise_sigma0_db = 1.0", f"noise_sigma0_db = {value}"))
     assert main(["replay", str(REPO / "datasets" / "em-rectangle-inside"), "--calibration", str(cal)]) == 2
     _one_line(capsys, "cal.toml", "noise_sigma0_db", "outside 0.01-50 dB")
+
+
+@pytest.mark.parametrize("old, new, field", [
+    ("mass_kg = 1.47", "mass_kg = 1e-9", "rigid_body.mass_kg: 1e-09 kg is outside 0.1-500 kg"),
+    ("mass_kg = 1.47", "mass_kg = 0.099", "rigid_body.mass_kg"),
+    ("mass_kg = 1.47", "mass_kg = 0.28", None),                     # added mass 2.8 kg: 10 times it
+    ("translation_kg = [1.11, 2.8, 2.8]", "translation_kg = [1e6, 2.8, 2.8]", "added_mass.translation_kg"),
+    ("translation_kg = [1.11, 2.8, 2.8]", "translation_kg = [14.7, 2.8, 2.8]", None),        # 10 x 1.47
+    ("translation_kg = [1.11, 2.8, 2.8]", "translation_kg = [14.8, 2.8, 2.8]", "added_mass.translation_kg"),
+    ("inertia_kg_m2 = [2.408e-3, 10.717e-3, 10.717e-3]", "inertia_kg_m2 = [30e-3, 10.717e-3, 10.717e-3]",
+     "no rigid body has these principal moments"),
+    ("inertia_kg_m2 = [2.408e-3, 10.717e-3, 10.717e-3]", "inertia_kg_m2 = [21.434e-3, 10.717e-3, 10.717e-3]", None),
+    ("torque_per_thrust_m = 0.01", "torque_per_thrust_m = 1e6", "thrusters.torque_per_thrust_m"),
+    ("torque_per_thrust_m = 0.01", "torque_per_thrust_m = 1.0", None),
+])
+def test_a_vehicle_no_micro_auv_could_be_is_refused(tmp_path, capsys, old, new, field):
+    """A mass of 1e-9 kg, an added mass of 1e6 kg, an inertia no rigid body has and a torque
+    per thrust of 1e6 m were all taken (issue 21); the edges themselves load."""
+    from hippoloc.vehicle import load_vehicle
+
+    text = (EXAMPLES / "vehicle.toml").read_text()
+    assert old in text
+    path = tmp_path / "v.toml"
+    path.write_text(text.replace(old, new))
+    if field is None:
+        load_vehicle(path)
+        return
+    assert main(["track", "circle", "--vehicle", str(path), "--revolutions", "0.1"]) == 2
+    _one_line(capsys, "v.toml", field)

@@ -187,7 +187,9 @@ def test_install_service_follow_writes_the_loop_with_its_arming_gate_and_it_star
         operator.close()
         sim.stop()
     summary = json.loads((tmp_path / "s.json").read_text())
-    assert summary["ended_by"] == "done" and summary["reached_end"] and summary["localization"] == "live", summary
+    # the follower ends on its estimate: the truth may be its error short of the end
+    assert summary["ended_by"] == "done" and summary["localization"] == "live", summary
+    assert summary["end_shortfall_m"] < 0.15, summary
     assert summary["cross_track_rms_m"] < 0.2, summary
     assert sim.armed and sim.mode == "ALT_HOLD", (sim.armed, sim.mode)     # the operator's, held
     runs = list(rec.iterdir())

@@ -58,11 +58,10 @@ class VehicleParams:
     def __post_init__(self):
         if not self.name:
             raise ConfigValueError("name", "must not be empty")
-        _positive("rigid_body.mass_kg", self.mass_kg)
+        from ..plausible import check
+
         # plausibility: the commonest mistake is a figure in other units (g, mm, g cm^2)
-        if self.mass_kg > 500:
-            raise ConfigValueError("rigid_body.mass_kg", f"{self.mass_kg} kg is not a micro AUV "
-                                                         "(grams? the unit is kg)")
+        check(self.mass_kg, "vehicle_mass", "rigid_body.mass_kg")
         if max(self.inertia_kg_m2) > 50:
             raise ConfigValueError("rigid_body.inertia_kg_m2", f"{max(self.inertia_kg_m2)} kg m^2 is "
                                    "implausible for a micro AUV (g cm^2? the unit is kg m^2)")
@@ -93,7 +92,20 @@ class VehicleParams:
         _positive("thrusters.radius_m", self.thruster_radius_m)
         _positive("thrusters.max_rev_s", self.thruster_max_rev_s)
         _positive("thrusters.time_constant_s", self.thruster_time_constant_s, allow_zero=True)
-        _positive("thrusters.torque_per_thrust_m", self.thruster_torque_per_thrust_m)
+        check(self.thruster_torque_per_thrust_m, "torque_per_thrust", "thrusters.torque_per_thrust_m")
+        # a rigid body's principal moments: each at most the sum of the other two
+        ix, iy, iz = self.inertia_kg_m2
+        if ix > iy + iz or iy > ix + iz or iz > ix + iy:
+            raise ConfigValueError("rigid_body.inertia_kg_m2", f"{list(self.inertia_kg_m2)}: no rigid body has these "
+                                   "principal moments (each must be at most the sum of the other two)")
+        # added mass is the water the body carries along: of the order of the body's own mass
+        if max(self.added_mass_translation_kg) > 10 * self.mass_kg:
+            raise ConfigValueError("added_mass.translation_kg", f"{max(self.added_mass_translation_kg):g} kg against a "
+                                   f"{self.mass_kg:g} kg body: added mass is of the order of the body's mass "
+                                   "(at most 10 times it)")
+        if max(self.added_mass_rotation_kg_m2) > 10 * max(self.inertia_kg_m2):
+            raise ConfigValueError("added_mass.rotation_kg_m2", f"{max(self.added_mass_rotation_kg_m2):g} kg m^2 against "
+                                   f"inertia {max(self.inertia_kg_m2):g} kg m^2: at most 10 times the body's")
         if len(self.thruster_angles_deg) != 4 or len(self.thruster_spin) != 4:
             raise ConfigValueError("thrusters.angles_deg", "expected 4 thrusters (angles_deg and spin)")
         if any(s not in (-1.0, 1.0) for s in self.thruster_spin):
