@@ -4,6 +4,7 @@ checks) and the `check` command, which validates the root's formats (tank config
 from __future__ import annotations
 
 import argparse
+import math
 import os
 from pathlib import Path
 
@@ -356,3 +357,15 @@ def check_declared_outputs(args) -> None:
             if same_file(path, other):
                 raise HippolocError(f"{flag}: the same file as {other_flag}, another output", path)
         seen.append((path, flag))
+
+
+def check_start_near(args, tank) -> None:
+    """--start-near X Y: a point of the tank's floor plan (nan was taken and made the first
+    beacon's search meaningless)."""
+    near = getattr(args, "start_near", None)
+    if near is None:
+        return
+    size = tank.tank.size_m
+    if not all(math.isfinite(v) for v in near) or not (0 <= near[0] <= size[0] and 0 <= near[1] <= size[1]):
+        raise HippolocError(f"--start-near {near[0]:g} {near[1]:g}: expected a point in the tank's "
+                            f"{size[0]:g} x {size[1]:g} m floor plan")

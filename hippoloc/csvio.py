@@ -60,6 +60,8 @@ def read_numeric_csv(path: str | Path, columns: list[str], what: str = "CSV",
                 data[n, j] = np.nan
                 continue
             try:
+                if "_" in text:
+                    raise ValueError   # Python reads 1_000 as 1000; no CSV writer means that
                 v = float(text)
             except ValueError:
                 raise HippolocError(f"line {lineno}: {c} is {text!r}, not a number", path) from None

@@ -215,7 +215,7 @@ def load_dataset(directory: str | Path) -> Dataset:
         depth_path = d.existing_path("path")
         depth_sigma = d.number("sigma_m", 0.0, 10.0, 0.01, "m", lo_open=True)
         d.finish()
-    dims, plane = _estimation_section(top)
+    dims, plane = _estimation_section(top, tank)
     prov = top.table("provenance", required=False)
     provenance = dict(prov.data) if prov is not None else {}
     true_model = None
@@ -239,7 +239,7 @@ def _iq_section(top, tank, manifest) -> IQEntry | None:
         raise t.error("gain_db", tuner_gain_problem(gain))
     if fmt == "cu8":
         iq = IQEntry(path, "cu8", t.get("sample_rate_hz", "float"),
-                     t.get("center_frequency_hz", "float"), t.get("start_s", "float", 0.0), gain)
+                     t.get("center_frequency_hz", "float"), _start_s(t), gain)
     elif fmt == "sigmf":
         iq = IQEntry(path, "sigmf", gain_db=gain)
     else:
@@ -277,12 +277,21 @@ def _audio_section(top, tank, manifest) -> AudioEntry | None:
         # (1e300 made the slot loop spin for ever: adding a slot no longer changed the time)
         raise a.error("schedule_start_s", f"{start} s: must be within 1e6 s of the recording's "
                       "start (slot 0's start on the recording's clock)")
-    audio = AudioEntry(path, fs, medium, a.get("start_s", "float", 0.0), start, first)
+    audio = AudioEntry(path, fs, medium, _start_s(a), start, first)
     a.finish()
     return audio
 
 
-def _estimation_section(top) -> tuple[int, float | None]:
+def _start_s(t) -> float:
+    """A recording's start on the dataset's clock: within 1e6 s (11 days) of its origin (1e300
+    put every estimate at t = 1e300)."""
+    start = t.get("start_s", "float", 0.0)
+    if not abs(start) <= 1e6:
+        raise t.error("start_s", f"{start:g} s: expected within 1e6 s of the dataset's time 0")
+    return start
+
+
+def _estimation_section(top, tank) -> tuple[int, float | None]:
     dims, plane = 3, None
     e = top.table("estimation", required=False)
     if e is not None:
@@ -292,5 +301,9 @@ def _estimation_section(top) -> tuple[int, float | None]:
         plane = e.get("plane_depth_m", "float", None)
         if dims == 2 and plane is None:
             raise e.error("plane_depth_m", "required when dimensions = 2")
+        depth = float(tank.tank.size_m[2])
+        if plane is not None and not 0.0 <= plane <= depth:
+            # (100 m in a 1.2 m tank was taken: the estimates' z, and the ranges, meant nothing)
+            raise e.error("plane_depth_m", f"{plane:g} m: expected within the tank's depth, 0-{depth:g} m")
         e.finish()
     return dims, plane

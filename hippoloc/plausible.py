@@ -41,6 +41,10 @@ TABLE = {
     # a propeller's drag torque over its thrust: ~0.01-0.05 m for small thrusters (the
     # HippoCampus 0.0133); 1e6 m was taken
     "torque_per_thrust": Range(0.0, 1.0, "m", "a propeller's torque per thrust is below 1 m", lo_open=True),
+    # the speed of sound: fresh to sea water 1400-1560 m/s over 0-40 C (UNESCO, Del Grosso);
+    # air 330-355 m/s over -10-40 C. A calibrated 343 m/s for water gave a 1.9 m RMSE
+    "sound_speed_water": Range(1400.0, 1600.0, "m/s", "sound in water travels at 1400-1600 m/s"),
+    "sound_speed_air": Range(300.0, 370.0, "m/s", "sound in air travels at 300-370 m/s"),
     # a Monte Carlo campaign's seeds per controller (each run is seconds of CPU)
     "campaign_runs": Range(1, 100_000, "runs", "at most 1e5 seeds per controller (each run takes seconds)"),
 }

@@ -149,7 +149,7 @@ def test_track_and_follow_commands(tmp_path, capsys):
     for argv, message in [(["follow", str(tmp_path / "none.toml")], "path file not found"),
                           (["track", "circle", "--mavlink", "udpout:127.0.0.1:1", "--plot", str(tmp_path / "x.png")], "--mavlink: --out and --plot are for the in-process simulator"),
                           (["track", "circle", "--localization", "gps"], "--localization 'gps': expected ideal, noise:SIGMA, em, acoustic or fused"),
-                          (["track", "circle", "--localization", "noise:-1"], "noise:SIGMA needs a positive SIGMA"),
+                          (["track", "circle", "--localization", "noise:-1"], "noise:SIGMA needs a SIGMA in m, > 0 and <= 10"),
                           (["track", "circle", "--vehicle", str(tmp_path / "v.toml")], "vehicle file not found")]:
         assert main(argv) == 2
         err = capsys.readouterr().err.strip()

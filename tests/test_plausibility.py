@@ -133,3 +133,102 @@ def test_a_vehicle_no_micro_auv_could_be_is_refused(tmp_path, capsys, old, new, 
         return
     assert main(["track", "circle", "--vehicle", str(path), "--revolutions", "0.1"]) == 2
     _one_line(capsys, "v.toml", field)
+
+
+DATASETS = REPO / "datasets"
+
+
+def _dataset_with(tmp_path, name, old, new):
+    import shutil
+
+    ds = tmp_path / "ds"
+    shutil.copytree(DATASETS / name, ds)
+    text = (ds / "dataset.toml").read_text()
+    assert old in text, old
+    (ds / "dataset.toml").write_text(text.replace(old, new))
+    return ds
+
+
+@pytest.mark.parametrize("old, new, field", [
+    ("plane_depth_m = 0.5", "plane_depth_m = 100.0", "plane_depth_m: 100 m: expected within the tank's depth"),
+    ("plane_depth_m = 0.5", "plane_depth_m = -0.01", "plane_depth_m"),
+    ("plane_depth_m = 0.5", "plane_depth_m = 1.2", None),
+])
+def test_an_acoustic_plane_outside_the_tank_is_refused(tmp_path, capsys, old, new, field):
+    """A plane 100 m deep in a 1.2 m tank was taken (issue 21)."""
+    ds = _dataset_with(tmp_path, "acoustic-reverb-water", old, new)
+    rc = main(["check", str(ds)])
+    if field is None:
+        assert rc == 0
+        return
+    assert rc == 2
+    _one_line(capsys, "dataset.toml", field)
+
+
+def test_a_recordings_start_a_long_way_off_is_refused(tmp_path, capsys):
+    """A start_s of 1e300 put every estimate at t = 1e300 (issue 21); within 1e6 s is taken."""
+    import shutil
+
+    ds = tmp_path / "ds"
+    shutil.copytree(DATASETS / "acoustic-reverb-water", ds)
+    text = (ds / "dataset.toml").read_text()
+    at = text.index("[audio]") + len("[audio]\n")
+    (ds / "dataset.toml").write_text(text[:at] + "start_s = 1e300\n" + text[at:])
+    assert main(["check", str(ds)]) == 2
+    _one_line(capsys, "audio.start_s", "within 1e6 s")
+    (ds / "dataset.toml").write_text(text[:at] + "start_s = 1e6\n" + text[at:])
+    assert main(["check", str(ds)]) == 0
+
+
+def test_a_float_wav_with_nan_samples_is_refused(tmp_path, capsys):
+    """NaN samples gave burst_match nan and exit 0 (issue 21)."""
+    import shutil
+
+    import numpy as np
+    import soundfile
+
+    ds = tmp_path / "ds"
+    shutil.copytree(DATASETS / "acoustic-reverb-water", ds)
+    x, fs = soundfile.read(str(ds / "audio.wav"), dtype="float32")
+    x[12345] = np.nan
+    soundfile.write(str(ds / "audio.wav"), x, fs, subtype="FLOAT")
+    assert main(["replay", str(ds), "--no-progress"]) == 2
+    _one_line(capsys, "audio.wav", "frame 12345 is nan")
+
+
+@pytest.mark.parametrize("speed, ok", [("343.0", False), ("1399.0", False), ("1400.0", True), ("1600.0", True),
+                                       ("1601.0", False)])
+def test_a_calibrated_speed_of_sound_for_the_wrong_medium_is_refused(tmp_path, capsys, speed, ok):
+    """A calibrated 343 m/s (air) for a water dataset gave a 1.9 m RMSE with a generic warning."""
+    cal = tmp_path / "cal.toml"
+    cal.write_text(f"format_version = 1\n[acoustic]\nsound_speed_m_per_s = {speed}\n")
+    rc = main(["replay", str(DATASETS / "acoustic-reverb-water"), "--calibration", str(cal), "--no-progress",
+               "--summary-json", str(tmp_path / "s.json")])
+    if ok:
+        assert rc == 0
+        return
+    assert rc == 2
+    _one_line(capsys, "sound_speed_m_per_s", "outside 1400-1600 m/s", "medium is water")
+
+
+@pytest.mark.parametrize("argv, said", [
+    (["replay", str(DATASETS / "em-rectangle-inside"), "--start-near", "nan", "1"], "--start-near nan 1"),
+    (["replay", str(DATASETS / "em-rectangle-inside"), "--start-near", "5", "1"], "floor plan"),
+    (["track", "circle", "--localization", "noise:1e6"], "<= 10"),
+])
+def test_options_no_tank_has_are_refused(capsys, argv, said):
+    assert main(argv) == 2
+    _one_line(capsys, said)
+
+
+def test_a_number_with_underscores_in_a_csv_is_refused(tmp_path, capsys):
+    """Python's float() reads 1_000 as 1000; no CSV writer means that (issue 21)."""
+    import shutil
+
+    ds = tmp_path / "ds"
+    shutil.copytree(DATASETS / "em-rectangle-inside", ds)
+    lines = (ds / "truth.csv").read_text().splitlines()
+    lines[2] = "1_0" + lines[2][lines[2].index(","):]
+    (ds / "truth.csv").write_text("\n".join(lines) + "\n")
+    assert main(["check", str(ds)]) == 2
+    _one_line(capsys, "truth.csv", "line 3", "'1_0', not a number")

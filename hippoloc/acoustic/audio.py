@@ -69,6 +69,12 @@ class AudioRecording:
                     x = data[:, self.channel].astype(np.float32)
                     if pcm16:
                         x *= np.float32(1 / 32768)
+                    elif not np.isfinite(x).all():
+                        # a float WAV can hold NaN and inf, which no microphone records (they
+                        # gave burst_match nan and exit 0)
+                        bad = done + int(np.argmin(np.isfinite(x)))
+                        raise HippolocError(f"frame {bad} is {x[bad - done]}: a float WAV with samples "
+                                            "that are not numbers", self.path)
                     yield AudioBlock(self.start_s + done / self.sample_rate_hz, self.sample_rate_hz, x)
                     done += data.shape[0]
         except soundfile.LibsndfileError as exc:

@@ -20,7 +20,16 @@ def sound_speed(ds, calibration=None) -> float:
     """The calibrated speed of sound when the calibration has one, else the formula for the
     dataset's medium at the tank's temperature and salinity."""
     if calibration is not None and getattr(calibration, "sound_speed_m_per_s", None):
-        return float(calibration.sound_speed_m_per_s)
+        from ..errors import HippolocError
+        from ..plausible import check
+        from ..tomlcheck import ConfigValueError
+
+        c = float(calibration.sound_speed_m_per_s)
+        try:
+            check(c, f"sound_speed_{ds.audio.medium}", "acoustic.sound_speed_m_per_s")
+        except ConfigValueError as exc:
+            raise HippolocError(f"the calibration's {exc} (the dataset's medium is {ds.audio.medium})") from None
+        return c
     return sound_speed_for(ds.tank, ds.audio.medium)
 
 

@@ -197,8 +197,10 @@ class Sensing:
                 sigma = float(text.split(":", 1)[1])
             except ValueError:
                 sigma = float("nan")
-            if not np.isfinite(sigma) or sigma <= 0:
-                raise HippolocError(f"--localization {text!r}: noise:SIGMA needs a positive SIGMA in m")
+            if not np.isfinite(sigma) or sigma <= 0 or sigma > 10:
+                # (1e6 m of noise in a 4 m tank was taken: the run's figures meant nothing)
+                raise HippolocError(f"--localization {text!r}: noise:SIGMA needs a SIGMA in m, > 0 and <= 10 "
+                                    "(a position fix's noise in a tank or basin)")
             return Sensing(text, sigma)
         raise HippolocError(f"--localization {text!r}: expected ideal, noise:SIGMA, em, acoustic or fused")
 

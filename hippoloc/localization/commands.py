@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import HippolocError
-from ..commandline import EXAMPLES, READINGS_USED_MIN, check_outputs, counted, failsafe_options, format_value, geodetic, in_range, process_model, signing_key, drift_bound_note, rejection_reasons
+from ..commandline import check_start_near, EXAMPLES, READINGS_USED_MIN, check_outputs, counted, failsafe_options, format_value, geodetic, in_range, process_model, signing_key, drift_bound_note, rejection_reasons
 
 
 def add_replay_parser(sub, fmt) -> None:
@@ -162,6 +162,7 @@ def _replay(args) -> int:
     in_range(args.particles, "--particles", 1, 1_000_000, "")      # 1e6: ~50 MB of state
     in_range(args.process_noise, "--process-noise", 1e-12, 1e3, "")
     ds = load_dataset(args.dataset)
+    check_start_near(args, ds.tank)
     check_outputs(ds, (args.out, "--out"), (args.plot, "--plot"), (args.summary_json, "--summary-json"),
                   inputs=(args.calibration,))
     truth = ds.truth()
@@ -235,6 +236,7 @@ def _localize(args) -> int:
     in_range(args.process_noise, "--process-noise", 1e-12, 1e3, "")
     key = signing_key(args)
     ds = load_dataset(args.source)
+    check_start_near(args, ds.tank)
     check_outputs(ds, (args.out, "--out"))
     origin = geodetic(args, ds.tank)
     localize_dataset(ds, args.realtime, args.speed, args.mavlink, args.out, args.method,
@@ -351,6 +353,7 @@ def live_preflight(args):
         load_calibration(args.calibration)          # checked before any device is opened
     if args.depth is not None:
         in_range(args.depth, "--depth", 0.0, float(tank.tank.size_m[2]), "m")
+    check_start_near(args, tank)
     failsafe_options(args)
     key = signing_key(args)
     if args.web is not None:
