@@ -54,8 +54,9 @@ class Water:
             raise ConfigValueError("water.temperature_c", "expected -2 to 40 degC")
         if not 0.0 <= self.salinity_psu <= 42.0:
             raise ConfigValueError("water.salinity_psu", "expected 0 to 42 PSU")
-        if self.conductivity_s_per_m < 0:
-            raise ConfigValueError("water.conductivity_s_per_m", "must be >= 0")
+        from .plausible import check
+
+        check(self.conductivity_s_per_m, "water_conductivity", "water.conductivity_s_per_m")
         if self.relative_permittivity < 1:
             raise ConfigValueError("water.relative_permittivity", "must be >= 1")
 
@@ -98,6 +99,9 @@ class EMReceiver:
         problem = tuner_gain_problem(self.gain_db)
         if problem:
             raise ConfigValueError("em.receiver.gain_db", problem)
+        from .plausible import check
+
+        check(self.ppm_correction, "crystal_ppm", "em.receiver.ppm_correction")
 
 
 @dataclass(frozen=True)
@@ -118,9 +122,9 @@ class RssProcessing:
         if not 0 <= self.segments_per_reading <= 100_000:
             raise ConfigValueError("em.processing.segments_per_reading",
                                    f"{self.segments_per_reading}: expected 0 (all) to 100000")
-        if not 0 < self.measurement_rate_hz <= 1000:
-            raise ConfigValueError("em.processing.measurement_rate_hz",
-                                   f"{self.measurement_rate_hz:g}: expected > 0 and <= 1000 Hz")
+        from .plausible import check
+
+        check(self.measurement_rate_hz, "reading_rate", "em.processing.measurement_rate_hz")
         # an FFT of 2^20 bins is 8 MB per segment already; 2^40 would need terabytes
         if not 64 <= self.fft_size <= 2 ** 20 or self.fft_size & (self.fft_size - 1):
             raise ConfigValueError("em.processing.fft_size", "expected a power of two from 64 to 2^20")
@@ -234,13 +238,19 @@ class AcousticSchedule:
         return 0.8 * self.slot_s
 
     def __post_init__(self):
-        if self.slot_s <= 0:
-            raise ConfigValueError("acoustic.schedule.slot_s", "must be > 0")
+        from .plausible import check
+
+        check(self.slot_s, "acoustic_slot", "acoustic.schedule.slot_s")
+        if len(self.order) < 2:
+            raise ConfigValueError("acoustic.schedule.order", f"{len(self.order)} beacon(s): a TDOA needs at "
+                                   "least two beacons in the schedule")
         if self.burst not in ("thesis", "wideband", "learned"):
             raise ConfigValueError("acoustic.schedule.burst", "expected 'thesis', 'wideband' or "
                                    "'learned' (learned from the recording)")
         if self.burst_s is not None and not 0 < self.burst_s <= self.slot_s:
             raise ConfigValueError("acoustic.schedule.burst_s", "must be > 0 and <= slot_s")
+        if self.burst_s is not None:
+            check(self.burst_s, "acoustic_burst", "acoustic.schedule.burst_s")
         if self.burst_file_s is not None:
             if self.burst_file_s > self.slot_s * (1 + 1e-6):
                 raise ConfigValueError("acoustic.schedule.burst_file",
@@ -349,6 +359,13 @@ class GeodeticOrigin:
             raise ConfigValueError("geodetic.longitude_deg", "expected -180 to 180")
         if not 0 <= self.heading_deg < 360:
             raise ConfigValueError("geodetic.heading_deg", "expected 0 to 360")
+        from .plausible import check
+
+        check(self.altitude_m, "site_altitude", "geodetic.altitude_m")
+        if self.latitude_deg == 0 and self.longitude_deg == 0:
+            # open sea in the Gulf of Guinea: a placeholder left in (localize refused it later)
+            raise ConfigValueError("geodetic.latitude_deg", "0 N 0 E is open sea (a placeholder?): give the "
+                                   "tank's own latitude and longitude")
 
     def to_geodetic(self, p_tank):
         """(latitude deg, longitude deg, altitude m) of a tank-frame position (small-area

@@ -45,6 +45,20 @@ TABLE = {
     # air 330-355 m/s over -10-40 C. A calibrated 343 m/s for water gave a 1.9 m RMSE
     "sound_speed_water": Range(1400.0, 1600.0, "m/s", "sound in water travels at 1400-1600 m/s"),
     "sound_speed_air": Range(300.0, 370.0, "m/s", "sound in air travels at 300-370 m/s"),
+    # fresh water 0.005-0.1 S/m, sea water ~5 S/m; 1e6 S/m is a metal, where no EM beacon is heard
+    "water_conductivity": Range(0.0, 10.0, "S/m", "water conducts 0-10 S/m (sea water ~5)"),
+    # an RTL-SDR's crystal: within +-100 ppm (a TCXO dongle +-1); 1e6 ppm is no crystal
+    "crystal_ppm": Range(-500.0, 500.0, "ppm", "an RTL-SDR's crystal is off by at most a few hundred ppm"),
+    # a tank or basin lies between the Dead Sea's shore (-430 m) and the highest towns (~5,100 m)
+    "site_altitude": Range(-500.0, 6000.0, "m", "a tank or basin lies at -500 to 6000 m"),
+    # an EM reading every 10 s at the slowest (below, a moving vehicle is not localized, and
+    # the block, the sample rate over this, grows to terabytes: 1e-9 Hz was taken)
+    "reading_rate": Range(0.1, 1000.0, "Hz", "EM readings come at 0.1-1000 Hz"),
+    # an acoustic beacon's slot: milliseconds to seconds (an 11-day slot was taken)
+    "acoustic_slot": Range(1e-3, 60.0, "s", "a beacon's slot lasts 1 ms to 60 s"),
+    # its burst: at least half a millisecond (a 1 ns burst was taken: no sample of it at any
+    # sound card's rate)
+    "acoustic_burst": Range(5e-4, 60.0, "s", "a beacon's burst lasts at least 0.5 ms"),
     # a Monte Carlo campaign's seeds per controller (each run is seconds of CPU)
     "campaign_runs": Range(1, 100_000, "runs", "at most 1e5 seeds per controller (each run takes seconds)"),
 }

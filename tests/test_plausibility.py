@@ -232,3 +232,33 @@ def test_a_number_with_underscores_in_a_csv_is_refused(tmp_path, capsys):
     (ds / "truth.csv").write_text("\n".join(lines) + "\n")
     assert main(["check", str(ds)]) == 2
     _one_line(capsys, "truth.csv", "line 3", "'1_0', not a number")
+
+
+@pytest.mark.parametrize("old, new, field", [
+    ("conductivity_s_per_m = 0.06", "conductivity_s_per_m = 1e6", "water.conductivity_s_per_m"),
+    ("conductivity_s_per_m = 0.06", "conductivity_s_per_m = 10.0", None),
+    ("ppm_correction = 0.0", "ppm_correction = 1e6", "em.receiver.ppm_correction"),
+    ("ppm_correction = 0.0", "ppm_correction = -500.0", None),
+    ("measurement_rate_hz = 20.0", "measurement_rate_hz = 1e-9", "em.processing.measurement_rate_hz"),
+    ("measurement_rate_hz = 20.0", "measurement_rate_hz = 0.1", None),
+    ("slot_s = 0.075", "slot_s = 950400.0", "acoustic.schedule.slot_s"),
+    ("burst_s = 0.03", "burst_s = 1e-9", "acoustic.schedule.burst_s"),
+    ("burst_s = 0.03", "burst_s = 0.0005", None),
+    ('order = ["A1", "A2", "A3", "A4"]', "order = []", "acoustic.schedule.order: 0 beacon(s)"),
+    ('order = ["A1", "A2", "A3", "A4"]', 'order = ["A1"]', "a TDOA needs at least two"),
+    ("altitude_m = 0.0", "altitude_m = 1e7", "geodetic.altitude_m"),
+    ("altitude_m = 0.0", "altitude_m = -430.0", None),
+    ("latitude_deg = 53.4609\nlongitude_deg = 9.9695", "latitude_deg = 0.0\nlongitude_deg = 0.0", "0 N 0 E is open sea"),
+])
+def test_check_refuses_a_tank_no_tank_has(tmp_path, capsys, old, new, field):
+    """`check` passed each of these (issue 21); localize refused 0 N 0 E only later."""
+    text = (EXAMPLES / "tank.toml").read_text()
+    assert old in text, old
+    tank = tmp_path / "tank.toml"
+    tank.write_text(text.replace(old, new))
+    rc = main(["check", str(tank)])
+    if field is None:
+        assert rc == 0, capsys.readouterr().err
+        return
+    assert rc == 2
+    _one_line(capsys, "tank.toml", field)
