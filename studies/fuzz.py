@@ -1,6 +1,7 @@
 """The long fuzzing run of issue 12: every input kind x N seeds through tests/fuzzing.py's
-mutator and judge, in this process (the alarm needs the main thread). Prints the count of
-cases per kind and outcome, then every finding (kind, seed, mutation, what happened).
+mutator and judge, in this process (the alarm needs the main thread), then the edge cases made
+from the plausibility table (hippoloc/plausible.py). Prints the count of cases per kind and
+outcome, then every finding (kind, seed, mutation, what happened).
 
 Run:  python studies/fuzz.py [--seeds 40] [--kinds tank,wav,...] [--timeout 60] [--first-seed 0]
 """
@@ -46,6 +47,16 @@ def main(argv=None) -> int:
                           f"{out.detail.splitlines()[0][:100] if out.detail else ''}", flush=True)
                 if out.finding:
                     findings.append(out)
+        # the plausibility table's edges (every field, both sides of each edge, the edges themselves)
+        edge_problems = []
+        for edge in fuzzing.edge_cases(inside=True):
+            out = fuzzing.run_case(fuzzing.make_edge_case(base, Path(tmp) / "edge", edge),
+                                   min(args.timeout, 10.0) if edge.inside else args.timeout)
+            problem = fuzzing.judge_edge(edge, out)
+            counts[("edges", "finding" if problem else "as the table says")] += 1
+            if problem:
+                edge_problems.append(f"{out.case.mutation}: {problem}")
+        kinds = kinds + ["edges"]
     total = sum(counts.values())
     print(f"\n{total} cases in {time.perf_counter() - t0:.0f} s "
           f"(seeds {args.first_seed}-{args.first_seed + args.seeds - 1})")
@@ -57,7 +68,9 @@ def main(argv=None) -> int:
     for f in findings:
         print(f"\n--- {f.case.kind} seed {f.case.seed}: {f.result}: {f.case.mutation}\n    "
               f"hippoloc {' '.join(f.case.argv)}\n    " + f.detail.replace("\n", "\n    ")[:3000])
-    return 1 if findings else 0
+    for p in edge_problems:
+        print(f"\n--- edge: {p}")
+    return 1 if findings or edge_problems else 0
 
 
 if __name__ == "__main__":

@@ -653,3 +653,79 @@ def environment() -> None:
     """What the cases need from the process: no display (progress bars stay off, since the
     captured streams are not terminals)."""
     os.environ.setdefault("MPLBACKEND", "Agg")
+
+
+# -- edge cases made from the plausibility table (issue 21) -------------------------------------
+# Generic mutations reach a well-typed absurd value only by chance; these are made from
+# hippoloc/plausible.py's table itself: each field it names, set just outside each edge of its
+# range (must be one error line naming the field: anything else, an exit 0 above all, is a
+# finding "absurd input accepted") and on the edge itself (must not be refused for that field).
+EDGE_FILES = {"tank": ("files", "tank.toml", 1), "calibration": ("em", "true-model.toml", 0),
+              "vehicle": ("files", "vehicle.toml", 0), "path": ("files", "path.toml", 0),
+              "scenario": ("files", "scenario.toml", 0)}
+
+
+@dataclass
+class EdgeCase:
+    table_kind: str
+    kind: str
+    key: str
+    value: float
+    inside: bool
+    extra: dict = field(default_factory=dict)
+
+
+def edge_cases(inside: bool = True) -> list:
+    from hippoloc.plausible import TABLE
+
+    out = []
+    for name, r in sorted(TABLE.items()):
+        for f in r.fields:
+            kind, key, extra = f[0], f[1], (f[2] if len(f) > 2 else {})
+            step = lambda v: max(abs(v) * 1e-3, 1e-9)  # noqa: E731
+            values = [(r.hi + step(r.hi), False)]
+            values.append((r.lo if r.lo_open else r.lo - step(r.lo), False))
+            if inside:
+                values.append((r.hi, True))
+                if not r.lo_open:
+                    values.append((r.lo, True))
+            out += [EdgeCase(name, kind, key, v, ok, extra) for v, ok in values]
+    return out
+
+
+def _set_key(doc, key: str, value) -> None:
+    parts = [int(k) if k.isdigit() else k for k in key.split(".")]
+    node = doc
+    for k in parts[:-1]:
+        node = node[k]
+    node[parts[-1]] = value
+
+
+def make_edge_case(base: Path, case_dir: Path, edge: EdgeCase) -> Case:
+    import tomllib
+
+    import tomli_w
+
+    where, name, seed = EDGE_FILES[edge.kind]
+    case = make_case(base, case_dir, edge.kind, seed, mutate=False)
+    path = Path(case.inputs) / where / name
+    doc = tomllib.loads(path.read_text())
+    _set_key(doc, edge.key, edge.value)
+    for k, v in edge.extra.items():
+        _set_key(doc, k, v)
+    path.write_text(tomli_w.dumps(doc))
+    case.mutation = f"{edge.key} = {edge.value!r} ({edge.table_kind} {'edge' if edge.inside else 'outside'})"
+    return case
+
+
+def judge_edge(edge: EdgeCase, out: Outcome) -> str | None:
+    """None when the edge case went as the table says; else the finding."""
+    field_name = edge.key.split(".")[-1]
+    named = out.result == "error" and field_name in out.detail
+    if edge.inside:
+        return f"refused on its edge: {out.detail[:300]}" if named else None
+    if named:
+        return None
+    if out.result == "ok":
+        return "absurd input accepted (exit 0)"
+    return f"{out.result}, not one error naming {field_name}: {out.detail[:300]}"

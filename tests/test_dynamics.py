@@ -146,8 +146,8 @@ def _vehicle_file(tmp_path, text):
 
 
 @pytest.mark.parametrize("change, message", [
-    (("mass_kg = 1.47", "mass_kg = 1470"), "rigid_body.mass_kg: 1470.0 kg is not a micro AUV (grams?"),
-    (("mass_kg = 1.47", "mass_kg = -1"), "rigid_body.mass_kg: element 0 is -1.0: expected a finite number > 0"),
+    (("mass_kg = 1.47", "mass_kg = 1470"), "rigid_body.mass_kg: 1470 kg is outside 0.1-500 kg: a micro underwater vehicle weighs 0.1-500 kg (grams?"),
+    (("mass_kg = 1.47", "mass_kg = -1"), "rigid_body.mass_kg: -1 kg is outside 0.1-500 kg"),
     (("radius_m = 0.097", "radius_m = 97"), "thrusters.radius_m: 97.0 m is implausible (millimetres?"),
     (("[damping]", "[damping]\ncolour = 1"), "damping.colour: unknown key"),
     (("translation_kg = [1.11, 2.8, 2.8]", "translation_kg = [1.11, 2.8]"), "added_mass.translation_kg: expected an array of 3 numbers"),

@@ -66,3 +66,37 @@ def test_the_unmutated_base_inputs_succeed(base, tmp_path, kind):
     for seed in range({"tank": 3, "manifest": 4, "sigmf_meta": 3, "iq_data": 2}.get(kind, 1)):
         out = fuzzing.run_case(fuzzing.make_case(base, tmp_path / "case", kind, seed, mutate=False))
         assert out.result == "ok", (seed, out.case.argv, out.result, out.detail[:1500])
+
+
+def test_the_plausibility_tables_edges(base, tmp_path):
+    """Cases made from hippoloc/plausible.py's table: every field it names, just outside each
+    edge, is one error naming the field; on the edge, not refused for it (the scenario's edges
+    inside run whole missions: the long run, studies/fuzz.py, does those)."""
+    findings = []
+    for edge in fuzzing.edge_cases(inside=True):
+        if edge.inside and edge.kind == "scenario":
+            continue
+        # a refusal comes at once, when the file is read: an edge value that is taken may run
+        # on (a path at 0.01 m/s for hours) and is stopped after 5 s, judged not refused
+        out = fuzzing.run_case(fuzzing.make_edge_case(base, tmp_path / "edge", edge), timeout_s=5 if edge.inside else 30)
+        problem = fuzzing.judge_edge(edge, out)
+        if problem:
+            findings.append(f"{out.case.mutation}: {problem}\n  {' '.join(out.case.argv)}")
+    assert not findings, "\n".join(findings)
+
+
+def test_the_fuzzer_finds_each_plausibility_check_when_it_is_taken_out(base, tmp_path, monkeypatch):
+    """The fuzzer's own mutation test: with the table's check re-introducing the defects (it
+    passes every value), every edge case outside a range is a finding (accepted, a traceback
+    or a hang), none slips through as a clean error naming its field."""
+    import hippoloc.plausible as plausible
+
+    monkeypatch.setattr(plausible, "check", lambda value, kind, field: value)
+    missed = []
+    for edge in fuzzing.edge_cases(inside=False)[::2]:          # one edge of each field: above its range
+        if edge.kind == "scenario" and edge.key.endswith("diffusion_m2_s") and edge.value > 1:
+            continue        # 1.001 m^2/s without the check is a mission of ~15 s: run by studies/fuzz.py
+        out = fuzzing.run_case(fuzzing.make_edge_case(base, tmp_path / "edge", edge), timeout_s=5)
+        if fuzzing.judge_edge(edge, out) is None:
+            missed.append(f"{out.case.mutation}: {out.result} {out.detail[:200]}")
+    assert not missed, "\n".join(missed)

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import HippolocError
-from ..plausible import check
+from .. import plausible
 from ..tomlcheck import ConfigValueError, TableReader, load_toml
 from .fleet import TruthField
 from .gmrf import Lattice
@@ -154,14 +154,14 @@ def load_scenario(path: str | Path) -> ExploreScenario:
                 raise tr.error("plumes", "every value must be finite and within +-1e6")
             if any(p[3] <= 0 for p in plumes):
                 raise tr.error("plumes", "every spread must be > 0")
-        flow_peak = check(tr.get("flow_peak_m_s", "float", dt_.flow_peak_m_s), "flow_speed", "truth.flow_peak_m_s")
+        flow_peak = plausible.check(tr.get("flow_peak_m_s", "float", dt_.flow_peak_m_s), "flow_speed", "truth.flow_peak_m_s")
         truth = TruthField(plumes or dt_.plumes, flow_peak,
                            tr.get("flow_centre_y_m", "float", dt_.flow_centre_y_m),
                            _positive(tr, "flow_width_m", dt_.flow_width_m))
         use_flow = tr.get("flow", "bool", True)
         diffusion = None
         if tr.get("evolve", "bool", False):
-            diffusion = check(tr.get("diffusion_m2_s", "float", 0.01), "diffusion", "truth.diffusion_m2_s")
+            diffusion = plausible.check(tr.get("diffusion_m2_s", "float", 0.01), "diffusion", "truth.diffusion_m2_s")
         tr.finish()
         mt = top.table("metrics", required=False) or TableReader({}, path, "metrics")
         crossing = _positive(mt, "crossing_variance", 40.0)
