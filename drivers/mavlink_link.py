@@ -178,9 +178,10 @@ class MavlinkLink:
                                                    dialect="ardupilotmega", autoreconnect=True)
         except Exception as exc:  # pymavlink raises OSError, SerialException, ValueError...
             raise HippolocError(f"cannot open MAVLink connection {url!r}: {exc}") from None
-        from .mavlink_peer import restrict_to_peer
+        from .mavlink_peer import restrict_to_peer, thread_safe_clients
         from .mavlink_url import parse_mavlink_url
 
+        thread_safe_clients(self.conn)          # its reader thread and the senders share the set
         try:
             restrict_to_peer(self.conn, parse_mavlink_url(url))     # only the peer is heard
         except OSError as exc:

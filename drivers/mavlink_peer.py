@@ -96,3 +96,21 @@ def pin(conn) -> tuple | None:
         conn.clients = {port.peer}
         conn.clients_last_alive = {port.peer: time.time()}
     return port.peer
+
+
+class _SnapshotSet(set):
+    """A set whose iteration runs over a copy: pymavlink's udpin connection adds each sender
+    to ``clients`` in recv() while write() loops over it, and a reader thread beside a writer
+    thread then raised "Set changed size during iteration" in the writer (vehicle-sim's stream
+    thread died of it in the suite). list() of a set is made in one step under the GIL."""
+
+    def __iter__(self):
+        return iter(list(set.__iter__(self)))
+
+
+def thread_safe_clients(conn) -> None:
+    """Make a pymavlink UDP server connection's client set safe for one reader and one writer
+    thread (no-op for other connections)."""
+    clients = getattr(conn, "clients", None)
+    if isinstance(clients, set) and not isinstance(clients, _SnapshotSet):
+        conn.clients = _SnapshotSet(clients)

@@ -199,10 +199,13 @@ class VehicleSim:
         from .mavlink_peer import restrict_to_peer
         from .mavlink_url import parse_mavlink_url
 
+        from .mavlink_peer import thread_safe_clients
+
         for u, conn in zip((self.url, *self.extra_urls), self.conns):
             # only its client is heard; a new one (the next command) once the last one has
             # missed its 1 Hz heartbeat by half a period
             restrict_to_peer(conn, parse_mavlink_url(u), repin_after_s=GCS_REPIN_S)
+            thread_safe_clients(conn)       # its stream thread writes while its receiver reads
         if self.signing_key is not None:
             # Unsigned heartbeats and positions pass (ArduPilot, too, accepts some traffic
             # unsigned); an unsigned or wrongly signed command is dropped. pymavlink drops

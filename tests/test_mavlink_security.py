@@ -273,3 +273,46 @@ def test_a_strangers_frames_on_either_end_of_a_link_are_ignored():
         assert max(abs(v) for v in r["link_position"]) < 5.0, (case, r)   # the forged x = 9 m
         assert "stranger" not in r["link_texts"], (case, r)
         assert not r["sim_armed"], (case, r)                       # the forged ARM command
+
+
+def test_a_udp_servers_clients_can_be_added_while_it_writes():
+    """pymavlink's udpin connection adds each sender to its client set in recv() while write()
+    loops over it: vehicle-sim's stream thread died of "Set changed size during iteration" in
+    the suite. thread_safe_clients makes the loop run over a copy."""
+    import threading
+
+    from hippoloc.drivers.mavlink_peer import thread_safe_clients
+
+    class Conn:
+        clients = None
+
+    conn = Conn()
+    conn.clients = {("127.0.0.1", p) for p in range(10)}
+    thread_safe_clients(conn)
+    stop, errors = threading.Event(), []
+
+    def add():
+        for p in range(1000, 21000):
+            conn.clients.add(("127.0.0.1", p))
+            if stop.is_set():
+                return
+
+    t = threading.Thread(target=add)
+    t.start()
+    loops = 0
+    try:
+        while t.is_alive() or loops == 0:
+            loops += 1
+            try:
+                for _address in conn.clients:      # what mavudp.write does
+                    pass
+            except RuntimeError as exc:
+                errors.append(exc)
+    finally:
+        stop.set()
+        t.join()
+    assert errors == [] and len(conn.clients) > 10 and loops > 1, (errors[:1], loops)
+    plain = {("127.0.0.1", 1)}
+    with pytest.raises(RuntimeError):              # the race itself, without the copy
+        for a in plain:
+            plain.add(("127.0.0.1", len(plain) + 1))
