@@ -262,3 +262,13 @@ def test_check_refuses_a_tank_no_tank_has(tmp_path, capsys, old, new, field):
         return
     assert rc == 2
     _one_line(capsys, "tank.toml", field)
+
+
+def test_a_thrust_curve_of_two_coefficients_is_one_line(tmp_path, capsys):
+    """studies/fuzz.py (seed 224) found it: the error's own message computed the full-speed
+    thrust from three coefficients and raised a traceback."""
+    text = (EXAMPLES / "vehicle.toml").read_text()
+    path = tmp_path / "v.toml"
+    path.write_text(text.replace("thrust_curve = [0.003313, 0.1086, -0.8576]", "thrust_curve = [0.003313, 0.1086]"))
+    assert main(["track", "circle", "--vehicle", str(path), "--revolutions", "0.05"]) == 2
+    _one_line(capsys, "v.toml", "thrusters.thrust_curve: 2 coefficients: expected 3")

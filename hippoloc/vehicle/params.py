@@ -113,7 +113,12 @@ class VehicleParams:
         if abs(np.linalg.det(self.allocation_matrix)) < 1e-9:
             raise ConfigValueError("thrusters.angles_deg",
                                    "these thrusters cannot produce thrust, roll, pitch and yaw independently")
-        if len(self.thrust_curve) != 3 or not 0 < self.max_thrust_n <= 1000:
+        if len(self.thrust_curve) != 3:
+            # (the message below computes F(max_rev_s) from three coefficients: with two it
+            # was a traceback; the fuzzer found it)
+            raise ConfigValueError("thrusters.thrust_curve", f"{len(self.thrust_curve)} coefficients: expected 3, "
+                                   "F(n) = a n^2 + b n + c")
+        if not 0 < self.max_thrust_n <= 1000:
             raise ConfigValueError("thrusters.thrust_curve",
                                    f"F(max_rev_s) = {self.max_thrust_n:.3g} N: expected a positive thrust at full speed, "
                                    "at most 1000 N")
