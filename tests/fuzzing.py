@@ -702,9 +702,9 @@ def _set_key(doc, key: str, value) -> None:
 
 
 def make_edge_case(base: Path, case_dir: Path, edge: EdgeCase) -> Case:
-    import tomllib
-
     import tomli_w
+
+    from hippoloc.tomlcheck import tomllib          # tomli on Python 3.10
 
     where, name, seed = EDGE_FILES[edge.kind]
     case = make_case(base, case_dir, edge.kind, seed, mutate=False)
