@@ -272,3 +272,29 @@ def test_a_thrust_curve_of_two_coefficients_is_one_line(tmp_path, capsys):
     path.write_text(text.replace("thrust_curve = [0.003313, 0.1086, -0.8576]", "thrust_curve = [0.003313, 0.1086]"))
     assert main(["track", "circle", "--vehicle", str(path), "--revolutions", "0.05"]) == 2
     _one_line(capsys, "v.toml", "thrusters.thrust_curve: 2 coefficients: expected 3")
+
+
+def test_a_trajectory_above_the_water_or_outside_the_named_tank_is_refused(tmp_path, capsys):
+    """A trajectory outside the tank and above the water ran with exit 0 and 5 mm RMS (issue
+    21): above the water (z < 0) is refused always, outside the box when --tank names one."""
+    import numpy as np
+
+    t = np.linspace(0.0, 5.0, 11)
+
+    def write(z, x0=1.0, underscore=False):
+        path = tmp_path / "traj.csv"
+        rows = [f"{a:.3f},{x0 + 0.1 * a:.3f},1.0,{z:.3f}" for a in t]
+        if underscore:
+            rows[3] = "1_5" + rows[3][rows[3].index(","):]
+        path.write_text("t,x,y,z\n" + "\n".join(rows) + "\n")
+        return path
+
+    assert main(["track", str(write(-0.2))]) == 2
+    _one_line(capsys, "traj.csv", "line 2", "above the water")
+    tank = str(EXAMPLES / "tank.toml")
+    assert main(["track", str(write(0.5, x0=10.0)), "--tank", tank]) == 2
+    _one_line(capsys, "traj.csv", "outside the tank box")
+    assert main(["track", str(write(0.5, underscore=True))]) == 2
+    _one_line(capsys, "traj.csv", "not a number")
+    assert main(["track", str(write(0.5)), "--tank", tank]) == 0           # inside: runs
+    assert main(["track", str(write(0.0))]) == 0                           # at the surface: taken

@@ -124,7 +124,12 @@ def run_track(args, log=print) -> int:
     elif args.trajectory == "figure8":
         traj = FigureEight()
     else:
-        traj = load_trajectory_csv(args.trajectory)
+        box = None
+        if getattr(args, "tank", None) is not None:      # the tank's box, when one is named
+            from ..config import load_tank_config
+
+            box = load_tank_config(args.tank).tank.size_m
+        traj = load_trajectory_csv(args.trajectory, box)
     trajectory_file = None if args.trajectory in ("circle", "figure8") else args.trajectory
     check_outputs(None, (args.out, "--out"), (args.plot, "--plot"), (args.summary_json, "--summary-json"),
                   inputs=(trajectory_file, args.vehicle, getattr(args, "tank", None),
@@ -351,7 +356,7 @@ def add_track_parser(sub, fmt) -> None:
                     help="the controller's position: the true one, or 10 Hz fixes with SIGMA m noise")
     tr.add_argument("--radius", type=float, default=0.8, help="circle radius (m; default 0.8, fits the example tank)")
     tr.add_argument("--revolutions", type=float, default=2.0, help="circle revolutions (default 2)")
-    tr.add_argument("--tank", type=Path, help="with --mavlink: the tank (box, beacons; default the example tank)")
+    tr.add_argument("--tank", type=Path, help="the tank: a trajectory CSV must lie in its box; with --mavlink its beacons too (default the example tank)")
     loop_options(tr)
     live_options(tr)
     tr.set_defaults(func=_track)

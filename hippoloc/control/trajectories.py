@@ -124,6 +124,8 @@ def load_trajectory_csv(path: str | Path, box_m=None, margin_m: float = 0.0) -> 
         if len(row) != len(header):
             raise HippolocError(f"line {n}: {len(row)} values, expected {len(header)}", path)
         try:
+            if any("_" in v for v in row):
+                raise ValueError       # float() reads 1_000 as 1000; no CSV writer means that
             vals = [float(v) for v in row]
         except ValueError:
             raise HippolocError(f"line {n}: not a number in {row!r}", path) from None
@@ -132,6 +134,10 @@ def load_trajectory_csv(path: str | Path, box_m=None, margin_m: float = 0.0) -> 
         # a tank or a harbour basin is metres to kilometres across, a run hours long
         if abs(vals[0]) > 1e6 or max(abs(v) for v in vals[1:4]) > 1e4:
             raise HippolocError(f"line {n}: {row!r} is beyond 10 km or 1e6 s (a unit slip?)", path)
+        if vals[3] < 0:
+            # z is depth (down): a point above the water is one no vehicle of ours reaches (a
+            # trajectory there ran and reported 5 mm RMS, exit 0)
+            raise HippolocError(f"line {n}: z = {vals[3]:g} m is above the water (z is depth, down)", path)
         if box_m is not None:
             why = outside_inner_box(vals[1:4], box_m, margin_m)
             if why:
