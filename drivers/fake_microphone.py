@@ -15,22 +15,45 @@ from types import SimpleNamespace
 import numpy as np
 
 
-class FakeInputStream:
+class PacedInputStream:
+    """What every stand-in for a sounddevice InputStream shares: a thread (``_run``, the
+    subclass's) that calls ``callback`` with ``blocksize``-frame buffers, and the stream's
+    start/stop/close. The fake here plays a recording; acoustic/synthesizer.py makes its audio."""
+
+    def __init__(self, callback, blocksize: int, name: str):
+        self.callback = callback
+        self.blocksize = int(blocksize)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+
+    def _run(self) -> None:
+        raise NotImplementedError
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=2)
+
+    def close(self) -> None:
+        pass
+
+
+class FakeInputStream(PacedInputStream):
     def __init__(self, samples: np.ndarray, sample_rate_hz: float, callback, blocksize: int,
                  drop_every: int | None = None, speed: float = 1.0, adc_times: bool = True,
                  stall_after: int | None = None):
+        super().__init__(callback, blocksize, "fake-audio-input")
         x = np.asarray(samples, np.float32)
         self.data = x[:, None] if x.ndim == 1 else x
         self.fs = float(sample_rate_hz)
-        self.callback = callback
-        self.blocksize = int(blocksize)
         self.drop_every = drop_every
         self.speed = float(speed)
         self.adc_times = adc_times      # False: like host APIs that report no ADC time (0)
         self.stall_after = stall_after  # buffers after which it goes silent (an unplugged card)
         self.finished = False
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="fake-audio-input", daemon=True)
 
     def _run(self) -> None:
         n = self.blocksize
@@ -51,14 +74,3 @@ class FakeInputStream:
             overflow = False
             self.callback(self.data[start:start + n], n, info, status)
         self.finished = True
-
-    def start(self) -> None:
-        self._thread.start()
-
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread.is_alive():
-            self._thread.join(timeout=2)
-
-    def close(self) -> None:
-        pass

@@ -114,6 +114,15 @@ def signing_key(args) -> bytes | None:
 PLOT_FORMATS = (".png", ".pdf", ".svg")
 
 
+def single_command_parser(add_parser) -> argparse.ArgumentParser:
+    """A parser of one command alone, as the command line reads it (``add_parser`` is the
+    command's add_*_parser): install-service checks the options it writes into a unit with it."""
+    fmt = argparse.RawDescriptionHelpFormatter
+    p = OneLineParser(prog="hippoloc", formatter_class=fmt)
+    add_parser(p.add_subparsers(dest="command", required=True, metavar="COMMAND"), fmt)
+    return p
+
+
 def same_file(a: Path, b: Path) -> bool:
     """One file under two names: the same resolved path, or (both there) the same inode,
     through symbolic and hard links."""

@@ -16,17 +16,23 @@ from hippoloc.errors import HippolocError
 from conftest import REPO
 
 
-def _read_fifo(path, got):
-    with open(path, "rb") as f:
-        got.append(f.read())
+def _fifo_with_reader(path):
+    """A FIFO at ``path`` and a thread reading it: (what it read, the thread)."""
+    os.mkfifo(path)
+    got = []
+
+    def read():
+        with open(path, "rb") as f:
+            got.append(f.read())
+
+    reader = threading.Thread(target=read)
+    reader.start()
+    return got, reader
 
 
 def test_a_fifo_output_is_written_in_place_and_stays_a_fifo(tmp_path):
     fifo = tmp_path / "out.json"
-    os.mkfifo(fifo)
-    got = []
-    reader = threading.Thread(target=_read_fifo, args=(fifo, got))
-    reader.start()
+    got, reader = _fifo_with_reader(fifo)
     write_json_atomic(fifo, {"a": 1})
     reader.join(timeout=10)
     assert got == [b'{\n  "a": 1\n}\n']
@@ -73,10 +79,7 @@ def test_a_socket_output_is_refused_in_one_line(tmp_path, capsys):
 
 def test_replay_out_into_a_fifo(tmp_path):
     fifo = tmp_path / "est.csv"
-    os.mkfifo(fifo)
-    got = []
-    reader = threading.Thread(target=_read_fifo, args=(fifo, got))
-    reader.start()
+    got, reader = _fifo_with_reader(fifo)
     assert main(["replay", str(REPO / "datasets" / "em-rectangle-inside"), "--out", str(fifo), "--no-progress"]) == 0
     reader.join(timeout=30)
     assert got and got[0].startswith(b"t_s,") and got[0].count(b"\n") > 10

@@ -16,19 +16,22 @@ as an unplugged card.
 
 from __future__ import annotations
 
-import threading
 import time
 from types import SimpleNamespace
 
 import numpy as np
 
+from ..drivers.fake_microphone import PacedInputStream
 
-class SynthesizedInputStream:
+
+class SynthesizedInputStream(PacedInputStream):
     def __init__(self, tank, position_of, rng: np.random.Generator, callback, blocksize: int,
                  snr_db: float = 30.0, drift_ppm: float = 10.0, stall_after_s: float | None = None):
         from ..errors import HippolocError
         from .bursts import schedule_burst
         from .simulate import sound_speed_for
+
+        super().__init__(callback, blocksize, "synthesized-audio-input")
 
         ac = tank.acoustic
         sched = ac.schedule
@@ -44,8 +47,6 @@ class SynthesizedInputStream:
         self.c = sound_speed_for(tank, ac.receiver.medium)
         self.position_of = position_of
         self.rng = rng
-        self.callback = callback
-        self.blocksize = int(blocksize)
         self.stall_after_s = stall_after_s
         centre = np.asarray(tank.tank.size_m, float) / 2
         r_med = float(np.median(np.linalg.norm(self.sender - centre, axis=1)))
@@ -57,8 +58,6 @@ class SynthesizedInputStream:
         self.phase_s = float(rng.uniform(0.1, 0.9) * self.slot)           # slot 0's emission
         self._pending: list = []          # (first sample, samples) of bursts still being heard
         self._next_slot = 0
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="synthesized-audio-input", daemon=True)
 
     def _emit_until(self, n_end: int) -> None:
         """Place every burst sent before sample n_end (those that can reach the block)."""
@@ -107,14 +106,3 @@ class SynthesizedInputStream:
             self.callback(block, n, SimpleNamespace(inputBufferAdcTime=t_start + k * n / self.fs),
                           SimpleNamespace(input_overflow=False))
             k += 1
-
-    def start(self) -> None:
-        self._thread.start()
-
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread.is_alive():
-            self._thread.join(timeout=2)
-
-    def close(self) -> None:
-        pass

@@ -406,12 +406,9 @@ def live_options(sp) -> None:
 def follow_parser() -> argparse.ArgumentParser:
     """A parser of `hippoloc follow ...` alone (install-service checks the options it writes
     into a unit with it)."""
-    from ..commandline import OneLineParser
+    from ..commandline import single_command_parser
 
-    fmt = argparse.RawDescriptionHelpFormatter
-    p = OneLineParser(prog="hippoloc", formatter_class=fmt)
-    add_follow_parser(p.add_subparsers(dest="command", required=True, metavar="COMMAND"), fmt)
-    return p
+    return single_command_parser(add_follow_parser)
 
 
 COMMANDS = {"command": add_command_parser, "track": add_track_parser, "follow": add_follow_parser}

@@ -229,9 +229,9 @@ def _localize(args) -> int:
     from ..dataset import load_dataset
     from ..localization.live import localize_dataset
 
-    in_range(args.wait, "--wait", 1e-3, 600, "s")
     if args.live:
-        return _localize_live(args)
+        return _localize_live(args)         # its checks are live_preflight's
+    in_range(args.wait, "--wait", 1e-3, 600, "s")
     in_range(args.speed, "--speed", 1e-3, 1e4, "")
     in_range(args.process_noise, "--process-noise", 1e-12, 1e3, "")
     key = signing_key(args)
@@ -351,8 +351,8 @@ def live_preflight(args):
         from ..calibration.file import load_calibration
 
         load_calibration(args.calibration)          # checked before any device is opened
-    if args.depth is not None:
-        in_range(args.depth, "--depth", 0.0, float(tank.tank.size_m[2]), "m")
+    # the receiver's plane inside the tank (inf, nan or 1e300 failed later: a traceback)
+    in_range(args.depth, "--depth", 0.0, float(tank.tank.size_m[2]), "m")
     check_start_near(args, tank)
     failsafe_options(args)
     key = signing_key(args)
@@ -388,8 +388,6 @@ def _localize_live(args) -> int:
         iq = LiveIQRecording(sdr_source(tank, origin, log, args.fake_sdr), stop_after_s=args.duration)
     if use_ac:
         audio = LiveAudioRecording(mic_source(tank, origin, log, args.fake_mic), stop_after_s=args.duration)
-    # the receiver's plane inside the tank (inf, nan or 1e300 failed later: a traceback)
-    in_range(args.depth, "--depth", 0.0, float(tank.tank.size_m[2]), "m")
     plane = args.depth if args.depth is not None else default_plane_depth(tank, with_em=use_em)
     # the autopilot first: if it is not there, nothing has been recorded or written
     sinks = sinks_with_view(open_view(args.web, tank, None, args.web_remote, log),
@@ -433,9 +431,6 @@ def _localize_live(args) -> int:
 def localize_parser() -> argparse.ArgumentParser:
     """A parser of `hippoloc localize ...` alone, as the command line reads it (install-service
     checks the options it writes into a unit with it)."""
-    from ..commandline import OneLineParser
+    from ..commandline import single_command_parser
 
-    fmt = argparse.RawDescriptionHelpFormatter
-    p = OneLineParser(prog="hippoloc", formatter_class=fmt)
-    add_localize_parser(p.add_subparsers(dest="command", required=True, metavar="COMMAND"), fmt)
-    return p
+    return single_command_parser(add_localize_parser)
