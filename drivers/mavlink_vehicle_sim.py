@@ -63,7 +63,16 @@ DEFAULT_STREAMS_S = {
 }
 YAW_SLEW_RAD_S = np.radians(60.0)     # ArduSub config.h AUTO_YAW_SLEW_RATE
 YAW_IGNORE = 1 << 10                  # POSITION_TARGET_TYPEMASK_YAW_IGNORE
-LOG_MAX = 20000            # received positions kept (a stream of 100k would otherwise be 60 MB)
+LOG_MAX = 20000            # entries each record keeps (a stream of 100k would otherwise be 60 MB)
+
+
+def _log() -> deque:
+    """A record of what the vehicle received or did, bounded: a flood of any message (unsigned
+    positions and GPS_INPUT pass a signed link, issue 21) cannot fill memory; the newest
+    LOG_MAX entries are kept."""
+    return deque(maxlen=LOG_MAX)
+
+
 MAX_ACCEL_M_S2 = 0.2
 VELOCITY_LAG_S = 0.3
 TICK_S = 0.02
@@ -100,21 +109,21 @@ class VehicleSim:
     extra_urls: tuple = ()
     system_id: int = 1
     start_position_m: tuple = (1.0, 1.0, 0.5)
-    positions: deque = field(default_factory=lambda: deque(maxlen=LOG_MAX))   # bounded: a flood cannot fill memory
+    positions: deque = field(default_factory=_log)
     gcs_heartbeats: int = 0
     signing_key: bytes | None = None    # with a key, commands must be signed with it
     armed: bool = False
     rejected_commands: int = 0
-    manual_controls: list = field(default_factory=list)   # (t_wall, x, y, z, r)
-    gps_inputs: list = field(default_factory=list)        # (t_wall, usec, lat_deg, lon_deg, alt_m, h_acc)
-    gps_velocities: list = field(default_factory=list)    # (t_wall, usec, vn, ve, vd, speed_acc) when not ignored
-    velocities: list = field(default_factory=list)        # VISION_SPEED_ESTIMATE (t_wall, usec, vx, vy, vz)
-    targets: list = field(default_factory=list)           # (t_wall, type_mask, x, y, z, vx, vy, vz)
-    attitude_targets: list = field(default_factory=list)  # (t_wall, q_wxyz, thrust)
+    manual_controls: deque = field(default_factory=_log)   # (t_wall, x, y, z, r)
+    gps_inputs: deque = field(default_factory=_log)        # (t_wall, usec, lat_deg, lon_deg, alt_m, h_acc)
+    gps_velocities: deque = field(default_factory=_log)    # (t_wall, usec, vn, ve, vd, speed_acc) when not ignored
+    velocities: deque = field(default_factory=_log)        # VISION_SPEED_ESTIMATE (t_wall, usec, vx, vy, vz)
+    targets: deque = field(default_factory=_log)           # (t_wall, type_mask, x, y, z, vx, vy, vz)
+    attitude_targets: deque = field(default_factory=_log)  # (t_wall, q_wxyz, thrust)
     dropped_targets: int = 0                              # ArduSub: setpoints outside GUIDED
-    failsafes: list = field(default_factory=list)         # (t_wall, reason)
-    mode_changes: list = field(default_factory=list)      # (t_wall, mode name, accepted)
-    ekf_origins: list = field(default_factory=list)       # (t_wall, lat_deg, lon_deg, alt_m)
+    failsafes: deque = field(default_factory=_log)         # (t_wall, reason)
+    mode_changes: deque = field(default_factory=_log)      # (t_wall, mode name, accepted)
+    ekf_origins: deque = field(default_factory=_log)       # (t_wall, lat_deg, lon_deg, alt_m)
     pilot_input_timeout_s: float = 3.0                    # ArduSub: no MANUAL_CONTROL for this long
     gcs_timeout_s: float = 5.0                            # ArduSub: no GCS heartbeat for this long
     velocity_lapse_s: float = 3.0                         # ArduSub: a velocity setpoint lasts this long
@@ -146,7 +155,7 @@ class VehicleSim:
     field_noise_var: tuple = (0.3, 0.05)
     field_seed: int = 0
     internal_errors: int = 0                              # ArduPilot's internal-error bitmask
-    statustexts: list = field(default_factory=list)       # (t_wall, text) sent to the GCS
+    statustexts: deque = field(default_factory=_log)       # (t_wall, text) sent to the GCS
     # Parameters: "configured" (set up for hippoloc's positions, as every earlier rehearsal
     # assumed) or "stock" (the firmware's defaults: external positions are not fused until
     # `hippoloc autopilot setup` and a reboot). Those marked reboot take effect only then.
@@ -157,7 +166,7 @@ class VehicleSim:
     # ArduPilot's EKF fed with the external positions (drivers/autopilot_ekf.py): what the
     # autopilot would believe, against what was sent: (t_wall, sent x, y, EKF x, y). The
     # reported LOCAL_POSITION_NED stays the vehicle's true position.
-    ekf_track: deque = field(default_factory=lambda: deque(maxlen=LOG_MAX))
+    ekf_track: deque = field(default_factory=_log)
 
     def __post_init__(self):
         from .mavlink_link import _mavutil

@@ -316,3 +316,50 @@ def test_a_udp_servers_clients_can_be_added_while_it_writes():
     with pytest.raises(RuntimeError):              # the race itself, without the copy
         for a in plain:
             plain.add(("127.0.0.1", len(plain) + 1))
+
+
+def test_every_record_of_the_test_vehicle_is_bounded():
+    """Every list vehicle-sim keeps of what it heard or did is bounded (issue 21: 13 MB per
+    40 s of an unsigned GPS_INPUT flood, which a signed link lets through as ArduPilot does):
+    a field of the dataclass that holds a container must keep at most LOG_MAX entries."""
+    import collections
+    import dataclasses
+
+    from hippoloc.drivers import mavlink_vehicle_sim as vs
+
+    sim = VehicleSim(f"udpin:127.0.0.1:{_port()}", "ardusub", signing_key=KEY).start()
+    try:
+        records = [f.name for f in dataclasses.fields(sim)
+                   if isinstance(getattr(sim, f.name), (list, dict, set, collections.deque))]
+        assert {"gps_inputs", "positions", "statustexts", "manual_controls"} <= set(records)
+        unbounded = [n for n in records if getattr(getattr(sim, n), "maxlen", None) != vs.LOG_MAX]
+        assert not unbounded, f"records that a flood grows without bound: {unbounded}"
+    finally:
+        sim.stop()
+
+
+def test_an_unsigned_gps_input_flood_keeps_the_newest_and_no_more(monkeypatch):
+    """End to end on a signed vehicle: more unsigned GPS_INPUTs than its record holds; it keeps
+    at most LOG_MAX of them, the newest (UDP on loopback may drop some under a flood, so the
+    count heard is at least half)."""
+    from hippoloc.drivers import mavlink_vehicle_sim as vs
+
+    monkeypatch.setattr(vs, "LOG_MAX", 500)
+    port = _port()
+    sim = VehicleSim(f"udpin:127.0.0.1:{port}", "ardusub", signing_key=KEY).start()
+    try:
+        m = mav.MAVLink(None, srcSystem=255, srcComponent=190)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            for k in range(2000):
+                s.sendto(m.gps_input_encode(k + 1, 0, 0, 0, 0, 3, 473977420, 85455940, 0.5, 1, 1, 0, 0, 0,
+                                            0.1, 0.1, 0.1, 10).pack(m), ("127.0.0.1", port))
+                if k % 200 == 199:
+                    time.sleep(0.02)       # let the receiver keep up (a flood's rate is not the point)
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and (not sim.gps_inputs or sim.gps_inputs[-1][1] != 2000):
+            time.sleep(0.05)
+        assert len(sim.gps_inputs) == 500
+        usecs = [g[1] for g in sim.gps_inputs]
+        assert usecs == sorted(usecs) and usecs[-1] == 2000
+    finally:
+        sim.stop()
