@@ -447,7 +447,7 @@ def test_ardupilot_without_a_geodetic_origin_is_refused_before_anything_is_sent(
                 Sinks(None, f"udpout:127.0.0.1:{port}", lambda t: time.time(), 0.4, log=lambda *a: None,
                       ekf_origin=origin)
         time.sleep(0.2)
-        assert len(sim.positions) == 0 and sim.ekf_origins == []
+        assert len(sim.positions) == 0 and not sim.ekf_origins
     finally:
         sim.stop()
 

@@ -249,7 +249,7 @@ def test_a_mode_the_autopilot_does_not_have_is_caught_before_anything_is_sent(tm
         with pytest.raises(HippolocError, match="step 2: px4 has no mode 'SURFACE'.*nothing was sent"):
             MissionRunner(link, mission, log=lambda m: None).run()
         time.sleep(0.2)
-        assert not sim.armed and sim.mode_changes == []
+        assert not sim.armed and not sim.mode_changes
     finally:
         link.close()
         sim.stop()
