@@ -8,7 +8,7 @@ import argparse
 import sys
 
 from . import __version__
-from .commandline import OneLineParser, check_declared_outputs, classify_path_options
+from .commandline import OneLineParser, check_declared_outputs, classify_path_options, numeric_warnings_held
 from .errors import HippolocError
 
 # the packages whose commands these are, in the order `hippoloc --help` lists them
@@ -54,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         # SIGTERM (a service manager, `kill`) takes Ctrl-C's way out: outputs finished or
         # removed, the vehicle left neutral
-        with sigterm_as_interrupt():
+        with sigterm_as_interrupt(), numeric_warnings_held():
             check_declared_outputs(args)
             return args.func(args)
     except HippolocError as exc:

@@ -4,8 +4,11 @@ checks) and the `check` command, which validates the root's formats (tank config
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import os
+import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -73,6 +76,36 @@ EXAMPLES = {
                "  hippoloc follow hippoloc/examples/paths/tank-loop.toml --mavlink udpout:127.0.0.1:14550 "
                "--localization acoustic"),
 }
+
+
+@contextlib.contextmanager
+def numeric_warnings_held():
+    """Floating-point warnings (numpy's RuntimeWarnings: overflow, invalid value) held back
+    while a command runs: a command that then fails says so in its one error line and they are
+    dropped (issue 21: 1e300 beacon positions printed numpy's warning and its source line
+    before the error); a command that ends normally prints each once, as one line, with its
+    count. Other warnings pass as they come."""
+    held: dict = {}
+    original = warnings.showwarning
+
+    def hold(message, category, filename, lineno, file=None, line=None):
+        if issubclass(category, RuntimeWarning):
+            key = (str(message), Path(filename).name, lineno)
+            held[key] = held.get(key, 0) + 1
+        else:
+            original(message, category, filename, lineno, file, line)
+
+    warnings.showwarning = hold
+    try:
+        yield held
+    except BaseException:
+        held.clear()
+        raise
+    finally:
+        warnings.showwarning = original
+        for (message, name, lineno), n in held.items():
+            times = f", {n} times" if n > 1 else ""
+            print(f"hippoloc: warning: numeric: {message} ({name}:{lineno}{times})", file=sys.stderr)
 
 
 def link_options(p, allow_help: str = "allow commanding over a network link without signing",

@@ -23,8 +23,10 @@ class Tank:
     name: str = ""
 
     def __post_init__(self):
-        if any(s <= 0 for s in self.size_m):
-            raise ConfigValueError("tank.size_m", "every side must be > 0")
+        from .plausible import check
+
+        for s in self.size_m:
+            check(s, "tank_size", "tank.size_m")
 
     def contains(self, p, margin_m: float = 0.0) -> bool:
         p = np.asarray(p, float)
@@ -50,12 +52,10 @@ class Water:
     relative_permittivity: float = 80.0
 
     def __post_init__(self):
-        if not -2.0 <= self.temperature_c <= 40.0:
-            raise ConfigValueError("water.temperature_c", "expected -2 to 40 degC")
-        if not 0.0 <= self.salinity_psu <= 42.0:
-            raise ConfigValueError("water.salinity_psu", "expected 0 to 42 PSU")
         from .plausible import check
 
+        check(self.temperature_c, "water_temperature", "water.temperature_c")
+        check(self.salinity_psu, "salinity", "water.salinity_psu")
         check(self.conductivity_s_per_m, "water_conductivity", "water.conductivity_s_per_m")
         if self.relative_permittivity < 1:
             raise ConfigValueError("water.relative_permittivity", "must be >= 1")

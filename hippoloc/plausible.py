@@ -50,6 +50,24 @@ TABLE = {
     # HippoCampus 0.0133); 1e6 m was taken
     "torque_per_thrust": Range(0.0, 1.0, "m", "a propeller's torque per thrust is below 1 m", lo_open=True,
                                fields=(("vehicle", "thrusters.torque_per_thrust_m"),)),
+    # a vehicle's damping coefficients (linear N s/m, quadratic N s^2/m^2, per axis): the
+    # HippoCampus 5-17, a BlueROV2 Heavy 140-220 (Wu 2018); 1e300 overflowed the dynamics
+    "damping_translation": Range(0.0, 1000.0, "(SI)", "a micro AUV's translational damping coefficients are 0-1000 N s/m or N s^2/m^2",
+                                 fields=(("vehicle", "damping.quadratic_translation.0"),
+                                         ("vehicle", "damping.linear_translation.1"))),
+    # rotational: the HippoCampus 1e-3-7e-3, a BlueROV2 ~1.5 N m s^2/rad^2
+    "damping_rotation": Range(0.0, 100.0, "(SI)", "a micro AUV's rotational damping coefficients are 0-100 N m s/rad or N m s^2/rad^2",
+                              fields=(("vehicle", "damping.quadratic_rotation.2"),)),
+    # a tank or basin: a 10 cm bucket to a 10 km harbour (a side of 1e300 m let beacons stand
+    # at 1e300 m and overflowed every range)
+    "tank_size": Range(0.1, 10000.0, "m", "a tank or basin measures 0.1 m to 10 km a side",
+                       fields=(("tank", "tank.size_m.0"), ("tank", "tank.size_m.2"))),
+    # the water the speed of sound is computed from (acoustic/sound_speed.py: Coppens' formula
+    # holds over 0-35 degC, 0-45 PSU): fresh water freezes at 0, sea water at -1.9 degC
+    "water_temperature": Range(-2.0, 40.0, "degC", "a tank's water is -2 to 40 degC",
+                               fields=(("tank", "water.temperature_c"),)),
+    "salinity": Range(0.0, 42.0, "PSU", "fresh water is 0 PSU, the open sea 35, the Red Sea 41",
+                      fields=(("tank", "water.salinity_psu"),)),
     # the speed of sound: fresh to sea water 1400-1560 m/s over 0-40 C (UNESCO, Del Grosso);
     # air 330-355 m/s over -10-40 C. A calibrated 343 m/s for water gave a 1.9 m RMSE
     "sound_speed_water": Range(1400.0, 1600.0, "m/s", "sound in water travels at 1400-1600 m/s"),

@@ -35,6 +35,7 @@ import os
 import re
 import shutil
 import signal
+import sys
 import threading
 import time
 import traceback
@@ -591,6 +592,20 @@ class Outcome:
         return self.result not in ("error", "ok")
 
 
+@contextlib.contextmanager
+def _warnings_to_stderr():
+    """Every warning printed to stderr, as a command's process prints it, and each time (not
+    once per place in the code, which hid all but the first case's numpy warnings from the
+    judge); pytest's own capture of warnings set aside."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("always")
+        warnings.showwarning = lambda message, category, filename, lineno, file=None, line=None: \
+            sys.stderr.write(warnings.formatwarning(message, category, filename, lineno, line))
+        yield
+
+
 def run_case(case: Case, timeout_s: float = 60.0) -> Outcome:
     """Run the case's command in this process (its main thread, for the alarm) and judge it."""
     from hippoloc.cli import main
@@ -609,7 +624,7 @@ def run_case(case: Case, timeout_s: float = 60.0) -> Outcome:
     try:
         if use_alarm:
             signal.setitimer(signal.ITIMER_REAL, timeout_s)
-        with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
+        with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr), _warnings_to_stderr():
             try:
                 rc = main(case.argv)
             except SystemExit as exc:      # argparse
@@ -720,7 +735,7 @@ def make_edge_case(base: Path, case_dir: Path, edge: EdgeCase) -> Case:
 
 def judge_edge(edge: EdgeCase, out: Outcome) -> str | None:
     """None when the edge case went as the table says; else the finding."""
-    field_name = edge.key.split(".")[-1]
+    field_name = [k for k in edge.key.split(".") if not k.isdigit()][-1]     # an array's index is not its name
     named = out.result == "error" and field_name in out.detail
     if edge.inside:
         return f"refused on its edge: {out.detail[:300]}" if named else None

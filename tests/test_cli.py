@@ -4,6 +4,7 @@ problem, a non-zero exit, and no output left half-written."""
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -286,3 +287,40 @@ def test_the_default_burst_is_the_recommended_one(tmp_path, example_tank):
     want = make_burst(sched.burst, 117e3, sched.burst_duration_s, sched.burst_seed)
     got = load_burst_file(out, 117e3)
     assert got.size == want.size and np.corrcoef(got, want)[0, 1] > 0.999
+
+
+def test_numeric_warnings_are_held_back_one_line_each_or_dropped_with_an_error(monkeypatch, capsys):
+    """numpy's RuntimeWarnings (with their source line) no longer come before a command's one
+    error line (issue 21); a command that succeeds says each once, with its count, at the end."""
+    import warnings
+
+    import hippoloc.commandline as commandline
+    from hippoloc.errors import HippolocError
+
+    tank = str(Path(__file__).resolve().parents[1] / "hippoloc" / "examples" / "tank.toml")
+
+    def overflow():
+        with warnings.catch_warnings():
+            warnings.simplefilter("always")       # as a fresh process sees each place's first
+            for _ in range(3):
+                np.float64(1e300) * np.float64(1e300)
+
+    def fails(args):
+        overflow()
+        raise HippolocError("the one line")
+
+    def succeeds(args):
+        overflow()
+        print("done")
+        return 0
+
+    monkeypatch.setattr(commandline, "_check", fails)
+    assert main(["check", tank]) == 2
+    err = capsys.readouterr().err
+    assert err.splitlines() == ["hippoloc: error: the one line"]
+    monkeypatch.setattr(commandline, "_check", succeeds)
+    assert main(["check", tank]) == 0
+    out, err = capsys.readouterr()
+    assert out == "done\n"
+    assert len(err.splitlines()) == 1 and err.startswith("hippoloc: warning: numeric: overflow encountered")
+    assert "3 times" in err

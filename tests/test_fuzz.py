@@ -100,3 +100,23 @@ def test_the_fuzzer_finds_each_plausibility_check_when_it_is_taken_out(base, tmp
         if fuzzing.judge_edge(edge, out) is None:
             missed.append(f"{out.case.mutation}: {out.result} {out.detail[:200]}")
     assert not missed, "\n".join(missed)
+
+
+def test_the_fuzzer_finds_numpy_warnings_before_the_error_line(base, tmp_path, monkeypatch):
+    """Issue 21's messy error: numpy's RuntimeWarning and its source line printed before the
+    one error line. A vehicle with damping 1e300 (the table's check taken out, so that the
+    dynamics overflow before the divergence error): with hippoloc.cli holding numeric warnings
+    back it is one error line; with the hold taken out (the defect re-introduced) the fuzzer's
+    judge finds "not one line"."""
+    import contextlib
+
+    import hippoloc.cli as cli
+    import hippoloc.plausible as plausible
+
+    monkeypatch.setattr(plausible, "check", lambda value, kind, field: value)
+    edge = fuzzing.EdgeCase("damping_translation", "vehicle", "damping.quadratic_translation.0", 1e300, False)
+    held = fuzzing.run_case(fuzzing.make_edge_case(base, tmp_path / "a", edge), timeout_s=30)
+    assert held.result == "error" and "diverged" in held.detail, (held.result, held.detail)
+    monkeypatch.setattr(cli, "numeric_warnings_held", contextlib.nullcontext)
+    loose = fuzzing.run_case(fuzzing.make_edge_case(base, tmp_path / "b", edge), timeout_s=30)
+    assert loose.result == "not one line" and "RuntimeWarning" in loose.detail, (loose.result, loose.detail)

@@ -1,6 +1,8 @@
 """The plausibility table (hippoloc/plausible.py, issue 21): each range tested on both sides of
 its edges and in one line naming the file and field; the inputs that hung or crashed before."""
 
+from pathlib import Path
+
 import pytest
 
 from hippoloc.cli import main
@@ -298,3 +300,10 @@ def test_a_trajectory_above_the_water_or_outside_the_named_tank_is_refused(tmp_p
     _one_line(capsys, "traj.csv", "not a number")
     assert main(["track", str(write(0.5)), "--tank", tank]) == 0           # inside: runs
     assert main(["track", str(write(0.0))]) == 0                           # at the surface: taken
+
+
+def test_every_kind_of_the_table_is_documented():
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "plausibility.md").read_text()
+    rows = {line.split("|")[1].strip() for line in doc.splitlines() if line.startswith("| ")}
+    named = {k.strip() for row in rows for k in row.split(",")}
+    assert set(TABLE) <= named, f"kinds of hippoloc/plausible.py missing from docs/plausibility.md: {set(TABLE) - named}"

@@ -86,6 +86,9 @@ class VehicleParams:
             if len(vals) != 3:
                 raise ConfigValueError(key, "expected 3 numbers (x, y, z axes)")
             _positive(key, vals, zero_ok)
+            if key.startswith("damping."):
+                for v in vals:
+                    check(v, "damping_rotation" if key.endswith("rotation") else "damping_translation", key)
         if not -0.2 <= self.buoyancy_offset <= 0.2:
             raise ConfigValueError("rigid_body.buoyancy_offset",
                                    f"{self.buoyancy_offset} is not a small offset: expected (B - W)/W in [-0.2, 0.2]")
