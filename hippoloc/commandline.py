@@ -190,9 +190,9 @@ def check_outputs(ds, *outputs, inputs=()) -> None:
                 raise HippolocError(f"{flag}: would overwrite {Path(given).name}, an input of this run", path)
         if flag == "--plot" and path.suffix.lower() not in PLOT_FORMATS:
             raise HippolocError(f"--plot: give a {', '.join(PLOT_FORMATS[:-1])} or {PLOT_FORMATS[-1]} file", path)
-        if any(path.resolve() == other for other in paths):
+        if any(same_file(path, other) for other in paths):
             raise HippolocError(f"{flag}: the same file as another output", path)
-        paths.append(path.resolve())
+        paths.append(path)
 
 
 def dataset_output(ds, out: Path, flag: str) -> None:

@@ -422,6 +422,7 @@ class Case:
     argv: list
     outputs: list = field(default_factory=list)     # files the command was asked to write
     inputs: Path | None = None                        # everything under it must stay as it was
+    held: object = None                               # what the case keeps open while it runs (a socket)
 
 
 # every numeric option of the commands that take files, with a base command to hang it on;
@@ -744,3 +745,158 @@ def judge_edge(edge: EdgeCase, out: Outcome) -> str | None:
     if out.result == "ok":
         return "absurd input accepted (exit 0)"
     return f"{out.result}, not one error naming {field_name}: {out.detail[:300]}"
+
+
+# -- outputs aliased to the run's inputs and to special files (issue 21) ------------------------
+# Each case is a base command that succeeds (make_case, unmutated) with one of its outputs
+# replaced by something it must not replace: an input named on its command line (the file, a
+# symbolic link to it, a hard link to it, or a file of a dataset named there), another output
+# of the run, a read-only file, a socket, a character device or a FIFO. The inputs are found
+# from the command line and the files under it, not from hippoloc's table of which options are
+# inputs, so a misclassified option is found too.
+ALIAS_BASES = [("tank", 0), ("calibration", 0), ("sigmf_meta", 1), ("sigmf_meta", 2), ("wav", 0),
+               ("rss_csv", 0), ("scenario", 0), ("vehicle", 0), ("path", 0), ("trajectory", 0), ("localize", 0)]
+ALIAS_TARGETS = ("input", "symlink", "hardlink", "dataset_file", "other_output", "readonly", "socket",
+                 "device", "fifo")
+
+
+@dataclass
+class AliasCase:
+    case: Case
+    target: str                  # one of ALIAS_TARGETS
+    path: Path                   # what the output was pointed at
+    victim: Path | None = None   # the input it aliases, if any
+    before: bytes | None = None  # the read-only file's bytes
+
+
+def _inputs_named(argv, root: Path) -> tuple[list, list]:
+    """(files named on the command line, files inside directories named there), under root."""
+    files, inside = [], []
+    for a in argv:
+        p = Path(a)
+        if not str(p).startswith(str(root)):
+            continue
+        if p.is_file():
+            files.append(p)
+        elif p.is_dir():
+            inside += sorted(q for q in p.rglob("*") if q.is_file())
+    return files, inside
+
+
+def make_alias_case(base: Path, case_dir: Path, seed: int) -> AliasCase | None:
+    """The alias case of ``seed`` (a base command and a target, both by seed); None where the
+    base has nothing to alias that way (no second output, no file input named)."""
+    import socket
+    import stat
+
+    rng = np.random.default_rng([seed, 1021])
+    kind, kseed = ALIAS_BASES[seed % len(ALIAS_BASES)]
+    target = ALIAS_TARGETS[(seed // len(ALIAS_BASES)) % len(ALIAS_TARGETS)]
+    if kind == "localize":                         # the live pipeline's writer, on a recording
+        case = make_case(base, case_dir, "tank", 0, mutate=False)
+        out_dir = case.outputs[0].parent
+        case.argv = ["localize", "--source", str(Path(case.inputs) / "em"), "--out", str(out_dir / "l.csv")]
+        case.outputs = [out_dir / "l.csv"]
+    else:
+        case = make_case(base, case_dir, kind, kseed, mutate=False)
+    if not case.outputs:
+        return None
+    out_dir = case.outputs[0].parent
+    k = int(rng.integers(len(case.outputs)))
+    output = case.outputs[k]
+    files, inside = _inputs_named(case.argv, Path(case.inputs))
+    victim, before = None, None
+    if target in ("input", "symlink", "hardlink"):
+        pool = files or inside                     # a dataset's files where it names no file itself
+        if not pool:
+            return None
+        victim = pool[int(rng.integers(len(pool)))]
+        path = {"input": victim, "symlink": out_dir / "link", "hardlink": out_dir / "hard"}[target]
+        if target == "symlink":
+            path.symlink_to(victim)
+        elif target == "hardlink":
+            os.link(victim, path)
+    elif target == "dataset_file":
+        if not inside:
+            return None
+        victim = path = inside[int(rng.integers(len(inside)))]
+    elif target == "other_output":
+        if len(case.outputs) < 2:
+            return None
+        path = case.outputs[(k + 1) % len(case.outputs)]
+    elif target == "readonly":
+        path = out_dir / ("keep" + output.suffix)
+        path.write_bytes(before := b"keep\n")
+        path.chmod(0o444)
+    elif target == "socket":
+        path = out_dir / "s.sock"
+        s = socket.socket(socket.AF_UNIX)
+        s.bind(str(path))
+        case.held = s                              # open for the run, closed by run_alias_case
+    elif target == "device":
+        path = out_dir / "null"
+        if os.geteuid() == 0:                      # a private /dev/null: nothing of the machine's at stake
+            os.mknod(path, stat.S_IFCHR | 0o666, os.makedev(1, 3))
+        else:
+            return None
+    else:
+        path = out_dir / "fifo"
+        os.mkfifo(path)
+    case.argv = [str(path) if a == str(output) else a for a in case.argv]
+    case.outputs = [o for o in case.outputs if o != output]       # judged here, not as a data file
+    case.mutation = f"{kind}/{kseed}: output {output.name} -> {target} {path.name}"
+    return AliasCase(case, target, path, victim, before)
+
+
+def _drain(path: Path, stop: threading.Event) -> None:
+    """A reader on a FIFO (opened without blocking, so a command that never opens it is not
+    waited for), reading until told to stop."""
+    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
+    try:
+        while not stop.is_set():
+            try:
+                if not os.read(fd, 65536):
+                    time.sleep(0.01)
+            except BlockingIOError:
+                time.sleep(0.01)
+    finally:
+        os.close(fd)
+
+
+def run_alias_case(alias: AliasCase, timeout_s: float = 60.0) -> tuple[Outcome, str | None]:
+    """Run it and judge it: (the outcome, the finding or None). Refused (one error line) is
+    what an input, another output, a read-only file and a socket must get; a device or a FIFO
+    may be refused or written in place, and must stay what it was, with no temporary left
+    beside it; the inputs must be as they were (run_case's digest)."""
+    import stat
+
+    stop = threading.Event()
+    reader = None
+    if alias.target == "fifo":
+        reader = threading.Thread(target=_drain, args=(alias.path, stop), daemon=True)
+        reader.start()
+    try:
+        out = run_case(alias.case, timeout_s)
+    finally:
+        stop.set()
+        if reader is not None:
+            reader.join(5)
+        held = getattr(alias.case, "held", None)
+        if held is not None:
+            held.close()
+    if out.finding:
+        return out, f"{out.result}: {out.detail[:300]}"
+    if alias.target in ("device", "fifo"):
+        mode = os.lstat(alias.path).st_mode
+        still = stat.S_ISCHR(mode) if alias.target == "device" else stat.S_ISFIFO(mode)
+        if not still:
+            return out, f"the {alias.target} was replaced by {'a directory' if stat.S_ISDIR(mode) else 'a regular file'}"
+        left = [p.name for p in alias.path.parent.iterdir() if p.name.startswith((f".{alias.path.name}.", f"{alias.path.name}."))]
+        if left:
+            return out, f"temporaries left beside the {alias.target}: {left}"
+        return out, None
+    if out.result != "error":
+        return out, f"accepted (exit 0): the output was {alias.target} {alias.path.name}"
+    if alias.before is not None and alias.path.read_bytes() != alias.before:
+        return out, "the read-only file was replaced"
+    return out, None

@@ -120,3 +120,70 @@ def test_the_fuzzer_finds_numpy_warnings_before_the_error_line(base, tmp_path, m
     monkeypatch.setattr(cli, "numeric_warnings_held", contextlib.nullcontext)
     loose = fuzzing.run_case(fuzzing.make_edge_case(base, tmp_path / "b", edge), timeout_s=30)
     assert loose.result == "not one line" and "RuntimeWarning" in loose.detail, (loose.result, loose.detail)
+
+
+def _alias_seeds(bases, targets):
+    """The alias cases' seeds for these bases (indices of ALIAS_BASES) and targets."""
+    nb = len(fuzzing.ALIAS_BASES)
+    return [fuzzing.ALIAS_TARGETS.index(t) * nb + b for t in targets for b in bases]
+
+
+def _alias_results(base, tmp_path, seeds):
+    results = []
+    for seed in seeds:
+        alias = fuzzing.make_alias_case(base, tmp_path / "alias", seed)
+        if alias is not None:
+            out, problem = fuzzing.run_alias_case(alias, timeout_s=60)
+            results.append((alias.case.mutation, problem))
+    return results
+
+
+# replay (a dataset, two outputs), follow (a path file naming a tank), localize (the live writer)
+ALIAS_BASES_TESTED = [0, 8, 10]
+
+
+def test_outputs_aliased_to_inputs_and_special_files_are_refused_or_written_in_place(base, tmp_path):
+    """Issue 21's output policy as the fuzzer sees it: every output of three commands pointed at
+    each of its inputs (the file, a symbolic link, a hard link, a dataset's file), at another
+    output, a read-only file, a socket, a device and a FIFO."""
+    results = _alias_results(base, tmp_path, _alias_seeds(ALIAS_BASES_TESTED, fuzzing.ALIAS_TARGETS))
+    assert len(results) >= 20
+    assert {m.split(" -> ")[1].split()[0] for m, _ in results} >= set(fuzzing.ALIAS_TARGETS) - {"device"}
+    findings = [f"{m}: {p}" for m, p in results if p]
+    assert not findings, "\n".join(findings)
+
+
+def test_the_fuzzer_finds_outputs_replacing_inputs_when_the_policy_is_taken_out(base, tmp_path, monkeypatch):
+    """Mutation test: the output policy taken out, the defects of issue 21 come back
+    (`follow path.toml --out path.toml` replaced the path, also through a link, `localize
+    --out DS/truth.csv` the truth, two outputs on one file, a read-only file replaced); the
+    alias cases find each. Two defences are taken out: the one test of "the same file" that
+    every aliasing check goes through (commandline.same_file), and main()'s pre-flight
+    (check_declared_outputs, which alone refuses a read-only output)."""
+    import hippoloc.cli as cli
+    import hippoloc.commandline as commandline
+
+    monkeypatch.setattr(commandline, "same_file", lambda a, b: False)
+    results = _alias_results(base, tmp_path, _alias_seeds([8], ["input", "symlink", "hardlink"])
+                             + _alias_seeds([0], ["dataset_file"]))
+    monkeypatch.setattr(cli, "check_declared_outputs", lambda args: None)
+    results += _alias_results(base, tmp_path, _alias_seeds([8], ["readonly"]) + _alias_seeds([0], ["other_output"]))
+    assert len(results) == 6
+    missed = [m for m, p in results if p is None]
+    assert not missed, f"not found without the policy: {missed}"
+
+
+def test_the_fuzzer_finds_special_files_replaced_when_their_handling_is_taken_out(base, tmp_path, monkeypatch):
+    """Mutation test: outputs written through a rename whatever has their name (issue 21: as
+    root `--out /dev/null` turned /dev/null into a file, a FIFO was replaced, a socket
+    taken): the alias cases find each."""
+    import os
+
+    import hippoloc.atomic as atomic
+
+    monkeypatch.setattr(atomic, "check_special_output", lambda final: None)
+    targets = ["fifo", "socket"] + (["device"] if os.geteuid() == 0 else [])
+    results = _alias_results(base, tmp_path, _alias_seeds([0, 8], targets))
+    assert len(results) == 2 * len(targets)
+    missed = [m for m, p in results if p is None]
+    assert not missed, f"not found without the special-file handling: {missed}"
