@@ -1,6 +1,7 @@
 """The long fuzzing run of issue 12: every input kind x N seeds through tests/fuzzing.py's
 mutator and judge, in this process (the alarm needs the main thread), then the edge cases made
-from the plausibility table (hippoloc/plausible.py). Prints the count of cases per kind and
+from the plausibility table (hippoloc/plausible.py), outputs aliased to inputs and special
+files, every numeric option at the float extremes, and floods of the live view. Prints the count of cases per kind and
 outcome, then every finding (kind, seed, mutation, what happened).
 
 Run:  python studies/fuzz.py [--seeds 40] [--kinds tank,wav,...] [--timeout 60] [--first-seed 0]
@@ -56,7 +57,29 @@ def main(argv=None) -> int:
             counts[("edges", "finding" if problem else "as the table says")] += 1
             if problem:
                 edge_problems.append(f"{out.case.mutation}: {problem}")
-        kinds = kinds + ["edges"]
+        # outputs aliased to the run's inputs and to special files: every base x every target
+        for seed in range(len(fuzzing.ALIAS_BASES) * len(fuzzing.ALIAS_TARGETS)):
+            alias = fuzzing.make_alias_case(base, Path(tmp) / "alias", seed)
+            if alias is None:
+                continue
+            out, problem = fuzzing.run_alias_case(alias, args.timeout)
+            counts[("aliases", "finding" if problem else "as the policy says")] += 1
+            if problem:
+                edge_problems.append(f"alias {alias.case.mutation}: {problem}")
+        # every numeric option at every float extreme
+        for command, flag, value in fuzzing.extreme_cases():
+            out = fuzzing.run_case(fuzzing.make_extreme_case(base, Path(tmp) / "x", command, flag, value), args.timeout)
+            counts[("extremes", out.result)] += 1
+            if out.finding:
+                findings.append(out)
+        # the live view flooded, each mode twice
+        for seed in range(2 * len(fuzzing.FLOOD_MODES)):
+            case, mode, n, port = fuzzing.make_flood_case(base, Path(tmp) / "flood", seed, duration_s=5)
+            out = fuzzing.run_flood_case(case, mode, n, port, args.timeout)
+            counts[("floods", out.result)] += 1
+            if out.finding:
+                findings.append(out)
+        kinds = kinds + ["edges", "aliases", "extremes", "floods"]
     total = sum(counts.values())
     print(f"\n{total} cases in {time.perf_counter() - t0:.0f} s "
           f"(seeds {args.first_seed}-{args.first_seed + args.seeds - 1})")

@@ -53,7 +53,7 @@ KINDS = ("tank", "manifest", "calibration", "truth", "depth", "rss_csv", "sigmf_
          "cu8", "wav", "mission", "grid", "scenario", "vehicle", "path", "trajectory", "cli")
 
 NUMBERS = [math.nan, math.inf, -math.inf, 0, 0.0, -1, -1.5, 1e300, -1e300, 1e-300, 2 ** 62,
-           -(2 ** 62), 1e9, 1e-9, 7]
+           -(2 ** 62), 1e9, 1e-9, 7, 5e-324, 1e-320, -0.0, 1.7976931348623157e308]
 STRINGS = ["", " ", "nonexistent.file", ".", "..", "/", "x" * 5000, "\u00e9\u00e8\u4e2d", "a\tb",
            "-1", "nan", "A9", "../../../etc/passwd"]
 CELLS = ["nan", "inf", "-inf", "", "abc", "1e300", "-1", "0", "1e-300", "-1e300", "0x10", "1,5"]
@@ -444,8 +444,32 @@ CLI_NUMBERS = [
                                                                 "--max-sigma", "--wait", "--web"]),
     (["doctor", "--tank", "{tank}", "--record", "{out}"], ["--wait", "--cpu-seconds"]),
 ]
+# the float extremes (issue 21: `burst --duration 1e-320` was a traceback): subnormals, the
+# smallest and largest doubles, a negative zero
+CLI_EXTREMES = ["1e-320", "5e-324", "-0.0", "1.7976931348623157e308", "2.2250738585072014e-308", "-1e-320"]
 CLI_VALUES = ["nan", "inf", "-inf", "0", "-1", "1e300", "-1e300", "1e-300", "abc", "", "1e11",
-              "99999999999999999999", "0x10"]
+              "99999999999999999999", "0x10"] + CLI_EXTREMES
+
+
+def extreme_cases() -> list:
+    """Every numeric option of CLI_NUMBERS with each float extreme: (command, flag, value)."""
+    return [(command, flag, v) for command, flags in CLI_NUMBERS for flag in flags for v in CLI_EXTREMES]
+
+
+def _cli_argv(command, flag: str, value: str, inp: Path, out: Path) -> list:
+    """One of CLI_NUMBERS' commands on the case's copies, with ``flag`` set to ``value``."""
+    fill = {"em": str(inp / "em"), "ac": str(inp / "ac"), "tank": str(inp / "files" / "tank.toml"), "out": str(out),
+            "scenario": str(inp / "files" / "scenario.toml")}
+    return [a.format(**fill) for a in command] + [f"{flag}={value}"]
+
+
+def make_extreme_case(base: Path, case_dir: Path, command, flag: str, value: str) -> Case:
+    case = make_case(base, case_dir, "cli", 0, mutate=False)
+    out = Path(case_dir) / "out"
+    case.argv = _cli_argv(command, flag, value, Path(case.inputs), out)
+    case.outputs = [Path(a) for a in case.argv if a.startswith(str(out))]
+    case.mutation = f"{flag}={value}"
+    return case
 
 
 def make_case(base: Path, case_dir: Path, kind: str, seed: int, mutate: bool = True) -> Case:
@@ -523,9 +547,7 @@ def make_case(base: Path, case_dir: Path, kind: str, seed: int, mutate: bool = T
         command, flags = CLI_NUMBERS[rng.integers(len(CLI_NUMBERS))]
         flag = flags[rng.integers(len(flags))]
         value = CLI_VALUES[rng.integers(len(CLI_VALUES))]
-        fill = {"em": str(em), "ac": str(ac), "tank": str(files / "tank.toml"), "out": str(out),
-                "scenario": str(files / "scenario.toml")}
-        argv = [a.format(**fill) for a in command] + [f"{flag}={value}"]
+        argv = _cli_argv(command, flag, value, inp, out)
         what = f"{flag}={value}"
     else:
         raise ValueError(kind)
@@ -587,6 +609,7 @@ class Outcome:
     result: str          # "error", "ok" or a finding: "traceback", "hang", "exit N", "silent", "touched"
     detail: str
     seconds: float
+    stderr: str = ""
 
     @property
     def finding(self) -> bool:
@@ -662,7 +685,7 @@ def run_case(case: Case, timeout_s: float = 60.0) -> Outcome:
         problems.append("NaN or inf in what it printed: " + _NONFINITE.search(stdout.getvalue()).group(0))
     if problems:
         return Outcome(case, "silent", "; ".join(problems), seconds)
-    return Outcome(case, "ok", err_lines[-1] if err_lines else "", seconds)
+    return Outcome(case, "ok", err_lines[-1] if err_lines else "", seconds, stderr.getvalue())
 
 
 def environment() -> None:
@@ -900,3 +923,107 @@ def run_alias_case(alias: AliasCase, timeout_s: float = 60.0) -> tuple[Outcome, 
     if alias.before is not None and alias.path.read_bytes() != alias.before:
         return out, "the read-only file was replaced"
     return out, None
+
+
+# -- connection floods on the live view (issue 21) ----------------------------------------------
+# `localize --live --web` on a recording, under a service's descriptor limit (systemd's default
+# soft limit is 1,024; the cases use 256, the same defect in a quarter of the flood), while another process floods the view: idle connections, requests that
+# never finish, connect-and-close churn, garbage, and event streams held open. The run must end
+# as it would alone: exit 0 and a complete estimates CSV.
+FLOOD_MODES = ("idle", "slow", "churn", "garbage", "events")
+FLOOD_SCRIPT = r"""
+import os, random, resource, socket, sys, time
+port, mode, n, seed = int(sys.argv[1]), sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
+resource.setrlimit(resource.RLIMIT_NOFILE, (n + 64, resource.getrlimit(resource.RLIMIT_NOFILE)[1]))
+rng = random.Random(seed)
+deadline = time.monotonic() + 30
+while time.monotonic() < deadline:                 # until the view listens
+    try:
+        socket.create_connection(("127.0.0.1", port), timeout=1).close()
+        break
+    except OSError:
+        time.sleep(0.05)
+held, made, report = [], 0, sys.argv[5]
+def one():
+    global made
+    s = socket.create_connection(("127.0.0.1", port), timeout=2)
+    made += 1                                      # a connection the view had to take or refuse
+    if mode == "slow":
+        s.sendall(b"GET /state HTTP/1.1\r\nHost: x\r\n")
+    elif mode == "garbage":
+        s.sendall(bytes(rng.randrange(256) for _ in range(rng.randrange(1, 4096))))
+    elif mode == "events":
+        s.sendall(b"GET /events HTTP/1.1\r\nHost: x\r\n\r\n")
+    return s
+while True:                                        # until killed: the run ends it
+    try:
+        if mode == "churn":
+            one().close()
+        elif len(held) < n:
+            held.append(one())
+        else:
+            time.sleep(0.05)
+            continue
+        if made % 16 == 0:
+            with open(report + ".tmp", "w") as f:
+                f.write(str(made))
+            os.replace(report + ".tmp", report)
+    except OSError:
+        time.sleep(0.01)
+"""
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def make_flood_case(base: Path, case_dir: Path, seed: int, duration_s: float = 4.0, limit: int = 256) -> tuple:
+    """(the case, the flood's mode, its connection count, the view's port): more connections
+    than the descriptor limit (``limit``) the run is given."""
+    rng = np.random.default_rng([seed, 1153])
+    mode = FLOOD_MODES[seed % len(FLOOD_MODES)]
+    n = int(rng.integers(int(1.1 * limit), int(1.6 * limit)))
+    port = _free_port()
+    case = make_case(base, case_dir, "tank", 0, mutate=False)
+    em, out = Path(case.inputs) / "em", Path(case_dir) / "out"
+    case.argv = ["localize", "--live", "--tank", str(em / "tank.toml"), "--fake-sdr", str(em),
+                 "--duration", f"{duration_s:g}", "--web", f"127.0.0.1:{port}", "--out", str(out / "live.csv")]
+    case.outputs = [out / "live.csv"]
+    case.mutation = f"live view flooded: {n} {mode} connections"
+    return case, mode, n, port
+
+
+def run_flood_case(case: Case, mode: str, n: int, port: int, timeout_s: float = 60.0, limit: int = 256) -> Outcome:
+    """The run under a soft limit of ``limit`` descriptors (a service's: systemd's default is
+    1,024; 256 makes the flood's work four times shorter) with the flood beside it, judged as
+    any case."""
+    import resource
+    import subprocess
+
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    report = Path(case.outputs[0]).parent / "flood-made"
+    flood = subprocess.Popen([sys.executable, "-c", FLOOD_SCRIPT, str(port), mode, str(n), str(case.seed), str(report)],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    resource.setrlimit(resource.RLIMIT_NOFILE, (min(limit, hard), hard))
+    try:
+        out = run_case(case, timeout_s)
+    finally:
+        resource.setrlimit(resource.RLIMIT_NOFILE, (soft, hard))
+        flood.kill()
+        flood.wait()
+        case.flood_made = int(report.read_text()) if report.exists() else 0
+    # the flood must have been one: connections made (each taken or refused by the view) at
+    # least half the run's descriptors, a rate no browser has (the mutation test in
+    # tests/test_fuzz.py shows such a flood ends an unbounded view's run)
+    if not out.finding and case.flood_made < limit // 2:
+        return Outcome(case, "no flood", f"the flood made {case.flood_made} of {n} connections", out.seconds)
+    # ... and the pipeline must not have felt it: asyncio's accept errors are logged with a
+    # traceback when the descriptors run out
+    if out.result == "ok" and re.search(r"Traceback|Too many open files|Errno 24", out.stderr):
+        first = next(ln for ln in out.stderr.splitlines() if re.search(r"Traceback|Too many|Errno 24", ln))
+        return Outcome(case, "flooded", f"the run felt the flood: {first}", out.seconds)
+    return out

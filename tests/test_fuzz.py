@@ -187,3 +187,39 @@ def test_the_fuzzer_finds_special_files_replaced_when_their_handling_is_taken_ou
     assert len(results) == 2 * len(targets)
     missed = [m for m, p in results if p is None]
     assert not missed, f"not found without the special-file handling: {missed}"
+
+
+@pytest.mark.parametrize("seed", [0, 2, 4])          # idle, churn, event streams (FLOOD_MODES)
+def test_a_flooded_live_view_leaves_the_run_as_it_was(base, tmp_path, seed):
+    """Issue 21: a flood of the live view under a service's descriptor limit; the run ends
+    with exit 0, a complete CSV, and no accept tracebacks."""
+    for duration_s in (3, 10):      # a loaded machine's flood is slower: once more, longer
+        case, mode, n, port = fuzzing.make_flood_case(base, tmp_path / "flood", seed, duration_s=duration_s)
+        out = fuzzing.run_flood_case(case, mode, n, port)
+        if out.result != "no flood":
+            break
+    assert out.result == "ok", (mode, out.result, out.detail)
+
+
+def test_the_fuzzer_finds_a_flood_taking_the_runs_descriptors_when_the_bound_is_taken_out(base, tmp_path, monkeypatch):
+    """Mutation test: the view's bound on connections and its small accept backlog taken out
+    (the defect of issue 21: accept tracebacks, then the run's next open failed with "Too many
+    open files"); the flood case finds it."""
+    import hippoloc.ops.webview as webview
+
+    monkeypatch.setattr(webview, "connection_limit", lambda most: 10 ** 6)
+    monkeypatch.setattr(webview, "ACCEPT_BACKLOG", 128)
+    case, mode, n, port = fuzzing.make_flood_case(base, tmp_path / "flood", 0, duration_s=3)
+    out = fuzzing.run_flood_case(case, mode, n, port)
+    assert out.finding, (out.result, out.detail)
+
+
+def test_float_extremes_on_the_command_line(base, tmp_path):
+    """A seeded eighth of the float extremes (subnormals, the largest double, -0.0) on every
+    numeric option of CLI_NUMBERS; the long run (studies/fuzz.py) takes them all."""
+    findings = []
+    for command, flag, value in fuzzing.extreme_cases()[::8]:
+        out = fuzzing.run_case(fuzzing.make_extreme_case(base, tmp_path / "x", command, flag, value), timeout_s=60)
+        if out.finding:
+            findings.append(f"{' '.join(out.case.argv)}: {out.result} {out.detail[:300]}")
+    assert not findings, "\n".join(findings)

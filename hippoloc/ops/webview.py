@@ -20,6 +20,7 @@ from __future__ import annotations
 import asyncio
 import json
 import math
+import os
 import threading
 from collections import deque
 from importlib import resources
@@ -35,6 +36,28 @@ CLIENT_QUEUE = 256          # messages per browser before its oldest are dropped
 # failed, and the pipeline's next file open ended the run ("Too many open files", exit 2). A
 # browser tab holds two or three; a tank's few watchers need far fewer than this.
 MAX_CONNECTIONS = 64
+# asyncio accepts up to the listen backlog's count of sockets each time the listener is ready
+# (selector_events._accept_connection), before any is refused: a churn of connect-and-close
+# took the run's descriptors 100 at a time (issue 21's fuzzer, under a 256-descriptor limit)
+ACCEPT_BACKLOG = 16
+# descriptors kept for the pipeline whatever a browser does: its files, the dongle, the link
+PIPELINE_RESERVE = 64
+
+
+def connection_limit(max_connections: int = MAX_CONNECTIONS) -> int:
+    """The connections the view may hold: MAX_CONNECTIONS, or fewer where the process's
+    descriptor limit (a service's LimitNOFILE) leaves less beside what is open, the pipeline's
+    reserve and a backlog's worth of sockets in flight; at least one."""
+    import resource
+
+    soft = resource.getrlimit(resource.RLIMIT_NOFILE)[0]
+    if soft == resource.RLIM_INFINITY:
+        return max_connections
+    try:
+        in_use = len(os.listdir("/proc/self/fd"))
+    except OSError:
+        in_use = 32
+    return max(1, min(max_connections, soft - in_use - PIPELINE_RESERVE - 2 * ACCEPT_BACKLOG))
 
 
 class _Refused(asyncio.Protocol):
@@ -109,6 +132,7 @@ class LiveView:
         self._tank = self._describe(tank)
         self._loop: asyncio.AbstractEventLoop | None = None
         self.connections: _BoundedConnections | None = None   # the server's, once it listens
+        self.loop_errors: dict = {}              # asyncio's errors by kind: count
         self._ready = threading.Event()
         self._error: Exception | None = None
         self._thread = threading.Thread(target=self._serve, name="live-view", daemon=True)
@@ -215,13 +239,16 @@ class LiveView:
         asyncio.set_event_loop(loop)
         app = web.Application()
         app.add_routes([web.get("/", self._page), web.get("/state", self._state), web.get("/events", self._events)])
-        runner = web.AppRunner(app, handle_signals=False)
+        # at the run's end, event streams still open are given half a second (aiohttp waits
+        # 60 s by default: a browser kept open held the run's exit for close()'s 5 s)
+        runner = web.AppRunner(app, handle_signals=False, shutdown_timeout=0.5)
         try:
             loop.run_until_complete(runner.setup())
             # aiohttp's own server (its TCPSite) under a bound on the connections it holds
-            self.connections = _BoundedConnections(runner.server, MAX_CONNECTIONS)
+            self.connections = _BoundedConnections(runner.server, connection_limit(MAX_CONNECTIONS))
+            loop.set_exception_handler(self._loop_exception)
             server = loop.run_until_complete(loop.create_server(self.connections, self.host, self.port,
-                                                                reuse_address=True))
+                                                                reuse_address=True, backlog=ACCEPT_BACKLOG))
             self.port = server.sockets[0].getsockname()[1]      # the real one for port 0
         except OSError as exc:
             self._error = HippolocError(f"--web {self.host}:{self.port}: cannot listen ({exc.strerror or exc})")
@@ -236,7 +263,23 @@ class LiveView:
             poll.cancel()
             server.close()
             loop.run_until_complete(runner.cleanup())
+            # event streams aiohttp gave up waiting for: cancelled and finished here, not
+            # destroyed pending at close (asyncio's "Task was destroyed but it is pending!")
+            pending = asyncio.all_tasks(loop)
+            for task in pending:
+                task.cancel()
+            loop.run_until_complete(asyncio.gather(*pending, return_exceptions=True))
             loop.close()
+
+    def _loop_exception(self, loop, context) -> None:
+        """asyncio's errors, as one line each kind, once: out of descriptors, asyncio stops
+        accepting for a second and tries again (the listener survives); its default handler
+        logged a traceback each time."""
+        exc = context.get("exception")
+        kind = f"{context.get('message', 'error')}: {exc}" if exc else str(context.get("message", "error"))
+        self.loop_errors[kind] = self.loop_errors.get(kind, 0) + 1
+        if self.loop_errors[kind] == 1:
+            self.log(f"live view: {kind} (the run goes on; said once)")
 
     # -- lifetime -----------------------------------------------------------------------------
     def start(self) -> "LiveView":
