@@ -68,7 +68,7 @@ def main(argv=None) -> int:
                 edge_problems.append(f"alias {alias.case.mutation}: {problem}")
         # every numeric option at every float extreme
         for command, flag, value in fuzzing.extreme_cases():
-            out = fuzzing.run_case(fuzzing.make_extreme_case(base, Path(tmp) / "x", command, flag, value), args.timeout)
+            out = fuzzing.run_case(fuzzing.make_cli_case(base, Path(tmp) / "x", command, flag, value), args.timeout)
             counts[("extremes", out.result)] += 1
             if out.finding:
                 findings.append(out)

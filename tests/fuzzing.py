@@ -443,6 +443,12 @@ CLI_NUMBERS = [
     (["localize", "--source", "{em}", "--out", "{out}/l.csv"], ["--speed", "--process-noise", "--lost-after",
                                                                 "--max-sigma", "--wait", "--web"]),
     (["doctor", "--tank", "{tank}", "--record", "{out}"], ["--wait", "--cpu-seconds"]),
+    # the waits and counts that became loops without end (issue 21): over a link nobody answers
+    (["follow", "{path}", "--mavlink", "udpout:127.0.0.1:9", "--allow-unsigned"], ["--wait"]),
+    (["track", "circle", "--mavlink", "udpout:127.0.0.1:9", "--allow-unsigned"], ["--wait"]),
+    (["localize", "--live", "--tank", "{tank}", "--fake-sdr", "{em}", "--duration", "1", "--out", "{out}/lv.csv"],
+     ["--depth"]),
+    (["explore", "campaign", "{scenario}", "--out", "{out}/camp", "--serial", "--controllers", "random"], ["--runs"]),
 ]
 # the float extremes (issue 21: `burst --duration 1e-320` was a traceback): subnormals, the
 # smallest and largest doubles, a negative zero
@@ -459,11 +465,12 @@ def extreme_cases() -> list:
 def _cli_argv(command, flag: str, value: str, inp: Path, out: Path) -> list:
     """One of CLI_NUMBERS' commands on the case's copies, with ``flag`` set to ``value``."""
     fill = {"em": str(inp / "em"), "ac": str(inp / "ac"), "tank": str(inp / "files" / "tank.toml"), "out": str(out),
-            "scenario": str(inp / "files" / "scenario.toml")}
+            "scenario": str(inp / "files" / "scenario.toml"), "path": str(inp / "files" / "path.toml")}
     return [a.format(**fill) for a in command] + [f"{flag}={value}"]
 
 
-def make_extreme_case(base: Path, case_dir: Path, command, flag: str, value: str) -> Case:
+def make_cli_case(base: Path, case_dir: Path, command, flag: str, value: str) -> Case:
+    """One of CLI_NUMBERS' commands with ``flag=value`` (the extremes, a mutation test's value)."""
     case = make_case(base, case_dir, "cli", 0, mutate=False)
     out = Path(case_dir) / "out"
     case.argv = _cli_argv(command, flag, value, Path(case.inputs), out)

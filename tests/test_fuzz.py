@@ -219,7 +219,55 @@ def test_float_extremes_on_the_command_line(base, tmp_path):
     numeric option of CLI_NUMBERS; the long run (studies/fuzz.py) takes them all."""
     findings = []
     for command, flag, value in fuzzing.extreme_cases()[::8]:
-        out = fuzzing.run_case(fuzzing.make_extreme_case(base, tmp_path / "x", command, flag, value), timeout_s=60)
+        out = fuzzing.run_case(fuzzing.make_cli_case(base, tmp_path / "x", command, flag, value), timeout_s=60)
         if out.finding:
             findings.append(f"{' '.join(out.case.argv)}: {out.result} {out.detail[:300]}")
     assert not findings, "\n".join(findings)
+
+
+def _without_in_range(monkeypatch):
+    """Every command's check of its numbers taken out (commandline.in_range, where each
+    commands module imported it)."""
+    import importlib
+
+    for name in ("commandline", "ops.commands", "acoustic.commands", "em.commands", "control.commands",
+                 "localization.commands", "simulation.commands"):
+        monkeypatch.setattr(importlib.import_module(f"hippoloc.{name}"), "in_range", lambda *a, **k: None)
+
+
+def _widen_campaign_runs(monkeypatch):
+    import dataclasses
+
+    import hippoloc.plausible as plausible
+
+    table = dict(plausible.TABLE)
+    table["campaign_runs"] = dataclasses.replace(table["campaign_runs"], hi=1e30)
+    monkeypatch.setattr(plausible, "TABLE", table)
+
+
+# issue 21's command-line defects: (what re-introduces it, the command of CLI_NUMBERS, the
+# option and its value, what the fuzzer must then see)
+# (burst --duration/--fs 1e-320 is not here: its zero-sample burst is refused twice, by the
+# range and by the count of samples; the extremes' cases keep both.)
+CLI_DEFECTS = [
+    (_without_in_range, "follow", "--wait", "inf", {"hang"}),
+    (_without_in_range, "track", "--wait", "1e300", {"hang"}),
+    (_without_in_range, "localize", "--depth", "inf", {"traceback", "not one line", "silent"}),
+    (_widen_campaign_runs, "explore", "--runs", "99999999999999999999", {"hang", "traceback", "not one line"}),
+]
+
+
+@pytest.mark.parametrize("defect, command, flag, value, seen", CLI_DEFECTS,
+                         ids=[f"{c}{f}={v}" for _, c, f, v, _ in CLI_DEFECTS])
+def test_the_fuzzer_finds_each_command_line_defect_when_it_is_put_back(base, tmp_path, monkeypatch,
+                                                                       defect, command, flag, value, seen):
+    """Mutation test: each command-line defect of issue 21 (a traceback at 1e-320, a wait or a
+    campaign without end, localize --depth inf) put back; the case the fuzzer makes from
+    CLI_NUMBERS with that value is a finding of the expected kind. With the defence in place
+    the same case is one error line."""
+    argv = next(c for c, flags in fuzzing.CLI_NUMBERS if c[0] == command and flag in flags)
+    case = fuzzing.make_cli_case(base, tmp_path / "defended", argv, flag, value)
+    assert fuzzing.run_case(case, timeout_s=30).result == "error"
+    defect(monkeypatch)
+    out = fuzzing.run_case(fuzzing.make_cli_case(base, tmp_path / "defect", argv, flag, value), timeout_s=4)
+    assert out.result in seen, (out.result, out.detail[:500])
