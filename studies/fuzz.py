@@ -1,7 +1,8 @@
 """The long fuzzing run of issue 12: every input kind x N seeds through tests/fuzzing.py's
 mutator and judge, in this process (the alarm needs the main thread), then the edge cases made
 from the plausibility table (hippoloc/plausible.py), outputs aliased to inputs and special
-files, every numeric option at the float extremes, and floods of the live view. Prints the count of cases per kind and
+files, every numeric option at the float extremes, floods of the live view and hostile
+strings in install-service's unit. Prints the count of cases per kind and
 outcome, then every finding (kind, seed, mutation, what happened).
 
 Run:  python studies/fuzz.py [--seeds 40] [--kinds tank,wav,...] [--timeout 60] [--first-seed 0]
@@ -79,7 +80,14 @@ def main(argv=None) -> int:
             counts[("floods", out.result)] += 1
             if out.finding:
                 findings.append(out)
-        kinds = kinds + ["edges", "aliases", "extremes", "floods"]
+        # install-service with hostile strings in each place a user's string reaches the unit
+        for seed in range(len(fuzzing.SERVICE_STRINGS) * len(fuzzing.SERVICE_OPTIONS)):
+            case, value = fuzzing.make_service_case(base, Path(tmp) / "svc", seed)
+            problem = fuzzing.judge_service(case, value, fuzzing.run_case(case, args.timeout))
+            counts[("services", "finding" if problem else "as systemd reads it")] += 1
+            if problem:
+                edge_problems.append(f"service {case.mutation}: {problem}")
+        kinds = kinds + ["edges", "aliases", "extremes", "floods", "services"]
     total = sum(counts.values())
     print(f"\n{total} cases in {time.perf_counter() - t0:.0f} s "
           f"(seeds {args.first_seed}-{args.first_seed + args.seeds - 1})")

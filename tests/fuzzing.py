@@ -1034,3 +1034,65 @@ def run_flood_case(case: Case, mode: str, n: int, port: int, timeout_s: float = 
         first = next(ln for ln in out.stderr.splitlines() if re.search(r"Traceback|Too many|Errno 24", ln))
         return Outcome(case, "flooded", f"the run felt the flood: {first}", out.seconds)
     return out
+
+
+# -- install-service with hostile strings (issue 21) --------------------------------------------
+# A unit file is a list of directives, one a line: a string the user gives (a record root, an
+# output, an option after --) must end up inside ExecStart= as the one argument it was, or be
+# refused in one line; never a directive of its own, never a systemd specifier (%h) expanded.
+SERVICE_STRINGS = ["/tmp/rec\nExecStartPre=/bin/rm -rf /", "/tmp/e.csv\rExecStopPost=/bin/sh", "/tmp/%h/rec",
+                   "/tmp/$HOME/rec", "/tmp/a b/rec", "/tmp/it's", '/tmp/"q"', "/tmp/back\\slash", "/tmp/x;reboot",
+                   "/tmp/tab\there", "/tmp/\u00e9\u4e2d", "/tmp/del\x7f", "/tmp/" + "x" * 300]
+SERVICE_OPTIONS = ["--record-root", "--out", "--tank"]       # --tank: a folder of that name holds it
+
+
+def make_service_case(base: Path, case_dir: Path, seed: int) -> tuple:
+    """(the case, the hostile string): `install-service` into the case's unit folder."""
+    case = make_case(base, case_dir, "tank", 1, mutate=False)          # `check TANK`: the files
+    tank = Path(case.inputs) / "files" / "tank.toml"
+    unit_dir = Path(case_dir) / "out" / "units"
+    unit_dir.mkdir()
+    value = SERVICE_STRINGS[seed % len(SERVICE_STRINGS)]
+    option = SERVICE_OPTIONS[(seed // len(SERVICE_STRINGS)) % len(SERVICE_OPTIONS)]
+    if option == "--tank":
+        folder = Path(case_dir) / "out" / value.removeprefix("/tmp/")
+        try:
+            folder.mkdir(parents=True)
+        except OSError:                       # a name this file system refuses: a plain one
+            folder = Path(case_dir) / "out" / "plain"
+            folder.mkdir()
+        value = str(folder)
+        tank = Path(shutil.copy(tank, folder / "tank.toml"))
+        argv = ["install-service", "--tank", str(tank), "--user", "root", "--unit-dir", str(unit_dir)]
+    else:
+        argv = ["install-service", "--tank", str(tank), "--user", "root", "--unit-dir", str(unit_dir), option, value]
+    case.argv, case.outputs = argv, []
+    case.mutation = f"install-service {option} {value!r}"
+    case.unit_dir = unit_dir
+    return case, value
+
+
+def judge_service(case: Case, value: str, out: Outcome) -> str | None:
+    """None when the string was refused in one line with nothing written, or written as one
+    argument of ExecStart= (the directives a clean unit has, no more; the string back, quotes
+    and %% undone, from the ExecStart line)."""
+    import shlex
+
+    units = list(case.unit_dir.iterdir())
+    if out.finding:
+        return f"{out.result}: {out.detail[:300]}"
+    if out.result == "error":
+        return f"refused, but wrote {[u.name for u in units]}" if units else None
+    if len(units) != 1:
+        return f"exit 0 and {len(units)} unit files"
+    lines = units[0].read_text().splitlines()
+    keys = {ln.split("=", 1)[0] for ln in lines if "=" in ln and not ln.startswith("#")}
+    clean = {"Description", "Wants", "After", "Type", "User", "SupplementaryGroups", "WorkingDirectory",
+             "ExecStart", "Restart", "RestartSec", "KillSignal", "TimeoutStopSec", "Nice", "Environment", "WantedBy"}
+    if keys != clean:
+        return f"directives not of a clean unit: {sorted(keys - clean)}"
+    exec_start = next(ln for ln in lines if ln.startswith("ExecStart="))[len("ExecStart="):]
+    args = [a.replace("%%", "%") for a in shlex.split(exec_start)]
+    if not any(a == value or a.startswith(value + "/") for a in args):
+        return f"the string is not one argument of ExecStart: {exec_start[:300]}"
+    return None

@@ -271,3 +271,32 @@ def test_the_fuzzer_finds_each_command_line_defect_when_it_is_put_back(base, tmp
     defect(monkeypatch)
     out = fuzzing.run_case(fuzzing.make_cli_case(base, tmp_path / "defect", argv, flag, value), timeout_s=4)
     assert out.result in seen, (out.result, out.detail[:500])
+
+
+def _service_findings(base, tmp_path):
+    findings = []
+    for seed in range(len(fuzzing.SERVICE_STRINGS) * len(fuzzing.SERVICE_OPTIONS)):
+        case, value = fuzzing.make_service_case(base, tmp_path / "svc", seed)
+        problem = fuzzing.judge_service(case, value, fuzzing.run_case(case, timeout_s=30))
+        if problem:
+            findings.append(f"{case.mutation}: {problem}")
+    return findings
+
+
+def test_install_service_takes_hostile_strings_as_one_argument_or_refuses_them(base, tmp_path):
+    """Issue 21: a newline in --record-root became a directive of its own. Every hostile
+    string (control characters, %-specifiers, quotes, shell characters, long names) in the
+    record root, the output and the tank's folder: refused in one line, or one argument of
+    ExecStart= in a unit with no directive a clean one lacks."""
+    findings = _service_findings(base, tmp_path)
+    assert not findings, "\n".join(findings)
+
+
+def test_the_fuzzer_finds_a_directive_smuggled_into_the_unit_when_the_check_is_taken_out(base, tmp_path, monkeypatch):
+    """Mutation test: install-service without its check of the unit's arguments; the service
+    cases find the newline and carriage-return strings in each of the three places."""
+    import hippoloc.ops.service as service
+
+    monkeypatch.setattr(service, "check_unit_argument", lambda arg: None)
+    findings = _service_findings(base, tmp_path)
+    assert len(findings) == 6 and all("directives not of a clean unit" in f for f in findings), findings

@@ -79,6 +79,15 @@ def localize_command(o: ServiceOptions) -> list[str]:
     return cmd + list(o.extra)
 
 
+def check_unit_argument(arg: str) -> None:
+    """An argument of the unit's command line: no control character (a newline would end the
+    ExecStart line and start a directive of its own; systemd.syntax(7) has no escape for it in
+    a unit file that shlex's quoting gives)."""
+    if any(ord(ch) < 32 or ord(ch) == 127 for ch in arg):
+        raise HippolocError(f"{arg!r}: a control character (newline, tab, ...) in the unit's "
+                            "command; systemd would read what follows it as a directive of its own")
+
+
 def _systemd_quote(arg: str) -> str:
     """One ExecStart argument: shell-like quoting, and % doubled (systemd's specifier)."""
     return shlex.quote(arg).replace("%", "%%")
@@ -112,10 +121,7 @@ def build_unit(o: ServiceOptions) -> str:
     import io
 
     for arg in cmd:
-        if any(ord(ch) < 32 or ord(ch) == 127 for ch in arg):
-            # a newline would end the ExecStart line and start a directive of its own
-            raise HippolocError(f"{arg!r}: a control character (newline, tab, ...) in the unit's "
-                                "command; systemd would read what follows it as a directive of its own")
+        check_unit_argument(arg)
     for arg in o.extra:
         name = arg.split("=", 1)[0]
         if name in SET_BY_SERVICE:
