@@ -211,6 +211,13 @@ def dataset_files(ds):
              ds.rss_path, ds.truth_path, ds.depth_path, ds.true_model_path]
     if ds.iq is not None:
         files.append(ds.iq.path)
+        if ds.iq.format == "sigmf":
+            # a SigMF recording is two files: its metadata and the samples beside it (the
+            # fuzzer's --out through a link to em.sigmf-data was taken)
+            from .iq.readers import sigmf_meta_path
+
+            meta = sigmf_meta_path(ds.iq.path)
+            files += [meta, meta.with_suffix(".sigmf-data")]
     if ds.audio is not None:
         files.append(ds.audio.path)
     acoustic = getattr(ds.tank, "acoustic", None)

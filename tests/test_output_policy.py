@@ -237,3 +237,16 @@ def test_a_live_recording_that_failed_before_its_first_block_leaves_nothing(tmp_
     err = [ln for ln in capsys.readouterr().err.strip().splitlines() if ln.startswith("hippoloc: error")]
     assert len(err) == 1 and "RTL-SDR" in err[0], err
     assert kept.is_dir() and list(kept.iterdir()) == []
+
+
+def test_no_output_replaces_a_sigmf_recordings_samples(tmp_path, capsys):
+    """A SigMF recording is its metadata and its samples: `replay DS --out LINK` with LINK to
+    DS/em.sigmf-data was taken (the fuzzer's alias cases); both files are the dataset's."""
+    ds = tmp_path / "ds"
+    shutil.copytree(DATASET, ds)
+    for name in ("em.sigmf-data", "em.sigmf-meta"):
+        link = tmp_path / f"link-{name}"
+        link.symlink_to(ds / name)
+        assert main(["replay", str(ds), "--out", str(link), "--no-progress"]) == 2
+        _one_line(capsys, "a file of the dataset itself")
+        assert link.is_symlink()
