@@ -32,13 +32,11 @@ class BeaconRangeModel:
         # tens), Gamma within the dBFS an 8-bit receiver reports, noise up to 50 dB
         if not 0 <= self.alpha_np_per_m <= 100:
             raise ValueError(f"alpha_np_per_m must be from 0 to 100, got {self.alpha_np_per_m:g}")
-        if not -200 <= self.gamma_db <= 50:
-            raise ValueError(f"gamma_db must be from -200 to 50 dBFS, got {self.gamma_db:g}")
         from ..plausible import check
 
+        check(self.gamma_db, "rss_gamma", "gamma_db")
         check(self.noise_sigma0_db, "rss_noise_sigma", "noise_sigma0_db")
-        if not 0 <= self.noise_slope_db_per_m <= 50:
-            raise ValueError(f"noise_slope_db_per_m must be from 0 to 50 dB/m, got {self.noise_slope_db_per_m:g}")
+        check(self.noise_slope_db_per_m, "rss_noise_slope", "noise_slope_db_per_m")
 
 
 @dataclass(frozen=True)

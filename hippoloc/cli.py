@@ -47,6 +47,20 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+ERROR_MAX_CHARS = 600
+
+
+def one_line(message: str) -> str:
+    """An error as one line a person reads: newlines shown as \\n (a value read from a file may
+    hold them), and a message over ERROR_MAX_CHARS cut in its middle, where a value it quotes
+    is (a 200 kB mission value was echoed whole)."""
+    message = message.replace("\r", "\\r").replace("\n", "\\n")
+    if len(message) <= ERROR_MAX_CHARS:
+        return message
+    head, tail = ERROR_MAX_CHARS * 2 // 3, ERROR_MAX_CHARS // 3
+    return f"{message[:head]} ...[{len(message) - head - tail} characters]... {message[-tail:]}"
+
+
 def main(argv: list[str] | None = None) -> int:
     from .localization.live import sigterm_as_interrupt
 
@@ -58,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
             check_declared_outputs(args)
             return args.func(args)
     except HippolocError as exc:
-        print(f"hippoloc: error: {exc}", file=sys.stderr)
+        print(f"hippoloc: error: {one_line(str(exc))}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("hippoloc: interrupted", file=sys.stderr)

@@ -154,8 +154,8 @@ class RangeModelPrior:
         from .plausible import check
 
         check(self.noise_sigma0_db, "rss_noise_sigma", "em.prior.noise_sigma0_db")
-        if self.noise_slope_db_per_m < 0:
-            raise ConfigValueError("em.prior.noise_slope_db_per_m", "must be >= 0")
+        check(self.noise_slope_db_per_m, "rss_noise_slope", "em.prior.noise_slope_db_per_m")
+        check(self.gamma_db, "rss_gamma", "em.prior.gamma_db")
 
 
 @dataclass(frozen=True)

@@ -42,6 +42,14 @@ TABLE = {
     # covariance singular (LinAlgError in replay), 1e-300 a NEES of 552
     "rss_noise_sigma": Range(0.01, 50.0, "dB", "an RSS reading's noise is 0.01-50 dB",
                              fields=(("tank", "em.prior.noise_sigma0_db"), ("calibration", "beacons.0.noise_sigma0_db"))),
+    # ... and its growth with range (calibration fits 0-2 dB/m in a tank); 1e6 made every
+    # reading beyond a metre worthless without a word
+    "rss_noise_slope": Range(0.0, 50.0, "dB/m", "an RSS reading's noise grows by at most 50 dB per metre",
+                             fields=(("tank", "em.prior.noise_slope_db_per_m"),
+                                     ("calibration", "beacons.0.noise_slope_db_per_m"))),
+    # the range model's Gamma, in dB full scale of an 8-bit receiver (the calibration's range)
+    "rss_gamma": Range(-200.0, 50.0, "dBFS", "a range model's Gamma lies within -200 to 50 dBFS",
+                       fields=(("tank", "em.prior.gamma_db"), ("calibration", "beacons.0.gamma_db"))),
     # a micro underwater vehicle: the HippoCampus 1.47 kg, a BlueROV2 11 kg; grams or tonnes
     # typed as kilograms fall outside
     "vehicle_mass": Range(0.1, 500.0, "kg", "a micro underwater vehicle weighs 0.1-500 kg (grams? the unit is kg)",

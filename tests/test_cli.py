@@ -324,3 +324,18 @@ def test_numeric_warnings_are_held_back_one_line_each_or_dropped_with_an_error(m
     assert out == "done\n"
     assert len(err.splitlines()) == 1 and err.startswith("hippoloc: warning: numeric: overflow encountered")
     assert "3 times" in err
+
+
+def test_an_error_quoting_a_huge_or_multiline_value_is_still_one_short_line(tmp_path, capsys):
+    """Issue 21: a 200 kB mission value was echoed whole; a value with a newline made two lines."""
+    from hippoloc.cli import ERROR_MAX_CHARS
+
+    examples = Path(__file__).resolve().parents[1] / "hippoloc" / "examples"
+    (tmp_path / "tank.toml").write_text((examples / "tank.toml").read_text())
+    text = (examples / "mission.toml").read_text()
+    for value in ("Y" * 200_000, "hold\\nExecStart=x"):
+        (tmp_path / "m.toml").write_text(text.replace('action = "hold"', f'action = "{value}"', 1))
+        assert main(["command", str(tmp_path / "m.toml"), "--dry-run"]) == 2
+        err = capsys.readouterr().err
+        assert len(err.splitlines()) == 1 and len(err) < ERROR_MAX_CHARS + 100, err[:300]
+        assert "step[3].action" in err
