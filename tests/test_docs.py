@@ -10,7 +10,7 @@ def test_tank_config_doc_shows_the_real_example(example_tank):
 def test_readme_quickstart_commands_match_ci():
     readme = (REPO / "README.md").read_text()
     ci = (REPO / ".ci" / "run").read_text()
-    test_cmd = "python3 -m venv .venv && .venv/bin/pip install -e '.[test]' && .venv/bin/python -m pytest -q -n 2"
+    test_cmd = "python3 -m venv .venv && .venv/bin/pip install -e '.[test]' && .venv/bin/python -m pytest -q -n 4"
     assert test_cmd in readme and test_cmd in ci
     assert "hippoloc replay datasets/em-rectangle-inside" in readme
     assert (REPO / "datasets" / "em-rectangle-inside" / "dataset.toml").is_file()
