@@ -87,7 +87,14 @@ def main(argv=None) -> int:
             counts[("services", "finding" if problem else "as systemd reads it")] += 1
             if problem:
                 edge_problems.append(f"service {case.mutation}: {problem}")
-        kinds = kinds + ["edges", "aliases", "extremes", "floods", "services"]
+        # the absurd inputs, each refused in one line
+        for k in range(len(fuzzing.ABSURD)):
+            case, said = fuzzing.make_absurd_case(base, Path(tmp) / "absurd", k)
+            problem = fuzzing.judge_absurd(said, fuzzing.run_case(case, args.timeout))
+            counts[("absurd", "finding" if problem else "refused")] += 1
+            if problem:
+                edge_problems.append(f"absurd {case.mutation}: {problem}")
+        kinds = kinds + ["edges", "aliases", "extremes", "floods", "services", "absurd"]
     total = sum(counts.values())
     print(f"\n{total} cases in {time.perf_counter() - t0:.0f} s "
           f"(seeds {args.first_seed}-{args.first_seed + args.seeds - 1})")

@@ -1096,3 +1096,105 @@ def judge_service(case: Case, value: str, out: Outcome) -> str | None:
     if not any(a == value or a.startswith(value + "/") for a in args):
         return f"the string is not one argument of ExecStart: {exec_start[:300]}"
     return None
+
+
+# -- the issue's absurd inputs, each a case that must be refused (issue 21) ---------------------
+# Well-typed values outside any table that were taken without a word or gave a traceback: each
+# is made from a base case by one edit and must end in one error line saying the expected
+# words; an exit 0 is "absurd input accepted". (A generic mutation reaches these only by chance,
+# and the judge of a generic case cannot tell 1_000 read as 1000 from a number.)
+def _edit(path: Path, old: str, new: str, count: int = 1) -> None:
+    text = path.read_text()
+    if old not in text:
+        raise ValueError(f"{path.name}: {old!r} not found")
+    path.write_text(text.replace(old, new, count))
+
+
+def _truth_underscore(case):
+    p = Path(case.inputs) / "em" / "truth.csv"
+    lines = p.read_text().splitlines()
+    cells = lines[1].split(",")
+    cells[1] = cells[1].replace(".", "_", 1) if "." in cells[1] else cells[1] + "_0"
+    lines[1] = ",".join(cells)
+    p.write_text("\n".join(lines) + "\n")
+
+
+def _trajectory_above_water(case):
+    p = Path(case.inputs) / "files" / "trajectory.csv"
+    lines = p.read_text().splitlines()
+    lines[3] = ",".join(lines[3].split(",")[:3] + ["-0.5"])
+    p.write_text("\n".join(lines) + "\n")
+
+
+def _float_wav_with_nan(case):
+    import soundfile
+
+    p = Path(case.inputs) / "ac" / "audio.wav"
+    x, fs = soundfile.read(str(p), dtype="float32")
+    x[len(x) // 3] = np.nan
+    soundfile.write(str(p), x, fs, subtype="FLOAT")
+
+
+ABSURD = [
+    # (name, base kind and seed, the edit, what the one error line must say)
+    ("CSV number with an underscore", ("truth", 0), _truth_underscore, "not a number"),
+    ("trajectory above the water", ("trajectory", 0), _trajectory_above_water, "above the water"),
+    ("plane 100 m deep in a 1.2 m tank", ("truth", 0),
+     lambda c: _edit(Path(c.inputs) / "em" / "dataset.toml", "plane_depth_m = 0.4", "plane_depth_m = 100.0"),
+     "plane_depth_m"),
+    ("cu8 start_s of 1e300", ("cu8", 0),
+     lambda c: _edit(Path(c.inputs) / "cu8" / "dataset.toml", 'format = "cu8"', 'format = "cu8"\nstart_s = 1e300'),
+     "start_s"),
+    ("float WAV with a NaN sample", ("wav", 0), _float_wav_with_nan, "not numbers"),
+    ("scenario with no plumes", ("scenario", 0),
+     lambda c: _edit(Path(c.inputs) / "files" / "scenario.toml", "plumes = [", "plumes = []\nxplumes = ["),
+     "plumes"),
+    ("a 200 kB mission value", ("mission", 0),
+     lambda c: _edit(Path(c.inputs) / "files" / "mission.toml", 'action = "hold"', f'action = "{"Y" * 200_000}"'),
+     "action"),
+    ("--start-near nan nan", ("truth", 0), lambda c: c.argv.extend(["--start-near", "nan", "nan"]), "--start-near"),
+    ("track --localization noise:1e6", ("vehicle", 0), lambda c: c.argv.extend(["--localization", "noise:1e6"]),
+     "noise:SIGMA"),
+]
+
+
+def make_absurd_case(base: Path, case_dir: Path, k: int) -> tuple:
+    """(the case, the words its error must say) of ABSURD[k]."""
+    name, (kind, seed), edit, said = ABSURD[k]
+    case = make_case(base, case_dir, kind, seed, mutate=False)
+    edit(case)
+    case.mutation = name
+    return case, said
+
+
+def judge_absurd(said: str, out: Outcome) -> str | None:
+    if out.result == "error" and said in out.detail and len(out.detail) < 800:
+        return None
+    if out.result == "ok":
+        return "absurd input accepted (exit 0)"
+    return f"{out.result}, not one short error saying {said!r}: {out.detail[:300]}"
+
+
+def put_back(monkeypatch, module: str, function: str, old: str, new: str) -> None:
+    """Re-introduce a defect in ``module.function`` (``Class.method`` too): its source with
+    ``old`` replaced by ``new``, compiled in its module and set in place of the original
+    wherever the original is bound (modules that imported it by name included)."""
+    import importlib
+    import inspect
+    import textwrap
+
+    mod = importlib.import_module(module)
+    owner, name = mod, function
+    if "." in function:
+        cls, name = function.split(".")
+        owner = getattr(mod, cls)
+    original = getattr(owner, name)
+    source = textwrap.dedent(inspect.getsource(original))
+    if old not in source:
+        raise ValueError(f"{module}.{function}: {old!r} not in its source")
+    scope: dict = {}
+    exec(compile(source.replace(old, new, 1), inspect.getsourcefile(original), "exec"), mod.__dict__, scope)
+    monkeypatch.setattr(owner, name, scope[name])
+    for other in list(sys.modules.values()):
+        if other is not None and other is not owner and getattr(other, name, None) is original:
+            monkeypatch.setattr(other, name, scope[name])

@@ -302,3 +302,44 @@ def test_the_fuzzer_finds_a_directive_smuggled_into_the_unit_when_the_check_is_t
     monkeypatch.setattr(service, "check_unit_argument", lambda arg: None)
     findings = _service_findings(base, tmp_path)
     assert len(findings) == 6 and all("directives not of a clean unit" in f for f in findings), findings
+
+
+def test_the_issues_absurd_inputs_are_each_one_error_line(base, tmp_path):
+    findings = []
+    for k in range(len(fuzzing.ABSURD)):
+        case, said = fuzzing.make_absurd_case(base, tmp_path / "absurd", k)
+        problem = fuzzing.judge_absurd(said, fuzzing.run_case(case, timeout_s=60))
+        if problem:
+            findings.append(f"{case.mutation}: {problem}")
+    assert not findings, "\n".join(findings)
+
+
+# each absurd case's defence, put back as it was before issue 21: (module, function, the check's
+# text, what it becomes)
+ABSURD_DEFECTS = {
+    "CSV number with an underscore": ("hippoloc.csvio", "read_numeric_csv", 'if "_" in text:', "if False:"),
+    "trajectory above the water": ("hippoloc.control.trajectories", "load_trajectory_csv", "if vals[3] < 0:", "if False:"),
+    "plane 100 m deep in a 1.2 m tank": ("hippoloc.dataset", "_estimation_section",
+                                         "if plane is not None and not 0.0 <= plane <= depth:", "if False:"),
+    "cu8 start_s of 1e300": ("hippoloc.dataset", "_start_s", "if not abs(start) <= 1e6:", "if False:"),
+    "float WAV with a NaN sample": ("hippoloc.acoustic.audio", "AudioRecording.iter_blocks",
+                                    "elif not np.isfinite(x).all():", "elif False:"),
+    "scenario with no plumes": ("hippoloc.explore.scenario", "load_scenario",
+                                "if isinstance(raw, list) and not raw:", "if False:"),
+    "a 200 kB mission value": ("hippoloc.cli", "one_line", "if len(message) <= ERROR_MAX_CHARS:", "if True:"),
+    "--start-near nan nan": ("hippoloc.commandline", "check_start_near",
+                             "if not all(math.isfinite(v) for v in near) or not", "if False and not"),
+    "track --localization noise:1e6": ("hippoloc.control.closed_loop", "Sensing.parse",
+                                       "if not np.isfinite(sigma) or sigma <= 0 or sigma > 10:", "if False:"),
+}
+
+
+@pytest.mark.parametrize("k", range(len(fuzzing.ABSURD)), ids=[a[0] for a in fuzzing.ABSURD])
+def test_the_fuzzer_finds_each_absurd_input_defect_when_it_is_put_back(base, tmp_path, monkeypatch, k):
+    """Mutation test: each absurd input of issue 21 with its defence put back (the check's
+    condition made false in the function's source); the absurd case is then a finding."""
+    name = fuzzing.ABSURD[k][0]
+    fuzzing.put_back(monkeypatch, *ABSURD_DEFECTS[name])
+    case, said = fuzzing.make_absurd_case(base, tmp_path / "absurd", k)
+    out = fuzzing.run_case(case, timeout_s=10)
+    assert fuzzing.judge_absurd(said, out) is not None, (name, out.result, out.detail[:300])
