@@ -140,6 +140,9 @@ def _scenario_file(tmp_path, old, new):
 
 @pytest.mark.parametrize("old, new, message", [
     ("vertices = [12, 12]", "vertices = [1, 12]", "grid.vertices: [1.0, 12.0]: expected whole numbers >= 2"),
+    ("R = 5.0", "R = 5.0\nfield_cost = \"entropy\"", "pi.field_cost: 'entropy': expected one of variance, "),
+    ("R = 5.0", "R = 5.0\ndiscount = 0.0", "pi.discount: 0.0: expected a factor in (0, 1]"),
+    ("R = 5.0", "R = 5.0\nseeded_rates = -1", "pi.seeded_rates: -1 must be from 0 to 1000"),
     ("vertices = [12, 12]", "vertices = [100, 100]", "at most 5000 vertices"),
     ("concentration_var = 0.3", "concentration_var = 0.0", "measurement.concentration_var: 0 must be > 0"),
     ("flow_var = 0.05", "flow_var = -1", "measurement.flow_var: -1 must be > 0"),
@@ -315,3 +318,60 @@ def test_a_campaign_killed_for_real_resumes_with_only_the_missing_runs(tmp_path)
         assert r in again
     fresh = explore_campaign(scenario, ["pi"], 6, tmp_path / "fresh", serial=True)
     assert again == fresh
+
+
+def test_sequential_rollout_gains_sum_to_the_paths_exact_reduction():
+    """unicycle_sequential_rollouts scores each step given the rollout's earlier samples: the
+    gains of a rollout sum to the drop in total inner variance after all of its samples
+    (GMRFBelief.covariance_after), and its first step's gain is the single-point gain; a
+    rollout that stays on one spot gains less on each later sample (a cell counted once)."""
+    from hippoloc.explore.rollouts import unicycle_sequential_rollouts, unicycle_variance_rollouts
+
+    lat = Lattice()
+    b = GMRFBelief(lat, 0.3)
+    rng = np.random.default_rng(1)
+    b.update(rng.uniform(0, 10, (20, 2)), rng.normal(0, 1, 20))
+    K, N = 4, 6
+    U = rng.normal(0, 0.3, (K, N))
+    ox, oy = lat.origin
+    hx, hy = lat.spacing
+    nx, ny = lat.dims
+    zero, inner = np.zeros(lat.n), lat.inner()
+    pos, gain, work = np.empty((K, N, 2)), np.empty((K, N)), np.empty((N, lat.n))
+    unicycle_sequential_rollouts(5.0, 5.0, 0.3, U, 0.5, 1.0, ox, oy, hx, hy, nx, ny, zero, zero, b.cov, pos, gain,
+                                 b.noise_var, inner, work)
+    pos1, point = np.empty((K, N, 2)), np.empty((K, N))
+    unicycle_variance_rollouts(5.0, 5.0, 0.3, U, 0.5, 1.0, ox, oy, hx, hy, nx, ny, zero, zero, b.cov, pos1, point,
+                               b.noise_var, inner)
+    total = np.trace(b.cov[np.ix_(inner, inner)])
+    for k in range(K):
+        after = b.covariance_after(pos[k])
+        assert gain[k].sum() == pytest.approx(total - np.trace(after[np.ix_(inner, inner)]), rel=1e-9)
+    np.testing.assert_allclose(gain[:, 0], point[:, 0], rtol=1e-12)
+    assert np.all(gain[:, 1:].sum(axis=1) < point[:, 1:].sum(axis=1))
+    # the belief itself is not touched by covariance_after
+    assert b.measurements == 20
+
+
+def test_pi_lookahead_beats_greedy_small_seeded():
+    """Issue 22's planner against the strongest baseline, the thesis case, seeds 0-3 (the
+    miniature of studies/explore_baselines.py's 100 runs): lower second-half total variance
+    on the median and on at least 3 of the 4 paired seeds."""
+    from hippoloc.explore.fleet import explore
+
+    look = np.array([explore(controller="pi-lookahead", seed=s).metrics()["total_variance_second_half"] for s in range(4)])
+    greedy = np.array([explore(controller="greedy", seed=s).metrics()["total_variance_second_half"] for s in range(4)])
+    assert np.median(look) < np.median(greedy), (look, greedy)
+    assert np.sum(look < greedy) >= 3, (look, greedy)
+
+
+@pytest.mark.parametrize("field_cost", ["sequential", "joint"])
+def test_the_sequential_and_joint_field_costs_run_from_a_scenario_file(tmp_path, field_cost):
+    from hippoloc.explore.scenario import load_scenario
+
+    f = _scenario_file(tmp_path, "R = 5.0", f'R = 5.0\nfield_cost = "{field_cost}"\nhorizon_note = 0')
+    f.write_text(f.read_text().replace("horizon_note = 0\n", "").replace("duration_s = 120.0", "duration_s = 12.0"))
+    sc = load_scenario(f)
+    assert sc.field_cost == field_cost
+    m = sc.run("pi", 0).metrics()
+    assert np.isfinite(m["total_variance_second_half"]) and m["total_variance_final"] < 825

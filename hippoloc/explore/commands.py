@@ -130,7 +130,8 @@ def add_explore_parser(sub, fmt) -> None:
     exsub = ex.add_subparsers(dest="explore_command", required=True, metavar="run|campaign")
     er = exsub.add_parser("run", help="one run of a scenario", epilog=EXAMPLES["explore"], formatter_class=fmt)
     er.add_argument("scenario", type=Path, help="scenario file (TOML)")
-    er.add_argument("--controller", default="pi", help="pi (default), random, lawnmower or greedy")
+    er.add_argument("--controller", default="pi-lookahead",
+                    help="pi-lookahead (default: hippoloc's planner), pi (the thesis' form), random, lawnmower or greedy")
     er.add_argument("--seed", type=int, default=0)
     er.add_argument("--plot", type=Path, help="figure: the truth with the paths, total variance over time")
     er.add_argument("--summary-json", type=Path)
@@ -142,7 +143,7 @@ def add_explore_parser(sub, fmt) -> None:
                           epilog=EXAMPLES["explore"], formatter_class=fmt)
     ec.add_argument("scenario", type=Path, help="scenario file (TOML)")
     ec.add_argument("--runs", type=int, default=100, help="seeds 0..runs-1 per controller (default 100)")
-    ec.add_argument("--controllers", default="pi,random,lawnmower,greedy")
+    ec.add_argument("--controllers", default="pi-lookahead,pi,random,lawnmower,greedy")
     ec.add_argument("--out", type=Path, required=True, help="folder for runs.jsonl (resumable) and summary.json")
     ec.add_argument("--dask", metavar="ADDRESS", help="an existing Dask scheduler (default: a LocalCluster)")
     ec.add_argument("--workers", type=int, help="LocalCluster worker processes (default: one per core)")

@@ -81,7 +81,19 @@ def wall_distance(pos, size) -> np.ndarray:
     return np.linalg.norm(pos - np.clip(pos, 0.0, size), axis=-1)
 
 
-CONTROLLERS = ("pi", "random", "lawnmower", "greedy")
+CONTROLLERS = ("pi-lookahead", "pi", "random", "lawnmower", "greedy")
+# pi-lookahead: hippoloc's planner, the path-integral controller of the thesis with what the
+# ablation of docs/explore.md (issue 22) found helps, on the scenario's [pi] settings otherwise:
+# a short horizon whose far steps count less (discount), greedy's turns among the rollouts
+# (seeded_rates), the cheapest rollout kept rather than the average, rollouts through still
+# water, and a light control cost and cooperation term. "pi" is the thesis' form as configured.
+LOOKAHEAD = {"horizon": 5, "discount": 0.3, "seeded_rates": 9, "best_rollout": True, "drift": False,
+             "R": 0.2, "b_coop": 1.0}
+# the PI controller's field term (docs/explore.md has the ablation): the thesis' variance at
+# the rollout point ("variance", negated); the reduction of the total variance one measurement
+# there brings ("variance_reduction"); that reduction given the rollout's own earlier
+# measurements ("sequential"); and given also the other vehicles' intended paths ("joint")
+FIELD_COSTS = ("variance", "variance_reduction", "sequential", "joint")
 HEADING_GAIN = 1.0            # 1/s: baselines steer towards their heading with this gain
 
 
@@ -140,6 +152,11 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
     y = 9.5 m at x ~ U(2, 8) at least 0.1 m apart, heading -pi/2."""
     import time
 
+    if controller == "pi-lookahead":
+        import dataclasses
+
+        settings = dataclasses.replace(settings, **LOOKAHEAD)
+        controller, field_cost = "pi", "variance_reduction"
     rng = np.random.default_rng(seed)
     size = np.asarray(lattice.size_m, float)
     if diffusion_m2_s is not None:           # a truth that evolves: advection-diffusion
@@ -184,22 +201,34 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
     paths, tv, rmse, step_ms = [state[:, :2].copy()], [fleet_variance()], [fleet_rmse()], []
     min_distance = np.inf
 
-    from .rollouts import unicycle_block_rollouts, unicycle_variance_rollouts
+    from .rollouts import unicycle_block_rollouts, unicycle_sequential_rollouts, unicycle_variance_rollouts
 
     ox, oy = lattice.origin
     hx, hy = lattice.spacing
     nx, ny = lattice.dims
     zero = np.zeros(lattice.n)
 
-    def rollout_for(st, conc, flow):
-        """The compiled rollout (rollouts.py) from state st: positions and the field cost,
-        -Var inside the domain, and a wall cost outside it (the border vertices' variance
-        is never measured down, so without it rollouts would be drawn out of the domain)."""
+    work = np.empty((settings.horizon, lattice.n))        # the sequential rollout's s_j
+
+    def rollout_for(st, conc, flow, others=()):
+        """The compiled rollout (rollouts.py) from state st: positions and the field cost
+        (FIELD_COSTS), and a wall cost outside the domain (the border vertices' variance is
+        never measured down, so without it rollouts would be drawn out of the domain). With
+        "joint" the rollouts start from the covariance the belief will have once the other
+        vehicles have measured along their intended paths (``others``)."""
+        cov = conc.cov if belief != "sparse" else None
+        if field_cost == "joint" and len(others):
+            cov = conc.covariance_after(np.concatenate([np.asarray(o)[:settings.horizon] for o in others]))
+
         def run(U):
             K, N = U.shape
             pos, var = np.empty((K, N, 2)), np.empty((K, N))
-            fx, fy = (flow[0].mean, flow[1].mean) if use_flow else (zero, zero)
-            if belief == "sparse":
+            fx, fy = (flow[0].mean, flow[1].mean) if use_flow and settings.drift else (zero, zero)
+            if field_cost in ("sequential", "joint"):
+                unicycle_sequential_rollouts(st[0], st[1], st[2], np.ascontiguousarray(U), settings.speed_m_s,
+                                             settings.dt_s, ox, oy, hx, hy, nx, ny, fx, fy, cov, pos, var,
+                                             conc.noise_var, inner_idx, work)
+            elif belief == "sparse":
                 unicycle_block_rollouts(st[0], st[1], st[2], np.ascontiguousarray(U), settings.speed_m_s,
                                         settings.dt_s, ox, oy, hx, hy, nx, ny, fx, fy, conc.blocks, pos, var)
             else:
@@ -242,7 +271,7 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
                 others = [known[i][j] for j in range(n_vehicles) if j != i]
                 b = mine(i)
                 rates[i], intended[i] = ctrls[i].plan(state[i], None, None, others,
-                                                      rollout=rollout_for(state[i], concs[b], flows[b]))
+                                                      rollout=rollout_for(state[i], concs[b], flows[b], others))
             elif controller == "random":
                 rates[i] = random_walk_rate(rng)
             elif controller == "lawnmower":

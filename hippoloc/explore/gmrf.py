@@ -146,6 +146,20 @@ class GMRFBelief:
             self.cov -= np.multiply.outer(s, s / d)
             self.measurements += 1
 
+    def covariance_after(self, points) -> np.ndarray:
+        """The covariance this belief would have after measurements at ``points`` (m, 2),
+        whatever their values (a Gaussian's covariance does not depend on them): what a
+        planner expects once the other vehicles have flown their intended paths. The belief
+        itself is left as it is."""
+        cov = self.cov.copy()
+        if len(points) == 0:
+            return cov
+        idx, w = self.lattice.cells(np.atleast_2d(points))
+        for k in range(len(idx)):
+            s = (cov[:, idx[k]] * w[k]).sum(axis=1)
+            cov -= np.multiply.outer(s, s / (self.noise_var + float((w[k] * s[idx[k]]).sum())))
+        return cov
+
     def forget(self, phi: float) -> None:
         """AR(1) forgetting for a time-varying field (eq. 4.33), one step of factor phi."""
         if not 0.0 <= phi <= 1.0:

@@ -39,6 +39,18 @@ class PISettings:
     speed_m_s: float = 0.5
     max_rate_rad_s: float = 1.0       # heading rates are clipped to this (a real vehicle's limit)
     min_distance_m: float = 0.5       # closer than this to another's intended path: a cost of 1000
+    # constant heading-rate sequences across +-max_rate added to every update's rollouts (0:
+    # none, the thesis): the turns greedy's candidates make, which noise of sigma rarely reaches
+    seeded_rates: int = 0
+    # what the last update leaves as the plan: the path-integral average of the rollouts (eq.
+    # 4.26, the thesis) or, with best_rollout, the cheapest rollout of all updates (an average
+    # of two good turns, one left and one right, is a straight line that may be neither)
+    best_rollout: bool = False
+    # a step m ahead counts discount^m: the rollout's model (the flow belief's mean as drift)
+    # is wrong by up to the flow's speed per step early in a mission, so far steps mislead
+    discount: float = 1.0
+    # the rollouts drift with the flow belief's mean (eq. 4.44); False: through still water
+    drift: bool = True
 
 
 def unicycle_rollout(state, U, speed, dt, drift=None) -> tuple[np.ndarray, np.ndarray]:
@@ -74,9 +86,13 @@ class PIController:
         s = self.s
         K, N = s.rollouts, s.horizon
         others = [np.asarray(o, float) for o in others]
+        best_cost, best_u = np.inf, None
         for _ in range(s.updates):
             eps = self.rng.normal(0.0, s.noise_sigma, (K, N))
             U = np.clip(self.u + eps, -s.max_rate_rad_s, s.max_rate_rad_s)
+            if s.seeded_rates:
+                rates = np.linspace(-s.max_rate_rad_s, s.max_rate_rad_s, s.seeded_rates)
+                U = np.vstack([U, np.repeat(rates[:, None], N, axis=1)])
             eps = U - self.u
             if rollout is not None:
                 pos, q = rollout(U)
@@ -87,10 +103,16 @@ class PIController:
                 d = np.linalg.norm(pos - o[None, : N], axis=-1)
                 q = q + s.b_coop / np.maximum(d, 0.1) + np.where(d < s.min_distance_m, 1000.0, 0.0)   # eq. 4.8
             step = (q + 0.5 * s.R * U ** 2) * s.dt_s
+            if s.discount != 1.0:
+                step = step * s.discount ** np.arange(N)
             S = np.cumsum(step[:, ::-1], axis=1)[:, ::-1]                # cost-to-go from each step
+            if s.best_rollout and S[:, 0].min() < best_cost:
+                best_cost, best_u = float(S[:, 0].min()), U[int(np.argmin(S[:, 0]))].copy()
             W = np.exp(-(S - S.min(axis=0)) / self.lam)
             P = W / W.sum(axis=0)                                        # eq. 4.27, per step
             self.u = np.clip(self.u + np.sum(P * eps, axis=0), -s.max_rate_rad_s, s.max_rate_rad_s)
+        if best_u is not None:
+            self.u = best_u
         path = rollout(self.u[None])[0] if rollout is not None else \
             unicycle_rollout(state, self.u[None], s.speed_m_s, s.dt_s, drift)[0]
         u0 = float(self.u[0])

@@ -100,3 +100,43 @@ def unicycle_block_rollouts(x0, y0, a0, U, speed, dt, ox, oy, hx, hy, nx, ny, fl
                 for c in range(4):
                     v += w[r] * blocks[cell, r, c] * w[c]
             var[k, m] = v
+
+
+@njit(cache=True)
+def unicycle_sequential_rollouts(x0, y0, a0, U, speed, dt, ox, oy, hx, hy, nx, ny, flow_x, flow_y,
+                                 cov, pos, gain, noise_var, inner, work):
+    """As unicycle_variance_rollouts with ``inner``, but each step of a rollout is scored by
+    the reduction of the total predictive variance its measurement brings *given the rollout's
+    earlier measurements*: with Sigma_0 = cov and s_m = Sigma_{m-1} a_m,
+
+        s_m = Sigma a_m - sum_{j<m} s_j (s_j^T a_m) / d_j,   d_m = sigma^2 + a_m^T s_m,
+        gain[k, m] = ||s_m[inner]||^2 / d_m,
+
+    so the gains of a rollout sum to the exact reduction of the whole path's measurements
+    (sequential rank-one conditioning, eqs. 4.37-4.38), and a cell the rollout already measured
+    is not counted again. ``work`` (N, n) holds the rollout's s_j, n the lattice's vertices."""
+    K, N = U.shape
+    n = cov.shape[0]
+    idx = np.empty(4, np.int64)
+    w = np.empty(4)
+    d = np.empty(N)
+    for k in range(K):
+        x, y, a = x0, y0, a0
+        for m in range(N):
+            x, y, a = _advance(x, y, a, U[k, m], speed, dt, ox, oy, hx, hy, nx, ny, flow_x, flow_y, idx, w)
+            pos[k, m, 0] = x
+            pos[k, m, 1] = y
+            s = work[m]
+            for t in range(n):
+                s[t] = w[0] * cov[t, idx[0]] + w[1] * cov[t, idx[1]] + w[2] * cov[t, idx[2]] + w[3] * cov[t, idx[3]]
+            for j in range(m):
+                sj = work[j]
+                c = (w[0] * sj[idx[0]] + w[1] * sj[idx[1]] + w[2] * sj[idx[2]] + w[3] * sj[idx[3]]) / d[j]
+                for t in range(n):
+                    s[t] -= c * sj[t]
+            v = w[0] * s[idx[0]] + w[1] * s[idx[1]] + w[2] * s[idx[2]] + w[3] * s[idx[3]]
+            d[m] = noise_var + v
+            g = 0.0
+            for t in inner:
+                g += s[t] * s[t]
+            gain[k, m] = g / d[m]

@@ -38,12 +38,14 @@ class ExploreScenario:
     comm_radius_m: float = float("inf")      # samples and intended paths reach this far
     packet_loss: float = 0.0                 # and each packet is lost with this probability
     source: str = field(default="", compare=False)
+    field_cost: str = "variance_reduction"   # the "pi" controller's field term (fleet.FIELD_COSTS)
 
     def run(self, controller: str, seed: int):
         from .fleet import explore
 
         return explore(self.vehicles, self.duration_s, controller, seed, self.pi, self.lattice, self.truth,
-                       self.concentration_var, self.flow_var, self.use_flow, start_y_m=self.start_y_m,
+                       self.concentration_var, self.flow_var, self.use_flow, field_cost=self.field_cost,
+                       start_y_m=self.start_y_m,
                        start_x_range_m=self.start_x_range_m, diffusion_m2_s=self.diffusion_m2_s,
                        forgetting=self.forgetting, comm_radius_m=self.comm_radius_m, packet_loss=self.packet_loss,
                        belief=self.belief)
@@ -58,10 +60,11 @@ def _positive(t: TableReader, key: str, default=None, hi: float = 1e6) -> float:
     return v
 
 
-def _count(t: TableReader, key: str, default: int, hi: int) -> int:
+def _count(t: TableReader, key: str, default: int, hi: int, zero_ok: bool = False) -> int:
     v = t.get(key, "int", default)
-    if not 1 <= v <= hi:
-        raise t.error(key, f"{v} must be from 1 to {hi}")
+    lo = 0 if zero_ok else 1
+    if not lo <= v <= hi:
+        raise t.error(key, f"{v} must be from {lo} to {hi}")
     return v
 
 
@@ -130,10 +133,21 @@ def load_scenario(path: str | Path) -> ExploreScenario:
                         noise_sigma=_positive(pt, "noise_sigma", d.noise_sigma), R=_positive(pt, "R", d.R),
                         b_coop=pt.get("b_coop", "float", d.b_coop), speed_m_s=speed,
                         max_rate_rad_s=_positive(pt, "max_rate_rad_s", d.max_rate_rad_s),
-                        min_distance_m=pt.get("min_distance_m", "float", d.min_distance_m))
+                        min_distance_m=pt.get("min_distance_m", "float", d.min_distance_m),
+                        seeded_rates=_count(pt, "seeded_rates", d.seeded_rates, 1000, zero_ok=True),
+                        best_rollout=pt.get("best_rollout", "bool", d.best_rollout),
+                        discount=pt.get("discount", "float", d.discount),
+                        drift=pt.get("drift", "bool", d.drift))
         for key in ("b_coop", "min_distance_m"):
             if getattr(pi, key) < 0:
                 raise pt.error(key, f"{getattr(pi, key)} must be >= 0")
+        if not 0 < pi.discount <= 1:
+            raise pt.error("discount", f"{pi.discount}: expected a factor in (0, 1]")
+        from .fleet import FIELD_COSTS
+
+        field_cost = pt.get("field_cost", "str", "variance_reduction")
+        if field_cost not in FIELD_COSTS:
+            raise pt.error("field_cost", f"{field_cost!r}: expected one of {', '.join(FIELD_COSTS)}")
         pt.finish()
         tr = top.table("truth", required=False) or TableReader({}, path, "truth")
         dt_ = TruthField()
@@ -171,4 +185,4 @@ def load_scenario(path: str | Path) -> ExploreScenario:
         raise HippolocError(str(exc), path) from None
     lattice = Lattice(tuple(size), (int(verts[0]), int(verts[1])), border)
     return ExploreScenario(name, lattice, n, duration, start_y, tuple(xr), cvar, fvar, use_flow, pi, truth,
-                           crossing, diffusion, forgetting, belief, radius, loss, str(path))
+                           crossing, diffusion, forgetting, belief, radius, loss, str(path), field_cost)
