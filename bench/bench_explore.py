@@ -4,7 +4,8 @@ plain per-rollout Python loop on the same problem (each rollout stepped and its 
 one point at a time from the belief); and a belief update (3 measurements) by the rank-one
 covariance downdate against re-inverting the posterior precision densely. Same process.
 
-Target: <= 10 ms per control step on one core (thesis: ~200 ms on a 2.66 GHz quad core).
+Target: <= 10 ms per control step on one core (thesis: ~200 ms on a 2.66 GHz quad core), for
+the thesis' form, pi-lookahead (issue 22) and the sequential field cost alike.
 Run: python bench/bench_explore.py
 """
 
@@ -58,19 +59,44 @@ def main():
             return pos, cost
         return run
 
-    def step(make):
+    from hippoloc.explore.rollouts import unicycle_sequential_rollouts
+
+    work = np.empty((s.horizon, lat.n))
+
+    def sequential_rollout(st):
+        def run(U):
+            K, N = U.shape
+            pos, gain = np.empty((K, N, 2)), np.empty((K, N))
+            unicycle_sequential_rollouts(st[0], st[1], st[2], np.ascontiguousarray(U), s.speed_m_s, s.dt_s,
+                                         *lat.origin, *lat.spacing, *lat.dims, zero, zero, conc.cov, pos, gain,
+                                         conc.noise_var, inner, work)
+            return pos, -gain
+        return run
+
+    def step(make, settings=s):
         others = []
         for i, st in enumerate(states):
-            c = PIController(s, np.random.default_rng(i))
+            c = PIController(settings, np.random.default_rng(i))
             _, path = c.plan(st, None, None, others, rollout=make(st))
             others.append(path)
 
+    import dataclasses
+
+    from hippoloc.explore.fleet import LOOKAHEAD
+
+    look = dataclasses.replace(s, **LOOKAHEAD)
     step(compiled_rollout)
+    step(sequential_rollout)
     t_fast = best_time(lambda: step(compiled_rollout), repeat=7, number=3)
+    t_look = best_time(lambda: step(compiled_rollout, look), repeat=7, number=3)
+    t_seq = best_time(lambda: step(sequential_rollout), repeat=7, number=3)
     t_loop = best_time(lambda: step(loop_rollout), repeat=2, number=1)
     print("one control step, 3 vehicles x 10 updates x 15 rollouts x 15 steps, 196 vertices:")
     print(f"  compiled rollouts:         {t_fast * 1e3:8.2f} ms")
     print(f"  per-rollout Python loop:   {t_loop * 1e3:8.1f} ms   ({t_loop / t_fast:.0f}x slower)")
+    print(f"  pi-lookahead (its settings, 24 rollouts x 5 steps): {t_look * 1e3:8.2f} ms "
+          f"({t_loop / t_look:.0f}x faster than the loop)")
+    print(f"  sequential field cost (thesis settings): {t_seq * 1e3:8.2f} ms ({t_loop / t_seq:.0f}x faster than the loop)")
 
     pts = rng.uniform(0, 10, (3, 2))
     z = rng.normal(size=3)

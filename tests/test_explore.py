@@ -1,6 +1,8 @@
 """Field exploration: the GMRF belief against dense Gaussian conditioning, forgetting against
 its closed form, the observation matrix."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -375,3 +377,64 @@ def test_the_sequential_and_joint_field_costs_run_from_a_scenario_file(tmp_path,
     assert sc.field_cost == field_cost
     m = sc.run("pi", 0).metrics()
     assert np.isfinite(m["total_variance_second_half"]) and m["total_variance_final"] < 825
+
+
+def test_a_campaign_on_a_dask_scheduler_started_as_a_user_would(tmp_path, capsys):
+    """Issue 22: `dask scheduler` and two `dask worker` processes, started from the command line
+    as a user does on a cluster; `explore campaign --dask ADDRESS` runs on them and its records
+    equal the serial run's."""
+    import json
+    import socket
+    import subprocess
+    import sys
+    import time
+
+    from hippoloc.cli import main
+
+    dask = str(Path(sys.executable).with_name("dask"))
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    address = f"tcp://127.0.0.1:{port}"
+    env = {**__import__("os").environ, "OMP_NUM_THREADS": "1"}
+    procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port),
+                               "--dashboard-address", "127.0.0.1:0"], stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL, env=env)]
+    try:
+        for _ in range(2):
+            procs.append(subprocess.Popen([dask, "worker", address, "--nthreads", "1", "--no-dashboard"],
+                                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env))
+        from dask.distributed import Client
+
+        deadline = time.monotonic() + 60
+        while True:                          # until both workers have joined (seconds, not a pace)
+            try:
+                with Client(address, timeout=5) as c:
+                    if len(c.scheduler_info()["workers"]) == 2:
+                        break
+            except OSError:
+                pass
+            assert time.monotonic() < deadline, "the workers never joined the scheduler"
+            time.sleep(0.5)
+        scenario = _short_scenario(tmp_path)
+        assert main(["explore", "campaign", str(scenario), "--runs", "2", "--controllers", "pi-lookahead,greedy",
+                     "--out", str(tmp_path / "cluster"), "--dask", address]) == 0
+        assert main(["explore", "campaign", str(scenario), "--runs", "2", "--controllers", "pi-lookahead,greedy",
+                     "--out", str(tmp_path / "serial"), "--serial"]) == 0
+
+        def records(d):
+            return sorted((json.loads(x) for x in (tmp_path / d / "runs.jsonl").read_text().splitlines()),
+                          key=lambda r: (r["controller"], r["seed"]))
+        assert records("cluster") == records("serial") and len(records("serial")) == 4
+        with Client(address, timeout=5) as c:        # and the runs were the scheduler's
+            prefixes = c.run_on_scheduler(lambda dask_scheduler: list(dask_scheduler.task_prefixes))
+        assert "explore_run" in prefixes, prefixes
+    finally:
+        for p in procs[::-1]:
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    capsys.readouterr()
