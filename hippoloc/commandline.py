@@ -65,7 +65,7 @@ EXAMPLES = {
     "spectrum": "example:\n  hippoloc spectrum datasets/em-rectangle-inside --plot waterfall.png",
     "explore": ("example:\n  hippoloc explore run hippoloc/examples/scenarios/thesis-table-4.1.toml --plot run.png\n"
                 "  hippoloc explore campaign hippoloc/examples/scenarios/thesis-table-4.1.toml --runs 100 "
-                "--controllers pi,random,lawnmower,greedy --out campaign --plot fig4.7.png"),
+                "--controllers pi-lookahead,pi,random,lawnmower,greedy --out campaign --plot fig4.7.png"),
     "track": ("example:\n  hippoloc track circle --plot circle.png --summary-json circle.json\n"
               "  hippoloc track my-trajectory.csv --vehicle hippoloc/examples/vehicle-hippo3.toml "
               "--localization noise:0.05 --out run.csv"),
