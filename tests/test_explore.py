@@ -438,3 +438,23 @@ def test_a_campaign_on_a_dask_scheduler_started_as_a_user_would(tmp_path, capsys
             except subprocess.TimeoutExpired:
                 p.kill()
     capsys.readouterr()
+
+
+def test_the_free_design_bound_lies_below_every_controller_small():
+    """studies/explore_bound.py's floor, small: 3 x 12 samples of a greedy A-optimal design on
+    a 0.5 m grid, free of motion limits, leave less total variance than any controller's
+    fleet after 12 s of the thesis case (seed 0)."""
+    import importlib.util
+
+    from hippoloc.explore.fleet import explore
+
+    spec = importlib.util.spec_from_file_location("explore_bound", Path(__file__).resolve().parents[1] / "studies" / "explore_bound.py")
+    bound = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bound)
+    g = np.arange(0.0, 10.0 + 1e-9, 0.5)
+    cands = np.array([(x, y) for x in g for y in g])
+    series = bound.greedy_design(GMRFBelief(Lattice(), 0.3), cands, 36, 3)
+    assert len(series) == 13 and np.all(np.diff(series) < 0)
+    for c in ("pi-lookahead", "greedy", "lawnmower"):
+        tv = explore(controller=c, seed=0, duration_s=12.0).total_variance
+        assert series[-1] < tv[-1], (c, series[-1], tv[-1])
