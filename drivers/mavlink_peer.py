@@ -21,6 +21,7 @@ TCP links are one connection to one peer already; serial links have no strangers
 from __future__ import annotations
 
 import socket
+import threading
 import time
 
 
@@ -99,13 +100,40 @@ def pin(conn) -> tuple | None:
 
 
 class _SnapshotSet(set):
-    """A set whose iteration runs over a copy: pymavlink's udpin connection adds each sender
-    to ``clients`` in recv() while write() loops over it, and a reader thread beside a writer
-    thread then raised "Set changed size during iteration" in the writer (vehicle-sim's stream
-    thread died of it in the suite). list() of a set is made in one step under the GIL."""
+    """A set whose iteration runs over a copy taken under a lock that its changes take too:
+    pymavlink's udpin connection adds each sender to ``clients`` in recv() while write() loops
+    over it, and a reader thread beside a writer thread then raised "Set changed size during
+    iteration" in the writer (vehicle-sim's stream thread died of it in the suite). A copy
+    without the lock was not enough: the GIL can change hands while list() walks the set (the
+    suite's race test found it once the adder yielded)."""
+
+    def __init__(self, *args):
+        super().__init__(*args)
+        self._lock = threading.Lock()
 
     def __iter__(self):
-        return iter(list(set.__iter__(self)))
+        with self._lock:
+            return iter(list(set.__iter__(self)))
+
+    def add(self, item):
+        with self._lock:
+            set.add(self, item)
+
+    def discard(self, item):
+        with self._lock:
+            set.discard(self, item)
+
+    def remove(self, item):
+        with self._lock:
+            set.remove(self, item)
+
+    def update(self, *others):
+        with self._lock:
+            set.update(self, *others)
+
+    def clear(self):
+        with self._lock:
+            set.clear(self)
 
 
 def thread_safe_clients(conn) -> None:

@@ -296,6 +296,9 @@ def test_a_udp_servers_clients_can_be_added_while_it_writes():
             conn.clients.add(("127.0.0.1", p))
             if stop.is_set():
                 return
+            if p % 100 == 0:
+                time.sleep(0)      # hand the GIL to the reader: on a loaded machine the adder
+                #                    could otherwise finish inside the reader's first loop
 
     t = threading.Thread(target=add)
     t.start()
@@ -340,8 +343,8 @@ def test_every_record_of_the_test_vehicle_is_bounded():
 
 def test_an_unsigned_gps_input_flood_keeps_the_newest_and_no_more(monkeypatch):
     """End to end on a signed vehicle: more unsigned GPS_INPUTs than its record holds; it keeps
-    at most LOG_MAX of them, the newest (UDP on loopback may drop some under a flood, so the
-    count heard is at least half)."""
+    at most LOG_MAX of them, the newest (sent in batches of 100 that it has heard before the
+    next, so that UDP on a loaded machine drops none)."""
     from hippoloc.drivers import mavlink_vehicle_sim as vs
 
     monkeypatch.setattr(vs, "LOG_MAX", 500)
@@ -349,15 +352,18 @@ def test_an_unsigned_gps_input_flood_keeps_the_newest_and_no_more(monkeypatch):
     sim = VehicleSim(f"udpin:127.0.0.1:{port}", "ardusub", signing_key=KEY).start()
     try:
         m = mav.MAVLink(None, srcSystem=255, srcComponent=190)
+        def heard(usec):
+            deadline = time.monotonic() + 20          # a bound, not a pace: it returns when heard
+            while time.monotonic() < deadline and (not sim.gps_inputs or sim.gps_inputs[-1][1] != usec):
+                time.sleep(0.01)
+
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
             for k in range(2000):
                 s.sendto(m.gps_input_encode(k + 1, 0, 0, 0, 0, 3, 473977420, 85455940, 0.5, 1, 1, 0, 0, 0,
                                             0.1, 0.1, 0.1, 10).pack(m), ("127.0.0.1", port))
-                if k % 200 == 199:
-                    time.sleep(0.02)       # let the receiver keep up (a flood's rate is not the point)
-        deadline = time.monotonic() + 10
-        while time.monotonic() < deadline and (not sim.gps_inputs or sim.gps_inputs[-1][1] != 2000):
-            time.sleep(0.05)
+                if k % 100 == 99:
+                    heard(k + 1)   # in batches the socket's buffer holds: none dropped, even loaded
+        heard(2000)
         assert len(sim.gps_inputs) == 500
         usecs = [g[1] for g in sim.gps_inputs]
         assert usecs == sorted(usecs) and usecs[-1] == 2000
