@@ -30,6 +30,8 @@ def run_explore(args, log=print) -> int:
     if args.duration is not None:
         raise HippolocError("--duration is for --mavlink runs; an in-process run lasts the "
                             "scenario's duration_s")
+    if args.sensor:
+        raise HippolocError("--sensor is for --mavlink runs (a sensor on the vehicle)")
     if args.controller not in CONTROLLERS:
         raise HippolocError(f"--controller {args.controller!r}: expected one of {', '.join(CONTROLLERS)}")
     if sc.belief == "sparse" and args.controller == "greedy":
@@ -60,21 +62,35 @@ def run_explore_mavlink(args, sc, log) -> int:
         raise HippolocError("--mavlink: give one URL per vehicle, separated by commas")
     if args.duration is not None and not 1e-3 <= args.duration <= 1e5:    # NaN fails too
         raise HippolocError(f"--duration must be a finite number from 0.001 to 1e+05 s, got {args.duration}")
+    if not 0 <= args.sensor_still <= 600:
+        raise HippolocError(f"--sensor-still must be a finite number from 0 to 600 s, got {args.sensor_still}")
+    if args.sensor_still and not args.sensor:
+        raise HippolocError("--sensor-still needs --sensor")
     key = args.signing_key_bytes
     for u in urls:                       # every link checked before any opens
         check_commanding(u, key, args.allow_unsigned)
-    links = []
+    links, sensor = [], None
     try:
         for u in urls:
             links.append(MavlinkLink(u, signing_key=key, allow_unsigned_commands=args.allow_unsigned))
+        if args.sensor:
+            from ..drivers.field_sensor import open_field_sensor
+
+            # fake: the scenario's field at the position vehicle 1 reports (a rehearsal with
+            # vehicle-sim, whose reported position is its true one)
+            sensor = open_field_sensor(args.sensor, lambda: (links[0].position[1] if links[0].position else (0, 0)),
+                                       lambda p: float(sc.truth.concentration(p)))
         with sigterm_as_interrupt():
             for i, link in enumerate(links):
                 log(f"vehicle {i + 1}: {link.wait_autopilot(args.wait)} on {link.url}")
-            run = explore_over_mavlink(sc, links, duration_s=args.duration, log=log)
+            run = explore_over_mavlink(sc, links, duration_s=args.duration, log=log,
+                                       sensors={0: sensor} if sensor else None, still_s=args.sensor_still)
     except KeyboardInterrupt:
         log("stopped: vehicles left neutral")
         return 130
     finally:
+        if sensor is not None:
+            sensor.stop()
         for link in links:
             link.close()
     tv = np.asarray(run.total_variance)
@@ -82,6 +98,10 @@ def run_explore_mavlink(args, sc, log) -> int:
                "total_variance_start": float(tv[0]) if tv.size else float("nan"),
                "total_variance_final": float(tv[-1]) if tv.size else float("nan"),
                "samples_per_vehicle": run.samples, "events": [[round(t, 2), i + 1, w] for t, i, w in run.events]}
+    if sensor is not None:
+        summary.update({"sensor": args.sensor, "sensor_samples_placed": len(run.placed),
+                        "sensor_samples_late": run.late, "sensor_lost": sensor.lost,
+                        "sensor_noise_var": run.noise_var})
     log(f"explore {sc.name} over MAVLink: total variance {summary['total_variance_start']:.1f} -> "
         f"{summary['total_variance_final']:.1f} in {summary['duration_s']:.0f} s; samples {run.samples}")
     if args.summary_json:
@@ -138,6 +158,11 @@ def add_explore_parser(sub, fmt) -> None:
     er.add_argument("--mavlink", metavar="URL1,URL2,...", help="the fleet over MAVLink, one link per vehicle "
                                                                 "(field samples as NAMED_VALUE_FLOAT, docs/explore.md)")
     er.add_argument("--duration", type=float, help="with --mavlink: seconds (default: the scenario's)")
+    er.add_argument("--sensor", metavar="SPEC", help="with --mavlink: a field sensor on vehicle 1 (this machine): "
+                                                     "serial:PORT[@BAUD], tsys01[:BUS] or fake:SIGMA; its samples "
+                                                     "replace the vehicle's NAMED_VALUE_FLOAT conc")
+    er.add_argument("--sensor-still", type=float, default=0.0, metavar="S",
+                    help="with --sensor: first S seconds still, disarmed: the sensor's noise variance")
     link_options(er, wait_for="each autopilot")
     ec = exsub.add_parser("campaign", help="many seeded runs per controller, on Dask",
                           epilog=EXAMPLES["explore"], formatter_class=fmt)

@@ -39,20 +39,40 @@ class FleetRun:
     events: list = field(default_factory=list)          # (t_s, vehicle, what)
     samples: list = field(default_factory=list)         # per vehicle: samples fused
     paths: list = field(default_factory=list)           # (t_s, positions (n, 2) or NaN)
+    placed: list = field(default_factory=list)          # a local sensor's: (vehicle, t on its clock, x, y, value)
+    late: int = 0                                       # a local sensor's samples older than the history
+    noise_var: float | None = None                      # a local sensor's, from its still recording
 
 
 def explore_over_mavlink(scenario, links, duration_s: float | None = None, readmit_after_s: float = 3.0,
-                         log=print, stop=None) -> FleetRun:
+                         log=print, stop=None, sensors=None, still_s: float = 0.0) -> FleetRun:
+    """``sensors``: {vehicle index: a field sensor on that vehicle (drivers/field_sensor.py)}:
+    its samples replace the vehicle's NAMED_VALUE_FLOAT "conc", each placed where the vehicle
+    was when it was taken (its position reports kept as a history); with ``still_s`` the
+    sensor's noise variance is measured first, for that long with the vehicles disarmed and
+    still, and the concentration belief takes it instead of the scenario's."""
+    from ..drivers.field_sensor import PositionHistory, still_noise_variance
     from ..drivers.mavlink_link import NeutralSetpoints
 
     n = len(links)
+    sensors = dict(sensors or {})
     lat = scenario.lattice
     size = np.asarray(lat.size_m, float)
-    conc = GMRFBelief(lat, scenario.concentration_var)
+    conc_var = scenario.concentration_var
+    run_noise = None
+    if sensors and still_s > 0:
+        time.sleep(still_s)                  # disarmed and still: what the sensor reads is its noise
+        still = [smp for sensor in sensors.values() for smp in sensor.take()]
+        run_noise = conc_var = still_noise_variance(still)
+        log(f"field sensor: noise variance {conc_var:.4g} from {len(still)} samples over {still_s:g} s still")
+    conc = GMRFBelief(lat, conc_var)
     flow = [GMRFBelief(lat, scenario.flow_var), GMRFBelief(lat, scenario.flow_var)]
     s = scenario.pi
     ctrls = [PIController(s, np.random.default_rng(i)) for i in range(n)]
-    run = FleetRun(samples=[0] * n)
+    run = FleetRun(samples=[0] * n, noise_var=run_noise)
+    history = {i: PositionHistory() for i in sensors}
+    pending = {i: [] for i in sensors}
+    said_lost = set()
     duration_s = scenario.duration_s if duration_s is None else duration_s
     active = [True] * n
     back_since = [None] * n
@@ -95,6 +115,9 @@ def explore_over_mavlink(scenario, links, duration_s: float | None = None, readm
             t = now - t0
             if t > duration_s or (stop is not None and stop()):
                 break
+            for i in sensors:                 # where each sensing vehicle was, as reported
+                if links[i].position is not None:
+                    history[i].add(links[i].position[0], links[i].position[1])
             for i, link in enumerate(links):
                 alive = link.autopilot_alive
                 if active[i] and not alive:
@@ -121,11 +144,30 @@ def explore_over_mavlink(scenario, links, duration_s: float | None = None, readm
                         z0[i] = float(p[2])
                     states[i] = np.array([p[0], p[1], euler_zyx(link.attitude[1])[2]])
                     for name, belief in (("conc", conc), ("flow_x", flow[0]), ("flow_y", flow[1])):
+                        if name == "conc" and i in sensors:
+                            continue                 # its own sensor's samples, placed below
                         got = link.named_values.get(name)
                         if got is not None and got[2] is not None and got[0] > used[i].get(name, -1.0):
                             used[i][name] = got[0]
                             belief.update(got[2][None, :2], [got[1]])
                             run.samples[i] += name == "conc"
+
+                for i, sensor in sensors.items():
+                    keep = []
+                    for smp in pending[i] + sensor.take():
+                        where = history[i].at(smp.t_s)
+                        if where is not None:
+                            conc.update(where[None], [smp.value])
+                            run.samples[i] += 1
+                            run.placed.append((i, smp.t_s, float(where[0]), float(where[1]), smp.value))
+                        elif history[i].t and smp.t_s > history[i].t[-1]:
+                            keep.append(smp)         # newer than the last position: next time
+                        else:
+                            run.late += 1
+                    pending[i] = keep
+                    if sensor.lost and i not in said_lost:
+                        said_lost.add(i)
+                        event(i, f"field sensor lost ({sensor.lost}): exploring on without it")
 
                 def drift(pts):
                     return np.column_stack([flow[0].mean_at(pts), flow[1].mean_at(pts)])
