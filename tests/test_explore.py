@@ -458,3 +458,21 @@ def test_the_free_design_bound_lies_below_every_controller_small():
     for c in ("pi-lookahead", "greedy", "lawnmower"):
         tv = explore(controller=c, seed=0, duration_s=12.0).total_variance
         assert series[-1] < tv[-1], (c, series[-1], tv[-1])
+
+
+def test_the_vehicles_limits_come_from_its_6dof_model_and_the_plans_fly_on_it():
+    """Issue 22: the unicycle's limits and time constants derived from the vehicle file's 6-DOF
+    model under the velocity loop; the thesis case's fleet (pi-lookahead, seed 0, 40 s) flown
+    on that model reaches at least 90 % of the variance reduction, from the first step's
+    belief, of the same plans on the planner's own unicycle."""
+    from hippoloc.explore.fleet import explore
+    from hippoloc.explore.vehicle_model import derive_limits
+    from hippoloc.vehicle import default_vehicle
+
+    lim = derive_limits(default_vehicle(), 0.5)
+    assert lim.max_speed_m_s > 0.5 and lim.max_rate_rad_s > 1.0        # the HippoCampus out-turns the plan
+    assert 0.05 < lim.speed_tau_s < 2.0 and 0.05 < lim.heading_tau_s < 2.0
+    kin = explore(controller="pi-lookahead", seed=0, duration_s=40.0).total_variance
+    six = explore(controller="pi-lookahead", seed=0, duration_s=40.0, vehicle=default_vehicle()).total_variance
+    h = len(kin) // 2
+    assert (kin[1] - six[h:].mean()) / (kin[1] - kin[h:].mean()) >= 0.9, (kin[h:].mean(), six[h:].mean())

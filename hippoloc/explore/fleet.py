@@ -147,9 +147,13 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
           field_cost: str = "variance_reduction", start_y_m: float = 9.5,
           start_x_range_m=(2.0, 8.0), diffusion_m2_s: float | None = None,
           forgetting: float = 1.0, comm_radius_m: float = np.inf, packet_loss: float = 0.0,
-          belief: str = "dense") -> FleetResult:
+          belief: str = "dense", vehicle=None) -> FleetResult:
     """The thesis case (Table 4.1) by default: 3 vehicles at 0.5 m/s, dt 1 s, 120 s, starting on
-    y = 9.5 m at x ~ U(2, 8) at least 0.1 m apart, heading -pi/2."""
+    y = 9.5 m at x ~ U(2, 8) at least 0.1 m apart, heading -pi/2. With ``vehicle`` (a
+    VehicleParams) the vehicles are flown on its 6-DOF model under the velocity loop
+    (vehicle_model.SixDofPlant) instead of moving by eq. 4.44 exactly, and the planner's speed
+    and turn rate are kept within the limits its 6-DOF model's steady states give
+    (vehicle_model.derive_limits)."""
     import time
 
     if controller == "pi-lookahead":
@@ -166,6 +170,17 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
         if n_vehicles < 2 or np.min(np.diff(np.sort(xs))) >= 0.1:
             break
     state = np.column_stack([xs, np.full(n_vehicles, start_y_m), np.full(n_vehicles, -np.pi / 2)])
+    plant = None
+    if vehicle is not None:
+        import dataclasses
+
+        from .vehicle_model import SixDofPlant, derive_limits
+
+        # the planner within what this vehicle can do (its 6-DOF model's steady states)
+        lim = derive_limits(vehicle, settings.speed_m_s)
+        settings = dataclasses.replace(settings, speed_m_s=min(settings.speed_m_s, lim.max_speed_m_s),
+                                       max_rate_rad_s=min(settings.max_rate_rad_s, lim.max_rate_rad_s))
+        plant = SixDofPlant(vehicle, state, 0.5, size)
     # Beliefs: one shared by all when every packet arrives (the thesis: all-to-all, so the
     # vehicles share one belief), else one per vehicle, fed its own samples and those of the
     # vehicles in range whose packet got through (a packet: the sample and the intended path)
@@ -290,6 +305,16 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
                     known[i][j] = intended[j]
         # move by eq. 4.44 in the true flow; the walls turn a vehicle back
         dt = settings.dt_s
+        if plant is not None:                  # ... or fly the 6-DOF model at the planned heading
+            headings = state[:, 2] + np.clip(rates, -settings.max_rate_rad_s, settings.max_rate_rad_s) * dt
+            state[:] = plant.step(headings, settings.speed_m_s, dt, truth.flow if use_flow else None)
+            if isinstance(truth, AdvectionDiffusionTruth):
+                truth.step(dt)
+                truth_inner = truth.concentration(inner)
+            paths.append(state[:, :2].copy())
+            tv.append(fleet_variance())
+            rmse.append(fleet_rmse())
+            continue
         state[:, 2] += np.clip(rates, -settings.max_rate_rad_s, settings.max_rate_rad_s) * dt
         v = settings.speed_m_s * np.column_stack([np.cos(state[:, 2]), np.sin(state[:, 2])])
         if use_flow:
