@@ -308,23 +308,17 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
         if plant is not None:                  # ... or fly the 6-DOF model at the planned heading
             headings = state[:, 2] + np.clip(rates, -settings.max_rate_rad_s, settings.max_rate_rad_s) * dt
             state[:] = plant.step(headings, settings.speed_m_s, dt, truth.flow if use_flow else None)
-            if isinstance(truth, AdvectionDiffusionTruth):
-                truth.step(dt)
-                truth_inner = truth.concentration(inner)
-            paths.append(state[:, :2].copy())
-            tv.append(fleet_variance())
-            rmse.append(fleet_rmse())
-            continue
-        state[:, 2] += np.clip(rates, -settings.max_rate_rad_s, settings.max_rate_rad_s) * dt
-        v = settings.speed_m_s * np.column_stack([np.cos(state[:, 2]), np.sin(state[:, 2])])
-        if use_flow:
-            v = v + truth.flow(state[:, :2])
-        new = state[:, :2] + v * dt
-        for a in range(2):
-            out = (new[:, a] < 0) | (new[:, a] > size[a])
-            new[:, a] = np.clip(new[:, a], 0.0, size[a])
-            state[out, 2] = np.where(a == 0, np.pi - state[out, 2], -state[out, 2])
-        state[:, :2] = new
+        else:
+            state[:, 2] += np.clip(rates, -settings.max_rate_rad_s, settings.max_rate_rad_s) * dt
+            v = settings.speed_m_s * np.column_stack([np.cos(state[:, 2]), np.sin(state[:, 2])])
+            if use_flow:
+                v = v + truth.flow(state[:, :2])
+            new = state[:, :2] + v * dt
+            for a in range(2):
+                out = (new[:, a] < 0) | (new[:, a] > size[a])
+                new[:, a] = np.clip(new[:, a], 0.0, size[a])
+                state[out, 2] = np.where(a == 0, np.pi - state[out, 2], -state[out, 2])
+            state[:, :2] = new
         if isinstance(truth, AdvectionDiffusionTruth):
             truth.step(dt)
             truth_inner = truth.concentration(inner)
