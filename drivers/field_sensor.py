@@ -104,7 +104,7 @@ class SerialLineSensor(_ThreadedSensor):
             try:
                 import serial  # pyserial
             except ImportError:
-                raise HippolocError("a serial field sensor needs pyserial: pip install pyserial") from None
+                raise HippolocError("a serial field sensor needs pyserial: pip install 'hippoloc[sensors]'") from None
 
             def opener():
                 return serial.Serial(port, baud, timeout=0.5)
@@ -152,7 +152,7 @@ class Tsys01Sensor(_ThreadedSensor):
             try:
                 from smbus2 import SMBus
             except ImportError:
-                raise HippolocError("the TSYS01 sensor needs smbus2: pip install smbus2") from None
+                raise HippolocError("the TSYS01 sensor needs smbus2: pip install 'hippoloc[sensors]'") from None
             try:
                 smbus = SMBus(bus)
             except OSError as exc:
