@@ -28,7 +28,6 @@ def run_variant(task) -> dict:
     """One run: (scenario path, variant, seed) -> its metrics."""
     import dataclasses
 
-    from hippoloc.explore.fleet import explore
     from hippoloc.explore.scenario import load_scenario
 
     path, variant, seed = task
@@ -42,10 +41,7 @@ def run_variant(task) -> dict:
         kw[k] = type(getattr(sc.pi, k))(float(v))
     if controller != "pi":
         field_cost = "variance_reduction"
-    pi = dataclasses.replace(sc.pi, **kw)
-    r = explore(sc.vehicles, sc.duration_s, controller, seed, pi, sc.lattice, sc.truth, sc.concentration_var,
-                sc.flow_var, sc.use_flow, field_cost, sc.start_y_m, sc.start_x_range_m, sc.diffusion_m2_s,
-                sc.forgetting, sc.comm_radius_m, sc.packet_loss, sc.belief)
+    r = dataclasses.replace(sc, pi=dataclasses.replace(sc.pi, **kw), field_cost=field_cost).run(controller, seed)
     m = r.metrics(sc.crossing_variance)
     return {"variant": variant, "seed": seed, **m}
 

@@ -134,16 +134,23 @@ class GMRFBelief:
         self.mean = np.full(lattice.n, self.prior_mean)
         self.measurements = 0
 
+    def _downdate(self, cov: np.ndarray, idx, w) -> tuple[np.ndarray, float]:
+        """One measurement with shape function (idx, w) conditioned into ``cov`` in place
+        (eq. 4.37); returns Sigma a and the innovation variance sigma^2 + a^T Sigma a.
+        Element-wise sums, not BLAS: a threaded BLAS sums in an order that depends on the
+        machine's threads, and a campaign's runs must give the same numbers anywhere."""
+        s = (cov[:, idx] * w).sum(axis=1)                        # Sigma a
+        d = self.noise_var + float((w * s[idx]).sum())
+        cov -= np.multiply.outer(s, s / d)
+        return s, d
+
     def update(self, points, z) -> None:
         """Fuse measurements z (m,) taken at points (m, 2), one at a time (eq. 4.36-4.37)."""
         idx, w = self.lattice.cells(np.atleast_2d(points))
-        # element-wise sums, not BLAS: a threaded BLAS sums in an order that depends on the
-        # machine's threads, and a campaign's runs must give the same numbers anywhere
         for k, zk in enumerate(np.atleast_1d(np.asarray(z, float))):
-            s = (self.cov[:, idx[k]] * w[k]).sum(axis=1)          # Sigma a
-            d = self.noise_var + float((w[k] * s[idx[k]]).sum())
-            self.mean += s * ((zk - float((w[k] * self.mean[idx[k]]).sum())) / d)
-            self.cov -= np.multiply.outer(s, s / d)
+            prediction = float((w[k] * self.mean[idx[k]]).sum())
+            s, d = self._downdate(self.cov, idx[k], w[k])
+            self.mean += s * ((zk - prediction) / d)
             self.measurements += 1
 
     def covariance_after(self, points) -> np.ndarray:
@@ -156,8 +163,7 @@ class GMRFBelief:
             return cov
         idx, w = self.lattice.cells(np.atleast_2d(points))
         for k in range(len(idx)):
-            s = (cov[:, idx[k]] * w[k]).sum(axis=1)
-            cov -= np.multiply.outer(s, s / (self.noise_var + float((w[k] * s[idx[k]]).sum())))
+            self._downdate(cov, idx[k], w[k])
         return cov
 
     def forget(self, phi: float) -> None:

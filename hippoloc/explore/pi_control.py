@@ -87,12 +87,12 @@ class PIController:
         K, N = s.rollouts, s.horizon
         others = [np.asarray(o, float) for o in others]
         best_cost, best_u = np.inf, None
+        seeded = np.repeat(np.linspace(-s.max_rate_rad_s, s.max_rate_rad_s, s.seeded_rates)[:, None], N, axis=1)
         for _ in range(s.updates):
             eps = self.rng.normal(0.0, s.noise_sigma, (K, N))
             U = np.clip(self.u + eps, -s.max_rate_rad_s, s.max_rate_rad_s)
             if s.seeded_rates:
-                rates = np.linspace(-s.max_rate_rad_s, s.max_rate_rad_s, s.seeded_rates)
-                U = np.vstack([U, np.repeat(rates[:, None], N, axis=1)])
+                U = np.vstack([U, seeded])
             eps = U - self.u
             if rollout is not None:
                 pos, q = rollout(U)
