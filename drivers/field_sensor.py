@@ -275,12 +275,16 @@ def open_field_sensor(spec: str, fake_position=None, fake_field=None, clock=time
             baud_n = int(baud) if baud else 9600
         except ValueError:
             raise HippolocError(f"--sensor {spec!r}: the baud rate {baud!r} is not a number") from None
+        if not 50 <= baud_n <= 4_000_000:           # a serial port's rates (0 divided below)
+            raise HippolocError(f"--sensor {spec!r}: expected a baud rate from 50 to 4000000")
         return SerialLineSensor(port, baud_n, latency_s=10 * 11 / baud_n, clock=clock).start()
     if kind == "tsys01":
         try:
             bus = int(rest) if rest else 1
         except ValueError:
             raise HippolocError(f"--sensor {spec!r}: the I2C bus {rest!r} is not a number") from None
+        if not 0 <= bus <= 255:                      # /dev/i2c-N
+            raise HippolocError(f"--sensor {spec!r}: expected an I2C bus number from 0 to 255")
         return Tsys01Sensor(bus, clock=clock).start()
     if kind == "fake" and fake_field is not None:
         try:

@@ -106,7 +106,10 @@ def test_the_position_history_interpolates_and_knows_its_ends():
 
 def test_bad_sensor_specs_are_one_line():
     for spec, said in [("usb", "expected serial:PORT"), ("serial:/dev/x@fast", "baud rate"),
-                       ("tsys01:one", "I2C bus"), ("fake:-1", "fake:SIGMA")]:
+                       ("serial:/dev/x@0", "a baud rate from 50"), ("serial:/dev/x@-9600", "a baud rate from 50"),
+                       ("serial:/dev/x@49", "a baud rate from 50"), ("tsys01:-1", "from 0 to 255"),
+                       ("tsys01:256", "from 0 to 255"), ("tsys01:one", "I2C bus"), ("fake:-1", "fake:SIGMA"),
+                       ("fake:nan", "fake:SIGMA"), ("fake:inf", "fake:SIGMA"), ("fake:1001", "fake:SIGMA")]:
         with pytest.raises(HippolocError, match=said):
             open_field_sensor(spec, fake_position=lambda: (0, 0), fake_field=lambda p: 0.0)
 
@@ -187,7 +190,13 @@ def test_explore_run_with_a_sensor_on_the_command_line(tmp_path, capsys):
     for argv, said in [(["--sensor", "fake:0.2"], "--sensor is for --mavlink runs"),
                        (["--mavlink", "udpout:127.0.0.1:9", "--allow-unsigned", "--sensor-still", "2"],
                         "--sensor-still needs --sensor"),
-                       (["--mavlink", "udpout:127.0.0.1:9", "--allow-unsigned", "--sensor", "usb"], "expected serial:PORT")]:
+                       (["--mavlink", "udpout:127.0.0.1:9", "--allow-unsigned", "--sensor", "usb"], "expected serial:PORT"),
+                       (["--mavlink", "udpout:127.0.0.1:9", "--allow-unsigned", "--sensor", "fake:0.2",
+                         "--sensor-still", "nan"], "--sensor-still must be a finite number"),
+                       (["--mavlink", "udpout:127.0.0.1:9", "--allow-unsigned", "--sensor", "fake:0.2",
+                         "--sensor-still", "-1"], "--sensor-still must be a finite number"),
+                       (["--mavlink", "udpout:127.0.0.1:9", "--allow-unsigned", "--sensor", "fake:0.2",
+                         "--sensor-still", "601"], "--sensor-still must be a finite number")]:
         assert main(["explore", "run", str(scenario), *argv]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and said in err[0], err
