@@ -32,24 +32,29 @@ def main():
     inner = lat.inner()
     s = PISettings()
     states = [np.array([x, 9.5, -np.pi / 2]) for x in (3.0, 5.0, 7.0)]
+    geometry = (s.speed_m_s, s.dt_s, *lat.kernel_geometry(), 0.0)
+
+    def start(st):                       # the kernels' start: x, y, z, heading
+        return np.array([st[0], st[1], 0.0, st[2]])
 
     def compiled_rollout(st):
         def run(U):
-            K, N = U.shape
+            K, N, _ = U.shape
             pos, var = np.empty((K, N, 2)), np.empty((K, N))
-            unicycle_variance_rollouts(st[0], st[1], st[2], U, s.speed_m_s, s.dt_s, *lat.origin, *lat.spacing,
-                                       *lat.dims, zero, zero, conc.cov, pos, var, conc.noise_var, inner)
+            rates = np.ascontiguousarray(U[..., 0])
+            unicycle_variance_rollouts(start(st), rates, np.zeros_like(rates), *geometry, zero, zero, conc.cov, pos,
+                                       var, conc.noise_var, inner)
             return pos, -var
         return run
 
     def loop_rollout(st):
         def run(U):
-            K, N = U.shape
+            K, N, _ = U.shape
             pos, cost = np.empty((K, N, 2)), np.empty((K, N))
             for k in range(K):
                 x, y, a = st
                 for m in range(N):
-                    a += U[k, m] * s.dt_s
+                    a += U[k, m, 0] * s.dt_s
                     x += s.speed_m_s * np.cos(a) * s.dt_s
                     y += s.speed_m_s * np.sin(a) * s.dt_s
                     pos[k, m] = x, y
@@ -65,11 +70,11 @@ def main():
 
     def sequential_rollout(st):
         def run(U):
-            K, N = U.shape
+            K, N, _ = U.shape
             pos, gain = np.empty((K, N, 2)), np.empty((K, N))
-            unicycle_sequential_rollouts(st[0], st[1], st[2], np.ascontiguousarray(U), s.speed_m_s, s.dt_s,
-                                         *lat.origin, *lat.spacing, *lat.dims, zero, zero, conc.cov, pos, gain,
-                                         conc.noise_var, inner, work)
+            rates = np.ascontiguousarray(U[..., 0])
+            unicycle_sequential_rollouts(start(st), rates, np.zeros_like(rates), *geometry, zero, zero, conc.cov,
+                                         pos, gain, conc.noise_var, inner, work)
             return pos, -gain
         return run
 
@@ -142,10 +147,11 @@ def large():
     st = np.array([5.0, 9.5, -np.pi / 2])
 
     def run(U):
-        K, N = U.shape
+        K, N, _ = U.shape
         pos, var = np.empty((K, N, 2)), np.empty((K, N))
-        unicycle_block_rollouts(st[0], st[1], st[2], np.ascontiguousarray(U), s.speed_m_s, s.dt_s, *lat.origin,
-                                *lat.spacing, *lat.dims, zero, zero, b.blocks, pos, var)
+        rates = np.ascontiguousarray(U[..., 0])
+        unicycle_block_rollouts(np.array([st[0], st[1], 0.0, st[2]]), rates, np.zeros_like(rates), s.speed_m_s,
+                                s.dt_s, *lat.kernel_geometry(), 0.0, zero, zero, b.blocks, pos, var)
         return pos, -var
 
     c = PIController(s, np.random.default_rng(1))

@@ -81,8 +81,8 @@ def test_compiled_rollouts_match_the_numpy_reference():
     fy.update(pts, rng.normal(0.2, 0.2, 20))
     U = rng.normal(0, 0.3, (7, 15))
     pos, var = np.empty((7, 15, 2)), np.empty((7, 15))
-    unicycle_variance_rollouts(4.0, 6.0, -1.0, U, 0.5, 1.0, *lat.origin, *lat.spacing, *lat.dims,
-                               fx.mean, fy.mean, b.cov, pos, var)
+    unicycle_variance_rollouts(np.array([4.0, 6.0, 0.0, -1.0]), U, np.zeros_like(U), 0.5, 1.0,
+                               *lat.kernel_geometry(), 0.0, fx.mean, fy.mean, b.cov, pos, var)
     ref, _ = unicycle_rollout((4.0, 6.0, -1.0), U, 0.5, 1.0,
                               lambda p: np.column_stack([fx.mean_at(p), fy.mean_at(p)]))
     np.testing.assert_allclose(pos, ref, atol=1e-10)
@@ -267,8 +267,8 @@ def test_block_rollouts_match_the_sparse_belief():
     U = rng.normal(0, 0.3, (9, 15))
     pos, var = np.empty((9, 15, 2)), np.empty((9, 15))
     zero = np.zeros(lat.n)
-    unicycle_block_rollouts(2.0, 8.0, -1.0, U, 0.5, 1.0, *lat.origin, *lat.spacing, *lat.dims, zero, zero,
-                            b.blocks, pos, var)
+    unicycle_block_rollouts(np.array([2.0, 8.0, 0.0, -1.0]), U, np.zeros_like(U), 0.5, 1.0,
+                            *lat.kernel_geometry(), 0.0, zero, zero, b.blocks, pos, var)
     np.testing.assert_allclose(var, b.variance_at(pos), atol=1e-12)
 
 
@@ -335,16 +335,13 @@ def test_sequential_rollout_gains_sum_to_the_paths_exact_reduction():
     b.update(rng.uniform(0, 10, (20, 2)), rng.normal(0, 1, 20))
     K, N = 4, 6
     U = rng.normal(0, 0.3, (K, N))
-    ox, oy = lat.origin
-    hx, hy = lat.spacing
-    nx, ny = lat.dims
+    geometry = (0.5, 1.0, *lat.kernel_geometry(), 0.0)
+    start, W = np.array([5.0, 5.0, 0.0, 0.3]), np.zeros_like(U)
     zero, inner = np.zeros(lat.n), lat.inner()
     pos, gain, work = np.empty((K, N, 2)), np.empty((K, N)), np.empty((N, lat.n))
-    unicycle_sequential_rollouts(5.0, 5.0, 0.3, U, 0.5, 1.0, ox, oy, hx, hy, nx, ny, zero, zero, b.cov, pos, gain,
-                                 b.noise_var, inner, work)
+    unicycle_sequential_rollouts(start, U, W, *geometry, zero, zero, b.cov, pos, gain, b.noise_var, inner, work)
     pos1, point = np.empty((K, N, 2)), np.empty((K, N))
-    unicycle_variance_rollouts(5.0, 5.0, 0.3, U, 0.5, 1.0, ox, oy, hx, hy, nx, ny, zero, zero, b.cov, pos1, point,
-                               b.noise_var, inner)
+    unicycle_variance_rollouts(start, U, W, *geometry, zero, zero, b.cov, pos1, point, b.noise_var, inner)
     total = np.trace(b.cov[np.ix_(inner, inner)])
     for k in range(K):
         after = b.covariance_after(pos[k])

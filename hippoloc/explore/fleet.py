@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .depth import yoyo_vertical_speed
 from .gmrf import GMRFBelief, Lattice
 from .pi_control import PIController, PISettings
 
@@ -51,6 +52,9 @@ class FleetResult:
     weighted_rmse: float = float("nan")   # final, weighted by the true concentration
     step_ms: list = field(default_factory=list)
     min_distance_m: float = float("inf")  # the closest two vehicles came (at the steps, after 5 s)
+    # the (first) concentration belief's mean and vertex variance at the end, for figures
+    final_mean: np.ndarray | None = None
+    final_variance: np.ndarray | None = None
 
     def crossing_time_s(self, threshold: float = 40.0) -> float:
         """When the total predictive variance first falls below ``threshold`` (the thesis'
@@ -122,23 +126,30 @@ def steer_to(state, target, max_rate) -> float:
     return float(np.clip(HEADING_GAIN * err, -max_rate, max_rate))
 
 
-def greedy_rate(state, belief, settings, n_candidates: int = 9) -> float:
-    """The heading rate whose next measurement point reduces the total predictive variance
-    most: ||Sigma a||^2 / (sigma^2 + a^T Sigma a) over the inner vertices, for candidate
-    rates across the allowed range (one step ahead, the flow ignored)."""
+def greedy_control(state, belief, settings, n_candidates: int = 9) -> tuple[float, float]:
+    """The heading rate (and in depth layers the vertical speed: down, level or up) whose
+    next measurement point reduces the total predictive variance most: ||Sigma a||^2 /
+    (sigma^2 + a^T Sigma a) over the inner vertices, for candidate rates across the allowed
+    range (one step ahead, the flow ignored). ``state`` is (x, y, heading[, z])."""
     rates = np.linspace(-settings.max_rate_rad_s, settings.max_rate_rad_s, n_candidates)
+    depth = belief.lattice.ndim == 3
+    vz = np.array([-1.0, 0.0, 1.0]) * settings.max_vertical_m_s if depth else np.zeros(1)
+    rates, vz = np.repeat(rates, vz.size), np.tile(vz, rates.size)
     a = state[2] + rates * settings.dt_s
     pts = state[None, :2] + settings.speed_m_s * settings.dt_s * np.column_stack([np.cos(a), np.sin(a)])
     size = np.asarray(belief.lattice.size_m)
+    if depth:
+        pts = np.column_stack([pts, np.clip(state[3] + vz * settings.dt_s, 0.0, size[2])])
     idx, w = belief.lattice.cells(pts)
     inner = belief.lattice.inner()
-    gain = np.empty(n_candidates)
-    for c in range(n_candidates):
+    gain = np.empty(len(rates))
+    for c in range(len(rates)):
         sa = (belief.cov[:, idx[c]] * w[c]).sum(axis=1)
         gain[c] = np.sum(sa[inner] ** 2) / (belief.noise_var + float((w[c] * sa[idx[c]]).sum()))
     inside = np.all((pts >= 0) & (pts <= size), axis=1)
     gain = np.where(inside, gain, -np.inf)
-    return float(rates[int(np.argmax(gain))])
+    best = int(np.argmax(gain))
+    return float(rates[best]), float(vz[best])
 
 
 def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "pi", seed: int = 0,
@@ -147,13 +158,17 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
           field_cost: str = "variance_reduction", start_y_m: float = 9.5,
           start_x_range_m=(2.0, 8.0), diffusion_m2_s: float | None = None,
           forgetting: float = 1.0, comm_radius_m: float = np.inf, packet_loss: float = 0.0,
-          belief: str = "dense", vehicle=None) -> FleetResult:
+          belief: str = "dense", vehicle=None, start_z_m: float = 0.5) -> FleetResult:
     """The thesis case (Table 4.1) by default: 3 vehicles at 0.5 m/s, dt 1 s, 120 s, starting on
     y = 9.5 m at x ~ U(2, 8) at least 0.1 m apart, heading -pi/2. With ``vehicle`` (a
     VehicleParams) the vehicles are flown on its 6-DOF model under the velocity loop
     (vehicle_model.SixDofPlant) instead of moving by eq. 4.44 exactly, and the planner's speed
     and turn rate are kept within the limits its 6-DOF model's steady states give
-    (vehicle_model.derive_limits)."""
+    (vehicle_model.derive_limits).
+
+    On a lattice of depth layers (three axes) the vehicles also move vertically (z down,
+    settings.max_vertical_m_s), start at ``start_z_m``, and ``truth`` is a field of (x, y, z)
+    (depth.StratifiedTruth); the flow stays horizontal."""
     import time
 
     if controller == "pi-lookahead":
@@ -163,13 +178,21 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
         controller, field_cost = "pi", "variance_reduction"
     rng = np.random.default_rng(seed)
     size = np.asarray(lattice.size_m, float)
+    depth = lattice.ndim == 3
+    if depth and (vehicle is not None or diffusion_m2_s is not None or settings.max_vertical_m_s <= 0):
+        raise ValueError("in depth layers: no 6-DOF flight, no evolving truth, and max_vertical_m_s > 0")
     if diffusion_m2_s is not None:           # a truth that evolves: advection-diffusion
         truth = AdvectionDiffusionTruth(truth, size, diffusion_m2_s)
     while True:
         xs = rng.uniform(*start_x_range_m, n_vehicles)
         if n_vehicles < 2 or np.min(np.diff(np.sort(xs))) >= 0.1:
             break
-    state = np.column_stack([xs, np.full(n_vehicles, start_y_m), np.full(n_vehicles, -np.pi / 2)])
+    # the state: x, y, heading, and in depth layers z (down)
+    state = np.column_stack([xs, np.full(n_vehicles, start_y_m), np.full(n_vehicles, -np.pi / 2)]
+                            + ([np.full(n_vehicles, start_z_m)] if depth else []))
+
+    def position(st):
+        return st[..., [0, 1, 3]] if depth else st[..., :2]
     plant = None
     if vehicle is not None:
         import dataclasses
@@ -200,7 +223,7 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
     flows = [[Belief(lattice, flow_var), Belief(lattice, flow_var)] for _ in range(n_beliefs)]
     mine = (lambda i: 0) if shared else (lambda i: i)
     ctrls = [PIController(settings, np.random.default_rng([seed, i])) for i in range(n_vehicles)]
-    intended = [np.repeat(state[i, None, :2], settings.horizon, 0) for i in range(n_vehicles)]
+    intended = [np.repeat(position(state)[i, None], settings.horizon, 0) for i in range(n_vehicles)]
     inner_idx = lattice.inner()
     inner = lattice.vertices()[inner_idx]
     truth_inner = truth.concentration(inner)
@@ -213,14 +236,13 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
     def fleet_rmse():
         return float(np.mean([np.sqrt(np.mean((c.mean_at(inner) - truth_inner) ** 2)) for c in concs]))
 
-    paths, tv, rmse, step_ms = [state[:, :2].copy()], [fleet_variance()], [fleet_rmse()], []
+    paths, tv, rmse, step_ms = [position(state).copy()], [fleet_variance()], [fleet_rmse()], []
     min_distance = np.inf
 
     from .rollouts import unicycle_block_rollouts, unicycle_sequential_rollouts, unicycle_variance_rollouts
 
-    ox, oy = lattice.origin
-    hx, hy = lattice.spacing
-    nx, ny = lattice.dims
+    origin, spacing, dims = lattice.kernel_geometry()
+    zmax = float(size[2]) if depth else 0.0
     zero = np.zeros(lattice.n)
 
     work = np.empty((settings.horizon, lattice.n))        # the sequential rollout's s_j
@@ -235,21 +257,23 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
         if field_cost == "joint" and len(others):
             cov = conc.covariance_after(np.concatenate([np.asarray(o)[:settings.horizon] for o in others]))
 
+        start = np.array([st[0], st[1], st[3] if depth else 0.0, st[2]])
+
         def run(U):
-            K, N = U.shape
-            pos, var = np.empty((K, N, 2)), np.empty((K, N))
+            K, N, _ = U.shape
+            rates = np.ascontiguousarray(U[..., 0])
+            vertical = np.ascontiguousarray(U[..., 1]) if depth else np.zeros((K, N))
+            pos, var = np.empty((K, N, lattice.ndim)), np.empty((K, N))
             fx, fy = (flow[0].mean, flow[1].mean) if use_flow and settings.drift else (zero, zero)
+            geometry = (settings.speed_m_s, settings.dt_s, origin, spacing, dims, zmax, fx, fy)
             if field_cost in ("sequential", "joint"):
-                unicycle_sequential_rollouts(st[0], st[1], st[2], np.ascontiguousarray(U), settings.speed_m_s,
-                                             settings.dt_s, ox, oy, hx, hy, nx, ny, fx, fy, cov, pos, var,
+                unicycle_sequential_rollouts(start, rates, vertical, *geometry, cov, pos, var,
                                              conc.noise_var, inner_idx, work)
             elif belief == "sparse":
-                unicycle_block_rollouts(st[0], st[1], st[2], np.ascontiguousarray(U), settings.speed_m_s,
-                                        settings.dt_s, ox, oy, hx, hy, nx, ny, fx, fy, conc.blocks, pos, var)
+                unicycle_block_rollouts(start, rates, vertical, *geometry, conc.blocks, pos, var)
             else:
-                unicycle_variance_rollouts(st[0], st[1], st[2], np.ascontiguousarray(U), settings.speed_m_s,
-                                           settings.dt_s, ox, oy, hx, hy, nx, ny, fx, fy, conc.cov, pos, var,
-                                           conc.noise_var, inner_idx if field_cost == "variance_reduction" else None)
+                unicycle_variance_rollouts(start, rates, vertical, *geometry, conc.cov, pos, var, conc.noise_var,
+                                           inner_idx if field_cost == "variance_reduction" else None)
             outside = wall_distance(pos, size)
             cost = np.where(outside > 0, 0.0, -var) + WALL_COST_PER_M * outside
             return pos, cost
@@ -257,10 +281,11 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
 
     lanes = [lawnmower_waypoints(i, n_vehicles, size) for i in range(n_vehicles)]
     lane_k = [0] * n_vehicles
+    diving = [True] * n_vehicles              # the lawnmower's yo-yo in depth layers
     for k in range(steps):
         # measure where they are, share (all to all), update the beliefs (forgetting first,
         # AR(1) eq. 4.33, when the field changes)
-        p = state[:, :2]
+        p = position(state)
         zc = truth.concentration(p) + np.sqrt(conc_var) * rng.standard_normal(n_vehicles)
         f = truth.flow(p) if use_flow else np.zeros_like(p)
         zf = f + np.sqrt(flow_var) * rng.standard_normal((n_vehicles, 2))
@@ -280,22 +305,29 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
             for c in range(2):
                 flows[b][c].update(p[src], zf[src, c])
         t0 = time.perf_counter()
-        rates = np.zeros(n_vehicles)
+        rates, vertical = np.zeros(n_vehicles), np.zeros(n_vehicles)
         for i in range(n_vehicles):
             if controller == "pi":
                 others = [known[i][j] for j in range(n_vehicles) if j != i]
                 b = mine(i)
-                rates[i], intended[i] = ctrls[i].plan(state[i], None, None, others,
-                                                      rollout=rollout_for(state[i], concs[b], flows[b], others))
+                u, intended[i] = ctrls[i].plan(state[i], None, None, others,
+                                               rollout=rollout_for(state[i], concs[b], flows[b], others))
+                rates[i], vertical[i] = (u[0], u[1]) if depth else (u, 0.0)
             elif controller == "random":
                 rates[i] = random_walk_rate(rng)
+                if depth:         # the vertical speed drawn afresh too, within its limit
+                    vertical[i] = np.clip(rng.normal(0.0, settings.max_vertical_m_s / 2), -settings.max_vertical_m_s,
+                                          settings.max_vertical_m_s)
             elif controller == "lawnmower":
                 wps = lanes[i]
                 if np.linalg.norm(state[i, :2] - wps[lane_k[i]]) < settings.speed_m_s * settings.dt_s:
                     lane_k[i] = (lane_k[i] + 1) % len(wps)
                 rates[i] = steer_to(state[i], wps[lane_k[i]], settings.max_rate_rad_s)
+                if depth:
+                    vertical[i], diving[i] = yoyo_vertical_speed(state[i, 3], diving[i], size[2],
+                                                                 settings.max_vertical_m_s)
             elif controller == "greedy":
-                rates[i] = greedy_rate(state[i], concs[mine(i)], settings)
+                rates[i], vertical[i] = greedy_control(state[i], concs[mine(i)], settings)
             else:
                 raise ValueError(f"unknown controller {controller!r}")
         step_ms.append((time.perf_counter() - t0) * 1e3)
@@ -319,16 +351,18 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
                 new[:, a] = np.clip(new[:, a], 0.0, size[a])
                 state[out, 2] = np.where(a == 0, np.pi - state[out, 2], -state[out, 2])
             state[:, :2] = new
+            if depth:
+                state[:, 3] = np.clip(state[:, 3] + vertical * dt, 0.0, size[2])
         if isinstance(truth, AdvectionDiffusionTruth):
             truth.step(dt)
             truth_inner = truth.concentration(inner)
-        paths.append(state[:, :2].copy())
+        paths.append(position(state).copy())
         tv.append(fleet_variance())
         rmse.append(fleet_rmse())
     c = np.abs(truth_inner)
     weighted = float(np.mean([np.sqrt(np.sum(c * (b.mean_at(inner) - truth_inner) ** 2) / np.sum(c)) for b in concs]))
     return FleetResult(np.arange(steps + 1) * settings.dt_s, np.array(paths), np.array(tv), np.array(rmse),
-                       weighted, step_ms, min_distance)
+                       weighted, step_ms, min_distance, concs[0].mean.copy(), concs[0].vertex_variance())
 
 
 class AdvectionDiffusionTruth:

@@ -6,7 +6,8 @@ is CAR(1) (eq. 4.32): Q = kappa (alpha I + L), L the lattice's graph Laplacian, 
 vertex has (4 + alpha) kappa on the diagonal and -kappa to each of its four neighbours, and a
 vertex on the outer ring fewer neighbours (a Neumann border). A measurement at a point s sees
 A(s) w, the bilinear shape functions (eq. 4.43) of the cell that holds s (eq. 4.42): four
-non-zeros per row.
+non-zeros per row. In three axes (depth layers, issue 22) the same with six neighbours and the
+trilinear shape functions of a cell's eight vertices.
 
 Posterior (eqs. 4.35-4.38): precision Q + A^T A / sigma^2. The belief keeps the covariance
 Sigma itself and updates it measurement by measurement (the rank-one form of eq. 4.37:
@@ -14,8 +15,7 @@ Sigma <- Sigma - s s^T / (sigma^2 + a^T s), s = Sigma a, with a the measurement'
 row), so the predictive variance of any point or path (eq. 4.38) is a 4 x 4 gather: a^T
 Sigma_cell a, exactly, for all rollout points in one vectorised call. That is O(n^2) memory
 and O(n^2) per measurement: right for the few hundred to few thousand vertices of a tank
-(the thesis: 144), and not for 10,000 vertices (issue 10 asks for a sparse variant there:
-not built yet).
+(the thesis: 144); SparseGMRFBelief below is the same belief for 10,000 vertices and more.
 
 Forgetting (eq. 4.33): w_t+1 = phi (w_t - mu0) + mu0 + sqrt(1 - phi^2) e, e ~ the prior,
 so mean -> mu0 + phi (mean - mu0), Sigma -> phi^2 Sigma + (1 - phi^2) Sigma_prior.
@@ -31,81 +31,136 @@ import scipy.sparse as sp
 
 @dataclass(frozen=True)
 class Lattice:
+    """A regular lattice over [0, Lx] x [0, Ly] (two axes) or [0, Lx] x [0, Ly] x [0, Lz]
+    (three: z positive down from the water's surface, DESIGN.md's tank frame, in depth layers).
+    ``border`` rings of extra vertices go around the horizontal axes only: the surface and the
+    bottom are the field's real edges (a Neumann border there is the physics), the domain's
+    sides are not. Vertices are numbered x fastest, then y, then z."""
+
     size_m: tuple = (10.0, 10.0)
-    shape: tuple = (12, 12)          # vertices inside the domain, x then y (thesis: 144)
-    border: int = 1                  # extra rings of vertices around the domain
+    shape: tuple = (12, 12)          # vertices inside the domain, x then y (then z) (thesis: 144)
+    border: int = 1                  # extra rings of vertices around the domain (x and y)
 
     def __post_init__(self):
+        if len(self.size_m) not in (2, 3) or len(self.shape) != len(self.size_m):
+            raise ValueError("a lattice has two or three axes, a size and a vertex count for each")
         if any(s <= 0 for s in self.size_m):
             raise ValueError("lattice size must be > 0")
         if any(n < 2 for n in self.shape) or self.border < 0:
-            raise ValueError("a lattice needs at least 2 x 2 vertices inside and border >= 0")
+            raise ValueError("a lattice needs at least 2 vertices along each axis inside and border >= 0")
+
+    @property
+    def ndim(self) -> int:
+        return len(self.shape)
+
+    @property
+    def borders(self) -> np.ndarray:
+        return np.array([self.border, self.border, 0][: self.ndim])
 
     @property
     def spacing(self) -> np.ndarray:
         return np.asarray(self.size_m, float) / (np.asarray(self.shape) - 1)
 
     @property
-    def dims(self) -> tuple[int, int]:
+    def dims(self) -> tuple:
         """Vertices per axis, border included."""
-        return self.shape[0] + 2 * self.border, self.shape[1] + 2 * self.border
+        return tuple(int(n) for n in np.asarray(self.shape) + 2 * self.borders)
 
     @property
     def n(self) -> int:
-        nx, ny = self.dims
-        return nx * ny
+        return int(np.prod(self.dims))
 
     @property
     def origin(self) -> np.ndarray:
-        return -self.border * self.spacing
+        return -self.borders * self.spacing
 
-    def index(self, i, j):
-        """Vertex number of lattice indices (i along x, j along y), border included."""
-        return np.asarray(j) * self.dims[0] + np.asarray(i)
+    def kernel_geometry(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(origin, spacing, dims) as three-axis arrays for the compiled rollouts
+        (rollouts.py): a plane is one layer (dims z = 1)."""
+        pad = 3 - self.ndim
+        return (np.r_[self.origin, np.zeros(pad)], np.r_[self.spacing, np.ones(pad)],
+                np.r_[np.asarray(self.dims), np.ones(pad, int)].astype(np.int64))
+
+    def index(self, i, j, k=0):
+        """Vertex number of lattice indices (i along x, j along y, k along z), border included."""
+        nx, ny = self.dims[:2]
+        return (np.asarray(k) * ny + np.asarray(j)) * nx + np.asarray(i)
+
+    def _grid(self, ranges) -> np.ndarray:
+        """Index tuples (m, ndim) of the product of ``ranges`` per axis, x fastest."""
+        mesh = np.meshgrid(*ranges[::-1], indexing="ij")
+        return np.column_stack([m.ravel() for m in mesh[::-1]])
 
     def vertices(self) -> np.ndarray:
-        nx, ny = self.dims
-        i, j = np.meshgrid(np.arange(nx), np.arange(ny), indexing="xy")
-        return self.origin + np.column_stack([i.ravel(), j.ravel()]) * self.spacing
+        return self.origin + self._grid([np.arange(d) for d in self.dims]) * self.spacing
 
     def inner(self) -> np.ndarray:
-        """Vertex numbers of the nx x ny vertices inside the domain (the reference points of
-        the total predictive variance, thesis Fig. 4.7)."""
-        b = self.border
-        i, j = np.meshgrid(np.arange(b, b + self.shape[0]), np.arange(b, b + self.shape[1]), indexing="xy")
-        return self.index(i.ravel(), j.ravel())
+        """Vertex numbers of the vertices inside the domain (the reference points of the
+        total predictive variance, thesis Fig. 4.7)."""
+        ijk = self._grid([np.arange(b, b + s) for b, s in zip(self.borders, self.shape)])
+        return self.index(*ijk.T)
 
     def precision(self, kappa: float = 1.0, alpha: float = 0.001) -> sp.csr_matrix:
-        """CAR(1) precision kappa (alpha I + L) with Neumann border (eq. 4.32)."""
-        nx, ny = self.dims
-        idx = np.arange(self.n).reshape(ny, nx)
-        rows = [idx[:, :-1].ravel(), idx[:-1, :].ravel()]
-        cols = [idx[:, 1:].ravel(), idx[1:, :].ravel()]
+        """CAR(1) precision kappa (alpha I + L) with Neumann border (eq. 4.32); in three
+        axes a vertex has up to six neighbours."""
+        idx = np.arange(self.n).reshape(self.dims[::-1])             # (nz,) ny, nx
+        rows, cols = [], []
+        for axis in range(self.ndim):
+            a = idx.ndim - 1 - axis
+            lo = [slice(None)] * idx.ndim
+            hi = [slice(None)] * idx.ndim
+            lo[a], hi[a] = slice(None, -1), slice(1, None)
+            rows.append(idx[tuple(lo)].ravel())
+            cols.append(idx[tuple(hi)].ravel())
         r, c = np.concatenate(rows), np.concatenate(cols)
         W = sp.coo_matrix((np.ones(r.size), (r, c)), shape=(self.n, self.n))
         W = (W + W.T).tocsr()
         deg = np.asarray(W.sum(axis=1)).ravel()
         return (kappa * (sp.diags(deg + alpha) - W)).tocsr()
 
+    @property
+    def corners(self) -> int:
+        return 2 ** self.ndim
+
     def cells(self, points) -> tuple[np.ndarray, np.ndarray]:
-        """For points (..., 2): the 4 vertex numbers of each one's cell (..., 4) and the
-        bilinear weights of eq. 4.43 (..., 4), in the order (i, j), (i+1, j), (i+1, j+1),
-        (i, j+1). Points outside the lattice are clamped onto it."""
+        """For points (..., ndim): the vertex numbers of each one's cell (..., 2^ndim) and the
+        bilinear (eq. 4.43) or trilinear weights, in the order (i, j), (i+1, j), (i+1, j+1),
+        (i, j+1), in three axes those four at layer k and then at k+1. Points outside the
+        lattice are clamped onto it."""
         p = (np.asarray(points, float) - self.origin) / self.spacing
-        nx, ny = self.dims
+        nx, ny = self.dims[:2]
         i = np.clip(np.floor(p[..., 0]).astype(int), 0, nx - 2)
         j = np.clip(np.floor(p[..., 1]).astype(int), 0, ny - 2)
         fx = np.clip(p[..., 0] - i, 0.0, 1.0)
         fy = np.clip(p[..., 1] - j, 0.0, 1.0)
-        idx = np.stack([self.index(i, j), self.index(i + 1, j), self.index(i + 1, j + 1), self.index(i, j + 1)], -1)
-        w = np.stack([(1 - fx) * (1 - fy), fx * (1 - fy), fx * fy, (1 - fx) * fy], -1)
-        return idx, w
+        corners = [(i, j), (i + 1, j), (i + 1, j + 1), (i, j + 1)]
+        w = [(1 - fx) * (1 - fy), fx * (1 - fy), fx * fy, (1 - fx) * fy]
+        if self.ndim == 2:
+            idx = np.stack([self.index(a, b) for a, b in corners], -1)
+            return idx, np.stack(w, -1)
+        k = np.clip(np.floor(p[..., 2]).astype(int), 0, self.dims[2] - 2)
+        fz = np.clip(p[..., 2] - k, 0.0, 1.0)
+        idx = np.stack([self.index(a, b, k) for a, b in corners] + [self.index(a, b, k + 1) for a, b in corners], -1)
+        return idx, np.stack([x * (1 - fz) for x in w] + [x * fz for x in w], -1)
+
+    def cell_corners(self) -> np.ndarray:
+        """The vertex numbers (cells, 2^ndim) of every cell, in the order of ``cells``; a
+        cell is numbered by its first corner's indices, x fastest."""
+        first = self._grid([np.arange(d - 1) for d in self.dims])
+        return self.cells(self.origin + (first + 0.5) * self.spacing)[0]
+
+    def cell_number(self, first_corner) -> np.ndarray:
+        """The cell number (as in ``cell_corners``) of cells given by their first vertex."""
+        d = np.asarray(self.dims)
+        v = np.asarray(first_corner)
+        i, j, k = v % d[0], (v // d[0]) % d[1], v // (d[0] * d[1])
+        return (k * (d[1] - 1) + j) * (d[0] - 1) + i
 
     def observation(self, points) -> sp.csr_matrix:
-        """The sparse observation matrix A (m, n) of points (m, 2) (eq. 4.42)."""
+        """The sparse observation matrix A (m, n) of points (m, ndim) (eq. 4.42)."""
         idx, w = self.cells(np.atleast_2d(points))
-        m = idx.shape[0]
-        return sp.csr_matrix((w.ravel(), (np.repeat(np.arange(m), 4), idx.ravel())), shape=(m, self.n))
+        m, c = idx.shape
+        return sp.csr_matrix((w.ravel(), (np.repeat(np.arange(m), c), idx.ravel())), shape=(m, self.n))
 
 
 def prior_covariance(Q) -> np.ndarray:
@@ -197,7 +252,7 @@ class SparseGMRFBelief:
     (SuperLU, scipy) once per batch of measurements; each measurement's Sigma a comes from one
     sparse solve (the batch's earlier measurements applied by Sherman-Morrison), and only what
     the controller reads is kept up to date by rank-one downdates: the vertex variances and,
-    per lattice cell, the 4 x 4 covariance block of its vertices, so the variance at any point
+    per lattice cell, the 4 x 4 (in depth layers 8 x 8) covariance block of its vertices, so the variance at any point
     (eq. 4.38) stays exact. The prior's blocks come from sparse solves against unit vectors in
     batches (a few seconds for 10,000 vertices, once). No AR(1) forgetting here, and no
     variance-reduction cost (it needs whole columns of Sigma): the PI cost is minus the
@@ -215,12 +270,9 @@ class SparseGMRFBelief:
         self.Q = lattice.precision(kappa, alpha).tocsc()
         self.precision = self.Q.copy()
         self.mean = np.full(lattice.n, self.prior_mean)
-        nx, ny = lattice.dims
-        i, j = np.meshgrid(np.arange(nx - 1), np.arange(ny - 1), indexing="xy")
-        i, j = i.ravel(), j.ravel()
-        self.cell_vertices = np.stack([lattice.index(i, j), lattice.index(i + 1, j), lattice.index(i + 1, j + 1),
-                                       lattice.index(i, j + 1)], -1)                  # (cells, 4)
-        self.blocks = np.empty((len(self.cell_vertices), 4, 4))
+        self.cell_vertices = lattice.cell_corners()                        # (cells, 2^ndim)
+        c = lattice.corners
+        self.blocks = np.empty((len(self.cell_vertices), c, c))
         self.diag = np.empty(lattice.n)
         lu = spl.splu(self.Q)
         # which cells (and which corner) each vertex belongs to, to fill the blocks column-wise
@@ -240,11 +292,9 @@ class SparseGMRFBelief:
         self.measurements = 0
 
     def cells(self, points) -> tuple[np.ndarray, np.ndarray]:
-        """Cell numbers (...,) and the bilinear weights (..., 4) of points: the cell is the
-        one whose first corner (i, j) Lattice.cells names."""
+        """Cell numbers (...,) and the bilinear or trilinear weights (..., 2^ndim) of points."""
         idx, w = self.lattice.cells(points)
-        nx = self.lattice.dims[0]
-        return (idx[..., 0] // nx) * (nx - 1) + idx[..., 0] % nx, w
+        return self.lattice.cell_number(idx[..., 0]), w
 
     def update(self, points, z) -> None:
         import scipy.sparse.linalg as spl

@@ -51,6 +51,12 @@ class PISettings:
     discount: float = 1.0
     # the rollouts drift with the flow belief's mean (eq. 4.44); False: through still water
     drift: bool = True
+    # in depth layers (issue 22) the vertical speed is a second control (z positive down),
+    # within +-max_vertical_m_s (0: no depth control, a plane), explored with noise of
+    # vertical_noise_m_s; its control cost weight follows from lambda R^-1 = Sigma_eps per
+    # channel (R_v = R noise_sigma^2 / vertical_noise^2), so the PI weighting stays the thesis'
+    max_vertical_m_s: float = 0.0
+    vertical_noise_m_s: float = 0.05
 
 
 def unicycle_rollout(state, U, speed, dt, drift=None) -> tuple[np.ndarray, np.ndarray]:
@@ -76,33 +82,57 @@ class PIController:
     def __init__(self, settings: PISettings = PISettings(), rng: np.random.Generator | None = None):
         self.s = settings
         self.rng = rng or np.random.default_rng(0)
-        self.u = np.zeros(settings.horizon)
+        self.depth = settings.max_vertical_m_s > 0
+        # the control sequence (N, channels): the heading rate, and the vertical speed in depth
+        self.u = np.zeros((settings.horizon, 2 if self.depth else 1))
         self.lam = settings.R * settings.noise_sigma ** 2
+        self.limit = np.array([settings.max_rate_rad_s] + ([settings.max_vertical_m_s] if self.depth else []))
 
-    def plan(self, state, field_cost: Callable, drift=None, others=(), rollout=None) -> tuple[float, np.ndarray]:
-        """One control step: (heading rate to apply, the intended path (N, 2) to share).
-        ``field_cost(pos (K, N, 2)) -> (K, N)``; or ``rollout(U) -> (pos, field cost)`` doing
-        both at once (the compiled GMRF rollout, fleet.py)."""
+    def _seeded(self) -> np.ndarray:
+        """Constant control sequences (seeded, N, channels): seeded_rates heading rates
+        across +-max_rate, in depth each with the vertical speed down, level and up."""
+        s = self.s
+        rates = np.linspace(-s.max_rate_rad_s, s.max_rate_rad_s, s.seeded_rates)
+        if self.depth:
+            vz = np.array([-s.max_vertical_m_s, 0.0, s.max_vertical_m_s])
+            const = np.array([(r, v) for r in rates for v in vz]).reshape(-1, 2)
+        else:
+            const = rates[:, None]
+        return np.repeat(const[:, None, :], s.horizon, axis=1)
+
+    def plan(self, state, field_cost: Callable, drift=None, others=(), rollout=None):
+        """One control step: (the control to apply, the intended path (N, 2 or 3) to share).
+        The control is the heading rate (a float) or, in depth, (heading rate, vertical
+        speed). ``field_cost(pos (K, N, 2)) -> (K, N)``; or ``rollout(U (K, N, channels)) ->
+        (pos, field cost)`` doing both at once (the compiled GMRF rollout, fleet.py)."""
         s = self.s
         K, N = s.rollouts, s.horizon
+        if rollout is None and self.depth:
+            raise ValueError("depth control needs a rollout (the numpy unicycle is a plane)")
         others = [np.asarray(o, float) for o in others]
         best_cost, best_u = np.inf, None
-        seeded = np.repeat(np.linspace(-s.max_rate_rad_s, s.max_rate_rad_s, s.seeded_rates)[:, None], N, axis=1)
+        seeded = self._seeded()
+        R_vertical = s.R * (s.noise_sigma / s.vertical_noise_m_s) ** 2
         for _ in range(s.updates):
-            eps = self.rng.normal(0.0, s.noise_sigma, (K, N))
-            U = np.clip(self.u + eps, -s.max_rate_rad_s, s.max_rate_rad_s)
+            eps = self.rng.normal(0.0, s.noise_sigma, (K, N))[..., None]
+            if self.depth:
+                eps = np.concatenate([eps, self.rng.normal(0.0, s.vertical_noise_m_s, (K, N, 1))], axis=-1)
+            U = np.clip(self.u + eps, -self.limit, self.limit)
             if s.seeded_rates:
-                U = np.vstack([U, seeded])
+                U = np.concatenate([U, seeded])
             eps = U - self.u
             if rollout is not None:
                 pos, q = rollout(U)
             else:
-                pos, _ = unicycle_rollout(state, U, s.speed_m_s, s.dt_s, drift)
+                pos, _ = unicycle_rollout(state, U[..., 0], s.speed_m_s, s.dt_s, drift)
                 q = field_cost(pos)                                      # (K, N)
             for o in others:
                 d = np.linalg.norm(pos - o[None, : N], axis=-1)
                 q = q + s.b_coop / np.maximum(d, 0.1) + np.where(d < s.min_distance_m, 1000.0, 0.0)   # eq. 4.8
-            step = (q + 0.5 * s.R * U ** 2) * s.dt_s
+            control = 0.5 * s.R * U[..., 0] ** 2
+            if self.depth:
+                control = control + 0.5 * R_vertical * U[..., 1] ** 2
+            step = (q + control) * s.dt_s
             if s.discount != 1.0:
                 step = step * s.discount ** np.arange(N)
             S = np.cumsum(step[:, ::-1], axis=1)[:, ::-1]                # cost-to-go from each step
@@ -110,11 +140,11 @@ class PIController:
                 best_cost, best_u = float(S[:, 0].min()), U[int(np.argmin(S[:, 0]))].copy()
             W = np.exp(-(S - S.min(axis=0)) / self.lam)
             P = W / W.sum(axis=0)                                        # eq. 4.27, per step
-            self.u = np.clip(self.u + np.sum(P * eps, axis=0), -s.max_rate_rad_s, s.max_rate_rad_s)
+            self.u = np.clip(self.u + np.sum(P[..., None] * eps, axis=0), -self.limit, self.limit)
         if best_u is not None:
             self.u = best_u
         path = rollout(self.u[None])[0] if rollout is not None else \
-            unicycle_rollout(state, self.u[None], s.speed_m_s, s.dt_s, drift)[0]
-        u0 = float(self.u[0])
-        self.u = np.r_[self.u[1:], self.u[-1]]                           # warm start
+            unicycle_rollout(state, self.u[None, :, 0], s.speed_m_s, s.dt_s, drift)[0]
+        u0 = self.u[0].copy() if self.depth else float(self.u[0, 0])
+        self.u = np.concatenate([self.u[1:], self.u[-1:]])               # warm start
         return u0, path[0]

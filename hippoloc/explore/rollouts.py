@@ -1,12 +1,17 @@
-"""The exploration rollouts compiled with numba: K heading-rate sequences propagated through
+"""The exploration rollouts compiled with numba: K control sequences propagated through
 eq. 4.44 with the flow belief's mean as drift (bilinear, eq. 4.43), and the concentration
 belief's predictive variance a^T Sigma a at every rollout point (eq. 4.38), in one call.
+
+The state is (x, y, z, heading); the controls per step are the heading rate U and, in depth
+layers (a three-axis lattice, issue 22), the vertical speed W (z positive down, held within
+[0, depth]). A plane is a lattice of one layer (``Lattice.kernel_geometry``: dims z = 1), where
+the cell has four corners and z stays 0, so one kernel serves both.
 
 Why compiled: the thesis configuration asks for 3 vehicles x 10 updates x 15 rollouts x 15
 steps per second of mission; in numpy the per-step overhead of the drift lookups alone was
 60-90 ms per control step, compiled the whole step takes about a millisecond
 (bench/bench_explore.py). ``GMRFBelief.variance_at`` and ``mean_at`` are the numpy reference
-the tests hold this kernel to.
+the tests hold these kernels to.
 """
 
 from __future__ import annotations
@@ -16,9 +21,12 @@ from numba import njit
 
 
 @njit(cache=True)
-def _cell(px, py, ox, oy, hx, hy, nx, ny, idx, w):
-    fx = (px - ox) / hx
-    fy = (py - oy) / hy
+def _cell(px, py, pz, origin, spacing, dims, idx, w) -> int:
+    """The cell of (px, py, pz): its vertex numbers and bilinear (one layer) or trilinear
+    weights into idx and w, in Lattice.cells' order; returns the number of corners."""
+    nx, ny, nz = dims[0], dims[1], dims[2]
+    fx = (px - origin[0]) / spacing[0]
+    fy = (py - origin[1]) / spacing[1]
     i = min(max(int(np.floor(fx)), 0), nx - 2)
     j = min(max(int(np.floor(fy)), 0), ny - 2)
     ax = min(max(fx - i, 0.0), 1.0)
@@ -31,79 +39,115 @@ def _cell(px, py, ox, oy, hx, hy, nx, ny, idx, w):
     w[1] = ax * (1 - ay)
     w[2] = ax * ay
     w[3] = (1 - ax) * ay
+    if nz == 1:
+        return 4
+    fz = (pz - origin[2]) / spacing[2]
+    k = min(max(int(np.floor(fz)), 0), nz - 2)
+    az = min(max(fz - k, 0.0), 1.0)
+    layer = nx * ny
+    for c in range(4):
+        idx[c + 4] = idx[c] + (k + 1) * layer
+        idx[c] += k * layer
+        w[c + 4] = w[c] * az
+        w[c] *= 1 - az
+    return 8
 
 
 @njit(cache=True)
-def _advance(x, y, a, u, speed, dt, ox, oy, hx, hy, nx, ny, flow_x, flow_y, idx, w):
-    """One step of eq. 4.44 with the flow belief's mean (bilinear) as drift; leaves idx, w
-    at the new position's cell."""
+def _advance(x, y, z, a, u, vz, speed, dt, origin, spacing, dims, zmax, flow_x, flow_y, idx, w):
+    """One step of eq. 4.44 with the flow belief's mean (bilinear) as drift, and the vertical
+    speed within [0, zmax]; leaves idx, w at the new position's cell, returns its corners."""
     a += u * dt
-    _cell(x, y, ox, oy, hx, hy, nx, ny, idx, w)
+    nc = _cell(x, y, z, origin, spacing, dims, idx, w)
     dx = 0.0
     dy = 0.0
-    for c in range(4):
+    for c in range(nc):
         dx += w[c] * flow_x[idx[c]]
         dy += w[c] * flow_y[idx[c]]
     x += (speed * np.cos(a) + dx) * dt
     y += (speed * np.sin(a) + dy) * dt
-    _cell(x, y, ox, oy, hx, hy, nx, ny, idx, w)
-    return x, y, a
+    z = min(max(z + vz * dt, 0.0), zmax)
+    nc = _cell(x, y, z, origin, spacing, dims, idx, w)
+    return x, y, z, a, nc
+
+
+@njit(cache=True, inline="always")
+def _dot(w, row, idx, nc) -> float:
+    """sum_c w[c] row[idx[c]], written out for the four corners of a plane (numba does not
+    unroll a loop of a run-time length, and this is the kernels' innermost product: 1.7x
+    the control step without it); the same sum, in the same order, as the loop."""
+    if nc == 4:
+        return w[0] * row[idx[0]] + w[1] * row[idx[1]] + w[2] * row[idx[2]] + w[3] * row[idx[3]]
+    acc = 0.0
+    for c in range(nc):
+        acc += w[c] * row[idx[c]]
+    return acc
 
 
 @njit(cache=True)
-def unicycle_variance_rollouts(x0, y0, a0, U, speed, dt, ox, oy, hx, hy, nx, ny, flow_x, flow_y,
+def _store(pos, k, m, x, y, z):
+    pos[k, m, 0] = x
+    pos[k, m, 1] = y
+    if pos.shape[2] == 3:
+        pos[k, m, 2] = z
+
+
+@njit(cache=True)
+def unicycle_variance_rollouts(start, U, W, speed, dt, origin, spacing, dims, zmax, flow_x, flow_y,
                                cov, pos, var, noise_var=0.0, inner=None):
-    """pos (K, N, 2) and var (K, N) for heading rates U (K, N) from (x0, y0, a0). With
-    ``inner`` (vertex numbers) var is instead the reduction of the total predictive variance
-    over those vertices that one measurement there would bring: ||Sigma a||^2 / (sigma^2 +
-    a^T Sigma a), the A-optimality of eq. 4.4 for that measurement."""
+    """pos (K, N, 2 or 3) and var (K, N) for heading rates U and vertical speeds W (K, N) from
+    start = (x, y, z, heading). With ``inner`` (vertex numbers) var is instead the reduction
+    of the total predictive variance over those vertices that one measurement there would
+    bring: ||Sigma a||^2 / (sigma^2 + a^T Sigma a), the A-optimality of eq. 4.4 for it."""
     K, N = U.shape
-    idx = np.empty(4, np.int64)
-    w = np.empty(4)
+    idx = np.empty(8, np.int64)
+    w = np.empty(8)
     for k in range(K):
-        x, y, a = x0, y0, a0
+        x, y, z, a = start[0], start[1], start[2], start[3]
         for m in range(N):
-            x, y, a = _advance(x, y, a, U[k, m], speed, dt, ox, oy, hx, hy, nx, ny, flow_x, flow_y, idx, w)
-            pos[k, m, 0] = x
-            pos[k, m, 1] = y
+            x, y, z, a, nc = _advance(x, y, z, a, U[k, m], W[k, m], speed, dt, origin, spacing, dims, zmax,
+                                      flow_x, flow_y, idx, w)
+            _store(pos, k, m, x, y, z)
             v = 0.0
-            for r in range(4):
-                for c in range(4):
+            for r in range(nc):
+                for c in range(nc):
                     v += w[r] * cov[idx[r], idx[c]] * w[c]
             if inner is None:
                 var[k, m] = v
             else:
                 g = 0.0
                 for t in inner:
-                    sa = w[0] * cov[t, idx[0]] + w[1] * cov[t, idx[1]] + w[2] * cov[t, idx[2]] + w[3] * cov[t, idx[3]]
+                    sa = _dot(w, cov[t], idx, nc)
                     g += sa * sa
                 var[k, m] = g / (noise_var + v)
 
 
 @njit(cache=True)
-def unicycle_block_rollouts(x0, y0, a0, U, speed, dt, ox, oy, hx, hy, nx, ny, flow_x, flow_y,
+def unicycle_block_rollouts(start, U, W, speed, dt, origin, spacing, dims, zmax, flow_x, flow_y,
                             blocks, pos, var):
-    """As unicycle_variance_rollouts, reading the variance from the per-cell 4 x 4 covariance
+    """As unicycle_variance_rollouts, reading the variance from the per-cell covariance
     blocks of SparseGMRFBelief (large lattices) instead of a dense covariance."""
     K, N = U.shape
-    idx = np.empty(4, np.int64)
-    w = np.empty(4)
+    idx = np.empty(8, np.int64)
+    w = np.empty(8)
+    nx, ny = dims[0], dims[1]
     for k in range(K):
-        x, y, a = x0, y0, a0
+        x, y, z, a = start[0], start[1], start[2], start[3]
         for m in range(N):
-            x, y, a = _advance(x, y, a, U[k, m], speed, dt, ox, oy, hx, hy, nx, ny, flow_x, flow_y, idx, w)
-            pos[k, m, 0] = x
-            pos[k, m, 1] = y
-            cell = (idx[0] // nx) * (nx - 1) + idx[0] % nx
+            x, y, z, a, nc = _advance(x, y, z, a, U[k, m], W[k, m], speed, dt, origin, spacing, dims, zmax,
+                                      flow_x, flow_y, idx, w)
+            _store(pos, k, m, x, y, z)
+            v0 = idx[0]
+            cell = ((v0 // (nx * ny)) * (ny - 1) + (v0 // nx) % ny) * (nx - 1) + v0 % nx
             v = 0.0
-            for r in range(4):
-                for c in range(4):
+            for r in range(nc):
+                for c in range(nc):
                     v += w[r] * blocks[cell, r, c] * w[c]
             var[k, m] = v
 
 
 @njit(cache=True)
-def unicycle_sequential_rollouts(x0, y0, a0, U, speed, dt, ox, oy, hx, hy, nx, ny, flow_x, flow_y,
+def unicycle_sequential_rollouts(start, U, W, speed, dt, origin, spacing, dims, zmax, flow_x, flow_y,
                                  cov, pos, gain, noise_var, inner, work):
     """As unicycle_variance_rollouts with ``inner``, but each step of a rollout is scored by
     the reduction of the total predictive variance its measurement brings *given the rollout's
@@ -117,24 +161,24 @@ def unicycle_sequential_rollouts(x0, y0, a0, U, speed, dt, ox, oy, hx, hy, nx, n
     is not counted again. ``work`` (N, n) holds the rollout's s_j, n the lattice's vertices."""
     K, N = U.shape
     n = cov.shape[0]
-    idx = np.empty(4, np.int64)
-    w = np.empty(4)
+    idx = np.empty(8, np.int64)
+    w = np.empty(8)
     d = np.empty(N)
     for k in range(K):
-        x, y, a = x0, y0, a0
+        x, y, z, a = start[0], start[1], start[2], start[3]
         for m in range(N):
-            x, y, a = _advance(x, y, a, U[k, m], speed, dt, ox, oy, hx, hy, nx, ny, flow_x, flow_y, idx, w)
-            pos[k, m, 0] = x
-            pos[k, m, 1] = y
+            x, y, z, a, nc = _advance(x, y, z, a, U[k, m], W[k, m], speed, dt, origin, spacing, dims, zmax,
+                                      flow_x, flow_y, idx, w)
+            _store(pos, k, m, x, y, z)
             s = work[m]
             for t in range(n):
-                s[t] = w[0] * cov[t, idx[0]] + w[1] * cov[t, idx[1]] + w[2] * cov[t, idx[2]] + w[3] * cov[t, idx[3]]
+                s[t] = _dot(w, cov[t], idx, nc)
             for j in range(m):
                 sj = work[j]
-                c = (w[0] * sj[idx[0]] + w[1] * sj[idx[1]] + w[2] * sj[idx[2]] + w[3] * sj[idx[3]]) / d[j]
+                c = _dot(w, sj, idx, nc) / d[j]
                 for t in range(n):
                     s[t] -= c * sj[t]
-            v = w[0] * s[idx[0]] + w[1] * s[idx[1]] + w[2] * s[idx[2]] + w[3] * s[idx[3]]
+            v = _dot(w, s, idx, nc)
             d[m] = noise_var + v
             g = 0.0
             for t in inner:
