@@ -93,6 +93,11 @@ CONTROLLERS = ("pi-lookahead", "pi", "random", "lawnmower", "greedy")
 # water, and a light control cost and cooperation term. "pi" is the thesis' form as configured.
 LOOKAHEAD = {"horizon": 5, "discount": 0.3, "seeded_rates": 9, "best_rollout": True, "drift": False,
              "R": 0.2, "b_coop": 1.0}
+# ... and in depth layers (docs/explore.md, the stratified case, seeds 0-7): no discount, since
+# a vehicle needs about four steps to reach the next layer (0.75 m at 0.2 m/s), so the far
+# steps are where a dive pays; and a control cost a tenth as heavy, since a sample's variance
+# reduction is spread over five times the vertices and is that much smaller per step
+LOOKAHEAD_DEPTH = {"discount": 1.0, "R": 0.02}
 # the PI controller's field term (docs/explore.md has the ablation): the thesis' variance at
 # the rollout point ("variance", negated); the reduction of the total variance one measurement
 # there brings ("variance_reduction"); that reduction given the rollout's own earlier
@@ -171,14 +176,14 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
     (depth.StratifiedTruth); the flow stays horizontal."""
     import time
 
+    depth = lattice.ndim == 3
     if controller == "pi-lookahead":
         import dataclasses
 
-        settings = dataclasses.replace(settings, **LOOKAHEAD)
+        settings = dataclasses.replace(settings, **{**LOOKAHEAD, **(LOOKAHEAD_DEPTH if depth else {})})
         controller, field_cost = "pi", "variance_reduction"
     rng = np.random.default_rng(seed)
     size = np.asarray(lattice.size_m, float)
-    depth = lattice.ndim == 3
     if depth and (vehicle is not None or diffusion_m2_s is not None or settings.max_vertical_m_s <= 0):
         raise ValueError("in depth layers: no 6-DOF flight, no evolving truth, and max_vertical_m_s > 0")
     if diffusion_m2_s is not None:           # a truth that evolves: advection-diffusion
@@ -287,7 +292,7 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
         # AR(1) eq. 4.33, when the field changes)
         p = position(state)
         zc = truth.concentration(p) + np.sqrt(conc_var) * rng.standard_normal(n_vehicles)
-        f = truth.flow(p) if use_flow else np.zeros_like(p)
+        f = truth.flow(p) if use_flow else np.zeros((n_vehicles, 2))
         zf = f + np.sqrt(flow_var) * rng.standard_normal((n_vehicles, 2))
         dist = np.linalg.norm(p[:, None] - p[None], axis=-1)
         iu = np.triu_indices(n_vehicles, 1)
@@ -344,7 +349,7 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
             state[:, 2] += np.clip(rates, -settings.max_rate_rad_s, settings.max_rate_rad_s) * dt
             v = settings.speed_m_s * np.column_stack([np.cos(state[:, 2]), np.sin(state[:, 2])])
             if use_flow:
-                v = v + truth.flow(state[:, :2])
+                v = v + truth.flow(position(state))
             new = state[:, :2] + v * dt
             for a in range(2):
                 out = (new[:, a] < 0) | (new[:, a] > size[a])

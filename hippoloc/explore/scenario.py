@@ -39,6 +39,7 @@ class ExploreScenario:
     packet_loss: float = 0.0                 # and each packet is lost with this probability
     source: str = field(default="", compare=False)
     field_cost: str = "variance_reduction"   # the "pi" controller's field term (fleet.FIELD_COSTS)
+    start_z_m: float = 0.5                   # in depth layers: the depth the vehicles start at
 
     def run(self, controller: str, seed: int):
         from .fleet import explore
@@ -48,7 +49,7 @@ class ExploreScenario:
                        start_y_m=self.start_y_m,
                        start_x_range_m=self.start_x_range_m, diffusion_m2_s=self.diffusion_m2_s,
                        forgetting=self.forgetting, comm_radius_m=self.comm_radius_m, packet_loss=self.packet_loss,
-                       belief=self.belief)
+                       belief=self.belief, start_z_m=self.start_z_m)
 
 
 def _positive(t: TableReader, key: str, default=None, hi: float = 1e6) -> float:
@@ -76,17 +77,22 @@ def load_scenario(path: str | Path) -> ExploreScenario:
         top.check_version(1)
         name = top.get("name", "str", path.stem)
         dom = top.table("domain")
-        size = dom.get("size_m", "vec2")
+        size = dom.get("size_m", "floatlist")
+        if len(size) not in (2, 3):
+            raise dom.error("size_m", f"{list(size)}: expected [x, y] (a plane) or [x, y, depth] in m (depth layers)")
         if min(size) <= 0 or max(size) > 1e4:
             raise dom.error("size_m", f"{list(size)}: every side must be > 0 and <= 10 km")
+        depth = len(size) == 3
         dom.finish()
         g = top.table("grid")
-        verts = g.get("vertices", "vec2")
+        verts = g.get("vertices", "floatlist")
+        if len(verts) != len(size):
+            raise g.error("vertices", f"{list(verts)}: one count per axis of domain.size_m ({len(size)})")
         belief = g.get("belief", "str", "dense")
         if belief not in ("dense", "sparse"):
             raise g.error("belief", f"{belief!r}: expected dense or sparse")
         limit = 5000 if belief == "dense" else 250_000
-        if any(v < 2 or v != int(v) for v in verts) or verts[0] * verts[1] > limit:
+        if any(v < 2 or v != int(v) for v in verts) or np.prod(verts) > limit:
             raise g.error("vertices", f"{list(verts)}: expected whole numbers >= 2 each, at most {limit} "
                                       f"vertices with the {belief} belief (docs/explore.md)")
         border = g.get("border", "int", 1)
@@ -120,6 +126,12 @@ def load_scenario(path: str | Path) -> ExploreScenario:
         if not (0 <= start_y <= size[1]) or not (0 <= xr[0] < xr[1] <= size[0]):
             raise v.error("start_y_m", f"vehicles would start outside the domain [0, {size[0]}] x [0, {size[1]}] m "
                                        f"(start_y_m {start_y}, start_x_range_m {list(xr)})")
+        start_z, vertical = 0.5, 0.0
+        if depth:
+            start_z = v.get("start_z_m", "float", min(0.5, size[2]))
+            if not 0 <= start_z <= size[2]:
+                raise v.error("start_z_m", f"{start_z}: expected a depth from 0 to {size[2]:g} m (domain.size_m)")
+            vertical = _positive(v, "vertical_speed_m_s", 0.2, hi=5.0)
         v.finish()
         me = top.table("measurement")
         cvar = _positive(me, "concentration_var", 0.3)
@@ -137,7 +149,8 @@ def load_scenario(path: str | Path) -> ExploreScenario:
                         seeded_rates=_count(pt, "seeded_rates", d.seeded_rates, 1000, zero_ok=True),
                         best_rollout=pt.get("best_rollout", "bool", d.best_rollout),
                         discount=pt.get("discount", "float", d.discount),
-                        drift=pt.get("drift", "bool", d.drift))
+                        drift=pt.get("drift", "bool", d.drift), max_vertical_m_s=vertical,
+                        vertical_noise_m_s=_positive(pt, "vertical_noise_m_s", d.vertical_noise_m_s, hi=5.0))
         for key in ("b_coop", "min_distance_m"):
             if getattr(pi, key) < 0:
                 raise pt.error(key, f"{getattr(pi, key)} must be >= 0")
@@ -150,32 +163,17 @@ def load_scenario(path: str | Path) -> ExploreScenario:
             raise pt.error("field_cost", f"{field_cost!r}: expected one of {', '.join(FIELD_COSTS)}")
         pt.finish()
         tr = top.table("truth", required=False) or TableReader({}, path, "truth")
-        dt_ = TruthField()
-        plumes = None
-        if tr.has("plumes"):
-            raw = tr.data["plumes"]
-            tr._used.add("plumes")
-            if isinstance(raw, list) and not raw:
-                raise tr.error("plumes", "empty: give at least one [amplitude, x_m, y_m, spread_m2] (or leave "
-                                         "plumes out for the thesis's field)")
-            if not isinstance(raw, list) or not all(isinstance(p, list) and len(p) == 4 for p in raw):
-                raise tr.error("plumes", "expected an array of [amplitude, x_m, y_m, spread_m2] arrays")
-            try:
-                plumes = tuple(tuple(float(x) for x in p) for p in raw)
-            except (TypeError, ValueError):
-                raise tr.error("plumes", "expected numbers in every [amplitude, x_m, y_m, spread_m2]") from None
-            if not np.all(np.isfinite(plumes)) or np.max(np.abs(plumes)) > 1e6:
-                raise tr.error("plumes", "every value must be finite and within +-1e6")
-            if any(p[3] <= 0 for p in plumes):
-                raise tr.error("plumes", "every spread must be > 0")
-        flow_peak = plausible.check(tr.get("flow_peak_m_s", "float", dt_.flow_peak_m_s), "flow_speed", "truth.flow_peak_m_s")
-        truth = TruthField(plumes or dt_.plumes, flow_peak,
-                           tr.get("flow_centre_y_m", "float", dt_.flow_centre_y_m),
-                           _positive(tr, "flow_width_m", dt_.flow_width_m))
+        kind = tr.get("kind", "str", "stratified" if depth else "plumes")
+        if kind not in ("plumes", "stratified"):
+            raise tr.error("kind", f"{kind!r}: expected plumes (a plane) or stratified (depth layers)")
+        if (kind == "stratified") != depth:
+            raise tr.error("kind", f"{kind!r} needs a domain of {'three' if kind == 'stratified' else 'two'} axes "
+                                   f"(domain.size_m has {len(size)})")
+        if depth:
+            truth, diffusion = _stratified_truth(tr, size), None
+        else:
+            truth, diffusion = _plume_truth(tr)
         use_flow = tr.get("flow", "bool", True)
-        diffusion = None
-        if tr.get("evolve", "bool", False):
-            diffusion = plausible.check(tr.get("diffusion_m2_s", "float", 0.01), "diffusion", "truth.diffusion_m2_s")
         tr.finish()
         mt = top.table("metrics", required=False) or TableReader({}, path, "metrics")
         crossing = _positive(mt, "crossing_variance", 40.0)
@@ -183,6 +181,75 @@ def load_scenario(path: str | Path) -> ExploreScenario:
         top.finish()
     except ConfigValueError as exc:
         raise HippolocError(str(exc), path) from None
-    lattice = Lattice(tuple(size), (int(verts[0]), int(verts[1])), border)
+    lattice = Lattice(tuple(size), tuple(int(x) for x in verts), border)
     return ExploreScenario(name, lattice, n, duration, start_y, tuple(xr), cvar, fvar, use_flow, pi, truth,
-                           crossing, diffusion, forgetting, belief, radius, loss, str(path), field_cost)
+                           crossing, diffusion, forgetting, belief, radius, loss, str(path), field_cost, start_z)
+
+
+def _stratified_truth(tr: TableReader, size):
+    """[truth] kind = "stratified" (depth.StratifiedTruth): its keys, each checked."""
+    from .depth import StratifiedTruth
+
+    d = StratifiedTruth()
+    plumes = d.plumes
+    if tr.has("plumes"):
+        raw = tr.data["plumes"]
+        tr._used.add("plumes")
+        if not isinstance(raw, list) or not all(isinstance(p, list) and len(p) == 5 for p in raw):
+            raise tr.error("plumes", "expected an array of [amplitude, x_m, y_m, z_m, spread_m2] arrays (or [])")
+        try:
+            plumes = tuple(tuple(float(x) for x in p) for p in raw)
+        except (TypeError, ValueError):
+            raise tr.error("plumes", "expected numbers in every [amplitude, x_m, y_m, z_m, spread_m2]") from None
+        if plumes and (not np.all(np.isfinite(plumes)) or np.max(np.abs(plumes)) > 1e6):
+            raise tr.error("plumes", "every value must be finite and within +-1e6")
+        if any(p[4] <= 0 for p in plumes):
+            raise tr.error("plumes", "every spread must be > 0")
+
+    def number(key, default, lo=-1e6, hi=1e6):
+        v = tr.get(key, "float", default)
+        if not lo <= v <= hi:
+            raise tr.error(key, f"{v:g}: expected {lo:g} to {hi:g}")
+        return v
+
+    return StratifiedTruth(number("top", d.top), number("bottom", d.bottom),
+                           number("thermocline_m", min(d.thermocline_m, size[2] / 2), 0.0, size[2]),
+                           _positive(tr, "thermocline_width_m", d.thermocline_width_m, hi=1e4),
+                           number("tilt", d.tilt, -10.0, 10.0), plumes, float(size[0]),
+                           plausible.check(tr.get("flow_peak_m_s", "float", d.flow_peak_m_s), "flow_speed",
+                                           "truth.flow_peak_m_s"),
+                           tr.get("flow_centre_y_m", "float", d.flow_centre_y_m),
+                           _positive(tr, "flow_width_m", d.flow_width_m),
+                           _positive(tr, "flow_decay_m", d.flow_decay_m, hi=1e4))
+
+
+def _plume_truth(tr: TableReader):
+    """[truth] of a plane (fleet.TruthField's plumes and jet; with evolve, an evolving field):
+    the truth and the diffusion (None: the field stays)."""
+    dt_ = TruthField()
+    plumes = None
+    if tr.has("plumes"):
+        raw = tr.data["plumes"]
+        tr._used.add("plumes")
+        if isinstance(raw, list) and not raw:
+            raise tr.error("plumes", "empty: give at least one [amplitude, x_m, y_m, spread_m2] (or leave "
+                                     "plumes out for the thesis's field)")
+        if not isinstance(raw, list) or not all(isinstance(p, list) and len(p) == 4 for p in raw):
+            raise tr.error("plumes", "expected an array of [amplitude, x_m, y_m, spread_m2] arrays")
+        try:
+            plumes = tuple(tuple(float(x) for x in p) for p in raw)
+        except (TypeError, ValueError):
+            raise tr.error("plumes", "expected numbers in every [amplitude, x_m, y_m, spread_m2]") from None
+        if not np.all(np.isfinite(plumes)) or np.max(np.abs(plumes)) > 1e6:
+            raise tr.error("plumes", "every value must be finite and within +-1e6")
+        if any(p[3] <= 0 for p in plumes):
+            raise tr.error("plumes", "every spread must be > 0")
+    flow_peak = plausible.check(tr.get("flow_peak_m_s", "float", dt_.flow_peak_m_s), "flow_speed",
+                                "truth.flow_peak_m_s")
+    truth = TruthField(plumes or dt_.plumes, flow_peak,
+                       tr.get("flow_centre_y_m", "float", dt_.flow_centre_y_m),
+                       _positive(tr, "flow_width_m", dt_.flow_width_m))
+    diffusion = None
+    if tr.get("evolve", "bool", False):
+        diffusion = plausible.check(tr.get("diffusion_m2_s", "float", 0.01), "diffusion", "truth.diffusion_m2_s")
+    return truth, diffusion
