@@ -473,3 +473,51 @@ def test_the_vehicles_limits_come_from_its_6dof_model_and_the_plans_fly_on_it():
     six = explore(controller="pi-lookahead", seed=0, duration_s=40.0, vehicle=default_vehicle()).total_variance
     h = len(kin) // 2
     assert (kin[1] - six[h:].mean()) / (kin[1] - kin[h:].mean()) >= 0.9, (kin[h:].mean(), six[h:].mean())
+
+
+def test_rollouts_with_the_vehicles_first_order_response_predict_its_6dof_flight_better():
+    """The rollouts' first-order heading and speed response (issue 22): its closed form on one
+    step, and against the 6-DOF model flown under the velocity loop (SixDofPlant), the same
+    heading-rate sequences (six, from rest and from cruise) each predicted closer, and on
+    average 1.25x closer (mean position error), than by the unicycle that turns and reaches its
+    speed at once."""
+    from hippoloc.explore.rollouts import unicycle_variance_rollouts
+    from hippoloc.explore.vehicle_model import SixDofPlant, derive_limits
+    from hippoloc.vehicle import default_vehicle
+
+    lat = Lattice((20.0, 20.0), (5, 5))
+    cov, zero = np.eye(lat.n), np.zeros(lat.n)
+
+    def predict(start, U):
+        pos, var = np.empty((1, U.shape[1], 2)), np.empty((1, U.shape[1]))
+        unicycle_variance_rollouts(start, U, np.zeros_like(U), 0.5, 1.0, *lat.kernel_geometry(), 0.0, zero, zero,
+                                   cov, pos, var)
+        return pos[0]
+
+    # one step, straight on from rest with tau_v = 1 s: the mean speed is 0.5 (1 - (1 - e^-1))
+    p = predict(np.array([10.0, 10.0, 0.0, 0.0, 0.0, 0.5, 1.0]), np.zeros((1, 1)))
+    assert p[0, 0] - 10.0 == pytest.approx(0.5 * (1 - (1 - np.exp(-1.0))), rel=1e-12)
+    # time constants of 0 are the unicycle, bit for bit
+    U = np.full((1, 3), 0.7)
+    np.testing.assert_array_equal(predict(np.array([10.0, 10.0, 0.0, 0.3, 0.5, 0.0, 0.0]), U),
+                                  predict(np.array([10.0, 10.0, 0.0, 0.3]), U))
+    vehicle = default_vehicle()
+    lim = derive_limits(vehicle, 0.5)
+    rng = np.random.default_rng(0)
+    errors = []
+    for trial in range(6):                       # from rest and from cruise, alternately
+        U = rng.uniform(-1, 1, (1, 10))
+        plant = SixDofPlant(vehicle, np.array([[10.0, 10.0, 0.0]]), 0.5, (20.0, 20.0))
+        st = plant.states()[0]
+        for _ in range(3 if trial % 2 else 0):
+            st = plant.step([st[2]], 0.5, 1.0)[0]
+        v0, s, flown = plant.speeds()[0], st.copy(), []
+        for m in range(U.shape[1]):
+            s = plant.step([s[2] + U[0, m]], 0.5, 1.0)[0]
+            flown.append(s[:2].copy())
+        errors.append([np.linalg.norm(predict(start, U) - flown, axis=1).mean() for start in
+                       (np.array([*st[:2], 0.0, st[2]]),
+                        np.array([*st[:2], 0.0, st[2], v0, lim.heading_tau_s, lim.speed_tau_s]))])
+    unicycle, lagged = np.array(errors).T
+    assert np.all(lagged < unicycle), errors
+    assert unicycle.mean() > 1.25 * lagged.mean(), errors       # measured: 1.35x (12 sequences: 1.62x)

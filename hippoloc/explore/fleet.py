@@ -198,7 +198,7 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
 
     def position(st):
         return st[..., [0, 1, 3]] if depth else st[..., :2]
-    plant = None
+    plant, response = None, None
     if vehicle is not None:
         import dataclasses
 
@@ -209,6 +209,7 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
         settings = dataclasses.replace(settings, speed_m_s=min(settings.speed_m_s, lim.max_speed_m_s),
                                        max_rate_rad_s=min(settings.max_rate_rad_s, lim.max_rate_rad_s))
         plant = SixDofPlant(vehicle, state, 0.5, size)
+        response = (lim.heading_tau_s, lim.speed_tau_s)    # the rollouts' first-order response
     # Beliefs: one shared by all when every packet arrives (the thesis: all-to-all, so the
     # vehicles share one belief), else one per vehicle, fed its own samples and those of the
     # vehicles in range whose packet got through (a packet: the sample and the intended path)
@@ -252,7 +253,7 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
 
     work = np.empty((settings.horizon, lattice.n))        # the sequential rollout's s_j
 
-    def rollout_for(st, conc, flow, others=()):
+    def rollout_for(st, conc, flow, others=(), speed_now=None):
         """The compiled rollout (rollouts.py) from state st: positions and the field cost
         (FIELD_COSTS), and a wall cost outside the domain (the border vertices' variance is
         never measured down, so without it rollouts would be drawn out of the domain). With
@@ -263,6 +264,8 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
             cov = conc.covariance_after(np.concatenate([np.asarray(o)[:settings.horizon] for o in others]))
 
         start = np.array([st[0], st[1], st[3] if depth else 0.0, st[2]])
+        if response is not None:                # the vehicle's speed now and its time constants
+            start = np.r_[start, speed_now, response]
 
         def run(U):
             K, N, _ = U.shape
@@ -311,12 +314,14 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
                 flows[b][c].update(p[src], zf[src, c])
         t0 = time.perf_counter()
         rates, vertical = np.zeros(n_vehicles), np.zeros(n_vehicles)
+        speeds = plant.speeds() if plant is not None else None
         for i in range(n_vehicles):
             if controller == "pi":
                 others = [known[i][j] for j in range(n_vehicles) if j != i]
                 b = mine(i)
                 u, intended[i] = ctrls[i].plan(state[i], None, None, others,
-                                               rollout=rollout_for(state[i], concs[b], flows[b], others))
+                                               rollout=rollout_for(state[i], concs[b], flows[b], others,
+                                                                   speeds[i] if plant is not None else None))
                 rates[i], vertical[i] = (u[0], u[1]) if depth else (u, 0.0)
             elif controller == "random":
                 rates[i] = random_walk_rate(rng)

@@ -4,7 +4,12 @@ belief's predictive variance a^T Sigma a at every rollout point (eq. 4.38), in o
 
 The state is (x, y, z, heading); the controls per step are the heading rate U and, in depth
 layers (a three-axis lattice, issue 22), the vertical speed W (z positive down, held within
-[0, depth]). A plane is a lattice of one layer (``Lattice.kernel_geometry``: dims z = 1), where
+[0, depth]). ``start`` is that state, or (x, y, z, heading, speed, heading_tau_s, speed_tau_s)
+for a vehicle with a first-order response (explore.vehicle_model.derive_limits): each step's
+heading demand is the heading plus U dt and the speed demand the cruise speed, the vehicle's
+heading and speed approach them with those time constants, and it moves along the mean of
+its heading and speed over the step (the exact mean of a first-order response to a step);
+time constants of 0 are the unicycle of eq. 4.44. A plane is a lattice of one layer (``Lattice.kernel_geometry``: dims z = 1), where
 the cell has four corners and z stays 0, so one kernel serves both.
 
 Why compiled: the thesis configuration asks for 3 vehicles x 10 updates x 15 rollouts x 15
@@ -54,21 +59,52 @@ def _cell(px, py, pz, origin, spacing, dims, idx, w) -> int:
 
 
 @njit(cache=True)
-def _advance(x, y, z, a, u, vz, speed, dt, origin, spacing, dims, zmax, flow_x, flow_y, idx, w):
+def _response(dt, tau):
+    """(end, mean): the share of a step demand a first-order response of time constant tau
+    has reached after dt, and its mean share over the step."""
+    if tau <= 0.0:
+        return 1.0, 1.0
+    e = np.exp(-dt / tau)
+    return 1.0 - e, 1.0 - tau / dt * (1.0 - e)
+
+
+@njit(cache=True)
+def _advance(x, y, z, a, v, u, vz, speed, dt, lag, origin, spacing, dims, zmax, flow_x, flow_y, idx, w):
     """One step of eq. 4.44 with the flow belief's mean (bilinear) as drift, and the vertical
-    speed within [0, zmax]; leaves idx, w at the new position's cell, returns its corners."""
-    a += u * dt
+    speed within [0, zmax]; with ``lag`` (heading end, heading mean, speed end, speed mean,
+    _response's shares) the vehicle's first-order response. Leaves idx, w at the new
+    position's cell; returns the new state and its cell's corners."""
     nc = _cell(x, y, z, origin, spacing, dims, idx, w)
     dx = 0.0
     dy = 0.0
     for c in range(nc):
         dx += w[c] * flow_x[idx[c]]
         dy += w[c] * flow_y[idx[c]]
-    x += (speed * np.cos(a) + dx) * dt
-    y += (speed * np.sin(a) + dy) * dt
+    if lag[0] == 1.0 and lag[2] == 1.0:         # the unicycle: the demand reached at once
+        a += u * dt
+        x += (speed * np.cos(a) + dx) * dt
+        y += (speed * np.sin(a) + dy) * dt
+    else:
+        a_mean = a + u * dt * lag[1]
+        v_mean = speed - (speed - v) * (1.0 - lag[3])
+        a += u * dt * lag[0]
+        v = speed - (speed - v) * (1.0 - lag[2])
+        x += (v_mean * np.cos(a_mean) + dx) * dt
+        y += (v_mean * np.sin(a_mean) + dy) * dt
     z = min(max(z + vz * dt, 0.0), zmax)
     nc = _cell(x, y, z, origin, spacing, dims, idx, w)
-    return x, y, z, a, nc
+    return x, y, z, a, v, nc
+
+
+@njit(cache=True)
+def _lag(start, speed, dt):
+    """The start's speed and the response shares of _advance (1: none)."""
+    lag = np.ones(4)
+    if start.shape[0] < 7:
+        return speed, lag
+    lag[0], lag[1] = _response(dt, start[5])
+    lag[2], lag[3] = _response(dt, start[6])
+    return start[4], lag
 
 
 @njit(cache=True, inline="always")
@@ -102,11 +138,12 @@ def unicycle_variance_rollouts(start, U, W, speed, dt, origin, spacing, dims, zm
     K, N = U.shape
     idx = np.empty(8, np.int64)
     w = np.empty(8)
+    v0, lag = _lag(start, speed, dt)
     for k in range(K):
-        x, y, z, a = start[0], start[1], start[2], start[3]
+        x, y, z, a, v = start[0], start[1], start[2], start[3], v0
         for m in range(N):
-            x, y, z, a, nc = _advance(x, y, z, a, U[k, m], W[k, m], speed, dt, origin, spacing, dims, zmax,
-                                      flow_x, flow_y, idx, w)
+            x, y, z, a, v, nc = _advance(x, y, z, a, v, U[k, m], W[k, m], speed, dt, lag, origin, spacing, dims,
+                                         zmax, flow_x, flow_y, idx, w)
             _store(pos, k, m, x, y, z)
             v = 0.0
             for r in range(nc):
@@ -130,12 +167,13 @@ def unicycle_block_rollouts(start, U, W, speed, dt, origin, spacing, dims, zmax,
     K, N = U.shape
     idx = np.empty(8, np.int64)
     w = np.empty(8)
+    v0, lag = _lag(start, speed, dt)
     nx, ny = dims[0], dims[1]
     for k in range(K):
-        x, y, z, a = start[0], start[1], start[2], start[3]
+        x, y, z, a, v = start[0], start[1], start[2], start[3], v0
         for m in range(N):
-            x, y, z, a, nc = _advance(x, y, z, a, U[k, m], W[k, m], speed, dt, origin, spacing, dims, zmax,
-                                      flow_x, flow_y, idx, w)
+            x, y, z, a, v, nc = _advance(x, y, z, a, v, U[k, m], W[k, m], speed, dt, lag, origin, spacing, dims,
+                                         zmax, flow_x, flow_y, idx, w)
             _store(pos, k, m, x, y, z)
             v0 = idx[0]
             cell = ((v0 // (nx * ny)) * (ny - 1) + (v0 // nx) % ny) * (nx - 1) + v0 % nx
@@ -163,12 +201,13 @@ def unicycle_sequential_rollouts(start, U, W, speed, dt, origin, spacing, dims, 
     n = cov.shape[0]
     idx = np.empty(8, np.int64)
     w = np.empty(8)
+    v0, lag = _lag(start, speed, dt)
     d = np.empty(N)
     for k in range(K):
-        x, y, z, a = start[0], start[1], start[2], start[3]
+        x, y, z, a, v = start[0], start[1], start[2], start[3], v0
         for m in range(N):
-            x, y, z, a, nc = _advance(x, y, z, a, U[k, m], W[k, m], speed, dt, origin, spacing, dims, zmax,
-                                      flow_x, flow_y, idx, w)
+            x, y, z, a, v, nc = _advance(x, y, z, a, v, U[k, m], W[k, m], speed, dt, lag, origin, spacing, dims,
+                                         zmax, flow_x, flow_y, idx, w)
             _store(pos, k, m, x, y, z)
             s = work[m]
             for t in range(n):

@@ -101,6 +101,13 @@ class SixDofPlant:
 
         return np.array([[x[0], x[1], euler_zyx(x[QUAT])[2]] for x in self.sim.x])
 
+    def speeds(self) -> np.ndarray:
+        """(n,): each vehicle's horizontal speed through the water."""
+        from ..vehicle.attitude import quat_to_rot
+        from ..vehicle.dynamics import QUAT, VEL
+
+        return np.array([np.linalg.norm((quat_to_rot(x[QUAT]) @ x[VEL])[:2]) for x in self.sim.x])
+
     def step(self, headings, speed_m_s: float, dt_s: float, flow=None) -> np.ndarray:
         for _ in range(int(round(dt_s / TICK_S))):
             u = []
