@@ -39,9 +39,14 @@ def _client(scheduler: str | None, workers: int | None):
     # workers live for one campaign, so glibc's default is kept for them. The statistical
     # profiler (a stack sample every 10 ms) and the 0.5 s system monitor are diagnostics
     # nobody reads in a campaign; on two cores their CPU comes out of the runs.
+    # The event loops' health tick (every 20 ms in the scheduler, each worker and each nanny)
+    # and the nannies' memory poll (every 100 ms) are wake-ups on the cores the runs need; a
+    # campaign's tasks run for seconds, so once a second is plenty for both.
     quiet = {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
              "distributed.worker.profile.enabled": False,
-             "distributed.admin.system-monitor.interval": "2s"}
+             "distributed.admin.system-monitor.interval": "2s",
+             "distributed.admin.tick.interval": "1s",
+             "distributed.worker.memory.monitor-interval": "1s"}
     with dask.config.set(quiet):
         cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
                                processes=True, host="127.0.0.1", dashboard_address="127.0.0.1:0")

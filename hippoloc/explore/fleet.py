@@ -98,6 +98,13 @@ LOOKAHEAD = {"horizon": 5, "discount": 0.3, "seeded_rates": 9, "best_rollout": T
 # steps are where a dive pays; and a control cost a tenth as heavy, since a sample's variance
 # reduction is spread over five times the vertices and is that much smaller per step
 LOOKAHEAD_DEPTH = {"discount": 1.0, "R": 0.02}
+# ... and with forgetting (an evolving field; docs/explore.md, seeds 0-23): each vehicle's
+# gain counts only its own territory (the inner vertices nearer to it than to the others), and
+# a horizon of 3. With forgetting every cell's variance grows back, and what keeps the whole
+# field low is each part revisited in turn (the lawnmower's strength); the partition gives
+# each vehicle its part. On a field that stays it measured worse (26.94 against 26.48): there
+# the fleet does best chasing the largest unexplored region together.
+LOOKAHEAD_FORGETTING = {"territories": True, "horizon": 3}
 # the PI controller's field term (docs/explore.md has the ablation): the thesis' variance at
 # the rollout point ("variance", negated); the reduction of the total variance one measurement
 # there brings ("variance_reduction"); that reduction given the rollout's own earlier
@@ -180,7 +187,8 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
     if controller == "pi-lookahead":
         import dataclasses
 
-        settings = dataclasses.replace(settings, **{**LOOKAHEAD, **(LOOKAHEAD_DEPTH if depth else {})})
+        settings = dataclasses.replace(settings, **{**LOOKAHEAD, **(LOOKAHEAD_DEPTH if depth else {}),
+                                                    **(LOOKAHEAD_FORGETTING if forgetting < 1.0 else {})})
         controller, field_cost = "pi", "variance_reduction"
     rng = np.random.default_rng(seed)
     size = np.asarray(lattice.size_m, float)
@@ -253,7 +261,7 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
 
     work = np.empty((settings.horizon, lattice.n))        # the sequential rollout's s_j
 
-    def rollout_for(st, conc, flow, others=(), speed_now=None):
+    def rollout_for(st, conc, flow, others=(), speed_now=None, mine_only=None):
         """The compiled rollout (rollouts.py) from state st: positions and the field cost
         (FIELD_COSTS), and a wall cost outside the domain (the border vertices' variance is
         never measured down, so without it rollouts would be drawn out of the domain). With
@@ -264,6 +272,8 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
             cov = conc.covariance_after(np.concatenate([np.asarray(o)[:settings.horizon] for o in others]))
 
         start = np.array([st[0], st[1], st[3] if depth else 0.0, st[2]])
+        # the vertices whose variance the gain counts: all inside, or this vehicle's territory
+        scored = inner_idx if mine_only is None else mine_only
         if response is not None:                # the vehicle's speed now and its time constants
             start = np.r_[start, speed_now, response]
 
@@ -276,12 +286,12 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
             geometry = (settings.speed_m_s, settings.dt_s, origin, spacing, dims, zmax, fx, fy)
             if field_cost in ("sequential", "joint"):
                 unicycle_sequential_rollouts(start, rates, vertical, *geometry, cov, pos, var,
-                                             conc.noise_var, inner_idx, work)
+                                             conc.noise_var, scored, work)
             elif belief == "sparse":
                 unicycle_block_rollouts(start, rates, vertical, *geometry, conc.blocks, pos, var)
             else:
                 unicycle_variance_rollouts(start, rates, vertical, *geometry, conc.cov, pos, var, conc.noise_var,
-                                           inner_idx if field_cost == "variance_reduction" else None)
+                                           scored if field_cost == "variance_reduction" else None)
             outside = wall_distance(pos, size)
             cost = np.where(outside > 0, 0.0, -var) + WALL_COST_PER_M * outside
             return pos, cost
@@ -319,9 +329,17 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
             if controller == "pi":
                 others = [known[i][j] for j in range(n_vehicles) if j != i]
                 b = mine(i)
+                territory = None
+                if settings.territories and n_vehicles > 1:
+                    # the inner vertices nearer this vehicle than any other it knows of (a
+                    # Voronoi partition, as coverage control divides a domain among robots)
+                    where = np.array([position(state)[i]] + [o[0] for o in others])
+                    d = np.linalg.norm(inner[:, None, :] - where[None], axis=-1)
+                    territory = inner_idx[np.argmin(d, axis=1) == 0]
                 u, intended[i] = ctrls[i].plan(state[i], None, None, others,
                                                rollout=rollout_for(state[i], concs[b], flows[b], others,
-                                                                   speeds[i] if plant is not None else None))
+                                                                   speeds[i] if plant is not None else None,
+                                                                   territory))
                 rates[i], vertical[i] = (u[0], u[1]) if depth else (u, 0.0)
             elif controller == "random":
                 rates[i] = random_walk_rate(rng)

@@ -57,6 +57,9 @@ class PISettings:
     # channel (R_v = R noise_sigma^2 / vertical_noise^2), so the PI weighting stays the thesis'
     max_vertical_m_s: float = 0.0
     vertical_noise_m_s: float = 0.05
+    # the field gain counts only the vehicle's own territory: the inner vertices nearer to it
+    # than to the others' intended positions (fleet.py; the variance-reduction costs only)
+    territories: bool = False
 
 
 def unicycle_rollout(state, U, speed, dt, drift=None) -> tuple[np.ndarray, np.ndarray]:

@@ -150,6 +150,7 @@ def load_scenario(path: str | Path) -> ExploreScenario:
                         best_rollout=pt.get("best_rollout", "bool", d.best_rollout),
                         discount=pt.get("discount", "float", d.discount),
                         drift=pt.get("drift", "bool", d.drift), max_vertical_m_s=vertical,
+                        territories=pt.get("territories", "bool", d.territories),
                         vertical_noise_m_s=_positive(pt, "vertical_noise_m_s", d.vertical_noise_m_s, hi=5.0))
         for key in ("b_coop", "min_distance_m"):
             if getattr(pi, key) < 0:
