@@ -5,6 +5,8 @@ predictive variance at the inner vertices most, over a 0.1 m grid of the domain.
 selection is the standard stand-in for the A-optimal design (the exact one is combinatorial);
 no controller whose vehicles move at 0.5 m/s can place its samples better than a design that
 can put each one anywhere, so its second-half average is the floor the table is measured from.
+With the scenario's forgetting (the advection-diffusion case) the design's belief forgets as
+the fleet's does; in depth layers the candidates are a 0.25 m grid of the volume.
 
 Run:  python studies/explore_bound.py [SCENARIO]
 """
@@ -20,21 +22,31 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
-def greedy_design(belief, candidates, samples: int, per_step: int) -> np.ndarray:
-    """The total inner variance after each group of ``per_step`` samples, chosen greedily."""
+def greedy_design(belief, candidates, samples: int, per_step: int, forgetting: float = 1.0) -> np.ndarray:
+    """The total inner variance after each group of ``per_step`` samples, chosen greedily; with
+    ``forgetting`` < 1 the belief forgets (eq. 4.33) before each group, as the fleet's does.
+    S = A Sigma (the candidates' Sigma a) is kept up to date by the same rank-one downdates as
+    Sigma, O(candidates x vertices) a sample, so that a 3-D lattice's 20,000 candidates fit."""
     lat = belief.lattice
     inner = lat.inner()
-    idx, w = lat.cells(candidates)
-    A = np.zeros((len(candidates), lat.n))
-    np.add.at(A, (np.arange(len(candidates))[:, None], idx), w)
+    A = lat.observation(candidates)                   # sparse (candidates, n)
     cov = belief.cov.copy()
+    prior = belief.prior_cov
+    S = np.asarray(A @ cov)
+    S_prior = np.asarray(A @ prior)
     out = [np.trace(cov[np.ix_(inner, inner)])]
     for k in range(samples):
-        S = A @ cov                                   # rows: Sigma a_c
-        gain = np.sum(S[:, inner] ** 2, axis=1) / (belief.noise_var + np.sum(S * A, axis=1))
+        if forgetting < 1.0 and k % per_step == 0:
+            f2 = forgetting * forgetting
+            cov = f2 * cov + (1 - f2) * prior
+            S = f2 * S + (1 - f2) * S_prior
+        a_s = np.asarray(A.multiply(S).sum(axis=1)).ravel()             # a_c^T Sigma a_c
+        gain = np.sum(S[:, inner] ** 2, axis=1) / (belief.noise_var + a_s)
         c = int(np.argmax(gain))
-        s = S[c]
-        cov -= np.outer(s, s) / (belief.noise_var + s @ A[c])
+        s = S[c].copy()
+        d = belief.noise_var + a_s[c]
+        cov -= np.outer(s, s) / d
+        S -= np.outer(np.asarray(A @ s).ravel(), s) / d
         if (k + 1) % per_step == 0:
             out.append(np.trace(cov[np.ix_(inner, inner)]))
     return np.array(out)
@@ -49,13 +61,13 @@ def main(argv=None) -> int:
     sc = load_scenario(path)
     belief = GMRFBelief(sc.lattice, sc.concentration_var)
     size = sc.lattice.size_m
-    g = np.arange(0.0, size[0] + 1e-9, 0.1)
-    h = np.arange(0.0, size[1] + 1e-9, 0.1)
-    candidates = np.array([(x, y) for x in g for y in h])
+    step = 0.1 if len(size) == 2 else 0.25            # in depth layers: 0.25 m (21,800 points)
+    axes = [np.arange(0.0, L + 1e-9, step) for L in size]
+    candidates = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(size))
     steps = int(round(sc.duration_s / sc.pi.dt_s))
     # as a mission's series (fleet.explore): the prior's, then the total variance after each
     # step's samples (vehicles of them), steps + 1 values; the second half averaged
-    series = greedy_design(belief, candidates, sc.vehicles * steps, sc.vehicles)
+    series = greedy_design(belief, candidates, sc.vehicles * steps, sc.vehicles, sc.forgetting)
     half = len(series) // 2
     print(f"{sc.name}: {sc.vehicles} x {steps} samples placed by a greedy A-optimal design, "
           f"{len(candidates)} candidate points")
