@@ -1,44 +1,52 @@
 """A Monte Carlo campaign on a 2-worker Dask LocalCluster against the same runs one after
 another in one process: wall time and whether every number is the same. Same machine, same
-run. Target: >= 1.7x faster on 2 workers, identical records.
+run. Target (issue 22): >= 1.9x faster on 2 workers at 400 runs, identical records.
 
-Run: python bench/bench_campaign.py [--runs 100] [--controllers pi]
+The machine's speed drifts over minutes (a shared host: the same serial runs took 0.9 s each
+one hour and 1.5 s the next), and a serial half measured before a Dask half turns that drift
+into the ratio (one such 400-run measurement gave 2.17x, more than two cores can give). So the
+runs go in rounds: each round's seeds serially, then the same seeds on a fresh LocalCluster
+(its start included), and the ratio is of the sums.
+
+Run: python bench/bench_campaign.py [--runs 400] [--rounds 4] [--controllers pi]
 """
 
 import argparse
-import shutil
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import _common  # noqa: F401
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from hippoloc.explore.campaigns import explore_campaign  # noqa: E402
+from hippoloc.explore.campaigns import explore_run, run_campaign  # noqa: E402
 
 SCENARIO = Path(__file__).resolve().parents[1] / "hippoloc" / "examples" / "scenarios" / "thesis-table-4.1.toml"
 
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--runs", type=int, default=100)
+    ap.add_argument("--runs", type=int, default=400)
+    ap.add_argument("--rounds", type=int, default=4)
     ap.add_argument("--controllers", default="pi")
     a = ap.parse_args()
     ctrls = a.controllers.split(",")
-    tmp = Path(tempfile.mkdtemp())
-    try:
-        explore_campaign(SCENARIO, ctrls, 1, tmp / "warm", serial=True)       # compile once
+    tasks = [(str(SCENARIO), c, s) for c in ctrls for s in range(a.runs)]
+    explore_run(tasks[0])                                    # compile and warm, once
+    t_serial = t_dask = 0.0
+    serial, dask = [], []
+    for r in range(a.rounds):
+        chunk = tasks[r * len(tasks) // a.rounds:(r + 1) * len(tasks) // a.rounds]
         t = time.perf_counter()
-        serial = explore_campaign(SCENARIO, ctrls, a.runs, tmp / "serial", serial=True)
-        t_serial = time.perf_counter() - t
+        serial += [explore_run(task) for task in chunk]
+        ts = time.perf_counter() - t
         t = time.perf_counter()
-        dask = explore_campaign(SCENARIO, ctrls, a.runs, tmp / "dask", workers=2)
-        t_dask = time.perf_counter() - t
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-    print(f"{a.runs} runs x {ctrls}: serial {t_serial:.1f} s, Dask LocalCluster (2 workers, its start "
-          f"included) {t_dask:.1f} s = {t_serial / t_dask:.2f}x; identical records: {serial == dask}")
+        dask += run_campaign(explore_run, chunk, workers=2)
+        td = time.perf_counter() - t
+        t_serial, t_dask = t_serial + ts, t_dask + td
+        print(f"  round {r + 1}: {len(chunk)} runs, serial {ts:.1f} s, Dask {td:.1f} s ({ts / td:.2f}x)", flush=True)
+    print(f"{len(tasks)} runs x {ctrls} in {a.rounds} rounds: serial {t_serial:.1f} s, Dask LocalCluster (2 workers, "
+          f"its start included each round) {t_dask:.1f} s = {t_serial / t_dask:.2f}x; identical records: {serial == dask}")
 
 
 if __name__ == "__main__":

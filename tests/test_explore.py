@@ -113,12 +113,13 @@ def test_static_belief_case_of_eq_4_45_reaches_the_cost_minimum():
 
 
 def test_pi_gmrf_explores_faster_than_a_random_walk_small_seeded():
-    """The thesis case (Table 4.1), seeds 0-7: the seeded miniature of the 100-run study.
+    """The thesis case (Table 4.1), seeds 0-3: the seeded miniature of the 100-run study (the
+    gap is wide: 31.9 against 54.2 on the medians of 100 runs, so four seeds tell).
     Total predictive variance averaged over the second half of the mission."""
     from hippoloc.explore.fleet import explore
 
-    pi = [explore(controller="pi", seed=s).total_variance[60:].mean() for s in range(8)]
-    rw = [explore(controller="random", seed=s).total_variance[60:].mean() for s in range(8)]
+    pi = [explore(controller="pi", seed=s).total_variance[60:].mean() for s in range(4)]
+    rw = [explore(controller="random", seed=s).total_variance[60:].mean() for s in range(4)]
     assert np.percentile(pi, 75) < np.percentile(rw, 50), (pi, rw)
 
 

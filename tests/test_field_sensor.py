@@ -196,7 +196,17 @@ def test_explore_run_with_a_sensor_on_the_command_line(tmp_path, capsys):
                        (["--mavlink", "udpout:127.0.0.1:9", "--allow-unsigned", "--sensor", "fake:0.2",
                          "--sensor-still", "-1"], "--sensor-still must be a finite number"),
                        (["--mavlink", "udpout:127.0.0.1:9", "--allow-unsigned", "--sensor", "fake:0.2",
-                         "--sensor-still", "601"], "--sensor-still must be a finite number")]:
+                         "--sensor-still", "601"], "--sensor-still must be a finite number"),
+                       (["--mavlink", "udpout:127.0.0.1:9", "--allow-unsigned", "--controller", "greedy"],
+                        "--controller 'greedy' runs in process only; over MAVLink: pi-lookahead or pi"),
+                       (["--mavlink", "udpout:127.0.0.1:9", "--allow-unsigned", "--scenario-in-depth"],
+                        "a scenario in depth layers runs in process only")]:
+        if "--scenario-in-depth" in argv:
+            argv = [a for a in argv if a != "--scenario-in-depth"]
+            assert main(["explore", "run", str(scenario.parent / "stratified-basin.toml"), *argv]) == 2
+            err = capsys.readouterr().err.strip().splitlines()
+            assert len(err) == 1 and said in err[0], err
+            continue
         assert main(["explore", "run", str(scenario), *argv]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and said in err[0], err

@@ -324,7 +324,7 @@ ABSURD_DEFECTS = {
     "cu8 start_s of 1e300": ("hippoloc.dataset", "_start_s", "if not abs(start) <= 1e6:", "if False:"),
     "float WAV with a NaN sample": ("hippoloc.acoustic.audio", "AudioRecording.iter_blocks",
                                     "elif not np.isfinite(x).all():", "elif False:"),
-    "scenario with no plumes": ("hippoloc.explore.scenario", "load_scenario",
+    "scenario with no plumes": ("hippoloc.explore.scenario", "_plume_truth",
                                 "if isinstance(raw, list) and not raw:", "if False:"),
     "a 200 kB mission value": ("hippoloc.cli", "one_line", "if len(message) <= ERROR_MAX_CHARS:", "if True:"),
     "--start-near nan nan": ("hippoloc.commandline", "check_start_near",

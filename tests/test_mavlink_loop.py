@@ -208,7 +208,8 @@ def test_a_fleet_explores_over_mavlink_and_goes_on_when_one_vehicle_dies():
             s.stop()
     assert [e[1:] for e in run.events] == [(1, "silent: dropped from the plan")]
     assert run.samples[0] >= 10 and run.samples[2] >= 10 and run.samples[1] < run.samples[0]
-    in_process = np.median([explore(3, 14.0, "pi", s, sc.pi, sc.lattice, sc.truth).total_variance[-1]
+    # the MAVLink fleet plans with pi-lookahead (its default), so does the in-process reference
+    in_process = np.median([explore(3, 14.0, "pi-lookahead", s, sc.pi, sc.lattice, sc.truth).total_variance[-1]
                             for s in range(3)])
     assert run.total_variance[-1] < 0.8 * run.total_variance[0]
     assert run.total_variance[-1] < 1.3 * in_process, (run.total_variance[-1], in_process)

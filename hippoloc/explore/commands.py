@@ -57,6 +57,14 @@ def run_explore_mavlink(args, sc, log) -> int:
     from ..localization.live import sigterm_as_interrupt
     from .mavlink_fleet import explore_over_mavlink
 
+    from .mavlink_fleet import MAVLINK_CONTROLLERS
+
+    if args.controller not in MAVLINK_CONTROLLERS:
+        raise HippolocError(f"--controller {args.controller!r} runs in process only; over MAVLink: "
+                            f"{' or '.join(MAVLINK_CONTROLLERS)}")
+    if sc.lattice.ndim == 3:
+        raise HippolocError(f"{args.scenario}: a scenario in depth layers runs in process only (over MAVLink "
+                            f"each vehicle holds its depth)")
     urls = [u.strip() for u in args.mavlink.split(",") if u.strip()]
     if not urls:
         raise HippolocError("--mavlink: give one URL per vehicle, separated by commas")
@@ -84,7 +92,8 @@ def run_explore_mavlink(args, sc, log) -> int:
             for i, link in enumerate(links):
                 log(f"vehicle {i + 1}: {link.wait_autopilot(args.wait)} on {link.url}")
             run = explore_over_mavlink(sc, links, duration_s=args.duration, log=log,
-                                       sensors={0: sensor} if sensor else None, still_s=args.sensor_still)
+                                       sensors={0: sensor} if sensor else None, still_s=args.sensor_still,
+                                       controller=args.controller)
     except KeyboardInterrupt:
         log("stopped: vehicles left neutral")
         return 130

@@ -113,6 +113,17 @@ FIELD_COSTS = ("variance", "variance_reduction", "sequential", "joint")
 HEADING_GAIN = 1.0            # 1/s: baselines steer towards their heading with this gain
 
 
+def change_weights(lattice, conc_mean, flow_x, flow_y, vertices, weight: float) -> np.ndarray:
+    """Per vertex (of ``vertices``, a plane's): 1 + weight r^2 / mean(r^2), r = |chi . grad c|
+    of the beliefs' means, the rate at which advection changes the field there (a vertex the
+    belief's picture of goes stale fastest counts most; PISettings.change_weight)."""
+    nx, ny = lattice.dims
+    hx, hy = lattice.spacing
+    dcdy, dcdx = np.gradient(conc_mean.reshape(ny, nx), hy, hx)
+    r2 = (flow_x * dcdx.ravel() + flow_y * dcdy.ravel())[vertices] ** 2
+    return 1.0 + weight * r2 / max(float(r2.mean()), 1e-12)
+
+
 def random_walk_rate(rng, sigma=np.pi / 8):
     """The thesis' random walk: a heading rate drawn afresh every step."""
     return float(rng.normal(0.0, sigma))
@@ -162,6 +173,63 @@ def greedy_control(state, belief, settings, n_candidates: int = 9) -> tuple[floa
     gain = np.where(inside, gain, -np.inf)
     best = int(np.argmax(gain))
     return float(rates[best]), float(vz[best])
+
+
+def compiled_rollout(st, conc, flow, settings: PISettings, field_cost: str = "variance_reduction",
+                     use_flow: bool = True, others=(), speed_now=None, response=None, scored=None, work=None):
+    """The PI controller's ``rollout(U)`` for one vehicle in state st (x, y, heading[, z]): the
+    compiled rollouts (rollouts.py) through the beliefs conc and flow (two components), giving
+    positions and the cost: minus the field term of ``field_cost`` (FIELD_COSTS) and a wall cost
+    outside the domain (the border vertices' variance is never measured down, so without it
+    rollouts would be drawn out of the domain). With "joint" the rollouts start from the
+    covariance the belief will have once the other vehicles have measured along their intended
+    paths (``others``). ``response``: the vehicle's heading and speed time constants (with
+    ``speed_now``, its speed), for a first-order response; ``scored``: the vertices the gain
+    counts (default: all inside the domain)."""
+    from .rollouts import unicycle_block_rollouts, unicycle_sequential_rollouts, unicycle_variance_rollouts
+
+    lattice = conc.lattice
+    depth = lattice.ndim == 3
+    sparse = not hasattr(conc, "cov")
+    size = np.asarray(lattice.size_m, float)
+    origin, spacing, dims = lattice.kernel_geometry()
+    zmax = float(size[2]) if depth else 0.0
+    if scored is None:
+        scored = lattice.inner()
+    cov = None if sparse else conc.cov
+    if field_cost == "joint" and len(others):
+        cov = conc.covariance_after(np.concatenate([np.asarray(o)[:settings.horizon] for o in others]))
+    if field_cost in ("sequential", "joint") and work is None:
+        work = np.empty((settings.horizon, lattice.n))
+    start = np.array([st[0], st[1], st[3] if depth else 0.0, st[2]])
+    if response is not None:                # the vehicle's speed now and its time constants
+        start = np.r_[start, speed_now, response]
+    weights = None
+    if settings.change_weight > 0 and not depth and field_cost == "variance_reduction":
+        weights = change_weights(lattice, conc.mean, flow[0].mean, flow[1].mean, scored, settings.change_weight)
+    if use_flow and settings.drift:
+        fx, fy = flow[0].mean, flow[1].mean
+    else:
+        fx = fy = np.zeros(lattice.n)
+    geometry = (settings.speed_m_s, settings.dt_s, origin, spacing, dims, zmax, fx, fy)
+
+    def run(U):
+        K, N, _ = U.shape
+        rates = np.ascontiguousarray(U[..., 0])
+        vertical = np.ascontiguousarray(U[..., 1]) if depth else np.zeros((K, N))
+        pos, var = np.empty((K, N, lattice.ndim)), np.empty((K, N))
+        if field_cost in ("sequential", "joint"):
+            unicycle_sequential_rollouts(start, rates, vertical, *geometry, cov, pos, var, conc.noise_var, scored,
+                                         work)
+        elif sparse:
+            unicycle_block_rollouts(start, rates, vertical, *geometry, conc.blocks, pos, var)
+        else:
+            unicycle_variance_rollouts(start, rates, vertical, *geometry, conc.cov, pos, var, conc.noise_var,
+                                       scored if field_cost == "variance_reduction" else None, weights)
+        outside = wall_distance(pos, size)
+        cost = np.where(outside > 0, 0.0, -var) + WALL_COST_PER_M * outside
+        return pos, cost
+    return run
 
 
 def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "pi", seed: int = 0,
@@ -253,49 +321,11 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
     paths, tv, rmse, step_ms = [position(state).copy()], [fleet_variance()], [fleet_rmse()], []
     min_distance = np.inf
 
-    from .rollouts import unicycle_block_rollouts, unicycle_sequential_rollouts, unicycle_variance_rollouts
-
-    origin, spacing, dims = lattice.kernel_geometry()
-    zmax = float(size[2]) if depth else 0.0
-    zero = np.zeros(lattice.n)
-
     work = np.empty((settings.horizon, lattice.n))        # the sequential rollout's s_j
 
     def rollout_for(st, conc, flow, others=(), speed_now=None, mine_only=None):
-        """The compiled rollout (rollouts.py) from state st: positions and the field cost
-        (FIELD_COSTS), and a wall cost outside the domain (the border vertices' variance is
-        never measured down, so without it rollouts would be drawn out of the domain). With
-        "joint" the rollouts start from the covariance the belief will have once the other
-        vehicles have measured along their intended paths (``others``)."""
-        cov = conc.cov if belief != "sparse" else None
-        if field_cost == "joint" and len(others):
-            cov = conc.covariance_after(np.concatenate([np.asarray(o)[:settings.horizon] for o in others]))
-
-        start = np.array([st[0], st[1], st[3] if depth else 0.0, st[2]])
-        # the vertices whose variance the gain counts: all inside, or this vehicle's territory
-        scored = inner_idx if mine_only is None else mine_only
-        if response is not None:                # the vehicle's speed now and its time constants
-            start = np.r_[start, speed_now, response]
-
-        def run(U):
-            K, N, _ = U.shape
-            rates = np.ascontiguousarray(U[..., 0])
-            vertical = np.ascontiguousarray(U[..., 1]) if depth else np.zeros((K, N))
-            pos, var = np.empty((K, N, lattice.ndim)), np.empty((K, N))
-            fx, fy = (flow[0].mean, flow[1].mean) if use_flow and settings.drift else (zero, zero)
-            geometry = (settings.speed_m_s, settings.dt_s, origin, spacing, dims, zmax, fx, fy)
-            if field_cost in ("sequential", "joint"):
-                unicycle_sequential_rollouts(start, rates, vertical, *geometry, cov, pos, var,
-                                             conc.noise_var, scored, work)
-            elif belief == "sparse":
-                unicycle_block_rollouts(start, rates, vertical, *geometry, conc.blocks, pos, var)
-            else:
-                unicycle_variance_rollouts(start, rates, vertical, *geometry, conc.cov, pos, var, conc.noise_var,
-                                           scored if field_cost == "variance_reduction" else None)
-            outside = wall_distance(pos, size)
-            cost = np.where(outside > 0, 0.0, -var) + WALL_COST_PER_M * outside
-            return pos, cost
-        return run
+        return compiled_rollout(st, conc, flow, settings, field_cost, use_flow, others,
+                                speed_now=speed_now, response=response, scored=mine_only, work=work)
 
     lanes = [lawnmower_waypoints(i, n_vehicles, size) for i in range(n_vehicles)]
     lane_k = [0] * n_vehicles

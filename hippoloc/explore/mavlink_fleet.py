@@ -9,6 +9,8 @@ take the new samples and each vehicle's path-integral controller plans; the head
 for the next step goes out as a velocity setpoint (speed along it, and a vertical velocity
 holding the depth the vehicle started at), streamed at 5 Hz: PX4 takes it in OFFBOARD,
 ArduSub in GUIDED. The links' keep-alives, signing and the autopilots' own failsafes apply.
+The planner is pi-lookahead by default (the thesis' form with ``controller="pi"``); a plane
+only (each vehicle holds its depth).
 
 A vehicle whose autopilot falls silent is dropped from the plan (the others no longer steer
 around its intended path, its samples stop) and the others go on; when it comes back it is
@@ -25,7 +27,7 @@ import numpy as np
 
 from ..errors import HippolocError
 from ..vehicle.attitude import euler_zyx
-from .fleet import WALL_COST_PER_M, wall_distance
+from .fleet import LOOKAHEAD, WALL_COST_PER_M, compiled_rollout, wall_distance
 from .gmrf import GMRFBelief
 from .pi_control import PIController
 
@@ -44,9 +46,15 @@ class FleetRun:
     noise_var: float | None = None                      # a local sensor's, from its still recording
 
 
+MAVLINK_CONTROLLERS = ("pi-lookahead", "pi")
+
+
 def explore_over_mavlink(scenario, links, duration_s: float | None = None, readmit_after_s: float = 3.0,
-                         log=print, stop=None, sensors=None, still_s: float = 0.0) -> FleetRun:
-    """``sensors``: {vehicle index: a field sensor on that vehicle (drivers/field_sensor.py)}:
+                         log=print, stop=None, sensors=None, still_s: float = 0.0,
+                         controller: str = "pi-lookahead") -> FleetRun:
+    """``controller``: pi-lookahead (hippoloc's planner, fleet.LOOKAHEAD, its compiled rollouts
+    through the same beliefs) or pi (the scenario's [pi] settings, the field cost minus the
+    variance, eq. 4.7). ``sensors``: {vehicle index: a field sensor on that vehicle (drivers/field_sensor.py)}:
     its samples replace the vehicle's NAMED_VALUE_FLOAT "conc", each placed where the vehicle
     was when it was taken (its position reports kept as a history); with ``still_s`` the
     sensor's noise variance is measured first, for that long with the vehicles disarmed and
@@ -67,7 +75,13 @@ def explore_over_mavlink(scenario, links, duration_s: float | None = None, readm
         log(f"field sensor: noise variance {conc_var:.4g} from {len(still)} samples over {still_s:g} s still")
     conc = GMRFBelief(lat, conc_var)
     flow = [GMRFBelief(lat, scenario.flow_var), GMRFBelief(lat, scenario.flow_var)]
+    if controller not in MAVLINK_CONTROLLERS:
+        raise HippolocError(f"controller {controller!r}: over MAVLink one of {', '.join(MAVLINK_CONTROLLERS)}")
     s = scenario.pi
+    if controller == "pi-lookahead":
+        import dataclasses
+
+        s = dataclasses.replace(s, **LOOKAHEAD)
     ctrls = [PIController(s, np.random.default_rng(i)) for i in range(n)]
     run = FleetRun(samples=[0] * n, noise_var=run_noise)
     history = {i: PositionHistory() for i in sensors}
@@ -179,7 +193,12 @@ def explore_over_mavlink(scenario, links, duration_s: float | None = None, readm
                     if states[i] is None:
                         continue
                     others = [intended[j] for j in range(n) if j != i and intended[j] is not None]
-                    rate, intended[i] = ctrls[i].plan(states[i], field_cost, drift, others)
+                    if controller == "pi-lookahead":
+                        rate, intended[i] = ctrls[i].plan(states[i], None, None, others,
+                                                          rollout=compiled_rollout(states[i], conc, flow, s,
+                                                                                   others=others))
+                    else:
+                        rate, intended[i] = ctrls[i].plan(states[i], field_cost, drift, others)
                     a = states[i][2] + rate * s.dt_s
                     vz = 1.0 * (z0[i] - links[i].position[1][2])
                     v_cmd[i] = np.array([s.speed_m_s * np.cos(a), s.speed_m_s * np.sin(a), vz])
