@@ -1147,7 +1147,7 @@ ABSURD = [
      "start_s"),
     ("float WAV with a NaN sample", ("wav", 0), _float_wav_with_nan, "not numbers"),
     ("scenario with no plumes", ("scenario", 0),
-     lambda c: _edit(Path(c.inputs) / "files" / "scenario.toml", "plumes = [", "plumes = []\nxplumes = ["),
+     lambda c: _edit(Path(c.inputs) / "files" / "scenario.toml", "plumes = [", "plumes = []  # ["),
      "plumes"),
     ("a 200 kB mission value", ("mission", 0),
      lambda c: _edit(Path(c.inputs) / "files" / "mission.toml", 'action = "hold"', f'action = "{"Y" * 200_000}"'),

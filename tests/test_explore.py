@@ -133,8 +133,9 @@ def _short_scenario(tmp_path):
     return _scenario_file(tmp_path, "duration_s = 120.0", "duration_s = 30.0")
 
 
-def _scenario_file(tmp_path, old, new):
-    text = SCENARIO.read_text()
+def _scenario_file(tmp_path, old, new, source=SCENARIO):
+    """``source`` (the thesis case) with ``old`` replaced by ``new``, as tmp_path/s.toml."""
+    text = source.read_text()
     assert old in text
     f = tmp_path / "s.toml"
     f.write_text(text.replace(old, new, 1))

@@ -142,11 +142,9 @@ def test_a_plane_in_depth_mode_is_refused_and_depth_has_no_6dof_or_evolving_trut
 
 
 def _stratified_file(tmp_path, old, new):
-    text = STRATIFIED.read_text()
-    assert old in text
-    f = tmp_path / "d.toml"
-    f.write_text(text.replace(old, new, 1))
-    return f
+    from test_explore import _scenario_file
+
+    return _scenario_file(tmp_path, old, new, STRATIFIED)
 
 
 @pytest.mark.parametrize("old, new, message", [

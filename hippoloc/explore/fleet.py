@@ -113,17 +113,6 @@ FIELD_COSTS = ("variance", "variance_reduction", "sequential", "joint")
 HEADING_GAIN = 1.0            # 1/s: baselines steer towards their heading with this gain
 
 
-def change_weights(lattice, conc_mean, flow_x, flow_y, vertices, weight: float) -> np.ndarray:
-    """Per vertex (of ``vertices``, a plane's): 1 + weight r^2 / mean(r^2), r = |chi . grad c|
-    of the beliefs' means, the rate at which advection changes the field there (a vertex the
-    belief's picture of goes stale fastest counts most; PISettings.change_weight)."""
-    nx, ny = lattice.dims
-    hx, hy = lattice.spacing
-    dcdy, dcdx = np.gradient(conc_mean.reshape(ny, nx), hy, hx)
-    r2 = (flow_x * dcdx.ravel() + flow_y * dcdy.ravel())[vertices] ** 2
-    return 1.0 + weight * r2 / max(float(r2.mean()), 1e-12)
-
-
 def random_walk_rate(rng, sigma=np.pi / 8):
     """The thesis' random walk: a heading rate drawn afresh every step."""
     return float(rng.normal(0.0, sigma))
@@ -204,9 +193,6 @@ def compiled_rollout(st, conc, flow, settings: PISettings, field_cost: str = "va
     start = np.array([st[0], st[1], st[3] if depth else 0.0, st[2]])
     if response is not None:                # the vehicle's speed now and its time constants
         start = np.r_[start, speed_now, response]
-    weights = None
-    if settings.change_weight > 0 and not depth and field_cost == "variance_reduction":
-        weights = change_weights(lattice, conc.mean, flow[0].mean, flow[1].mean, scored, settings.change_weight)
     if use_flow and settings.drift:
         fx, fy = flow[0].mean, flow[1].mean
     else:
@@ -225,7 +211,7 @@ def compiled_rollout(st, conc, flow, settings: PISettings, field_cost: str = "va
             unicycle_block_rollouts(start, rates, vertical, *geometry, conc.blocks, pos, var)
         else:
             unicycle_variance_rollouts(start, rates, vertical, *geometry, conc.cov, pos, var, conc.noise_var,
-                                       scored if field_cost == "variance_reduction" else None, weights)
+                                       scored if field_cost == "variance_reduction" else None)
         outside = wall_distance(pos, size)
         cost = np.where(outside > 0, 0.0, -var) + WALL_COST_PER_M * outside
         return pos, cost

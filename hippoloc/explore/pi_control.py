@@ -60,10 +60,6 @@ class PISettings:
     # the field gain counts only the vehicle's own territory: the inner vertices nearer to it
     # than to the others' intended positions (fleet.py; the variance-reduction costs only)
     territories: bool = False
-    # the field gain weighted towards where the field moves: each inner vertex's share times
-    # 1 + change_weight r^2 / mean(r^2), r = |flow mean . grad conc mean| there (fleet.py), the
-    # rate at which the belief's picture goes stale there (0: the plain variance reduction)
-    change_weight: float = 0.0
 
 
 def unicycle_rollout(state, U, speed, dt, drift=None) -> tuple[np.ndarray, np.ndarray]:

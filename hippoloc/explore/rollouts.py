@@ -130,12 +130,11 @@ def _store(pos, k, m, x, y, z):
 
 @njit(cache=True)
 def unicycle_variance_rollouts(start, U, W, speed, dt, origin, spacing, dims, zmax, flow_x, flow_y,
-                               cov, pos, var, noise_var=0.0, inner=None, weights=None):
+                               cov, pos, var, noise_var=0.0, inner=None):
     """pos (K, N, 2 or 3) and var (K, N) for heading rates U and vertical speeds W (K, N) from
     start = (x, y, z, heading). With ``inner`` (vertex numbers) var is instead the reduction
     of the total predictive variance over those vertices that one measurement there would
-    bring: ||Sigma a||^2 / (sigma^2 + a^T Sigma a), the A-optimality of eq. 4.4 for it; with
-    ``weights`` (one per inner vertex) each vertex's share weighted."""
+    bring: ||Sigma a||^2 / (sigma^2 + a^T Sigma a), the A-optimality of eq. 4.4 for it."""
     K, N = U.shape
     idx = np.empty(8, np.int64)
     w = np.empty(8)
@@ -154,14 +153,9 @@ def unicycle_variance_rollouts(start, U, W, speed, dt, origin, spacing, dims, zm
                 var[k, m] = v
             else:
                 g = 0.0
-                if weights is None:
-                    for t in inner:
-                        sa = _dot(w, cov[t], idx, nc)
-                        g += sa * sa
-                else:
-                    for j in range(inner.shape[0]):
-                        sa = _dot(w, cov[inner[j]], idx, nc)
-                        g += weights[j] * sa * sa
+                for t in inner:
+                    sa = _dot(w, cov[t], idx, nc)
+                    g += sa * sa
                 var[k, m] = g / (noise_var + v)
 
 

@@ -192,20 +192,8 @@ def _stratified_truth(tr: TableReader, size):
     from .depth import StratifiedTruth
 
     d = StratifiedTruth()
-    plumes = d.plumes
-    if tr.has("plumes"):
-        raw = tr.data["plumes"]
-        tr._used.add("plumes")
-        if not isinstance(raw, list) or not all(isinstance(p, list) and len(p) == 5 for p in raw):
-            raise tr.error("plumes", "expected an array of [amplitude, x_m, y_m, z_m, spread_m2] arrays (or [])")
-        try:
-            plumes = tuple(tuple(float(x) for x in p) for p in raw)
-        except (TypeError, ValueError):
-            raise tr.error("plumes", "expected numbers in every [amplitude, x_m, y_m, z_m, spread_m2]") from None
-        if plumes and (not np.all(np.isfinite(plumes)) or np.max(np.abs(plumes)) > 1e6):
-            raise tr.error("plumes", "every value must be finite and within +-1e6")
-        if any(p[4] <= 0 for p in plumes):
-            raise tr.error("plumes", "every spread must be > 0")
+    plumes = _plumes(tr, ("amplitude", "x_m", "y_m", "z_m", "spread_m2"), empty_ok=True)
+    plumes = d.plumes if plumes is None else plumes
 
     def number(key, default, lo=-1e6, hi=1e6):
         v = tr.get(key, "float", default)
@@ -228,23 +216,7 @@ def _plume_truth(tr: TableReader):
     """[truth] of a plane (fleet.TruthField's plumes and jet; with evolve, an evolving field):
     the truth and the diffusion (None: the field stays)."""
     dt_ = TruthField()
-    plumes = None
-    if tr.has("plumes"):
-        raw = tr.data["plumes"]
-        tr._used.add("plumes")
-        if isinstance(raw, list) and not raw:
-            raise tr.error("plumes", "empty: give at least one [amplitude, x_m, y_m, spread_m2] (or leave "
-                                     "plumes out for the thesis's field)")
-        if not isinstance(raw, list) or not all(isinstance(p, list) and len(p) == 4 for p in raw):
-            raise tr.error("plumes", "expected an array of [amplitude, x_m, y_m, spread_m2] arrays")
-        try:
-            plumes = tuple(tuple(float(x) for x in p) for p in raw)
-        except (TypeError, ValueError):
-            raise tr.error("plumes", "expected numbers in every [amplitude, x_m, y_m, spread_m2]") from None
-        if not np.all(np.isfinite(plumes)) or np.max(np.abs(plumes)) > 1e6:
-            raise tr.error("plumes", "every value must be finite and within +-1e6")
-        if any(p[3] <= 0 for p in plumes):
-            raise tr.error("plumes", "every spread must be > 0")
+    plumes = _plumes(tr, ("amplitude", "x_m", "y_m", "spread_m2"), empty_ok=False)
     flow_peak = plausible.check(tr.get("flow_peak_m_s", "float", dt_.flow_peak_m_s), "flow_speed",
                                 "truth.flow_peak_m_s")
     truth = TruthField(plumes or dt_.plumes, flow_peak,
@@ -254,3 +226,26 @@ def _plume_truth(tr: TableReader):
     if tr.get("evolve", "bool", False):
         diffusion = plausible.check(tr.get("diffusion_m2_s", "float", 0.01), "diffusion", "truth.diffusion_m2_s")
     return truth, diffusion
+
+
+def _plumes(tr: TableReader, fields: tuple, empty_ok: bool):
+    """[truth] plumes: an array of arrays of ``fields`` (the last a spread > 0), each value
+    finite and within +-1e6; None when the key is left out."""
+    if not tr.has("plumes"):
+        return None
+    raw = tr.data["plumes"]
+    tr._used.add("plumes")
+    shape = "[" + ", ".join(fields) + "]"
+    if isinstance(raw, list) and not raw and not empty_ok:
+        raise tr.error("plumes", f"empty: give at least one {shape} (or leave plumes out for the thesis's field)")
+    if not isinstance(raw, list) or not all(isinstance(p, list) and len(p) == len(fields) for p in raw):
+        raise tr.error("plumes", f"expected an array of {shape} arrays" + (" (or [])" if empty_ok else ""))
+    try:
+        plumes = tuple(tuple(float(x) for x in p) for p in raw)
+    except (TypeError, ValueError):
+        raise tr.error("plumes", f"expected numbers in every {shape}") from None
+    if plumes and (not np.all(np.isfinite(plumes)) or np.max(np.abs(plumes)) > 1e6):
+        raise tr.error("plumes", "every value must be finite and within +-1e6")
+    if any(p[-1] <= 0 for p in plumes):
+        raise tr.error("plumes", "every spread must be > 0")
+    return plumes
