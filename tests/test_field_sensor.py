@@ -152,8 +152,10 @@ def test_samples_are_placed_where_they_were_taken_and_an_unplugged_sensor_is_lef
                 sensor.unplug_after = len(sensor.taken) + 12
             return False
 
+        # the thesis' planner: the check of what placing on arrival would cost needs the vehicle
+        # travelling; under pi-lookahead's sharper turns it covered a median 0.11 m in 0.4 s here
         run = explore_over_mavlink(sc, [link], duration_s=8.0, log=logs.append, stop=stop,
-                                   sensors={0: sensor}, still_s=3.0)
+                                   sensors={0: sensor}, still_s=3.0, controller="pi")
     finally:
         sensor.stop()
         link.close()
