@@ -5,8 +5,9 @@ run. Target (issue 22): >= 1.9x faster on 2 workers at 400 runs, identical recor
 The machine's speed drifts over minutes (a shared host: the same serial runs took 0.9 s each
 one hour and 1.5 s the next), and a serial half measured before a Dask half turns that drift
 into the ratio (one such 400-run measurement gave 2.17x, more than two cores can give). So the
-runs go in rounds: each round's seeds serially, then the same seeds on a fresh LocalCluster
-(its start included), and the ratio is of the sums.
+runs go in rounds: each round's seeds serially, then the same seeds on the cluster, and the
+ratio is of the sums. The cluster is started once, as a campaign starts it, and its start is
+counted on Dask's side.
 
 Run: python bench/bench_campaign.py [--runs 400] [--rounds 4] [--controllers pi]
 """
@@ -19,7 +20,7 @@ from pathlib import Path
 import _common  # noqa: F401
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from hippoloc.explore.campaigns import explore_run, run_campaign  # noqa: E402
+from hippoloc.explore.campaigns import _client, explore_run  # noqa: E402
 
 SCENARIO = Path(__file__).resolve().parents[1] / "hippoloc" / "examples" / "scenarios" / "thesis-table-4.1.toml"
 
@@ -33,20 +34,28 @@ def main():
     ctrls = a.controllers.split(",")
     tasks = [(str(SCENARIO), c, s) for c in ctrls for s in range(a.runs)]
     explore_run(tasks[0])                                    # compile and warm, once
-    t_serial = t_dask = 0.0
+    t = time.perf_counter()
+    client, cluster = _client(None, 2)
+    t_start = t_dask = time.perf_counter() - t
+    t_serial = 0.0
     serial, dask = [], []
-    for r in range(a.rounds):
-        chunk = tasks[r * len(tasks) // a.rounds:(r + 1) * len(tasks) // a.rounds]
-        t = time.perf_counter()
-        serial += [explore_run(task) for task in chunk]
-        ts = time.perf_counter() - t
-        t = time.perf_counter()
-        dask += run_campaign(explore_run, chunk, workers=2)
-        td = time.perf_counter() - t
-        t_serial, t_dask = t_serial + ts, t_dask + td
-        print(f"  round {r + 1}: {len(chunk)} runs, serial {ts:.1f} s, Dask {td:.1f} s ({ts / td:.2f}x)", flush=True)
+    try:
+        for r in range(a.rounds):
+            chunk = tasks[r * len(tasks) // a.rounds:(r + 1) * len(tasks) // a.rounds]
+            t = time.perf_counter()
+            serial += [explore_run(task) for task in chunk]
+            ts = time.perf_counter() - t
+            t = time.perf_counter()
+            dask += client.gather(client.map(explore_run, chunk, pure=False))
+            td = time.perf_counter() - t
+            t_serial, t_dask = t_serial + ts, t_dask + td
+            print(f"  round {r + 1}: {len(chunk)} runs, serial {ts:.1f} s, Dask {td:.1f} s ({ts / td:.2f}x)", flush=True)
+    finally:
+        client.close()
+        cluster.close()
     print(f"{len(tasks)} runs x {ctrls} in {a.rounds} rounds: serial {t_serial:.1f} s, Dask LocalCluster (2 workers, "
-          f"its start included each round) {t_dask:.1f} s = {t_serial / t_dask:.2f}x; identical records: {serial == dask}")
+          f"its start {t_start:.1f} s included) {t_dask:.1f} s = {t_serial / t_dask:.2f}x; identical records: "
+          f"{serial == dask}")
 
 
 if __name__ == "__main__":

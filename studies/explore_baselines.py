@@ -63,18 +63,24 @@ def main(argv=None) -> int:
     print(f"{len(records)} runs in {time.perf_counter() - t0:.0f} s, {args.scenario}, seeds 0-{args.runs - 1}")
     by = {v: sorted((r for r in records if r["variant"] == v), key=lambda r: r["seed"]) for v in variants}
     greedy = by.get("greedy")
-    print(f"{'variant':58s} {'TV p25/p50/p75':>20s} {'cross p50':>9s} {'RMSE p50':>8s} {'beats greedy':>12s}")
+    # RMSE: of the belief's mean at the end, and averaged over the second half (as the total
+    # variance is); "beats greedy": the share of paired seeds better than greedy's, on the
+    # total variance and on the second-half RMSE
+    print(f"{'variant':40s} {'TV p25/p50/p75':>20s} {'cross p50':>9s} {'RMSE end':>8s} {'RMSE 2nd':>8s} "
+          f"{'beats greedy TV / RMSE 2nd':>26s}")
     for v in variants:
         tv = np.array([r["total_variance_second_half"] for r in by[v]])
         ct = np.array([r["crossing_time_s"] for r in by[v]])
         rm = np.array([r["rmse"] for r in by[v]])
+        rm2 = np.array([r["rmse_second_half"] for r in by[v]])
         wins = ""
         if greedy is not None and v != "greedy":
             g = np.array([r["total_variance_second_half"] for r in greedy])
-            wins = f"{np.mean(tv < g) * 100:.0f} %"
+            g2 = np.array([r["rmse_second_half"] for r in greedy])
+            wins = f"{np.mean(tv < g) * 100:.0f} % / {np.mean(rm2 < g2) * 100:.0f} %"
         cross = np.median(ct)
-        print(f"{v:58s} {np.percentile(tv, 25):6.2f}/{np.median(tv):6.2f}/{np.percentile(tv, 75):6.2f} "
-              f"{cross:9.0f} {np.median(rm):8.3f} {wins:>12s}")
+        print(f"{v:40s} {np.percentile(tv, 25):6.2f}/{np.median(tv):6.2f}/{np.percentile(tv, 75):6.2f} "
+              f"{cross:9.0f} {np.median(rm):8.3f} {np.median(rm2):8.3f} {wins:>26s}")
     return 0
 
 

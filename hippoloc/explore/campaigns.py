@@ -171,6 +171,7 @@ def summarize_campaign(records: list[dict]) -> dict:
                   "crossing_time_p50_s": float(np.median(ct)),
                   "crossed_fraction": float(np.mean(np.isfinite(ct))),
                   "rmse_p50": float(np.median([r["rmse"] for r in rs])),
+                  "rmse_second_half_p50": float(np.median(_column(rs, "rmse_second_half", np.nan))),
                   "weighted_rmse_p50": float(np.median(_column(rs, "weighted_rmse", np.nan))),
                   "path_length_p50_m": float(np.median([r["path_length_m"] for r in rs]))}
     return out

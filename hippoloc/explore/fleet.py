@@ -70,7 +70,8 @@ class FleetResult:
         return {"total_variance_second_half": float(self.total_variance[h:].mean()),
                 "total_variance_final": float(self.total_variance[-1]),
                 "crossing_time_s": self.crossing_time_s(crossing_variance),
-                "rmse": float(self.rmse[-1]), "weighted_rmse": self.weighted_rmse,
+                "rmse": float(self.rmse[-1]), "rmse_second_half": float(self.rmse[h:].mean()),
+                "weighted_rmse": self.weighted_rmse,
                 "path_length_m": self.path_length_m(), "min_distance_m": self.min_distance_m,
                 "step_ms_p50": float(np.median(self.step_ms)) if self.step_ms else 0.0}
 
