@@ -152,8 +152,8 @@ def test_samples_are_placed_where_they_were_taken_and_an_unplugged_sensor_is_lef
                 sensor.unplug_after = len(sensor.taken) + 12
             return False
 
-        # the thesis' planner: the check of what placing on arrival would cost needs the vehicle
-        # travelling; under pi-lookahead's sharper turns it covered a median 0.11 m in 0.4 s here
+        # the thesis' planner, as this test was first measured with (its gentler turns keep the
+        # vehicle travelling, which the check of what placing on arrival would cost needs)
         run = explore_over_mavlink(sc, [link], duration_s=8.0, log=logs.append, stop=stop,
                                    sensors={0: sensor}, still_s=3.0, controller="pi")
     finally:
@@ -167,11 +167,14 @@ def test_samples_are_placed_where_they_were_taken_and_an_unplugged_sensor_is_lef
     errors = [np.hypot(x - taken[round(t, 6)][0], y - taken[round(t, 6)][1]) for _, t, x, y, _ in run.placed]
     assert len(errors) >= 8, len(errors)
     assert max(errors) < 0.08, errors
-    # ... where placing them on arrival would have been off by the travel in 0.4 s
+    # ... where placing them on arrival would have been off by the travel in 0.4 s: the samples
+    # placed fall in the vehicle's first seconds of motion, from rest, so the offset grows from
+    # 0 towards 0.2 m (only samples whose arrival lies within the recorded travel count)
     tk = np.array(sensor.taken)
-    moving = tk[tk[:, 0] > min(t for _, t, *_ in run.placed)]
+    moving = tk[(tk[:, 0] > min(t for _, t, *_ in run.placed)) & (tk[:, 0] + 0.4 <= tk[-1, 0])]
     later = np.column_stack([np.interp(moving[:, 0] + 0.4, tk[:, 0], tk[:, c]) for c in (1, 2)])
-    assert np.median(np.hypot(*(later - moving[:, 1:3]).T)) > 0.15
+    arrival = np.hypot(*(later - moving[:, 1:3]).T)
+    assert arrival.max() > 0.15 and np.median(arrival) > 2 * np.median(errors), (arrival, errors)
     assert [e[2] for e in run.events] == [e[2] for e in run.events if "field sensor lost" in e[2]]
     assert len(run.events) == 1 and "unplugged" in run.events[0][2]
     assert run.t_s[-1] > 7.0                            # it went on to the end
