@@ -524,6 +524,21 @@ def test_rollouts_with_the_vehicles_first_order_response_predict_its_6dof_flight
     # one step, straight on from rest with tau_v = 1 s: the mean speed is 0.5 (1 - (1 - e^-1))
     p = predict(np.array([10.0, 10.0, 0.0, 0.0, 0.0, 0.5, 1.0]), np.zeros((1, 1)))
     assert p[0, 0] - 10.0 == pytest.approx(0.5 * (1 - (1 - np.exp(-1.0))), rel=1e-12)
+    # over several steps the speed state carries on: from rest, straight, the closed form of a
+    # first-order response, x(t) = v (t - tau (1 - e^(-t/tau))), at every step; and each
+    # rollout starts from the vehicle's own speed, not from what the one before left (dense
+    # and block kernels alike)
+    p = predict(np.array([10.0, 10.0, 0.0, 0.0, 0.0, 0.5, 1.0]), np.zeros((1, 4)))
+    t = np.arange(1, 5)
+    np.testing.assert_allclose(p[:, 0] - 10.0, 0.5 * (t - (1 - np.exp(-t))), rtol=1e-12)
+    from hippoloc.explore.gmrf import SparseGMRFBelief
+    from hippoloc.explore.rollouts import unicycle_block_rollouts
+
+    start, U2 = np.array([10.0, 10.0, 0.0, 0.2, 0.1, 0.5, 1.0]), np.full((2, 4), 0.3)
+    for kernel, field in ((unicycle_variance_rollouts, cov), (unicycle_block_rollouts, SparseGMRFBelief(lat, 0.3).blocks)):
+        pos2, var2 = np.empty((2, 4, 2)), np.empty((2, 4))
+        kernel(start, U2, np.zeros_like(U2), 0.5, 1.0, *lat.kernel_geometry(), 0.0, zero, zero, field, pos2, var2)
+        np.testing.assert_array_equal(pos2[0], pos2[1])
     # time constants of 0 are the unicycle, bit for bit
     U = np.full((1, 3), 0.7)
     np.testing.assert_array_equal(predict(np.array([10.0, 10.0, 0.0, 0.3, 0.5, 0.0, 0.0]), U),
@@ -547,4 +562,4 @@ def test_rollouts_with_the_vehicles_first_order_response_predict_its_6dof_flight
                         np.array([*st[:2], 0.0, st[2], v0, lim.heading_tau_s, lim.speed_tau_s]))])
     unicycle, lagged = np.array(errors).T
     assert np.all(lagged < unicycle), errors
-    assert unicycle.mean() > 1.25 * lagged.mean(), errors       # measured: 1.35x (12 sequences: 1.62x)
+    assert unicycle.mean() > 1.25 * lagged.mean(), errors       # measured: 1.61x (12 sequences: 1.54x)

@@ -145,18 +145,18 @@ def unicycle_variance_rollouts(start, U, W, speed, dt, origin, spacing, dims, zm
             x, y, z, a, v, nc = _advance(x, y, z, a, v, U[k, m], W[k, m], speed, dt, lag, origin, spacing, dims,
                                          zmax, flow_x, flow_y, idx, w)
             _store(pos, k, m, x, y, z)
-            v = 0.0
+            point_var = 0.0
             for r in range(nc):
                 for c in range(nc):
-                    v += w[r] * cov[idx[r], idx[c]] * w[c]
+                    point_var += w[r] * cov[idx[r], idx[c]] * w[c]
             if inner is None:
-                var[k, m] = v
+                var[k, m] = point_var
             else:
                 g = 0.0
                 for t in inner:
                     sa = _dot(w, cov[t], idx, nc)
                     g += sa * sa
-                var[k, m] = g / (noise_var + v)
+                var[k, m] = g / (noise_var + point_var)
 
 
 @njit(cache=True)
@@ -175,13 +175,13 @@ def unicycle_block_rollouts(start, U, W, speed, dt, origin, spacing, dims, zmax,
             x, y, z, a, v, nc = _advance(x, y, z, a, v, U[k, m], W[k, m], speed, dt, lag, origin, spacing, dims,
                                          zmax, flow_x, flow_y, idx, w)
             _store(pos, k, m, x, y, z)
-            v0 = idx[0]
-            cell = ((v0 // (nx * ny)) * (ny - 1) + (v0 // nx) % ny) * (nx - 1) + v0 % nx
-            v = 0.0
+            first = idx[0]
+            cell = ((first // (nx * ny)) * (ny - 1) + (first // nx) % ny) * (nx - 1) + first % nx
+            point_var = 0.0
             for r in range(nc):
                 for c in range(nc):
-                    v += w[r] * blocks[cell, r, c] * w[c]
-            var[k, m] = v
+                    point_var += w[r] * blocks[cell, r, c] * w[c]
+            var[k, m] = point_var
 
 
 @njit(cache=True)
@@ -217,8 +217,7 @@ def unicycle_sequential_rollouts(start, U, W, speed, dt, origin, spacing, dims, 
                 c = _dot(w, sj, idx, nc) / d[j]
                 for t in range(n):
                     s[t] -= c * sj[t]
-            v = _dot(w, s, idx, nc)
-            d[m] = noise_var + v
+            d[m] = noise_var + _dot(w, s, idx, nc)
             g = 0.0
             for t in inner:
                 g += s[t] * s[t]
