@@ -311,8 +311,9 @@ def explore(n_vehicles: int = 3, duration_s: float = 120.0, controller: str = "p
     work = np.empty((settings.horizon, lattice.n))        # the sequential rollout's s_j
 
     def rollout_for(st, conc, flow, others=(), speed_now=None, mine_only=None):
-        return compiled_rollout(st, conc, flow, settings, field_cost, use_flow, others,
-                                speed_now=speed_now, response=response, scored=mine_only, work=work)
+        return compiled_rollout(st, conc, flow, settings, field_cost, use_flow, others, speed_now=speed_now,
+                                response=response, scored=inner_idx if mine_only is None else mine_only,
+                                work=work)
 
     lanes = [lawnmower_waypoints(i, n_vehicles, size) for i in range(n_vehicles)]
     lane_k = [0] * n_vehicles

@@ -62,6 +62,8 @@ def explore_over_mavlink(scenario, links, duration_s: float | None = None, readm
     from ..drivers.field_sensor import PositionHistory, still_noise_variance
     from ..drivers.mavlink_link import NeutralSetpoints
 
+    if controller not in MAVLINK_CONTROLLERS:
+        raise HippolocError(f"controller {controller!r}: over MAVLink one of {', '.join(MAVLINK_CONTROLLERS)}")
     n = len(links)
     sensors = dict(sensors or {})
     lat = scenario.lattice
@@ -75,8 +77,6 @@ def explore_over_mavlink(scenario, links, duration_s: float | None = None, readm
         log(f"field sensor: noise variance {conc_var:.4g} from {len(still)} samples over {still_s:g} s still")
     conc = GMRFBelief(lat, conc_var)
     flow = [GMRFBelief(lat, scenario.flow_var), GMRFBelief(lat, scenario.flow_var)]
-    if controller not in MAVLINK_CONTROLLERS:
-        raise HippolocError(f"controller {controller!r}: over MAVLink one of {', '.join(MAVLINK_CONTROLLERS)}")
     s = scenario.pi
     if controller == "pi-lookahead":
         import dataclasses
