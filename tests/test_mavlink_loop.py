@@ -531,3 +531,38 @@ def test_ardusubs_velocity_is_slowed_while_its_heading_lags_the_one_sent():
         assert np.allclose(out[:2], v[:2] * factor) and out[2] == v[2], (heading_deg, out)
     x[3:7] = quat_from_euler(0.0, 0.0, np.radians(179))
     assert np.allclose(turning_speed(v, np.radians(-179), x)[:2], v[:2] * np.cos(np.radians(2)))   # across +-pi
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardusub"])
+def test_follow_ended_by_a_failsafe_exits_4_with_its_summary(autopilot, tmp_path, capsys):
+    """`hippoloc follow --mavlink` whose position source dies mid-path (issue 30): the run is
+    not a path completed. It exits FAILSAFE_EXIT (4) with one line naming the failsafe and writes
+    its summary with ``ended_by``; the same run left to finish exits 0 (test_service's)."""
+    import json
+    import threading
+
+    from hippoloc.cli import main
+    from hippoloc.control.commands import FAILSAFE_EXIT
+
+    path = tmp_path / "p.toml"
+    path.write_text(f'format_version = 1\nname = "p"\nspeed_m_s = 0.3\nstart_m = [0.8, 0.6, 0.5]\n'
+                    f'[domain]\ntank = "{REPO / "hippoloc" / "examples" / "tank.toml"}"\nmargin_m = 0.2\n'
+                    '[[waypoint]]\nposition_m = [0.8, 0.8, 0.5]\n[[waypoint]]\nposition_m = [3.2, 0.8, 0.5]\n')
+    port = _port()
+    sim = VehicleSim(f"udpin:127.0.0.1:{port}", autopilot, start_position_m=(0.8, 0.6, 0.5)).start()
+    # the position source (the simulator's truth, --localization em) dies once following has begun
+    drop = threading.Timer(6.0, lambda: setattr(sim, "report_truth", False))
+    drop.start()
+    try:
+        code = main(["follow", str(path), "--mavlink", f"udpout:127.0.0.1:{port}", "--localization", "em",
+                     "--summary-json", str(tmp_path / "s.json")])
+    finally:
+        drop.cancel()
+        sim.stop()
+    err = capsys.readouterr().err
+    assert code == FAILSAFE_EXIT, err
+    assert sum("ended by a failsafe: no position" in ln for ln in err.splitlines()) == 1, err
+    s = json.loads((tmp_path / "s.json").read_text())
+    # the summary names the autopilot family as the heartbeat reports it (ArduSub: "ardupilot")
+    assert s["ended_by"].startswith("no position"), s
+    assert s["autopilot"] == {"px4": "px4", "ardusub": "ardupilot"}[autopilot], s

@@ -41,6 +41,7 @@ def test_install_service_writes_a_unit_systemd_accepts_and_whose_command_runs(tm
     assert "systemctl daemon-reload && sudo systemctl enable --now hippoloc-test" in capsys.readouterr().out
     text = unit.read_text()
     assert "Restart=on-failure" in text and "KillSignal=SIGTERM" in text and "WantedBy=multi-user.target" in text
+    assert "RestartPreventExitStatus" not in text        # only a follow unit has a failsafe exit
     if shutil.which("systemd-analyze"):
         _verify(unit)
     cmd = _exec_start(text)
@@ -160,6 +161,8 @@ def test_install_service_follow_writes_the_loop_with_its_arming_gate_and_it_star
                  "--", "--synthesize", "--summary-json", str(tmp_path / "s.json")]) == 0
     unit = units / "hippoloc-follow.service"
     text = unit.read_text()
+    # a follow ended by a failsafe (exit 4) is reported failed, not restarted into the tank
+    assert "RestartPreventExitStatus=4\nKillSignal=SIGTERM" in text
     if shutil.which("systemd-analyze"):
         _verify(unit)
     cmd = _exec_start(text)

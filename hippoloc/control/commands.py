@@ -110,7 +110,16 @@ def _over_link(args, log, title: str, run_on) -> int:
         from ..atomic import write_json_atomic
 
         write_json_atomic(args.summary_json, run.summary)
+    if run.summary.get("ended_by", "done") not in ("done", OPERATOR_DISARM):
+        log(f"hippoloc: ended by a failsafe: {run.summary['ended_by']}; the path was not completed")
+        return FAILSAFE_EXIT
     return 0
+
+
+# A run the failsafe ended is not a path completed: a distinct status, which the boot service
+# does not restart on (ops/service.py: RestartPreventExitStatus) and reports as failed.
+FAILSAFE_EXIT = 4
+OPERATOR_DISARM = "disarmed by the operator"
 
 
 def run_track(args, log=print) -> int:

@@ -506,7 +506,16 @@ def follow_over_mavlink(path: WaypointPath, model, link, controller: str = "rhsc
                        "duration_s": float(run.t_s[-1]), "holds": len(run.holds),
                        "controller": controller, "autopilot": link.autopilot, "localization": localization,
                        "errors_against": run.against, "ended_by": run.ended_by or "done"}
+    else:
+        run.summary = _empty_summary(run, link, localization, controller=controller)
     return run
+
+
+def _empty_summary(run, link, localization, **more) -> dict:
+    """The summary of a run that never scored a sample (a failsafe before the first one):
+    how it ended, never ``{}``."""
+    return {"samples": 0, "holds": len(run.holds), **more, "autopilot": link.autopilot,
+            "localization": localization, "errors_against": run.against, "ended_by": run.ended_by or "done"}
 
 
 # ArduSub turns its heading at 60 deg/s (AUTO_YAW_SLEW_RATE) and a HippoCampus pushes only
@@ -645,4 +654,6 @@ def track_over_mavlink(traj, model, link, domain_m, localization: str = "autopil
                        "aligned_after_s": float(clock["t0"]),
                        "holds": len(run.holds), "autopilot": link.autopilot, "localization": localization,
                        "errors_against": run.against, "ended_by": run.ended_by or "done"}
+    else:
+        run.summary = _empty_summary(run, link, localization)
     return run

@@ -10,7 +10,9 @@ in one process on one link). A unit that starts at boot must not command a vehic
 watching, so the command always carries ``--wait-armed``: it localizes and sends positions
 from boot, and follows only once the operator has armed the vehicle (from the ground
 station); a disarm ends it. A path completed exits 0 and is not restarted; a failure (the
-autopilot not up yet) restarts and waits for the operator again.
+autopilot not up yet) restarts and waits for the operator again; a run ended by a failsafe
+exits 4, which the unit neither restarts nor takes for success (``RestartPreventExitStatus``:
+the unit shows failed, the journal says which failsafe).
 
 Why these settings: ``Restart=on-failure`` with ``RestartSec=5`` (a dongle replugged or an
 autopilot rebooting is back within seconds; systemd's start limit stops a loop that fails at
@@ -151,6 +153,9 @@ def build_unit(o: ServiceOptions) -> str:
     workdir = str(workdir).replace("%", "%%")
     title = (f"hippoloc follow {o.follow.name} on arming" if o.follow else "hippoloc live localization"
              ) + f" ({o.tank.name})"
+    # a follow ended by a failsafe (control/commands.py FAILSAFE_EXIT) is a failure to report,
+    # not one to restart from: the vehicle waits, holding, for the operator
+    prevent = "RestartPreventExitStatus=4\n" if o.follow is not None else ""
     return f"""# Written by `hippoloc install-service` (docs/raspberry-pi.md). Regenerate rather than edit.
 [Unit]
 Description={title.replace("%", "%%")}
@@ -165,7 +170,7 @@ WorkingDirectory={workdir}
 ExecStart={exec_start}
 Restart=on-failure
 RestartSec=5
-KillSignal=SIGTERM
+{prevent}KillSignal=SIGTERM
 TimeoutStopSec=20
 Nice=-5
 Environment=PYTHONUNBUFFERED=1
