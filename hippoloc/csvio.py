@@ -93,7 +93,8 @@ def write_csv_atomic(path: str | Path, header: list[str], rows: np.ndarray, fmt:
                 f.write(",".join("" if math.isnan(v) else fmt % v for v in row) + "\n")
 
 
-ESTIMATE_COLUMNS = ["t_s", "x_m", "y_m", "z_m", "pxx_m2", "pxy_m2", "pxz_m2", "pyy_m2", "pyz_m2", "pzz_m2"]
+ESTIMATE_COLUMNS = ["t_s", "x_m", "y_m", "z_m", "pxx_m2", "pxy_m2", "pxz_m2", "pyy_m2", "pyz_m2", "pzz_m2",
+                    "hpl_m", "integrity"]
 
 
 def tank_frame(x, P, plane_z_m: float | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -113,6 +114,17 @@ def estimate_rows(t_s, p3: np.ndarray, P3: np.ndarray) -> np.ndarray:
     return np.column_stack([np.atleast_1d(t_s), p3, P3[:, iu[0], iu[1]]])
 
 
-def write_estimates(path: str | Path, rows: np.ndarray) -> None:
-    """Estimates CSV from ``estimate_rows``, written atomically."""
-    write_csv_atomic(path, ESTIMATE_COLUMNS, rows, "%.7g")
+def estimate_line(row, hpl_m: float, state: str) -> str:
+    """One line of the estimates CSV: a row of ``estimate_rows``, the horizontal protection
+    level (inf where none can be given) and the integrity state (ok / degraded / lost)."""
+    return ",".join(f"{v:.7g}" for v in row) + f",{hpl_m:.7g},{state}"
+
+
+def write_estimates(path: str | Path, rows: np.ndarray, hpl_m, states) -> None:
+    """Estimates CSV from ``estimate_rows`` with each estimate's protection level and
+    integrity state, written atomically."""
+    with atomic_path(path) as tmp:
+        with open(tmp, "w", newline="") as f:
+            f.write(",".join(ESTIMATE_COLUMNS) + "\n")
+            for row, h, st in zip(np.asarray(rows, float), hpl_m, states):
+                f.write(estimate_line(row, float(h), st) + "\n")

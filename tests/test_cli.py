@@ -34,7 +34,7 @@ def test_replay_writes_outputs(sim_inside, tmp_path, capsys):
     for key in ("rmse_m", "median_m", "p95_m", "crlb_rms_m", "update_rate_hz", "within_2sigma"):
         assert isinstance(s[key], float), key
     lines = out.read_text().splitlines()
-    assert lines[0] == "t_s,x_m,y_m,z_m,pxx_m2,pxy_m2,pxz_m2,pyy_m2,pyz_m2,pzz_m2"
+    assert lines[0] == "t_s,x_m,y_m,z_m,pxx_m2,pxy_m2,pxz_m2,pyy_m2,pyz_m2,pzz_m2,hpl_m,integrity"
     assert len(lines) == s["readings_used"] + 1
     assert plot.read_bytes()[:4] == b"\x89PNG"
     assert "rmse_m" in capsys.readouterr().out
@@ -263,7 +263,7 @@ def test_an_empty_directory_never_becomes_a_file_and_a_full_disk_is_one_line(tmp
     out = tmp_path / "est.csv"
     out.write_text("previous\n")
 
-    def full_disk(path, rows):
+    def full_disk(path, rows, hpl_m, states):
         with csvio.atomic_path(path) as tmp:
             tmp.write_text("half a fi")
             raise OSError(errno.ENOSPC, "No space left on device", str(tmp))

@@ -178,9 +178,11 @@ def test_mostly_gated_replay_warns_and_strict_fails_writing_nothing(tmp_path, ca
     cal.write_text(text.replace("noise_sigma0_db = 1.0", "noise_sigma0_db = 0.3")
                    .replace("noise_slope_db_per_m = 0.5", "noise_slope_db_per_m = 0.0"))
     out = tmp_path / "est.csv"
-    assert main(["replay", str(d), "--out", str(out), "--summary-json", str(tmp_path / "s.json")]) == 0
+    # the run's integrity did not hold (49 cm off): exit 3, the outputs written (issue 30)
+    assert main(["replay", str(d), "--out", str(out), "--summary-json", str(tmp_path / "s.json")]) == 3
     err = capsys.readouterr().err
     assert "warning: only" in err and "readings used" in err
+    assert "integrity not held" in err and out.exists()
     assert json.loads((tmp_path / "s.json").read_text())["readings_used_fraction"] < 0.5
     out.unlink()
     assert main(["replay", str(d), "--strict", "--out", str(out)]) == 2

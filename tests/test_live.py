@@ -11,7 +11,11 @@ pytest.importorskip("pymavlink", reason="pymavlink is part of the test extras")
 
 from hippoloc.dataset import load_dataset  # noqa: E402
 from hippoloc.drivers.mavlink_vehicle_sim import VehicleSim  # noqa: E402
+from hippoloc.csvio import ESTIMATE_COLUMNS  # noqa: E402
 from hippoloc.localization.live import localize_dataset  # noqa: E402
+
+# every column but the last (the integrity state, a word) is a number
+NUMERIC_COLUMNS = range(len(ESTIMATE_COLUMNS) - 1)
 
 
 def _free_udp_port() -> int:
@@ -34,7 +38,7 @@ def test_realtime_dataset_to_vehicle_over_udp(sim_inside, tmp_path):
         time.sleep(0.5)
     finally:
         sim.stop()
-    rows = np.loadtxt(out, delimiter=",", skiprows=1)
+    rows = np.loadtxt(out, delimiter=",", skiprows=1, usecols=NUMERIC_COLUMNS)
     got = sim.positions
     assert len(got) == len(rows) > 100                      # every estimate arrived, in order
     assert elapsed >= 0.9 * (rows[-1, 0] - first_t) / speed  # paced at 20x recording speed
@@ -127,7 +131,7 @@ def test_localize_live_with_a_fake_dongle(sim_inside, tmp_path, capsys):
     assert main(["localize", "--live", "--tank", str(sim_inside / "tank.toml"), "--calibration",
                  str(sim_inside / "true-model.toml"), "--fake-sdr", str(sim_inside), "--duration", "1.0",
                  "--out", str(out)]) == 0
-    rows = np.loadtxt(out, delimiter=",", skiprows=1, ndmin=2)
+    rows = np.loadtxt(out, delimiter=",", skiprows=1, ndmin=2, usecols=NUMERIC_COLUMNS)
     assert len(rows) >= 15                      # 20 readings a second from a continuous stream
     assert "blocks" in capsys.readouterr().err
 
@@ -488,7 +492,7 @@ def test_localize_out_is_renamed_at_the_end_and_a_failed_run_leaves_the_old_file
     ds = load_dataset(sim_inside)
     out = tmp_path / "est.csv"
     localize_dataset(ds, realtime=False, out=out, log=lambda *a: None)
-    rows = np.loadtxt(out, delimiter=",", skiprows=1)
+    rows = np.loadtxt(out, delimiter=",", skiprows=1, usecols=NUMERIC_COLUMNS)
     assert len(rows) > 100 and not (tmp_path / "est.csv.partial").exists()
     before = out.read_bytes()
 

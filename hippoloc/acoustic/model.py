@@ -55,6 +55,7 @@ class TdoaPair:
     """One TDOA reading's model: the interface of the estimators (h, H, sigma, linearize,
     particle_residuals)."""
 
+    sensor = "acoustic"             # the integrity monitor's name for it (a class attribute)
     model: TdoaModel
     i: int
     j: int

@@ -19,6 +19,7 @@ from . import ursm
 class RssModel:
     """URSM (eq. 3.18) per beacon with the noise model sigma_i(R) = sigma0_i + slope_i R."""
 
+    sensor = "em"                   # the integrity monitor's name for it (a class attribute)
     beacons_m: np.ndarray          # (N, 3)
     alpha_np_per_m: np.ndarray     # (N,)
     gamma_db: np.ndarray           # (N,)

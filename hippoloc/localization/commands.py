@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import HippolocError
+from ..localization.replay import MAX_DEGRADED as MAX_DEGRADED_SHARE
 from ..commandline import check_start_near, EXAMPLES, READINGS_USED_MIN, check_outputs, counted, failsafe_options, format_value, geodetic, in_range, process_model, signing_key, drift_bound_note, rejection_reasons
 
 
@@ -202,7 +203,8 @@ def _replay(args) -> int:
         t, x, P = result.arrays()
         p3, P3 = tank_frame(x, P, ds.plane_depth_m)
         if args.out:
-            write_estimates(args.out, estimate_rows(t, p3, P3))
+            write_estimates(args.out, estimate_rows(t, p3, P3), [e.hpl_m for e in result.estimates],
+                            [e.state for e in result.estimates])
         if args.plot:
             from ..plots import plot_replay
 
@@ -222,7 +224,31 @@ def _replay(args) -> int:
     width = max(len(k) for k in summary)
     for k, v in summary.items():
         print(f"{k:<{width}}  {format_value(v)}")
+    verdict = integrity_verdict(summary, args.method)
+    if verdict:
+        print(f"hippoloc: {verdict}", file=sys.stderr)
+        return INTEGRITY_EXIT
     return 0
+
+
+INTEGRITY_EXIT = 3      # the run completed, its outputs are written, its integrity did not hold
+
+
+def integrity_verdict(summary: dict, method: str) -> str | None:
+    """One line when a run's integrity did not hold (replay_integrity's verdict): how much of
+    the run, from when, why (by stage), and the protection level it could give; None when it
+    held."""
+    if summary.get("integrity") != "not held":
+        return None
+    bad = 1 - summary["integrity_ok"]
+    reasons = summary.get("integrity_reasons", {})
+    why = ", ".join(f"{k} ({v})" for k, v in list(reasons.items())[:3]) or "unknown"
+    other = "pf" if method == "ekf" else "ekf"
+    return (f"integrity not held: {100 * bad:.0f} % of the estimates degraded or lost (at most "
+            f"{100 * MAX_DEGRADED_SHARE:.0f} % allowed), first at {summary['integrity_first_failed_s']:.1f} s; "
+            f"why (estimates): {why}; protection level median {summary['hpl_median_m']:.3f} m, p95 "
+            f"{summary['hpl_p95_m']:.3f} m. The outputs are written, with each estimate's state; "
+            f"--method {other} may hold where {method} did not")
 
 
 def _localize(args) -> int:

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..csvio import ESTIMATE_COLUMNS, estimate_rows, tank_frame
+from ..csvio import ESTIMATE_COLUMNS, estimate_line, estimate_rows, tank_frame
 from ..errors import HippolocError
 
 
@@ -233,7 +233,7 @@ class Sinks:
     def __call__(self, est) -> None:
         p3, P3 = tank_frame(est.x, est.P, self.plane)
         self.rows += 1
-        self.stream.write(",".join(f"{v:.7g}" for v in estimate_rows(est.t_s, p3, P3)[0]) + "\n")
+        self.stream.write(estimate_line(estimate_rows(est.t_s, p3, P3)[0], est.hpl_m, est.state) + "\n")
         p, P = p3[0], P3[0]
         if self.view is not None:
             self.view.estimate(est.t_s, p, P)

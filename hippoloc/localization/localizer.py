@@ -16,6 +16,7 @@ import numpy as np
 from ..estimation.crlb import information_inverse
 from ..estimation.depth import DepthModel
 from ..estimation.ekf import PositionEKF
+from ..estimation.integrity import Integrity, IntegrityMonitor
 from ..estimation.pf import ParticleFilter
 
 METHODS = ("ekf", "pf")
@@ -28,6 +29,15 @@ class Estimate:
     P: np.ndarray      # its covariance (dims, dims)
     v: np.ndarray | None = None     # velocity (constant-velocity process model only)
     Pv: np.ndarray | None = None    # its covariance
+    integrity: Integrity | None = None   # protection level and state (estimation/integrity.py)
+
+    @property
+    def hpl_m(self) -> float:
+        return self.integrity.hpl_m if self.integrity is not None else float("inf")
+
+    @property
+    def state(self) -> str:
+        return self.integrity.state if self.integrity is not None else "lost"
 
 
 @dataclass
@@ -83,6 +93,7 @@ class Localizer:
     restart_after_rejected: int = 5
     max_components: int = 16
     process: str = "random_walk"
+    integrity: IntegrityMonitor = field(default_factory=IntegrityMonitor)
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -98,6 +109,7 @@ class Localizer:
         self._rejected_in_row = 0
         self._recent: deque = deque(maxlen=32)  # (model, z, t) for a grid start from TDOAs
         self._depth_before_start = None         # (t, depth) seen before the filter started
+        self._last_separation_t = None          # the last solution-separation check
         if self.method == "pf":
             self._filter = ParticleFilter(self.n_particles, self.low, self.high, self.q_m2_per_s,
                                           np.random.default_rng(self.seed),
@@ -166,9 +178,18 @@ class Localizer:
             self._start_ekf(t_s, pairs, robust_start)
         else:
             self._advance(t_s)
+        nu2 = self._normalized_innovations(model, z, valid)
         result = self._filter.update(model, z)
         c.gated += result.gated
         c.restarts += int(result.restarted)
+        if result.restarted:
+            self.integrity.restarted(t_s)
+        if nu2 is not None:
+            # the gate drops the largest normalized innovations first (ekf.PositionEKF.update)
+            used = np.ones(nu2.size, bool)
+            if result.used < nu2.size:
+                used[np.argsort(nu2)[result.used:]] = False
+            self.integrity.observe(t_s, getattr(model, "sensor", type(model).__name__), nu2, used)
         if result.used:
             c.readings_used += 1
             self._rejected_in_row = 0
@@ -181,13 +202,59 @@ class Localizer:
                 self._rejected_in_row = 0
         if self.method == "ekf":
             self._keep_in_box(t_s, model, z, start_set, robust_start)
+        self._check_separation(t_s, start_set, robust_start)
         return self.estimate(t_s)
+
+    # Solution separation (RAIM's idea, one independent solution): every SEPARATION_EVERY_S a
+    # fix from the recent measurements alone (the start set: no filter memory, a robust cost)
+    # is compared with the filter. A filter that has locked onto what the sensors no longer
+    # show (a reflection's geometry, a mirror image) while the extractor feeds it only what
+    # agrees with it passes its own innovation tests; the fix from the data does not follow it.
+    # (Restarting the filter at the fix after three disagreements in a row, where the fix fits
+    # the data better, was tried: on a pyroomacoustics walls-0.95 recording whose TDOAs were
+    # wrong as a whole it made 85 cm RMSE 117 cm. The disagreement degrades the estimate and
+    # widens its protection level instead; the filter is left alone.)
+    SEPARATION_EVERY_S = 1.0
+
+    def _check_separation(self, t_s, start_set, robust_start) -> None:
+        if start_set is None or self._filter is None:
+            return
+        last = self._last_separation_t
+        if last is not None and t_s - last < self.SEPARATION_EVERY_S:
+            return
+        self._last_separation_t = t_s
+        pairs = start_set()
+        if pairs is None:
+            return
+        step = self.START_GRID_STEP_M if self.dims == 2 else 2 * self.START_GRID_STEP_M
+        x_fix = grid_initial_guess(pairs, self.low, self.high, step_m=step, robust=robust_start)
+        P_fix = self._start_covariance(x_fix, pairs) + np.eye(self.dims) * (step / 2) ** 2
+        e = self.estimate(t_s, assess=False)
+        d = (e.x - x_fix)[:2]
+        S = (e.P + P_fix)[:2, :2]
+        test = float(d @ np.linalg.solve(S, d))
+        disagree = test > self.integrity.separation_gate
+        self.integrity.separation(t_s, float(np.linalg.norm(d)) if disagree else 0.0,
+                                  float(np.sqrt(np.linalg.eigvalsh(P_fix[:2, :2])[-1])))
 
     def _restart(self, t_s, pairs, model, z, robust_start) -> None:
         """A new EKF from a grid search over ``pairs``, updated with the measurement at hand."""
         self._start_ekf(t_s, pairs, robust_start)
         self._filter.update(model, z)
         self.counters.restarts += 1
+        self.integrity.restarted(t_s)
+
+    def _normalized_innovations(self, model, z, valid) -> np.ndarray | None:
+        """nu^2 / S of each valid component against the filter's prediction, before the
+        update and its gate (what the integrity monitor judges the filter by)."""
+        if self._filter is None or not valid.any():
+            return None
+        e = self.estimate(self._t if self._t is not None else 0.0, assess=False)
+        h, H, sig = model.linearize(e.x)
+        H = np.asarray(H)[valid][:, : self.dims]
+        S = np.einsum("ki,ij,kj->k", H, e.P, H) + np.broadcast_to(np.asarray(sig, float), valid.shape)[valid] ** 2
+        nu = z[valid] - np.asarray(h)[valid]
+        return nu * nu / np.maximum(S, 1e-300)
 
     # beyond this outside the tank the EKF has diverged (a constant-velocity state running
     # away on a burst of bad TDOAs): it restarts; closer, its position is put back on the wall
@@ -255,16 +322,22 @@ class Localizer:
         r = self._filter.update(self.depth_model, np.array([depth_m]))
         self.counters.depth_updates += r.used
 
-    def estimate(self, t_s: float) -> Estimate:
+    def estimate(self, t_s: float, assess: bool = True) -> Estimate:
+        """The filter's estimate at t_s, with its integrity (``assess=False``: without)."""
         if isinstance(self._filter, PositionEKF):
             f = self._filter
             if f.velocity is None:
-                return Estimate(t_s, f.x.copy(), f.P.copy())
-            d = f.dims
-            return Estimate(t_s, f.position.copy(), f.position_covariance.copy(), f.velocity.copy(),
-                            f.P[d:, d:].copy())
-        x, P = self._filter.estimate()
-        return Estimate(t_s, x, P)
+                e = Estimate(t_s, f.x.copy(), f.P.copy())
+            else:
+                d = f.dims
+                e = Estimate(t_s, f.position.copy(), f.position_covariance.copy(), f.velocity.copy(),
+                             f.P[d:, d:].copy())
+        else:
+            x, P = self._filter.estimate()
+            e = Estimate(t_s, x, P)
+        if assess:
+            e.integrity = self.integrity.assess(t_s, e.P)
+        return e
 
 
 class EMLocalizer(Localizer):

@@ -191,16 +191,20 @@ def summarize(result: ReplayResult, truth: dict | None) -> dict:
         s["em_flagged"] = dict(sorted(result.em_flagged.items()))
     if result.acoustic:
         s.update(result.acoustic)
+    if result.estimates:
+        s.update(integrity_summary(result))
     if truth is None or not result.estimates:
         return s
     t, x, P = result.arrays()
+    hpl = np.array([e.hpl_m for e in result.estimates])
+    ok = np.array([e.state == "ok" for e in result.estimates])
     keep = t >= t[0] + WARMUP_S
     # only where the truth was logged: np.interp would hold its first or last position for
     # every estimate outside (figures against a truth that was not there)
     covered = (t >= truth["t_s"][0]) & (t <= truth["t_s"][-1])
     s["estimates_without_truth"] = int(np.sum(keep & ~covered))
     keep &= covered
-    t, x, P = t[keep], x[keep], P[keep]
+    t, x, P, hpl, ok = t[keep], x[keep], P[keep], hpl[keep], ok[keep]
     if t.size == 0:
         return s
     d = result.dims
@@ -233,6 +237,63 @@ def summarize(result: ReplayResult, truth: dict | None) -> dict:
         "within_2sigma": float(np.mean(nees <= 4.0)),
         "within_2sigma_expected": float(chi2.cdf(4.0, d)),
         "nees_mean": float(np.mean(nees)),
+        # the protection level's promise: at most the risk outside it (docs/replay.md)
+        "outside_protection": float(np.mean(np.linalg.norm(err[:, :2], axis=1) > hpl)),
+        "outside_protection_while_ok": float(np.mean((np.linalg.norm(err[:, :2], axis=1) > hpl) & ok)),
         "dims": d,
     })
     return s
+
+
+# A run holds its integrity when at most this share of its estimates (after the warm-up) was
+# degraded or lost (docs/replay.md): a few seconds of a minute, a corner or a burst of
+# reflections, are the sensor's life; a tenth of the run is a run that cannot be trusted.
+MAX_DEGRADED = 0.10
+
+
+def integrity_summary(result: ReplayResult, max_degraded: float = MAX_DEGRADED) -> dict:
+    """The integrity figures of a replay: the share of estimates ok / degraded / lost after the
+    warm-up, the protection level's median and 95th percentile, when integrity first failed and
+    its commonest reason, and the verdict (``integrity``: held / not held)."""
+    est = result.estimates
+    t = np.array([e.t_s for e in est])
+    keep = t >= t[0] + WARMUP_S
+    if not keep.any():
+        keep[:] = True
+    states = np.array([e.state for e in est])[keep]
+    hpl = np.array([e.hpl_m for e in est])[keep]
+    finite = hpl[np.isfinite(hpl)]
+    bad = states != "ok"
+    out = {"integrity_risk": est[-1].integrity.risk if est[-1].integrity else None,
+           "integrity_ok": float(np.mean(~bad)),
+           "integrity_degraded": float(np.mean(states == "degraded")),
+           "integrity_lost": float(np.mean(states == "lost")),
+           "hpl_median_m": float(np.median(finite)) if finite.size else float("inf"),
+           "hpl_p95_m": float(np.percentile(finite, 95)) if finite.size else float("inf")}
+    if bad.any():
+        kept = [e for e, k in zip(est, keep) if k]
+        first = next(e for e in kept if e.state != "ok")
+        out["integrity_first_failed_s"] = float(first.t_s)
+        reasons: dict = {}
+        for e in kept:
+            if e.state != "ok" and e.integrity is not None:
+                for r in e.integrity.reason.split("; "):
+                    key = _reason_kind(r)
+                    reasons[key] = reasons.get(key, 0) + 1
+        out["integrity_reasons"] = dict(sorted(reasons.items(), key=lambda kv: -kv[1]))
+    out["integrity"] = "held" if float(np.mean(bad)) <= max_degraded else "not held"
+    return out
+
+
+def _reason_kind(reason: str) -> str:
+    """A reason without its numbers, for counting (\"acoustic: 68 % of the last 5 s rejected\"
+    -> \"acoustic: rejected\")."""
+    kinds = (("rejected", "rejected"), ("predicted spread", "innovations beyond their spread"),
+             ("a fix from", "disagrees with a fix from the last measurements"),
+             ("restarted", "filter restarted"), ("alert limit", "protection level above the alert limit"),
+             ("no measurement", "no measurement used"), ("not finite", "covariance not finite"))
+    sensor = reason.split(" ")[0].rstrip(":") if reason.split(" ")[0].rstrip(":") in ("em", "acoustic") else ""
+    for needle, name in kinds:
+        if needle in reason:
+            return f"{sensor}: {name}" if sensor else name
+    return reason

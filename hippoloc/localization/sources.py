@@ -156,6 +156,11 @@ class AcousticSource:
             loc.counters.readings += 1
             loc.counters.beacon_readings += 1
             loc.counters.missing += 1
+            # refused by the extractor: in the integrity's rejected share, not in its
+            # consistency (no innovation to judge); before the filter starts there is no
+            # estimate to judge (the pair histories are still filling)
+            if loc.started:
+                loc.integrity.observe_refused(t_s, "acoustic")
             return None
         i, j = self.order[m.i], self.order[m.j]
         self.pairs_seen.add((i, j))

@@ -1,0 +1,179 @@
+"""How far to trust each estimate: a horizontal protection level and an integrity state.
+
+A filter's covariance says how good its position is *if* its models hold. Whether they hold
+shows in its innovations: a measurement predicted from the filter's position and covariance has
+innovation nu with predicted variance S = H P H' + R, so nu^2 / S is chi-square(1) while the
+filter is consistent. The monitor keeps, per sensor, the normalized innovations of the last
+``window_s`` seconds -- of every valid component, the ones the gate rejected included, taken
+*before* the update (a gated measurement that is right and a filter that is wrong look the same
+from inside the gate) -- and from them:
+
+- the **consistency factor** lambda: the median of nu^2 / S over the window divided by the
+  chi-square(1) median (0.455). The median lets a minority of outliers (reflections, fades)
+  pass without moving it; a filter whose position is off by more than its covariance says
+  moves it, whatever the sensor. lambda >= 1 scales the horizontal covariance in the
+  protection level (covariance matching, Mehra 1972, made robust by the median);
+- the **rejected share**: the components of the window the gate refused. The gate is set at
+  the 99.9 % point, so a consistent filter rejects about 1 in 1000 plus the extractor's
+  outliers; when a quarter or more are refused, either the sensor has gone bad or the filter
+  has locked onto something the sensor does not see (a reflection, a mirror image).
+
+Protection level (docs/replay.md): HPL = k * sqrt(lambda * mu_max(P_h)), mu_max the largest
+eigenvalue of the horizontal covariance and k = sqrt(chi2_2.ppf(1 - risk)) (3.72 at 1e-3):
+the radius of the circle around the estimate that a 2-D Gaussian error with that covariance
+leaves with probability below ``risk`` (the major axis' sigma in both directions, so the circle
+holds the ellipse). It assumes the error is Gaussian with the inflated covariance; what the
+window cannot see (a bias common to every sensor, a change faster than the window) it does not
+bound -- the state says when the assumption is in doubt.
+
+States, with their reason:
+- ``lost``: no estimate yet, or no measurement used for ``lost_after_s``; the protection level
+  is infinite.
+- ``degraded``: a sensor's lambda beyond what its window's sampling allows
+  (``lambda_bound``), a quarter or more of a sensor's window rejected, a filter restart in the
+  last window, or a protection level above the alert limit.
+- ``ok``: otherwise.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.stats import chi2, norm
+
+CHI2_1_MEDIAN = 0.4549364
+STATES = ("ok", "degraded", "lost")
+
+
+def protection_factor(risk: float) -> float:
+    """k with P(|e| > k sigma_major) <= risk for a 2-D Gaussian error (chi-square 2 dof)."""
+    return float(np.sqrt(chi2.ppf(1.0 - risk, 2)))
+
+
+def lambda_bound(n: int, alpha: float = 1e-3) -> float:
+    """The largest median(nu^2) / 0.455 that n consistent chi-square(1) samples reach with
+    probability 1 - alpha: the sample median's order statistic at the upper alpha point (its
+    binomial normal approximation), mapped through the chi-square(1) quantile. At n = 20 it is
+    3.3, at n = 60 2.0, at n = 200 1.5: a short window tells less."""
+    if n < 1:
+        return np.inf
+    q = 0.5 + norm.ppf(1 - alpha) * 0.5 / np.sqrt(n)
+    return float(chi2.ppf(min(q, 1 - 1e-9), 1) / CHI2_1_MEDIAN)
+
+
+@dataclass(frozen=True)
+class Integrity:
+    hpl_m: float          # horizontal protection level at the monitor's risk
+    state: str            # ok / degraded / lost
+    reason: str           # why not ok ("" when ok)
+    consistency: float    # the worst sensor's lambda
+    risk: float = 1e-3    # the probability the error lies beyond hpl_m (when the state is ok)
+
+
+class IntegrityMonitor:
+    """Per-sensor windows of normalized innovations and the integrity of each estimate.
+
+    ``observe(t, sensor, nu2, used)`` after each update (nu2: nu^2 / S of each valid component
+    before the update, used: which components the filter fused); ``restarted(t)`` when the
+    filter re-initialises; ``assess(t, P)`` for the estimate at t with covariance P.
+    """
+
+    # half a window refused: the median's breakdown point, past which no consistency of the
+    # majority can be asserted (reverberant rooms refuse 3-40 % of TDOAs and stay consistent)
+    REJECTED_MAX = 0.5
+    FAST = 6                   # the last components, for a change faster than the window
+    MIN_SAMPLES = 12           # fewer components in a window tell nothing yet
+
+    def __init__(self, risk: float = 1e-3, window_s: float = 5.0, lost_after_s: float = 2.0,
+                 alert_limit_m: float | None = None):
+        if not 0 < risk < 0.5:
+            raise ValueError("risk must lie in (0, 0.5)")
+        self.risk = risk
+        self.k = protection_factor(risk)
+        self.window_s = window_s
+        self.lost_after_s = lost_after_s
+        self.alert_limit_m = alert_limit_m
+        self._windows: dict[str, deque] = {}
+        self._last_used_t: float | None = None
+        self._last_restart_t: float | None = None
+        self._separation: tuple | None = None
+        # a fix from the recent data alone disagrees with the filter beyond this chi-square(2)
+        # point of their joint covariance (the risk's)
+        self.separation_gate = float(chi2.ppf(1.0 - risk, 2))
+
+    def observe(self, t_s: float, sensor: str, nu2, used) -> None:
+        w = self._windows.setdefault(sensor, deque())
+        nu2 = np.atleast_1d(np.asarray(nu2, float))
+        used = np.atleast_1d(np.asarray(used, bool))
+        for a, b in zip(nu2, used):
+            w.append((t_s, a, b))
+        if used.any():
+            self._last_used_t = t_s
+        while w and w[0][0] < t_s - self.window_s:
+            w.popleft()
+
+    def observe_refused(self, t_s: float, sensor: str) -> None:
+        """A component the extractor refused before the filter saw it (a TDOA flagged poor or
+        outlier): rejected, with no innovation."""
+        self.observe(t_s, sensor, [np.nan], [False])
+
+    def restarted(self, t_s: float) -> None:
+        self._last_restart_t = t_s
+        self._separation = None
+
+    def separation(self, t_s: float, distance_m: float, fix_sigma_m: float) -> None:
+        """The last solution-separation check: how far a fix from the recent measurements
+        alone lies from the filter (0 when the two agree), and that fix's own sigma."""
+        self._separation = (t_s, distance_m, fix_sigma_m) if distance_m > 0 else None
+
+    def sensor_figures(self, t_s: float) -> dict:
+        """Per sensor: (components judged in the window, lambda, rejected share, lambda of the
+        last FAST components)."""
+        out = {}
+        for name, w in self._windows.items():
+            rows = [(a, b) for tt, a, b in w if tt >= t_s - self.window_s]
+            if not rows:
+                continue
+            nu2 = np.array([a for a, _ in rows])
+            used = np.array([b for _, b in rows])
+            judged = nu2[~np.isnan(nu2)]
+            lam = float(np.median(judged) / CHI2_1_MEDIAN) if judged.size else 1.0
+            fast = float(np.median(judged[-self.FAST:]) / CHI2_1_MEDIAN) if judged.size else 1.0
+            out[name] = (judged.size, lam, float(1 - used.mean()), fast)
+        return out
+
+    def assess(self, t_s: float, P) -> Integrity:
+        P = np.asarray(P, float)
+        if self._last_used_t is None or t_s - self._last_used_t > self.lost_after_s:
+            why = ("no measurement used yet" if self._last_used_t is None
+                   else f"no measurement used for {t_s - self._last_used_t:.1f} s")
+            return Integrity(np.inf, "lost", why, np.nan, self.risk)
+        reasons = []
+        worst = 1.0
+        for name, (n, lam, rejected, fast) in sorted(self.sensor_figures(t_s).items()):
+            if n < self.MIN_SAMPLES:
+                continue
+            # the protection level takes the window's factor and the last components' (a
+            # turn the motion model did not expect shows in a few innovations at once)
+            worst = max(worst, lam, fast)
+            if lam > lambda_bound(n):
+                reasons.append(f"{name} innovations {np.sqrt(lam):.1f}x their predicted spread")
+            if rejected >= self.REJECTED_MAX:
+                reasons.append(f"{name}: {100 * rejected:.0f} % of the last {self.window_s:g} s rejected")
+        h = P[:2, :2] if P.shape[0] >= 2 else P
+        if not np.all(np.isfinite(h)):
+            return Integrity(np.inf, "lost", "covariance not finite", worst, self.risk)
+        mu = float(np.linalg.eigvalsh(h)[-1])
+        hpl = self.k * np.sqrt(max(mu, 0.0) * worst)
+        sep = self._separation
+        if sep is not None and t_s - sep[0] <= 2 * self.window_s:
+            # the error is at most the separation plus the fix's own error (solution separation)
+            hpl = max(hpl, sep[1] + self.k * sep[2])
+            reasons.append(f"a fix from the last measurements alone lies {sep[1]:.2f} m from the filter")
+        if self._last_restart_t is not None and t_s - self._last_restart_t < self.window_s:
+            reasons.append(f"filter restarted {t_s - self._last_restart_t:.1f} s ago")
+        if self.alert_limit_m is not None and hpl > self.alert_limit_m:
+            reasons.append(f"protection level {hpl:.3f} m above the alert limit {self.alert_limit_m:g} m")
+        return Integrity(float(hpl), "degraded" if reasons else "ok", "; ".join(reasons), worst, self.risk)

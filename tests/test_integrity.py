@@ -1,0 +1,200 @@
+"""Integrity: the protection level and state of each estimate, and a run's verdict (issue 30).
+
+The monitor's thresholds are each tested with data on both sides; the replay's verdict on
+recordings made by pyroomacoustics (tests/foreign/room.py), which shares no signal code with
+hippoloc: one whose TDOAs go wrong as a whole (walls 0.95, seed 2: 82 cm off) and one that holds
+(seed 1).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+from hippoloc.estimation.integrity import (IntegrityMonitor, lambda_bound, protection_factor)
+
+
+def _feed(mon, rng, seconds=5.0, rate_hz=13.0, scale=1.0, refused_share=0.0, sensor="acoustic"):
+    """Normalized innovations nu^2/S of a filter whose innovations are ``scale`` times their
+    predicted spread; a share of components refused by the extractor."""
+    t = 0.0
+    while t < seconds:
+        if rng.random() < refused_share:
+            mon.observe_refused(t, sensor)
+        else:
+            mon.observe(t, sensor, [scale ** 2 * rng.chisquare(1)], [True])
+        t += 1 / rate_hz
+    return t
+
+
+def test_protection_factor_is_the_2d_gaussian_radius():
+    k = protection_factor(1e-3)
+    assert k == pytest.approx(3.717, abs=1e-3)
+    # a 2-D Gaussian error of unit sigma leaves the circle of radius k with probability 1e-3
+    e = np.random.default_rng(0).standard_normal((400_000, 2))
+    assert np.mean(np.linalg.norm(e, axis=1) > k) == pytest.approx(1e-3, rel=0.15)
+
+
+def test_consistent_innovations_are_ok_and_the_level_is_k_sigma():
+    mon = IntegrityMonitor()
+    t = _feed(mon, np.random.default_rng(1))
+    P = np.diag([0.02 ** 2, 0.01 ** 2])
+    it = mon.assess(t, P)
+    assert it.state == "ok" and it.reason == ""
+    # the median of 65 consistent samples lies near 1; the level at most its sampling above k sigma
+    assert 0.02 * protection_factor(1e-3) <= it.hpl_m <= 0.02 * protection_factor(1e-3) * np.sqrt(lambda_bound(65))
+
+
+def test_innovations_three_times_their_spread_degrade_and_widen_the_level():
+    mon = IntegrityMonitor()
+    t = _feed(mon, np.random.default_rng(2), scale=3.0)
+    it = mon.assess(t, np.eye(2) * 1e-4)
+    assert it.state == "degraded"
+    assert "acoustic innovations" in it.reason and "predicted spread" in it.reason
+    assert it.hpl_m > 2.5 * 0.01 * protection_factor(1e-3)
+
+
+def test_lambda_bound_holds_its_false_alarm_rate():
+    """Windows of consistent samples exceed the bound at about its alpha (1e-3): of 2000
+    windows of 60, at most a handful (the normal approximation of the median's order
+    statistic); windows of samples 1.6x their spread exceed it most of the time."""
+    rng = np.random.default_rng(3)
+    n = 60
+    med = np.median(rng.chisquare(1, (2000, n)), axis=1) / 0.4549364
+    assert np.sum(med > lambda_bound(n)) <= 8
+    wide = np.median(1.6 ** 2 * rng.chisquare(1, (2000, n)), axis=1) / 0.4549364
+    assert np.mean(wide > lambda_bound(n)) > 0.5
+
+
+@pytest.mark.parametrize("share, state", [(0.35, "ok"), (0.65, "degraded")])
+def test_rejected_share_on_both_sides_of_half(share, state):
+    mon = IntegrityMonitor()
+    t = _feed(mon, np.random.default_rng(4), refused_share=share)
+    it = mon.assess(t, np.eye(2) * 1e-4)
+    assert it.state == state
+    assert ("rejected" in it.reason) == (state == "degraded")
+
+
+def test_no_measurement_used_for_a_while_is_lost_with_no_level():
+    mon = IntegrityMonitor(lost_after_s=2.0)
+    assert mon.assess(0.0, np.eye(2)).state == "lost"          # nothing yet
+    t = _feed(mon, np.random.default_rng(5))
+    assert mon.assess(t + 1.9, np.eye(2) * 1e-4).state == "ok"
+    it = mon.assess(t + 2.1, np.eye(2) * 1e-4)
+    assert it.state == "lost" and it.hpl_m == np.inf and "no measurement used for 2." in it.reason
+
+
+@pytest.mark.parametrize("limit, state", [(0.05, "ok"), (0.03, "degraded")])
+def test_alert_limit_on_both_sides(limit, state):
+    mon = IntegrityMonitor(alert_limit_m=limit)
+    t = _feed(mon, np.random.default_rng(6))
+    it = mon.assess(t, np.eye(2) * 0.01 ** 2)       # k sigma = 3.7 cm
+    assert it.state == state
+
+
+def test_a_separated_fix_widens_the_level_to_cover_it():
+    mon = IntegrityMonitor()
+    t = _feed(mon, np.random.default_rng(7))
+    mon.separation(t, 0.8, 0.02)
+    it = mon.assess(t, np.eye(2) * 1e-4)
+    assert it.state == "degraded" and "0.80 m from the filter" in it.reason
+    assert it.hpl_m >= 0.8 + protection_factor(1e-3) * 0.02
+    mon.separation(t + 1, 0.0, 0.02)                # the next check agrees
+    assert mon.assess(t + 1, np.eye(2) * 1e-4).state == "ok"
+
+
+def test_a_restart_degrades_for_one_window():
+    mon = IntegrityMonitor(window_s=5.0)
+    t = _feed(mon, np.random.default_rng(8), seconds=10.0)
+    mon.restarted(t - 4.0)
+    assert "restarted" in mon.assess(t, np.eye(2) * 1e-4).reason
+    mon.observe(t + 1.5, "acoustic", [0.3], [True])
+    assert mon.assess(t + 1.5, np.eye(2) * 1e-4).state == "ok"
+
+
+def test_consistent_filter_stays_inside_its_level():
+    """A small seeded version of the coverage study: a random-walk EKF on a 2-D linear
+    position sensor (independent of hippoloc's sensor models), the truth drawn from the same
+    random walk: the share of estimates outside their protection level stays at the risk's
+    order (1e-3 of 3000, a few), and every estimate is ok."""
+    from hippoloc.localization.localizer import Localizer
+
+    class Linear:
+        sensor = "linear"
+        dims = 2
+
+        def linearize(self, x):
+            return np.asarray(x, float)[:2].copy(), np.eye(2), np.array([0.02, 0.02])
+
+        def h(self, X):
+            return np.asarray(X)[..., :2]
+
+        def sigma(self, X):
+            return np.full(np.shape(X)[:-1] + (2,), 0.02)
+
+    rng = np.random.default_rng(9)
+    q, dt = 1e-3, 0.1
+    loc = Localizer(2, np.zeros(2), np.full(2, 10.0), q_m2_per_s=q)
+    p = np.array([5.0, 5.0])
+    model = Linear()
+    out, states = 0, []
+    for k in range(3000):
+        p = p + np.sqrt(q * dt) * rng.standard_normal(2)
+        z = p + 0.02 * rng.standard_normal(2)
+        e = loc.update(k * dt, model, z, start_set=lambda z=z: [(model, z)])
+        if k > 20:
+            out += np.linalg.norm(e.x - p) > e.hpl_m
+            states.append(e.state)
+    assert out <= 10                                    # 3 expected at 1e-3 of 2980
+    assert states.count("ok") >= 0.99 * len(states)
+
+
+# -- the verdict of a replay, on pyroomacoustics recordings ----------------------------------
+
+def _thesis_room(path, seed: int, seconds: float = 12.0):
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from foreign.acoustic import sinusoid_burst
+    from foreign.room import Room, make_room_recording
+
+    room = Room(size_m=(4.0, 3.0, 1.5), walls=0.95, surface=-0.95)
+    burst = sinusoid_burst(117000, 0.075, np.random.default_rng(seed))
+    make_room_recording(path, room, burst, duration_s=seconds, snr_db=20, drift_ppm=20, speed=0.1, seed=seed)
+    return path
+
+
+def test_replay_that_goes_wrong_exits_3_with_one_line_and_writes_its_states(tmp_path, capsys):
+    from hippoloc.cli import main
+
+    d = _thesis_room(tmp_path / "rec", seed=2)
+    out = tmp_path / "est.csv"
+    code = main(["replay", str(d), "--start-near", "1.2", "0.9", "--out", str(out), "--no-progress",
+                 "--summary-json", str(tmp_path / "s.json")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 3
+    line = [ln for ln in err if "integrity not held" in ln]
+    assert len(line) == 1
+    assert "first at" in line[0] and "protection level" in line[0] and "--method pf" in line[0]
+    import json
+
+    s = json.loads((tmp_path / "s.json").read_text())
+    assert s["rmse_m"] > 0.3 and s["integrity"] == "not held" and s["integrity_ok"] < 0.9
+    rows = out.read_text().splitlines()
+    assert rows[0].endswith(",hpl_m,integrity")
+    assert {r.rsplit(",", 1)[1] for r in rows[1:]} >= {"ok", "degraded"}
+
+
+def test_replay_that_holds_exits_0(tmp_path, capsys):
+    from hippoloc.cli import main
+
+    d = _thesis_room(tmp_path / "rec", seed=1)
+    code = main(["replay", str(d), "--start-near", "1.2", "0.9", "--no-progress",
+                 "--summary-json", str(tmp_path / "s.json")])
+    import json
+
+    s = json.loads((tmp_path / "s.json").read_text())
+    assert code == 0 and s["integrity"] == "held", capsys.readouterr().err
+    assert s["rmse_m"] < 0.02 and s["outside_protection_while_ok"] <= 0.01
