@@ -46,7 +46,13 @@ def test_realtime_dataset_to_vehicle_over_udp(sim_inside, tmp_path):
     np.testing.assert_allclose(xyz, rows[:, 1:4], rtol=2e-6, atol=1e-6)   # float32 on the wire
     assert np.allclose(xyz[:, 2], 0.4)                      # tank frame = LOCAL_NED: z down, plane depth
     cov = np.array([g.covariance for g in got])
-    np.testing.assert_allclose(cov[:, [0, 1, 2, 6, 7, 11]], rows[:, 4:10], rtol=2e-6, atol=1e-12)
+    # the filter's covariance grown to the protection level (HPL / k on the horizontal major
+    # axis), never shrunk: what the autopilot is told the position is worth
+    from hippoloc.estimation.integrity import protection_factor
+    mu = np.array([np.linalg.eigvalsh([[r[4], r[5]], [r[5], r[7]]])[-1] for r in rows])
+    grow = np.maximum(1.0, (rows[:, 10] / protection_factor(1e-3)) ** 2 / mu)
+    assert np.mean(grow > 1.01) > 0.2                       # grown where the NIS showed over-confidence (47 % here)
+    np.testing.assert_allclose(cov[:, [0, 1, 2, 6, 7, 11]], rows[:, 4:10] * grow[:, None], rtol=2e-5, atol=1e-12)
     # attitude not estimated: large but finite variances (ArduPilot refuses to arm on a NaN)
     assert np.all(np.isfinite(cov)) and np.allclose(cov[:, [15, 18, 20]], np.pi ** 2)
     assert sim.internal_errors == 0
@@ -507,3 +513,43 @@ def test_localize_out_is_renamed_at_the_end_and_a_failed_run_leaves_the_old_file
     assert out.read_bytes() == before                        # the old file as it was
     partial = (tmp_path / "est.csv.partial").read_text().splitlines()
     assert partial[0].startswith("t_s,") and len(partial) == 6
+
+
+def test_integrity_grows_the_sent_covariance_and_a_lost_estimate_is_withheld():
+    """Integrity reaches the autopilot: an ok estimate goes out with the covariance whose major
+    sigma is HPL / k, a degraded one with its (larger) protection level, a lost one not at all
+    (the watchdog holds, with the reason), and positions resume after it."""
+    from hippoloc.estimation.integrity import Integrity, protection_factor
+    from hippoloc.localization.live import Sinks
+    from hippoloc.localization.localizer import Estimate
+
+    port = _free_udp_port()
+    sim = VehicleSim(f"udpin:127.0.0.1:{port}", "ardusub").start()
+    logs = []
+    sinks = Sinks(None, f"udpout:127.0.0.1:{port}", lambda t: time.time(), 0.4, rate_limit_hz=0.0,
+                  log=logs.append, ekf_origin=(53.5, 10.0, 0.0))
+    k = protection_factor(1e-3)
+    P = np.eye(2) * 0.01 ** 2                                   # the filter says 1 cm
+    states = [Integrity(0.02, "ok", "", 1.0),                   # HPL/k < 1 cm: the filter's own
+              Integrity(0.30, "degraded", "acoustic: lambda 9.0", 9.0),
+              Integrity(float("inf"), "lost", "no measurement used for 2.0 s", np.inf),
+              Integrity(0.05, "ok", "", 1.0)]
+    try:
+        for j, integ in enumerate(states):
+            for i in range(8 if integ.state == "lost" else 3):
+                sinks(Estimate(0.05 * (8 * j + i), np.array([1.0, 1.0]), P, integrity=integ))
+                time.sleep(0.05)
+            if integ.state == "lost":
+                held, reason = sinks.failsafe, sinks.status()["reason"]
+    finally:
+        sinks.close()
+        time.sleep(0.3)
+        sim.stop()
+    sent = sorted(sim.positions, key=lambda p: p.usec)
+    assert len(sent) == 9 and sinks.integrity_lost == 8          # 3 ok + 3 degraded + 3 ok; 8 lost withheld
+    xx = np.array([p.covariance[0] for p in sent])
+    assert np.allclose(xx[:3], 1e-4, rtol=1e-4)                # never smaller than the filter's
+    assert np.allclose(xx[3:6], (0.30 / k) ** 2, rtol=1e-4)
+    assert np.allclose(xx[6:], (0.05 / k) ** 2, rtol=1e-4)
+    assert held and reason == "integrity lost: no measurement used for 2.0 s"
+    assert any("localization lost (integrity lost" in m for m in logs) and "localization back" in logs

@@ -73,6 +73,15 @@ def test_the_page_shows_a_pushed_estimate_within_a_second(example_tank):
         shown = _wait(driver, "pos", "x 1.234 y 0.567 z 0.400 m", 5)
         assert time.monotonic() - pushed < 1.0, shown
         assert _text(driver, "sigma") == "4.0 x 2.0 cm"                 # 2-sigma of 2 cm and 1 cm
+        assert _text(driver, "integrity") == "-"                        # no integrity pushed yet
+        view.estimate(12.55, [1.234, 0.567, 0.4], np.diag([0.0004, 0.0001, 0.0]), hpl_m=0.075, state="ok")
+        _wait(driver, "integrity", "ok, protection 7.5 cm", 3)
+        view.estimate(12.6, [1.234, 0.567, 0.4], np.diag([0.0004, 0.0001, 0.0]), hpl_m=0.31, state="degraded",
+                      reason="acoustic: 60 % of the last 5 s rejected")
+        _wait(driver, "integrity", "DEGRADED, protection 31.0 cm (acoustic: 60 % of the last 5 s rejected)", 3)
+        view.estimate(12.65, [1.234, 0.567, 0.4], np.diag([0.0004, 0.0001, 0.0]), hpl_m=float("inf"),
+                      state="lost", reason="no measurement used for 2.1 s")
+        _wait(driver, "integrity", "LOST (no measurement used for 2.1 s)", 3)
         view.measurement("rss", 12.5, {"rss_db": np.array([-30.0, -41.5, np.nan, -52.0]),
                                        "snr_db": np.array([35.0, 22.0, 3.0, 12.0])})
         _wait(driver, "rbody", "B2 -41.5 22.0", 2)
@@ -126,6 +135,9 @@ def test_the_view_with_a_replayed_dataset(sim_inside, tmp_path):
     assert msgs[0]["type"] == "snapshot" and {"estimate", "rss"} <= kinds
     est = [m for m in msgs if m["type"] == "estimate"]
     assert all("truth" in m and len(m["p"]) == 3 for m in est[1:])
+    # each estimate carries its integrity (state, protection level, reason)
+    assert all(m["state"] in ("ok", "degraded", "lost") and "reason" in m for m in est)
+    assert all(m["hpl"] > 0.01 for m in est if m["state"] != "lost")
     err = [np.hypot(m["p"][0] - m["truth"][0], m["p"][1] - m["truth"][1]) for m in est if "truth" in m]
     assert np.median(err) < 0.3
 

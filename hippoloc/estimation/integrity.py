@@ -15,8 +15,8 @@ from inside the gate) -- and from them:
   protection level (covariance matching, Mehra 1972, made robust by the median);
 - the **rejected share**: the components of the window the gate refused. The gate is set at
   the 99.9 % point, so a consistent filter rejects about 1 in 1000 plus the extractor's
-  outliers; when a quarter or more are refused, either the sensor has gone bad or the filter
-  has locked onto something the sensor does not see (a reflection, a mirror image).
+  outliers; when half or more are refused (``REJECTED_MAX``), either the sensor has gone bad or
+  the filter has locked onto something the sensor does not see (a reflection, a mirror image).
 
 Protection level (docs/replay.md): HPL = k * sqrt(lambda * mu_max(P_h)), mu_max the largest
 eigenvalue of the horizontal covariance and k = sqrt(chi2_2.ppf(1 - risk)) (3.72 at 1e-3):
@@ -30,7 +30,8 @@ States, with their reason:
 - ``lost``: no estimate yet, or no measurement used for ``lost_after_s``; the protection level
   is infinite.
 - ``degraded``: a sensor's lambda beyond what its window's sampling allows
-  (``lambda_bound``), a quarter or more of a sensor's window rejected, a filter restart in the
+  (``lambda_bound``), half or more of a sensor's window rejected, a fix from the recent
+  measurements alone disagreeing with the filter (solution separation), a filter restart in the
   last window, or a protection level above the alert limit.
 - ``ok``: otherwise.
 """
@@ -61,6 +62,21 @@ def lambda_bound(n: int, alpha: float = 1e-3) -> float:
         return np.inf
     q = 0.5 + norm.ppf(1 - alpha) * 0.5 / np.sqrt(n)
     return float(chi2.ppf(min(q, 1 - 1e-9), 1) / CHI2_1_MEDIAN)
+
+
+def inflated_covariance(P, integrity: "Integrity | None"):
+    """P scaled so that its horizontal major axis gives the protection level at the risk
+    (HPL / k): what an autopilot is told the position is worth. Never smaller than P; None
+    for a lost estimate (no protection level to give: send nothing)."""
+    P = np.asarray(P, float)
+    if integrity is None:
+        return P
+    if not np.isfinite(integrity.hpl_m) or integrity.state == "lost":
+        return None
+    h = P[:2, :2] if P.shape[0] >= 2 else P
+    mu = float(np.linalg.eigvalsh(h)[-1])
+    sigma = integrity.hpl_m / protection_factor(integrity.risk)
+    return P * max(1.0, sigma ** 2 / mu) if mu > 0 else P
 
 
 @dataclass(frozen=True)

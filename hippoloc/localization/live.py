@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ..csvio import ESTIMATE_COLUMNS, estimate_line, estimate_rows, tank_frame
+from ..estimation.integrity import inflated_covariance
 from ..errors import HippolocError
 
 
@@ -130,7 +131,12 @@ class Sinks:
     deviation (the square root of the largest eigenvalue of its covariance) is above
     ``max_sigma_m``. While lost, no position is sent and a neutral hold is commanded at 5 Hz;
     positions resume with the next good estimate. Closing commands neutral once more, then
-    disarms when ``disarm_on_exit``."""
+    disarms when ``disarm_on_exit``.
+
+    Integrity (estimation/integrity.py): the position's covariance goes out grown to the
+    protection level (HPL / k on the horizontal major axis: more than the filter's own when the
+    innovations showed it over-confident or degraded), and an estimate whose integrity is lost
+    is not sent at all, so that the autopilot's own position failsafe acts."""
 
     def __init__(self, out, mavlink_url, wall_time, plane_depth_m, rate_limit_hz=30.0,
                  signing_key=None, wait_autopilot_s=10.0, log=print, lost_after_s: float = 0.5,
@@ -153,6 +159,8 @@ class Sinks:
         self.disarm_on_exit = disarm_on_exit
         self.failsafe = False
         self.uncertain = False            # the latest estimate was above max_sigma_m
+        self.withheld = None              # why the latest estimate was not sent (integrity lost)
+        self.integrity_lost = 0           # estimates withheld for it
         # An estimate whose measurement is older than this is written to the CSV but not sent:
         # live, the acoustic chain's first seconds are localized at once after the schedule is
         # found, and an autopilot has no use for positions seconds old
@@ -212,6 +220,8 @@ class Sinks:
         self.stream.write(",".join(ESTIMATE_COLUMNS) + "\n")
 
     def _lost_reason(self) -> str | None:
+        if self.withheld:
+            return f"integrity lost: {self.withheld}"
         if self.uncertain:
             return f"position sigma above {self.max_sigma_m:g} m"
         if time.monotonic() - self._last > self.lost_after_s:
@@ -236,7 +246,15 @@ class Sinks:
         self.stream.write(estimate_line(estimate_rows(est.t_s, p3, P3)[0], est.hpl_m, est.state) + "\n")
         p, P = p3[0], P3[0]
         if self.view is not None:
-            self.view.estimate(est.t_s, p, P)
+            self.view.estimate(est.t_s, p, P, hpl_m=est.hpl_m, state=est.state,
+                               reason=est.integrity.reason if est.integrity is not None else "")
+        P = inflated_covariance(P, est.integrity)
+        if P is None:
+            # no protection level: nothing to tell the autopilot (the watchdog holds)
+            self.withheld = est.integrity.reason or "lost"
+            self.integrity_lost += 1
+            return
+        self.withheld = None
         if self.max_sigma_m is not None:
             sigma = float(np.sqrt(max(np.linalg.eigvalsh(P).max(), 0.0)))
             self.uncertain = sigma > self.max_sigma_m

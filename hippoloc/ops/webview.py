@@ -148,9 +148,12 @@ class LiveView:
         return d
 
     # -- the pipeline's side (any thread) ---------------------------------------------------
-    def estimate(self, t_s: float, p_xyz, P_xyz) -> None:
+    def estimate(self, t_s: float, p_xyz, P_xyz, hpl_m: float | None = None, state: str | None = None,
+                 reason: str = "") -> None:
         msg = {"type": "estimate", "t": round(float(t_s), 3), "p": _finite(p_xyz),
                "P": _finite(np.asarray(P_xyz)[:2, :2])}
+        if state is not None:       # the estimate's integrity (estimation/integrity.py)
+            msg.update(state=state, hpl=_finite([hpl_m])[0], reason=reason)
         if self._truth is not None and len(self._truth["t_s"]):
             tt = self._truth["t_s"]
             if tt[0] <= t_s <= tt[-1]:
