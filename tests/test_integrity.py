@@ -166,10 +166,17 @@ def _thesis_room(path, seed: int, seconds: float = 12.0):
     return path
 
 
-def test_replay_that_goes_wrong_exits_3_with_one_line_and_writes_its_states(tmp_path, capsys):
+@pytest.fixture(scope="module")
+def harsh_rooms(tmp_path_factory):
+    """The thesis design at walls 0.95 on pyroomacoustics: seed 2 goes wrong, seed 1 holds."""
+    root = tmp_path_factory.mktemp("rooms")
+    return {seed: _thesis_room(root / f"seed{seed}", seed=seed) for seed in (1, 2)}
+
+
+def test_replay_that_goes_wrong_exits_3_with_one_line_and_writes_its_states(harsh_rooms, tmp_path, capsys):
     from hippoloc.cli import main
 
-    d = _thesis_room(tmp_path / "rec", seed=2)
+    d = harsh_rooms[2]
     out = tmp_path / "est.csv"
     code = main(["replay", str(d), "--start-near", "1.2", "0.9", "--out", str(out), "--no-progress",
                  "--summary-json", str(tmp_path / "s.json")])
@@ -187,10 +194,10 @@ def test_replay_that_goes_wrong_exits_3_with_one_line_and_writes_its_states(tmp_
     assert {r.rsplit(",", 1)[1] for r in rows[1:]} >= {"ok", "degraded"}
 
 
-def test_replay_that_holds_exits_0(tmp_path, capsys):
+def test_replay_that_holds_exits_0(harsh_rooms, tmp_path, capsys):
     from hippoloc.cli import main
 
-    d = _thesis_room(tmp_path / "rec", seed=1)
+    d = harsh_rooms[1]
     code = main(["replay", str(d), "--start-near", "1.2", "0.9", "--no-progress",
                  "--summary-json", str(tmp_path / "s.json")])
     import json
@@ -198,3 +205,17 @@ def test_replay_that_holds_exits_0(tmp_path, capsys):
     s = json.loads((tmp_path / "s.json").read_text())
     assert code == 0 and s["integrity"] == "held", capsys.readouterr().err
     assert s["rmse_m"] < 0.02 and s["outside_protection_while_ok"] <= 0.01
+
+
+@pytest.mark.parametrize("seed, code", [(2, 3), (1, 0)])
+def test_localize_from_a_dataset_gives_the_same_verdict(harsh_rooms, tmp_path, capsys, seed, code):
+    """`localize --source` writes every estimate (with its state) and then exits 3 with
+    replay's one line when integrity did not hold, 0 when it held."""
+    from hippoloc.cli import main
+
+    out = tmp_path / "est.csv"
+    got = main(["localize", "--source", str(harsh_rooms[seed]), "--start-near", "1.2", "0.9",
+                "--process-model", "constant-velocity", "--out", str(out)])
+    err = [ln for ln in capsys.readouterr().err.splitlines() if "integrity not held" in ln]
+    assert got == code and len(err) == (code == 3)
+    assert len(out.read_text().splitlines()) > 50

@@ -265,11 +265,19 @@ def _localize(args) -> int:
     check_start_near(args, ds.tank)
     check_outputs(ds, (args.out, "--out"))
     origin = geodetic(args, ds.tank)
-    localize_dataset(ds, args.realtime, args.speed, args.mavlink, args.out, args.method,
-                     wait_autopilot_s=args.wait, signing_key=key,
-                     geodetic=origin, q_m2_per_s=args.process_noise, start_near=args.start_near,
-                     process=process_model(args), web=args.web, web_remote=args.web_remote,
-                     **failsafe_options(args))
+    result, _ = localize_dataset(ds, args.realtime, args.speed, args.mavlink, args.out, args.method,
+                                 wait_autopilot_s=args.wait, signing_key=key,
+                                 geodetic=origin, q_m2_per_s=args.process_noise, start_near=args.start_near,
+                                 process=process_model(args), web=args.web, web_remote=args.web_remote,
+                                 **failsafe_options(args))
+    # the same verdict as replay's: a run whose integrity did not hold does not exit 0
+    if result is not None and result.estimates:
+        from ..localization.replay import integrity_summary
+
+        verdict = integrity_verdict(integrity_summary(result), args.method)
+        if verdict:
+            print(f"hippoloc: {verdict}", file=sys.stderr)
+            return INTEGRITY_EXIT
     return 0
 
 
