@@ -48,6 +48,9 @@ def add_replay_parser(sub, fmt) -> None:
     rp.add_argument("--start-near", type=float, nargs=2, metavar=("X", "Y"),
                     help="acoustic without audio.first_beacon: roughly where the receiver starts (m), "
                          "to tell which beacon sends first when the layout is symmetric")
+    rp.add_argument("--sensors", choices=("all", "em", "acoustic"), default="all",
+                    help="which of the dataset's sensors to localize from (default all: fused); "
+                         "em or acoustic alone, to compare a fused run with each sensor's own")
     rp.add_argument("--seed", type=int, default=0, help="particle filter seed (default 0)")
     rp.add_argument("--smooth", action="store_true",
                     help="offline Rauch-Tung-Striebel smoothing of the estimates (random-walk "
@@ -162,7 +165,7 @@ def _replay(args) -> int:
 
     in_range(args.particles, "--particles", 1, 1_000_000, "")      # 1e6: ~50 MB of state
     in_range(args.process_noise, "--process-noise", 1e-12, 1e3, "")
-    ds = load_dataset(args.dataset)
+    ds = with_sensors(load_dataset(args.dataset), args.sensors)
     check_start_near(args, ds.tank)
     check_outputs(ds, (args.out, "--out"), (args.plot, "--plot"), (args.summary_json, "--summary-json"),
                   inputs=(args.calibration,))
@@ -185,7 +188,7 @@ def _replay(args) -> int:
         from ..localization.replay import smoothed
 
         result = smoothed(result)
-    summary = {"dataset": ds.name, "method": args.method, "process_model": process.replace("_", "-"),
+    summary = {"dataset": ds.name, "method": args.method, "sensors": args.sensors, "process_model": process.replace("_", "-"),
                "smoothed": bool(args.smooth), **summarize(result, truth)}
     if args.smooth and "rmse_m" in filtered:
         summary["filter_rmse_m"] = filtered["rmse_m"]
@@ -232,6 +235,23 @@ def _replay(args) -> int:
 
 
 INTEGRITY_EXIT = 3      # the run completed, its outputs are written, its integrity did not hold
+
+
+def with_sensors(ds, sensors: str):
+    """The dataset with only the chosen sensors' recordings (``--sensors``); refused in one
+    line when the dataset has no recording of the one asked for."""
+    import dataclasses
+
+    has_em = ds.iq is not None or ds.rss_path is not None
+    if sensors == "em":
+        if not has_em:
+            raise HippolocError("--sensors em: the dataset has no EM recording ([iq] or rss)", ds.manifest_path)
+        return dataclasses.replace(ds, audio=None)
+    if sensors == "acoustic":
+        if ds.audio is None:
+            raise HippolocError("--sensors acoustic: the dataset has no audio recording ([audio])", ds.manifest_path)
+        return dataclasses.replace(ds, iq=None, rss_path=None)
+    return ds
 
 
 def integrity_verdict(summary: dict, method: str) -> str | None:

@@ -30,6 +30,10 @@ class Estimate:
     v: np.ndarray | None = None     # velocity (constant-velocity process model only)
     Pv: np.ndarray | None = None    # its covariance
     integrity: Integrity | None = None   # protection level and state (estimation/integrity.py)
+    # how much of the position's information the measurement that made this estimate added:
+    # 1 - the smallest eigenvalue of P_prior^-1/2 P P_prior^-1/2 (the largest share of K H);
+    # 1 for a start or a restart
+    information_share: float = 1.0
 
     @property
     def hpl_m(self) -> float:
@@ -50,6 +54,20 @@ class Counters:
     depth_updates: int = 0
     restarts: int = 0              # filter re-initialisations after losing track
     clamped: int = 0               # EKF positions put back into the tank box
+    uninformative: int = 0         # fused measurements put out as no estimate of their own
+
+
+def information_share(P_prior, P_post) -> float:
+    """The largest share of the position's information one update added: 1 - the smallest
+    generalized eigenvalue of (P_post, P_prior) (for a scalar, P/(P + R)); 0 when the update
+    changed nothing."""
+    from scipy.linalg import eigh
+
+    try:
+        mu = eigh(np.asarray(P_post, float), np.asarray(P_prior, float), eigvals_only=True)
+    except (np.linalg.LinAlgError, ValueError):
+        return 1.0
+    return float(np.clip(1.0 - mu.min(), 0.0, 1.0))
 
 
 def grid_initial_guess(pairs, low, high, step_m: float = 0.05, robust: float | None = None) -> np.ndarray:
@@ -179,6 +197,8 @@ class Localizer:
         else:
             self._advance(t_s)
         nu2 = self._normalized_innovations(model, z, valid)
+        P_prior = self._position_covariance() if self._t is not None and self._filter is not None else None
+        restarts_before = c.restarts
         result = self._filter.update(model, z)
         c.gated += result.gated
         c.restarts += int(result.restarted)
@@ -203,7 +223,16 @@ class Localizer:
         if self.method == "ekf":
             self._keep_in_box(t_s, model, z, start_set, robust_start)
         self._check_separation(t_s, start_set, robust_start)
-        return self.estimate(t_s)
+        est = self.estimate(t_s)
+        if P_prior is not None and c.restarts == restarts_before:
+            est.information_share = information_share(P_prior, est.P)
+        return est
+
+    def _position_covariance(self) -> np.ndarray:
+        f = self._filter
+        if isinstance(f, PositionEKF):
+            return (f.P if f.velocity is None else f.position_covariance).copy()
+        return f.estimate()[1]
 
     # Solution separation (RAIM's idea, one independent solution): every SEPARATION_EVERY_S a
     # fix from the recent measurements alone (the start set: no filter memory, a robust cost)

@@ -89,7 +89,8 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
     if cal is not None and has_em and ds.recording_gain_db() is not None:
         cal = cal.at_gain(ds.recording_gain_db(), cal_path)
     depth = ds.depth()          # read (and so checked) even when a 2-D replay does not use it
-    em = EmSource(ds, cal, cal_path, dims, plane, progress if ds.audio is None else None) if has_em else None
+    em = (EmSource(ds, cal, cal_path, dims, plane, progress if ds.audio is None else None, fused=ds.audio is not None)
+          if has_em else None)
     acoustic = (AcousticSource(ds, loc, cal, dims, plane, depth, tdoa_settings or TdoaSettings(),
                                surface_echo, start_near, first_beacon_search_s, progress)
                 if ds.audio is not None else None)
@@ -125,6 +126,17 @@ def default_process_noise(ds: Dataset, process: str) -> float:
     return 3e-3 if ds.audio is not None else 0.01
 
 
+# Fused, an estimate is put out for a measurement only when it added at least this share of
+# the position's information, or when the last one put out is this old: a reading that adds
+# less is fused (it still counts, and takes over where the other sensor stops) but its
+# estimate would only be the previous one predicted forward, which a consumer can do itself
+# (the control loop extrapolates by the velocity) and which, with the constant-velocity
+# model's velocity noise, is worse than the measurement's own (docs/replay.md). 0.2 s: five
+# positions a second at least, inside the live failsafe's 0.5 s.
+MIN_INFORMATION_SHARE = 0.01
+MAX_OUTPUT_GAP_S = 0.2
+
+
 def run_sources(loc: Localizer, sources: list, merge=None, pace=None, on_estimate=None,
                 on_measurement=None, feedback=None, positions=None) -> tuple[list, list]:
     """Fuse the sources' measurements in time order (or as ``merge`` orders them: live, by
@@ -134,12 +146,21 @@ def run_sources(loc: Localizer, sources: list, merge=None, pace=None, on_estimat
     streams = [src.measurements for src in sources]
     merged = merge(*streams) if merge is not None else heapq.merge(*streams, key=lambda e: (e[0], e[1]))
     estimates, segments = [], []
+    fused = len({"rss", "tdoa"} & set(by_kind)) == 2
+    last_out = -np.inf
     for t_s, _, kind, payload in merged:
         if pace is not None:
             pace(t_s)
         est = by_kind[kind].fuse(loc, t_s, payload, on_measurement)
         if est is None:
             continue
+        if fused and est.information_share < MIN_INFORMATION_SHARE and est.t_s - last_out < MAX_OUTPUT_GAP_S:
+            # fused, and the measurement added next to nothing (an EM reading beside TDOAs):
+            # its estimate is the last one's prediction; it is fused but not put out as a
+            # position of its own (docs/replay.md)
+            loc.counters.uninformative += 1
+            continue
+        last_out = est.t_s
         estimates.append(est)
         segments.append(loc.counters.restarts)
         if on_estimate is not None:
@@ -186,6 +207,9 @@ def summarize(result: ReplayResult, truth: dict | None) -> dict:
         "estimates_clamped": c.clamped,
         "clipped_readings": result.clipped_readings,
     }
+    if c.uninformative:
+        # fused: measurements that added under 1 % of the information, put out as no estimate
+        s["fused_without_estimate"] = c.uninformative
     if result.em_flagged:
         # why the EM extractor flagged beacon readings (rejected_missing's reasons)
         s["em_flagged"] = dict(sorted(result.em_flagged.items()))

@@ -13,11 +13,13 @@ nothing of what each one is; a source knows nothing of who listens to the estima
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from ..em.model import RssModel
 from ..errors import HippolocError
-from ..estimation.noise_scale import NoiseScale
+from ..estimation.noise_scale import NoiseScale, ReadingNoiseScale
 
 # Ties between sources at the same time: EM readings first, then TDOAs, then depth.
 RSS, TDOA, DEPTH = 0, 1, 2
@@ -29,20 +31,36 @@ class EmSource:
 
     kind = "rss"
 
-    def __init__(self, ds, cal, cal_path, dims: int, plane, progress=None):
+    def __init__(self, ds, cal, cal_path, dims: int, plane, progress=None, fused: bool = False):
         self.model = RssModel.from_config(ds.tank.em, ds.tank.water, cal, dims=dims, plane_z_m=plane,
                                           calibration_path=cal_path)
         self.flagged: dict = {}
         readings, self.duration = ds.iter_rss(progress, self.flagged)
         self.measurements = ((t, RSS, "rss", (z, clip, snr)) for t, z, snr, clip in readings)
         self.clipped = 0
+        self.noise = ReadingNoiseScale()
+        self.fused = fused
+        self.factors: list[float] = []      # the sigma factor each reading was fused with
 
     def fuse(self, loc, t_s: float, payload, on_measurement=None):
         z, clip, snr = payload
         self.clipped += int(clip > 1e-3)
         if on_measurement is not None:
             on_measurement("rss", t_s, {"rss_db": z, "snr_db": snr})
-        return loc.add_rss(t_s, self.model, z)
+        z = np.asarray(z, float)
+        if loc.started:
+            # the noise the readings really have, correlation in time included
+            # (estimation/noise_scale.py): measured against the prediction, before the update
+            now = loc.estimate(t_s, assess=False)
+            h, H, sig = self.model.linearize(now.x)
+            H = np.asarray(H)[:, : now.x.size]
+            self.noise.observe(z - h, np.einsum("ki,ij,kj->k", H, now.P[: H.shape[1], : H.shape[1]], H),
+                               np.broadcast_to(np.asarray(sig, float), z.shape) ** 2)
+        f = self.noise.factor if self.fused else np.sqrt(self.noise.scale)
+        self.factors.append(f)
+        model = self.model if f == 1.0 else dataclasses.replace(
+            self.model, sigma0_db=self.model.sigma0_db * f, slope_db_per_m=self.model.slope_db_per_m * f)
+        return loc.add_rss(t_s, model, z)
 
 
 class DepthSource:

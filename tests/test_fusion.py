@@ -1,0 +1,111 @@
+"""Honest fusion (issue 30): the EM readings' noise from their innovations, correlation in time
+included; a fused run puts out an estimate for the measurements that carry information, and
+`replay --sensors` compares a fused run with each sensor alone. The dataset with both sensors
+comes from generators that are not hippoloc's (tests/foreign/fused.py)."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+from hippoloc.estimation.noise_scale import ReadingNoiseScale  # noqa: E402
+from hippoloc.localization.localizer import information_share  # noqa: E402
+
+
+def _ar1(rng, n, k, rho, sigma):
+    e = np.zeros((n, k))
+    for t in range(1, n):
+        e[t] = rho * e[t - 1] + np.sqrt(1 - rho * rho) * sigma * rng.standard_normal(k)
+    return e
+
+
+@pytest.mark.parametrize("rho", [0.0, 0.5, 0.9])
+def test_reading_noise_finds_the_correlation_of_the_errors(rho):
+    rng = np.random.default_rng(3)
+    ns = ReadingNoiseScale()
+    e = _ar1(rng, 400, 4, rho, 1.0)
+    for row in e:
+        ns.observe(row, np.zeros(4), np.ones(4))            # stated 1 dB, as they are
+    assert abs(ns.rho - rho) < 0.1
+    assert ns.scale == pytest.approx(1.0, abs=0.35)
+    assert ns.correlation_factor == pytest.approx((1 + ns.rho) / (1 - ns.rho))
+    if rho == 0.0:
+        assert ns.factor < 1.25                             # white and as stated: left alone
+
+
+def test_reading_noise_scales_a_spread_beyond_the_stated_and_not_below():
+    rng = np.random.default_rng(4)
+    wide, narrow = ReadingNoiseScale(), ReadingNoiseScale()
+    for _ in range(200):
+        wide.observe(2.0 * rng.standard_normal(4), np.zeros(4), np.ones(4))      # twice the stated sigma
+        narrow.observe(0.5 * rng.standard_normal(4), np.zeros(4), np.ones(4))    # half of it
+    assert wide.scale == pytest.approx(4.0, rel=0.3)
+    assert narrow.scale == 1.0                                               # never below what is stated
+    # missing components (NaN) and the filter's own share of the innovation (hph) are allowed for
+    ns = ReadingNoiseScale()
+    for _ in range(200):
+        z = np.sqrt(3.0) * rng.standard_normal(4)
+        z[0] = np.nan
+        ns.observe(z, np.full(4, 2.0), np.ones(4))          # hph 2 + r 1 = 3: consistent
+    assert ns.scale < 1.6                                   # 3 if hph were taken for noise
+
+
+def test_information_share_is_the_gain_of_a_scalar_update():
+    P, R = 4.0, 12.0
+    post = P * R / (P + R)
+    assert information_share([[P]], [[post]]) == pytest.approx(P / (P + R))
+    # 2-D: the direction the update informed most
+    assert information_share(np.eye(2), np.diag([0.5, 1.0])) == pytest.approx(0.5)
+    assert information_share(np.eye(2), np.eye(2)) == pytest.approx(0.0)
+
+
+@pytest.fixture(scope="module")
+def fused_mild(tmp_path_factory):
+    from foreign.fused import fused_room
+
+    return fused_room(tmp_path_factory.mktemp("fused") / "mild", 0.84, seed=1, duration_s=12.0)
+
+
+def _replay(d, sensors, tmp_path, capsys):
+    from hippoloc.cli import main
+
+    out = tmp_path / f"{sensors}.json"
+    code = main(["replay", str(d), "--sensors", sensors, "--start-near", "1.2", "0.9", "--no-progress",
+                 "--summary-json", str(out), "--out", str(tmp_path / f"{sensors}.csv")])
+    capsys.readouterr()
+    return code, json.loads(out.read_text())
+
+
+def test_fused_is_no_worse_than_the_better_sensor_on_independent_data(fused_mild, tmp_path, capsys):
+    runs = {s: _replay(fused_mild, s, tmp_path, capsys) for s in ("em", "acoustic", "all")}
+    assert all(code == 0 for code, _ in runs.values())
+    rmse = {s: r["rmse_m"] for s, (_, r) in runs.items()}
+    assert runs["all"][1]["sensors"] == "all" and runs["em"][1]["sensors"] == "em"
+    assert rmse["acoustic"] < 0.2 * rmse["em"]                   # the acoustic is the better one here
+    # measured 0.42 against 0.39 cm (12 s, walls 0.84, seed 1); before, 0.59 (1.5x)
+    assert rmse["all"] <= 1.15 * rmse["acoustic"], rmse
+    s = runs["all"][1]
+    # EM readings beside TDOAs are fused and counted, not put out as predictions of their own
+    assert s["fused_without_estimate"] > 0.4 * s["readings_used"]
+    assert 0.8 <= s["within_2sigma"] <= 1.0
+    rows = (tmp_path / "all.csv").read_text().splitlines()[1:]
+    t = np.array([float(r.split(",")[0]) for r in rows])
+    assert np.diff(t).max() <= 0.2 + 0.08                        # never more than MAX_OUTPUT_GAP_S + a slot
+
+
+def test_sensors_missing_from_the_dataset_is_one_line(tmp_path, capsys):
+    from hippoloc.cli import main
+
+    root = Path(__file__).resolve().parents[1] / "datasets"
+    assert main(["replay", str(root / "em-rectangle-inside"), "--sensors", "acoustic", "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "dataset.toml" in err[0] and "--sensors acoustic: the dataset has no audio" in err[0]
+    assert main(["replay", str(root / "acoustic-reverb-water"), "--sensors", "em", "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--sensors em: the dataset has no EM recording" in err[0]
