@@ -163,9 +163,10 @@ def test_burst_file_errors_are_one_line(tmp_path):
         load_tank_config(tmp_path / "tank.toml")
 
 
-def test_mostly_gated_replay_warns_and_strict_fails_writing_nothing(tmp_path, capsys):
-    """A wrong calibration (two beacons 12 dB off, told to be tight): most readings gated. Replay
-    says so loudly; --strict fails and writes nothing."""
+def test_a_wrong_calibration_is_flagged_and_strict_fails_writing_nothing(tmp_path, capsys):
+    """A wrong calibration (two beacons 12 dB off, told to be tight). The readings' noise is
+    taken from their innovations (ReadingNoiseScale), so most are used; the run is 48 cm off
+    and says so: integrity not held, exit 3; --strict fails and writes nothing."""
     import re
     import shutil
     from pathlib import Path
@@ -181,13 +182,13 @@ def test_mostly_gated_replay_warns_and_strict_fails_writing_nothing(tmp_path, ca
     # the run's integrity did not hold (49 cm off): exit 3, the outputs written (issue 30)
     assert main(["replay", str(d), "--out", str(out), "--summary-json", str(tmp_path / "s.json")]) == 3
     err = capsys.readouterr().err
-    assert "warning: only" in err and "readings used" in err
-    assert "integrity not held" in err and out.exists()
-    assert json.loads((tmp_path / "s.json").read_text())["readings_used_fraction"] < 0.5
+    assert "integrity not held" in err and "em: innovations beyond their spread" in err and out.exists()
+    s = json.loads((tmp_path / "s.json").read_text())
+    assert s["rmse_m"] > 0.3 and s["integrity_ok"] < 0.8
     out.unlink()
     assert main(["replay", str(d), "--strict", "--out", str(out)]) == 2
     err = capsys.readouterr().err
-    assert "--strict" in err and not out.exists()
+    assert "--strict: integrity not held" in err and not out.exists()
 
 
 def test_strict_fails_on_a_burst_the_beacons_do_not_send(tmp_path, capsys):

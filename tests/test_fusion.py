@@ -90,6 +90,11 @@ def test_fused_is_no_worse_than_the_better_sensor_on_independent_data(fused_mild
     assert rmse["acoustic"] < 0.2 * rmse["em"]                   # the acoustic is the better one here
     # measured 0.42 against 0.39 cm (12 s, walls 0.84, seed 1); before, 0.59 (1.5x)
     assert rmse["all"] <= 1.15 * rmse["acoustic"], rmse
+    # EM alone keeps its gain (7.28 cm before and after) but its covariance now allows for the
+    # readings' correlation: 2-sigma coverage 0.97 (0.55 before), none outside the level
+    em = runs["em"][1]
+    assert em["rmse_m"] == pytest.approx(0.0728, abs=0.003)
+    assert em["within_2sigma"] > 0.8 and em["outside_protection"] < 0.01
     s = runs["all"][1]
     # EM readings beside TDOAs are fused and counted, not put out as predictions of their own
     assert s["fused_without_estimate"] > 0.4 * s["readings_used"]

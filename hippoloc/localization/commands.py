@@ -202,6 +202,9 @@ def _replay(args) -> int:
         print(f"hippoloc: warning: {w}", file=sys.stderr)
     if warnings and args.strict:
         raise HippolocError(f"--strict: {len(warnings)} warning(s), nothing written")
+    if args.strict and summary.get("integrity") == "not held":
+        raise HippolocError(f"--strict: integrity not held ({100 * (1 - summary['integrity_ok']):.0f} % of the "
+                            f"estimates degraded or lost), nothing written")
     if result.estimates:
         t, x, P = result.arrays()
         p3, P3 = tank_frame(x, P, ds.plane_depth_m)
