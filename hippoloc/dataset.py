@@ -66,6 +66,11 @@ class Dataset:
     true_model_path: Path | None
     provenance: dict
 
+    @property
+    def has_em(self) -> bool:
+        """An EM recording: I/Q, or RSS readings already extracted."""
+        return self.iq is not None or self.rss_path is not None
+
     def truth(self) -> dict[str, np.ndarray] | None:
         if self.truth_path is None:
             return None

@@ -18,6 +18,25 @@ import numpy as np
 CHI2_1_MEDIAN = 0.4549364
 
 
+def variance_factor(nu2, hph, r, max_scale: float) -> float:
+    """The s in [1, max_scale] that makes the median of nu^2 / (hph + s r) the chi-square(1)
+    median (bisection on log s: the median falls as s grows); 1 when the stated r already
+    covers the innovations."""
+    def med(s):
+        return float(np.median(nu2 / (hph + s * r)))
+
+    if med(1.0) <= CHI2_1_MEDIAN:
+        return 1.0
+    lo, hi = 0.0, np.log(max_scale)
+    for _ in range(30):
+        mid = 0.5 * (lo + hi)
+        if med(np.exp(mid)) > CHI2_1_MEDIAN:
+            lo = mid
+        else:
+            hi = mid
+    return float(np.exp(hi))
+
+
 class NoiseScale:
     def __init__(self, window: int = 96, min_samples: int = 24, max_scale: float = 400.0):
         self._nu2 = deque(maxlen=window)
@@ -36,22 +55,7 @@ class NoiseScale:
         self._r.append(stated_sigma * stated_sigma)
         if len(self._nu2) < self.min_samples:
             return
-        nu2, hph_, r = np.array(self._nu2), np.array(self._hph), np.array(self._r)
-
-        def med(s):
-            return float(np.median(nu2 / (hph_ + s * r)))
-
-        if med(1.0) <= CHI2_1_MEDIAN:
-            self.scale = 1.0
-            return
-        lo, hi = 0.0, np.log(self.max_scale)          # bisection on log s (med falls with s)
-        for _ in range(30):
-            mid = 0.5 * (lo + hi)
-            if med(np.exp(mid)) > CHI2_1_MEDIAN:
-                lo = mid
-            else:
-                hi = mid
-        self.scale = float(np.exp(hi))
+        self.scale = variance_factor(np.array(self._nu2), np.array(self._hph), np.array(self._r), self.max_scale)
 
 
 class ReadingNoiseScale:
@@ -101,22 +105,7 @@ class ReadingNoiseScale:
         ok = np.isfinite(nu) & np.isfinite(hph) & np.isfinite(r)
         if ok.sum() < self.min_readings:
             return
-        nu2, hph_, rr = nu[ok] ** 2, hph[ok], r[ok]
-
-        def med(s):
-            return float(np.median(nu2 / (hph_ + s * rr)))
-
-        if med(1.0) <= CHI2_1_MEDIAN:
-            self.scale = 1.0
-        else:
-            lo, hi = 0.0, np.log(self.max_scale)          # bisection on log s (med falls with s)
-            for _ in range(30):
-                mid = 0.5 * (lo + hi)
-                if med(np.exp(mid)) > CHI2_1_MEDIAN:
-                    lo = mid
-                else:
-                    hi = mid
-            self.scale = float(np.exp(hi))
+        self.scale = variance_factor(nu[ok] ** 2, hph[ok], r[ok], self.max_scale)
         # lag-one correlation of consecutive readings' standardized innovations, pooled over
         # the components (the spread's scale taken out first, outliers clipped)
         with np.errstate(invalid="ignore"):

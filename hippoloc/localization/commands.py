@@ -219,7 +219,7 @@ def _replay(args) -> int:
                         f"{ds.name}, {args.method.upper()}"
                         + (f", RMSE {summary['rmse_m'] * 100:.1f} cm" if "rmse_m" in summary else ""))
     elif args.out or args.plot:
-        if ds.iq or ds.rss_path:
+        if ds.has_em:
             why = counted(summary["em_flagged"]) if summary.get("em_flagged") else "below the SNR threshold or missing"
             raise HippolocError(f"no estimates: no reading had enough valid beacons (beacon readings "
                                 f"flagged: {why})", ds.iq.path if ds.iq else ds.rss_path)
@@ -230,14 +230,19 @@ def _replay(args) -> int:
     width = max(len(k) for k in summary)
     for k, v in summary.items():
         print(f"{k:<{width}}  {format_value(v)}")
-    verdict = integrity_verdict(summary, args.method)
+    return verdict_exit(summary, args.method)
+
+
+INTEGRITY_EXIT = 3      # the run completed, its outputs are written, its integrity did not hold
+
+
+def verdict_exit(summary: dict, method: str) -> int:
+    """The exit status of a completed run: 0, or INTEGRITY_EXIT with its one line on stderr."""
+    verdict = integrity_verdict(summary, method)
     if verdict:
         print(f"hippoloc: {verdict}", file=sys.stderr)
         return INTEGRITY_EXIT
     return 0
-
-
-INTEGRITY_EXIT = 3      # the run completed, its outputs are written, its integrity did not hold
 
 
 def with_sensors(ds, sensors: str):
@@ -245,9 +250,8 @@ def with_sensors(ds, sensors: str):
     line when the dataset has no recording of the one asked for."""
     import dataclasses
 
-    has_em = ds.iq is not None or ds.rss_path is not None
     if sensors == "em":
-        if not has_em:
+        if not ds.has_em:
             raise HippolocError("--sensors em: the dataset has no EM recording ([iq] or rss)", ds.manifest_path)
         return dataclasses.replace(ds, audio=None)
     if sensors == "acoustic":
@@ -297,10 +301,7 @@ def _localize(args) -> int:
     if result is not None and result.estimates:
         from ..localization.replay import integrity_summary
 
-        verdict = integrity_verdict(integrity_summary(result), args.method)
-        if verdict:
-            print(f"hippoloc: {verdict}", file=sys.stderr)
-            return INTEGRITY_EXIT
+        return verdict_exit(integrity_summary(result), args.method)
     return 0
 
 

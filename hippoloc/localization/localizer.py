@@ -32,7 +32,7 @@ class Estimate:
     integrity: Integrity | None = None   # protection level and state (estimation/integrity.py)
     # how much of the position's information the measurement that made this estimate added:
     # 1 - the smallest eigenvalue of P_prior^-1/2 P P_prior^-1/2 (the largest share of K H);
-    # 1 for a start or a restart
+    # 1 for a restart (a start is judged against its start covariance)
     information_share: float = 1.0
 
     @property
@@ -196,8 +196,8 @@ class Localizer:
             self._start_ekf(t_s, pairs, robust_start)
         else:
             self._advance(t_s)
-        nu2 = self._normalized_innovations(model, z, valid)
-        P_prior = self._position_covariance() if self._t is not None and self._filter is not None else None
+        prior = self.estimate(self._t, assess=False)      # the prediction, before the update
+        nu2 = self._normalized_innovations(prior, model, z, valid)
         restarts_before = c.restarts
         result = self._filter.update(model, z)
         c.gated += result.gated
@@ -224,15 +224,9 @@ class Localizer:
             self._keep_in_box(t_s, model, z, start_set, robust_start)
         self._check_separation(t_s, start_set, robust_start)
         est = self.estimate(t_s)
-        if P_prior is not None and c.restarts == restarts_before:
-            est.information_share = information_share(P_prior, est.P)
+        if c.restarts == restarts_before:
+            est.information_share = information_share(prior.P, est.P)
         return est
-
-    def _position_covariance(self) -> np.ndarray:
-        f = self._filter
-        if isinstance(f, PositionEKF):
-            return (f.P if f.velocity is None else f.position_covariance).copy()
-        return f.estimate()[1]
 
     # Solution separation (RAIM's idea, one independent solution): every SEPARATION_EVERY_S a
     # fix from the recent measurements alone (the start set: no filter memory, a robust cost)
@@ -273,12 +267,11 @@ class Localizer:
         self.counters.restarts += 1
         self.integrity.restarted(t_s)
 
-    def _normalized_innovations(self, model, z, valid) -> np.ndarray | None:
-        """nu^2 / S of each valid component against the filter's prediction, before the
+    def _normalized_innovations(self, e: Estimate, model, z, valid) -> np.ndarray | None:
+        """nu^2 / S of each valid component against the filter's prediction ``e``, before the
         update and its gate (what the integrity monitor judges the filter by)."""
-        if self._filter is None or not valid.any():
+        if not valid.any():
             return None
-        e = self.estimate(self._t if self._t is not None else 0.0, assess=False)
         h, H, sig = model.linearize(e.x)
         H = np.asarray(H)[valid][:, : self.dims]
         S = np.einsum("ki,ij,kj->k", H, e.P, H) + np.broadcast_to(np.asarray(sig, float), valid.shape)[valid] ** 2

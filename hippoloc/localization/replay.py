@@ -77,7 +77,7 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
     from ..acoustic.tdoa import TdoaSettings
 
     dims, plane = _dims_and_plane(ds, dims)
-    has_em = ds.iq is not None or ds.rss_path is not None
+    has_em = ds.has_em
     q_m2_per_s = default_process_noise(ds, process) if q_m2_per_s is None else q_m2_per_s
     size = np.asarray(ds.tank.tank.size_m)
     depth_model = DepthModel(ds.depth_sigma_m) if ds.depth_path is not None else None
@@ -316,7 +316,8 @@ def _reason_kind(reason: str) -> str:
              ("a fix from", "disagrees with a fix from the last measurements"),
              ("restarted", "filter restarted"), ("alert limit", "protection level above the alert limit"),
              ("no measurement", "no measurement used"), ("not finite", "covariance not finite"))
-    sensor = reason.split(" ")[0].rstrip(":") if reason.split(" ")[0].rstrip(":") in ("em", "acoustic") else ""
+    first = reason.split(" ")[0].rstrip(":")
+    sensor = first if first in ("em", "acoustic") else ""
     for needle, name in kinds:
         if needle in reason:
             return f"{sensor}: {name}" if sensor else name

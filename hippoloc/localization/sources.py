@@ -40,7 +40,6 @@ class EmSource:
         self.clipped = 0
         self.noise = ReadingNoiseScale()
         self.fused = fused
-        self.factors: list[float] = []      # the sigma factor each reading was fused with
 
     def fuse(self, loc, t_s: float, payload, on_measurement=None):
         z, clip, snr = payload
@@ -57,7 +56,6 @@ class EmSource:
             self.noise.observe(z - h, np.einsum("ki,ij,kj->k", H, now.P[: H.shape[1], : H.shape[1]], H),
                                np.broadcast_to(np.asarray(sig, float), z.shape) ** 2)
         f = self.noise.factor if self.fused else np.sqrt(self.noise.scale)
-        self.factors.append(f)
         model = self.model if f == 1.0 else dataclasses.replace(
             self.model, sigma0_db=self.model.sigma0_db * f, slope_db_per_m=self.model.slope_db_per_m * f)
         est = loc.add_rss(t_s, model, z)
