@@ -5,13 +5,16 @@ Per room and seed, `hippoloc replay --sensors em|acoustic|all` as a user runs it
 `--start-near`): RMSE, p95, 2-sigma coverage, integrity ok share, outside-HPL share, exit.
 
 Run: python studies/fusion.py [--seeds 3] [--duration 30] [--rooms anechoic,0.84,0.95]
-     [--audio-start-error 1.5]    (the manifest's audio.start_s off by that much)
+     [--audio-start-errors 0,1.5]    (the manifest's audio.start_s off by each; each dataset made once)
+The fused run's clock check (estimation/clock_offset.py) is in the last columns: the offset
+found, its sigma, whether it was taken as real.
 """
 
 import argparse
 import contextlib
 import io
 import json
+import shutil
 import sys
 import tempfile
 from pathlib import Path
@@ -42,31 +45,41 @@ def main():
     ap.add_argument("--duration", type=float, default=30.0)
     ap.add_argument("--rooms", default="anechoic,0.84,0.95")
     ap.add_argument("--method", default="ekf")
-    ap.add_argument("--audio-start-error", type=float, default=0.0,
-                    help="write audio.start_s this much off (the audio really starts with the I/Q)")
+    ap.add_argument("--audio-start-errors", default="0",
+                    help="comma-separated: write audio.start_s this much off (the audio really starts with the I/Q)")
     a = ap.parse_args()
-    print(f"| room | seed | EM alone | acoustic alone | fused | fused / better | fused coverage | fused ok | fused outside HPL | exits em/ac/all |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("| room | seed | start error s | EM alone | acoustic alone | fused | fused / better | fused coverage | "
+          "fused ok | fused outside HPL | exits em/ac/all | clock offset s | sigma s | found |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     with tempfile.TemporaryDirectory() as tmp:
         for room in a.rooms.split(","):
             walls = None if room == "anechoic" else float(room)
             for seed in range(1, a.seeds + 1):
-                d = fused_room(Path(tmp) / f"{room}-{seed}", walls, seed, duration_s=a.duration)
-                if a.audio_start_error:
-                    m = (d / "dataset.toml").read_text()
-                    (d / "dataset.toml").write_text(m.replace('medium = "water"\n',
-                                                              f'medium = "water"\nstart_s = {a.audio_start_error}\n', 1))
-                r = {s: run(d, s, a.method) for s in ("em", "acoustic", "all")}
-                cm = lambda s: 100 * r[s].get("rmse_m", float("nan"))
-                better = min(cm("em"), cm("acoustic"))
-                f = r["all"]
-                print(f"| {room} | {seed} | {cm('em'):.2f} | {cm('acoustic'):.2f} | {cm('all'):.2f} | "
-                      f"{cm('all') / better:.2f} | {f.get('within_2sigma', float('nan')):.2f} | "
-                      f"{f.get('integrity_ok', float('nan')):.2f} | {f.get('outside_protection', float('nan')):.4f} | "
-                      f"{r['em']['exit']}/{r['acoustic']['exit']}/{f['exit']} |", flush=True)
-                for s in ("em", "acoustic", "all"):
-                    if r[s]["stderr"]:
-                        print(f"|   {s}: {r[s]['stderr'][0][:200]} |", flush=True)
+                made = fused_room(Path(tmp) / f"{room}-{seed}", walls, seed, duration_s=a.duration)
+                for error in (float(e) for e in a.audio_start_errors.split(",")):
+                    d = made
+                    if error:
+                        d = Path(tmp) / f"{room}-{seed}-{error}"
+                        shutil.copytree(made, d)
+                        m = (d / "dataset.toml").read_text()
+                        (d / "dataset.toml").write_text(m.replace('medium = "water"\n',
+                                                                  f'medium = "water"\nstart_s = {error}\n', 1))
+                    row(room, seed, error, {s: run(d, s, a.method) for s in ("em", "acoustic", "all")})
+
+
+def row(room, seed, error, r):
+    """One line of the table: the three runs of one dataset."""
+    cm = lambda s: 100 * r[s].get("rmse_m", float("nan"))
+    better = min(cm("em"), cm("acoustic"))
+    f = r["all"]
+    print(f"| {room} | {seed} | {error:g} | {cm('em'):.2f} | {cm('acoustic'):.2f} | {cm('all'):.2f} | "
+          f"{cm('all') / better:.2f} | {f.get('within_2sigma', float('nan')):.2f} | "
+          f"{f.get('integrity_ok', float('nan')):.2f} | {f.get('outside_protection', float('nan')):.4f} | "
+          f"{r['em']['exit']}/{r['acoustic']['exit']}/{f['exit']} | {f.get('clock_offset_s', float('nan')):+.2f} | "
+          f"{f.get('clock_offset_sigma_s', float('nan')):.2f} | {f.get('clock_offset_found', '-')} |", flush=True)
+    for s in ("em", "acoustic", "all"):
+        if r[s]["stderr"]:
+            print(f"|   {s}: {r[s]['stderr'][0][:200]} |", flush=True)
 
 
 if __name__ == "__main__":

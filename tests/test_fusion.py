@@ -114,3 +114,41 @@ def test_sensors_missing_from_the_dataset_is_one_line(tmp_path, capsys):
     assert main(["replay", str(root / "acoustic-reverb-water"), "--sensors", "em", "--no-progress"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--sensors em: the dataset has no EM recording" in err[0]
+
+
+@pytest.fixture(scope="module")
+def fused_half_minute(tmp_path_factory):
+    from foreign.fused import fused_room
+
+    return fused_room(tmp_path_factory.mktemp("fused") / "anechoic30", None, seed=1, duration_s=30.0)
+
+
+def test_a_wrong_audio_start_is_found_and_fails_the_run(fused_half_minute, tmp_path, capsys):
+    """The manifest's audio.start_s 1.5 s off (the audio truly starts with the I/Q): each
+    sensor alone is consistent in its own time, fused the EM readings fit the acoustic track
+    1.5 s later. Measured: 1.65 +- 0.21 s found (30 s, anechoic, seed 1), fused 15 cm off; the
+    true start gives 0.26 +- 0.23 s, not an offset."""
+    from hippoloc.cli import main
+
+    good = tmp_path / "good.json"
+    assert main(["replay", str(fused_half_minute), "--start-near", "1.2", "0.9", "--no-progress",
+                 "--summary-json", str(good)]) == 0
+    capsys.readouterr()
+    s = json.loads(good.read_text())
+    assert s["clock_offset_found"] is False and s["integrity"] == "held"
+    wrong = tmp_path / "wrong"
+    import shutil
+
+    shutil.copytree(fused_half_minute, wrong)
+    m = (wrong / "dataset.toml").read_text()
+    (wrong / "dataset.toml").write_text(m.replace('medium = "water"\n', 'medium = "water"\nstart_s = 1.5\n', 1))
+    out = tmp_path / "wrong.json"
+    assert main(["replay", str(wrong), "--start-near", "1.2", "0.9", "--no-progress",
+                 "--summary-json", str(out)]) == 3
+    # (the other line: the estimates, 1.5 s later, outlast the truth: a warning)
+    err = [ln for ln in capsys.readouterr().err.strip().splitlines() if "integrity" in ln]
+    assert len(err) == 1 and "audio.start_s" in err[0] and "late" in err[0] and "lower it by" in err[0]
+    s = json.loads(out.read_text())
+    assert s["clock_offset_found"] is True and s["integrity"] == "not held"
+    assert abs(s["clock_offset_s"] - 1.5) < 4 * s["clock_offset_sigma_s"]
+    assert "audio and I/Q clocks disagree" in s["integrity_reasons"]

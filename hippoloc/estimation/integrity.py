@@ -31,8 +31,10 @@ States, with their reason:
   is infinite.
 - ``degraded``: a sensor's lambda beyond what its window's sampling allows
   (``lambda_bound``), half or more of a sensor's window rejected, a fix from the recent
-  measurements alone disagreeing with the filter (solution separation), a filter restart in the
-  last window, or a protection level above the alert limit.
+  measurements alone disagreeing with the filter (solution separation), fused, the audio's and
+  the I/Q's clocks found to disagree (estimation/clock_offset.py; the level grows by the offset
+  times the speed), a filter restart in the last window, or a protection level above the alert
+  limit.
 - ``ok``: otherwise.
 """
 
@@ -115,6 +117,7 @@ class IntegrityMonitor:
         self._last_used_t: float | None = None
         self._last_restart_t: float | None = None
         self._separation: tuple | None = None
+        self._clock: tuple | None = None          # (ClockOffset, speed) when significant
         # a fix from the recent data alone disagrees with the filter beyond this chi-square(2)
         # point of their joint covariance (the risk's)
         self.separation_gate = float(chi2.ppf(1.0 - risk, 2))
@@ -143,6 +146,12 @@ class IntegrityMonitor:
         """The last solution-separation check: how far a fix from the recent measurements
         alone lies from the filter (0 when the two agree), and that fix's own sigma."""
         self._separation = (t_s, distance_m, fix_sigma_m) if distance_m > 0 else None
+
+    def clock_offset(self, t_s: float, offset, speed_m_s: float) -> None:
+        """The latest clock check between the I/Q and the audio (estimation/clock_offset.py)
+        and the speed now: a real offset puts the fused track |offset| * speed from where the
+        EM readings place the vehicle."""
+        self._clock = (offset, speed_m_s) if offset is not None and offset.significant else None
 
     def sensor_figures(self, t_s: float) -> dict:
         """Per sensor: (components judged in the window, lambda, rejected share, lambda of the
@@ -188,6 +197,14 @@ class IntegrityMonitor:
             # the error is at most the separation plus the fix's own error (solution separation)
             hpl = max(hpl, sep[1] + self.k * sep[2])
             reasons.append(f"a fix from the last measurements alone lies {sep[1]:.2f} m from the filter")
+        if self._clock is not None:
+            # which clock is right the data cannot say: the level covers either
+            # (the offset's own error at the risk's normal point included)
+            off, speed = self._clock
+            hpl += (abs(off.offset_s) + norm.ppf(1 - self.risk / 2) * off.sigma_s) * speed
+            reasons.append(f"the audio's time stamps run {abs(off.offset_s):.2f} s (+-{off.sigma_s:.2f}) "
+                           f"{'late' if off.offset_s > 0 else 'early'} against the I/Q's "
+                           f"(the EM readings along the acoustic track)")
         if self._last_restart_t is not None and t_s - self._last_restart_t < self.window_s:
             reasons.append(f"filter restarted {t_s - self._last_restart_t:.1f} s ago")
         if self.alert_limit_m is not None and hpl > self.alert_limit_m:

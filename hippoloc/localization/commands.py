@@ -267,6 +267,14 @@ def integrity_verdict(summary: dict, method: str) -> str | None:
     held."""
     if summary.get("integrity") != "not held":
         return None
+    if summary.get("clock_offset_found"):
+        off, sig = summary["clock_offset_s"], summary["clock_offset_sigma_s"]
+        return (f"integrity not held: the audio's time stamps run {abs(off):.2f} s (+-{sig:.2f}) "
+                f"{'late' if off > 0 else 'early'} against the I/Q's (the EM readings fit the acoustic "
+                f"track best shifted by that much; a position is off by it times the speed): check the "
+                f"manifest's audio.start_s ({'lower' if off > 0 else 'raise'} it by {abs(off):.2f} s) or "
+                f"the capture's latency. The outputs are written, with each estimate's state; "
+                f"--sensors em and --sensors acoustic run each sensor alone")
     bad = 1 - summary["integrity_ok"]
     reasons = summary.get("integrity_reasons", {})
     why = ", ".join(f"{k} ({v})" for k, v in list(reasons.items())[:3]) or "unknown"

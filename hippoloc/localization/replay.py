@@ -41,6 +41,7 @@ class ReplayResult:
     process: str = "random_walk"
     segments: list = field(default_factory=list)   # per estimate: filter restarts before it
     em_flagged: dict = field(default_factory=dict)  # EM beacon readings flagged, by reason
+    clock_offset: object = None          # fused: the I/Q-audio clock check at the end (ClockOffset)
 
     def arrays(self):
         t = np.array([e.t_s for e in self.estimates])
@@ -109,7 +110,8 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
                         acoustic.model if acoustic else None, sorted(acoustic.pairs_seen) if acoustic else [],
                         float(np.median(sigmas)) if sigmas else None,
                         ds.depth_sigma_m if (depth is not None and dims == 3) else None, acoustic_summary,
-                        q_m2_per_s, process, segments, em.flagged if em else {})
+                        q_m2_per_s, process, segments, em.flagged if em else {},
+                        em.clock.result() if em is not None and em.clock is not None else None)
 
 
 def default_process_noise(ds: Dataset, process: str) -> float:
@@ -306,6 +308,15 @@ def integrity_summary(result: ReplayResult, max_degraded: float = MAX_DEGRADED) 
                     reasons[key] = reasons.get(key, 0) + 1
         out["integrity_reasons"] = dict(sorted(reasons.items(), key=lambda kv: -kv[1]))
     out["integrity"] = "held" if float(np.mean(bad)) <= max_degraded else "not held"
+    clock = result.clock_offset
+    if clock is not None:
+        # fused: the audio's time stamps against the I/Q's, from the whole run
+        # (estimation/clock_offset.py); an offset found fails the run whatever share of it
+        # was flagged while the evidence built up: it held from the start
+        out.update({"clock_offset_s": clock.offset_s, "clock_offset_sigma_s": clock.sigma_s,
+                    "clock_offset_found": clock.significant})
+        if clock.significant:
+            out["integrity"] = "not held"
     return out
 
 
@@ -315,7 +326,7 @@ def _reason_kind(reason: str) -> str:
     kinds = (("rejected", "rejected"), ("predicted spread", "innovations beyond their spread"),
              ("a fix from", "disagrees with a fix from the last measurements"),
              ("restarted", "filter restarted"), ("alert limit", "protection level above the alert limit"),
-             ("no measurement", "no measurement used"), ("not finite", "covariance not finite"))
+             ("time stamps run", "audio and I/Q clocks disagree"), ("no measurement", "no measurement used"), ("not finite", "covariance not finite"))
     first = reason.split(" ")[0].rstrip(":")
     sensor = first if first in ("em", "acoustic") else ""
     for needle, name in kinds:

@@ -19,10 +19,23 @@ import numpy as np
 
 from ..em.model import RssModel
 from ..errors import HippolocError
+from ..estimation.clock_offset import ClockOffsetCheck
 from ..estimation.noise_scale import NoiseScale, ReadingNoiseScale
 
 # Ties between sources at the same time: EM readings first, then TDOAs, then depth.
 RSS, TDOA, DEPTH = 0, 1, 2
+
+
+def recent_velocity(history, span_s: float = 1.0):
+    """The velocity over the last ``span_s`` of (t, position) pairs (least squares), or None
+    with fewer than four."""
+    recent = [h for h in history[-40:] if h[0] >= history[-1][0] - span_s] if history else []
+    if len(recent) < 4:
+        return None
+    ts = np.array([h[0] for h in recent])
+    ps = np.array([h[1] for h in recent])
+    A = np.column_stack([np.ones_like(ts), ts - ts[-1]])
+    return np.linalg.lstsq(A, ps, rcond=None)[0][1]
 
 
 class EmSource:
@@ -40,6 +53,9 @@ class EmSource:
         self.clipped = 0
         self.noise = ReadingNoiseScale()
         self.fused = fused
+        # fused: do the I/Q's and the audio's clocks agree? (estimation/clock_offset.py)
+        self.clock = ClockOffsetCheck() if fused else None
+        self._track: list = []        # (t, position) of the filter before each reading
 
     def fuse(self, loc, t_s: float, payload, on_measurement=None):
         z, clip, snr = payload
@@ -53,8 +69,11 @@ class EmSource:
             now = loc.estimate(t_s, assess=False)
             h, H, sig = self.model.linearize(now.x)
             H = np.asarray(H)[:, : now.x.size]
-            self.noise.observe(z - h, np.einsum("ki,ij,kj->k", H, now.P[: H.shape[1], : H.shape[1]], H),
-                               np.broadcast_to(np.asarray(sig, float), z.shape) ** 2)
+            hph = np.einsum("ki,ij,kj->k", H, now.P[: H.shape[1], : H.shape[1]], H)
+            r = np.broadcast_to(np.asarray(sig, float), z.shape) ** 2
+            self.noise.observe(z - h, hph, r)
+            if self.clock is not None:
+                self._check_clock(loc, t_s, now.x, z - h, H, hph + r * self.noise.scale)
         f = self.noise.factor if self.fused else np.sqrt(self.noise.scale)
         model = self.model if f == 1.0 else dataclasses.replace(
             self.model, sigma0_db=self.model.sigma0_db * f, slope_db_per_m=self.model.slope_db_per_m * f)
@@ -72,6 +91,20 @@ class EmSource:
             est.P = est.P * g
             est.integrity = loc.integrity.assess(t_s, est.P)
         return est
+
+
+    def _check_clock(self, loc, t_s, x, residual, H, variance) -> None:
+        """The residuals against the rate the levels change at along the track (the filter's
+        positions before each reading, the acoustic chain's when fused): their fit is the
+        clock offset between the audio and the I/Q, which goes to the integrity monitor."""
+        self._track.append((t_s, np.array(x, float)))
+        if len(self._track) > 64:
+            del self._track[:32]
+        v = recent_velocity(self._track)
+        if v is None:
+            return
+        self.clock.observe(t_s, residual, H @ v, 1.0 / variance)
+        loc.integrity.clock_offset(t_s, self.clock.result(), float(np.linalg.norm(v[:2])))
 
 
 class DepthSource:
@@ -143,14 +176,7 @@ class AcousticSource:
 
     def _velocity(self):
         """The receiver's velocity over the last second of estimates (least squares)."""
-        history = self.history
-        recent = [h for h in history[-40:] if h[0] >= history[-1][0] - 1.0] if history else []
-        if len(recent) < 4:
-            return None
-        ts = np.array([h[0] for h in recent])
-        ps = np.array([h[1] for h in recent])
-        A = np.column_stack([np.ones_like(ts), ts - ts[-1]])
-        return np.linalg.lstsq(A, ps, rcond=None)[0][1]
+        return recent_velocity(self.history)
 
     def _skew(self, m) -> float:
         """A TDOA compares arrivals one or more slots apart, while the receiver moves: the
