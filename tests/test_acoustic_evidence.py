@@ -86,7 +86,7 @@ def test_xcorr_takes_the_highest_peak_in_a_reverberant_room(tmp_path):
 def test_the_drift_tracker_follows_a_crystal_and_not_what_no_crystal_does(tmp_path, capsys, drift_ppm, beyond):
     """A receiver at rest, anechoic: a drift of +-150 ppm (within the +-200 ppm two crystals
     allow) is found within 5 ppm in 20 s; one of 450 ppm leaves the tracked period at the bound,
-    never beyond, and replay says so in one line (a warning, or in its error)."""
+    never beyond, and replay says so in one line (a warning, or in its error) and fails."""
     burst = burst_family("chirp", FS, 0.075, np.random.default_rng(3))
     make_room_recording(tmp_path, ROOM, burst, duration_s=20.0, seed=3, drift_ppm=drift_ppm, speed=0.0)
     if not beyond:
@@ -97,7 +97,9 @@ def test_the_drift_tracker_follows_a_crystal_and_not_what_no_crystal_does(tmp_pa
         return
     code = main(["replay", str(tmp_path), "--start-near", *map(str, START)])
     said = [ln for ln in capsys.readouterr().err.splitlines() if "200 ppm bound" in ln]
-    assert len(said) == 1 and code in (0, 2)
+    # an error (2: no usable TDOAs, the tracker at its bound), or the run's integrity not held
+    # (3: 79 % of the TDOAs poor, just under the hint's 80 %, and 38 cm off): never exit 0
+    assert len(said) == 1 and code in (2, 3)
 
 
 def test_the_burst_hint_blames_the_burst_only_where_it_is_not_in_the_recording(tmp_path):

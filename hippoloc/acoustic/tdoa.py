@@ -400,6 +400,7 @@ class TdoaExtractor:
         self._offsets: deque = deque(maxlen=4 * n_beacons)   # emission offsets for the gate
         self._recent: deque = deque(maxlen=n_beacons)   # consecutive TDOAs for the cycle closure
         self._closures_used = 0
+        self.period_closures: list[float] = []      # each accepted closure's own period estimate
 
     def _set_burst(self, burst: np.ndarray) -> None:
         """The known-burst mode's matched filter and what follows from the burst's spectrum."""
@@ -988,6 +989,7 @@ class TdoaExtractor:
             if abs(self.period + closure / self.n - self.T) > 3 * bound:
                 self.stats.closures_implausible += 1
                 return
+            self.period_closures.append(self.period + closure / self.n)
             # a running mean over the first cycles (the drift found within seconds, not the
             # 33 cycles of the slow gain's time constant), then the slow gain for tracking
             self._closures_used += 1
@@ -997,6 +999,30 @@ class TdoaExtractor:
                 period = self.T + np.sign(period - self.T) * bound
                 self.stats.closures_at_bound += 1
             self.period = period
+
+    # the closures of the first cycles are left out of the run's drift (the start's TDOAs and
+    # positions still settling), and the error is taken over batches of this many closures
+    DRIFT_SETTLE_CLOSURES = 10
+    DRIFT_BATCH = 10
+
+    def drift_estimate(self) -> tuple[float, float]:
+        """The run's clock drift (ppm) and its standard error: the mean of every accepted
+        closure's own period estimate after the first cycles. The tracked period follows the
+        last ~33 cycles (what the windows need) and with them what the motion correction
+        missed there (on tests/foreign/room.py's recordings it ended at 11-28 ppm for a true
+        20); over the run, consecutive closures share their arrivals and the range changes
+        add up to the path's net change, so their mean is the drift (20.0-20.3 on four of six
+        recordings of 40 s). The error: the spread of batch means (closures are correlated
+        by the motion). NaN without closures; the error NaN with fewer than two batches."""
+        est = np.array(self.period_closures[self.DRIFT_SETTLE_CLOSURES:] or self.period_closures)
+        if est.size == 0:
+            return float("nan"), float("nan")
+        ppm = (est / self.T - 1) * 1e6
+        k = ppm.size // self.DRIFT_BATCH
+        if k < 2:
+            return float(ppm.mean()), float("nan")
+        means = ppm[: k * self.DRIFT_BATCH].reshape(k, self.DRIFT_BATCH).mean(axis=1)
+        return float(ppm.mean()), float(means.std(ddof=1) / np.sqrt(k))
 
     def _confidence(self, m: TdoaMeasurement) -> None:
         """The thesis' confidence interval: a TDOA far from what the recent TDOAs of its pair

@@ -125,6 +125,7 @@ class AcousticSource:
 
     kind = "tdoa"
     HISTORY = 256          # estimates kept for the feedback (trimmed by half when full)
+    EXTRAPOLATE_MAX_S = 1.0  # how far past the last estimate a range is carried on by the velocity
 
     def __init__(self, ds, loc, cal, dims: int, plane, depth: dict | None, settings,
                  surface_echo: str = "auto", start_near=None, first_beacon_search_s: float | None = None,
@@ -172,6 +173,21 @@ class AcousticSource:
         ts = [h[0] for h in history[-64:]]
         ps = np.array([h[1] for h in history[-64:]])
         p = np.array([np.interp(t_s, ts, ps[:, a]) for a in range(3)])
+        ahead = t_s - ts[-1]
+        if ahead > 0:
+            # The extractor forms a batch of TDOAs before the localizer has fused them: the
+            # cycle closure asks for the range at the batch's last arrival, up to 0.26 s past
+            # the last estimate. Held at the last estimate, the closure kept most of the
+            # cycle's range change and the tracked drift followed the path (34 -> 3 ppm over a
+            # loop for a true 20, tests/foreign/room.py); the motion is carried on instead.
+            if ahead > self.EXTRAPOLATE_MAX_S:
+                return None
+            v = self._velocity()
+            if v is not None:
+                # at most the speed the chain allows a receiver (a track jumping between
+                # reflections has a velocity no vehicle has)
+                v = v * min(1.0, self.settings.max_speed_m_per_s / max(float(np.linalg.norm(v)), 1e-12))
+                p = p + v * ahead
         return float(np.linalg.norm(p - self.beacons[self.order[k]]))
 
     def _velocity(self):
@@ -246,6 +262,9 @@ class AcousticSource:
         if hint:
             raise HippolocError("no usable TDOAs" + hint, ds.audio.path)
         sched = ds.tank.acoustic.schedule
+        drift = ex.drift_estimate()
+        if not np.isfinite(drift[0]):
+            drift = ((ex.period / sched.slot_s - 1) * 1e6, float("nan"))
         # The schedule as found (or as the manifest gave it): slot 0 begins at
         # schedule_start_s on the recording's clock, sent by first_beacon; the slot period is
         # measured in the receiver's clock, so clock_drift_ppm > 0 means the beacons' slots are
@@ -255,13 +274,17 @@ class AcousticSource:
                "tdoas": st.tdoas, "tdoas_poor": st.poor, "tdoas_outlier": st.outliers,
                "schedule_start_s": ex.phase, "schedule_found": ex.blind,
                "first_beacon": sched.order[ex.shift % len(sched.order)],
+               # the tracker's period at the end (what the last windows were cut with), and the
+               # run's drift from every cycle closure (acoustic/tdoa.py: drift_estimate)
                "slot_period_s": ex.period,
-               "clock_drift_ppm": (ex.period / sched.slot_s - 1) * 1e6,
+               "clock_drift_ppm": drift[0],
                # cycle closures the drift tracker took, and those it refused as a drift
                # beyond MAX_DRIFT_PPM (biased TDOAs, not a clock)
                "clock_closures": st.closures, "clock_closures_implausible": st.closures_implausible,
                "clock_closures_at_bound": st.closures_at_bound,
                "sound_speed_m_per_s": self.c}
+        if np.isfinite(drift[1]):            # two batches of closures at least
+            out["clock_drift_sigma_ppm"] = drift[1]
         if ex.burst_match is not None:
             out["burst_match"] = ex.burst_match
         # which direct-path detector ran and why: the correlation's largest side peak against
