@@ -31,7 +31,8 @@ States, with their reason:
   is infinite.
 - ``degraded``: a sensor's lambda beyond what its window's sampling allows
   (``lambda_bound``), half or more of a sensor's window rejected, a fix from the recent
-  measurements alone disagreeing with the filter (solution separation), fused, the audio's and
+  measurements alone disagreeing with the filter (solution separation), fused, the EM readings'
+  own solution disagreeing with the fused one (estimation/sensor_separation.py), the audio's and
   the I/Q's clocks found to disagree (estimation/clock_offset.py; the level grows by the offset
   times the speed), a filter restart in the last window, or a protection level above the alert
   limit.
@@ -118,6 +119,7 @@ class IntegrityMonitor:
         self._last_restart_t: float | None = None
         self._separation: tuple | None = None
         self._clock: tuple | None = None          # (ClockOffset, speed) when significant
+        self._sensors_apart = None                # the last Separation when the sensors disagree
         # a fix from the recent data alone disagrees with the filter beyond this chi-square(2)
         # point of their joint covariance (the risk's)
         self.separation_gate = float(chi2.ppf(1.0 - risk, 2))
@@ -152,6 +154,10 @@ class IntegrityMonitor:
         and the speed now: a real offset puts the fused track |offset| * speed from where the
         EM readings place the vehicle."""
         self._clock = (offset, speed_m_s) if offset is not None and offset.significant else None
+
+    def sensor_separation(self, t_s: float, separation) -> None:
+        """The latest fused-against-EM-alone check (estimation/sensor_separation.py)."""
+        self._sensors_apart = separation if separation is not None and separation.disagree else None
 
     def sensor_figures(self, t_s: float) -> dict:
         """Per sensor: (components judged in the window, lambda, rejected share, lambda of the
@@ -197,6 +203,13 @@ class IntegrityMonitor:
             # the error is at most the separation plus the fix's own error (solution separation)
             hpl = max(hpl, sep[1] + self.k * sep[2])
             reasons.append(f"a fix from the last measurements alone lies {sep[1]:.2f} m from the filter")
+        if self._sensors_apart is not None:
+            # which sensor is wrong the data cannot say: the level covers the EM solution's
+            # being the right one (solution separation)
+            sep = self._sensors_apart
+            hpl = max(hpl, sep.distance_m + self.k * sep.em_sigma_m)
+            reasons.append(f"the EM readings' own solution lies {sep.distance_m:.2f} m from the fused one "
+                           f"(sigma {sep.em_sigma_m:.2f} m)")
         if self._clock is not None:
             # which clock is right the data cannot say: the level covers either
             # (the offset's own error at the risk's normal point included)

@@ -19,7 +19,7 @@ from ..em.model import RssModel
 from ..errors import HippolocError
 from ..estimation.depth import DepthModel
 from .localizer import Counters, Estimate, Localizer
-from .sources import AcousticSource, DepthSource, EmSource
+from .sources import EM_ALONE_Q_M2_PER_S, AcousticSource, DepthSource, EmSource
 
 WARMUP_S = 1.0  # estimates before this time after the first one are left out of the error figures
 
@@ -125,7 +125,7 @@ def default_process_noise(ds: Dataset, process: str) -> float:
     same with either (0.24 cm)."""
     if process == "constant_velocity":
         return 0.1 if ds.audio is not None else 0.01
-    return 3e-3 if ds.audio is not None else 0.01
+    return 3e-3 if ds.audio is not None else EM_ALONE_Q_M2_PER_S
 
 
 # Fused, an estimate is put out for a measurement only when it added at least this share of
@@ -326,7 +326,8 @@ def _reason_kind(reason: str) -> str:
     kinds = (("rejected", "rejected"), ("predicted spread", "innovations beyond their spread"),
              ("a fix from", "disagrees with a fix from the last measurements"),
              ("restarted", "filter restarted"), ("alert limit", "protection level above the alert limit"),
-             ("time stamps run", "audio and I/Q clocks disagree"), ("no measurement", "no measurement used"), ("not finite", "covariance not finite"))
+             ("time stamps run", "audio and I/Q clocks disagree"),
+             ("own solution lies", "EM and fused solutions disagree"), ("no measurement", "no measurement used"), ("not finite", "covariance not finite"))
     first = reason.split(" ")[0].rstrip(":")
     sensor = first if first in ("em", "acoustic") else ""
     for needle, name in kinds:

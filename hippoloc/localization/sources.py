@@ -21,9 +21,14 @@ from ..em.model import RssModel
 from ..errors import HippolocError
 from ..estimation.clock_offset import ClockOffsetCheck
 from ..estimation.noise_scale import NoiseScale, ReadingNoiseScale
+from ..estimation.sensor_separation import SensorSeparation
+from .localizer import Localizer
 
 # Ties between sources at the same time: EM readings first, then TDOAs, then depth.
 RSS, TDOA, DEPTH = 0, 1, 2
+# EM alone's process noise (replay.default_process_noise's, random walk), for the EM solution
+# kept beside a fused one
+EM_ALONE_Q_M2_PER_S = 0.01
 
 
 def recent_velocity(history, span_s: float = 1.0):
@@ -56,6 +61,11 @@ class EmSource:
         # fused: do the I/Q's and the audio's clocks agree? (estimation/clock_offset.py)
         self.clock = ClockOffsetCheck() if fused else None
         self._track: list = []        # (t, position) of the filter before each reading
+        # fused: the EM readings' own solution beside the fused one, and how far apart the two
+        # lie (estimation/sensor_separation.py); the shadow filter starts with the first reading
+        self.separation = SensorSeparation() if fused else None
+        self._alone = None
+        self._alone_noise = ReadingNoiseScale()
 
     def fuse(self, loc, t_s: float, payload, on_measurement=None):
         z, clip, snr = payload
@@ -63,22 +73,30 @@ class EmSource:
         if on_measurement is not None:
             on_measurement("rss", t_s, {"rss_db": z, "snr_db": snr})
         z = np.asarray(z, float)
-        if loc.started:
+        now = loc.estimate(t_s, assess=False) if loc.started else None
+        est = self._update(loc, self.noise, t_s, z, self.fused, now)
+        if self.separation is not None:
+            self._separate(loc, t_s, z, now)
+        return est
+
+    def _update(self, loc, noise: ReadingNoiseScale, t_s: float, z, fused: bool, now=None):
+        """One reading into ``loc`` with the noise its innovations show (``now``: loc's
+        prediction at t_s, None before it started)."""
+        if now is not None:
             # the noise the readings really have, correlation in time included
             # (estimation/noise_scale.py): measured against the prediction, before the update
-            now = loc.estimate(t_s, assess=False)
             h, H, sig = self.model.linearize(now.x)
             H = np.asarray(H)[:, : now.x.size]
             hph = np.einsum("ki,ij,kj->k", H, now.P[: H.shape[1], : H.shape[1]], H)
             r = np.broadcast_to(np.asarray(sig, float), z.shape) ** 2
-            self.noise.observe(z - h, hph, r)
-            if self.clock is not None:
-                self._check_clock(loc, t_s, now.x, z - h, H, hph + r * self.noise.scale)
-        f = self.noise.factor if self.fused else np.sqrt(self.noise.scale)
+            noise.observe(z - h, hph, r)
+            if fused and self.clock is not None:
+                self._check_clock(loc, t_s, now.x, z - h, H, hph + r * noise.scale)
+        f = noise.factor if fused else np.sqrt(noise.scale)
         model = self.model if f == 1.0 else dataclasses.replace(
             self.model, sigma0_db=self.model.sigma0_db * f, slope_db_per_m=self.model.slope_db_per_m * f)
         est = loc.add_rss(t_s, model, z)
-        if est is not None and not self.fused and self.noise.rho > 0:
+        if est is not None and not fused and noise.rho > 0:
             # Alone, the filter keeps its gain (the correlation factor on R made the random
             # walk lag: 7 -> 14 cm), but its covariance believes the readings independent: the
             # error of a steady filter e_k = a e_(k-1) + K v_k with AR(1) errors v of lag-one
@@ -87,11 +105,24 @@ class EmSource:
             # its protection level with it (0.26-0.47 2-sigma coverage and 9-13 % of estimates
             # outside the level before, on tests/foreign/fused.py's I/Q).
             a = 1.0 - est.information_share
-            g = (1.0 + a * self.noise.rho) / (1.0 - a * self.noise.rho)
+            g = (1.0 + a * noise.rho) / (1.0 - a * noise.rho)
             est.P = est.P * g
             est.integrity = loc.integrity.assess(t_s, est.P)
         return est
 
+    def _separate(self, loc, t_s: float, z, now) -> None:
+        """The reading into the EM-alone shadow filter (EM alone's defaults: a random walk of
+        0.01 m^2/s), and the fused prediction's distance from the shadow's estimate to the
+        integrity monitor."""
+        if self._alone is None:
+            self._alone = Localizer(loc.dims, loc.low, loc.high, "ekf", EM_ALONE_Q_M2_PER_S,
+                                    max_components=max(self.model.n_beacons, 1))
+        now_alone = self._alone.estimate(t_s, assess=False) if self._alone.started else None
+        alone = self._update(self._alone, self._alone_noise, t_s, z, False, now_alone)
+        if alone is None or now is None:
+            return
+        self.separation.observe(t_s, (now.x - alone.x)[:2], (now.P + alone.P)[:2, :2], alone.P[:2, :2])
+        loc.integrity.sensor_separation(t_s, self.separation.result())
 
     def _check_clock(self, loc, t_s, x, residual, H, variance) -> None:
         """The residuals against the rate the levels change at along the track (the filter's
