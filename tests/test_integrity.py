@@ -219,3 +219,32 @@ def test_localize_from_a_dataset_gives_the_same_verdict(harsh_rooms, tmp_path, c
     err = [ln for ln in capsys.readouterr().err.splitlines() if "integrity not held" in ln]
     assert got == code and len(err) == (code == 3)
     assert len(out.read_text().splitlines()) > 50
+
+
+def test_the_gate_names_what_it_excludes():
+    """A beacon whose readings are 12 dB off (a reflector beside it, a wrong calibration) is
+    excluded by the gate and counted under its name; the others are not (bundled tank and
+    calibration, readings from its own model plus 1 dB noise)."""
+    from pathlib import Path
+
+    from hippoloc.calibration.file import load_calibration
+    from hippoloc.config import load_tank_config
+    from hippoloc.em.model import RssModel
+    from hippoloc.localization.localizer import EMLocalizer
+
+    root = Path(__file__).resolve().parents[1] / "datasets" / "em-rectangle-inside"
+    cfg = load_tank_config(root / "tank.toml")
+    model = RssModel.from_config(cfg.em, cfg.water, load_calibration(root / "true-model.toml"), dims=2,
+                                 plane_z_m=cfg.em.positions[0][2])
+    size = np.asarray(cfg.tank.size_m)
+    loc = EMLocalizer(model, np.zeros(2), size[:2])
+    rng = np.random.default_rng(1)
+    p = 0.5 * size[:2]
+    for k in range(400):
+        z = model.h(p) + rng.standard_normal(model.n_beacons)
+        z[2] += 12.0
+        loc.add_rss(0.05 * k, z)
+    ex = loc.counters.excluded
+    bad = model.component_ids[2]
+    assert ex.get(bad, 0) > 0.5 * 400, ex
+    assert all(n < 0.05 * 400 for name, n in ex.items() if name != bad), ex

@@ -65,6 +65,12 @@ class TdoaPair:
     def dims(self) -> int:
         return self.model.dims
 
+    @property
+    def component_ids(self) -> tuple[str, ...]:
+        """The pair's name in the counts of what the gate excluded: "A1-A2"."""
+        ids = self.model.ids
+        return (f"{ids[self.i]}-{ids[self.j]}",) if ids else (f"{self.i}-{self.j}",)
+
     def pair_with_sigma(self, sigma_s: float) -> "TdoaPair":
         return TdoaPair(self.model, self.i, self.j, float(sigma_s))
 

@@ -29,6 +29,11 @@ class RssModel:
     plane_z_m: float | None = None
     ids: tuple[str, ...] = ()
 
+    @property
+    def component_ids(self) -> tuple[str, ...]:
+        """The beacons' names in the counts of what the gate excluded."""
+        return self.ids if self.ids else tuple(str(k) for k in range(self.n_beacons))
+
     def __post_init__(self):
         if self.dims not in (2, 3):
             raise ValueError("dims must be 2 or 3")

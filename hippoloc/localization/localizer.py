@@ -55,6 +55,9 @@ class Counters:
     restarts: int = 0              # filter re-initialisations after losing track
     clamped: int = 0               # EKF positions put back into the tank box
     uninformative: int = 0         # fused measurements put out as no estimate of their own
+    # components the innovation gate excluded, by beacon ("B3") or TDOA pair ("A1-A2"): the
+    # excluded set named (its total is ``gated``'s share of components)
+    excluded: dict = field(default_factory=dict)
 
 
 def information_share(P_prior, P_post) -> float:
@@ -209,6 +212,10 @@ class Localizer:
             used = np.ones(nu2.size, bool)
             if result.used < nu2.size:
                 used[np.argsort(nu2)[result.used:]] = False
+                names = getattr(model, "component_ids", ())
+                for k in np.flatnonzero(valid)[~used]:
+                    name = names[k] if k < len(names) else str(k)
+                    c.excluded[name] = c.excluded.get(name, 0) + 1
             self.integrity.observe(t_s, getattr(model, "sensor", type(model).__name__), nu2, used)
         if result.used:
             c.readings_used += 1
@@ -312,12 +319,19 @@ class Localizer:
             return pairs
         return pairs + [(self.depth_model, np.array([d[1]]))]
 
+    ROBUST_RSS_START = 3.0
+
     def add_rss(self, t_s: float, model, rss_db) -> Estimate | None:
         rss_db = np.asarray(rss_db, float)
         # One beacon more than the state has dimensions leaves no mirror ambiguity.
         enough = (~np.isnan(rss_db)).sum() >= self.dims + 1
+        # The start's cost is robust (each beacon's residual capped at ROBUST_RSS_START
+        # sigmas): a least-squares start lets one beacon that is far off (a reflector, a wrong
+        # calibration) place the filter where that beacon fits and another does not, and the
+        # gate then excludes the right one for the rest of the run.
         return self.update(t_s, model, rss_db,
-                           lambda: self._with_depth([(model, rss_db)], t_s) if enough else None)
+                           lambda: self._with_depth([(model, rss_db)], t_s) if enough else None,
+                           robust_start=self.ROBUST_RSS_START)
 
     def add_tdoa(self, t_s: float, pair_model, tau_s: float) -> Estimate | None:
         z = np.array([tau_s])

@@ -212,6 +212,9 @@ def summarize(result: ReplayResult, truth: dict | None) -> dict:
     if c.uninformative:
         # fused: measurements that added under 1 % of the information, put out as no estimate
         s["fused_without_estimate"] = c.uninformative
+    if c.excluded:
+        # the components the innovation gate excluded, by beacon or pair, most first
+        s["excluded_by_gate"] = dict(sorted(c.excluded.items(), key=lambda kv: -kv[1]))
     if result.em_flagged:
         # why the EM extractor flagged beacon readings (rejected_missing's reasons)
         s["em_flagged"] = dict(sorted(result.em_flagged.items()))
