@@ -52,7 +52,7 @@ def one_member(task):
     from hippoloc.dataset import load_dataset
     from hippoloc.localization.replay import replay, summarize
 
-    which, duration, process = task
+    which, duration, process, *only = task
     chains = CHAINS
     if isinstance(which, tuple):
         m = thesis_member(*which)
@@ -63,7 +63,7 @@ def one_member(task):
         else:
             burst = sinusoid_burst(117000, 0.075, np.random.default_rng(m["seed"]))
         seed = m["seed"]
-        chains = THESIS_CHAINS
+        chains = tuple(only[0]) if only and only[0] else THESIS_CHAINS
     else:
         seed = which
         m = family_member(seed)
@@ -99,7 +99,11 @@ def one_member(task):
                 rows.append({"member": seed, "chain": chain, "rmse_m": s.get("rmse_m"), "p95_m": s.get("p95_m"),
                              "within_2sigma": s.get("within_2sigma"), "outside": outside,
                              "drift_error_ppm": r.acoustic["clock_drift_ppm"] - m["drift_ppm"],
-                             "detector": r.acoustic.get("detector"), "error": None})
+                             "detector": r.acoustic.get("detector"), "error": None,
+                             # the integrity of the run (docs/replay.md): its verdict, the ok
+                             # share, and the ok estimates outside their protection level
+                             "integrity": s.get("integrity"), "integrity_ok": s.get("integrity_ok"),
+                             "outside_hpl_ok": s.get("outside_protection_while_ok")})
             except Exception as exc:                 # a study reports what failed and goes on
                 rows.append({"member": seed, "chain": chain, "rmse_m": None, "p95_m": None,
                              "within_2sigma": None, "outside": None, "drift_error_ppm": None,
@@ -129,6 +133,7 @@ def main():
     ap.add_argument("--burst", choices=("thesis", "wideband"), default="thesis",
                     help="with --thesis: the beacons' burst (wideband: hippoloc's recommended design)")
     ap.add_argument("--scheduler", help="a Dask scheduler address (default: a LocalCluster)")
+    ap.add_argument("--chains", default="", help="with --thesis: comma-separated chains to run (default all)")
     a = ap.parse_args()
     if a.thesis:
         return thesis_table(a)
@@ -168,18 +173,21 @@ def thesis_table(a) -> None:
 
     process = (a.process_model or "constant-velocity").replace("-", "_")
     kind = "wideband" if a.burst == "wideband" else "thesis-sinusoids"
-    tasks = [((room, seed, kind), a.duration, process) for room in THESIS_ROOMS for seed in range(1, a.members + 1)]
+    chains = tuple(c for c in a.chains.split(",") if c) or THESIS_CHAINS
+    tasks = [((room, seed, kind), a.duration, process, chains) for room in THESIS_ROOMS
+             for seed in range(1, a.members + 1)]
     results = run_campaign(one_member, tasks, a.scheduler)
-    print(f"{'room':<11} {'seed':>4} | " + " | ".join(f"{c + ' RMSE/p95 cm, 2-sigma, outside, drift err':>44}"
-                                                  for c in THESIS_CHAINS))
+    print(f"{'room':<11} {'seed':>4} | " + " | ".join(
+        f"{c + ' RMSE/p95 cm, 2-sigma, outside, drift err, integrity ok, outside HPL while ok':>70}" for c in chains))
     for m, rows in results:
         by = {r["chain"]: r for r in rows}
         cells = []
-        for c in THESIS_CHAINS:
+        for c in chains:
             r = by[c]
-            cells.append(f"{'exit 2':>44}" if r["error"] else
+            cells.append(f"{'exit 2':>70}" if r["error"] else
                          f"{100 * r['rmse_m']:8.2f} {100 * r['p95_m']:8.2f} {r['within_2sigma']:6.2f} "
-                         f"{r['outside']:6.3f} {r['drift_error_ppm']:+7.1f}   ")
+                         f"{r['outside']:6.3f} {r['drift_error_ppm']:+7.1f} {r['integrity_ok']:6.2f} "
+                         f"{r['outside_hpl_ok']:7.4f}{' (not held)' if r['integrity'] == 'not held' else '           '}")
         print(f"{m['name']:<11} {m['seed']:4d} | " + " | ".join(cells))
     what = ("hippoloc's wide-band design, 30 ms, seed 7" if a.burst == "wideband"
             else "the thesis' design, sums-of-sinusoids JONSWAP burst")

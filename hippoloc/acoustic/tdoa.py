@@ -325,7 +325,7 @@ class TdoaExtractor:
                  burst: np.ndarray | None = None, schedule_start_s: float | None = None,
                  shift: int = 0, burst_band_hz: tuple[float, float] | None = None,
                  echo_model: Callable[[int, float], tuple[float, float]] | None = None,
-                 range_of: Callable[[int, float], float | None] | None = None,
+                 range_of: Callable[..., float | None] | None = None,
                  learn_burst: bool = False):
         self.rec = rec
         self.fs = rec.sample_rate_hz
@@ -975,7 +975,7 @@ class TdoaExtractor:
             first = self._recent[0]
             if self.range_of is not None:
                 r0 = self.range_of(first.i, first.t_s - self.period)
-                r1 = self.range_of(first.i, m.t_s)
+                r1 = self.range_of(first.i, m.t_s, True)     # carried on past the last estimate
                 if r0 is None or r1 is None:
                     self._recent.clear()
                     return

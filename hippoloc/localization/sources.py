@@ -31,16 +31,24 @@ RSS, TDOA, DEPTH = 0, 1, 2
 EM_ALONE_Q_M2_PER_S = 0.01
 
 
-def recent_velocity(history, span_s: float = 1.0):
-    """The velocity over the last ``span_s`` of (t, position) pairs (least squares), or None
-    with fewer than four."""
+def recent_motion(history, span_s: float = 1.0):
+    """The velocity over the last ``span_s`` of (t, position) pairs (least squares) and the
+    positions' RMS scatter about that line, or None with fewer than four."""
     recent = [h for h in history[-40:] if h[0] >= history[-1][0] - span_s] if history else []
     if len(recent) < 4:
         return None
     ts = np.array([h[0] for h in recent])
     ps = np.array([h[1] for h in recent])
     A = np.column_stack([np.ones_like(ts), ts - ts[-1]])
-    return np.linalg.lstsq(A, ps, rcond=None)[0][1]
+    coef = np.linalg.lstsq(A, ps, rcond=None)[0]
+    scatter = float(np.sqrt(np.mean(np.sum((ps - A @ coef) ** 2, axis=1))))
+    return coef[1], scatter
+
+
+def recent_velocity(history, span_s: float = 1.0):
+    """The velocity over the last ``span_s`` of (t, position) pairs, or None with fewer than four."""
+    motion = recent_motion(history, span_s)
+    return None if motion is None else motion[0]
 
 
 class EmSource:
@@ -157,6 +165,11 @@ class AcousticSource:
     kind = "tdoa"
     HISTORY = 256          # estimates kept for the feedback (trimmed by half when full)
     EXTRAPOLATE_MAX_S = 1.0  # how far past the last estimate a range is carried on by the velocity
+    # ... and only while the last second of estimates lies on a line to within this: across a
+    # jump (a fused run's EM-only start meeting the first TDOAs) the velocity is noise, and the
+    # closures of the first cycles weigh most (a walls-0.95 fused recording: 2.0 cm RMSE at
+    # 2-4 s carried on regardless, 0.7 held)
+    CARRY_ON_MAX_SCATTER_M = 0.01
 
     def __init__(self, ds, loc, cal, dims: int, plane, depth: dict | None, settings,
                  surface_echo: str = "auto", start_near=None, first_beacon_search_s: float | None = None,
@@ -196,8 +209,10 @@ class AcousticSource:
             return p
         return np.array([p[0], p[1], np.interp(t_s, self._depth["t_s"], self._depth["depth_m"])])
 
-    def _range_of(self, k: int, t_s: float):
-        """Range from the estimated position at t_s to the k-th beacon of the schedule."""
+    def _range_of(self, k: int, t_s: float, carry_on: bool = False):
+        """Range from the estimated position at t_s to the k-th beacon of the schedule; past the
+        last estimate held there, or with ``carry_on`` carried on by the velocity (the cycle
+        closure's)."""
         history = self.history
         if len(history) < 2 or t_s < history[0][0]:
             return None
@@ -205,15 +220,18 @@ class AcousticSource:
         ps = np.array([h[1] for h in history[-64:]])
         p = np.array([np.interp(t_s, ts, ps[:, a]) for a in range(3)])
         ahead = t_s - ts[-1]
-        if ahead > 0:
+        if ahead > 0 and carry_on:
             # The extractor forms a batch of TDOAs before the localizer has fused them: the
             # cycle closure asks for the range at the batch's last arrival, up to 0.26 s past
             # the last estimate. Held at the last estimate, the closure kept most of the
             # cycle's range change and the tracked drift followed the path (34 -> 3 ppm over a
             # loop for a true 20, tests/foreign/room.py); the motion is carried on instead.
+            # (Only there: carried on for the tracking gate too, it followed a wrong velocity
+            # in a walls-0.95 room, 79 -> 148 cm, and the fused run on another, 0.89 -> 1.05.)
             if ahead > self.EXTRAPOLATE_MAX_S:
                 return None
-            v = self._velocity()
+            motion = recent_motion(history)
+            v = motion[0] if motion is not None and motion[1] <= self.CARRY_ON_MAX_SCATTER_M else None
             if v is not None:
                 # at most the speed the chain allows a receiver (a track jumping between
                 # reflections has a velocity no vehicle has)
