@@ -19,6 +19,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
@@ -32,9 +34,11 @@ def run(d: Path, sensors: str, method: str) -> dict:
     err = io.StringIO()
     with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(err):
         code = hippoloc(["replay", str(d), "--sensors", sensors, "--method", method, "--start-near", "1.2", "0.9",
-                         "--no-progress", "--summary-json", str(out)])
+                         "--no-progress", "--summary-json", str(out), "--out", str(out.with_suffix(".csv"))])
     s = json.loads(out.read_text()) if out.exists() else {}
     s["exit"] = code
+    s["csv"] = out.with_suffix(".csv")
+    s["truth"] = d / "truth.csv"
     s["stderr"] = err.getvalue().strip().splitlines()[-1:] if err.getvalue().strip() else []
     return s
 
@@ -48,7 +52,7 @@ def main():
     ap.add_argument("--audio-start-errors", default="0",
                     help="comma-separated: write audio.start_s this much off (the audio really starts with the I/Q)")
     a = ap.parse_args()
-    print("| room | seed | start error s | EM alone | acoustic alone | fused | fused / better | fused coverage | "
+    print("| room | seed | start error s | EM alone | acoustic alone | fused | fused / better (same times) | fused coverage | "
           "fused ok | fused outside HPL | exits em/ac/all | clock offset s | sigma s | found |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     with tempfile.TemporaryDirectory() as tmp:
@@ -67,13 +71,37 @@ def main():
                     row(room, seed, error, {s: run(d, s, a.method) for s in ("em", "acoustic", "all")})
 
 
+def common_rmse(r) -> dict:
+    """Each run's horizontal RMSE over the times all three have estimates, after each one's
+    warm-up (a fused run starts on the EM readings a second or two before the acoustic chain's
+    first estimate; its warm-up ends earlier, so the summaries' RMSEs cover different spans)."""
+    tr = np.genfromtxt(r["all"]["truth"], delimiter=",", names=True)
+    runs = {}
+    for s in ("em", "acoustic", "all"):
+        if not Path(r[s]["csv"]).exists():
+            return {}
+        a = np.genfromtxt(r[s]["csv"], delimiter=",", names=True, dtype=None, encoding=None)
+        runs[s] = a
+    lo = max(a["t_s"][0] + 1.0 for a in runs.values())
+    hi = min(a["t_s"][-1] for a in runs.values())
+    out = {}
+    for s, a in runs.items():
+        t = a["t_s"]
+        k = (t >= lo) & (t <= hi) & (t >= tr["t_s"][0]) & (t <= tr["t_s"][-1])
+        e = np.hypot(a["x_m"][k] - np.interp(t[k], tr["t_s"], tr["x_m"]), a["y_m"][k] - np.interp(t[k], tr["t_s"], tr["y_m"]))
+        out[s] = 100 * float(np.sqrt(np.mean(e ** 2)))
+    return out
+
+
 def row(room, seed, error, r):
     """One line of the table: the three runs of one dataset."""
     cm = lambda s: 100 * r[s].get("rmse_m", float("nan"))
     better = min(cm("em"), cm("acoustic"))
+    common = common_rmse(r)
+    same = (common["all"] / min(common["em"], common["acoustic"])) if common else float("nan")
     f = r["all"]
     print(f"| {room} | {seed} | {error:g} | {cm('em'):.2f} | {cm('acoustic'):.2f} | {cm('all'):.2f} | "
-          f"{cm('all') / better:.2f} | {f.get('within_2sigma', float('nan')):.2f} | "
+          f"{cm('all') / better:.2f} ({same:.2f}) | {f.get('within_2sigma', float('nan')):.2f} | "
           f"{f.get('integrity_ok', float('nan')):.2f} | {f.get('outside_protection', float('nan')):.4f} | "
           f"{r['em']['exit']}/{r['acoustic']['exit']}/{f['exit']} | {f.get('clock_offset_s', float('nan')):+.2f} | "
           f"{f.get('clock_offset_sigma_s', float('nan')):.2f} | {f.get('clock_offset_found', '-')} |", flush=True)

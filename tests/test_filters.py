@@ -136,3 +136,51 @@ def test_a_3d_start_takes_the_depth_sensor_so_coplanar_beacons_do_not_mirror_it(
     loc.add_depth(0.0, 0.75)
     est = loc.add_rss(0.01, model, model.sample(truth, rng))
     assert abs(est.x[2] - 0.75) < 0.1
+
+
+class _PositionSensor:
+    """A 2-D position sensor of 5 mm (independent of hippoloc's sensor models)."""
+    sensor = "linear"
+    dims = 2
+
+    def linearize(self, x):
+        return np.asarray(x, float)[:2].copy(), np.eye(2), np.array([0.005, 0.005])
+
+    def h(self, X):                      # the start's grid search
+        return np.asarray(X)[..., :2]
+
+    def sigma(self, X):
+        return np.full(np.shape(X)[:-1] + (2,), 0.005)
+
+
+@pytest.mark.parametrize("retrodict", [True, False])
+def test_a_measurement_older_than_the_filter_is_seen_where_the_vehicle_was(retrodict, monkeypatch):
+    """Live, a TDOA arrives after newer EM readings (66 ms late on median in a fused
+    rehearsal): applied at the filter's time as if it were now, it pulls the estimate back along
+    the track by the speed times the lag; retrodicted, it does not. Here a receiver at 0.3 m/s,
+    every measurement 60 ms late behind a newer one."""
+    from hippoloc.localization.localizer import Localizer
+
+    if not retrodict:
+        monkeypatch.setattr(Localizer, "retrodicted", lambda self, model, t_s: model)
+    loc = Localizer(2, np.zeros(2), np.full(2, 10.0), q_m2_per_s=1.0, process="constant_velocity")
+    model = _PositionSensor()
+    rng = np.random.default_rng(0)
+    v = np.array([0.3, 0.0])
+    truth = lambda t: np.array([1.0, 1.0]) + v * t  # noqa: E731
+    errors = []
+    for k in range(200):
+        t = 0.05 * k
+        # a newer measurement first, then the one 60 ms older
+        for tm in (t, t - 0.06):
+            z = truth(tm) + 0.005 * rng.standard_normal(2)
+            loc.update(tm, model, z, start_set=lambda z=z: [(model, z)])
+        if k > 40:
+            errors.append(loc.estimate(t, assess=False).x - truth(t))
+    along = float(np.mean(np.array(errors)[:, 0]))
+    if retrodict:
+        # measured -0.03 mm along the track, nothing gated
+        assert abs(along) < 0.001 and loc.counters.gated == 0, (along, loc.counters.gated)
+    else:
+        # measured -7.1 mm (pulled back toward where the vehicle was), 68 measurements gated
+        assert along < -0.004 and loc.counters.gated > 20, (along, loc.counters.gated)

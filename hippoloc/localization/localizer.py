@@ -73,6 +73,35 @@ def information_share(P_prior, P_post) -> float:
     return float(np.clip(1.0 - mu.min(), 0.0, 1.0))
 
 
+class Retrodicted:
+    """A measurement older than the filter, seen from the filter's state (live: a source's
+    measurements arrive after another's newer ones, and the filter is not predicted backwards).
+    Its model is evaluated at the position retrodicted to the measurement's time, x - shift
+    (shift = the velocity times the lag; none for the random walk), and each component's
+    variance grows by what the motion over the lag leaves unknown (H Q_lag H': the process
+    noise over the lag and, with a velocity, the lag squared times its covariance). Without
+    it, the TDOAs of a live fused run, 66 ms late on median behind the EM readings at 20 Hz,
+    were applied where the vehicle was 2 cm further on (at 0.3 m/s)."""
+
+    def __init__(self, model, shift, lag_covariance):
+        self.model = model
+        self.shift = np.asarray(shift, float)
+        self.lag_covariance = np.asarray(lag_covariance, float)
+
+    def __getattr__(self, name):             # sensor, component_ids, dims ... of the model
+        return getattr(self.model, name)
+
+    def extra_variance(self, H) -> np.ndarray:
+        H = np.asarray(H)[:, : self.shift.size]
+        return np.einsum("ki,ij,kj->k", H, self.lag_covariance, H)
+
+    def linearize(self, x):
+        x = np.asarray(x, float)
+        h, H, sig = self.model.linearize(x - self.shift)
+        sig = np.sqrt(np.broadcast_to(np.asarray(sig, float), np.shape(h)) ** 2 + self.extra_variance(H))
+        return h, H, sig
+
+
 def grid_initial_guess(pairs, low, high, step_m: float = 0.05, robust: float | None = None) -> np.ndarray:
     """The grid point of highest likelihood for a set of (model, z) measurements: a global
     start for the EKF, which would otherwise converge locally from wherever it starts. With
@@ -199,10 +228,11 @@ class Localizer:
             self._start_ekf(t_s, pairs, robust_start)
         else:
             self._advance(t_s)
+        seen = self.retrodicted(model, t_s)     # a restart below starts at t_s: the model itself
         prior = self.estimate(self._t, assess=False)      # the prediction, before the update
-        nu2 = self._normalized_innovations(prior, model, z, valid)
+        nu2 = self._normalized_innovations(prior, seen, z, valid)
         restarts_before = c.restarts
-        result = self._filter.update(model, z)
+        result = self._filter.update(seen, z)
         c.gated += result.gated
         c.restarts += int(result.restarted)
         if result.restarted:
@@ -234,6 +264,19 @@ class Localizer:
         if c.restarts == restarts_before:
             est.information_share = information_share(prior.P, est.P)
         return est
+
+    def retrodicted(self, model, t_s: float):
+        """``model`` for a measurement at t_s seen from the filter's state (Retrodicted), when
+        t_s is older than the filter; the model itself otherwise, and for the particle filter
+        (whose likelihood takes the model's own)."""
+        f = self._filter
+        if self._t is None or t_s >= self._t or not isinstance(f, PositionEKF):
+            return model
+        lag = self._t - t_s
+        d = f.dims
+        if f.velocity is None:
+            return Retrodicted(model, np.zeros(d), f.q * lag * np.eye(d))
+        return Retrodicted(model, f.velocity * lag, f.q * lag ** 3 / 3 * np.eye(d) + lag ** 2 * f.P[d:, d:])
 
     # Solution separation (RAIM's idea, one independent solution): every SEPARATION_EVERY_S a
     # fix from the recent measurements alone (the start set: no filter memory, a robust cost)

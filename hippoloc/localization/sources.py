@@ -288,9 +288,13 @@ class AcousticSource:
         sigma = self.noise.sigma(m.sigma_s)
         pair = self.model.pair(i, j, sigma)
         if loc.started:
+            # against the position at the TDOA's own time (live, it may come after newer EM
+            # readings: Localizer.retrodicted)
             now = loc.estimate(t_s)
-            H = pair.H(now.x)
-            self.noise.observe(float(z - pair.h(now.x)[0]), float((H @ now.P @ H.T).ravel()[0]), m.sigma_s)
+            seen = loc.retrodicted(pair, t_s)
+            h, H, _ = seen.linearize(now.x)
+            hph = float((H @ now.P @ H.T).ravel()[0]) + float(np.sum(getattr(seen, "extra_variance", lambda H: 0.0)(H)))
+            self.noise.observe(float(z - h[0]), hph, m.sigma_s)
         self.sigmas.append(sigma)
         return loc.add_tdoa(t_s, pair, z)
 
