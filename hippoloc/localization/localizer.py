@@ -75,31 +75,25 @@ def information_share(P_prior, P_post) -> float:
 
 class Retrodicted:
     """A measurement older than the filter, seen from the filter's state (live: a source's
-    measurements arrive after another's newer ones, and the filter is not predicted backwards).
-    Its model is evaluated at the position retrodicted to the measurement's time, x - shift
-    (shift = the velocity times the lag; none for the random walk), and each component's
-    variance grows by what the motion over the lag leaves unknown (H Q_lag H': the process
-    noise over the lag and, with a velocity, the lag squared times its covariance). Without
-    it, the TDOAs of a live fused run, 66 ms late on median behind the EM readings at 20 Hz,
-    were applied where the vehicle was 2 cm further on (at 0.3 m/s)."""
+    measurements arrive after another's newer ones, and the filter is not predicted backwards):
+    its model evaluated at the position retrodicted to the measurement's time, x - shift (shift
+    = the velocity times the lag). Without it, the TDOAs of a live fused run, 66 ms late on
+    median behind the EM readings at 20 Hz, were applied where the vehicle was 2 cm further on
+    at 0.3 m/s. The variance the lag leaves unknown (H Q_lag H', and the lag squared times the
+    velocity's covariance) is not added: at the control loop's process noise (1 m^2/s^3) it
+    came to about a centimetre, which took the TDOAs' millimetres out of the fused estimate
+    (localization 0.060-0.076 m with it, 0.028-0.053 without, 0.048-0.053 with no
+    retrodiction at all: fused rehearsals on PX4, seeds 1-3, docs/control.md)."""
 
-    def __init__(self, model, shift, lag_covariance):
+    def __init__(self, model, shift):
         self.model = model
         self.shift = np.asarray(shift, float)
-        self.lag_covariance = np.asarray(lag_covariance, float)
 
     def __getattr__(self, name):             # sensor, component_ids, dims ... of the model
         return getattr(self.model, name)
 
-    def extra_variance(self, H) -> np.ndarray:
-        H = np.asarray(H)[:, : self.shift.size]
-        return np.einsum("ki,ij,kj->k", H, self.lag_covariance, H)
-
     def linearize(self, x):
-        x = np.asarray(x, float)
-        h, H, sig = self.model.linearize(x - self.shift)
-        sig = np.sqrt(np.broadcast_to(np.asarray(sig, float), np.shape(h)) ** 2 + self.extra_variance(H))
-        return h, H, sig
+        return self.model.linearize(np.asarray(x, float) - self.shift)
 
 
 def grid_initial_guess(pairs, low, high, step_m: float = 0.05, robust: float | None = None) -> np.ndarray:
@@ -267,16 +261,13 @@ class Localizer:
 
     def retrodicted(self, model, t_s: float):
         """``model`` for a measurement at t_s seen from the filter's state (Retrodicted), when
-        t_s is older than the filter; the model itself otherwise, and for the particle filter
-        (whose likelihood takes the model's own)."""
+        t_s is older than the filter and the filter has a velocity; the model itself
+        otherwise (the random walk's best position then is the present one; the particle
+        filter's likelihood takes the model's own)."""
         f = self._filter
-        if self._t is None or t_s >= self._t or not isinstance(f, PositionEKF):
+        if self._t is None or t_s >= self._t or not isinstance(f, PositionEKF) or f.velocity is None:
             return model
-        lag = self._t - t_s
-        d = f.dims
-        if f.velocity is None:
-            return Retrodicted(model, np.zeros(d), f.q * lag * np.eye(d))
-        return Retrodicted(model, f.velocity * lag, f.q * lag ** 3 / 3 * np.eye(d) + lag ** 2 * f.P[d:, d:])
+        return Retrodicted(model, f.velocity * (self._t - t_s))
 
     # Solution separation (RAIM's idea, one independent solution): every SEPARATION_EVERY_S a
     # fix from the recent measurements alone (the start set: no filter memory, a robust cost)

@@ -293,8 +293,7 @@ class AcousticSource:
             now = loc.estimate(t_s)
             seen = loc.retrodicted(pair, t_s)
             h, H, _ = seen.linearize(now.x)
-            hph = float((H @ now.P @ H.T).ravel()[0]) + float(np.sum(getattr(seen, "extra_variance", lambda H: 0.0)(H)))
-            self.noise.observe(float(z - h[0]), hph, m.sigma_s)
+            self.noise.observe(float(z - h[0]), float((H @ now.P @ H.T).ravel()[0]), m.sigma_s)
         self.sigmas.append(sigma)
         return loc.add_tdoa(t_s, pair, z)
 
