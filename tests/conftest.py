@@ -53,3 +53,18 @@ def feed_true_positions(sim, link, origin, stop, seed: int = 0, sigma_m: float =
         link.send_position(int(time.time() * 1e6), sim.p + sigma_m * rng.standard_normal(3),
                            np.eye(3) * sigma_m ** 2, force=True)
         time.sleep(0.1)
+
+
+@pytest.fixture
+def consistent_monitor():
+    """An IntegrityMonitor that has seen 4 s of consistent acoustic innovations (chi-square(1)
+    at 10 Hz): ok, with the level k sigma, until something else is reported to it."""
+    import numpy as np
+
+    from hippoloc.estimation.integrity import IntegrityMonitor
+
+    mon = IntegrityMonitor()
+    rng = np.random.default_rng(0)
+    for k in range(40):
+        mon.observe(0.1 * k, "acoustic", rng.chisquare(1, 1), [True])
+    return mon

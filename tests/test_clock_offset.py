@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 from hippoloc.estimation.clock_offset import ClockOffsetCheck
-from hippoloc.estimation.integrity import IntegrityMonitor
 
 BEACONS = np.array([[2.0, 0.3], [3.6, 1.5], [2.0, 2.7], [0.4, 1.5]])
 
@@ -73,11 +72,8 @@ def test_a_vehicle_that_holds_still_gives_no_verdict():
     assert _run(1.5, duration_s=8.0) is None
 
 
-def test_an_offset_degrades_the_estimate_and_widens_its_protection_level():
-    mon = IntegrityMonitor()
-    rng = np.random.default_rng(0)
-    for k in range(40):
-        mon.observe(0.1 * k, "acoustic", rng.chisquare(1, 1), [True])
+def test_an_offset_degrades_the_estimate_and_widens_its_protection_level(consistent_monitor):
+    mon = consistent_monitor
     P = np.eye(2) * 1e-4
     ok = mon.assess(4.0, P)
     assert ok.state == "ok"

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from scipy.stats import chi2
 
 from hippoloc.estimation.integrity import (IntegrityMonitor, lambda_bound, protection_factor)
 

@@ -7,7 +7,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hippoloc.estimation.integrity import IntegrityMonitor
 from hippoloc.estimation.sensor_separation import SensorSeparation
 
 SIGMA = 0.1                                     # the EM solution's, metres
@@ -46,11 +45,8 @@ def test_too_few_readings_give_no_verdict():
     assert sep.result() is None
 
 
-def test_a_disagreement_degrades_and_the_level_covers_the_em_solution():
-    mon = IntegrityMonitor()
-    rng = np.random.default_rng(0)
-    for k in range(40):
-        mon.observe(0.1 * k, "acoustic", rng.chisquare(1, 1), [True])
+def test_a_disagreement_degrades_and_the_level_covers_the_em_solution(consistent_monitor):
+    mon = consistent_monitor
     P = np.eye(2) * 1e-4
     assert mon.assess(4.0, P).state == "ok"
     sep = SensorSeparation()
