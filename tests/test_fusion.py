@@ -96,8 +96,8 @@ def test_fused_is_no_worse_than_the_better_sensor_on_independent_data(fused_mild
     assert em["rmse_m"] == pytest.approx(0.0728, abs=0.003)
     assert em["within_2sigma"] > 0.8 and em["outside_protection"] < 0.01
     s = runs["all"][1]
-    # EM readings beside TDOAs are fused and counted, not put out as predictions of their own
-    assert s["fused_without_estimate"] > 0.4 * s["readings_used"]
+    # EM readings beside TDOAs are judged but not fused while the acoustic holds, and counted
+    assert s["em_readings_held_back"] > 0.5 * s["readings"]
     assert 0.8 <= s["within_2sigma"] <= 1.0
     rows = (tmp_path / "all.csv").read_text().splitlines()[1:]
     t = np.array([float(r.split(",")[0]) for r in rows])

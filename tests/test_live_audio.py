@@ -278,9 +278,10 @@ def test_live_em_and_acoustic_fused(tmp_path):
     p = np.array([e.x for e in estimates])
     err = np.hypot(p[:, 0] - np.interp(t, truth["t_s"], truth["x_m"]),
                    p[:, 1] - np.interp(t, truth["t_s"], truth["y_m"]))[t > 3.0]
-    # measured (at the estimates, every TDOA and EM reading): 8.4 mm fused, EM alone 3.1 cm,
-    # acoustic alone 3.3 mm; held at 100 Hz, fused 6.0 mm against acoustic alone 5.1 mm
-    assert err.size > 50 and np.sqrt(np.mean(err ** 2)) < 0.015, np.sqrt(np.mean(err ** 2))
+    # measured (at the estimates): fused 3.9 mm (the EM readings judged, not fused, while the
+    # TDOAs hold: estimates at the TDOAs), EM alone 3.1 cm, acoustic alone 3.3 mm; before the
+    # EM readings were held back, fused 8.4 mm with an estimate at every EM reading too
+    assert err.size > 20 and np.sqrt(np.mean(err ** 2)) < 0.008, np.sqrt(np.mean(err ** 2))
 
 
 def test_sigterm_finalises_the_recording_and_leaves_the_vehicle_neutral(tmp_path):

@@ -55,6 +55,7 @@ class Counters:
     restarts: int = 0              # filter re-initialisations after losing track
     clamped: int = 0               # EKF positions put back into the tank box
     uninformative: int = 0         # fused measurements put out as no estimate of their own
+    held_back: int = 0             # fused: EM readings judged but not fused while the acoustic held
     # components the innovation gate excluded, by beacon ("B3") or TDOA pair ("A1-A2"): the
     # excluded set named (its total is ``gated``'s share of components)
     excluded: dict = field(default_factory=dict)
@@ -154,6 +155,7 @@ class Localizer:
         self._recent: deque = deque(maxlen=32)  # (model, z, t) for a grid start from TDOAs
         self._depth_before_start = None         # (t, depth) seen before the filter started
         self._last_separation_t = None          # the last solution-separation check
+        self.last_used_t: dict = {}              # sensor -> when a measurement of it was last fused
         if self.method == "pf":
             self._filter = ParticleFilter(self.n_particles, self.low, self.high, self.q_m2_per_s,
                                           np.random.default_rng(self.seed),
@@ -242,6 +244,7 @@ class Localizer:
                     c.excluded[name] = c.excluded.get(name, 0) + 1
             self.integrity.observe(t_s, getattr(model, "sensor", type(model).__name__), nu2, used)
         if result.used:
+            self.last_used_t[getattr(model, "sensor", type(model).__name__)] = t_s
             c.readings_used += 1
             self._rejected_in_row = 0
         elif result.gated:

@@ -209,6 +209,10 @@ def summarize(result: ReplayResult, truth: dict | None) -> dict:
         "estimates_clamped": c.clamped,
         "clipped_readings": result.clipped_readings,
     }
+    if c.held_back:
+        # fused: EM readings judged (noise, clock, separation) but not fused while the
+        # acoustic held the position (sources.EmSource.EM_AIDS_AFTER_S)
+        s["em_readings_held_back"] = c.held_back
     if c.uninformative:
         # fused: measurements that added under 1 % of the information, put out as no estimate
         s["fused_without_estimate"] = c.uninformative

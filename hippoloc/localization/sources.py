@@ -82,24 +82,59 @@ class EmSource:
             on_measurement("rss", t_s, {"rss_db": z, "snr_db": snr})
         z = np.asarray(z, float)
         now = loc.estimate(t_s, assess=False) if loc.started else None
-        est = self._update(loc, self.noise, t_s, z, self.fused, now)
+        if self.fused and self._acoustic_holds(loc, t_s):
+            # the acoustic leads: the reading is judged (its noise, the clock check, the EM
+            # solution's separation) but not fused (EM_AIDS_AFTER_S)
+            self._observe_only(loc, t_s, z, now)
+            est = None
+        else:
+            est = self._update(loc, self.noise, t_s, z, self.fused, now)
         if self.separation is not None:
             self._separate(loc, t_s, z, now)
         return est
+
+    # Fused, the EM readings are fused only while no TDOA has been for this long: where the
+    # acoustic holds the position (millimetres) the EM readings (centimetres, with errors
+    # correlated by fading and a multipath fixed in space) add nothing a replay could measure
+    # (fused / acoustic 0.93-1.07 over the same times, tests/foreign/fused.py) and in the loop
+    # made the position about twice the acoustic's (0.050-0.076 m against 0.025-0.029,
+    # follow --live --synthesize, docs/control.md). They start the filter, take over when the
+    # TDOAs stop (0.3 s: inside the loop's 0.5 s lost-position failsafe) and check the
+    # acoustic all along (the clock, the separation).
+    EM_AIDS_AFTER_S = 0.3
+
+    def _acoustic_holds(self, loc, t_s: float) -> bool:
+        last = loc.last_used_t.get("acoustic")
+        return last is not None and t_s - last < self.EM_AIDS_AFTER_S
+
+    def _observe_only(self, loc, t_s: float, z, now) -> None:
+        """What _update measures of a reading before fusing it, without fusing it; counted as
+        a reading (held back, and its missing beacons as missing)."""
+        c = loc.counters
+        c.readings += 1
+        c.beacon_readings += z.size
+        c.missing += int(np.isnan(z).sum())
+        c.held_back += 1
+        if now is not None:
+            self._measure(loc, self.noise, t_s, z, True, now)
+
+    def _measure(self, loc, noise: ReadingNoiseScale, t_s: float, z, fused: bool, now) -> None:
+        """The noise the readings really have, correlation in time included
+        (estimation/noise_scale.py), measured against ``now`` (loc's prediction, before the
+        update), and fused, the clock check."""
+        h, H, sig = self.model.linearize(now.x)
+        H = np.asarray(H)[:, : now.x.size]
+        hph = np.einsum("ki,ij,kj->k", H, now.P[: H.shape[1], : H.shape[1]], H)
+        r = np.broadcast_to(np.asarray(sig, float), z.shape) ** 2
+        noise.observe(z - h, hph, r)
+        if fused and self.clock is not None:
+            self._check_clock(loc, t_s, now.x, z - h, H, hph + r * noise.scale)
 
     def _update(self, loc, noise: ReadingNoiseScale, t_s: float, z, fused: bool, now=None):
         """One reading into ``loc`` with the noise its innovations show (``now``: loc's
         prediction at t_s, None before it started)."""
         if now is not None:
-            # the noise the readings really have, correlation in time included
-            # (estimation/noise_scale.py): measured against the prediction, before the update
-            h, H, sig = self.model.linearize(now.x)
-            H = np.asarray(H)[:, : now.x.size]
-            hph = np.einsum("ki,ij,kj->k", H, now.P[: H.shape[1], : H.shape[1]], H)
-            r = np.broadcast_to(np.asarray(sig, float), z.shape) ** 2
-            noise.observe(z - h, hph, r)
-            if fused and self.clock is not None:
-                self._check_clock(loc, t_s, now.x, z - h, H, hph + r * noise.scale)
+            self._measure(loc, noise, t_s, z, fused, now)
         f = noise.factor if fused else np.sqrt(noise.scale)
         model = self.model if f == 1.0 else dataclasses.replace(
             self.model, sigma0_db=self.model.sigma0_db * f, slope_db_per_m=self.model.slope_db_per_m * f)
