@@ -152,3 +152,37 @@ def test_a_wrong_audio_start_is_found_and_fails_the_run(fused_half_minute, tmp_p
     assert s["clock_offset_found"] is True and s["integrity"] == "not held"
     assert abs(s["clock_offset_s"] - 1.5) < 4 * s["clock_offset_sigma_s"]
     assert "audio and I/Q clocks disagree" in s["integrity_reasons"]
+
+
+def test_the_em_readings_take_over_when_the_tdoas_stop(fused_mild, tmp_path, capsys):
+    """The audio cut at 6 s of the 12: the EM readings, held back while the TDOAs held, are
+    fused again within EM_AIDS_AFTER_S and the estimates go on to the end, at the EM's accuracy."""
+    import shutil
+
+    import scipy.io.wavfile
+
+    from hippoloc.cli import main
+    from hippoloc.localization.sources import EmSource
+
+    d = tmp_path / "cut"
+    shutil.copytree(fused_mild, d)
+    fs, pcm = scipy.io.wavfile.read(d / "audio.wav")
+    scipy.io.wavfile.write(d / "audio.wav", fs, pcm[: 6 * fs])
+    out = tmp_path / "cut.json"
+    main(["replay", str(d), "--start-near", "1.2", "0.9", "--no-progress", "--summary-json", str(out),
+          "--out", str(tmp_path / "cut.csv")])
+    capsys.readouterr()
+    s = json.loads(out.read_text())
+    rows = np.array([[float(v) for v in r.split(",")[:3]] for r in (tmp_path / "cut.csv").read_text().splitlines()[1:]])
+    t = rows[:, 0]
+    assert s["em_readings_held_back"] > 0
+    after = t[t > 6.0]
+    assert after.size > 20 and after[-1] > 11.0                     # on to the end
+    assert np.diff(after).max() <= 0.2 + 0.08                        # at the fused output's rate
+    assert np.diff(t[(t > 5.5) & (t < 6.5 + EmSource.EM_AIDS_AFTER_S)]).max() < 0.6   # no gap at the cut
+    truth = np.genfromtxt(d / "truth.csv", delimiter=",", names=True)
+    late = t > 7.0
+    err = np.hypot(rows[late, 1] - np.interp(t[late], truth["t_s"], truth["x_m"]),
+                   rows[late, 2] - np.interp(t[late], truth["t_s"], truth["y_m"]))
+    # measured 7.40 cm (EM alone on the whole recording: 7.28)
+    assert np.sqrt(np.mean(err ** 2)) < 0.25
