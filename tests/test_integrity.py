@@ -247,3 +247,22 @@ def test_the_gate_names_what_it_excludes():
     bad = model.component_ids[2]
     assert ex.get(bad, 0) > 0.5 * 400, ex
     assert all(n < 0.05 * 400 for name, n in ex.items() if name != bad), ex
+
+
+@pytest.mark.parametrize("refused_share,covered", [(0.0, False), (0.05, True)])
+def test_the_level_covers_an_undetected_component_where_components_go_wrong(refused_share, covered):
+    """RAIM's protection against the fault it cannot detect, where faults happen: with a share
+    of the window's components refused (FAULTY_SHARE: 1 %) the level covers the largest move a
+    component wrong by less than the gate could have made; with none refused (an anechoic
+    tank) the level is the covariance's."""
+    mon = IntegrityMonitor()
+    rng = np.random.default_rng(11)
+    t = _feed(mon, rng, seconds=5.0, refused_share=refused_share)
+    P = np.eye(2) * 1e-4                                   # sigma 1 cm
+    plain = mon.assess(t, P).hpl_m
+    mon.undetected_shift(t, 0.05)                           # a 5 cm move could have passed
+    hpl = mon.assess(t, P).hpl_m
+    if covered:
+        assert hpl >= 0.05 + protection_factor(1e-3) * 0.01
+    else:
+        assert hpl == pytest.approx(plain)

@@ -103,6 +103,9 @@ class IntegrityMonitor:
     # majority can be asserted (reverberant rooms refuse 3-40 % of TDOAs and stay consistent)
     REJECTED_MAX = 0.5
     FAST = 6                   # the last components, for a change faster than the window
+    # a sensor that refused this share of its window's components has components that go
+    # wrong: the level then covers the one that may have passed the gate (undetected_shift)
+    FAULTY_SHARE = 0.01
     MIN_SAMPLES = 12           # fewer components in a window tell nothing yet
 
     def __init__(self, risk: float = 1e-3, window_s: float = 5.0, lost_after_s: float = 2.0,
@@ -120,6 +123,7 @@ class IntegrityMonitor:
         self._separation: tuple | None = None
         self._clock: tuple | None = None          # (ClockOffset, speed) when significant
         self._sensors_apart = None                # the last Separation when the sensors disagree
+        self._undetected: deque = deque(maxlen=self.FAST)   # (t, shift) of the last updates
         # a fix from the recent data alone disagrees with the filter beyond this chi-square(2)
         # point of their joint covariance (the risk's)
         self.separation_gate = float(chi2.ppf(1.0 - risk, 2))
@@ -155,6 +159,12 @@ class IntegrityMonitor:
         EM readings place the vehicle."""
         self._clock = (offset, speed_m_s) if offset is not None and offset.significant else None
 
+    def undetected_shift(self, t_s: float, shift_m: float) -> None:
+        """How far the last update could have moved the horizontal estimate had one of its
+        components been wrong by as much as the gate lets pass (RAIM's protection against the
+        fault it cannot detect): the level covers the largest of the last FAST updates'."""
+        self._undetected.append((t_s, float(shift_m)))
+
     def sensor_separation(self, t_s: float, separation) -> None:
         """The latest fused-against-EM-alone check (estimation/sensor_separation.py)."""
         self._sensors_apart = separation if separation is not None and separation.disagree else None
@@ -183,9 +193,11 @@ class IntegrityMonitor:
             return Integrity(np.inf, "lost", why, np.nan, self.risk)
         reasons = []
         worst = 1.0
+        faulty = 0.0
         for name, (n, lam, rejected, fast) in sorted(self.sensor_figures(t_s).items()):
             if n < self.MIN_SAMPLES:
                 continue
+            faulty = max(faulty, rejected)
             # the protection level takes the window's factor and the last components' (a
             # turn the motion model did not expect shows in a few innovations at once)
             worst = max(worst, lam, fast)
@@ -198,6 +210,12 @@ class IntegrityMonitor:
             return Integrity(np.inf, "lost", "covariance not finite", worst, self.risk)
         mu = float(np.linalg.eigvalsh(h)[-1])
         hpl = self.k * np.sqrt(max(mu, 0.0) * worst)
+        recent = [sh for tt, sh in self._undetected if t_s - tt <= self.window_s]
+        if recent and faulty >= self.FAULTY_SHARE:
+            # where the sensor's components do go wrong (a share refused in the window), one
+            # that went wrong by less than the gate may be in the estimate: the level covers
+            # the largest move such a component could have made in the last updates
+            hpl = max(hpl, max(recent) + self.k * np.sqrt(max(mu, 0.0)))
         sep = self._separation
         if sep is not None and t_s - sep[0] <= 2 * self.window_s:
             # the error is at most the separation plus the fix's own error (solution separation)

@@ -12,6 +12,7 @@ from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.stats import chi2
 
 from ..estimation.crlb import information_inverse
 from ..estimation.depth import DepthModel
@@ -233,6 +234,8 @@ class Localizer:
         c.restarts += int(result.restarted)
         if result.restarted:
             self.integrity.restarted(t_s)
+        if nu2 is not None and result.used and self.method == "ekf" and not result.restarted:
+            self.integrity.undetected_shift(t_s, self._undetected_shift(prior, seen, z, valid))
         if nu2 is not None:
             # the gate drops the largest normalized innovations first (ekf.PositionEKF.update)
             used = np.ones(nu2.size, bool)
@@ -310,6 +313,19 @@ class Localizer:
         self._filter.update(model, z)
         self.counters.restarts += 1
         self.integrity.restarted(t_s)
+
+    def _undetected_shift(self, e: Estimate, model, z, valid) -> float:
+        """The largest horizontal move that one component wrong by what the gate lets through
+        (its chi-square point, the whole S) makes in an update from ``e``: |K_j| sqrt(gate /
+        (S^-1)_jj), over the valid components."""
+        h, H, sig = model.linearize(e.x)
+        H = np.asarray(H)[valid][:, : self.dims]
+        d = min(2, self.dims)
+        S = H @ e.P @ H.T + np.diag(np.broadcast_to(np.asarray(sig, float), valid.shape)[valid] ** 2)
+        Si = np.linalg.inv(S)
+        K = e.P @ H.T @ Si                            # (dims, m)
+        gate = chi2.ppf(0.999, H.shape[0])
+        return float(max(np.linalg.norm(K[:d, j]) * np.sqrt(gate / Si[j, j]) for j in range(H.shape[0])))
 
     def _normalized_innovations(self, e: Estimate, model, z, valid) -> np.ndarray | None:
         """nu^2 / S of each valid component against the filter's prediction ``e``, before the
