@@ -184,3 +184,31 @@ def test_a_measurement_older_than_the_filter_is_seen_where_the_vehicle_was(retro
     else:
         # measured -7.1 mm (pulled back toward where the vehicle was), 68 measurements gated
         assert along < -0.004 and loc.counters.gated > 20, (along, loc.counters.gated)
+
+
+def test_the_first_tdoa_into_an_em_started_filter_forgets_the_em_velocity():
+    """A fused run's filter is started by the EM readings (centimetres, 20 Hz): the velocity it
+    has then is their noise. The first acoustic measurement forgets it, as a start would; the
+    measurements after it update it as usual."""
+    from hippoloc.localization.localizer import Localizer
+
+    class Em(_PositionSensor):
+        sensor = "em"
+
+        def linearize(self, x):
+            return np.asarray(x, float)[:2].copy(), np.eye(2), np.array([0.1, 0.1])
+
+    class Acoustic(_PositionSensor):
+        sensor = "acoustic"
+
+    loc = Localizer(2, np.zeros(2), np.full(2, 10.0), q_m2_per_s=0.1, process="constant_velocity")
+    em, ac = Em(), Acoustic()
+    rng = np.random.default_rng(3)
+    for k in range(40):
+        z = np.array([2.0, 2.0]) + 0.1 * rng.standard_normal(2)
+        loc.update(0.05 * k, em, z, start_set=lambda z=z: [(em, z)])
+    assert np.linalg.norm(loc._filter.velocity) > 0.01              # the EM readings' noise
+    loc.update(2.0, ac, np.array([2.0, 2.0]), start_set=None)
+    assert np.allclose(loc._filter.velocity, 0.0)                   # forgotten at the handover
+    loc.update(2.05, ac, np.array([2.003, 2.0]), start_set=None)
+    assert not np.allclose(loc._filter.velocity, 0.0)               # and learnt again from there

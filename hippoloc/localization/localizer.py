@@ -225,6 +225,10 @@ class Localizer:
             self._start_ekf(t_s, pairs, robust_start)
         else:
             self._advance(t_s)
+            if (getattr(model, "sensor", "") == "acoustic" and "acoustic" not in self.last_used_t
+                    and self.last_used_t and isinstance(self._filter, PositionEKF)):
+                # the acoustic's first measurement into a filter the EM readings started
+                self._forget_velocity()
         seen = self.retrodicted(model, t_s)     # a restart below starts at t_s: the model itself
         prior = self.estimate(self._t, assess=False)      # the prediction, before the update
         nu2 = self._normalized_innovations(prior, seen, z, valid)
@@ -264,6 +268,20 @@ class Localizer:
         if c.restarts == restarts_before:
             est.information_share = information_share(prior.P, est.P)
         return est
+
+    def _forget_velocity(self) -> None:
+        """The first TDOA into a filter the EM readings started: the velocity those readings
+        gave (noise of 10 cm readings at 20 Hz) is forgotten, as at a start (on a foreign
+        two-sensor recording the fused estimate in seconds 2-5 went 0.12 / 0.07 / 0.06 cm ->
+        0.07 / 0.05 / 0.05, acoustic alone 0.03-0.04; tests/foreign/fused.py, anechoic seed 2)."""
+        f = self._filter
+        if f.velocity is None:
+            return
+        d = f.dims
+        f.x[d:] = 0.0
+        f.P[d:, :] = 0.0
+        f.P[:, d:] = 0.0
+        f.P[d:, d:] = np.eye(d) * 0.5 ** 2
 
     def retrodicted(self, model, t_s: float):
         """``model`` for a measurement at t_s seen from the filter's state (Retrodicted), when
