@@ -93,7 +93,7 @@ class EmSource:
             self._separate(loc, t_s, z, now)
         return est
 
-    # Fused, the EM readings are fused only while no TDOA has been for this long: where the
+    # Fused, an EM reading is fused only once no TDOA has been fused for this long: where the
     # acoustic holds the position (millimetres) the EM readings (centimetres, with errors
     # correlated by fading and a multipath fixed in space) add nothing a replay could measure
     # (fused / acoustic 0.93-1.07 over the same times, tests/foreign/fused.py) and in the loop
