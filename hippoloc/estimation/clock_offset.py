@@ -99,15 +99,3 @@ class ClockOffsetCheck:
         sigma = float(np.sqrt(k / (k - 1) * np.sum(e * e)) / s_gg.sum())
         threshold = student_t.ppf(1 - self.risk / 2, k - 1)
         return ClockOffset(float(offset), sigma, k, bool(abs(offset) > threshold * sigma))
-
-    def block_offsets(self) -> list[tuple[float, float]]:
-        """Each closed block's own fit (offset, information), for a study's diagnosis."""
-        out = []
-        for b in self._blocks:
-            w, wg, wr, wgr, wgg = b
-            seen = w > 0
-            with np.errstate(invalid="ignore", divide="ignore"):
-                gg = np.where(seen, wgg - wg * wg / w, 0.0).sum()
-                gr = np.where(seen, wgr - wg * wr / w, 0.0).sum()
-            out.append((float(gr / gg) if gg > 0 else np.nan, float(gg)))
-        return out

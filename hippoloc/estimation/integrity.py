@@ -47,7 +47,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import chi2, norm
 
-CHI2_1_MEDIAN = 0.4549364
+from .noise_scale import CHI2_1_MEDIAN
+
 STATES = ("ok", "degraded", "lost")
 
 

@@ -61,6 +61,13 @@ class Counters:
     # excluded set named (its total is ``gated``'s share of components)
     excluded: dict = field(default_factory=dict)
 
+    def reading(self, components: int, missing: int) -> None:
+        """One reading of ``components`` of which ``missing`` are missing (NaN, or refused
+        before the filter saw them)."""
+        self.readings += 1
+        self.beacon_readings += components
+        self.missing += missing
+
 
 def information_share(P_prior, P_post) -> float:
     """The largest share of the position's information one update added: 1 - the smallest
@@ -215,9 +222,8 @@ class Localizer:
         c = self.counters
         z = np.asarray(z, float)
         valid = ~np.isnan(z)
-        c.readings += 1
-        c.beacon_readings += z.size
-        c.missing += int((~valid).sum())
+        c.reading(z.size, int((~valid).sum()))
+        sensor = getattr(model, "sensor", type(model).__name__)
         if self._filter is None:
             pairs = start_set() if start_set is not None else None
             if pairs is None:
@@ -225,13 +231,13 @@ class Localizer:
             self._start_ekf(t_s, pairs, robust_start)
         else:
             self._advance(t_s)
-            if (getattr(model, "sensor", "") == "acoustic" and "acoustic" not in self.last_used_t
+            if (sensor == "acoustic" and "acoustic" not in self.last_used_t
                     and self.last_used_t and isinstance(self._filter, PositionEKF)):
                 # the acoustic's first measurement into a filter the EM readings started
                 self._forget_velocity()
         seen = self.retrodicted(model, t_s)     # a restart below starts at t_s: the model itself
         prior = self.estimate(self._t, assess=False)      # the prediction, before the update
-        nu2 = self._normalized_innovations(prior, seen, z, valid)
+        nu2, shift = self._against_prior(prior, seen, z, valid)
         restarts_before = c.restarts
         result = self._filter.update(seen, z)
         c.gated += result.gated
@@ -239,7 +245,7 @@ class Localizer:
         if result.restarted:
             self.integrity.restarted(t_s)
         if nu2 is not None and result.used and self.method == "ekf" and not result.restarted:
-            self.integrity.undetected_shift(t_s, self._undetected_shift(prior, seen, z, valid))
+            self.integrity.undetected_shift(t_s, shift)
         if nu2 is not None:
             # the gate drops the largest normalized innovations first (ekf.PositionEKF.update)
             used = np.ones(nu2.size, bool)
@@ -249,9 +255,9 @@ class Localizer:
                 for k in np.flatnonzero(valid)[~used]:
                     name = names[k] if k < len(names) else str(k)
                     c.excluded[name] = c.excluded.get(name, 0) + 1
-            self.integrity.observe(t_s, getattr(model, "sensor", type(model).__name__), nu2, used)
+            self.integrity.observe(t_s, sensor, nu2, used)
         if result.used:
-            self.last_used_t[getattr(model, "sensor", type(model).__name__)] = t_s
+            self.last_used_t[sensor] = t_s
             c.readings_used += 1
             self._rejected_in_row = 0
         elif result.gated:
@@ -332,29 +338,27 @@ class Localizer:
         self.counters.restarts += 1
         self.integrity.restarted(t_s)
 
-    def _undetected_shift(self, e: Estimate, model, z, valid) -> float:
-        """The largest horizontal move that one component wrong by what the gate lets through
-        (its chi-square point, the whole S) makes in an update from ``e``: |K_j| sqrt(gate /
-        (S^-1)_jj), over the valid components."""
+    def _against_prior(self, e: Estimate, model, z, valid):
+        """The measurement against the filter's prediction ``e``, before the update and its
+        gate, from one linearization: nu^2 / S of each valid component (what the integrity
+        monitor judges the filter by), and the largest horizontal move one component wrong by
+        what the gate lets through (its chi-square point of the whole S) would make,
+        |K_j| sqrt(gate / (S^-1)_jj) (integrity.undetected_shift). (None, 0) without a valid
+        component."""
+        if not valid.any():
+            return None, 0.0
         h, H, sig = model.linearize(e.x)
         H = np.asarray(H)[valid][:, : self.dims]
-        d = min(2, self.dims)
-        S = H @ e.P @ H.T + np.diag(np.broadcast_to(np.asarray(sig, float), valid.shape)[valid] ** 2)
+        r = np.broadcast_to(np.asarray(sig, float), valid.shape)[valid] ** 2
+        S = H @ e.P @ H.T + np.diag(r)
+        nu = z[valid] - np.asarray(h)[valid]
+        nu2 = nu * nu / np.maximum(np.einsum("ki,ij,kj->k", H, e.P, H) + r, 1e-300)
         Si = np.linalg.inv(S)
         K = e.P @ H.T @ Si                            # (dims, m)
         gate = chi2.ppf(0.999, H.shape[0])
-        return float(max(np.linalg.norm(K[:d, j]) * np.sqrt(gate / Si[j, j]) for j in range(H.shape[0])))
-
-    def _normalized_innovations(self, e: Estimate, model, z, valid) -> np.ndarray | None:
-        """nu^2 / S of each valid component against the filter's prediction ``e``, before the
-        update and its gate (what the integrity monitor judges the filter by)."""
-        if not valid.any():
-            return None
-        h, H, sig = model.linearize(e.x)
-        H = np.asarray(H)[valid][:, : self.dims]
-        S = np.einsum("ki,ij,kj->k", H, e.P, H) + np.broadcast_to(np.asarray(sig, float), valid.shape)[valid] ** 2
-        nu = z[valid] - np.asarray(h)[valid]
-        return nu * nu / np.maximum(S, 1e-300)
+        d = min(2, self.dims)
+        shift = max(np.linalg.norm(K[:d, j]) * np.sqrt(gate / Si[j, j]) for j in range(H.shape[0]))
+        return nu2, float(shift)
 
     # beyond this outside the tank the EKF has diverged (a constant-velocity state running
     # away on a burst of bad TDOAs): it restarts; closer, its position is put back on the wall

@@ -334,7 +334,8 @@ def _reason_kind(reason: str) -> str:
              ("a fix from", "disagrees with a fix from the last measurements"),
              ("restarted", "filter restarted"), ("alert limit", "protection level above the alert limit"),
              ("time stamps run", "audio and I/Q clocks disagree"),
-             ("own solution lies", "EM and fused solutions disagree"), ("no measurement", "no measurement used"), ("not finite", "covariance not finite"))
+             ("own solution lies", "EM and fused solutions disagree"),
+             ("no measurement", "no measurement used"), ("not finite", "covariance not finite"))
     first = reason.split(" ")[0].rstrip(":")
     sensor = first if first in ("em", "acoustic") else ""
     for needle, name in kinds:

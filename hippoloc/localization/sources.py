@@ -110,11 +110,8 @@ class EmSource:
     def _observe_only(self, loc, t_s: float, z, now) -> None:
         """What _update measures of a reading before fusing it, without fusing it; counted as
         a reading (held back, and its missing beacons as missing)."""
-        c = loc.counters
-        c.readings += 1
-        c.beacon_readings += z.size
-        c.missing += int(np.isnan(z).sum())
-        c.held_back += 1
+        loc.counters.reading(z.size, int(np.isnan(z).sum()))
+        loc.counters.held_back += 1
         if now is not None:
             self._measure(loc, self.noise, t_s, z, True, now)
 
@@ -308,9 +305,7 @@ class AcousticSource:
             ids = [self.ds.tank.acoustic.beacons[self.order[k]].id for k in (m.i, m.j)]
             on_measurement("tdoa", t_s, {"pair": ids, "flag": m.flag, "sigma_us": float(m.sigma_s) * 1e6})
         if m.flag != "ok":
-            loc.counters.readings += 1
-            loc.counters.beacon_readings += 1
-            loc.counters.missing += 1
+            loc.counters.reading(1, 1)
             # refused by the extractor: in the integrity's rejected share, not in its
             # consistency (no innovation to judge); before the filter starts there is no
             # estimate to judge (the pair histories are still filling)
