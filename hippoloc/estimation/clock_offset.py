@@ -59,6 +59,13 @@ class ClockOffsetCheck:
         self._sums: np.ndarray | None = None     # this block's, per component: w, wg, wr, wgr, wgg
         self._blocks: list[np.ndarray] = []      # the closed blocks' sums
 
+    def track_restarted(self) -> None:
+        """The track starts anew (a new filter): its first block is left out again and the
+        open block closed; the blocks before stay."""
+        if self._sums is not None:
+            self._blocks.append(self._sums)
+        self._first_t, self._block_start, self._sums = None, None, None
+
     def observe(self, t_s: float, residual, rate, weight) -> None:
         """One reading: ``residual`` z - h(x_est) per component, ``rate`` dh/dx . v (the
         component's change per second along the estimated motion), ``weight`` 1/variance;

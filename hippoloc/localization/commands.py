@@ -143,7 +143,8 @@ def replay_warnings(ds, summary: dict, fails: bool) -> list[str]:
                         "probably send another one; give it as acoustic.schedule.burst_file, or use "
                         "--tdoa-mode xcorr")
     if summary["readings"] and summary["readings_used_fraction"] < READINGS_USED_MIN and not fails:
-        warnings.append(f"only {summary['readings_used']} of {summary['readings']} readings used "
+        offered = summary["readings"] - summary.get("em_readings_held_back", 0)
+        warnings.append(f"only {summary['readings_used']} of {offered} readings used "
                         f"({100 * summary['readings_used_fraction']:.0f} %): {rejection_reasons(summary)}")
     drift = drift_bound_note(summary)
     if drift:

@@ -164,6 +164,7 @@ class Localizer:
         self._depth_before_start = None         # (t, depth) seen before the filter started
         self._last_separation_t = None          # the last solution-separation check
         self.last_used_t: dict = {}              # sensor -> when a measurement of it was last fused
+        self.starts = 0                          # EKF starts: the first, restarts, the acoustic's takeover
         if self.method == "pf":
             self._filter = ParticleFilter(self.n_particles, self.low, self.high, self.q_m2_per_s,
                                           np.random.default_rng(self.seed),
@@ -190,6 +191,7 @@ class Localizer:
         x0 = grid_initial_guess(pairs, self.low, self.high, step_m=self.START_GRID_STEP_M, robust=robust)
         self._filter = PositionEKF(x0, self._start_covariance(x0, pairs), self.q_m2_per_s, process=self.process)
         self._t = t_s
+        self.starts += 1
 
     def _start_covariance(self, x0, pairs) -> np.ndarray:
         """What the start's own measurements know of it: the inverse of their Fisher information
@@ -231,10 +233,11 @@ class Localizer:
             self._start_ekf(t_s, pairs, robust_start)
         else:
             self._advance(t_s)
-            if (sensor == "acoustic" and "acoustic" not in self.last_used_t
-                    and self.last_used_t and isinstance(self._filter, PositionEKF)):
-                # the acoustic's first measurement into a filter the EM readings started
-                self._forget_velocity()
+            if self._acoustic_takes_over(sensor, t_s):
+                pairs = start_set() if start_set is not None else None
+                if pairs is None:
+                    return None         # the TDOA waits in the start set; the EM readings lead
+                self._start_ekf(t_s, pairs, robust_start)
         seen = self.retrodicted(model, t_s)     # a restart below starts at t_s: the model itself
         prior = self.estimate(self._t, assess=False)      # the prediction, before the update
         nu2, shift = self._against_prior(prior, seen, z, valid)
@@ -275,19 +278,21 @@ class Localizer:
             est.information_share = information_share(prior.P, est.P)
         return est
 
-    def _forget_velocity(self) -> None:
-        """The first TDOA into a filter the EM readings started: the velocity those readings
-        gave (noise of 10 cm readings at 20 Hz) is forgotten, as at a start (on a foreign
-        two-sensor recording the fused estimate in seconds 2-5 went 0.12 / 0.07 / 0.06 cm ->
-        0.07 / 0.05 / 0.05, acoustic alone 0.03-0.04; tests/foreign/fused.py, anechoic seed 2)."""
-        f = self._filter
-        if f.velocity is None:
-            return
-        d = f.dims
-        f.x[d:] = 0.0
-        f.P[d:, :] = 0.0
-        f.P[:, d:] = 0.0
-        f.P[d:, d:] = np.eye(d) * 0.5 ** 2
+    # The acoustic takes over from the EM readings by a start of its own: where it has not been
+    # fused for longer than its start set spans (never, at a run's start), an EKF the EM
+    # readings led is started afresh from the TDOAs' start set, as acoustic alone starts, and
+    # the TDOAs wait for it. Updating the EM-led filter with them instead let its centimetres of
+    # error and the velocity its readings' noise gave drag the first seconds (foreign
+    # anechoic recording, seed 2, second 1: 1.14 cm fused against 0.07 cm acoustic alone,
+    # with 4 TDOAs gated; tests/foreign/fused.py).
+    TDOA_START_SPAN_S = 2.0        # the start set: the TDOAs of the last this many seconds
+
+    def _acoustic_takes_over(self, sensor: str, t_s: float) -> bool:
+        if sensor != "acoustic" or self.method != "ekf" or not self.last_used_t:
+            return False
+        last = self.last_used_t.get("acoustic")
+        others = max((tt for s, tt in self.last_used_t.items() if s != "acoustic"), default=None)
+        return others is not None and (last is None or (t_s - last > self.TDOA_START_SPAN_S and others > last))
 
     def retrodicted(self, model, t_s: float):
         """``model`` for a measurement at t_s seen from the filter's state (Retrodicted), when
@@ -416,7 +421,7 @@ class Localizer:
             # The TDOAs of the last two seconds with a robust cost: in a reverberant tank some
             # of them are reflections, and the start must follow the consensus of the rest.
             recent = [(m.pair_with_sigma(max(m.sigma_s, 3e-5)), zz)
-                      for m, zz, tt in self._recent if t_s - tt < 2.0]
+                      for m, zz, tt in self._recent if t_s - tt < self.TDOA_START_SPAN_S]
             distinct = {(m.i, m.j) for m, _ in recent}
             enough = len(distinct) >= self.dims + 1 and len(recent) >= 3 * (self.dims + 1)
             return self._with_depth(recent, t_s) if enough else None

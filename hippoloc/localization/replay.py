@@ -167,7 +167,12 @@ def run_sources(loc: Localizer, sources: list, merge=None, pace=None, on_estimat
         segments.append(loc.counters.restarts)
         if on_estimate is not None:
             on_estimate(est)
-        if feedback is not None:
+        if feedback is not None and kind == "tdoa":
+            # the acoustic chain is fed back the estimates its own TDOAs made: fused, an
+            # estimate of the EM readings (centimetres, its velocity their noise) before the
+            # TDOAs lead put the closures' range changes and the motion correction off, and the
+            # slot-period tracker kept it for seconds (tests/foreign/fused.py anechoic seed 2:
+            # seconds 1-10 of 1.1 down to 0.1 cm against acoustic alone's 0.03-0.07)
             feedback.observe(est.t_s, positions(est.x))
     return estimates, segments
 
@@ -200,7 +205,10 @@ def summarize(result: ReplayResult, truth: dict | None) -> dict:
     s = {
         "readings": c.readings,
         "readings_used": c.readings_used,
-        "readings_used_fraction": c.readings_used / c.readings if c.readings else 0.0,
+        # of the readings offered to the filter: fused, the EM readings held back while the
+        # acoustic leads were never offered (a fused run is not "few readings used")
+        "readings_used_fraction": (c.readings_used / (c.readings - c.held_back)
+                                   if c.readings > c.held_back else 0.0),
         "update_rate_hz": c.readings_used / result.duration_s if result.duration_s > 0 else 0.0,
         "beacon_readings": c.beacon_readings,
         "rejected_missing": c.missing,

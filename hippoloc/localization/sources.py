@@ -68,7 +68,8 @@ class EmSource:
         self.fused = fused
         # fused: do the I/Q's and the audio's clocks agree? (estimation/clock_offset.py)
         self.clock = ClockOffsetCheck() if fused else None
-        self._track: list = []        # (t, position) of the filter before each reading
+        self._track: list = []        # (t, position) of the acoustic-led filter before each reading
+        self._track_start = None      # the filter start (Localizer.starts) the track belongs to
         # fused: the EM readings' own solution beside the fused one, and how far apart the two
         # lie (estimation/sensor_separation.py); the shadow filter starts with the first reading
         self.separation = SensorSeparation() if fused else None
@@ -115,23 +116,26 @@ class EmSource:
         if now is not None:
             self._measure(loc, self.noise, t_s, z, True, now)
 
-    def _measure(self, loc, noise: ReadingNoiseScale, t_s: float, z, fused: bool, now) -> None:
+    def _measure(self, loc, noise: ReadingNoiseScale, t_s: float, z, clock: bool, now) -> None:
         """The noise the readings really have, correlation in time included
         (estimation/noise_scale.py), measured against ``now`` (loc's prediction, before the
-        update), and fused, the clock check."""
+        update), and with ``clock`` (fused, the acoustic leading: the track is the TDOAs'),
+        the clock check. While the EM readings lead, the track is their own and fits them
+        whatever the clocks do: a clock check there pulled a 1.5 s offset to 0.9 +- 0.24 s,
+        not found (tests/test_fusion.py)."""
         h, H, sig = self.model.linearize(now.x)
         H = np.asarray(H)[:, : now.x.size]
         hph = np.einsum("ki,ij,kj->k", H, now.P[: H.shape[1], : H.shape[1]], H)
         r = np.broadcast_to(np.asarray(sig, float), z.shape) ** 2
         noise.observe(z - h, hph, r)
-        if fused and self.clock is not None:
+        if clock and self.clock is not None:
             self._check_clock(loc, t_s, now.x, z - h, H, hph + r * noise.scale)
 
     def _update(self, loc, noise: ReadingNoiseScale, t_s: float, z, fused: bool, now=None):
         """One reading into ``loc`` with the noise its innovations show (``now``: loc's
         prediction at t_s, None before it started)."""
         if now is not None:
-            self._measure(loc, noise, t_s, z, fused, now)
+            self._measure(loc, noise, t_s, z, False, now)
         f = noise.factor if fused else np.sqrt(noise.scale)
         model = self.model if f == 1.0 else dataclasses.replace(
             self.model, sigma0_db=self.model.sigma0_db * f, slope_db_per_m=self.model.slope_db_per_m * f)
@@ -168,6 +172,11 @@ class EmSource:
         """The residuals against the rate the levels change at along the track (the filter's
         positions before each reading, the acoustic chain's when fused): their fit is the
         clock offset between the audio and the I/Q, which goes to the integrity monitor."""
+        if self._track_start != loc.starts:
+            # a new filter (the acoustic's takeover, a restart): its track starts here
+            self._track_start = loc.starts
+            self._track.clear()
+            self.clock.track_restarted()
         self._track.append((t_s, np.array(x, float)))
         if len(self._track) > 64:
             del self._track[:32]
