@@ -186,10 +186,13 @@ def test_a_measurement_older_than_the_filter_is_seen_where_the_vehicle_was(retro
         assert along < -0.004 and loc.counters.gated > 20, (along, loc.counters.gated)
 
 
-def test_the_first_tdoa_into_an_em_started_filter_forgets_the_em_velocity():
-    """A fused run's filter is started by the EM readings (centimetres, 20 Hz): the velocity it
-    has then is their noise. The first acoustic measurement forgets it, as a start would; the
-    measurements after it update it as usual."""
+def test_the_acoustic_takes_over_from_the_em_readings_by_a_start_of_its_own():
+    """A fused run's filter is started by the EM readings (centimetres, 20 Hz, here 10 cm
+    off). The first acoustic measurements wait until they can start a filter themselves (their
+    start set), which then replaces the EM-led one, as acoustic alone starts: its position from
+    the acoustic, its velocity not the EM readings' noise. Later ones update it; after a gap
+    longer than the start set spans, in which the EM readings led, the acoustic starts over
+    again, and after a shorter one it does not."""
     from hippoloc.localization.localizer import Localizer
 
     class Em(_PositionSensor):
@@ -204,11 +207,26 @@ def test_the_first_tdoa_into_an_em_started_filter_forgets_the_em_velocity():
     loc = Localizer(2, np.zeros(2), np.full(2, 10.0), q_m2_per_s=0.1, process="constant_velocity")
     em, ac = Em(), Acoustic()
     rng = np.random.default_rng(3)
-    for k in range(40):
-        z = np.array([2.0, 2.0]) + 0.1 * rng.standard_normal(2)
-        loc.update(0.05 * k, em, z, start_set=lambda z=z: [(em, z)])
-    assert np.linalg.norm(loc._filter.velocity) > 0.01              # the EM readings' noise
-    loc.update(2.0, ac, np.array([2.0, 2.0]), start_set=None)
-    assert np.allclose(loc._filter.velocity, 0.0)                   # forgotten at the handover
-    loc.update(2.05, ac, np.array([2.003, 2.0]), start_set=None)
-    assert not np.allclose(loc._filter.velocity, 0.0)               # and learnt again from there
+
+    def em_leads(t0, n):
+        for k in range(n):
+            z = np.array([2.1, 2.0]) + 0.1 * rng.standard_normal(2)
+            loc.update(t0 + 0.05 * k, em, z, start_set=lambda z=z: [(em, z)])
+
+    em_leads(0.0, 40)
+    assert loc.starts == 1 and np.linalg.norm(loc._filter.velocity) > 0.01   # the EM readings' noise
+    predicted = loc._filter.position + loc._filter.velocity * 0.05          # to t = 2.0
+    assert loc.update(2.0, ac, np.array([2.0, 2.0]), start_set=lambda: None) is None   # waits
+    assert np.allclose(loc._filter.position, predicted) and loc.starts == 1  # predicted, not updated
+    truth = np.array([2.0, 2.0])
+    est = loc.update(2.05, ac, truth, start_set=lambda: [(ac, truth)])
+    assert loc.starts == 2 and np.linalg.norm(est.x - truth) < 0.01             # the acoustic's own start
+    assert np.linalg.norm(loc._filter.velocity) < 0.01                       # not the EM's noise
+    loc.update(2.1, ac, np.array([2.003, 2.0]), start_set=lambda: [(ac, truth)])
+    assert loc.starts == 2                                                    # updated, not restarted
+    em_leads(2.5, 20)                                      # the TDOAs stop for 1.0 s: the EM leads
+    loc.update(3.1, ac, np.array([2.005, 2.0]), start_set=lambda: [(ac, truth)])
+    assert loc.starts == 2                                                    # a short gap: no start
+    em_leads(3.2, 60)                                      # 3 s of EM readings alone
+    loc.update(6.2, ac, np.array([2.006, 2.0]), start_set=lambda: [(ac, np.array([2.006, 2.0]))])
+    assert loc.starts == 3                                                    # a long one: started over

@@ -266,3 +266,51 @@ def test_the_level_covers_an_undetected_component_where_components_go_wrong(refu
         assert hpl >= 0.05 + protection_factor(1e-3) * 0.01
     else:
         assert hpl == pytest.approx(plain)
+
+
+def test_an_estimates_level_covers_its_own_update_being_wrong(consistent_monitor):
+    """Solution separation against the solution without the estimate's own measurement (the
+    prediction): the estimate the update made has a level of at least its move plus k times
+    the prediction's sigma; an estimate at another time keeps the covariance's level."""
+    mon = consistent_monitor
+    t = 3.9
+    P = np.eye(2) * 1e-4                                   # sigma 1 cm after the update
+    plain = mon.assess(t, P).hpl_m
+    mon.last_update(t, 0.03, 0.015)                         # moved 3 cm from a 1.5 cm prediction
+    assert mon.assess(t, P).hpl_m == pytest.approx(0.03 + protection_factor(1e-3) * 0.015)
+    assert mon.assess(t + 0.05, P).hpl_m == pytest.approx(plain)   # not that update's estimate
+    mon.last_update(t, 0.0001, 0.0101)                      # a small move from a tight prediction
+    assert mon.assess(t, P).hpl_m == pytest.approx(max(plain, 0.0001 + protection_factor(1e-3) * 0.0101))
+
+
+def test_a_reflection_that_passes_the_gate_is_inside_the_level():
+    """The fault no gate sees: a 2-D position filter (5 mm readings), one reading 4 cm off
+    that its wide gate (a loose prediction) lets through; the estimate it makes is outside
+    the covariance's level, inside the level with its own update's cover."""
+    from hippoloc.localization.localizer import Localizer
+
+    class Sensor:
+        sensor = "acoustic"
+        dims = 2
+
+        def linearize(self, x):
+            return np.asarray(x, float)[:2].copy(), np.eye(2), np.array([0.005, 0.005])
+
+        def h(self, X):                      # the start's grid search
+            return np.asarray(X)[..., :2]
+
+        def sigma(self, X):
+            return np.full(np.shape(X)[:-1] + (2,), 0.005)
+
+    loc = Localizer(2, np.zeros(2), np.full(2, 4.0), q_m2_per_s=0.1, process="constant_velocity")
+    rng = np.random.default_rng(5)
+    truth = np.array([1.0, 1.0])
+    for k in range(60):
+        z = truth + 0.005 * rng.standard_normal(2)
+        est = loc.update(0.1 * k, Sensor(), z, start_set=lambda z=z: [(Sensor(), z)])
+    assert est.state == "ok" and np.linalg.norm(est.x - truth) < est.hpl_m
+    est = loc.update(6.0, Sensor(), truth + np.array([0.04, 0.0]))
+    err = np.linalg.norm(est.x - truth)
+    k = protection_factor(1e-3)
+    assert loc.counters.gated == 0 and err > k * np.sqrt(np.linalg.eigvalsh(est.P)[-1])   # passed, outside k sigma
+    assert err < est.hpl_m

@@ -37,6 +37,11 @@ States, with their reason:
   times the speed), a filter restart in the last window, or a protection level above the alert
   limit.
 - ``ok``: otherwise.
+
+Beside the fault-free bound, the level of an estimate covers its own update's measurement
+being wrong (``last_update``: the move the update made plus k times the prediction's sigma),
+and where a sensor's components do go wrong, the largest move one could have made unseen in
+the last updates (``undetected_shift``).
 """
 
 from __future__ import annotations
@@ -125,6 +130,7 @@ class IntegrityMonitor:
         self._clock: tuple | None = None          # (ClockOffset, speed) when significant
         self._sensors_apart = None                # the last Separation when the sensors disagree
         self._undetected: deque = deque(maxlen=self.FAST)   # (t, shift) of the last updates
+        self._last_update: tuple | None = None    # (t, move, prediction sigma) of the last update
         # a fix from the recent data alone disagrees with the filter beyond this chi-square(2)
         # point of their joint covariance (the risk's)
         self.separation_gate = float(chi2.ppf(1.0 - risk, 2))
@@ -165,6 +171,13 @@ class IntegrityMonitor:
         components been wrong by as much as the gate lets pass (RAIM's protection against the
         fault it cannot detect): the level covers the largest of the last FAST updates'."""
         self._undetected.append((t_s, float(shift_m)))
+
+    def last_update(self, t_s: float, moved_m: float, prior_sigma_m: float) -> None:
+        """The update that makes the estimate at t_s: how far it moved the horizontal position
+        and the prediction's own sigma (major axis) before it. The level of that estimate
+        covers the update's measurement being wrong (solution separation between the
+        solutions with and without it, the prediction being the one without)."""
+        self._last_update = (t_s, float(moved_m), float(prior_sigma_m))
 
     def sensor_separation(self, t_s: float, separation) -> None:
         """The latest fused-against-EM-alone check (estimation/sensor_separation.py)."""
@@ -217,6 +230,15 @@ class IntegrityMonitor:
             # that went wrong by less than the gate may be in the estimate: the level covers
             # the largest move such a component could have made in the last updates
             hpl = max(hpl, max(recent) + self.k * np.sqrt(max(mu, 0.0)))
+        lu = self._last_update
+        if lu is not None and lu[0] == t_s:
+            # the estimate's own update may have fused a wrong component that passed the gate
+            # (a reflection inside a wide gate): the error is then at most the move it made
+            # plus the prediction's error without it. Reverberant image-source rooms put
+            # 0.15-0.9 % of ok estimates outside the level without this cover (0-0.13 % with
+            # it, a risk of 0.1 %); the price, a level about twice as wide where the
+            # constant-velocity prediction is loose (foreign anechoic, median 2.6 -> 5.7 cm)
+            hpl = max(hpl, lu[1] + self.k * lu[2])
         sep = self._separation
         if sep is not None and t_s - sep[0] <= 2 * self.window_s:
             # the error is at most the separation plus the fix's own error (solution separation)

@@ -273,6 +273,11 @@ class Localizer:
         if self.method == "ekf":
             self._keep_in_box(t_s, model, z, start_set, robust_start)
         self._check_separation(t_s, start_set, robust_start)
+        if (result.used and isinstance(self._filter, PositionEKF) and c.restarts == restarts_before
+                and self._filter.dims >= 2):
+            # the solution without this measurement is the prediction (integrity.last_update)
+            moved = float(np.linalg.norm(self._filter.position[:2] - prior.x[:2]))
+            self.integrity.last_update(t_s, moved, float(np.sqrt(np.linalg.eigvalsh(prior.P[:2, :2])[-1])))
         est = self.estimate(t_s)
         if c.restarts == restarts_before:
             est.information_share = information_share(prior.P, est.P)
