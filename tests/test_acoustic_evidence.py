@@ -114,6 +114,10 @@ def test_the_burst_hint_blames_the_burst_only_where_it_is_not_in_the_recording(t
     for match in (BURST_MATCH_MIN, BURST_MATCH_MIN * 1.01, 6.0):
         there = chain.burst_hint(ds, TdoaSettings(), poor, match)
         assert "is in the recording" in there and "does not stand out" not in there
+    # the drift tracker at its bound: the slot length, the sample rate or a beacon's position
+    # (biased TDOAs drive it there too: tests/test_fusion.py's wrong beacon)
+    bound = chain.burst_hint(ds, TdoaSettings(), ExtractorStats(tdoas=50, poor=48, closures=10, closures_at_bound=9), 6.0)
+    assert "ppm bound" in bound and "slot_s" in bound and "acoustic.beacons' positions" in bound
     assert chain.burst_hint(ds, TdoaSettings(), ExtractorStats(tdoas=50, poor=30), 0.5) == ""  # most are good
     assert chain.burst_hint(ds, TdoaSettings(mode="xcorr"), poor, 0.5) == ""
 

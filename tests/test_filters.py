@@ -230,3 +230,42 @@ def test_the_acoustic_takes_over_from_the_em_readings_by_a_start_of_its_own():
     em_leads(3.2, 60)                                      # 3 s of EM readings alone
     loc.update(6.2, ac, np.array([2.006, 2.0]), start_set=lambda: [(ac, np.array([2.006, 2.0]))])
     assert loc.starts == 3                                                    # a long one: started over
+
+
+def test_an_excluded_sensor_comes_back_after_a_window_of_agreeing_fixes():
+    """Excluded, a sensor's measurements are held out; it is readmitted by a start of its own
+    once a fix from them has agreed with the filter at every check (one a second) for the
+    monitor's window, and a fix that disagrees starts the count again."""
+    from hippoloc.localization.localizer import Localizer
+
+    class Acoustic(_PositionSensor):
+        sensor = "acoustic"
+
+    class Em(_PositionSensor):
+        sensor = "em"
+
+        def linearize(self, x):
+            return np.asarray(x, float)[:2].copy(), np.eye(2), np.array([0.1, 0.1])
+
+    em, ac = Em(), Acoustic()
+    truth = np.array([2.0, 2.0])
+    other = Localizer(2, np.zeros(2), np.full(2, 10.0))            # the EM readings' own filter
+    loc = Localizer(2, np.zeros(2), np.full(2, 10.0), process="constant_velocity")
+    for k in range(20):
+        other.update(0.05 * k, em, truth, start_set=lambda: [(em, truth)])
+        loc.update(0.05 * k, ac, truth, start_set=lambda: [(ac, truth)])
+    loc.exclude("acoustic", 0.95, other, "test")
+    assert "acoustic" in loc.excluded and loc.counters.sensor_exclusions == {"acoustic": 1}
+    wrong = truth + np.array([1.0, 0.0])
+    t = 1.0
+    for _ in range(8):                                        # a wrong fix: held out throughout
+        assert loc.update(t, ac, wrong, start_set=lambda: [(ac, wrong)]) is None
+        t += 0.5
+    assert "acoustic" in loc.excluded
+    agreed_from = t
+    while "acoustic" in loc.excluded and t < agreed_from + 20:
+        loc.update(t, ac, truth, start_set=lambda: [(ac, truth)])
+        t += 0.5
+    # readmitted at the fifth agreeing check (1 s apart): 4-5 s after the first
+    assert "acoustic" not in loc.excluded and 4.0 <= t - agreed_from <= 6.0
+    assert loc.counters.held_out > 8 and np.linalg.norm(loc._filter.position - truth) < 0.01

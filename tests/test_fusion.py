@@ -186,3 +186,34 @@ def test_the_em_readings_take_over_when_the_tdoas_stop(fused_mild, tmp_path, cap
                    rows[late, 2] - np.interp(t[late], truth["t_s"], truth["y_m"]))
     # measured 7.40 cm (EM alone on the whole recording: 7.28)
     assert np.sqrt(np.mean(err ** 2)) < 0.25
+
+
+def test_an_acoustic_solution_the_em_readings_and_its_own_data_doubt_is_excluded(fused_mild, tmp_path, capsys):
+    """An acoustic beacon 0.6 m from where the tank file puts it: the TDOAs are biased, the
+    acoustic solution wrong. Alone, the run fails; fused, the EM readings' solution and the acoustic's disagree while
+    the acoustic's own window refuses its TDOAs, so the acoustic is excluded, the estimates go
+    on from the EM readings' filter (about EM alone's accuracy) and the run fails its
+    integrity (exit 3). The correct tank file excludes nothing (the other side)."""
+    import shutil
+
+    from hippoloc.cli import main
+
+    code, good = _replay(fused_mild, "all", tmp_path, capsys)
+    assert code == 0 and "sensor_exclusions" not in good
+    wrong = tmp_path / "wrong-beacon"
+    shutil.copytree(fused_mild, wrong)
+    tank = (wrong / "tank.toml").read_text()
+    assert "position_m = [3.52, 2.64, 0.45]" in tank
+    (wrong / "tank.toml").write_text(tank.replace("position_m = [3.52, 2.64, 0.45]", "position_m = [2.92, 2.64, 0.45]"))
+    # alone: never exit 0 (12 s: integrity not held; over 30 s the chain gives up, its line
+    # naming the beacons' positions: tests/test_acoustic_evidence.py)
+    assert main(["replay", str(wrong), "--sensors", "acoustic", "--start-near", "1.2", "0.9", "--no-progress"]) in (2, 3)
+    capsys.readouterr()
+    em_code, em = _replay(wrong, "em", tmp_path, capsys)
+    out = tmp_path / "fused-wrong.json"
+    assert main(["replay", str(wrong), "--start-near", "1.2", "0.9", "--no-progress", "--summary-json", str(out)]) == 3
+    line = [ln for ln in capsys.readouterr().err.splitlines() if "integrity not held" in ln]
+    assert len(line) == 1 and "acoustic: excluded" in line[0]
+    s = json.loads(out.read_text())
+    assert s["sensor_exclusions"] == {"acoustic": 1} and s["measurements_held_out"] > 0
+    assert em_code == 0 and s["rmse_m"] <= 1.2 * em["rmse_m"], (s["rmse_m"], em["rmse_m"])

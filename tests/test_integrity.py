@@ -314,3 +314,27 @@ def test_a_reflection_that_passes_the_gate_is_inside_the_level():
     k = protection_factor(1e-3)
     assert loc.counters.gated == 0 and err > k * np.sqrt(np.linalg.eigvalsh(est.P)[-1])   # passed, outside k sigma
     assert err < est.hpl_m
+
+
+@pytest.mark.parametrize("refused_share,scale,doubted", [(0.0, 1.0, False), (0.05, 1.0, True), (0.0, 3.0, True)])
+def test_a_sensor_is_in_doubt_by_its_own_data(refused_share, scale, doubted):
+    """What decides which of two disagreeing sensors to exclude: a consistent window with
+    nothing refused leaves the sensor above doubt; a share refused at FAULTY_SHARE or more
+    (components that go wrong), or innovations beyond their spread, put it in doubt."""
+    mon = IntegrityMonitor()
+    t = _feed(mon, np.random.default_rng(12), refused_share=refused_share, scale=scale)
+    why = mon.in_doubt("acoustic", t)
+    assert (why is not None) == doubted, why
+    assert mon.in_doubt("em", t) is None                   # a sensor it has not seen
+
+
+def test_an_excluded_sensor_degrades_every_estimate_until_readmitted(consistent_monitor):
+    mon = consistent_monitor
+    P = np.eye(2) * 1e-4
+    assert mon.assess(3.9, P).state == "ok"
+    mon.excluded("acoustic", 3.9, "its solution lies 0.40 m from the EM readings'")
+    mon.observe(3.95, "em", [0.4], [True])
+    a = mon.assess(3.95, P)
+    assert a.state == "degraded" and a.reason.startswith("acoustic excluded")
+    mon.excluded("acoustic", 4.0, None)
+    assert "excluded" not in mon.assess(4.0, P).reason

@@ -145,8 +145,9 @@ def burst_hint(ds, settings: TdoaSettings, stats, match: float | None = None) ->
         from .tdoa import MAX_DRIFT_PPM
 
         return (f" ({stats.poor} of {stats.tdoas} TDOAs too poor while the clock-drift tracker sat at "
-                f"its +-{MAX_DRIFT_PPM:g} ppm bound: the slots drift faster than crystals do; check "
-                "acoustic.schedule.slot_s and the sample rate)")
+                f"its +-{MAX_DRIFT_PPM:g} ppm bound: the slots drift faster than crystals do, or "
+                "the TDOAs are biased by the geometry; check acoustic.schedule.slot_s, the sample "
+                "rate and the acoustic.beacons' positions in the tank file)")
     sched = ds.tank.acoustic.schedule
     what = (f"burst_file {sched.burst_file.name}" if sched.burst_file is not None
             else f"the '{sched.burst}' design with burst_seed {sched.burst_seed}")

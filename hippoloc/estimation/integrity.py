@@ -131,6 +131,7 @@ class IntegrityMonitor:
         self._sensors_apart = None                # the last Separation when the sensors disagree
         self._undetected: deque = deque(maxlen=self.FAST)   # (t, shift) of the last updates
         self._last_update: tuple | None = None    # (t, move, prediction sigma) of the last update
+        self._excluded: dict = {}                 # sensor -> (since, why): not fused (Localizer.exclude)
         # a fix from the recent data alone disagrees with the filter beyond this chi-square(2)
         # point of their joint covariance (the risk's)
         self.separation_gate = float(chi2.ppf(1.0 - risk, 2))
@@ -199,26 +200,59 @@ class IntegrityMonitor:
             out[name] = (judged.size, lam, float(1 - used.mean()), fast)
         return out
 
+    def _own_reasons(self, name: str, n: int, lam: float, rejected: float) -> list[str]:
+        """What a sensor's own window says against the filter (its consistency, its rejected
+        share)."""
+        out = []
+        if lam > lambda_bound(n):
+            out.append(f"{name} innovations {np.sqrt(lam):.1f}x their predicted spread")
+        if rejected >= self.REJECTED_MAX:
+            out.append(f"{name}: {100 * rejected:.0f} % of the last {self.window_s:g} s rejected")
+        return out
+
+    def in_doubt(self, sensor: str, t_s: float) -> str | None:
+        """Why the filter, led by ``sensor``, may be wrong by its own data now, or None: what
+        tells which of two disagreeing sensors is wrong. Its window's consistency or rejected
+        share failing, a fix from its recent measurements alone disagreeing, or its components
+        going wrong at all (FAULTY_SHARE of its window refused: the reflections that let an
+        acoustic filter lock onto a consistent wrong solution, which no check of its own then
+        sees; an anechoic tank refuses none)."""
+        fig = self.sensor_figures(t_s).get(sensor)
+        reasons = []
+        if fig is not None and fig[0] >= self.MIN_SAMPLES:
+            reasons = self._own_reasons(sensor, *fig[:3])
+            if not reasons and fig[2] >= self.FAULTY_SHARE:
+                reasons.append(f"{100 * fig[2]:.0f} % of its last {self.window_s:g} s refused")
+        sep = self._separation
+        if sep is not None and t_s - sep[0] <= 2 * self.window_s:
+            reasons.append(f"a fix from its last measurements alone lies {sep[1]:.2f} m from the filter")
+        return "; ".join(reasons) or None
+
+    def excluded(self, sensor: str, t_s: float, why: str | None) -> None:
+        """``sensor`` is excluded from now (``why``), or readmitted (None): while it is out,
+        every estimate is degraded with the reason."""
+        if why is None:
+            self._excluded.pop(sensor, None)
+        else:
+            self._excluded[sensor] = (t_s, why)
+
     def assess(self, t_s: float, P) -> Integrity:
         P = np.asarray(P, float)
         if self._last_used_t is None or t_s - self._last_used_t > self.lost_after_s:
             why = ("no measurement used yet" if self._last_used_t is None
                    else f"no measurement used for {t_s - self._last_used_t:.1f} s")
             return Integrity(np.inf, "lost", why, np.nan, self.risk)
-        reasons = []
+        reasons = [f"{name} excluded {t_s - t0:.1f} s ago ({why})" for name, (t0, why) in sorted(self._excluded.items())]
         worst = 1.0
         faulty = 0.0
         for name, (n, lam, rejected, fast) in sorted(self.sensor_figures(t_s).items()):
-            if n < self.MIN_SAMPLES:
+            if n < self.MIN_SAMPLES or name in self._excluded:
                 continue
             faulty = max(faulty, rejected)
             # the protection level takes the window's factor and the last components' (a
             # turn the motion model did not expect shows in a few innovations at once)
             worst = max(worst, lam, fast)
-            if lam > lambda_bound(n):
-                reasons.append(f"{name} innovations {np.sqrt(lam):.1f}x their predicted spread")
-            if rejected >= self.REJECTED_MAX:
-                reasons.append(f"{name}: {100 * rejected:.0f} % of the last {self.window_s:g} s rejected")
+            reasons += self._own_reasons(name, n, lam, rejected)
         h = P[:2, :2] if P.shape[0] >= 2 else P
         if not np.all(np.isfinite(h)):
             return Integrity(np.inf, "lost", "covariance not finite", worst, self.risk)

@@ -57,6 +57,10 @@ class Counters:
     clamped: int = 0               # EKF positions put back into the tank box
     uninformative: int = 0         # fused measurements put out as no estimate of their own
     held_back: int = 0             # fused: EM readings judged but not fused while the acoustic held
+    # fused: how often each sensor was excluded (its solution and the other's disagreed and its
+    # own checks failed), and its measurements not fused while it was out
+    sensor_exclusions: dict = field(default_factory=dict)
+    held_out: int = 0
     # components the innovation gate excluded, by beacon ("B3") or TDOA pair ("A1-A2"): the
     # excluded set named (its total is ``gated``'s share of components)
     excluded: dict = field(default_factory=dict)
@@ -165,6 +169,9 @@ class Localizer:
         self._last_separation_t = None          # the last solution-separation check
         self.last_used_t: dict = {}              # sensor -> when a measurement of it was last fused
         self.starts = 0                          # EKF starts: the first, restarts, the acoustic's takeover
+        self.excluded: dict = {}                 # sensor -> since when it is not fused (exclude)
+        self._last_readmission_t = None
+        self._agreeing_fixes = 0                 # consecutive fixes of an excluded sensor that agreed
         if self.method == "pf":
             self._filter = ParticleFilter(self.n_particles, self.low, self.high, self.q_m2_per_s,
                                           np.random.default_rng(self.seed),
@@ -233,7 +240,11 @@ class Localizer:
             self._start_ekf(t_s, pairs, robust_start)
         else:
             self._advance(t_s)
-            if self._acoustic_takes_over(sensor, t_s):
+            if sensor in self.excluded:
+                if not self._readmitted(sensor, t_s, start_set, robust_start):
+                    c.held_out += 1
+                    return None          # not fused while it is out
+            elif self._acoustic_takes_over(sensor, t_s):
                 pairs = start_set() if start_set is not None else None
                 if pairs is None:
                     return None         # the TDOA waits in the start set; the EM readings lead
@@ -298,6 +309,55 @@ class Localizer:
         last = self.last_used_t.get("acoustic")
         others = max((tt for s, tt in self.last_used_t.items() if s != "acoustic"), default=None)
         return others is not None and (last is None or (t_s - last > self.TDOA_START_SPAN_S and others > last))
+
+    def exclude(self, sensor: str, t_s: float, other, why: str) -> None:
+        """Stop fusing ``sensor`` and go on from ``other``, another sensor's own filter (fused:
+        the EM readings' EKF, with its process model: a random walk of 0.01 m^2/s, EM alone's;
+        a constant-velocity model of 0.1 m^2/s^3 driven by the EM readings made 19.2 cm where
+        EM alone made 14.9): its measurements are held out until a fix from them agrees with
+        the filter again (_readmitted). For a sensor whose solution and the other's disagree
+        while its own data put it in doubt (EmSource._judge_sensors)."""
+        import copy
+
+        self._filter = copy.deepcopy(other._filter)
+        self._t = other._t
+        self.starts += 1
+        self.excluded[sensor] = t_s
+        self._last_readmission_t = None
+        self._agreeing_fixes = 0
+        self.counters.sensor_exclusions[sensor] = self.counters.sensor_exclusions.get(sensor, 0) + 1
+        self.integrity.restarted(t_s)
+        self.integrity.excluded(sensor, t_s, why)
+
+    def _readmitted(self, sensor: str, t_s: float, start_set, robust_start) -> bool:
+        """An excluded sensor comes back by a start of its own once a fix from its recent
+        measurements alone (the start set, as at a start) has agreed with the filter within the
+        chi-square(2) point of their joint covariance at the monitor's risk at every check
+        (once per SEPARATION_EVERY_S) for the monitor's window: the span over which the
+        disagreement that excluded it was judged. (Readmitted at the first agreeing fix, the
+        acoustic of a walls-0.95 recording went back to a reflection within a second, 4 ->
+        136 cm.)"""
+        last = self._last_readmission_t
+        if start_set is None or (last is not None and t_s - last < self.SEPARATION_EVERY_S):
+            return False
+        self._last_readmission_t = t_s
+        pairs = start_set()
+        if pairs is None:
+            return False
+        x_fix = grid_initial_guess(pairs, self.low, self.high, step_m=self.START_GRID_STEP_M, robust=robust_start)
+        P_fix = self._start_covariance(x_fix, pairs)
+        e = self.estimate(t_s, assess=False)
+        dx = (e.x - x_fix)[:2]
+        if float(dx @ np.linalg.solve((e.P + P_fix)[:2, :2], dx)) > self.integrity.separation_gate:
+            self._agreeing_fixes = 0
+            return False
+        self._agreeing_fixes += 1
+        if self._agreeing_fixes * self.SEPARATION_EVERY_S < self.integrity.window_s:
+            return False
+        del self.excluded[sensor]
+        self.integrity.excluded(sensor, t_s, None)
+        self._start_ekf(t_s, pairs, robust_start)
+        return True
 
     def retrodicted(self, model, t_s: float):
         """``model`` for a measurement at t_s seen from the filter's state (Retrodicted), when

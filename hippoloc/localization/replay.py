@@ -167,12 +167,14 @@ def run_sources(loc: Localizer, sources: list, merge=None, pace=None, on_estimat
         segments.append(loc.counters.restarts)
         if on_estimate is not None:
             on_estimate(est)
-        if feedback is not None and kind == "tdoa":
+        if feedback is not None and (kind == "tdoa" or "acoustic" in loc.excluded):
             # the acoustic chain is fed back the estimates its own TDOAs made: fused, an
             # estimate of the EM readings (centimetres, its velocity their noise) before the
             # TDOAs lead put the closures' range changes and the motion correction off, and the
             # slot-period tracker kept it for seconds (tests/foreign/fused.py anechoic seed 2:
-            # seconds 1-10 of 1.1 down to 0.1 cm against acoustic alone's 0.03-0.07)
+            # seconds 1-10 of 1.1 down to 0.1 cm against acoustic alone's 0.03-0.07); while
+            # the acoustic is excluded, the EM-led estimates are what the chain can find the
+            # direct paths again by (held at its own wrong last estimate it did not)
             feedback.observe(est.t_s, positions(est.x))
     return estimates, segments
 
@@ -224,6 +226,11 @@ def summarize(result: ReplayResult, truth: dict | None) -> dict:
     if c.uninformative:
         # fused: measurements that added under 1 % of the information, put out as no estimate
         s["fused_without_estimate"] = c.uninformative
+    if c.sensor_exclusions:
+        # fused: sensors excluded (their solution and the other's apart, their own checks
+        # failing) and the measurements held out while they were
+        s["sensor_exclusions"] = dict(sorted(c.sensor_exclusions.items()))
+        s["measurements_held_out"] = c.held_out
     if c.excluded:
         # the components the innovation gate excluded, by beacon or pair, most first
         s["excluded_by_gate"] = dict(sorted(c.excluded.items(), key=lambda kv: -kv[1]))
@@ -338,7 +345,7 @@ def integrity_summary(result: ReplayResult, max_degraded: float = MAX_DEGRADED) 
 def _reason_kind(reason: str) -> str:
     """A reason without its numbers, for counting (\"acoustic: 68 % of the last 5 s rejected\"
     -> \"acoustic: rejected\")."""
-    kinds = (("rejected", "rejected"), ("predicted spread", "innovations beyond their spread"),
+    kinds = (("excluded", "excluded"), ("rejected", "rejected"), ("predicted spread", "innovations beyond their spread"),
              ("a fix from", "disagrees with a fix from the last measurements"),
              ("restarted", "filter restarted"), ("alert limit", "protection level above the alert limit"),
              ("time stamps run", "audio and I/Q clocks disagree"),

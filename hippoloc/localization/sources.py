@@ -89,7 +89,9 @@ class EmSource:
             self._observe_only(loc, t_s, z, now)
             est = None
         else:
-            est = self._update(loc, self.noise, t_s, z, self.fused, now)
+            # with the acoustic excluded the filter is the EM readings' own (Localizer.exclude)
+            # and takes them as EM alone does
+            est = self._update(loc, self.noise, t_s, z, self.fused and "acoustic" not in loc.excluded, now)
         if self.separation is not None:
             self._separate(loc, t_s, z, now)
         return est
@@ -166,7 +168,28 @@ class EmSource:
         if alone is None or now is None:
             return
         self.separation.observe(t_s, (now.x - alone.x)[:2], (now.P + alone.P)[:2, :2], alone.P[:2, :2])
-        loc.integrity.sensor_separation(t_s, self.separation.result())
+        apart = self.separation.result()
+        loc.integrity.sensor_separation(t_s, apart)
+        if apart is not None and apart.disagree:
+            self._judge_sensors(loc, t_s, alone)
+
+    def _judge_sensors(self, loc, t_s: float, alone) -> None:
+        """The EM readings' solution and the fused one (the acoustic's, which leads) disagree:
+        two sensors cannot outvote each other, their own checks decide. Where the acoustic's
+        fail (its innovations, its rejected share, a fix from its TDOAs alone disagreeing with
+        the filter) and the EM solution's hold, the acoustic is excluded and the filter starts
+        afresh at the EM solution; the TDOAs come back once a fix from them agrees with it
+        (Localizer.exclude). Where the acoustic's own checks hold (a clock offset, a wrong EM
+        calibration), nothing is excluded: the estimates are degraded and the level covers
+        either (integrity.sensor_separation)."""
+        if "acoustic" in loc.excluded or not self._acoustic_holds(loc, t_s) or alone.state != "ok":
+            return
+        doubt = loc.integrity.in_doubt("acoustic", t_s)
+        if doubt is None:
+            return
+        apart = self.separation.result()
+        loc.exclude("acoustic", t_s, self._alone,
+                    f"its solution lies {apart.distance_m:.2f} m from the EM readings' and {doubt}")
 
     def _check_clock(self, loc, t_s, x, residual, H, variance) -> None:
         """The residuals against the rate the levels change at along the track (the filter's
@@ -326,7 +349,7 @@ class AcousticSource:
         z = m.tau_s + self._skew(m)
         sigma = self.noise.sigma(m.sigma_s)
         pair = self.model.pair(i, j, sigma)
-        if loc.started:
+        if loc.started and "acoustic" not in loc.excluded:
             # against the position at the TDOA's own time (live, it may come after newer EM
             # readings: Localizer.retrodicted)
             now = loc.estimate(t_s)
