@@ -351,7 +351,10 @@ class AcousticSource:
         pair = self.model.pair(i, j, sigma)
         if loc.started and "acoustic" not in loc.excluded:
             # against the position at the TDOA's own time (live, it may come after newer EM
-            # readings: Localizer.retrodicted)
+            # readings: Localizer.retrodicted), as the filter stands before predicting to it:
+            # with the constant-velocity model the motion over the slot counts as noise here.
+            # (Against the prediction instead, walls-0.84 image-source 2-sigma coverage went
+            # 0.84/0.83/0.81 -> 0.81/0.80/0.79 and one RMSE 1.32 -> 1.47 cm: kept as it is.)
             now = loc.estimate(t_s)
             seen = loc.retrodicted(pair, t_s)
             h, H, _ = seen.linearize(now.x)
