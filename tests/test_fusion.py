@@ -162,7 +162,7 @@ def test_the_em_readings_take_over_when_the_tdoas_stop(fused_mild, tmp_path, cap
     import scipy.io.wavfile
 
     from hippoloc.cli import main
-    from hippoloc.localization.sources import EmSource
+    from hippoloc.localization.em_referee import EmReferee
 
     d = tmp_path / "cut"
     shutil.copytree(fused_mild, d)
@@ -179,7 +179,7 @@ def test_the_em_readings_take_over_when_the_tdoas_stop(fused_mild, tmp_path, cap
     after = t[t > 6.0]
     assert after.size > 20 and after[-1] > 11.0                     # on to the end
     assert np.diff(after).max() <= 0.2 + 0.08                        # at the fused output's rate
-    assert np.diff(t[(t > 5.5) & (t < 6.5 + EmSource.EM_AIDS_AFTER_S)]).max() < 0.6   # no gap at the cut
+    assert np.diff(t[(t > 5.5) & (t < 6.5 + EmReferee.EM_AIDS_AFTER_S)]).max() < 0.6   # no gap at the cut
     truth = np.genfromtxt(d / "truth.csv", delimiter=",", names=True)
     late = t > 7.0
     err = np.hypot(rows[late, 1] - np.interp(t[late], truth["t_s"], truth["x_m"]),

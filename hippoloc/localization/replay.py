@@ -19,7 +19,8 @@ from ..em.model import RssModel
 from ..errors import HippolocError
 from ..estimation.depth import DepthModel
 from .localizer import Counters, Estimate, Localizer
-from .sources import EM_ALONE_Q_M2_PER_S, AcousticSource, DepthSource, EmSource
+from .em_referee import EM_ALONE_Q_M2_PER_S
+from .sources import AcousticSource, DepthSource, EmSource
 
 WARMUP_S = 1.0  # estimates before this time after the first one are left out of the error figures
 
@@ -221,7 +222,7 @@ def summarize(result: ReplayResult, truth: dict | None) -> dict:
     }
     if c.held_back:
         # fused: EM readings judged (noise, clock, separation) but not fused while the
-        # acoustic held the position (sources.EmSource.EM_AIDS_AFTER_S)
+        # acoustic held the position (em_referee.EmReferee.EM_AIDS_AFTER_S)
         s["em_readings_held_back"] = c.held_back
     if c.uninformative:
         # fused: measurements that added under 1 % of the information, put out as no estimate

@@ -19,41 +19,17 @@ import numpy as np
 
 from ..em.model import RssModel
 from ..errors import HippolocError
-from ..estimation.clock_offset import ClockOffsetCheck
 from ..estimation.noise_scale import NoiseScale, ReadingNoiseScale
-from ..estimation.sensor_separation import SensorSeparation
-from .localizer import Localizer
+from .em_referee import EmReferee, recent_motion, recent_velocity
 
 # Ties between sources at the same time: EM readings first, then TDOAs, then depth.
 RSS, TDOA, DEPTH = 0, 1, 2
-# EM alone's process noise (replay.default_process_noise's, random walk), for the EM solution
-# kept beside a fused one
-EM_ALONE_Q_M2_PER_S = 0.01
-
-
-def recent_motion(history, span_s: float = 1.0):
-    """The velocity over the last ``span_s`` of (t, position) pairs (least squares) and the
-    positions' RMS scatter about that line, or None with fewer than four."""
-    recent = [h for h in history[-40:] if h[0] >= history[-1][0] - span_s] if history else []
-    if len(recent) < 4:
-        return None
-    ts = np.array([h[0] for h in recent])
-    ps = np.array([h[1] for h in recent])
-    A = np.column_stack([np.ones_like(ts), ts - ts[-1]])
-    coef = np.linalg.lstsq(A, ps, rcond=None)[0]
-    scatter = float(np.sqrt(np.mean(np.sum((ps - A @ coef) ** 2, axis=1))))
-    return coef[1], scatter
-
-
-def recent_velocity(history, span_s: float = 1.0):
-    """The velocity over the last ``span_s`` of (t, position) pairs, or None with fewer than four."""
-    motion = recent_motion(history, span_s)
-    return None if motion is None else motion[0]
 
 
 class EmSource:
     """The dataset's EM readings; ``flagged`` counts the readings the extractor flagged, by
-    reason; ``clipped`` the readings with clipped samples, as they are fused."""
+    reason; ``clipped`` the readings with clipped samples, as they are fused. Fused, the
+    readings are the acoustic's referee (em_referee.py) and fused only where it does not hold."""
 
     kind = "rss"
 
@@ -66,15 +42,12 @@ class EmSource:
         self.clipped = 0
         self.noise = ReadingNoiseScale()
         self.fused = fused
-        # fused: do the I/Q's and the audio's clocks agree? (estimation/clock_offset.py)
-        self.clock = ClockOffsetCheck() if fused else None
-        self._track: list = []        # (t, position) of the acoustic-led filter before each reading
-        self._track_start = None      # the filter start (Localizer.starts) the track belongs to
-        # fused: the EM readings' own solution beside the fused one, and how far apart the two
-        # lie (estimation/sensor_separation.py); the shadow filter starts with the first reading
-        self.separation = SensorSeparation() if fused else None
-        self._alone = None
-        self._alone_noise = ReadingNoiseScale()
+        self.referee = EmReferee(self.model.n_beacons) if fused else None
+
+    @property
+    def clock(self):
+        """Fused: the clock check between the I/Q and the audio (None alone)."""
+        return self.referee.clock if self.referee is not None else None
 
     def fuse(self, loc, t_s: float, payload, on_measurement=None):
         z, clip, snr = payload
@@ -83,32 +56,19 @@ class EmSource:
             on_measurement("rss", t_s, {"rss_db": z, "snr_db": snr})
         z = np.asarray(z, float)
         now = loc.estimate(t_s, assess=False) if loc.started else None
-        if self.fused and self._acoustic_holds(loc, t_s):
+        if self.referee is not None and EmReferee.acoustic_holds(loc, t_s):
             # the acoustic leads: the reading is judged (its noise, the clock check, the EM
-            # solution's separation) but not fused (EM_AIDS_AFTER_S)
+            # solution's separation) but not fused
             self._observe_only(loc, t_s, z, now)
             est = None
         else:
             # with the acoustic excluded the filter is the EM readings' own (Localizer.exclude)
             # and takes them as EM alone does
             est = self._update(loc, self.noise, t_s, z, self.fused and "acoustic" not in loc.excluded, now)
-        if self.separation is not None:
-            self._separate(loc, t_s, z, now)
+        if self.referee is not None:
+            self.referee.observe(loc, t_s, now,
+                                 lambda alone, noise, now_alone: self._update(alone, noise, t_s, z, False, now_alone))
         return est
-
-    # Fused, an EM reading is fused only once no TDOA has been fused for this long: where the
-    # acoustic holds the position (millimetres) the EM readings (centimetres, with errors
-    # correlated by fading and a multipath fixed in space) add nothing a replay could measure
-    # (fused / acoustic 0.93-1.07 over the same times, tests/foreign/fused.py) and in the loop
-    # made the position about twice the acoustic's (0.050-0.076 m against 0.025-0.029,
-    # follow --live --synthesize, docs/control.md). They start the filter, take over when the
-    # TDOAs stop (0.3 s: inside the loop's 0.5 s lost-position failsafe) and check the
-    # acoustic all along (the clock, the separation).
-    EM_AIDS_AFTER_S = 0.3
-
-    def _acoustic_holds(self, loc, t_s: float) -> bool:
-        last = loc.last_used_t.get("acoustic")
-        return last is not None and t_s - last < self.EM_AIDS_AFTER_S
 
     def _observe_only(self, loc, t_s: float, z, now) -> None:
         """What _update measures of a reading before fusing it, without fusing it; counted as
@@ -121,17 +81,14 @@ class EmSource:
     def _measure(self, loc, noise: ReadingNoiseScale, t_s: float, z, clock: bool, now) -> None:
         """The noise the readings really have, correlation in time included
         (estimation/noise_scale.py), measured against ``now`` (loc's prediction, before the
-        update), and with ``clock`` (fused, the acoustic leading: the track is the TDOAs'),
-        the clock check. While the EM readings lead, the track is their own and fits them
-        whatever the clocks do: a clock check there pulled a 1.5 s offset to 0.9 +- 0.24 s,
-        not found (tests/test_fusion.py)."""
+        update), and with ``clock`` (fused, the acoustic leading), the clock check."""
         h, H, sig = self.model.linearize(now.x)
         H = np.asarray(H)[:, : now.x.size]
         hph = np.einsum("ki,ij,kj->k", H, now.P[: H.shape[1], : H.shape[1]], H)
         r = np.broadcast_to(np.asarray(sig, float), z.shape) ** 2
         noise.observe(z - h, hph, r)
-        if clock and self.clock is not None:
-            self._check_clock(loc, t_s, now.x, z - h, H, hph + r * noise.scale)
+        if clock and self.referee is not None:
+            self.referee.check_clock(loc, t_s, now.x, z - h, H, hph + r * noise.scale)
 
     def _update(self, loc, noise: ReadingNoiseScale, t_s: float, z, fused: bool, now=None):
         """One reading into ``loc`` with the noise its innovations show (``now``: loc's
@@ -155,59 +112,6 @@ class EmSource:
             est.P = est.P * g
             est.integrity = loc.integrity.assess(t_s, est.P)
         return est
-
-    def _separate(self, loc, t_s: float, z, now) -> None:
-        """The reading into the EM-alone shadow filter (EM alone's defaults: a random walk of
-        0.01 m^2/s), and the fused prediction's distance from the shadow's estimate to the
-        integrity monitor."""
-        if self._alone is None:
-            self._alone = Localizer(loc.dims, loc.low, loc.high, "ekf", EM_ALONE_Q_M2_PER_S,
-                                    max_components=max(self.model.n_beacons, 1))
-        now_alone = self._alone.estimate(t_s, assess=False) if self._alone.started else None
-        alone = self._update(self._alone, self._alone_noise, t_s, z, False, now_alone)
-        if alone is None or now is None:
-            return
-        self.separation.observe(t_s, (now.x - alone.x)[:2], (now.P + alone.P)[:2, :2], alone.P[:2, :2])
-        apart = self.separation.result()
-        loc.integrity.sensor_separation(t_s, apart)
-        if apart is not None and apart.disagree:
-            self._judge_sensors(loc, t_s, alone)
-
-    def _judge_sensors(self, loc, t_s: float, alone) -> None:
-        """The EM readings' solution and the fused one (the acoustic's, which leads) disagree:
-        two sensors cannot outvote each other, their own checks decide. Where the acoustic's
-        fail (its innovations, its rejected share, a fix from its TDOAs alone disagreeing with
-        the filter) and the EM solution's hold, the acoustic is excluded and the filter starts
-        afresh at the EM solution; the TDOAs come back once a fix from them agrees with it
-        (Localizer.exclude). Where the acoustic's own checks hold (a clock offset, a wrong EM
-        calibration), nothing is excluded: the estimates are degraded and the level covers
-        either (integrity.sensor_separation)."""
-        if "acoustic" in loc.excluded or not self._acoustic_holds(loc, t_s) or alone.state != "ok":
-            return
-        doubt = loc.integrity.in_doubt("acoustic", t_s)
-        if doubt is None:
-            return
-        apart = self.separation.result()
-        loc.exclude("acoustic", t_s, self._alone,
-                    f"its solution lies {apart.distance_m:.2f} m from the EM readings' and {doubt}")
-
-    def _check_clock(self, loc, t_s, x, residual, H, variance) -> None:
-        """The residuals against the rate the levels change at along the track (the filter's
-        positions before each reading, the acoustic chain's when fused): their fit is the
-        clock offset between the audio and the I/Q, which goes to the integrity monitor."""
-        if self._track_start != loc.starts:
-            # a new filter (the acoustic's takeover, a restart): its track starts here
-            self._track_start = loc.starts
-            self._track.clear()
-            self.clock.track_restarted()
-        self._track.append((t_s, np.array(x, float)))
-        if len(self._track) > 64:
-            del self._track[:32]
-        v = recent_velocity(self._track)
-        if v is None:
-            return
-        self.clock.observe(t_s, residual, H @ v, 1.0 / variance)
-        loc.integrity.clock_offset(t_s, self.clock.result(), float(np.linalg.norm(v[:2])))
 
 
 class DepthSource:
