@@ -11,6 +11,9 @@ from hippoloc.estimation.ekf import PositionEKF
 from hippoloc.estimation.pf import systematic_counts, systematic_resample
 from hippoloc.localization.localizer import EMLocalizer
 
+sys.path.insert(0, str(Path(__file__).parent))
+from position_sensor import PositionSensor  # noqa: E402
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "studies"))
 from nees_consistency import consistency  # noqa: E402
 
@@ -138,21 +141,6 @@ def test_a_3d_start_takes_the_depth_sensor_so_coplanar_beacons_do_not_mirror_it(
     assert abs(est.x[2] - 0.75) < 0.1
 
 
-class _PositionSensor:
-    """A 2-D position sensor of 5 mm (independent of hippoloc's sensor models)."""
-    sensor = "linear"
-    dims = 2
-
-    def linearize(self, x):
-        return np.asarray(x, float)[:2].copy(), np.eye(2), np.array([0.005, 0.005])
-
-    def h(self, X):                      # the start's grid search
-        return np.asarray(X)[..., :2]
-
-    def sigma(self, X):
-        return np.full(np.shape(X)[:-1] + (2,), 0.005)
-
-
 @pytest.mark.parametrize("retrodict", [True, False])
 def test_a_measurement_older_than_the_filter_is_seen_where_the_vehicle_was(retrodict, monkeypatch):
     """Live, a TDOA arrives after newer EM readings (66 ms late on median in a fused
@@ -164,7 +152,7 @@ def test_a_measurement_older_than_the_filter_is_seen_where_the_vehicle_was(retro
     if not retrodict:
         monkeypatch.setattr(Localizer, "retrodicted", lambda self, model, t_s: model)
     loc = Localizer(2, np.zeros(2), np.full(2, 10.0), q_m2_per_s=1.0, process="constant_velocity")
-    model = _PositionSensor()
+    model = PositionSensor()
     rng = np.random.default_rng(0)
     v = np.array([0.3, 0.0])
     truth = lambda t: np.array([1.0, 1.0]) + v * t  # noqa: E731
@@ -195,13 +183,13 @@ def test_the_acoustic_takes_over_from_the_em_readings_by_a_start_of_its_own():
     again, and after a shorter one it does not."""
     from hippoloc.localization.localizer import Localizer
 
-    class Em(_PositionSensor):
+    class Em(PositionSensor):
         sensor = "em"
 
         def linearize(self, x):
             return np.asarray(x, float)[:2].copy(), np.eye(2), np.array([0.1, 0.1])
 
-    class Acoustic(_PositionSensor):
+    class Acoustic(PositionSensor):
         sensor = "acoustic"
 
     loc = Localizer(2, np.zeros(2), np.full(2, 10.0), q_m2_per_s=0.1, process="constant_velocity")
@@ -238,10 +226,10 @@ def test_an_excluded_sensor_comes_back_after_a_window_of_agreeing_fixes():
     monitor's window, and a fix that disagrees starts the count again."""
     from hippoloc.localization.localizer import Localizer
 
-    class Acoustic(_PositionSensor):
+    class Acoustic(PositionSensor):
         sensor = "acoustic"
 
-    class Em(_PositionSensor):
+    class Em(PositionSensor):
         sensor = "em"
 
         def linearize(self, x):

@@ -8,6 +8,9 @@ hippoloc: one whose TDOAs go wrong as a whole (walls 0.95, seed 2: 82 cm off) an
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -289,18 +292,11 @@ def test_a_reflection_that_passes_the_gate_is_inside_the_level():
     the covariance's level, inside the level with its own update's cover."""
     from hippoloc.localization.localizer import Localizer
 
-    class Sensor:
+    sys.path.insert(0, str(Path(__file__).parent))
+    from position_sensor import PositionSensor
+
+    class Sensor(PositionSensor):
         sensor = "acoustic"
-        dims = 2
-
-        def linearize(self, x):
-            return np.asarray(x, float)[:2].copy(), np.eye(2), np.array([0.005, 0.005])
-
-        def h(self, X):                      # the start's grid search
-            return np.asarray(X)[..., :2]
-
-        def sigma(self, X):
-            return np.full(np.shape(X)[:-1] + (2,), 0.005)
 
     loc = Localizer(2, np.zeros(2), np.full(2, 4.0), q_m2_per_s=0.1, process="constant_velocity")
     rng = np.random.default_rng(5)
