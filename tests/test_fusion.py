@@ -217,3 +217,25 @@ def test_an_acoustic_solution_the_em_readings_and_its_own_data_doubt_is_excluded
     s = json.loads(out.read_text())
     assert s["sensor_exclusions"] == {"acoustic": 1} and s["measurements_held_out"] > 0
     assert em_code == 0 and s["rmse_m"] <= 1.2 * em["rmse_m"], (s["rmse_m"], em["rmse_m"])
+
+
+def test_the_em_variance_growth_takes_the_correlation_at_every_lag():
+    """A steady filter's error variance under correlated readings, 1 + 2 sum a^l rho_l: for
+    AR(1) errors it is the AR(1) formula (1 + a rho) / (1 - a rho); where a slow error rides
+    on them (a multipath fixed in space, seconds long) the measured correlations at long lags
+    make it larger than the lag-one AR(1) says, which would leave the slow part out."""
+    rng = np.random.default_rng(8)
+    a = 0.95
+    fast = ReadingNoiseScale()
+    for row in _ar1(rng, 600, 4, 0.6, 1.0):
+        fast.observe(row, np.zeros(4), np.ones(4))
+    assert fast.acf is not None
+    ar1 = (1 + a * fast.rho) / (1 - a * fast.rho)
+    assert fast.variance_growth(a) == pytest.approx(ar1, rel=0.25)
+    slow = ReadingNoiseScale()
+    e = 0.8 * _ar1(rng, 600, 4, 0.3, 1.0) + 0.6 * _ar1(rng, 600, 4, 0.99, 1.0)
+    for row in e:
+        slow.observe(row, np.zeros(4), np.ones(4))
+    ar1 = (1 + a * slow.rho) / (1 - a * slow.rho)
+    assert slow.variance_growth(a) > 1.5 * ar1, (slow.variance_growth(a), ar1)
+    assert ReadingNoiseScale().variance_growth(a) == pytest.approx(1.0)     # nothing seen: independent

@@ -77,6 +77,14 @@ class ReadingNoiseScale:
     """
 
     MAX_RHO = 0.95            # a factor of 39 at most
+    # The correlation at every lag up to MAX_LAG readings, from the standardized innovations of
+    # the last HISTORY readings, recomputed every ACF_EVERY readings (variance_growth). A
+    # multipath fixed in space makes the errors of readings seconds apart alike where the lag-one
+    # AR(1) says they are independent: on tests/foreign/fused.py's I/Q the correlation was 0.85
+    # at one reading, 0.22 at 20 (AR(1): 0.04) and 0.14 at 40 (0.002).
+    MAX_LAG = 100             # 5 s at 20 Hz
+    HISTORY = 400
+    ACF_EVERY = 20
 
     def __init__(self, window: int = 100, min_readings: int = 20, max_scale: float = 400.0):
         self._nu = deque(maxlen=window)      # per reading: arrays over components
@@ -86,6 +94,9 @@ class ReadingNoiseScale:
         self.max_scale = max_scale
         self.scale = 1.0                     # the variance factor from the spread
         self.rho = 0.0                       # the lag-one correlation of the readings' errors
+        self._std = deque(maxlen=self.HISTORY)   # standardized innovations per reading
+        self._since_acf = 0
+        self.acf: np.ndarray | None = None   # correlation at lags 1..MAX_LAG, when known
 
     @property
     def correlation_factor(self) -> float:
@@ -115,3 +126,35 @@ class ReadingNoiseScale:
             a, b = e[1:][both], e[:-1][both]
             rho = float(np.sum(a * b) / max(np.sqrt(np.sum(a * a) * np.sum(b * b)), 1e-300))
             self.rho = float(np.clip(rho, 0.0, self.MAX_RHO))
+        self._std.append(e[-1])
+        self._since_acf += 1
+        if self._since_acf >= self.ACF_EVERY and len(self._std) > 2 * self.MAX_LAG:
+            self._since_acf = 0
+            self.acf = autocorrelation(np.array(self._std), self.MAX_LAG)
+
+    def variance_growth(self, a: float) -> float:
+        """How much more variance a steady filter's error has under these correlated errors than
+        under independent ones: e_k = a e_(k-1) + K v_k gives 1 + 2 sum_l a^l rho_l (a = 1 - K,
+        rho_l the errors' correlation at lag l), from the measured correlation at every lag up
+        to MAX_LAG where it is known, else the AR(1) of the lag-one correlation,
+        (1 + a rho) / (1 - a rho). Never below 1."""
+        if self.acf is None:
+            return (1.0 + a * self.rho) / (1.0 - a * self.rho)
+        lags = np.arange(1, self.acf.size + 1)
+        return float(max(1.0, 1.0 + 2.0 * np.sum(a ** lags * self.acf)))
+
+
+def autocorrelation(e, max_lag: int) -> np.ndarray:
+    """The correlation at lags 1..max_lag of the rows of ``e`` (readings x components, NaN where
+    missing), pooled over the components: sum e_t e_(t-l) / sqrt(sum e_t^2 sum e_(t-l)^2)."""
+    e = np.asarray(e, float)
+    ok = np.isfinite(e)
+    z = np.where(ok, e, 0.0)
+    out = np.zeros(max_lag)
+    for lag in range(1, max_lag + 1):
+        a, b = z[lag:], z[:-lag]
+        m = ok[lag:] & ok[:-lag]
+        num = np.sum(a * b * m)
+        den = np.sqrt(np.sum(a * a * m) * np.sum(b * b * m))
+        out[lag - 1] = num / den if den > 0 else 0.0
+    return out

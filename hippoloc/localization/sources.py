@@ -99,16 +99,15 @@ class EmSource:
         model = self.model if f == 1.0 else dataclasses.replace(
             self.model, sigma0_db=self.model.sigma0_db * f, slope_db_per_m=self.model.slope_db_per_m * f)
         est = loc.add_rss(t_s, model, z)
-        if est is not None and not fused and noise.rho > 0:
+        if est is not None and not fused and (noise.rho > 0 or noise.acf is not None):
             # Alone, the filter keeps its gain (the correlation factor on R made the random
             # walk lag: 7 -> 14 cm), but its covariance believes the readings independent: the
-            # error of a steady filter e_k = a e_(k-1) + K v_k with AR(1) errors v of lag-one
-            # correlation rho has (1 + a rho) / (1 - a rho) times the variance of independent
-            # ones (a = 1 - K, K the reading's information share). The estimate says so, and
-            # its protection level with it (0.26-0.47 2-sigma coverage and 9-13 % of estimates
-            # outside the level before, on tests/foreign/fused.py's I/Q).
-            a = 1.0 - est.information_share
-            g = (1.0 + a * noise.rho) / (1.0 - a * noise.rho)
+            # error of a steady filter e_k = a e_(k-1) + K v_k under correlated errors has
+            # 1 + 2 sum_l a^l rho_l times the variance it has under independent ones (a = 1 - K,
+            # K the reading's information share; ReadingNoiseScale.variance_growth). The
+            # estimate says so, and its protection level with it (0.26-0.47 2-sigma coverage
+            # and 9-13 % of estimates outside the level before, on tests/foreign/fused.py's I/Q).
+            g = noise.variance_growth(1.0 - est.information_share)
             est.P = est.P * g
             est.integrity = loc.integrity.assess(t_s, est.P)
         return est
