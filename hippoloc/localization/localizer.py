@@ -316,7 +316,7 @@ class Localizer:
         a constant-velocity model of 0.1 m^2/s^3 driven by the EM readings made 19.2 cm where
         EM alone made 14.9): its measurements are held out until a fix from them agrees with
         the filter again (_readmitted). For a sensor whose solution and the other's disagree
-        while its own data put it in doubt (EmSource._judge_sensors)."""
+        while its own data put it in doubt (em_referee.EmReferee._judge)."""
         import copy
 
         self._filter = copy.deepcopy(other._filter)
