@@ -206,7 +206,9 @@ def test_a_fleet_explores_over_mavlink_and_goes_on_when_one_vehicle_dies():
             link.close()
         for s in (sims[0], sims[2]):
             s.stop()
-    assert [e[1:] for e in run.events] == [(1, "silent: dropped from the plan")]
+    # its positions stop first (held, dropped), its heartbeat 3 s later
+    assert [e[1:] for e in run.events] == [(1, "no position for more than 0.5 s: held neutral, dropped from the plan"),
+                                          (1, "silent")], run.events
     assert run.samples[0] >= 10 and run.samples[2] >= 10 and run.samples[1] < run.samples[0]
     # the MAVLink fleet plans with pi-lookahead (its default), so does the in-process reference
     in_process = np.median([explore(3, 14.0, "pi-lookahead", s, sc.pi, sc.lattice, sc.truth).total_variance[-1]
@@ -214,6 +216,81 @@ def test_a_fleet_explores_over_mavlink_and_goes_on_when_one_vehicle_dies():
     assert run.total_variance[-1] < 0.8 * run.total_variance[0]
     assert run.total_variance[-1] < 1.3 * in_process, (run.total_variance[-1], in_process)
     assert not sims[0].armed and not sims[2].armed
+
+
+def _tank_scenario(tmp_path, count=1, start_y=2.5, duration=20.0):
+    """The thesis scenario in a 4 x 3 m tank: a vehicle at 0.5 m/s reaches a wall in seconds."""
+    from hippoloc.explore.scenario import load_scenario
+
+    text = (REPO / "hippoloc" / "examples" / "scenarios" / "thesis-table-4.1.toml").read_text()
+    for old, new in (("size_m = [10.0, 10.0]", "size_m = [4.0, 3.0]"), ("count = 3", f"count = {count}"),
+                     ("start_y_m = 9.5", f"start_y_m = {start_y}"),
+                     ("start_x_range_m = [2.0, 8.0]", "start_x_range_m = [1.5, 2.5]"),
+                     ("duration_s = 120.0", f"duration_s = {duration}")):
+        assert old in text
+        text = text.replace(old, new)
+    f = tmp_path / "tank-scenario.toml"
+    f.write_text(text)
+    return f, load_scenario(f)
+
+
+def test_the_inside_box_limit_keeps_a_setpoint_from_carrying_its_vehicle_out():
+    from hippoloc.explore.mavlink_fleet import inside_box
+
+    lo, hi = np.array([0.5, 0.5]), np.array([3.5, 2.5])
+    v = np.array([0.5, -0.5, 0.1])
+    assert np.allclose(inside_box([2.0, 1.5], v, lo, hi), v)                  # far from the walls: as planned
+    assert np.allclose(inside_box([3.3, 0.7], v, lo, hi), [0.2, -0.2, 0.1])   # 0.2 m left within the second
+    assert np.allclose(inside_box([3.6, 1.5], v, lo, hi)[:2], [-0.1, -0.5])   # beyond a side: back in
+
+
+@pytest.mark.parametrize("start_y,ended", [(1.5, "done"), (2.95, "outside")])
+def test_exploration_over_mavlink_keeps_the_domain_less_its_margin(start_y, ended, tmp_path, capsys):
+    """One vehicle-sim exploring a 4 x 3 m tank at 0.5 m/s for 20 s (the rollouts' wall cost alone
+    took a vehicle out of a 4 m tank): the setpoints keep it inside the domain less its margin
+    (0.5 m: a planning step at that speed), and a vehicle found outside the domain less half the
+    margin (a start 5 cm from the wall) ends the run with the failsafe's exit status and
+    ``ended_by`` in the summary."""
+    from hippoloc.cli import main
+
+    f, sc = _tank_scenario(tmp_path, start_y=start_y)
+    port = _port()
+    sim = VehicleSim(f"udpin:127.0.0.1:{port}", "ardusub", start_position_m=(2.0, start_y, 0.5),
+                     sample_field=sc.truth, nav="builtin", dynamics="kinematic").start()
+    truth = []
+    stop_sampling = []
+
+    def sample():
+        while not stop_sampling:
+            truth.append(sim.p[:2].copy())
+            time.sleep(0.05)
+
+    import threading
+
+    th = threading.Thread(target=sample, daemon=True)
+    th.start()
+    out = tmp_path / "summary.json"
+    try:
+        code = main(["explore", "run", str(f), "--mavlink", f"udpout:127.0.0.1:{port}", "--allow-unsigned",
+                     "--summary-json", str(out), "--wait", "5"])
+    finally:
+        stop_sampling.append(True)
+        th.join()
+        sim.stop()
+    import json
+
+    s = json.loads(out.read_text())
+    assert s["margin_m"] == pytest.approx(0.5)
+    err = capsys.readouterr().err
+    if ended == "done":
+        assert code == 0 and s["ended_by"] == "done", (s, err)
+        p = np.array(truth)
+        assert len(p) > 100 and np.ptp(p[:, 0]) > 1.0                    # it explored
+        # inside the domain less half the margin all along (the setpoints keep the whole margin)
+        assert p.min() >= 0.25 and np.all(p.max(axis=0) <= np.array([3.75, 2.75])), (p.min(axis=0), p.max(axis=0))
+    else:
+        assert code == 4 and s["ended_by"].startswith("vehicle 1: at") and "outside the domain" in s["ended_by"], s
+        assert "ended by a failsafe" in err and not sim.armed
 
 
 def test_simulated_localization_needs_a_simulated_vehicle_and_a_start_in_the_box():

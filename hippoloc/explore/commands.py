@@ -106,7 +106,8 @@ def run_explore_mavlink(args, sc, log) -> int:
     summary = {"vehicles": len(links), "duration_s": float(run.t_s[-1]) if run.t_s else 0.0,
                "total_variance_start": float(tv[0]) if tv.size else float("nan"),
                "total_variance_final": float(tv[-1]) if tv.size else float("nan"),
-               "samples_per_vehicle": run.samples, "events": [[round(t, 2), i + 1, w] for t, i, w in run.events]}
+               "samples_per_vehicle": run.samples, "events": [[round(t, 2), i + 1, w] for t, i, w in run.events],
+               "margin_m": run.margin_m, "ended_by": run.ended_by}
     if sensor is not None:
         summary.update({"sensor": args.sensor, "sensor_samples_placed": len(run.placed),
                         "sensor_samples_late": run.late, "sensor_lost": sensor.lost,
@@ -115,6 +116,13 @@ def run_explore_mavlink(args, sc, log) -> int:
         f"{summary['total_variance_final']:.1f} in {summary['duration_s']:.0f} s; samples {run.samples}")
     if args.summary_json:
         write_json_atomic(args.summary_json, summary)
+    if run.ended_by != "done":
+        # a failsafe ended it (the box, a lost position): not a completed exploration, for a
+        # boot service either (follow's status)
+        from ..control.commands import FAILSAFE_EXIT
+
+        log(f"hippoloc: ended by a failsafe: {run.ended_by}; the exploration was not completed")
+        return FAILSAFE_EXIT
     return 0
 
 

@@ -16,6 +16,14 @@ A vehicle whose autopilot falls silent is dropped from the plan (the others no l
 around its intended path, its samples stop) and the others go on; when it comes back it is
 held neutral (a zero velocity) for ``readmit_after_s`` of steady heartbeats, then planned for
 again. However the run ends, every vehicle is left neutral and disarmed.
+
+The box (issue 31): the rollouts' wall cost is soft, so each velocity setpoint is also limited
+so that it cannot carry its vehicle out of the domain less ``margin_m`` within a second
+(``inside_box``), and a vehicle found outside the domain less half the margin ends the run
+(``FleetRun.ended_by``; the command exits 4, as follow does on a failsafe). A vehicle whose
+autopilot is alive but has reported no position for ``lost_after_s`` is held neutral and
+dropped from the plan, as a silent one, until its positions have come back for
+``readmit_after_s``.
 """
 
 from __future__ import annotations
@@ -44,6 +52,29 @@ class FleetRun:
     placed: list = field(default_factory=list)          # a local sensor's: (vehicle, t on its clock, x, y, value)
     late: int = 0                                       # a local sensor's samples older than the history
     noise_var: float | None = None                      # a local sensor's, from its still recording
+    margin_m: float = 0.0                               # the box's margin the setpoints kept
+    ended_by: str = "done"                              # or the failsafe that ended the run
+
+
+def domain_margin(speed_m_s: float, dt_s: float) -> float:
+    """The default margin from the domain's walls: one planning step at the planned speed (the
+    planner turns a vehicle at most once a step, its wall cost acts at that granularity), and
+    at least follow's 0.1 m."""
+    return max(0.1, float(speed_m_s) * float(dt_s))
+
+
+# a velocity setpoint may not carry its vehicle past the box within this long (GUIDED/OFFBOARD
+# velocity control settles in about a second; the setpoint is streamed at STREAM_HZ)
+BOX_LOOKAHEAD_S = 1.0
+
+
+def inside_box(p_xy, v, lo, hi, lookahead_s: float = BOX_LOOKAHEAD_S) -> np.ndarray:
+    """``v`` (vx, vy, vz) with each horizontal component limited so that p + v * lookahead
+    stays in [lo, hi] (a vehicle already beyond a side is sent back in); vz is left alone."""
+    v = np.array(v, float)
+    p = np.asarray(p_xy, float)[:2]
+    v[:2] = np.clip(v[:2], (lo - p) / lookahead_s, (hi - p) / lookahead_s) if np.all(hi >= lo) else 0.0
+    return v
 
 
 MAVLINK_CONTROLLERS = ("pi-lookahead", "pi")
@@ -51,7 +82,8 @@ MAVLINK_CONTROLLERS = ("pi-lookahead", "pi")
 
 def explore_over_mavlink(scenario, links, duration_s: float | None = None, readmit_after_s: float = 3.0,
                          log=print, stop=None, sensors=None, still_s: float = 0.0,
-                         controller: str = "pi-lookahead") -> FleetRun:
+                         controller: str = "pi-lookahead", margin_m: float | None = None,
+                         lost_after_s: float = 0.5) -> FleetRun:
     """``controller``: pi-lookahead (hippoloc's planner, fleet.LOOKAHEAD, its compiled rollouts
     through the same beliefs) or pi (the scenario's [pi] settings, the field cost minus the
     variance, eq. 4.7). ``sensors``: {vehicle index: a field sensor on that vehicle (drivers/field_sensor.py)}:
@@ -83,12 +115,18 @@ def explore_over_mavlink(scenario, links, duration_s: float | None = None, readm
 
         s = dataclasses.replace(s, **LOOKAHEAD)
     ctrls = [PIController(s, np.random.default_rng(i)) for i in range(n)]
-    run = FleetRun(samples=[0] * n, noise_var=run_noise)
+    margin = domain_margin(s.speed_m_s, s.dt_s) if margin_m is None else float(margin_m)
+    lo, hi = np.full(2, margin), size[:2] - margin
+    if not np.all(hi > lo):
+        raise HippolocError(f"the domain {size[:2].tolist()} m is not larger than twice the margin "
+                            f"{margin:g} m from its walls (one planning step at the planned speed)")
+    run = FleetRun(samples=[0] * n, noise_var=run_noise, margin_m=margin)
     history = {i: PositionHistory() for i in sensors}
     pending = {i: [] for i in sensors}
     said_lost = set()
     duration_s = scenario.duration_s if duration_s is None else duration_s
     active = [True] * n
+    out = [None] * n                           # why a vehicle is out of the plan: silent / unlocated
     back_since = [None] * n
     intended = [None] * n
     v_cmd = [np.zeros(3) for _ in range(n)]
@@ -134,19 +172,29 @@ def explore_over_mavlink(scenario, links, duration_s: float | None = None, readm
                     history[i].add(links[i].position[0], links[i].position[1])
             for i, link in enumerate(links):
                 alive = link.autopilot_alive
-                if active[i] and not alive:
+                located = link.position is not None and now - link.position[0] <= lost_after_s
+                if active[i] and not (alive and located):
                     active[i], intended[i] = False, None
-                    event(i, "silent: dropped from the plan")
-                elif not active[i] and alive:
+                    out[i] = "silent" if not alive else "unlocated"
+                    event(i, "silent: dropped from the plan" if not alive else
+                          f"no position for more than {lost_after_s:g} s: held neutral, dropped from the plan")
+                    if alive:
+                        neutral(link)
+                elif not active[i] and alive and located:
                     if back_since[i] is None:
                         back_since[i] = now
                         event(i, "back: held neutral until re-admitted")
                     neutral(link)
                     if now - back_since[i] >= readmit_after_s:
-                        active[i], back_since[i] = True, None
+                        active[i], back_since[i], out[i] = True, None, None
                         event(i, "re-admitted")
-                elif not alive:
+                elif not active[i]:
                     back_since[i] = None
+                    if alive:
+                        neutral(link)            # alive, not located: held where it is
+                    elif out[i] == "unlocated":
+                        out[i] = "silent"
+                        event(i, "silent")
             if now >= next_plan:
                 next_plan += s.dt_s
                 states = [None] * n
@@ -206,9 +254,14 @@ def explore_over_mavlink(scenario, links, duration_s: float | None = None, readm
                 run.t_s.append(t)
                 run.total_variance.append(conc.total_variance())
                 run.paths.append(np.array([st[:2] if st is not None else (np.nan, np.nan) for st in states]))
+            why = _box_failsafe(links, active, size, margin)
+            if why is not None:
+                run.ended_by = why
+                log(f"failsafe: {why}: exploration ended, every vehicle left neutral and disarmed")
+                break
             for i, link in enumerate(links):
-                if active[i] and link.autopilot_alive:
-                    link.send_velocity(v_cmd[i], yaw_cmd[i])
+                if active[i] and link.autopilot_alive and link.position is not None:
+                    link.send_velocity(inside_box(link.position[1], v_cmd[i], lo, hi), yaw_cmd[i])
             time.sleep(max(1.0 / STREAM_HZ - (time.monotonic() - now), 0.0))
     finally:
         for link in links:
@@ -219,3 +272,16 @@ def explore_over_mavlink(scenario, links, duration_s: float | None = None, readm
                 pass
     return run
 
+
+def _box_failsafe(links, active, size, margin: float) -> str | None:
+    """Why the run must end now, or None: a planned vehicle outside the domain less half the
+    margin (the setpoints keep the whole margin; half is what a vehicle may overshoot by)."""
+    for i, link in enumerate(links):
+        if not active[i] or not link.autopilot_alive or link.position is None:
+            continue
+        p = np.asarray(link.position[1], float)[:2]
+        lo, hi = np.full(2, margin / 2), np.asarray(size, float)[:2] - margin / 2
+        if np.any(p < lo) or np.any(p > hi):
+            return (f"vehicle {i + 1}: at {p.round(2).tolist()} m, outside the domain less half its margin "
+                    f"[{lo.round(2).tolist()} .. {hi.round(2).tolist()}] m")
+    return None
