@@ -293,15 +293,50 @@ def test_exploration_over_mavlink_keeps_the_domain_less_its_margin(start_y, ende
         assert "ended by a failsafe" in err and not sim.armed
 
 
+@pytest.mark.parametrize("autopilot", ["px4", "ardusub"])
+def test_follow_brings_the_vehicle_from_the_surface_corner_to_the_start(autopilot):
+    """Issue 31's user sequence without a second process: the vehicle at the tank's corner at
+    the surface, outside the box less its margin (the failsafe's box). follow brings it to the
+    path's start in a straight line (the failsafe judging the tank meanwhile), then follows:
+    the path done, the cross-track as from the start. Before, it refused to start ('bring it
+    inside first'), and `command` to the start then `follow` left an ArduSub disarmed between
+    the two processes (its 3 s pilot-input failsafe)."""
+    path = WaypointPath(np.array([[0.8, 0.8, 0.5], [2.6, 0.8, 0.5]]), 0.3, (0.8, 0.6, 0.5), (4.0, 2.4, 1.2))
+    port = _port()
+    sim = VehicleSim(f"udpin:127.0.0.1:{port}", autopilot, start_position_m=(0.3, 0.3, 0.0), nav="builtin").start()
+    link = MavlinkLink(f"udpout:127.0.0.1:{port}")
+    logs, depth = [], []
+
+    def stop():
+        depth.append(sim.p.copy())
+        return False
+
+    try:
+        link.wait_autopilot(5.0)
+        run = follow_over_mavlink(path, default_vehicle(), link, "rhsc", "autopilot", log=logs.append, stop=stop)
+    finally:
+        link.close()
+        sim.stop()
+    s = run.summary
+    assert s["ended_by"] == "done" and s["reached_end"], (s, logs)
+    assert any(m.startswith("approaching the start") for m in logs) and any(m.startswith("at the start after") for m in logs), logs
+    assert 1.0 < s["approach_s"] < 15.0, s
+    assert s["cross_track_rms_m"] <= 0.10 and s["cross_track_max_m"] <= 0.30, s
+    p = np.array(depth)
+    assert p.min() >= -0.05 and np.all(p.max(axis=0) <= np.array([4.0, 2.4, 1.2])), (p.min(axis=0), p.max(axis=0))
+
+
 def test_simulated_localization_needs_a_simulated_vehicle_and_a_start_in_the_box():
     """Issue 18: over a real autopilot the simulated localization was made from the autopilot's
     own estimate and sent back as positions (the vehicle ran 70 m off while hippoloc reported
     centimetres); and a vehicle at the surface was 'outside the box' for the whole run, which
-    ended with exit 0 and an empty summary. Both are refused now, before anything is armed."""
+    ended with exit 0 and an empty summary. The first is refused before anything is armed, and
+    so is a vehicle outside the tank (one at the surface is brought to the start now:
+    test_follow_brings_the_vehicle_from_the_surface_corner_to_the_start)."""
     path = WaypointPath(np.array([[0.8, 0.8, 0.5], [2.6, 0.8, 0.5]]), 0.3, (0.8, 0.6, 0.5), (4.0, 2.4, 1.2))
     tank = load_tank_config(REPO / "hippoloc" / "examples" / "tank.toml")
     for kw, match in (({"report_truth": False}, "need a simulated vehicle"),
-                      ({"start_position_m": (0.8, 0.6, 0.0), "nav": "builtin"}, "not starting: the vehicle at")):
+                      ({"start_position_m": (4.3, 0.6, 0.5), "nav": "builtin"}, "not starting: the vehicle at")):
         port = _port()
         sim = VehicleSim(f"udpin:127.0.0.1:{port}", "ardusub", **{"start_position_m": (0.8, 0.6, 0.5), **kw}).start()
         link = MavlinkLink(f"udpout:127.0.0.1:{port}")

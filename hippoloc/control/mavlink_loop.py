@@ -79,6 +79,7 @@ class LinkRun:
     summary: dict = field(default_factory=dict)
     against: str = "the autopilot's estimate (LOCAL_POSITION_NED)"   # what true_m is
     ended_by: str | None = None                      # the failsafe that ended the run, if one did
+    approach_s: float | None = None                  # how long the way to the start took (Approach)
 
 
 # After a position failsafe the loop holds this long before it ends and disarms. ArduSub first
@@ -144,14 +145,46 @@ def _truth(link, origin, max_age_s: float):
 def run_outer_loop(link, domain_m, step, localization: str = "autopilot", tank=None, seed: int = 0,
                    max_time_s: float = 60.0, lost_after_s: float = 0.5, max_sigma_m: float = 0.5,
                    margin_m: float = 0.1, arm: bool = True, log=print, stop=None, warm=None,
-                   live=None, wait_armed: bool = False) -> LinkRun:
+                   live=None, wait_armed: bool = False, approach=None) -> LinkRun:
     """The loop every outer controller over MAVLink shares (OuterLoop says what it does);
     ``step(t, x_seen, x_autopilot)`` sends one setpoint and returns True when the task is
     done. ``wait_armed``: the arming gate of an unattended start (a boot-time service): the
     loop localizes and sends positions, but arms nothing; it waits for the operator to arm
-    the vehicle, then sets the mode and starts, and a disarm ends it."""
+    the vehicle, then sets the mode and starts, and a disarm ends it. ``approach``: (the
+    task's start, the speed to go there at): the vehicle is brought there first (Approach)."""
     return OuterLoop(link, domain_m, step, localization, tank, seed, max_time_s, lost_after_s, max_sigma_m,
-                     margin_m, arm and not wait_armed, log, stop, warm, live, wait_armed).run()
+                     margin_m, arm and not wait_armed, log, stop, warm, live, wait_armed, approach).run()
+
+
+class Approach:
+    """The way to the task's start from a vehicle outside the box less its margin (at the
+    surface, in a corner), so that no second process is needed to bring it there (a hand-over
+    between processes cannot keep an ArduSub armed: it disarms 3 s after the last pilot input,
+    FS_PILOT_INPUT, and the process that held it is gone). A straight line from where the
+    vehicle is (anywhere in the tank: the box is convex, so the line stays in it) to the
+    start, at the task's speed and slower within SLOW_WITHIN_S of it; done within DONE_M.
+    While it lasts, the box failsafe judges the tank itself rather than the tank less its
+    margin (the vehicle starts outside that). Inside the box there is none: the controller
+    takes the vehicle onto its task from where it is, as before."""
+
+    DONE_M = 0.1
+    SLOW_WITHIN_S = 2.0           # v = distance / this, below the task's speed
+
+    def __init__(self, start_m, speed_m_s: float):
+        self.start = np.asarray(start_m, float)
+        self.speed = float(speed_m_s)
+        self.done = False
+        self.took_s: float | None = None
+
+    def velocity(self, p) -> np.ndarray:
+        d = self.start - np.asarray(p, float)[:3]
+        dist = float(np.linalg.norm(d))
+        if dist < 1e-9:
+            return np.zeros(3)
+        return d / dist * min(self.speed, dist / self.SLOW_WITHIN_S)
+
+    def arrived(self, p) -> bool:
+        return float(np.linalg.norm(self.start - np.asarray(p, float)[:3])) < self.DONE_M
 
 
 def _simulated_feed(link, localization: str, tank, seed: int):
@@ -198,7 +231,7 @@ class OuterLoop:
     Ts = 0.1
 
     def __init__(self, link, domain_m, step, localization, tank, seed, max_time_s, lost_after_s, max_sigma_m,
-                 margin_m, arm, log, stop, warm, live, wait_armed):
+                 margin_m, arm, log, stop, warm, live, wait_armed, approach=None):
         if localization == "live" and live is None:
             raise HippolocError("localization 'live' needs its inputs (follow --live)")
         self.link, self.domain_m, self.step, self.localization = link, domain_m, step, localization
@@ -213,6 +246,7 @@ class OuterLoop:
         self.failsafe_at, self.braked = None, False
         self.started = False                      # the setpoint mode set: following began
         self.t_loc0 = time.monotonic()            # the localization's clock
+        self.approach = Approach(*approach) if approach is not None else None
 
     def truth(self, max_age_s: float = TRUTH_MAX_AGE_S):
         return _truth(self.link, self.origin, max_age_s)
@@ -330,6 +364,21 @@ class OuterLoop:
         start = self.truth(1.0) if self.has_truth else link.position[1]
         from ..config import outside_inner_box
 
+        ap = self.approach
+        if ap is not None and not outside_inner_box(start, self.domain_m, self.margin_m):
+            # inside the box the controller takes the vehicle onto its task from where it is
+            ap.done, ap.took_s, self.run_.approach_s = True, 0.0, 0.0
+        if ap is not None and not ap.done:
+            # anywhere in the tank: the approach brings it to the start
+            why = outside_inner_box(start, self.domain_m, 0.0)
+            if why:
+                raise HippolocError(f"not starting: the vehicle at {why.replace(' less its margin', '')}")
+            self.log(f"approaching the start {ap.start.round(2).tolist()} m from "
+                     f"{np.asarray(start, float).round(2).tolist()} m at {ap.speed:g} m/s")
+            # the task's time budget grows by twice the way's time and the slowing at its end
+            self.max_time_s += 2 * float(np.linalg.norm(ap.start - np.asarray(start, float)[:3])) / ap.speed \
+                + 2 * ap.SLOW_WITHIN_S + 10.0
+            return
         why = outside_inner_box(start, self.domain_m, self.margin_m)
         if why:
             raise HippolocError(f"not starting: the vehicle at {why}; bring it inside "
@@ -363,6 +412,28 @@ class OuterLoop:
                 return
             next_tick += self.Ts
             time.sleep(max(next_tick - time.monotonic(), 0.0))
+
+    def _margin_now(self) -> float:
+        """The box's margin the failsafe judges by: none on the way to the start."""
+        return 0.0 if self.approach is not None and not self.approach.done else self.margin_m
+
+    def _approach_step(self, t: float, p, x) -> None:
+        ap = self.approach
+        if ap.arrived(p):
+            ap.done, ap.took_s = True, t
+            self.run_.approach_s = t
+            self.log(f"at the start after {t:.1f} s: following")
+            return
+        v = ap.velocity(p)
+        if self.px4:
+            self.link.send_velocity(v)
+        else:
+            # a HippoCampus pushes along its nose: the heading of the way, the speed slowed
+            # while it turns (turning_speed), a vertical way at the heading it has
+            horizontal = float(np.hypot(v[0], v[1]))
+            yaw = (float(np.arctan2(v[1], v[0])) if horizontal > 0.02
+                   else float(euler_zyx(x[3:7] / np.linalg.norm(x[3:7]))[2]))
+            self.link.send_velocity(turning_speed(v, yaw, x), yaw)
 
     def _failsafe_tick(self, t: float) -> None:
         link = self.link
@@ -415,8 +486,9 @@ class OuterLoop:
             reason = f"no position for more than {self.lost_after_s:g} s"
         elif est_sigma > self.max_sigma_m:
             reason = f"position sigma {est_sigma:.2f} m above {self.max_sigma_m:g} m"
-        elif outside_inner_box(est_x, self.domain_m, self.margin_m):
-            reason = "the vehicle is outside the domain box less its margin"
+        elif outside_inner_box(est_x, self.domain_m, self._margin_now()):
+            reason = ("the vehicle is outside the domain box less its margin" if self._margin_now()
+                      else "the vehicle left the tank on its way to the start")
         elif got is None:
             self.hold("no state from the autopilot", t)
             reason = "silent"
@@ -430,6 +502,9 @@ class OuterLoop:
             if truth is not None or not self.has_truth:    # a sample is scored against one thing only
                 run.t_s.append(t), run.seen_m.append(est_x.copy())
                 run.true_m.append((truth if truth is not None else x[:3]).copy())
+            if self.approach is not None and not self.approach.done:
+                self._approach_step(t, est_x, x)
+                return False
             return bool(self.step(t, xm, x))
         if reason != "silent":
             # a position failsafe: no more following; a brake, then a hold the autopilot
@@ -487,7 +562,7 @@ def follow_over_mavlink(path: WaypointPath, model, link, controller: str = "rhsc
         aux.inputs(x)
 
     run = run_outer_loop(link, path.domain_m, step, localization, tank, seed, max_time_s, log=log,
-                         stop=stop, warm=warm, **kw)
+                         stop=stop, warm=warm, approach=(path.start, path.speed_m_s), **kw)
     true_m, seen_m = np.array(run.true_m), np.array(run.seen_m)
     if len(true_m):
         e = path.cross_track(true_m)
@@ -505,7 +580,9 @@ def follow_over_mavlink(path: WaypointPath, model, link, controller: str = "rhsc
                                                     - path.along(true_m[-1], path.segments - 1))),
                        "duration_s": float(run.t_s[-1]), "holds": len(run.holds),
                        "controller": controller, "autopilot": link.autopilot, "localization": localization,
-                       "errors_against": run.against, "ended_by": run.ended_by or "done"}
+                       "errors_against": run.against, "ended_by": run.ended_by or "done",
+                       # the way from where the vehicle was to the path's start (0: it was there)
+                       "approach_s": run.approach_s}
     else:
         run.summary = _empty_summary(run, link, localization, controller=controller)
     return run
