@@ -140,7 +140,7 @@ def test_track_the_circle_over_mavlink_on_hippolocs_acoustic_localization(autopi
     assert run.summary["cross_track_rms_m"] <= run.summary["position_rms_m"]
     if autopilot == "px4":
         assert len(sim.attitude_targets) > 40                     # 6 s at 10 Hz
-        assert run.summary["aligned_after_s"] == 0.0
+        assert run.summary["aligned_after_s"] < 0.1             # no alignment: the first tick (Ts)
     else:
         assert sum(1 for t in sim.targets if t[1] == 0b0000_1011_1100_0111) > 40   # velocities with a heading
         # it turned to the circle's first course (+y, from heading 0 at 60 deg/s) first
@@ -324,6 +324,28 @@ def test_follow_brings_the_vehicle_from_the_surface_corner_to_the_start(autopilo
     assert s["cross_track_rms_m"] <= 0.10 and s["cross_track_max_m"] <= 0.30, s
     p = np.array(depth)
     assert p.min() >= -0.05 and np.all(p.max(axis=0) <= np.array([4.0, 2.4, 1.2])), (p.min(axis=0), p.max(axis=0))
+
+
+def test_track_starts_its_reference_when_the_way_to_the_start_ends():
+    """track from the corner at the surface: the way to the circle's start first, the
+    reference's clock from its end (a reference that had run on during the way would be 10 s
+    ahead of the vehicle)."""
+    from hippoloc.control.mavlink_loop import track_over_mavlink
+    from hippoloc.control.trajectories import Circle
+
+    traj = Circle(revolutions=0.75)
+    port = _port()
+    sim = VehicleSim(f"udpin:127.0.0.1:{port}", "px4", start_position_m=(0.3, 0.3, 0.0), nav="builtin").start()
+    link = MavlinkLink(f"udpout:127.0.0.1:{port}")
+    try:
+        link.wait_autopilot(5.0)
+        run = track_over_mavlink(traj, default_vehicle(), link, (4.0, 2.4, 1.2), "autopilot", log=lambda m: None)
+    finally:
+        link.close()
+        sim.stop()
+    s = run.summary
+    assert s["ended_by"] == "done" and s["approach_s"] > 3.0, s
+    assert s["position_rms_m"] <= 0.10, s          # measured 0.023 m
 
 
 def test_simulated_localization_needs_a_simulated_vehicle_and_a_start_in_the_box():

@@ -422,7 +422,7 @@ class OuterLoop:
         if ap.arrived(p):
             ap.done, ap.took_s = True, t
             self.run_.approach_s = t
-            self.log(f"at the start after {t:.1f} s: following")
+            self.log(f"at the start after {t:.1f} s: the task begins")
             return
         v = ap.velocity(p)
         if self.px4:
@@ -672,11 +672,13 @@ def track_over_mavlink(traj, model, link, domain_m, localization: str = "autopil
     px4 = link.autopilot == "px4"
     ctrl = GeometricController(model)
     full_thrust = 4 * model.max_thrust_n
-    clock = {"t0": 0.0 if px4 else None}          # the reference's time 0 on the loop's clock
+    # the reference's time 0 on the loop's clock: the first step (after the way to the start,
+    # if there was one), on ArduSub once aligned
+    clock = {"t0": None}
 
     def step(t_loop, xm, x):
         if clock["t0"] is None:
-            if not align_heading(link, traj, xm, t_loop):
+            if not px4 and not align_heading(link, traj, xm, t_loop):
                 return False
             clock["t0"] = t_loop
         t = t_loop - clock["t0"]
@@ -709,8 +711,13 @@ def track_over_mavlink(traj, model, link, domain_m, localization: str = "autopil
             link.send_velocity(turning_speed(v_cmd, yaw_cmd, xm), yaw_cmd)
         return False
 
+    # the way to the start (Approach) at the reference's mean speed, within 0.1-0.3 m/s
+    ts = np.linspace(0.0, traj.duration_s, 200)
+    curve = np.array([traj.position(t) for t in ts])
+    speed = float(np.clip(np.sum(np.linalg.norm(np.diff(curve, axis=0), axis=1)) / max(traj.duration_s, 1e-9), 0.1, 0.3))
     run = run_outer_loop(link, domain_m, step, localization, tank, seed,
-                         traj.duration_s + 1.0 + (0.0 if px4 else ALIGN_MAX_S), log=log, stop=stop, **kw)
+                         traj.duration_s + 1.0 + (0.0 if px4 else ALIGN_MAX_S), log=log, stop=stop,
+                         approach=(traj.position(0.0), speed), **kw)
     # the errors of the recorded positions (the truth where the autopilot is simulated, run.against),
     # not of the autopilot's own report, which the step sees; on the reference's clock
     if clock["t0"] is None:
@@ -728,7 +735,8 @@ def track_over_mavlink(traj, model, link, domain_m, localization: str = "autopil
                        "horizontal_rms_m": float(np.sqrt(np.mean(horiz ** 2))),
                        "cross_track_rms_m": float(np.sqrt(np.mean(cross ** 2))),
                        "counted_from_s": TRACK_START_S, "duration_s": float(t_s[-1]),
-                       "aligned_after_s": float(clock["t0"]),
+                       "aligned_after_s": float(clock["t0"] - (run.approach_s or 0.0)),
+                       "approach_s": run.approach_s,
                        "holds": len(run.holds), "autopilot": link.autopilot, "localization": localization,
                        "errors_against": run.against, "ended_by": run.ended_by or "done"}
     else:
