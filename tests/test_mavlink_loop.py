@@ -700,3 +700,29 @@ def test_follow_ended_by_a_failsafe_exits_4_with_its_summary(autopilot, tmp_path
     # the summary names the autopilot family as the heartbeat reports it (ArduSub: "ardupilot")
     assert s["ended_by"].startswith("no position"), s
     assert s["autopilot"] == {"px4": "px4", "ardusub": "ardupilot"}[autopilot], s
+
+
+def test_follow_on_the_autopilots_position_is_scored_against_a_simulators_truth(tmp_path, capsys):
+    """Issue 31: with the default --localization autopilot, follow's summary was scored against
+    the autopilot's own estimate on SITL, contrary to docs/control.md. The path's tank places
+    the simulator's truth (SIM_STATE) now (its geodetic origin, sent as the autopilot's EKF
+    origin, as localize --live beside the loop sends it)."""
+    import json
+
+    from hippoloc.cli import main
+
+    path = tmp_path / "p.toml"
+    path.write_text(f'format_version = 1\nname = "p"\nspeed_m_s = 0.3\nstart_m = [0.8, 0.6, 0.5]\n'
+                    f'[domain]\ntank = "{REPO / "hippoloc" / "examples" / "tank.toml"}"\nmargin_m = 0.2\n'
+                    '[[waypoint]]\nposition_m = [0.8, 0.8, 0.5]\n[[waypoint]]\nposition_m = [2.0, 0.8, 0.5]\n')
+    port = _port()
+    sim = VehicleSim(f"udpin:127.0.0.1:{port}", "ardusub", start_position_m=(0.8, 0.6, 0.5), nav="builtin").start()
+    try:
+        code = main(["follow", str(path), "--mavlink", f"udpout:127.0.0.1:{port}", "--allow-unsigned",
+                     "--summary-json", str(tmp_path / "s.json")])
+    finally:
+        sim.stop()
+    err = capsys.readouterr().err
+    assert code == 0, err
+    s = json.loads((tmp_path / "s.json").read_text())
+    assert s["localization"] == "autopilot" and s["errors_against"] == "the simulator's truth (SIM_STATE)", s

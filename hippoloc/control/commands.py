@@ -269,11 +269,14 @@ def run_follow_mavlink(args, vehicle, wpath, log) -> int:
                                 "is the simulated stand-in for it: give one of the two")
         args.localization = "live"
     args.localization = args.localization or "autopilot"
-    if args.localization != "autopilot":
-        tank_file = args.tank or wpath.tank_file
-        if tank_file is None:
-            raise HippolocError(f"--localization {args.localization} needs the tank's beacons: give "
-                                "--tank, or name the tank in the path file's [domain]")
+    tank_file = args.tank or wpath.tank_file
+    if args.localization != "autopilot" and tank_file is None:
+        raise HippolocError(f"--localization {args.localization} needs the tank's beacons: give "
+                            "--tank, or name the tank in the path file's [domain]")
+    if tank_file is not None:
+        # on the autopilot's own position too: the tank's geodetic origin places a simulated
+        # autopilot's truth (SIM_STATE), which the summary is then scored against (docs/control.md;
+        # without it a SITL run was scored against the autopilot's own estimate)
         tank = load_tank_config(tank_file)
     if args.live:
         live = _live(args, tank, log, float(np.mean(wpath.waypoints_m[:, 2])), tuple(wpath.waypoints_m[0][:2]))
@@ -361,8 +364,10 @@ def add_track_parser(sub, fmt) -> None:
                                     "eq. 2.25, a figure eight, or a trajectory CSV (t,x,y,z[,roll]).",
                         epilog=EXAMPLES["track"], formatter_class=fmt)
     tr.add_argument("trajectory", help="circle, figure8, or a CSV file")
-    tr.add_argument("--localization", default="ideal", metavar="ideal|noise:SIGMA",
-                    help="the controller's position: the true one, or 10 Hz fixes with SIGMA m noise")
+    tr.add_argument("--localization", default="ideal", metavar="ideal|noise:SIGMA|em|acoustic|fused",
+                    help="the controller's position: in process the true one (ideal) or 10 Hz fixes "
+                         "with SIGMA m noise; with --mavlink the autopilot's own (ideal) or hippoloc's "
+                         "em, acoustic or fused localization made from the simulator's truth")
     tr.add_argument("--radius", type=float, default=0.8, help="circle radius (m; default 0.8, fits the example tank)")
     tr.add_argument("--revolutions", type=float, default=2.0, help="circle revolutions (default 2)")
     tr.add_argument("--tank", type=Path, help="the tank: a trajectory CSV must lie in its box; with --mavlink its beacons too (default the example tank)")

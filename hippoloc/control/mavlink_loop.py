@@ -268,6 +268,8 @@ class OuterLoop:
         if self.origin is not None:
             # the EKF origin from the tank (ArduPilot fuses no vision position without one; PX4
             # takes it too): the positions, the autopilot's local frame and the truth share it
+            # (on the autopilot's own position too: localize --live beside the loop sends the
+            # same tank's origin)
             o = self.origin
             link.ekf_origin = (o.latitude_deg, o.longitude_deg, o.altitude_m)
             link.send_ekf_origin(*link.ekf_origin)
