@@ -423,7 +423,12 @@ class VehicleSim:
             return
         reason = None
         if now - self._last_pilot > self.pilot_input_timeout_s:
+            # ArduSub failsafe.cpp, Sub::failsafe_pilot_input_check (50 Hz): no MANUAL_CONTROL for
+            # FS_PILOT_TIMEOUT (3 s): "Lost manual control" at MAV_SEVERITY_CRITICAL, neutral
+            # controls, and with FS_PILOT_INPUT = disarm (its default) a disarm
             reason = "pilot input"
+            self.statustexts.append((now, "Lost manual control"))
+            self._broadcast(lambda c: c.mav.statustext_send(2, b"Lost manual control"))
         elif now - self._last_gcs > self.gcs_timeout_s:
             reason = "GCS heartbeat"
         if reason:

@@ -330,6 +330,7 @@ def test_ardusub_pilot_input_failsafe_and_the_keep_alive():
         assert link.arm(True)
         time.sleep(1.6)                                  # no pilot input: the vehicle disarms
         assert not sim.armed and sim.failsafes[-1][1] == "pilot input"
+        assert sim.statustexts and sim.statustexts[-1][1] == "Lost manual control"   # as ArduSub says it
         link.keep_alive(True)
         assert link.arm(True)
         time.sleep(1.6)                                  # neutral MANUAL_CONTROL at 2 Hz keeps it armed
