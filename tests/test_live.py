@@ -554,3 +554,38 @@ def test_integrity_grows_the_sent_covariance_and_a_lost_estimate_is_withheld():
     assert np.allclose(xx[6:], (0.05 / k) ** 2, rtol=1e-4)
     assert held and reason == "integrity lost: no measurement used for 2.0 s"
     assert any("localization lost (integrity lost" in m for m in logs) and "localization back" in logs
+
+
+def test_the_loops_live_localization_sends_and_judges_the_integrity_covariance():
+    """follow --live: the position sent to the autopilot and the sigma its failsafe judges are
+    the estimate's covariance grown to its protection level (as localize --live sends it); a
+    lost estimate sends nothing and is no position. Before, the raw filter covariance went out
+    whatever the integrity said (issue 31: a stuck estimate 1.1 m off at a sigma of 0.15 m)."""
+    from hippoloc.config import load_tank_config
+    from hippoloc.control.live_localization import LiveLocalization
+    from hippoloc.estimation.integrity import Integrity, protection_factor
+    from hippoloc.localization.localizer import Estimate
+
+    class Link:
+        def __init__(self):
+            self.sent = []
+
+        def send_position(self, usec, x, P):
+            self.sent.append((usec, np.asarray(x), np.asarray(P)))
+
+    from hippoloc.config import example_tank_path
+
+    tank = load_tank_config(example_tank_path())
+    link = Link()
+    live = LiveLocalization(tank, link, plane_depth_m=0.5, origin=time.monotonic(), wall0=0.0)
+    P = np.eye(2) * 0.02 ** 2                                   # the filter says 2 cm
+    k = protection_factor(1e-3)
+    live.last = Estimate(0.0, np.array([1.0, 1.0]), P, integrity=Integrity(k * 0.02, "ok", "", 1.0))
+    x, sigma, _ = live.step(0.0)
+    assert sigma == pytest.approx(0.02) and np.sqrt(link.sent[-1][2][0, 0]) == pytest.approx(0.02)
+    live.last = Estimate(0.1, np.array([1.0, 1.0]), P, integrity=Integrity(1.2, "degraded", "apart", 4.0))
+    x, sigma, _ = live.step(0.1)
+    assert sigma == pytest.approx(1.2 / k) and np.sqrt(link.sent[-1][2][0, 0]) == pytest.approx(1.2 / k)
+    n = len(link.sent)
+    live.last = Estimate(0.2, np.array([1.0, 1.0]), P, integrity=Integrity(np.inf, "lost", "no measurement", np.nan))
+    assert live.step(0.2) is None and len(link.sent) == n

@@ -82,18 +82,29 @@ class LiveLocalization:
 
     def step(self, t_s: float, truth=None) -> tuple | None:
         """The latest estimate as (position now, its largest sigma, its age), or None before
-        the first; a new one is sent to the autopilot first."""
+        the first and while its integrity is lost; a new one is sent to the autopilot first.
+        The covariance sent and judged is the estimate's grown to its protection level
+        (integrity.inflated_covariance, as localize --live sends it): a degraded estimate
+        reaches the autopilot and the loop's sigma failsafe as far as it can be trusted, a lost
+        one not at all (before, the raw filter covariance went out whatever the integrity
+        said: a stuck estimate 1.1 m off reported a sigma of 0.15 m on ArduSub SITL, issue 31)."""
+        from ..estimation.integrity import inflated_covariance
+
         with self._lock:
             e = self.last
         if e is None:
             return None
+        P = inflated_covariance(e.P, e.integrity)
         if e.t_s != self._sent_t_s:
-            x3 = np.r_[e.x[:2], self.depth_of()]
-            P3 = np.diag([e.P[0, 0], e.P[1, 1], 0.01 ** 2])
-            P3[:2, :2] = e.P[:2, :2]
-            self.link.send_position(int((self.wall0 + e.t_s) * 1e6), x3, P3)
+            if P is not None:
+                x3 = np.r_[e.x[:2], self.depth_of()]
+                P3 = np.diag([P[0, 0], P[1, 1], 0.01 ** 2])
+                P3[:2, :2] = P[:2, :2]
+                self.link.send_position(int((self.wall0 + e.t_s) * 1e6), x3, P3)
             self._sent_t_s = e.t_s
+        if P is None:
+            return None                   # lost: no position (the loop's failsafe takes it)
         age = (time.monotonic() - self.origin) - e.t_s
         v = e.v if e.v is not None else np.zeros(2)
         x = np.r_[e.x[:2] + v[:2] * age, self.depth_of()]
-        return x, float(np.sqrt(max(np.linalg.eigvalsh(e.P[:2, :2]).max(), 0.0))), age
+        return x, float(np.sqrt(max(np.linalg.eigvalsh(P[:2, :2]).max(), 0.0))), age
