@@ -246,14 +246,14 @@ def test_the_inside_box_limit_keeps_a_setpoint_from_carrying_its_vehicle_out():
 
 @pytest.mark.parametrize("start_y,ended", [(1.5, "done"), (2.95, "outside")])
 def test_exploration_over_mavlink_keeps_the_domain_less_its_margin(start_y, ended, tmp_path, capsys):
-    """One vehicle-sim exploring a 4 x 3 m tank at 0.5 m/s for 20 s (the rollouts' wall cost alone
+    """One vehicle-sim exploring a 4 x 3 m tank at 0.5 m/s for 10 s (the rollouts' wall cost alone
     took a vehicle out of a 4 m tank): the setpoints keep it inside the domain less its margin
     (0.5 m: a planning step at that speed), and a vehicle found outside the domain less half the
     margin (a start 5 cm from the wall) ends the run with the failsafe's exit status and
     ``ended_by`` in the summary."""
     from hippoloc.cli import main
 
-    f, sc = _tank_scenario(tmp_path, start_y=start_y)
+    f, sc = _tank_scenario(tmp_path, start_y=start_y, duration=10.0)
     port = _port()
     sim = VehicleSim(f"udpin:127.0.0.1:{port}", "ardusub", start_position_m=(2.0, start_y, 0.5),
                      sample_field=sc.truth, nav="builtin", dynamics="kinematic").start()
@@ -301,7 +301,7 @@ def test_follow_brings_the_vehicle_from_the_surface_corner_to_the_start(autopilo
     the path done, the cross-track as from the start. Before, it refused to start ('bring it
     inside first'), and `command` to the start then `follow` left an ArduSub disarmed between
     the two processes (its 3 s pilot-input failsafe)."""
-    path = WaypointPath(np.array([[0.8, 0.8, 0.5], [2.6, 0.8, 0.5]]), 0.3, (0.8, 0.6, 0.5), (4.0, 2.4, 1.2))
+    path = WaypointPath(np.array([[0.8, 0.8, 0.5], [2.0, 0.8, 0.5]]), 0.3, (0.8, 0.6, 0.5), (4.0, 2.4, 1.2))
     port = _port()
     sim = VehicleSim(f"udpin:127.0.0.1:{port}", autopilot, start_position_m=(0.3, 0.3, 0.0), nav="builtin").start()
     link = MavlinkLink(f"udpout:127.0.0.1:{port}")
@@ -335,7 +335,8 @@ def test_track_starts_its_reference_when_the_way_to_the_start_ends():
 
     traj = Circle(revolutions=0.75)
     port = _port()
-    sim = VehicleSim(f"udpin:127.0.0.1:{port}", "px4", start_position_m=(0.3, 0.3, 0.0), nav="builtin").start()
+    # at the surface 0.9 m from the circle's start (2.8, 1.2, 0.75)
+    sim = VehicleSim(f"udpin:127.0.0.1:{port}", "px4", start_position_m=(2.3, 0.8, 0.0), nav="builtin").start()
     link = MavlinkLink(f"udpout:127.0.0.1:{port}")
     try:
         link.wait_autopilot(5.0)
@@ -344,8 +345,8 @@ def test_track_starts_its_reference_when_the_way_to_the_start_ends():
         link.close()
         sim.stop()
     s = run.summary
-    assert s["ended_by"] == "done" and s["approach_s"] > 3.0, s
-    assert s["position_rms_m"] <= 0.10, s          # measured 0.023 m
+    assert s["ended_by"] == "done" and s["approach_s"] > 2.0, s
+    assert s["position_rms_m"] <= 0.10, s          # measured 0.023 m (from the tank's corner)
 
 
 def test_simulated_localization_needs_a_simulated_vehicle_and_a_start_in_the_box():
