@@ -174,7 +174,6 @@ class Approach:
         self.start = np.asarray(start_m, float)
         self.speed = float(speed_m_s)
         self.done = False
-        self.took_s: float | None = None
 
     def velocity(self, p) -> np.ndarray:
         d = self.start - np.asarray(p, float)[:3]
@@ -369,7 +368,7 @@ class OuterLoop:
         ap = self.approach
         if ap is not None and not outside_inner_box(start, self.domain_m, self.margin_m):
             # inside the box the controller takes the vehicle onto its task from where it is
-            ap.done, ap.took_s, self.run_.approach_s = True, 0.0, 0.0
+            ap.done, self.run_.approach_s = True, 0.0
         if ap is not None and not ap.done:
             # anywhere in the tank: the approach brings it to the start
             why = outside_inner_box(start, self.domain_m, 0.0)
@@ -422,8 +421,7 @@ class OuterLoop:
     def _approach_step(self, t: float, p, x) -> None:
         ap = self.approach
         if ap.arrived(p):
-            ap.done, ap.took_s = True, t
-            self.run_.approach_s = t
+            ap.done, self.run_.approach_s = True, t
             self.log(f"at the start after {t:.1f} s: the task begins")
             return
         v = ap.velocity(p)
@@ -432,9 +430,7 @@ class OuterLoop:
         else:
             # a HippoCampus pushes along its nose: the heading of the way, the speed slowed
             # while it turns (turning_speed), a vertical way at the heading it has
-            horizontal = float(np.hypot(v[0], v[1]))
-            yaw = (float(np.arctan2(v[1], v[0])) if horizontal > 0.02
-                   else float(euler_zyx(x[3:7] / np.linalg.norm(x[3:7]))[2]))
+            yaw = heading_of(v, x)
             self.link.send_velocity(turning_speed(v, yaw, x), yaw)
 
     def _failsafe_tick(self, t: float) -> None:
@@ -488,8 +484,8 @@ class OuterLoop:
             reason = f"no position for more than {self.lost_after_s:g} s"
         elif est_sigma > self.max_sigma_m:
             reason = f"position sigma {est_sigma:.2f} m above {self.max_sigma_m:g} m"
-        elif outside_inner_box(est_x, self.domain_m, self._margin_now()):
-            reason = ("the vehicle is outside the domain box less its margin" if self._margin_now()
+        elif outside_inner_box(est_x, self.domain_m, margin := self._margin_now()):
+            reason = ("the vehicle is outside the domain box less its margin" if margin
                       else "the vehicle left the tank on its way to the start")
         elif got is None:
             self.hold("no state from the autopilot", t)

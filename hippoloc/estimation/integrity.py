@@ -223,10 +223,16 @@ class IntegrityMonitor:
             reasons = self._own_reasons(sensor, *fig[:3])
             if not reasons and fig[2] >= self.FAULTY_SHARE:
                 reasons.append(f"{100 * fig[2]:.0f} % of its last {self.window_s:g} s refused")
-        sep = self._separation
-        if sep is not None and t_s - sep[0] <= 2 * self.window_s:
+        sep = self._recent_separation(t_s)
+        if sep is not None:
             reasons.append(f"a fix from its last measurements alone lies {sep[1]:.2f} m from the filter")
         return "; ".join(reasons) or None
+
+    def _recent_separation(self, t_s: float):
+        """The last solution-separation disagreement (t, distance, fix sigma), while it is
+        recent (two windows), else None."""
+        sep = self._separation
+        return sep if sep is not None and t_s - sep[0] <= 2 * self.window_s else None
 
     def excluded(self, sensor: str, t_s: float, why: str | None) -> None:
         """``sensor`` is excluded from now (``why``), or readmitted (None): while it is out,
@@ -273,8 +279,8 @@ class IntegrityMonitor:
             # it, a risk of 0.1 %); the price, a level about twice as wide where the
             # constant-velocity prediction is loose (foreign anechoic, median 2.6 -> 5.7 cm)
             hpl = max(hpl, lu[1] + self.k * lu[2])
-        sep = self._separation
-        if sep is not None and t_s - sep[0] <= 2 * self.window_s:
+        sep = self._recent_separation(t_s)
+        if sep is not None:
             # the error is at most the separation plus the fix's own error (solution separation)
             hpl = max(hpl, sep[1] + self.k * sep[2])
             reasons.append(f"a fix from the last measurements alone lies {sep[1]:.2f} m from the filter")

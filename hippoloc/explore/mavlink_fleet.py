@@ -73,7 +73,7 @@ def inside_box(p_xy, v, lo, hi, lookahead_s: float = BOX_LOOKAHEAD_S) -> np.ndar
     stays in [lo, hi] (a vehicle already beyond a side is sent back in); vz is left alone."""
     v = np.array(v, float)
     p = np.asarray(p_xy, float)[:2]
-    v[:2] = np.clip(v[:2], (lo - p) / lookahead_s, (hi - p) / lookahead_s) if np.all(hi >= lo) else 0.0
+    v[:2] = np.clip(v[:2], (lo - p) / lookahead_s, (hi - p) / lookahead_s)
     return v
 
 

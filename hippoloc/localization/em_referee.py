@@ -25,30 +25,11 @@ from ..estimation.clock_offset import ClockOffsetCheck
 from ..estimation.noise_scale import ReadingNoiseScale
 from ..estimation.sensor_separation import SensorSeparation
 from .localizer import Localizer
+from .motion import recent_velocity
 
 # EM alone's process noise (replay.default_process_noise's, random walk), for the EM solution
 # kept beside a fused one
 EM_ALONE_Q_M2_PER_S = 0.01
-
-
-def recent_motion(history, span_s: float = 1.0):
-    """The velocity over the last ``span_s`` of (t, position) pairs (least squares) and the
-    positions' RMS scatter about that line, or None with fewer than four."""
-    recent = [h for h in history[-40:] if h[0] >= history[-1][0] - span_s] if history else []
-    if len(recent) < 4:
-        return None
-    ts = np.array([h[0] for h in recent])
-    ps = np.array([h[1] for h in recent])
-    A = np.column_stack([np.ones_like(ts), ts - ts[-1]])
-    coef = np.linalg.lstsq(A, ps, rcond=None)[0]
-    scatter = float(np.sqrt(np.mean(np.sum((ps - A @ coef) ** 2, axis=1))))
-    return coef[1], scatter
-
-
-def recent_velocity(history, span_s: float = 1.0):
-    """The velocity over the last ``span_s`` of (t, position) pairs, or None with fewer than four."""
-    motion = recent_motion(history, span_s)
-    return None if motion is None else motion[0]
 
 
 class EmReferee:

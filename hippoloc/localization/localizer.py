@@ -344,11 +344,8 @@ class Localizer:
         pairs = start_set()
         if pairs is None:
             return False
-        x_fix = grid_initial_guess(pairs, self.low, self.high, step_m=self.START_GRID_STEP_M, robust=robust_start)
-        P_fix = self._start_covariance(x_fix, pairs)
-        e = self.estimate(t_s, assess=False)
-        dx = (e.x - x_fix)[:2]
-        if float(dx @ np.linalg.solve((e.P + P_fix)[:2, :2], dx)) > self.integrity.separation_gate:
+        test, _, _ = self._fix_against_filter(t_s, pairs, robust_start, self.START_GRID_STEP_M, 0.0)
+        if test > self.integrity.separation_gate:
             self._agreeing_fixes = 0
             return False
         self._agreeing_fixes += 1
@@ -391,15 +388,21 @@ class Localizer:
         if pairs is None:
             return
         step = self.START_GRID_STEP_M if self.dims == 2 else 2 * self.START_GRID_STEP_M
-        x_fix = grid_initial_guess(pairs, self.low, self.high, step_m=step, robust=robust_start)
-        P_fix = self._start_covariance(x_fix, pairs) + np.eye(self.dims) * (step / 2) ** 2
-        e = self.estimate(t_s, assess=False)
-        d = (e.x - x_fix)[:2]
-        S = (e.P + P_fix)[:2, :2]
-        test = float(d @ np.linalg.solve(S, d))
+        test, d, P_fix = self._fix_against_filter(t_s, pairs, robust_start, step, (step / 2) ** 2)
         disagree = test > self.integrity.separation_gate
         self.integrity.separation(t_s, float(np.linalg.norm(d)) if disagree else 0.0,
                                   float(np.sqrt(np.linalg.eigvalsh(P_fix[:2, :2])[-1])))
+
+    def _fix_against_filter(self, t_s, pairs, robust_start, step_m: float, grid_var: float):
+        """A fix from ``pairs`` alone (a grid search of ``step_m``, robust as at a start) against
+        the filter at t_s: the chi-square(2) of their horizontal distance in their joint
+        covariance, that distance (vector) and the fix's covariance (its start covariance plus
+        ``grid_var`` for the grid)."""
+        x_fix = grid_initial_guess(pairs, self.low, self.high, step_m=step_m, robust=robust_start)
+        P_fix = self._start_covariance(x_fix, pairs) + np.eye(self.dims) * grid_var
+        e = self.estimate(t_s, assess=False)
+        d = (e.x - x_fix)[:2]
+        return float(d @ np.linalg.solve((e.P + P_fix)[:2, :2], d)), d, P_fix
 
     def _restart(self, t_s, pairs, model, z, robust_start) -> None:
         """A new EKF from a grid search over ``pairs``, updated with the measurement at hand."""

@@ -20,7 +20,8 @@ import numpy as np
 from ..em.model import RssModel
 from ..errors import HippolocError
 from ..estimation.noise_scale import NoiseScale, ReadingNoiseScale
-from .em_referee import EmReferee, recent_motion, recent_velocity
+from .em_referee import EmReferee
+from .motion import recent_motion, recent_velocity
 
 # Ties between sources at the same time: EM readings first, then TDOAs, then depth.
 RSS, TDOA, DEPTH = 0, 1, 2
@@ -258,7 +259,7 @@ class AcousticSource:
             # with the constant-velocity model the motion over the slot counts as noise here.
             # (Against the prediction instead, walls-0.84 image-source 2-sigma coverage went
             # 0.84/0.83/0.81 -> 0.81/0.80/0.79 and one RMSE 1.32 -> 1.47 cm: kept as it is.)
-            now = loc.estimate(t_s)
+            now = loc.estimate(t_s, assess=False)     # x and P only: no integrity to assess here
             seen = loc.retrodicted(pair, t_s)
             h, H, _ = seen.linearize(now.x)
             self.noise.observe(float(z - h[0]), float((H @ now.P @ H.T).ravel()[0]), m.sigma_s)
