@@ -244,6 +244,25 @@ def test_the_inside_box_limit_keeps_a_setpoint_from_carrying_its_vehicle_out():
     assert np.allclose(inside_box([3.6, 1.5], v, lo, hi)[:2], [-0.1, -0.5])   # beyond a side: back in
 
 
+def test_a_domain_the_setpoints_box_does_not_fit_is_one_line_before_any_link_opens(tmp_path, capsys):
+    """The margin is one planning step at the planned speed (0.5 m here): a 0.9 m domain leaves
+    no box for the setpoints and is refused in one line, before the link to a vehicle that is
+    not there is tried; 1.1 m leaves 0.1 m and passes the check (then fails on the missing
+    vehicle: another line)."""
+    from hippoloc.cli import main
+
+    f, _ = _tank_scenario(tmp_path)
+    text = f.read_text()
+    for size, refused in (("[0.9, 3.0]", True), ("[1.1, 3.0]", False)):
+        g = tmp_path / f"s{size[1:4]}.toml"
+        g.write_text(text.replace("size_m = [4.0, 3.0]", f"size_m = {size}")
+                     .replace("start_x_range_m = [1.5, 2.5]", "start_x_range_m = [0.5, 0.6]"))
+        code = main(["explore", "run", str(g), "--mavlink", "udpout:127.0.0.1:9", "--allow-unsigned", "--wait", "0.5"])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert code == 2 and len(err) == 1, err
+        assert ("not larger than twice the margin 0.5 m" in err[0]) == refused, err
+
+
 @pytest.mark.parametrize("start_y,ended", [(1.5, "done"), (2.95, "outside")])
 def test_exploration_over_mavlink_keeps_the_domain_less_its_margin(start_y, ended, tmp_path, capsys):
     """One vehicle-sim exploring a 4 x 3 m tank at 0.5 m/s for 10 s (the rollouts' wall cost alone

@@ -74,6 +74,9 @@ def run_explore_mavlink(args, sc, log) -> int:
         raise HippolocError(f"--sensor-still must be a finite number from 0 to 600 s, got {args.sensor_still}")
     if args.sensor_still and not args.sensor:
         raise HippolocError("--sensor-still needs --sensor")
+    from .mavlink_fleet import setpoint_box
+
+    setpoint_box(sc)                     # a domain the setpoints' box fits in, before any link opens
     key = args.signing_key_bytes
     for u in urls:                       # every link checked before any opens
         check_commanding(u, key, args.allow_unsigned)

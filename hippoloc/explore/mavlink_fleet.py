@@ -63,6 +63,20 @@ def domain_margin(speed_m_s: float, dt_s: float) -> float:
     return max(0.1, float(speed_m_s) * float(dt_s))
 
 
+def setpoint_box(scenario, margin_m: float | None = None):
+    """(margin, lo, hi): the box the fleet's setpoints keep, the scenario's domain less the
+    margin (domain_margin of its planned speed and step by default); one line when the domain
+    is not larger than twice the margin."""
+    size = np.asarray(scenario.lattice.size_m, float)[:2]
+    s = scenario.pi
+    margin = domain_margin(s.speed_m_s, s.dt_s) if margin_m is None else float(margin_m)
+    lo, hi = np.full(2, margin), size - margin
+    if not np.all(hi > lo):
+        raise HippolocError(f"the domain {size.tolist()} m is not larger than twice the margin "
+                            f"{margin:g} m from its walls (one planning step at the planned speed)")
+    return margin, lo, hi
+
+
 # a velocity setpoint may not carry its vehicle past the box within this long (GUIDED/OFFBOARD
 # velocity control settles in about a second; the setpoint is streamed at STREAM_HZ)
 BOX_LOOKAHEAD_S = 1.0
@@ -115,11 +129,7 @@ def explore_over_mavlink(scenario, links, duration_s: float | None = None, readm
 
         s = dataclasses.replace(s, **LOOKAHEAD)
     ctrls = [PIController(s, np.random.default_rng(i)) for i in range(n)]
-    margin = domain_margin(s.speed_m_s, s.dt_s) if margin_m is None else float(margin_m)
-    lo, hi = np.full(2, margin), size[:2] - margin
-    if not np.all(hi > lo):
-        raise HippolocError(f"the domain {size[:2].tolist()} m is not larger than twice the margin "
-                            f"{margin:g} m from its walls (one planning step at the planned speed)")
+    margin, lo, hi = setpoint_box(scenario, margin_m)
     run = FleetRun(samples=[0] * n, noise_var=run_noise, margin_m=margin)
     history = {i: PositionHistory() for i in sensors}
     pending = {i: [] for i in sensors}
