@@ -99,6 +99,14 @@ class Received:
     covariance: tuple[float, ...]
 
 
+# What a send on a udpin link may raise: OSError with no peer yet, and RuntimeError when the
+# receiving thread adds a new peer to pymavlink's set of clients while the send iterates it
+# ("Set changed size during iteration", mavutil.mavudp.write): that one message is lost, as a
+# datagram may be, instead of the sending thread (seen once in a full suite run, killing the
+# simulator's stream thread mid-test)
+SEND_ERRORS = (OSError, RuntimeError)
+
+
 @dataclass
 class VehicleSim:
     url: str = "udpin:127.0.0.1:14550"
@@ -280,7 +288,7 @@ class VehicleSim:
         for conn in self.conns:
             try:
                 send(conn)
-            except OSError:
+            except SEND_ERRORS:
                 pass
 
     # -- what the vehicle says ------------------------------------------------------------
@@ -292,7 +300,7 @@ class VehicleSim:
         state = m.MAV_STATE_ACTIVE if self.armed else m.MAV_STATE_STANDBY
         try:
             conn.mav.heartbeat_send(m.MAV_TYPE_SUBMARINE, ap, base, custom, state)
-        except OSError:
+        except SEND_ERRORS:
             pass                         # a link with no peer yet (udpin)
 
     def _beat(self) -> None:
@@ -353,7 +361,7 @@ class VehicleSim:
                     elif name == "ATTITUDE":
                         roll, pitch, yaw = euler_zyx(q)
                         conn.mav.attitude_send(ms, roll, pitch, yaw, *w)
-                except OSError:
+                except SEND_ERRORS:
                     pass            # a link with no peer yet (udpin)
 
     def _send_sim_state(self, conn, truth, q, w) -> None:
@@ -718,7 +726,7 @@ class VehicleSim:
             if other is not came_on and id(other) in self._peer_seen:
                 try:
                     other.write(buf)
-                except OSError:
+                except SEND_ERRORS:
                     pass
 
     def _receive(self, conn) -> None:
