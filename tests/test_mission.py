@@ -306,3 +306,28 @@ def test_a_mission_stops_when_the_position_source_it_saw_stops(tmp_path):
     assert after - stopped["t"] < 1.0 + 0.3 + 1.5 + 1.0       # lost after 1 s, a tick, the brake, slack
     assert far < 1.0 and speed < 0.15, (far, speed)
     assert not sim.armed and [m for t, m, ok in sim.mode_changes if ok][-1] == "ALT_HOLD"
+
+
+def test_a_mission_that_leaves_an_ardusub_armed_says_that_it_will_disarm(tmp_path):
+    """The hand-over the issue tried (`command` to a path's start, then `follow`) cannot keep an
+    ArduSub armed: its pilot-input failsafe disarms 3 s after the last MANUAL_CONTROL, and the
+    mission's process sent them. The mission's end says so, and vehicle-sim does disarm."""
+    port = _port()
+    sim = VehicleSim(f"udpin:127.0.0.1:{port}", "ardusub", nav="builtin", start_position_m=(1.0, 1.0, 0.5)).start()
+    link = MavlinkLink(f"udpout:127.0.0.1:{port}")
+    logs = []
+    steps = STEPS.split('[[step]]\naction = "surface"')[0]
+    try:
+        link.wait_autopilot(5.0)
+        MissionRunner(link, load_mission(_mission(tmp_path, steps, "disarm_on_exit = false")), logs.append).run()
+        ended = time.monotonic()
+        assert sim.armed                                  # left armed, as asked
+        while sim.armed and time.monotonic() - ended < 6.0:
+            time.sleep(0.1)
+        disarmed_after = time.monotonic() - ended
+    finally:
+        link.close()
+        sim.stop()
+    assert logs[-2] == "mission complete" and logs[-1].startswith("left armed, but ArduSub disarms it within 3 s")
+    assert not sim.armed and [f[1] for f in sim.failsafes] == ["pilot input"]
+    assert 2.5 < disarmed_after < 4.5, disarmed_after

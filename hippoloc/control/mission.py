@@ -323,3 +323,10 @@ class MissionRunner:
                 # not only when the heartbeat says armed: it comes at 1 Hz and may lag an arming
                 if self.mission.disarm_on_exit:
                     self.log("disarmed" if self.link.arm(False) else "disarm was not acknowledged")
+                elif not self.px4:
+                    # ArduSub's failsafe_pilot_input_check (ArduSub/failsafe.cpp): FS_PILOT_INPUT
+                    # disarms FS_PILOT_TIMEOUT (3 s) after the last MANUAL_CONTROL, and the process
+                    # that sent them ends here; no hand-over to another process keeps it armed
+                    self.log("left armed, but ArduSub disarms it within 3 s now that this process's "
+                             "pilot input (MANUAL_CONTROL) stops (FS_PILOT_INPUT): `hippoloc follow` "
+                             "and `track` bring the vehicle to their start themselves")
