@@ -367,6 +367,9 @@ class MavlinkLink:
     def _read(self) -> None:
         """The one reader of the connection once the autopilot is known: heartbeats keep
         ``autopilot_alive`` up, acknowledgements go to ``arm``."""
+        from ..ops.priority import urgent_thread
+
+        urgent_thread()          # the loop's positions and failsafes wait on what it reads
         while not self._stop.is_set():
             try:
                 msg = self.conn.recv_match(blocking=True, timeout=0.2)

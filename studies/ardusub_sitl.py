@@ -17,6 +17,21 @@ and a reboot, a dive to the start depth in ALT_HOLD, then
   gets no more of the truth): time to ALT_HOLD, the true speed from SIM_STATE after it, the
   farthest the vehicle gets and whether it stays in the tank.
 
+- ``corner``: issue 31's start, as a user has it: the vehicle at the tank's corner at the
+  surface, its positions the true position with 8 cm of noise at 10 Hz (a motion-capture
+  system's stand-in, sent from the study's own link as VISION_POSITION_ESTIMATE), and the
+  command line's ``hippoloc follow tank-loop`` on the autopilot's position, which brings it to
+  the path's start itself; its exit status, summary (scored on SIM_STATE) and the observer's
+  track;
+- ``sequence``: the same start, ``hippoloc command`` to the path's start (a mission left armed),
+  then ``hippoloc follow``: the hand-over between processes;
+- ``explore``: ``hippoloc explore run`` over MAVLink, one vehicle in the example tank for 120 s
+  (the thesis scenario on a 4 x 3 m domain, ``--sensor fake``), positions as for ``corner``: the
+  farthest the vehicle gets beyond the domain less its margin;
+- ``live``: ``follow --live --synthesize`` in process (EM I/Q made from SIM_STATE): every
+  estimate against the truth at its measurement time, and the longest stretch an estimate is
+  more than 3 sigma off while its integrity says ok.
+
 Without ``--binary`` (or with one that does not exist) it says so and exits 0: the project
 never ships or builds ArduPilot. The figures go to standard output and ``--out`` (JSON).
 """
@@ -165,6 +180,170 @@ class Feeder:
         self._thread.join(2)
 
 
+class TruthFeeder:
+    """A motion-capture system's stand-in: SIM_STATE's true position plus ``sigma_m`` of white
+    noise, sent at ``rate_hz`` as VISION_POSITION_ESTIMATE from the study's own link (the
+    observer's), with that sigma as its covariance; records what it sent."""
+
+    def __init__(self, link, tank, sigma_m: float = 0.08, rate_hz: float = 10.0, seed: int = 0):
+        import threading
+
+        self.link, self.tank, self.sigma, self.period = link, tank, sigma_m, 1.0 / rate_hz
+        self.rng = np.random.default_rng(seed)
+        self.sent = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        from hippoloc.control.mavlink_loop import _truth
+
+        P = np.eye(3) * self.sigma ** 2
+        while not self._stop.is_set():
+            p = _truth(self.link, self.tank.geodetic, 0.2)
+            if p is not None:
+                x = p + self.sigma * self.rng.standard_normal(3)
+                self.link.send_position(int(time.time() * 1e6), x, P)
+                self.sent += 1
+            self._stop.wait(self.period)
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(2)
+
+
+class Observer:
+    """The truth, the mode and the arming from SITL's second port, sampled at 10 Hz in a
+    thread: rows (monotonic t, x, y, z, vx, vy, vz, mode, armed)."""
+
+    def __init__(self, link, tank):
+        import threading
+
+        self.link, self.tank, self.rows = link, tank, []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        from hippoloc.control.mavlink_loop import _truth
+
+        while not self._stop.is_set():
+            p = _truth(self.link, self.tank.geodetic, 1.0)
+            v = self.link.sim_truth[4] if self.link.sim_truth is not None else np.full(3, np.nan)
+            self.rows.append((time.monotonic(), *(p if p is not None else np.full(3, np.nan)), *v,
+                              self.link.mode or "?", bool(self.link.armed)))
+            self._stop.wait(0.1)
+
+    def stop(self) -> list:
+        self._stop.set()
+        self._thread.join(2)
+        return self.rows
+
+    def truth_at(self, t_mono: float) -> np.ndarray:
+        arr = np.array([r[:4] for r in self.rows], float)
+        return np.array([np.interp(t_mono, arr[:, 0], arr[:, k]) for k in (1, 2, 3)])
+
+
+def _hippoloc(args_list, log_path: Path, timeout_s: float) -> tuple[int, str]:
+    """A hippoloc command line as a user runs it; (exit status, its last lines)."""
+    with open(log_path, "w") as out:
+        try:
+            code = subprocess.run([sys.executable, "-m", "hippoloc", *args_list], stdout=out, stderr=subprocess.STDOUT,
+                                  timeout=timeout_s).returncode
+        except subprocess.TimeoutExpired:
+            code = -9
+    return code, log_path.read_text().strip().splitlines()[-4:]
+
+
+def run_cli_case(case: str, args, log) -> dict:
+    """corner, sequence, explore: hippoloc's command lines against SITL, positions from the
+    TruthFeeder (the autopilot's own position, as a tank with motion capture has it)."""
+    from hippoloc.config import load_tank_config
+
+    tank = load_tank_config(TANK)
+    size = np.asarray(tank.tank.size_m, float)
+    corner = np.array([0.3, 0.3, 0.0])
+    start = corner if case != "explore" else np.array([2.0, 1.5, 0.5])
+    home = tank.geodetic.to_geodetic([start[0], start[1], 0.0])
+    with tempfile.TemporaryDirectory(prefix=f"sitl-{case}-") as d:
+        d = Path(d)
+        sitl = Sitl(Path(args.binary), Path(args.defaults) if args.defaults else None, home, d)
+        feeder = obs = None
+        try:
+            link = connect(sitl.url, log)
+            set_up(link, log)
+            link.close()
+            time.sleep(3.0)                       # the reboot
+            olink = connect(sitl.url2, log)
+            olink.ekf_origin = (tank.geodetic.latitude_deg, tank.geodetic.longitude_deg, tank.geodetic.altitude_m)
+            olink.send_ekf_origin(*olink.ekf_origin)
+            olink.request_truth()
+            feeder = TruthFeeder(olink, tank, args.noise, seed=args.seed)
+            time.sleep(8.0)                       # the EKF takes the positions
+            if case == "explore":
+                link = connect(sitl.url, log)
+                dive(link, tank, start[2], log)
+                link.close()
+            obs = Observer(olink, tank)
+            t0 = time.monotonic()
+            out = {"case": case}
+            summary = d / "summary.json"
+            if case == "sequence":
+                mission = d / "to-start.toml"
+                (d / "tank.toml").write_text(TANK.read_text())
+                from hippoloc.control.paths import load_path
+
+                p0 = np.asarray(load_path(PATH).start_m, float)
+                mission.write_text('format_version = 1\ntank = "tank.toml"\nmargin_m = 0.1\ntolerance_m = 0.1\n'
+                                   'timeout_s = 60\ndisarm_on_exit = false\n[[step]]\naction = "arm"\n'
+                                   f'[[step]]\naction = "goto"\nposition_m = {p0.round(3).tolist()}\n')
+                code, said = _hippoloc(["command", str(mission), "--mavlink", sitl.url, "--allow-unsigned"],
+                                       d / "command.log", 120)
+                out["command_exit"], out["command_said"] = code, said
+                out["command_s"] = time.monotonic() - t0
+            t1 = time.monotonic()
+            if case == "explore":
+                scen = d / "tank-scenario.toml"
+                text = (REPO / "hippoloc" / "examples" / "scenarios" / "thesis-table-4.1.toml").read_text()
+                for old, new in (("size_m = [10.0, 10.0]", f"size_m = [{size[0]}, {size[1]}]"), ("count = 3", "count = 1"),
+                                 ("start_y_m = 9.5", f"start_y_m = {start[1]}"),
+                                 ("start_x_range_m = [2.0, 8.0]", f"start_x_range_m = [{start[0] - 0.5}, {start[0] + 0.5}]")):
+                    text = text.replace(old, new)
+                scen.write_text(text)
+                code, said = _hippoloc(["explore", "run", str(scen), "--mavlink", sitl.url, "--allow-unsigned",
+                                        "--sensor", "fake:0.1", "--duration", str(args.duration),
+                                        "--summary-json", str(summary)], d / "explore.log", args.duration + 120)
+            else:
+                code, said = _hippoloc(["follow", str(PATH), "--mavlink", sitl.url, "--allow-unsigned",
+                                        "--summary-json", str(summary)], d / "follow.log", 300)
+            out["exit"], out["said"] = code, said
+            out["took_s"] = time.monotonic() - t1
+            out["summary"] = json.loads(summary.read_text()) if summary.is_file() else None
+            time.sleep(1.0)
+            rows = obs.stop()
+            arr = np.array([r[:7] for r in rows if r[0] >= t1], float)
+            if case == "sequence":
+                between = [r for r in rows if t0 + out["command_s"] <= r[0] <= t1 + 3.0]
+                out["disarmed_between"] = any(not r[8] for r in between)
+            if case == "explore":
+                margin = (out["summary"] or {}).get("margin_m", 0.5)
+                lo, hi = np.full(2, margin), size[:2] - margin
+                beyond = np.maximum(lo - arr[:, 1:3], arr[:, 1:3] - hi).max(axis=1)
+                out["explore"] = {"margin_m": margin, "min_xy_m": arr[:, 1:3].min(axis=0).round(3).tolist(),
+                                  "max_xy_m": arr[:, 1:3].max(axis=0).round(3).tolist(),
+                                  "farthest_beyond_box_m": float(np.nanmax(beyond)),
+                                  "seconds": float(arr[-1, 0] - arr[0, 0])}
+            out["true_start_m"] = arr[0, 1:4].round(3).tolist()
+            out["left_the_tank"] = bool(np.any(arr[:, 1:4] < -0.05) or np.any(arr[:, 1:3] > size[:2]))
+        finally:
+            if feeder is not None:
+                feeder.stop()
+            if obs is not None:
+                obs.stop()
+            sitl.stop()
+    return out
+
+
 DATASET = REPO / "datasets" / "em-rectangle-inside"
 MISSION = REPO / "hippoloc" / "examples" / "mission.toml"
 
@@ -233,6 +412,61 @@ def run_rehearsal(args, log) -> dict:
     return out
 
 
+def _recorded_live(args, tank, path, log, estimates: list):
+    """follow --live --synthesize's localization (EM I/Q made from SIM_STATE), each estimate
+    recorded as (monotonic time of its measurement, x, y, largest sigma as sent, integrity state)."""
+    from hippoloc.control.commands import live_inputs
+    from hippoloc.estimation.integrity import inflated_covariance
+
+    ns = argparse.Namespace(em=True, acoustic=False, synthesize=True, calibration=None, process_noise=None,
+                            seed=args.seed, mavlink="SITL", record=None)
+    p0 = np.asarray(path.waypoints_m[0], float)
+    build = live_inputs(ns, tank, log, float(np.mean(np.asarray(path.waypoints_m)[:, 2])), tuple(p0[:2]))
+
+    def factory(link, truth_of):
+        live = build(link, truth_of)
+        on_estimate = live._on_estimate
+
+        def recorded(e):
+            P = inflated_covariance(e.P, e.integrity)
+            sigma = float(np.sqrt(max(np.linalg.eigvalsh(P[:2, :2]).max(), 0.0))) if P is not None else np.inf
+            estimates.append((live.origin + e.t_s, float(e.x[0]), float(e.x[1]), sigma,
+                              e.integrity.state if e.integrity is not None else "?"))
+            on_estimate(e)
+        live._on_estimate = recorded
+        return live
+    return factory
+
+
+def _estimates_against_truth(estimates, track, clock) -> dict:
+    """Each estimate against SIM_STATE at its measurement time (the observer's track, 10 Hz,
+    interpolated): the error, and the longest stretch more than 3 sigma off with the integrity
+    still ok (issue 31's stuck-at-a-corner case)."""
+    t0 = clock.get("t0")
+    arr = np.array([r[:4] for r in track], float)
+    est = [e for e in estimates if t0 is not None and arr[0, 0] + t0 <= e[0] <= arr[-1, 0] + t0]
+    if not est:
+        return {"estimates": 0}
+    t = np.array([e[0] - t0 for e in est])
+    truth = np.c_[np.interp(t, arr[:, 0], arr[:, 1]), np.interp(t, arr[:, 0], arr[:, 2])]
+    err = np.hypot(*(np.array([e[1:3] for e in est]) - truth).T)
+    sigma = np.array([e[3] for e in est])
+    ok = np.array([e[4] == "ok" for e in est])
+    bad = (err > 3 * sigma) & ok
+    longest, start = 0.0, None
+    for k in range(len(t)):
+        if bad[k] and start is None:
+            start = t[k]
+        if start is not None and (not bad[k] or k == len(t) - 1):
+            longest = max(longest, (t[k] if not bad[k] else t[k]) - start)
+            start = None
+    return {"estimates": len(est), "rmse_m": float(np.sqrt(np.mean(err ** 2))), "max_error_m": float(err.max()),
+            "median_sigma_m": float(np.median(sigma[np.isfinite(sigma)])) if np.isfinite(sigma).any() else None,
+            "share_ok": float(ok.mean()), "ok_beyond_3_sigma": int(bad.sum()),
+            "longest_ok_beyond_3_sigma_s": float(longest),
+            "states": {s: int(sum(e[4] == s for e in est)) for s in sorted(set(e[4] for e in est))}}
+
+
 def run_case(case: str, args, log) -> dict:
     from hippoloc.config import load_tank_config
     from hippoloc.control.mavlink_loop import _truth, follow_over_mavlink, track_over_mavlink
@@ -286,12 +520,16 @@ def run_case(case: str, args, log) -> dict:
                     clock["killed"] = t
                 return case == "failsafe" and t > KILL_AT_S + 12.0
 
+            live_kw, estimates = {}, []
+            if case == "live":
+                live_kw = {"live": _recorded_live(args, tank, path, log, estimates)}
             if case == "track":
                 run = track_over_mavlink(traj, default_vehicle(), link, tank.tank.size_m, args.localization, tank,
                                          seed=args.seed, log=log, stop=stop)
             else:
-                run = follow_over_mavlink(path, default_vehicle(), link, "rhsc", args.localization, tank, seed=args.seed,
-                                          margin_m=max(path.margin_m, 0.1), log=log, stop=stop)
+                run = follow_over_mavlink(path, default_vehicle(), link, "rhsc",
+                                          "live" if case == "live" else args.localization, tank, seed=args.seed,
+                                          margin_m=max(path.margin_m, 0.1), log=log, stop=stop, **live_kw)
             if case == "failsafe":                # after the loop: the vehicle disarmed, coasting
                 t_end = time.monotonic() + 6.0
                 while time.monotonic() < t_end:
@@ -306,6 +544,8 @@ def run_case(case: str, args, log) -> dict:
         out["trace"] = {"t_s": run.t_s, "true_m": np.asarray(run.true_m).tolist(),
                         "seen_m": np.asarray(run.seen_m).tolist(), "holds": run.holds,
                         "velocity_sent": sent, "observer": [r[:7] + r[8:] for r in track]}
+    if case == "live":
+        out["live"] = _estimates_against_truth(estimates, track, clock)
     if case == "failsafe":
         arr = np.array([r[:7] for r in track], float)
         modes = [r[7] for r in track]
@@ -338,7 +578,8 @@ def main() -> int:
     ap.add_argument("--binary", help="an ArduSub SITL binary you built (build/sitl/bin/ardusub)")
     ap.add_argument("--defaults", help="its default parameters (Tools/autotest/default_params/sub.parm)")
     ap.add_argument("--case", default="follow,track,failsafe",
-                    help="follow, track, failsafe, rehearsal (localize --source beside command)")
+                    help="follow, track, failsafe, rehearsal (localize --source beside command), corner, sequence, "
+                         "explore, live")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--localization", choices=("em", "acoustic", "fused"), default="em",
                     help="hippoloc's localization made from SIM_STATE during the loops (default em)")
@@ -351,6 +592,9 @@ def main() -> int:
                     "instead of mavlink_loop.BRAKE_GAIN (0: a zero velocity)")
     ap.add_argument("--q", type=float, help="the loop's localization filter's process noise (m^2/s^3) "
                     "instead of localization_loop.SimulatedLocalization's default")
+    ap.add_argument("--noise", type=float, default=0.08,
+                    help="corner, sequence, explore: the positions' noise, m (default 0.08)")
+    ap.add_argument("--duration", type=float, default=120.0, help="explore: seconds (default 120)")
     ap.add_argument("--out", help="write the figures as JSON here")
     ap.add_argument("--trace", action="store_true", help="with --out: the runs' samples too (loop, setpoints, observer)")
     args = ap.parse_args()
@@ -378,7 +622,8 @@ def main() -> int:
     for case in args.case.split(","):
         print(f"== {case}", flush=True)
         log = lambda m: print("  " + m, flush=True)  # noqa: E731
-        res = run_rehearsal(args, log) if case == "rehearsal" else run_case(case, args, log)
+        res = run_rehearsal(args, log) if case == "rehearsal" else \
+            run_cli_case(case, args, log) if case in ("corner", "sequence", "explore") else run_case(case, args, log)
         print(json.dumps(res, indent=1, default=str), flush=True)
         results.append(res)
     if args.out:

@@ -42,6 +42,7 @@ def test_install_service_writes_a_unit_systemd_accepts_and_whose_command_runs(tm
     text = unit.read_text()
     assert "Restart=on-failure" in text and "KillSignal=SIGTERM" in text and "WantedBy=multi-user.target" in text
     assert "RestartPreventExitStatus" not in text        # only a follow unit has a failsafe exit
+    assert "CPUSchedulingPolicy" not in text and "Nice=-5" in text   # and real-time scheduling
     if shutil.which("systemd-analyze"):
         _verify(unit)
     cmd = _exec_start(text)
@@ -163,6 +164,8 @@ def test_install_service_follow_writes_the_loop_with_its_arming_gate_and_it_star
     text = unit.read_text()
     # a follow ended by a failsafe (exit 4) is reported failed, not restarted into the tank
     assert "RestartPreventExitStatus=4\nKillSignal=SIGTERM" in text
+    # the loop ahead of ordinary work on a loaded computer, its children ordinary (issue 31)
+    assert "Nice=-5\nCPUSchedulingPolicy=rr\nCPUSchedulingPriority=10\nCPUSchedulingResetOnFork=true\n" in text
     if shutil.which("systemd-analyze"):
         _verify(unit)
     cmd = _exec_start(text)

@@ -55,7 +55,9 @@ class LiveLocalization:
 
     def _run(self) -> None:
         from ..localization.live import localize_live
+        from ..ops.priority import urgent_thread
 
+        urgent_thread()          # the loop's estimates come from here (ops/priority.py)
         try:
             localize_live(self.tank, self.iq, self.audio, self.calibration_path, self.plane, "ekf",
                           on_estimate=self._on_estimate, q_m2_per_s=self.q, process=self.process,

@@ -258,6 +258,14 @@ class OuterLoop:
         self.link.hold()
 
     def run(self) -> LinkRun:
+        from ..ops.priority import Urgent
+
+        # the loop's thread ahead of other work on the machine where the OS allows (threads it
+        # starts inherit it; the live view defers itself): ops/priority.py
+        with Urgent():
+            return self._run()
+
+    def _run(self) -> LinkRun:
         from ..drivers.mavlink_link import NeutralSetpoints
 
         link = self.link

@@ -20,7 +20,11 @@ once); SIGTERM is localize's clean stop (recordings finalised, the vehicle left 
 ``TimeoutStopSec=20`` gives it time before SIGKILL; ``SupplementaryGroups`` gives the USB
 dongle (plugdev), the sound card (audio) and a serial autopilot (dialout) without root;
 ``Nice=-5`` keeps the real-time stream ahead of other work on a small computer (needs the
-unit to start as root, which it does before dropping to ``User``).
+unit to start as root, which it does before dropping to ``User``). With ``--follow`` the loop
+also runs under ``CPUSchedulingPolicy=rr`` at ``CPUSchedulingPriority=10``: on a loaded computer
+(issue 31: two CPU burners beside it) an ordinary process never delays its ticks; the
+``CPUSchedulingResetOnFork=true`` keeps its children ordinary, and the live view's thread moves
+itself back to ordinary scheduling (ops/priority.py).
 """
 
 from __future__ import annotations
@@ -156,6 +160,12 @@ def build_unit(o: ServiceOptions) -> str:
     # a follow ended by a failsafe (control/commands.py FAILSAFE_EXIT) is a failure to report,
     # not one to restart from: the vehicle waits, holding, for the operator
     prevent = "RestartPreventExitStatus=4\n" if o.follow is not None else ""
+    # the loop on the vehicle: round-robin real-time scheduling ahead of every ordinary process
+    # (priority 10 of 99: above nothing the kernel needs; the kernel's RT throttling keeps 5 % of
+    # each second for the rest should it spin), children not inheriting it; its live view
+    # drops back to ordinary scheduling itself (ops/priority.py)
+    realtime = ("CPUSchedulingPolicy=rr\nCPUSchedulingPriority=10\nCPUSchedulingResetOnFork=true\n"
+                if o.follow is not None else "")
     return f"""# Written by `hippoloc install-service` (docs/raspberry-pi.md). Regenerate rather than edit.
 [Unit]
 Description={title.replace("%", "%%")}
@@ -173,7 +183,7 @@ RestartSec=5
 {prevent}KillSignal=SIGTERM
 TimeoutStopSec=20
 Nice=-5
-Environment=PYTHONUNBUFFERED=1
+{realtime}Environment=PYTHONUNBUFFERED=1
 
 [Install]
 WantedBy=multi-user.target

@@ -232,6 +232,9 @@ class LiveView:
             await asyncio.sleep(0.5)
 
     def _serve(self) -> None:
+        from .priority import deferred_thread
+
+        deferred_thread()        # a browser's view can wait; the loop and the inputs cannot
         try:
             from aiohttp import web
         except ImportError:
