@@ -274,16 +274,17 @@ def run_cli_case(case: str, args, log) -> dict:
             set_up(link, log)
             link.close()
             time.sleep(3.0)                       # the reboot
-            olink = connect(sitl.url2, log)
+            # the study's link on SERIAL0 (SITL waits for a client there before it opens the
+            # others), hippoloc's command lines on SERIAL1, as a second ground station
+            olink = connect(sitl.url, log)
             olink.ekf_origin = (tank.geodetic.latitude_deg, tank.geodetic.longitude_deg, tank.geodetic.altitude_m)
             olink.send_ekf_origin(*olink.ekf_origin)
             olink.request_truth()
             feeder = TruthFeeder(olink, tank, args.noise, seed=args.seed)
             time.sleep(8.0)                       # the EKF takes the positions
             if case == "explore":
-                link = connect(sitl.url, log)
-                dive(link, tank, start[2], log)
-                link.close()
+                dive(olink, tank, start[2], log)
+                olink.keep_alive(False)           # hippoloc's own pilot input from here
             obs = Observer(olink, tank)
             t0 = time.monotonic()
             out = {"case": case}
@@ -297,7 +298,7 @@ def run_cli_case(case: str, args, log) -> dict:
                 mission.write_text('format_version = 1\ntank = "tank.toml"\nmargin_m = 0.1\ntolerance_m = 0.1\n'
                                    'timeout_s = 60\ndisarm_on_exit = false\n[[step]]\naction = "arm"\n'
                                    f'[[step]]\naction = "goto"\nposition_m = {p0.round(3).tolist()}\n')
-                code, said = _hippoloc(["command", str(mission), "--mavlink", sitl.url, "--allow-unsigned"],
+                code, said = _hippoloc(["command", str(mission), "--mavlink", sitl.url2, "--allow-unsigned"],
                                        d / "command.log", 120)
                 out["command_exit"], out["command_said"] = code, said
                 out["command_s"] = time.monotonic() - t0
@@ -310,11 +311,11 @@ def run_cli_case(case: str, args, log) -> dict:
                                  ("start_x_range_m = [2.0, 8.0]", f"start_x_range_m = [{start[0] - 0.5}, {start[0] + 0.5}]")):
                     text = text.replace(old, new)
                 scen.write_text(text)
-                code, said = _hippoloc(["explore", "run", str(scen), "--mavlink", sitl.url, "--allow-unsigned",
+                code, said = _hippoloc(["explore", "run", str(scen), "--mavlink", sitl.url2, "--allow-unsigned",
                                         "--sensor", "fake:0.1", "--duration", str(args.duration),
                                         "--summary-json", str(summary)], d / "explore.log", args.duration + 120)
             else:
-                code, said = _hippoloc(["follow", str(PATH), "--mavlink", sitl.url, "--allow-unsigned",
+                code, said = _hippoloc(["follow", str(PATH), "--mavlink", sitl.url2, "--allow-unsigned",
                                         "--summary-json", str(summary)], d / "follow.log", 300)
             out["exit"], out["said"] = code, said
             out["took_s"] = time.monotonic() - t1

@@ -157,15 +157,15 @@ def run_outer_loop(link, domain_m, step, localization: str = "autopilot", tank=N
 
 
 class Approach:
-    """The way to the task's start from a vehicle outside the box less its margin (at the
-    surface, in a corner), so that no second process is needed to bring it there (a hand-over
+    """The way to the task's start from wherever the vehicle is in the tank (at the surface,
+    in a corner, drifting), so that no second process is needed to bring it there (a hand-over
     between processes cannot keep an ArduSub armed: it disarms 3 s after the last pilot input,
     FS_PILOT_INPUT, and the process that held it is gone). A straight line from where the
     vehicle is (anywhere in the tank: the box is convex, so the line stays in it) to the
     start, at the task's speed and slower within SLOW_WITHIN_S of it; done within DONE_M.
     While it lasts, the box failsafe judges the tank itself rather than the tank less its
-    margin (the vehicle starts outside that). Inside the box there is none: the controller
-    takes the vehicle onto its task from where it is, as before."""
+    margin (the vehicle may start outside that). A vehicle within DONE_M of the start at the
+    first tick begins its task at once."""
 
     DONE_M = 0.1
     SLOW_WITHIN_S = 2.0           # v = distance / this, below the task's speed
@@ -374,14 +374,18 @@ class OuterLoop:
         from ..config import outside_inner_box
 
         ap = self.approach
-        if ap is not None and not outside_inner_box(start, self.domain_m, self.margin_m):
-            # inside the box the controller takes the vehicle onto its task from where it is
-            ap.done, self.run_.approach_s = True, 0.0
-        if ap is not None and not ap.done:
-            # anywhere in the tank: the approach brings it to the start
+        if ap is not None:
+            # anywhere in the tank: the approach brings it to the start, and the task begins
+            # there. Inside the box too: a vehicle found inside it here may not be by the first
+            # tick (on ArduSub SITL, an ArduSub disarmed by its pilot-input failsafe after
+            # `command` floated from 0.54 m up through the 0.3 m margin while follow armed it,
+            # and the box failsafe ended the run before a setpoint went out); a vehicle at its
+            # start is done at the first tick
             why = outside_inner_box(start, self.domain_m, 0.0)
             if why:
                 raise HippolocError(f"not starting: the vehicle at {why.replace(' less its margin', '')}")
+            if ap.arrived(start):
+                return
             self.log(f"approaching the start {ap.start.round(2).tolist()} m from "
                      f"{np.asarray(start, float).round(2).tolist()} m at {ap.speed:g} m/s")
             # the task's time budget grows by twice the way's time and the slowing at its end
@@ -427,10 +431,12 @@ class OuterLoop:
         return 0.0 if self.approach is not None and not self.approach.done else self.margin_m
 
     def _approach_step(self, t: float, p, x) -> None:
+        """One setpoint on the way, or the way done (nothing sent)."""
         ap = self.approach
         if ap.arrived(p):
             ap.done, self.run_.approach_s = True, t
-            self.log(f"at the start after {t:.1f} s: the task begins")
+            if t > 0.0:
+                self.log(f"at the start after {t:.1f} s: the task begins")
             return
         v = ap.velocity(p)
         if self.px4:
@@ -510,7 +516,8 @@ class OuterLoop:
                 run.true_m.append((truth if truth is not None else x[:3]).copy())
             if self.approach is not None and not self.approach.done:
                 self._approach_step(t, est_x, x)
-                return False
+                if not self.approach.done:
+                    return False         # arrived: the task's first step in this tick
             return bool(self.step(t, xm, x))
         if reason != "silent":
             # a position failsafe: no more following; a brake, then a hold the autopilot
