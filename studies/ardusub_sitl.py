@@ -268,7 +268,7 @@ def run_cli_case(case: str, args, log) -> dict:
     with tempfile.TemporaryDirectory(prefix=f"sitl-{case}-") as d:
         d = Path(d)
         sitl = Sitl(Path(args.binary), Path(args.defaults) if args.defaults else None, home, d)
-        feeder = obs = None
+        feeder = obs = olink = None
         try:
             link = connect(sitl.url, log)
             set_up(link, log)
@@ -341,6 +341,8 @@ def run_cli_case(case: str, args, log) -> dict:
                 feeder.stop()
             if obs is not None:
                 obs.stop()
+            if olink is not None:
+                olink.close()                     # or it reconnects to the next case's SITL
             sitl.stop()
     return out
 
@@ -566,6 +568,8 @@ def run_case(case: str, args, log) -> dict:
             "below_0.05_m_s_for_good_after_s": below_from,
             "first_below_0.05_after_s": slow[0] if slow else None,
             "farthest_from_kill_m": float(np.nanmax(np.linalg.norm(after[:, 1:4] - p_kill, axis=1))),
+            # horizontally (disarmed at the end, the vehicle floats up: that is not travel)
+            "farthest_from_kill_horizontal_m": float(np.nanmax(np.linalg.norm(after[:, 1:3] - p_kill[:2], axis=1))),
             "left_the_tank": bool(np.any(after[:, 1:4] < 0) or np.any(after[:, 1:4] > size)),
             "modes_after": sorted(set(m for (t, m) in zip(arr[:, 0], modes) if t >= k)),
             "max_rise_m_s": float(np.nanmax(rise)),

@@ -174,6 +174,7 @@ class Approach:
         self.start = np.asarray(start_m, float)
         self.speed = float(speed_m_s)
         self.done = False
+        self.moved = False             # a setpoint of the way sent (not at the start already)
 
     def velocity(self, p) -> np.ndarray:
         d = self.start - np.asarray(p, float)[:3]
@@ -434,10 +435,11 @@ class OuterLoop:
         """One setpoint on the way, or the way done (nothing sent)."""
         ap = self.approach
         if ap.arrived(p):
-            ap.done, self.run_.approach_s = True, t
-            if t > 0.0:
+            if ap.moved:
                 self.log(f"at the start after {t:.1f} s: the task begins")
+            ap.done, self.run_.approach_s = True, (t if ap.moved else 0.0)
             return
+        ap.moved = True
         v = ap.velocity(p)
         if self.px4:
             self.link.send_velocity(v)
@@ -650,8 +652,10 @@ ALIGN_MAX_S = 5.0
 
 
 def align_heading(link, traj, x, t: float) -> bool:
-    """One tick of turning on the spot to the reference's first course (ArduSub: zero
-    velocity, the heading). True once aligned (or ALIGN_MAX_S passed)."""
+    """One tick of turning on the spot to the reference's first course (ArduSub: the heading,
+    and a velocity that holds the vehicle at the reference's start, K_POSITION times the
+    offset, at most CORRECTION_MAX_M_S: a zero velocity alone let ArduSub SITL drift 0.26 m out
+    of the circle while it turned). True once aligned (or ALIGN_MAX_S passed)."""
     r, _ = traj.derivatives(min(0.5, traj.duration_s))
     r0 = traj.position(0.0)
     d = r[0] - r0                          # where the reference goes first
@@ -659,7 +663,11 @@ def align_heading(link, traj, x, t: float) -> bool:
     err = (course - float(euler_zyx(x[3:7])[2]) + np.pi) % (2 * np.pi) - np.pi
     if abs(err) < ALIGN_TOLERANCE_RAD or t > ALIGN_MAX_S:
         return True
-    link.send_velocity(np.zeros(3), course)
+    hold = -K_POSITION * (np.asarray(x[:3], float) - r0)
+    n = np.linalg.norm(hold)
+    if n > CORRECTION_MAX_M_S:
+        hold *= CORRECTION_MAX_M_S / n
+    link.send_velocity(hold, course)
     return False
 # ArduSub's velocity setpoint: r_dot_des(t + LEAD_S) - K_POSITION (p - r_des(t)). Its velocity
 # loop lags a turning velocity; measured on the circle against vehicle-sim (position RMS):
