@@ -242,6 +242,10 @@ def test_the_inside_box_limit_keeps_a_setpoint_from_carrying_its_vehicle_out():
     assert np.allclose(inside_box([2.0, 1.5], v, lo, hi), v)                  # far from the walls: as planned
     assert np.allclose(inside_box([3.3, 0.7], v, lo, hi), [0.2, -0.2, 0.1])   # 0.2 m left within the second
     assert np.allclose(inside_box([3.6, 1.5], v, lo, hi)[:2], [-0.1, -0.5])   # beyond a side: back in
+    # where it will be when the setpoint acts: 0.5 m/s toward the wall for 0.4 s leaves 0.0 m
+    # of the 0.2, so no more toward it; away from the wall it changes nothing
+    assert np.allclose(inside_box([3.3, 1.5], v, lo, hi, v_now=[0.5, 0.0], ahead_s=0.4)[:2], [0.0, -0.5])
+    assert np.allclose(inside_box([3.3, 1.5], v, lo, hi, v_now=[-0.5, 0.0], ahead_s=0.4)[:2], [0.4, -0.5])
 
 
 def test_a_domain_the_setpoints_box_does_not_fit_is_one_line_before_any_link_opens(tmp_path, capsys):

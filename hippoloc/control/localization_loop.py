@@ -63,15 +63,28 @@ class SimulatedLocalization:
         self.depth = DepthModel(DEPTH_SIGMA_M)
         self.loc = Localizer(3, np.zeros(3), size, "ekf", q, depth_model=self.depth,
                              max_components=4, process=process)
-        self._next = {"em": start_s, "acoustic": start_s + self.slot if self.acoustic is not None else np.inf,
+        self._next = {"em": start_s if self.em is not None else np.inf,
+                      "acoustic": start_s + self.slot if self.acoustic is not None else np.inf,
                       "depth": start_s}
         self._slot_index = 1
         self.last = None
         self.measurements = 0
 
     def step(self, t_s: float, p_true: np.ndarray):
-        """Measurements due by t_s from the true position; the latest estimate (or None)."""
+        """Every measurement due by t_s, from the true position now, at its own time (a caller
+        that was away, arming a vehicle on ArduSub SITL for a second or two, gets the readings
+        the sensors made meanwhile, as a real one would: before, one reading of each kind came
+        at t_s, and the acoustic filter's start of the loop had a sigma of 0.89 m from a single
+        TDOA after the gap); the latest estimate (or None)."""
         p = np.asarray(p_true, float)
+        while self._due(t_s):
+            self._step_once(min(self._due(t_s)), p)
+        return self.last
+
+    def _due(self, t_s: float) -> list:
+        return [t for t in self._next.values() if t <= t_s]
+
+    def _step_once(self, t_s: float, p: np.ndarray) -> None:
         # the depth first: a filter that starts from RSS readings takes it into its start
         if t_s >= self._next["depth"]:
             self._next["depth"] += 1.0 / DEPTH_RATE_HZ
@@ -88,7 +101,6 @@ class SimulatedLocalization:
             tau = float(self.acoustic.tdoa(p, i, j)) + TDOA_SIGMA_S * self.rng.standard_normal()
             self.last = self.loc.add_tdoa(t_s, self.acoustic.pair(i, j, TDOA_SIGMA_S), tau) or self.last
             self.measurements += 1
-        return self.last
 
     def warm_up(self, position_of, dt_s: float) -> None:
         """Localize the vehicle from start_s until 0 along ``position_of(t)`` (where it was

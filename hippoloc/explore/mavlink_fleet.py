@@ -82,13 +82,32 @@ def setpoint_box(scenario, margin_m: float | None = None):
 BOX_LOOKAHEAD_S = 1.0
 
 
-def inside_box(p_xy, v, lo, hi, lookahead_s: float = BOX_LOOKAHEAD_S) -> np.ndarray:
+# ... from where the vehicle will be when the setpoint acts: its reported position carried on
+# at its reported velocity for the report's age and this lag of the autopilot's velocity loop
+# (ArduSub SITL, vectored: 0 -> 0.47 m/s within 0.5 s of a 0.8 m/s setpoint). Without it the
+# vehicle overshot the box by up to 0.15 m at 0.5 m/s on ArduSub SITL (120 s, one vehicle).
+VELOCITY_LAG_S = 0.3
+
+
+def inside_box(p_xy, v, lo, hi, lookahead_s: float = BOX_LOOKAHEAD_S, v_now=None, ahead_s: float = 0.0) -> np.ndarray:
     """``v`` (vx, vy, vz) with each horizontal component limited so that p + v * lookahead
-    stays in [lo, hi] (a vehicle already beyond a side is sent back in); vz is left alone."""
+    stays in [lo, hi] (a vehicle already beyond a side is sent back in); vz is left alone.
+    ``v_now``: the vehicle's velocity, carrying p on for ``ahead_s`` first (where it will be
+    when the setpoint takes effect)."""
     v = np.array(v, float)
     p = np.asarray(p_xy, float)[:2]
+    if v_now is not None:
+        p = p + np.asarray(v_now, float)[:2] * ahead_s
     v[:2] = np.clip(v[:2], (lo - p) / lookahead_s, (hi - p) / lookahead_s)
     return v
+
+
+def box_setpoint(link, v_cmd, lo, hi, now: float) -> np.ndarray:
+    """``inside_box`` for one vehicle from its link's reports: the position, carried on at the
+    reported velocity for the position's age and VELOCITY_LAG_S."""
+    t_pos, p = link.position
+    v_now = link.velocity[1] if link.velocity is not None and now - link.velocity[0] < 1.0 else None
+    return inside_box(p, v_cmd, lo, hi, v_now=v_now, ahead_s=max(now - t_pos, 0.0) + VELOCITY_LAG_S)
 
 
 MAVLINK_CONTROLLERS = ("pi-lookahead", "pi")
@@ -271,7 +290,7 @@ def explore_over_mavlink(scenario, links, duration_s: float | None = None, readm
                 break
             for i, link in enumerate(links):
                 if active[i] and link.autopilot_alive and link.position is not None:
-                    link.send_velocity(inside_box(link.position[1], v_cmd[i], lo, hi), yaw_cmd[i])
+                    link.send_velocity(box_setpoint(link, v_cmd[i], lo, hi, time.monotonic()), yaw_cmd[i])
             time.sleep(max(1.0 / STREAM_HZ - (time.monotonic() - now), 0.0))
     finally:
         for link in links:
