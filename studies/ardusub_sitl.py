@@ -230,8 +230,9 @@ class Observer:
         while not self._stop.is_set():
             p = _truth(self.link, self.tank.geodetic, 1.0)
             v = self.link.sim_truth[4] if self.link.sim_truth is not None else np.full(3, np.nan)
+            ekf = self.link.position[1] if self.link.position is not None else np.full(3, np.nan)
             self.rows.append((time.monotonic(), *(p if p is not None else np.full(3, np.nan)), *v,
-                              self.link.mode or "?", bool(self.link.armed)))
+                              self.link.mode or "?", bool(self.link.armed), *ekf))
             self._stop.wait(0.1)
 
     def stop(self) -> list:
@@ -330,7 +331,15 @@ def run_cli_case(case: str, args, log) -> dict:
                 margin = (out["summary"] or {}).get("margin_m", 0.5)
                 lo, hi = np.full(2, margin), size[:2] - margin
                 beyond = np.maximum(lo - arr[:, 1:3], arr[:, 1:3] - hi).max(axis=1)
-                out["explore"] = {"margin_m": margin, "min_xy_m": arr[:, 1:3].min(axis=0).round(3).tolist(),
+                ekf = np.array([r[9:12] for r in rows if r[0] >= t1], float)
+                ekf_beyond = np.maximum(lo - ekf[:, :2], ekf[:, :2] - hi).max(axis=1)
+                k = int(np.nanargmax(beyond))
+                out["explore"] = {"ekf_farthest_beyond_box_m": float(np.nanmax(ekf_beyond)),
+                                  "at_farthest": {"t_s": float(arr[k, 0] - t1), "true_m": arr[k, 1:4].round(3).tolist(),
+                                                  "ekf_m": ekf[k].round(3).tolist(),
+                                                  "true_v_m_s": arr[k, 4:7].round(3).tolist()},
+                                  "seconds_beyond_box": float(0.1 * np.sum(beyond > 0)),
+                                  "margin_m": margin, "min_xy_m": arr[:, 1:3].min(axis=0).round(3).tolist(),
                                   "max_xy_m": arr[:, 1:3].max(axis=0).round(3).tolist(),
                                   "farthest_beyond_box_m": float(np.nanmax(beyond)),
                                   "seconds": float(arr[-1, 0] - arr[0, 0])}
@@ -592,6 +601,12 @@ def main() -> int:
                     help="track's circle: `track circle`'s (0.8 m radius, 8 s period: 0.63 m/s) or a 20 s one")
     ap.add_argument("--k-position", type=float, help="track: ArduSub's position gain (1/s) instead of mavlink_loop.K_POSITION")
     ap.add_argument("--lead", type=float, help="track: ArduSub's reference lead (s) instead of mavlink_loop.LEAD_S")
+    ap.add_argument("--correction-max", type=float, help="track: ArduSub's correction bound (m/s) instead of "
+                    "mavlink_loop.CORRECTION_MAX_M_S")
+    ap.add_argument("--turn-min", type=float, help="ArduSub's turning_speed floor instead of mavlink_loop.TURN_SPEED_MIN "
+                    "(1: never slowed)")
+    ap.add_argument("--align-max", type=float, help="track: ArduSub's longest alignment (s) instead of "
+                    "mavlink_loop.ALIGN_MAX_S (0: none)")
     ap.add_argument("--brake", type=float, help="failsafe: ArduSub's brake (s) instead of mavlink_loop.BRAKE_S")
     ap.add_argument("--brake-gain", type=float, help="failsafe: the brake's gain against the EKF's velocity "
                     "instead of mavlink_loop.BRAKE_GAIN (0: a zero velocity)")
@@ -615,6 +630,14 @@ def main() -> int:
         loop.LEAD_S = args.lead
     if args.brake is not None:
         loop.BRAKE_S = args.brake
+    if args.correction_max is not None:
+        loop.CORRECTION_MAX_M_S = args.correction_max
+    if args.turn_min is not None:
+        loop.TURN_SPEED_MIN = args.turn_min
+    if args.align_max is not None:
+        loop.ALIGN_MAX_S = args.align_max
+        if args.align_max == 0:
+            loop.ALIGN_TOLERANCE_RAD = np.pi
     if args.brake_gain is not None:
         loop.BRAKE_GAIN = args.brake_gain
     if args.q is not None:

@@ -309,8 +309,8 @@ def test_exploration_over_mavlink_keeps_the_domain_less_its_margin(start_y, ende
         assert code == 0 and s["ended_by"] == "done", (s, err)
         p = np.array(truth)
         assert len(p) > 100 and np.ptp(p[:, 0]) > 1.0                    # it explored
-        # inside the domain less half the margin all along (the setpoints keep the whole margin)
-        assert p.min() >= 0.25 and np.all(p.max(axis=0) <= np.array([3.75, 2.75])), (p.min(axis=0), p.max(axis=0))
+        # inside the domain less its margin all along (the setpoints keep a hold-off inside it)
+        assert p.min() >= 0.5 and np.all(p.max(axis=0) <= np.array([3.5, 2.5])), (p.min(axis=0), p.max(axis=0))
     else:
         assert code == 4 and s["ended_by"].startswith("vehicle 1: at") and "outside the domain" in s["ended_by"], s
         assert "ended by a failsafe" in err and not sim.armed

@@ -74,6 +74,14 @@ def setpoint_box(scenario, margin_m: float | None = None):
     if not np.all(hi > lo):
         raise HippolocError(f"the domain {size.tolist()} m is not larger than twice the margin "
                             f"{margin:g} m from its walls (one planning step at the planned speed)")
+    # the setpoints keep a vehicle off the box's sides by what it travels at the planned speed
+    # while the autopilot's velocity loop responds: on ArduSub SITL (0.5 m/s, 120 s) a vehicle
+    # limited to the box itself rode along its sides and was beyond them 68 % of the time, by up
+    # to 0.12-0.15 m (its position reports 0.1 m off the truth besides); where the domain leaves
+    # no room for it the box itself
+    hold_off = s.speed_m_s * VELOCITY_LAG_S
+    if np.all(hi - lo > 2 * hold_off):
+        lo, hi = lo + hold_off, hi - hold_off
     return margin, lo, hi
 
 
