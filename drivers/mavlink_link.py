@@ -124,6 +124,40 @@ STATE_MESSAGES = ("LOCAL_POSITION_NED", "ATTITUDE_QUATERNION")
 STATE_RATE_HZ = 20.0
 
 
+class StreamClock:
+    """The autopilot's clock (its messages' time_boot_ms) on this machine's monotonic clock.
+    The offset is the smallest (arrival - time_boot) seen, which is the link's latency at its
+    least: a message read late by a starved reader or out of a socket's backlog then carries
+    the time it was sent, and its age is its real age (issue 31: the failsafes' 0.5 s judged on
+    measurement time, not on a starved thread's clock; before, every message was stamped when
+    it was read, so a backlog looked fresh). The offset may grow at
+    DRIFT (the two clocks' rates differ by up to that) and starts anew when time_boot goes back
+    (the autopilot rebooted)."""
+
+    DRIFT = 1e-4
+
+    def __init__(self):
+        self.offset = None
+        self._boot = self._local = self._latest = None
+
+    def sent_at(self, now: float, time_boot_ms: int) -> float:
+        tb = time_boot_ms / 1000.0
+        if self.offset is None or tb < self._boot - 1.0:
+            self.offset = now - tb
+        else:
+            self.offset = min(now - tb, self.offset + self.DRIFT * (now - self._local))
+        self._boot, self._local = tb, now
+        self._latest = min(tb + self.offset, now)
+        return self._latest
+
+    def latest(self, now: float) -> float:
+        """The sending time of an unstamped message read ``now``: the stream's last stamped
+        message's, carried on by the time since it was read (``now`` before any). Read in a
+        backlog right after that message, it is as old as that message; read in step with the
+        stream, as fresh as the link's latency."""
+        return now if self._latest is None else min(self._latest + (now - self._local), now)
+
+
 class NeutralSetpoints:
     """A neutral setpoint stream from a background thread while the loop prepares (requests
     its state, localizes, changes mode, arms): PX4 grants OFFBOARD only to a stream at > 2 Hz
@@ -223,6 +257,7 @@ class MavlinkLink:
         # (libraries/GCS_MAVLink/MAVLink_routing.cpp, check_and_forward, rules 2a/2b)
         self.position_source = None
         self.velocity = None          # (monotonic time, vxyz) of the same message
+        self._stream_clock = StreamClock()   # the times above are when the autopilot sent them
         self.attitude = None          # (monotonic time, q_wxyz, body rates) of ATTITUDE_QUATERNION
         self.target_system = 1        # the autopilot's system id, once its heartbeat came
         self._box = None              # setpoints must lie in it (set_box)
@@ -364,6 +399,12 @@ class MavlinkLink:
             self._ka = threading.Thread(target=loop, name="manual-control-keepalive", daemon=True)
             self._ka.start()
 
+    def _sent_at(self, now: float, time_boot_ms: int) -> float:
+        """When the autopilot sent a message stamped ``time_boot_ms``, on this machine's clock
+        (StreamClock): a stream read late (a starved reader, a backlog in the socket) is as
+        old as it is, not as fresh as its reading."""
+        return self._stream_clock.sent_at(now, time_boot_ms)
+
     def _read(self) -> None:
         """The one reader of the connection once the autopilot is known: heartbeats keep
         ``autopilot_alive`` up, acknowledgements go to ``arm``."""
@@ -387,19 +428,20 @@ class MavlinkLink:
             elif kind in ("VISION_POSITION_ESTIMATE", "GPS_INPUT") and msg.get_srcSystem() != self.target_system:
                 self.position_source = (time.monotonic(), kind, msg.get_srcSystem())
             elif kind == "LOCAL_POSITION_NED" and msg.get_srcSystem() == self.target_system:
-                now = time.monotonic()
+                now = self._sent_at(time.monotonic(), msg.time_boot_ms)
                 self.position = (now, np.array([msg.x, msg.y, msg.z]))
                 self.velocity = (now, np.array([msg.vx, msg.vy, msg.vz]))
                 self._count_arrival(kind, now)
             elif kind == "ATTITUDE_QUATERNION" and msg.get_srcSystem() == self.target_system:
-                now = time.monotonic()
+                now = self._sent_at(time.monotonic(), msg.time_boot_ms)
                 self.attitude = (now, np.array([msg.q1, msg.q2, msg.q3, msg.q4]),
                                  np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed]))
                 self._count_arrival(kind, now)
             elif kind == "SIM_STATE" and msg.get_srcSystem() == self.target_system and not self.ignore_truth:
                 # SITL's truth: lat_int/lon_int in degE7 (its float lat/lon carry degE7 too,
-                # libraries/SITL/SITL.cpp), so the integers are read
-                now = time.monotonic()
+                # libraries/SITL/SITL.cpp), so the integers are read. It has no time of its own:
+                # it was sent when the stream's last stamped message was, or later
+                now = self._stream_clock.latest(time.monotonic())
                 self.sim_truth = (now, msg.lat_int / 1e7, msg.lon_int / 1e7, float(msg.alt),
                                   np.array([msg.vn, msg.ve, msg.vd]))
                 self._count_arrival(kind, now)

@@ -465,17 +465,24 @@ def _estimates_against_truth(estimates, track, clock) -> dict:
     sigma = np.array([e[3] for e in est])
     ok = np.array([e[4] == "ok" for e in est])
     bad = (err > 3 * sigma) & ok
-    longest, start = 0.0, None
+    longest, start, worst = 0.0, None, None
     for k in range(len(t)):
         if bad[k] and start is None:
             start = t[k]
         if start is not None and (not bad[k] or k == len(t) - 1):
-            longest = max(longest, (t[k] if not bad[k] else t[k]) - start)
+            if t[k] - start > longest:
+                longest, worst = t[k] - start, (start, t[k])
             start = None
+    around = []
+    if worst is not None:       # the longest stretch and 1 s either side, every estimate
+        for k in np.nonzero((t >= worst[0] - 1.0) & (t <= worst[1] + 1.0))[0]:
+            around.append((round(float(t[k]), 2), round(float(err[k]), 3), round(float(sigma[k]), 3), est[k][4],
+                           [round(float(v), 3) for v in est[k][1:3]], truth[k].round(3).tolist()))
     return {"estimates": len(est), "rmse_m": float(np.sqrt(np.mean(err ** 2))), "max_error_m": float(err.max()),
             "median_sigma_m": float(np.median(sigma[np.isfinite(sigma)])) if np.isfinite(sigma).any() else None,
             "share_ok": float(ok.mean()), "ok_beyond_3_sigma": int(bad.sum()),
             "longest_ok_beyond_3_sigma_s": float(longest),
+            "longest_stretch": around,
             "states": {s: int(sum(e[4] == s for e in est)) for s in sorted(set(e[4] for e in est))}}
 
 
