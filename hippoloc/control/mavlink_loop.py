@@ -676,8 +676,12 @@ K_POSITION = 3.0         # 1/s
 LEAD_S = 0.4
 # ... and the correction at most this: a vehicle behind its reference (ArduSub turning from its
 # start heading at 60 deg/s while the circle's reference leaves at 0.63 m/s) was sent K times
-# its lag, 3.5 m/s in 2 s, reached 1.2 m/s and left the tank (vehicle-sim, live EM and acoustic)
-CORRECTION_MAX_M_S = 0.3
+# its lag, 3.5 m/s in 2 s, reached 1.2 m/s and left the tank (vehicle-sim, live EM and acoustic).
+# The alignment now keeps that start from happening, and on ArduSub SITL (vectored) the
+# velocity loop reaches about 0.67 of a turning setpoint: with a bound of 0.3 m/s the vehicle
+# made 0.55 m/s of the circle's 0.63 and never caught up (horizontal RMS 0.194 m, acoustic);
+# with 1.0 m/s, 0.62 m/s and 0.136 m (K 5/s: 0.116 m, one run each, not adopted: screened)
+CORRECTION_MAX_M_S = 1.0
 
 
 def track_over_mavlink(traj, model, link, domain_m, localization: str = "autopilot", tank=None,
