@@ -11,7 +11,11 @@ the TDOA chain on the acoustic schedule, the Localizer, RHSC at 10 Hz and the MA
   latency   from a block's arrival (the dongle's read returning) to the first setpoint sent
             after the estimate made from it; p50 and p99, target p99 <= 100 ms
 
-Run: python bench/bench_live_loop.py [--seconds 20]
+With ``--burners N`` (issue 31: a Pi running other services) the same run is made twice in
+one invocation, idle and then beside N CPU burners (one busy process per core), and the
+loaded figures are given as ratios to the idle ones.
+
+Run: python bench/bench_live_loop.py [--seconds 20] [--burners 2]
 """
 
 import argparse
@@ -44,7 +48,26 @@ def main():
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--inputs", choices=("em", "fused"), default="fused",
                     help="the EM beacons alone, or with the acoustic schedule (the target's case)")
+    ap.add_argument("--burners", type=int, default=0,
+                    help="also run it beside this many CPU burners and give the ratios (default 0: idle only)")
     a = ap.parse_args()
+    idle = run_once(a)
+    if a.burners > 0:
+        burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(a.burners)]
+        try:
+            print(f"-- beside {a.burners} CPU burners")
+            loaded = run_once(a)
+        finally:
+            for b in burners:
+                b.kill()
+        for key in ("share", "p50", "p99"):
+            if idle.get(key) and loaded.get(key) is not None:
+                print(f"  loaded / idle {key}: {loaded[key] / idle[key]:.2f}")
+        print(f"  ended by: idle {idle['ended']}, loaded {loaded['ended']}")
+
+
+def run_once(a) -> dict:
+    """One measured run; its figures (printed too)."""
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
@@ -166,10 +189,12 @@ def main():
     share = (cpu - synth) / wall
     print(f"  CPU: this process {cpu / wall:.3f} of one core, the synthesizer {synth / wall:.3f}, hippoloc "
           f"{share:.3f} (target <= 0.3: {'met' if share <= 0.3 else 'NOT met'})")
+    out = {"share": share, "ended": run.ended_by or "the time limit", "p50": None, "p99": None}
     if lat.size:
-        print(f"  latency block arrival -> first setpoint after its estimate: p50 {np.percentile(lat, 50):.0f} ms, "
-              f"p99 {np.percentile(lat, 99):.0f} ms (target p99 <= 100 ms: "
-              f"{'met' if np.percentile(lat, 99) <= 100 else 'NOT met'})")
+        out["p50"], out["p99"] = float(np.percentile(lat, 50)), float(np.percentile(lat, 99))
+        print(f"  latency block arrival -> first setpoint after its estimate: p50 {out['p50']:.0f} ms, "
+              f"p99 {out['p99']:.0f} ms (target p99 <= 100 ms: {'met' if out['p99'] <= 100 else 'NOT met'})")
+    return out
 
 
 if __name__ == "__main__":
