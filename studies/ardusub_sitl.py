@@ -125,6 +125,20 @@ def set_up(link, log) -> None:
     setup(link, "ardusub", "vision", apply=True, reboot=True, log=log)
 
 
+def set_up_and_reconnect(sitl, tank, log):
+    """set_up, the reboot, and a new link on SERIAL0 with the tank's EKF origin sent and the
+    truth (SIM_STATE) asked for."""
+    link = connect(sitl.url, log)
+    set_up(link, log)
+    link.close()
+    time.sleep(3.0)                       # the reboot
+    link = connect(sitl.url, log)
+    link.ekf_origin = (tank.geodetic.latitude_deg, tank.geodetic.longitude_deg, tank.geodetic.altitude_m)
+    link.send_ekf_origin(*link.ekf_origin)
+    link.request_truth()
+    return link
+
+
 def dive(link, tank, depth_m: float, log, timeout_s: float = 40.0) -> None:
     """Down to ``depth_m`` in MANUAL with the throttle stick, then ALT_HOLD neutral and disarm:
     the control loop arms it again (in GUIDED) when it starts."""
@@ -271,16 +285,9 @@ def run_cli_case(case: str, args, log) -> dict:
         sitl = Sitl(Path(args.binary), Path(args.defaults) if args.defaults else None, home, d)
         feeder = obs = olink = None
         try:
-            link = connect(sitl.url, log)
-            set_up(link, log)
-            link.close()
-            time.sleep(3.0)                       # the reboot
             # the study's link on SERIAL0 (SITL waits for a client there before it opens the
             # others), hippoloc's command lines on SERIAL1, as a second ground station
-            olink = connect(sitl.url, log)
-            olink.ekf_origin = (tank.geodetic.latitude_deg, tank.geodetic.longitude_deg, tank.geodetic.altitude_m)
-            olink.send_ekf_origin(*olink.ekf_origin)
-            olink.request_truth()
+            olink = set_up_and_reconnect(sitl, tank, log)
             feeder = TruthFeeder(olink, tank, args.noise, seed=args.seed)
             time.sleep(8.0)                       # the EKF takes the positions
             if case == "explore":
@@ -502,14 +509,7 @@ def run_case(case: str, args, log) -> dict:
     with tempfile.TemporaryDirectory(prefix=f"sitl-{case}-") as d:
         sitl = Sitl(Path(args.binary), Path(args.defaults) if args.defaults else None, home, Path(d))
         try:
-            link = connect(sitl.url, log)
-            set_up(link, log)
-            link.close()
-            time.sleep(3.0)                       # the reboot
-            link = connect(sitl.url, log)
-            link.ekf_origin = (tank.geodetic.latitude_deg, tank.geodetic.longitude_deg, tank.geodetic.altitude_m)
-            link.send_ekf_origin(*link.ekf_origin)
-            link.request_truth()
+            link = set_up_and_reconnect(sitl, tank, log)
             feeder = Feeder(link, tank, args.seed)
             time.sleep(8.0)                       # the EKF takes the positions before the dive
             dive(link, tank, start[2], log)
@@ -631,22 +631,14 @@ def main() -> int:
     in_private_network()
     import hippoloc.control.mavlink_loop as loop
 
-    if args.k_position is not None:
-        loop.K_POSITION = args.k_position
-    if args.lead is not None:
-        loop.LEAD_S = args.lead
-    if args.brake is not None:
-        loop.BRAKE_S = args.brake
-    if args.correction_max is not None:
-        loop.CORRECTION_MAX_M_S = args.correction_max
-    if args.turn_min is not None:
-        loop.TURN_SPEED_MIN = args.turn_min
-    if args.align_max is not None:
-        loop.ALIGN_MAX_S = args.align_max
-        if args.align_max == 0:
-            loop.ALIGN_TOLERANCE_RAD = np.pi
-    if args.brake_gain is not None:
-        loop.BRAKE_GAIN = args.brake_gain
+    # the loop's settings the options replace (module globals, read at each call)
+    for option, name in (("k_position", "K_POSITION"), ("lead", "LEAD_S"), ("brake", "BRAKE_S"),
+                         ("correction_max", "CORRECTION_MAX_M_S"), ("turn_min", "TURN_SPEED_MIN"),
+                         ("align_max", "ALIGN_MAX_S"), ("brake_gain", "BRAKE_GAIN")):
+        if getattr(args, option) is not None:
+            setattr(loop, name, getattr(args, option))
+    if args.align_max == 0:
+        loop.ALIGN_TOLERANCE_RAD = np.pi          # no alignment at all
     if args.q is not None:
         import functools
 
