@@ -619,6 +619,7 @@ def main() -> int:
                     "instead of mavlink_loop.BRAKE_GAIN (0: a zero velocity)")
     ap.add_argument("--q", type=float, help="the loop's localization filter's process noise (m^2/s^3) "
                     "instead of localization_loop.SimulatedLocalization's default")
+    ap.add_argument("--path", help="follow's path file instead of tank-loop (its tank must be the example tank)")
     ap.add_argument("--noise", type=float, default=0.08,
                     help="corner, sequence, explore: the positions' noise, m (default 0.08)")
     ap.add_argument("--duration", type=float, default=120.0, help="explore: seconds (default 120)")
@@ -629,6 +630,9 @@ def main() -> int:
         print("skipped: no ArduSub SITL binary given (--binary PATH); this study never builds one")
         return 0
     in_private_network()
+    if args.path:
+        global PATH
+        PATH = Path(args.path).resolve()
     import hippoloc.control.mavlink_loop as loop
 
     # the loop's settings the options replace (module globals, read at each call)
