@@ -399,12 +399,6 @@ class MavlinkLink:
             self._ka = threading.Thread(target=loop, name="manual-control-keepalive", daemon=True)
             self._ka.start()
 
-    def _sent_at(self, now: float, time_boot_ms: int) -> float:
-        """When the autopilot sent a message stamped ``time_boot_ms``, on this machine's clock
-        (StreamClock): a stream read late (a starved reader, a backlog in the socket) is as
-        old as it is, not as fresh as its reading."""
-        return self._stream_clock.sent_at(now, time_boot_ms)
-
     def _read(self) -> None:
         """The one reader of the connection once the autopilot is known: heartbeats keep
         ``autopilot_alive`` up, acknowledgements go to ``arm``."""
@@ -428,12 +422,12 @@ class MavlinkLink:
             elif kind in ("VISION_POSITION_ESTIMATE", "GPS_INPUT") and msg.get_srcSystem() != self.target_system:
                 self.position_source = (time.monotonic(), kind, msg.get_srcSystem())
             elif kind == "LOCAL_POSITION_NED" and msg.get_srcSystem() == self.target_system:
-                now = self._sent_at(time.monotonic(), msg.time_boot_ms)
+                now = self._stream_clock.sent_at(time.monotonic(), msg.time_boot_ms)
                 self.position = (now, np.array([msg.x, msg.y, msg.z]))
                 self.velocity = (now, np.array([msg.vx, msg.vy, msg.vz]))
                 self._count_arrival(kind, now)
             elif kind == "ATTITUDE_QUATERNION" and msg.get_srcSystem() == self.target_system:
-                now = self._sent_at(time.monotonic(), msg.time_boot_ms)
+                now = self._stream_clock.sent_at(time.monotonic(), msg.time_boot_ms)
                 self.attitude = (now, np.array([msg.q1, msg.q2, msg.q3, msg.q4]),
                                  np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed]))
                 self._count_arrival(kind, now)

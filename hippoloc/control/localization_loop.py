@@ -77,8 +77,8 @@ class SimulatedLocalization:
         at t_s, and the acoustic filter's start of the loop had a sigma of 0.89 m from a single
         TDOA after the gap); the latest estimate (or None)."""
         p = np.asarray(p_true, float)
-        while self._due(t_s):
-            self._step_once(min(self._due(t_s)), p)
+        while due := self._due(t_s):
+            self._step_once(min(due), p)
         return self.last
 
     def _due(self, t_s: float) -> list:

@@ -663,12 +663,10 @@ def align_heading(link, traj, x, t: float) -> bool:
     err = (course - float(euler_zyx(x[3:7])[2]) + np.pi) % (2 * np.pi) - np.pi
     if abs(err) < ALIGN_TOLERANCE_RAD or t > ALIGN_MAX_S:
         return True
-    hold = -K_POSITION * (np.asarray(x[:3], float) - r0)
-    n = np.linalg.norm(hold)
-    if n > CORRECTION_MAX_M_S:
-        hold *= CORRECTION_MAX_M_S / n
-    link.send_velocity(hold, course)
+    link.send_velocity(bounded_correction(x[:3], r0), course)
     return False
+
+
 # ArduSub's velocity setpoint: r_dot_des(t + LEAD_S) - K_POSITION (p - r_des(t)). Its velocity
 # loop lags a turning velocity; measured on the circle against vehicle-sim (position RMS):
 # K 1, no lead 0.23 m; K 2 0.13 m; K 1, lead 0.4 s 0.07 m; K 2, lead 0.4 s 0.044 m.
@@ -682,6 +680,14 @@ LEAD_S = 0.4
 # made 0.55 m/s of the circle's 0.63 and never caught up (horizontal RMS 0.194 m, acoustic);
 # with 1.0 m/s, 0.62 m/s and 0.136 m (K 5/s: 0.116 m, one run each, not adopted: screened)
 CORRECTION_MAX_M_S = 1.0
+
+
+def bounded_correction(p, r) -> np.ndarray:
+    """ArduSub's position correction toward the reference ``r``: K_POSITION times the offset,
+    at most CORRECTION_MAX_M_S."""
+    c = -K_POSITION * (np.asarray(p, float)[:3] - np.asarray(r, float)[:3])
+    n = np.linalg.norm(c)
+    return c * (CORRECTION_MAX_M_S / n) if n > CORRECTION_MAX_M_S else c
 
 
 def track_over_mavlink(traj, model, link, domain_m, localization: str = "autopilot", tank=None,
@@ -727,11 +733,7 @@ def track_over_mavlink(traj, model, link, domain_m, localization: str = "autopil
             link.send_attitude_target(rot_to_quat(R_des), float(np.clip(u1 / full_thrust, 0, 1)))
         else:
             ra, _ = traj.derivatives(t + LEAD_S)
-            correction = -K_POSITION * (xm[:3] - r[0])
-            n = np.linalg.norm(correction)
-            if n > CORRECTION_MAX_M_S:
-                correction *= CORRECTION_MAX_M_S / n
-            v_cmd = ra[1] + correction
+            v_cmd = ra[1] + bounded_correction(xm[:3], r[0])
             yaw_cmd = float(np.arctan2(c[1], c[0])) if np.hypot(c[0], c[1]) > 1e-6 else heading_of(v_cmd, xm)
             link.send_velocity(turning_speed(v_cmd, yaw_cmd, xm), yaw_cmd)
         return False

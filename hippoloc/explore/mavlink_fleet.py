@@ -18,8 +18,8 @@ held neutral (a zero velocity) for ``readmit_after_s`` of steady heartbeats, the
 again. However the run ends, every vehicle is left neutral and disarmed.
 
 The box (issue 31): the rollouts' wall cost is soft, so each velocity setpoint is also limited
-so that it cannot carry its vehicle out of the domain less ``margin_m`` within a second
-(``inside_box``), and a vehicle found outside the domain less half the margin ends the run
+so that it cannot carry its vehicle out of the domain less ``margin_m`` and a hold-off within
+a second, from where the vehicle will be when it acts (``inside_box``, ``box_setpoint``), and a vehicle found outside the domain less half the margin ends the run
 (``FleetRun.ended_by``; the command exits 4, as follow does on a failsafe). A vehicle whose
 autopilot is alive but has reported no position for ``lost_after_s`` is held neutral and
 dropped from the plan, as a silent one, until its positions have come back for
@@ -64,9 +64,10 @@ def domain_margin(speed_m_s: float, dt_s: float) -> float:
 
 
 def setpoint_box(scenario, margin_m: float | None = None):
-    """(margin, lo, hi): the box the fleet's setpoints keep, the scenario's domain less the
-    margin (domain_margin of its planned speed and step by default); one line when the domain
-    is not larger than twice the margin."""
+    """(margin, lo, hi): the margin from the walls (domain_margin of the planned speed and step
+    by default) and [lo, hi], the box the fleet's setpoints keep: the domain less the margin,
+    less a hold-off of the planned speed times VELOCITY_LAG_S where that fits; one line when
+    the domain is not larger than twice the margin."""
     size = np.asarray(scenario.lattice.size_m, float)[:2]
     s = scenario.pi
     margin = domain_margin(s.speed_m_s, s.dt_s) if margin_m is None else float(margin_m)
