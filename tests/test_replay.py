@@ -119,3 +119,39 @@ def test_a_singular_fisher_matrix_is_an_infinite_bound():
     C = information_inverse(F)
     np.testing.assert_allclose(C[0], [[0.5, 0], [0, 0.125]])
     assert np.all(np.isinf(C[1])) and np.all(np.isinf(C[2]))
+
+
+def test_a_2d_estimate_takes_its_plane_from_the_depth_sensor(tmp_path):
+    """A receiver 0.6 m below the manifest's 2-D plane (I/Q from tests/foreign/iq.py, not
+    hippoloc's simulator): with the dataset's depth file the models are evaluated at the depth
+    it reads (sources.on_plane) and the error is that of a receiver on the plane (6.6 cm on
+    this path, measured 6.9 cm); on the fixed plane it is 22 cm (issue 31: the EM estimate of
+    tank-loop's legs 0.1 m off the plane stood still at a corner on ArduSub SITL)."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from foreign.iq import moving_receiver_dataset
+
+    ds = load_dataset(moving_receiver_dataset(tmp_path / "deep", seconds=6.0, seed=1, depth_m=1.0))
+    follows = summarize(replay(ds), ds.truth())
+    fixed = summarize(replay(ds, plane_of=lambda t_s: None), ds.truth())
+    assert follows["rmse_m"] < 0.09 < 0.15 < fixed["rmse_m"], (follows["rmse_m"], fixed["rmse_m"])
+
+
+def test_the_loops_live_localization_puts_its_plane_at_the_autopilots_depth(monkeypatch, example_tank):
+    """follow --live: the 2-D estimate's plane is the autopilot's depth at each reading, the
+    path's mean depth only until the autopilot has reported one."""
+    import hippoloc.localization.live as live_module
+    from hippoloc.config import load_tank_config
+    from hippoloc.control.live_localization import LiveLocalization
+
+    seen = {}
+    monkeypatch.setattr(live_module, "localize_live", lambda *a, plane_of=None, **kw: seen.setdefault("p", plane_of))
+    depth = [None]
+    live = LiveLocalization(load_tank_config(example_tank), link=None, plane_depth_m=0.6,
+                            depth_of=lambda: depth[0])
+    live._run()
+    assert seen["p"](3.0) is None                 # not known yet: the model's plane (0.6 m)
+    depth[0] = 0.72
+    assert seen["p"](3.1) == 0.72 and live.depth_of() == 0.72

@@ -27,8 +27,9 @@ class LiveLocalization:
                  start_near=None, recorders=()):
         """``iq``, ``audio``: a LiveIQRecording and a LiveAudioRecording (localization.live_inputs),
         either or both, whose sources stamp their blocks from ``origin`` (time.monotonic() at
-        their start). ``depth_of()``: the vehicle's depth (the autopilot's pressure sensor) for
-        the estimate's z, which the plane leaves out. ``start_near``: where the vehicle starts
+        their start). ``depth_of()``: the vehicle's depth (the autopilot's pressure sensor), or
+        None before it is known: the estimate's z, and the depth of the plane its 2-D models
+        are evaluated on (sources.on_plane). ``start_near``: where the vehicle starts
         (x, y), for telling which beacon sends first. ``recorders``: the inputs' recorders
         (follow --record), closed at the stop."""
         from ..localization.live import default_plane_depth
@@ -61,7 +62,8 @@ class LiveLocalization:
         try:
             localize_live(self.tank, self.iq, self.audio, self.calibration_path, self.plane, "ekf",
                           on_estimate=self._on_estimate, q_m2_per_s=self.q, process=self.process,
-                          start_near=self.start_near)
+                          start_near=self.start_near,
+                          plane_of=lambda t_s: self._depth_of())   # the depth now: readings are fresh
         except BaseException as exc:  # noqa: BLE001 - reported by the loop's failsafe and the log
             self.log(f"live localization stopped: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}")
 

@@ -336,13 +336,16 @@ def default_plane_depth(tank, with_em: bool) -> float:
 
 def localize_live(tank, iq=None, audio=None, calibration_path=None, plane_depth_m: float | None = None,
                   method: str = "ekf", on_estimate=None, tdoa_batch: int = 1, start_near=None,
-                  q_m2_per_s: float | None = None, process: str = "random_walk", on_measurement=None):
+                  q_m2_per_s: float | None = None, process: str = "random_walk", on_measurement=None,
+                  plane_of=None):
     """Live localization from an RTL-SDR source and/or a microphone source (real or fake),
     through replay's pipeline: ``iq`` and ``audio`` are LiveIQRecording / LiveAudioRecording
     (hippoloc.localization.live_inputs), merged in arrival order; estimates go to ``on_estimate`` as they
     come. TDOAs are extracted in batches of ``tdoa_batch`` slots, not replay's 32, since a
     TDOA waits for its batch: with one, an acoustic estimate is 53 ms old when it comes out
-    (median at 117 kHz, bench/bench_live_acoustic.py; 195 ms with batches of 4). Returns the ReplayResult."""
+    (median at 117 kHz, bench/bench_live_acoustic.py; 195 ms with batches of 4). ``plane_of()``:
+    the receiver's depth now (the autopilot's), which the 2-D estimate's plane follows where it
+    is known (replay's). Returns the ReplayResult."""
     from ..acoustic.tdoa import TdoaSettings
     from .live_inputs import arrival_order, live_dataset
     from .replay import replay
@@ -361,6 +364,7 @@ def localize_live(tank, iq=None, audio=None, calibration_path=None, plane_depth_
                       on_estimate=on_estimate, on_measurement=on_measurement,
                       merge=lambda *sources: arrival_order(*sources, stop=stop_inputs),
                       tdoa_settings=TdoaSettings(batch_windows=tdoa_batch), start_near=start_near,
-                      first_beacon_search_s=60.0)   # the vehicle may move to where it can be told
+                      first_beacon_search_s=60.0,   # the vehicle may move to where it can be told
+                      plane_of=plane_of)
     finally:
         stop_inputs()

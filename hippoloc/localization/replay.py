@@ -20,7 +20,7 @@ from ..errors import HippolocError
 from ..estimation.depth import DepthModel
 from .localizer import Counters, Estimate, Localizer
 from .em_referee import EM_ALONE_Q_M2_PER_S
-from .sources import AcousticSource, DepthSource, EmSource
+from .sources import AcousticSource, DepthSource, EmSource, on_plane
 
 WARMUP_S = 1.0  # estimates before this time after the first one are left out of the error figures
 
@@ -62,7 +62,7 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
            q_m2_per_s: float | None = None, n_particles: int = 2000, seed: int = 0,
            progress=None, tdoa_settings=None, surface_echo: str = "auto", pace=None,
            on_estimate=None, merge=None, start_near=None, first_beacon_search_s: float | None = None,
-           process: str = "random_walk", on_measurement=None) -> ReplayResult:
+           process: str = "random_walk", on_measurement=None, plane_of=None) -> ReplayResult:
     """Run every chain the dataset has. ``pace(t_s)`` is called before each measurement (the
     live path plays a dataset at recording speed with it) and ``on_estimate(estimate)`` after
     each estimate (the live path's sinks). ``merge(*sources)`` orders the sources' measurements
@@ -72,7 +72,10 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
     how long to keep trying to tell it (default: the first 8 cycles only; live, where the
     vehicle may move to where it can be told, longer). ``on_measurement(kind, t_s, info)``: each
     RSS reading ("rss": rss_db, snr_db per beacon) and TDOA ("tdoa": pair, flag, sigma_us) as
-    it is used (the live view). ``q_m2_per_s``: default_process_noise.
+    it is used (the live view). ``q_m2_per_s``: default_process_noise. ``plane_of(t_s)``: the
+    receiver's depth, which a 2-D estimate's plane follows (sources.on_plane), or None while it
+    is not known (the dataset's plane); default: the dataset's depth sensor where it has one
+    (live, the autopilot's depth is given).
 
     The parts: sources (localization/sources.py) make measurements, run_sources fuses them into
     the Localizer in time order, and the callbacks are the consumers."""
@@ -91,16 +94,20 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
     if cal is not None and has_em and ds.recording_gain_db() is not None:
         cal = cal.at_gain(ds.recording_gain_db(), cal_path)
     depth = ds.depth()          # read (and so checked) even when a 2-D replay does not use it
-    em = (EmSource(ds, cal, cal_path, dims, plane, progress if ds.audio is None else None, fused=ds.audio is not None)
+    if plane_of is None and depth is not None and dims == 2:
+        plane_of = depth_at(depth)
+    em = (EmSource(ds, cal, cal_path, dims, plane, progress if ds.audio is None else None, fused=ds.audio is not None,
+                   plane_of=plane_of)
           if has_em else None)
     acoustic = (AcousticSource(ds, loc, cal, dims, plane, depth, tdoa_settings or TdoaSettings(),
-                               surface_echo, start_near, first_beacon_search_s, progress)
+                               surface_echo, start_near, first_beacon_search_s, progress, plane_of)
                 if ds.audio is not None else None)
     sources = [src for src in (em, acoustic) if src is not None]
     if depth is not None and dims == 3 and depth_model is not None:
         sources.append(DepthSource(depth))
     estimates, segments = run_sources(loc, sources, merge, pace, on_estimate, on_measurement,
-                                      feedback=acoustic, positions=(em or acoustic).model.positions)
+                                      feedback=acoustic,
+                                      positions=lambda t, x: on_plane((em or acoustic).model, plane_of, t).positions(x))
     acoustic_summary = acoustic.summary() if acoustic is not None else None
     if loc.counters.readings == 0:
         src = ds.iq.path if ds.iq else (ds.rss_path or ds.audio.path)
@@ -113,6 +120,13 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
                         ds.depth_sigma_m if (depth is not None and dims == 3) else None, acoustic_summary,
                         q_m2_per_s, process, segments, em.flagged if em else {},
                         em.clock.result() if em is not None and em.clock is not None else None)
+
+
+def depth_at(depth: dict):
+    """The depth sensor's reading at t_s (linear between samples, held beyond them): a 2-D
+    estimate's plane (sources.on_plane)."""
+    t, d = np.asarray(depth["t_s"], float), np.asarray(depth["depth_m"], float)
+    return lambda t_s: float(np.interp(t_s, t, d))
 
 
 def default_process_noise(ds: Dataset, process: str) -> float:
@@ -176,7 +190,7 @@ def run_sources(loc: Localizer, sources: list, merge=None, pace=None, on_estimat
             # seconds 1-10 of 1.1 down to 0.1 cm against acoustic alone's 0.03-0.07); while
             # the acoustic is excluded, the EM-led estimates are what the chain can find the
             # direct paths again by (held at its own wrong last estimate it did not)
-            feedback.observe(est.t_s, positions(est.x))
+            feedback.observe(est.t_s, positions(est.t_s, est.x))
     return estimates, segments
 
 

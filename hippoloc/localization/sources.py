@@ -23,6 +23,21 @@ from ..estimation.noise_scale import NoiseScale, ReadingNoiseScale
 from .em_referee import EmReferee
 from .motion import recent_motion, recent_velocity
 
+def on_plane(model, plane_of, t_s: float):
+    """``model`` (an RssModel or TdoaModel) with its 2-D plane at the receiver's depth at t_s:
+    ``plane_of(t_s)`` gives it (a recording's depth sensor; live, the autopilot's depth now) or
+    None (not known yet: the fixed plane). A path that changes depth leaves a fixed plane by tenths of a metre, and
+    near a beacon that is a range error of the same order: on ArduSub SITL the EM estimate of
+    tank-loop's 0.5 and 0.7 m legs on the 0.6 m plane stood still at a corner, "ok", for up to
+    1.05 s (issue 31; on a one-depth copy of the path at the plane, 0.10-0.15 s)."""
+    if plane_of is None or model.dims != 2:
+        return model
+    d = plane_of(t_s)
+    if d is None or d == model.plane_z_m:
+        return model
+    return dataclasses.replace(model, plane_z_m=float(d))
+
+
 # Ties between sources at the same time: EM readings first, then TDOAs, then depth.
 RSS, TDOA, DEPTH = 0, 1, 2
 
@@ -34,9 +49,11 @@ class EmSource:
 
     kind = "rss"
 
-    def __init__(self, ds, cal, cal_path, dims: int, plane, progress=None, fused: bool = False):
+    def __init__(self, ds, cal, cal_path, dims: int, plane, progress=None, fused: bool = False,
+                 plane_of=None):
         self.model = RssModel.from_config(ds.tank.em, ds.tank.water, cal, dims=dims, plane_z_m=plane,
                                           calibration_path=cal_path)
+        self.plane_of = plane_of                # a 2-D plane that follows the depth (on_plane)
         self.flagged: dict = {}
         readings, self.duration = ds.iter_rss(progress, self.flagged)
         self.measurements = ((t, RSS, "rss", (z, clip, snr)) for t, z, snr, clip in readings)
@@ -56,34 +73,36 @@ class EmSource:
         if on_measurement is not None:
             on_measurement("rss", t_s, {"rss_db": z, "snr_db": snr})
         z = np.asarray(z, float)
+        model = on_plane(self.model, self.plane_of, t_s)
         now = loc.estimate(t_s, assess=False) if loc.started else None
         if self.referee is not None and EmReferee.acoustic_holds(loc, t_s):
             # the acoustic leads: the reading is judged (its noise, the clock check, the EM
             # solution's separation) but not fused
-            self._observe_only(loc, t_s, z, now)
+            self._observe_only(loc, model, t_s, z, now)
             est = None
         else:
             # with the acoustic excluded the filter is the EM readings' own (Localizer.exclude)
             # and takes them as EM alone does
-            est = self._update(loc, self.noise, t_s, z, self.fused and "acoustic" not in loc.excluded, now)
+            est = self._update(loc, model, self.noise, t_s, z, self.fused and "acoustic" not in loc.excluded, now)
         if self.referee is not None:
-            self.referee.observe(loc, t_s, now,
-                                 lambda alone, noise, now_alone: self._update(alone, noise, t_s, z, False, now_alone))
+            self.referee.observe(
+                loc, t_s, now,
+                lambda alone, noise, now_alone: self._update(alone, model, noise, t_s, z, False, now_alone))
         return est
 
-    def _observe_only(self, loc, t_s: float, z, now) -> None:
+    def _observe_only(self, loc, model, t_s: float, z, now) -> None:
         """What _update measures of a reading before fusing it, without fusing it; counted as
         a reading (held back, and its missing beacons as missing)."""
         loc.counters.reading(z.size, int(np.isnan(z).sum()))
         loc.counters.held_back += 1
         if now is not None:
-            self._measure(loc, self.noise, t_s, z, True, now)
+            self._measure(loc, model, self.noise, t_s, z, True, now)
 
-    def _measure(self, loc, noise: ReadingNoiseScale, t_s: float, z, clock: bool, now) -> None:
+    def _measure(self, loc, model, noise: ReadingNoiseScale, t_s: float, z, clock: bool, now) -> None:
         """The noise the readings really have, correlation in time included
         (estimation/noise_scale.py), measured against ``now`` (loc's prediction, before the
         update), and with ``clock`` (fused, the acoustic leading), the clock check."""
-        h, H, sig = self.model.linearize(now.x)
+        h, H, sig = model.linearize(now.x)
         H = np.asarray(H)[:, : now.x.size]
         hph = np.einsum("ki,ij,kj->k", H, now.P[: H.shape[1], : H.shape[1]], H)
         r = np.broadcast_to(np.asarray(sig, float), z.shape) ** 2
@@ -91,14 +110,14 @@ class EmSource:
         if clock and self.referee is not None:
             self.referee.check_clock(loc, t_s, now.x, z - h, H, hph + r * noise.scale)
 
-    def _update(self, loc, noise: ReadingNoiseScale, t_s: float, z, fused: bool, now=None):
-        """One reading into ``loc`` with the noise its innovations show (``now``: loc's
-        prediction at t_s, None before it started)."""
+    def _update(self, loc, model, noise: ReadingNoiseScale, t_s: float, z, fused: bool, now=None):
+        """One reading into ``loc`` with ``model`` (on the plane of the reading's time) and the
+        noise its innovations show (``now``: loc's prediction at t_s, None before it started)."""
         if now is not None:
-            self._measure(loc, noise, t_s, z, False, now)
+            self._measure(loc, model, noise, t_s, z, False, now)
         f = noise.factor if fused else np.sqrt(noise.scale)
-        model = self.model if f == 1.0 else dataclasses.replace(
-            self.model, sigma0_db=self.model.sigma0_db * f, slope_db_per_m=self.model.slope_db_per_m * f)
+        if f != 1.0:
+            model = dataclasses.replace(model, sigma0_db=model.sigma0_db * f, slope_db_per_m=model.slope_db_per_m * f)
         est = loc.add_rss(t_s, model, z)
         if est is not None and not fused and (noise.rho > 0 or noise.acf is not None):
             # Alone, the filter keeps its gain (the correlation factor on R made the random
@@ -141,7 +160,7 @@ class AcousticSource:
 
     def __init__(self, ds, loc, cal, dims: int, plane, depth: dict | None, settings,
                  surface_echo: str = "auto", start_near=None, first_beacon_search_s: float | None = None,
-                 progress=None):
+                 progress=None, plane_of=None):
         from ..acoustic import chain
         from ..acoustic.model import TdoaModel
 
@@ -151,6 +170,7 @@ class AcousticSource:
         self.beacons = np.array([b.position_m for b in ds.tank.acoustic.beacons])
         self.model = TdoaModel(self.beacons, self.c, dims, plane, tuple(b.id for b in ds.tank.acoustic.beacons))
         self._dims, self._depth = dims, depth
+        self.plane_of = plane_of                # a 2-D plane that follows the depth (on_plane)
         max_cycles = (int(first_beacon_search_s / (ds.tank.acoustic.schedule.slot_s * len(self.order)))
                       if first_beacon_search_s else None)
         shift = None if ds.audio.first_beacon else chain.find_shift(ds, settings, self.c, self.model,
@@ -172,7 +192,7 @@ class AcousticSource:
     def _position_of(self, t_s):
         if not self.loc.started:
             return None
-        p = self.model.positions(self.loc.estimate(t_s).x)
+        p = on_plane(self.model, self.plane_of, t_s).positions(self.loc.estimate(t_s).x)
         if self._dims == 2 or self._depth is None:
             return p
         return np.array([p[0], p[1], np.interp(t_s, self._depth["t_s"], self._depth["depth_m"])])
@@ -252,7 +272,7 @@ class AcousticSource:
         self.pairs_seen.add((i, j))
         z = m.tau_s + self._skew(m)
         sigma = self.noise.sigma(m.sigma_s)
-        pair = self.model.pair(i, j, sigma)
+        pair = on_plane(self.model, self.plane_of, t_s).pair(i, j, sigma)
         if loc.started and "acoustic" not in loc.excluded:
             # against the position at the TDOA's own time (live, it may come after newer EM
             # readings: Localizer.retrodicted), as the filter stands before predicting to it:

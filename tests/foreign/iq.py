@@ -95,10 +95,12 @@ plane_depth_m = 0.4
     return out
 
 
-def moving_receiver_dataset(d, seconds: float = 20.0, seed: int = 0) -> Path:
+def moving_receiver_dataset(d, seconds: float = 20.0, seed: int = 0, depth_m: float | None = None) -> Path:
     """A receiver driven round a rectangle at 0.12 m/s in the bundled tank: beacon levels from
     the bundled calibration's URSM along the path (not hippoloc's simulator) with slow
-    log-normal fading (an AR(1) in dB: 1.5 dB, 0.3 s), a continuous capture, truth at 20 Hz."""
+    log-normal fading (an AR(1) in dB: 1.5 dB, 0.3 s), a continuous capture, truth at 20 Hz.
+    The manifest's 2-D plane is at the beacons' 0.4 m; ``depth_m``: the receiver runs at this
+    depth instead (off the plane), and a depth sensor's file (1 cm noise at 10 Hz) says so."""
     import shutil
 
     from hippoloc.calibration.file import load_calibration, write_calibration
@@ -109,7 +111,8 @@ def moving_receiver_dataset(d, seconds: float = 20.0, seed: int = 0) -> Path:
     bundled = Path(__file__).resolve().parents[2] / "datasets" / "em-rectangle-inside"
     tank = load_tank_config(bundled / "tank.toml")
     cal = load_calibration(bundled / "true-model.toml")
-    model = RssModel.from_config(tank.em, tank.water, cal, dims=2, plane_z_m=0.4)
+    depth = 0.4 if depth_m is None else float(depth_m)
+    model = RssModel.from_config(tank.em, tank.water, cal, dims=2, plane_z_m=depth)
     corners = np.array([[1.4, 0.9], [2.6, 0.9], [2.6, 1.5], [1.4, 1.5], [1.4, 0.9]])
     seg = np.linalg.norm(np.diff(corners, axis=0), axis=1)
     cum = np.concatenate([[0.0], np.cumsum(seg)])
@@ -132,12 +135,19 @@ def moving_receiver_dataset(d, seconds: float = 20.0, seed: int = 0) -> Path:
     def level(t, b):
         return np.interp(t, grid, levels[:, b])
 
+    extra = 'calibration = "cal.toml"'
+    if depth_m is not None:
+        extra += '\n[depth]\npath = "depth.csv"\nsigma_m = 0.01\n'
+        td = np.arange(0, seconds, 0.1)
+        dd = depth + 0.01 * rng.standard_normal(td.size)
+        (d / "depth.csv").parent.mkdir(parents=True, exist_ok=True)
+        (d / "depth.csv").write_text("t_s,depth_m\n" + "".join(f"{t:.3f},{z:.4f}\n" for t, z in zip(td, dd)))
     make_capture(d, seconds, [b.frequency_hz for b in tank.em.beacons], [level] * 4, noise_dbfs=-70,
-                 seed=seed, extra_manifest='calibration = "cal.toml"')
+                 seed=seed, extra_manifest=extra)
     shutil.copy(bundled / "tank.toml", d / "tank.toml")
     write_calibration(d / "cal.toml", cal)
     tt = np.arange(0, seconds, 0.05)
-    rows = "".join(f"{t:.3f},{p[0]:.4f},{p[1]:.4f},0.4\n" for t, p in zip(tt, position(tt)))
+    rows = "".join(f"{t:.3f},{p[0]:.4f},{p[1]:.4f},{depth}\n" for t, p in zip(tt, position(tt)))
     (d / "truth.csv").write_text("t_s,x_m,y_m,z_m\n" + rows)
     text = (d / "dataset.toml").read_text()
     (d / "dataset.toml").write_text(text.replace("[estimation]", '[ground_truth]\npath = "truth.csv"\n\n[estimation]'))
