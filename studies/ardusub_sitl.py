@@ -497,13 +497,14 @@ def run_case(case: str, args, log) -> dict:
     from hippoloc.config import load_tank_config
     from hippoloc.control.mavlink_loop import _truth, follow_over_mavlink, track_over_mavlink
     from hippoloc.control.paths import load_path
-    from hippoloc.control.trajectories import Circle
+    from hippoloc.control.trajectories import Circle, FigureEight
     from hippoloc.vehicle import default_vehicle
 
     tank = load_tank_config(TANK)
     path = load_path(PATH)
-    traj = Circle(revolutions=1.0) if args.circle == "default" else \
-        Circle(center_m=(2.0, 1.2, 0.6), radius_m=0.8, period_s=20.0, revolutions=1.0)
+    traj = (Circle(revolutions=args.revolutions) if args.circle == "default" else
+            Circle(center_m=(2.0, 1.2, 0.6), radius_m=0.8, period_s=20.0, revolutions=args.revolutions)
+            if args.circle == "slow" else FigureEight(loops=args.revolutions))
     start = np.asarray(path.start_m if case != "track" else traj.position(0.0), float)
     home = tank.geodetic.to_geodetic([start[0], start[1], 0.0])
     with tempfile.TemporaryDirectory(prefix=f"sitl-{case}-") as d:
@@ -604,8 +605,10 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--localization", choices=("em", "acoustic", "fused"), default="em",
                     help="hippoloc's localization made from SIM_STATE during the loops (default em)")
-    ap.add_argument("--circle", choices=("default", "slow"), default="default",
-                    help="track's circle: `track circle`'s (0.8 m radius, 8 s period: 0.63 m/s) or a 20 s one")
+    ap.add_argument("--revolutions", type=float, default=2.0,
+                    help="track: the circle's revolutions (default 2, `track circle`'s; before 2026-12-25 the study flew 1)")
+    ap.add_argument("--circle", choices=("default", "slow", "eight"), default="default",
+                    help="track's trajectory: `track circle`'s (0.8 m radius, 8 s period: 0.63 m/s), a 20 s one, or `track eight`'s figure eight (loops = --revolutions)")
     ap.add_argument("--k-position", type=float, help="track: ArduSub's position gain (1/s) instead of mavlink_loop.K_POSITION")
     ap.add_argument("--lead", type=float, help="track: ArduSub's reference lead (s) instead of mavlink_loop.LEAD_S")
     ap.add_argument("--correction-max", type=float, help="track: ArduSub's correction bound (m/s) instead of "

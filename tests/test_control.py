@@ -203,3 +203,54 @@ def test_a_path_margin_must_leave_a_domain(tmp_path, margin, message):
                    head=f"format_version = 1\n[domain]\nsize_m = [20.0, 12.0, 10.0]\nmargin_m = {margin}\n")
     with pytest.raises(HippolocError, match=message):
         load_path(f)
+
+
+def _circle_behind_a_weak_velocity_loop(integral: bool, delivered: float = 0.67, t_end: float = 16.0):
+    """ArduSub's velocity command on `track circle` (the reference ahead by LEAD_S, the bounded
+    proportional correction, with or without the path-frame integral), flown by a point whose
+    velocity is ``delivered`` times the command after a 0.3 s first-order lag (ArduSub SITL
+    delivers about 0.67 of a turning setpoint), from rest at the reference's start. Returns
+    the horizontal errors (m) every 0.05 s from 2 s on (the track summary's count)."""
+    from hippoloc.control.mavlink_loop import LEAD_S, PathFrameIntegral, bounded_correction
+
+    traj, dt = Circle(revolutions=2.0), 0.01
+    p, v = traj.position(0.0).copy(), np.zeros(3)
+    pi = PathFrameIntegral()
+    errors = []
+    for k in range(int(t_end / dt)):
+        t = k * dt
+        r, _ = traj.derivatives(t)
+        ra, _ = traj.derivatives(t + LEAD_S)
+        cmd = ra[1] + bounded_correction(p, r[0]) + (pi.correction(t, p, r[0], r[1]) if integral else 0.0)
+        v += (delivered * cmd - v) * dt / 0.3
+        p = p + v * dt
+        if t >= 2.0 and k % 5 == 0:
+            errors.append(float(np.hypot(*(p - r[0])[:2])))
+    return np.array(errors)
+
+
+def test_the_path_frame_integral_removes_the_lag_a_weak_velocity_loop_leaves():
+    """On ArduSub SITL the proportional correction alone left `track circle` 0.136-0.139 m off
+    (along the track); the integral summed along and across the path took it to 0.05-0.06 m. A
+    plant of another form (a point with a 0.67 gain, not vehicle-sim, not SITL): the steady
+    error of the second revolution falls from 10.9 cm to 0.6 cm (measured), and a velocity loop
+    with no deficit keeps what it had (1.9 cm without, 0.7 cm with)."""
+    weak_p, weak_pi = (_circle_behind_a_weak_velocity_loop(i) for i in (False, True))
+    second = slice(len(weak_p) // 2, None)
+    assert np.sqrt(np.mean(weak_p[second] ** 2)) > 0.06, weak_p[second].mean()
+    assert np.sqrt(np.mean(weak_pi[second] ** 2)) < 0.02, weak_pi[second].mean()
+    full_p, full_pi = (_circle_behind_a_weak_velocity_loop(i, delivered=1.0) for i in (False, True))
+    assert np.sqrt(np.mean(full_pi ** 2)) <= np.sqrt(np.mean(full_p ** 2)) + 0.01
+
+
+def test_the_path_frame_integral_waits_for_the_start_and_is_bounded():
+    from hippoloc.control.mavlink_loop import CORRECTION_MAX_M_S, PathFrameIntegral
+
+    pi = PathFrameIntegral()
+    r, v_ref = np.array([1.0, 1.0, 0.5]), np.array([0.5, 0.0, 0.0])
+    behind = r - np.array([0.2, 0.0, 0.0])          # 0.2 m behind, along +x
+    assert not np.any([pi.correction(t, behind, r, v_ref) for t in np.arange(0.0, pi.after_s, 0.1)])
+    c = [pi.correction(pi.after_s + t, behind, r, v_ref) for t in np.arange(0.0, 30.0, 0.1)]
+    assert c[5][0] > 0 and abs(c[5][1]) < 1e-12        # forward, along the reference's velocity
+    assert max(np.abs(c[-1])) == pytest.approx(CORRECTION_MAX_M_S)     # held at the bound
+    assert not np.any(pi.correction(40.0, behind, r, np.zeros(3)))    # a reference at rest: nothing

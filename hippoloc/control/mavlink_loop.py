@@ -690,6 +690,51 @@ def bounded_correction(p, r) -> np.ndarray:
     return c * (CORRECTION_MAX_M_S / n) if n > CORRECTION_MAX_M_S else c
 
 
+class PathFrameIntegral:
+    """ArduSub's integral action on the tracking error, in the reference's own frame (along its
+    velocity, across it horizontally, and down). ArduSub SITL's velocity loop delivers about
+    0.67 of a turning velocity setpoint, so the proportional correction alone leaves a steady
+    lag: on `track circle` (0.63 m/s) 0.136-0.139 m horizontal RMS on two revolutions as on one,
+    cross-track only 0.045, the rest along the track. A constant lag along a circle is a vector
+    turning with the reference, whose integral in the tank frame averages to nothing: it is
+    integrated along and across the path instead, and commanded along and across the path as
+    it is now. Gain KI = K_POSITION^2 / 4, the critically damped PI of a velocity-controlled
+    point (s^2 + K s + KI); each component's share at most CORRECTION_MAX_M_S. The sum starts
+    once the proportional loop has settled, 4 / K_POSITION after the reference starts: the
+    start from rest behind a reference at full speed is a transient, not the steady error the
+    integral is for, and summed it carried vehicle-sim's ArduSub (whose velocity loop has no
+    such deficit) past its reference (0.75 revolutions: 0.11-0.18 m against 0.095-0.097 m
+    without the integral)."""
+
+    def __init__(self):
+        self.ki = K_POSITION ** 2 / 4.0
+        self.after_s = 4.0 / K_POSITION
+        self.sum = np.zeros(3)            # along, across, down (m s)
+        self._t = None
+
+    @staticmethod
+    def _frame(v_ref) -> np.ndarray | None:
+        h = np.asarray(v_ref, float)[:2]
+        n = float(np.hypot(h[0], h[1]))
+        if n < 1e-6:
+            return None
+        a = np.array([h[0] / n, h[1] / n, 0.0])
+        return np.stack([a, np.array([-a[1], a[0], 0.0]), np.array([0.0, 0.0, 1.0])])
+
+    def correction(self, t: float, p, r, v_ref) -> np.ndarray:
+        """The integral's velocity at time t, for the position p, the reference r and its
+        velocity v_ref; a reference at rest leaves the sum as it is and adds nothing."""
+        dt = 0.0 if self._t is None or t < self.after_s else max(t - max(self._t, self.after_s), 0.0)
+        self._t = t
+        F = self._frame(v_ref)
+        if F is None:
+            return np.zeros(3)
+        self.sum += F @ (np.asarray(p, float)[:3] - np.asarray(r, float)[:3]) * dt
+        limit = CORRECTION_MAX_M_S / self.ki
+        self.sum = np.clip(self.sum, -limit, limit)
+        return -self.ki * (F.T @ self.sum)
+
+
 def track_over_mavlink(traj, model, link, domain_m, localization: str = "autopilot", tank=None,
                        seed: int = 0, log=print, stop=None, **kw) -> LinkRun:
     """Geometric trajectory tracking over the link: PX4 gets the geometric law's attitude
@@ -706,6 +751,7 @@ def track_over_mavlink(traj, model, link, domain_m, localization: str = "autopil
     # the reference's time 0 on the loop's clock: the first step (after the way to the start,
     # if there was one), on ArduSub once aligned
     clock = {"t0": None}
+    integral = PathFrameIntegral()
 
     def step(t_loop, xm, x):
         if clock["t0"] is None:
@@ -733,7 +779,7 @@ def track_over_mavlink(traj, model, link, domain_m, localization: str = "autopil
             link.send_attitude_target(rot_to_quat(R_des), float(np.clip(u1 / full_thrust, 0, 1)))
         else:
             ra, _ = traj.derivatives(t + LEAD_S)
-            v_cmd = ra[1] + bounded_correction(xm[:3], r[0])
+            v_cmd = ra[1] + bounded_correction(xm[:3], r[0]) + integral.correction(t, xm[:3], r[0], r[1])
             yaw_cmd = float(np.arctan2(c[1], c[0])) if np.hypot(c[0], c[1]) > 1e-6 else heading_of(v_cmd, xm)
             link.send_velocity(turning_speed(v_cmd, yaw_cmd, xm), yaw_cmd)
         return False
