@@ -609,6 +609,8 @@ def main() -> int:
                     help="track: the circle's revolutions (default 2, `track circle`'s; before 2026-12-25 the study flew 1)")
     ap.add_argument("--circle", choices=("default", "slow", "eight"), default="default",
                     help="track's trajectory: `track circle`'s (0.8 m radius, 8 s period: 0.63 m/s), a 20 s one, or `track eight`'s figure eight (loops = --revolutions)")
+    ap.add_argument("--no-integral", action="store_true",
+                    help="track: ArduSub's command without mavlink_loop.PathFrameIntegral (as before 2026-12-25)")
     ap.add_argument("--k-position", type=float, help="track: ArduSub's position gain (1/s) instead of mavlink_loop.K_POSITION")
     ap.add_argument("--lead", type=float, help="track: ArduSub's reference lead (s) instead of mavlink_loop.LEAD_S")
     ap.add_argument("--correction-max", type=float, help="track: ArduSub's correction bound (m/s) instead of "
@@ -646,6 +648,8 @@ def main() -> int:
             setattr(loop, name, getattr(args, option))
     if args.align_max == 0:
         loop.ALIGN_TOLERANCE_RAD = np.pi          # no alignment at all
+    if args.no_integral:
+        loop.PathFrameIntegral.correction = lambda self, *a: np.zeros(3)
     if args.q is not None:
         import functools
 

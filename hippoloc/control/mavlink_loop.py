@@ -678,7 +678,8 @@ LEAD_S = 0.4
 # The alignment now keeps that start from happening, and on ArduSub SITL (vectored) the
 # velocity loop reaches about 0.67 of a turning setpoint: with a bound of 0.3 m/s the vehicle
 # made 0.55 m/s of the circle's 0.63 and never caught up (horizontal RMS 0.194 m, acoustic);
-# with 1.0 m/s, 0.62 m/s and 0.136 m (K 5/s: 0.116 m, one run each, not adopted: screened)
+# with 1.0 m/s, 0.62 m/s and 0.136 m (K 5/s: 0.116 m, one run each, not adopted: screened).
+# The lag that was left is the integral's (PathFrameIntegral): 0.063-0.070 m on two revolutions.
 CORRECTION_MAX_M_S = 1.0
 
 
