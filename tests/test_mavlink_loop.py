@@ -11,7 +11,8 @@ import pytest
 pytest.importorskip("pymavlink", reason="pymavlink is part of the test extras")
 
 from hippoloc.config import load_tank_config  # noqa: E402
-from hippoloc.control.mavlink_loop import BRAKE_GAIN, BRAKE_MAX_M_S, brake, course_state, follow_over_mavlink  # noqa: E402
+from hippoloc.control.mavlink_loop import (BRAKE_GAIN, BRAKE_MAX_M_S, BRAKE_S, brake, course_state,  # noqa: E402
+                                           follow_over_mavlink)
 from hippoloc.control.paths import WaypointPath  # noqa: E402
 from hippoloc.drivers.mavlink_link import MavlinkLink  # noqa: E402
 from hippoloc.drivers.mavlink_vehicle_sim import VehicleSim  # noqa: E402
@@ -42,7 +43,8 @@ def test_follow_over_mavlink_with_hippolocs_localization_and_a_lost_position_sou
     port = _port()
     # an EKF that dead-reckons worse than SITL's (good for 3 s instead of ~6 s, then drifting at
     # 0.1 m/s^2, what issue 18's 1.5 m/s in 15 s implies; along the first leg, where the
-    # HippoCampus, which cannot strafe, flies it): the loop's brake (1.5 s) must end in time
+    # HippoCampus, which cannot strafe, flies it): the loop's brake (BRAKE_S, 3 s) must not run
+    # the vehicle off on it
     sim = VehicleSim(f"udpin:127.0.0.1:{port}", autopilot, start_position_m=(0.8, 0.6, 0.5),
                      dead_reckoning_hold_s=3.0, dead_reckoning_bias_m_s2=(-0.1, 0.0, 0.0)).start()
     link = MavlinkLink(f"udpout:127.0.0.1:{port}")
@@ -76,7 +78,7 @@ def test_follow_over_mavlink_with_hippolocs_localization_and_a_lost_position_sou
     assert s["ended_by"].startswith("no position"), s
     drop = dropped["t_wall"]
     assert any(m.startswith("failsafe: no position") for m in logs), logs
-    assert autopilot == "px4" or any(m.startswith("braked for 1.5 s: holding in ALT_HOLD") for m in logs), logs
+    assert autopilot == "px4" or any(m.startswith("braked for ") and m.endswith("s: holding in ALT_HOLD with neutral sticks") for m in logs), logs
     # after the failsafe, which comes within lost_after_s (0.5 s) + the last estimate's age at
     # the drop (up to a schedule cycle) + a tick: PX4 nothing but zero velocity; ArduSub only
     # its brake (horizontal, at most BRAKE_MAX_M_S) until ALT_HOLD, nothing moving after
@@ -88,8 +90,8 @@ def test_follow_over_mavlink_with_hippolocs_localization_and_a_lost_position_sou
         assert all(np.hypot(t[5], t[6]) <= BRAKE_MAX_M_S + 1e-6 and t[7] == 0.0 for t in late), late[:3]
     if autopilot == "ardusub":
         changes = [(t, m) for t, m, ok in sim.mode_changes if ok and t > drop]
-        # the brake (1.5 s) after the failsafe, which comes within 1.5 s of the drop
-        assert changes and changes[0][1] == "ALT_HOLD" and changes[0][0] - drop <= 3.2, sim.mode_changes
+        # the brake (BRAKE_S) after the failsafe, which comes within 1.5 s of the drop
+        assert changes and changes[0][1] == "ALT_HOLD" and changes[0][0] - drop <= 1.7 + BRAKE_S, sim.mode_changes
     # no runaway: from the failsafe on the speed only falls (the HippoCampus model has only
     # quadratic drag, so coasting from 0.3 m/s takes ~5 s to 0.05 m/s), below 0.15 m/s 3 s after
     # the drop, and the vehicle stays within 1 m of where it was (~0.3 m on until the failsafe,
@@ -460,6 +462,21 @@ def test_the_brake_opposes_the_dead_reckoned_velocity_bounded_and_only_while_it_
     assert np.allclose(brake(_LinkSeen((now - 0.4, np.array([0.05, 0.0, 0.0])))), [-0.05 * g, 0, 0])
     assert np.allclose(brake(_LinkSeen((now - 0.6, np.array([0.05, 0.0, 0.0])))), 0.0)
     assert np.allclose(brake(_LinkSeen(None)), 0.0)
+
+
+def test_the_brake_ends_when_the_dead_reckoned_speed_is_gone_or_at_its_limit():
+    """Either side of BRAKE_DONE_M_S (a fresh EKF velocity) and of BRAKE_S; a stale or absent
+    velocity brakes on to BRAKE_S (a fixed 3 s brake made an EM run on SITL worse: 0.8 -> 3.1 s
+    below 0.05 m/s, braking on its drift after the speed was gone)."""
+    from hippoloc.control.mavlink_loop import BRAKE_DONE_M_S, brake_done
+
+    now = time.monotonic()
+    moving = _LinkSeen((now, np.array([BRAKE_DONE_M_S * 1.1, 0.0, 0.2])))
+    still = _LinkSeen((now, np.array([0.0, BRAKE_DONE_M_S * 0.9, 0.2])))    # depth does not count
+    assert not brake_done(moving, 0.5) and brake_done(still, 0.5)
+    assert brake_done(moving, BRAKE_S) and not brake_done(moving, BRAKE_S - 0.1)
+    assert not brake_done(_LinkSeen((now - 0.6, np.zeros(3))), 1.0)    # stale: no word on the speed
+    assert not brake_done(_LinkSeen(None), 1.0) and brake_done(_LinkSeen(None), BRAKE_S)
 
 
 def test_rhsc_on_an_ardusub_plans_from_the_course_not_from_a_strafing_attitude():

@@ -88,7 +88,15 @@ class LinkRun:
 # drivers/mavlink_vehicle_sim.py), then goes to ALT_HOLD: coasting alone took 5.5 s from
 # 0.27 m/s to below 0.05 m/s there, braking first is what meets 3 s.
 FAILSAFE_HOLD_S = 5.0
-BRAKE_S = 1.5
+# The brake lasts until the EKF's dead-reckoned horizontal speed is below BRAKE_DONE_M_S, at
+# most BRAKE_S. SITL, the position source killed (below 0.05 m/s for good / the farthest
+# horizontally): a fixed 1.5 s brake, acoustic 2.1 / 2.1 s, 0.52 / 0.50 m (seeds 2, 3: the
+# brake ended at 0.06 m/s, which ALT_HOLD only coasts down); a fixed 3 s brake, acoustic 0.8 /
+# 0.8 s, 0.43 / 0.47 m, but EM 3.1 s (0.03 m/s at 1 s, then braking on a worse dead-reckoned
+# velocity took it back to 0.05). 3 s is half the ~6 s SITL's dead reckoning stays within 5 cm;
+# tests/test_mavlink_loop.py's EKF, good for 3 s then drifting at 0.1 m/s^2, holds it too.
+BRAKE_S = 3.0
+BRAKE_DONE_M_S = 0.03
 # The brake is active: ArduSub's GUIDED velocity loop, given zero, took the last 0.06 m/s off
 # only as slowly as drag does (SITL: 0.062 -> 0.052 m/s in 1.2 s, its EKF's velocity tracking
 # the truth within 0.02 m/s meanwhile), so the setpoint opposes the EKF's dead-reckoned velocity
@@ -102,6 +110,16 @@ TRUTH = "the simulator's truth (SIM_STATE)"
 # that stops, stops measuring at once, not lost_after_s later (which doubled the failsafe's
 # reaction on SITL: 1.0-1.1 s from the loss)
 TRUTH_MAX_AGE_S = 0.2
+
+
+def brake_done(link, braked_s: float) -> bool:
+    """The brake is over: BRAKE_S passed, or the EKF's fresh horizontal speed is below
+    BRAKE_DONE_M_S (nothing left to take off: braking on longer only flies its drift)."""
+    if braked_s >= BRAKE_S:
+        return True
+    v = link.velocity
+    return (v is not None and time.monotonic() - v[0] < 0.5
+            and float(np.hypot(*np.asarray(v[1], float)[:2])) < BRAKE_DONE_M_S)
 
 
 def brake(link) -> np.ndarray:
@@ -220,7 +238,7 @@ class OuterLoop:
     source is judged where this process knows it: hippoloc's own estimates, or the positions
     this link has sent; only with neither, the age of the autopilot's report (which a
     dead-reckoning ArduSub keeps fresh). A lost, uncertain or out-of-box position ends the
-    following for good: ArduSub brakes for BRAKE_S (brake(): against its EKF's still good
+    following for good: ArduSub brakes (brake(), until brake_done: against its EKF's still good
     dead-reckoned velocity, in GUIDED), then goes to ALT_HOLD with neutral sticks (no position
     needed: ModeAlthold::requires_GPS() is false; it holds depth and puts no horizontal thrust
     in, so the vehicle coasts to rest, where a zero velocity in GUIDED would be flown on the
@@ -453,11 +471,11 @@ class OuterLoop:
         link = self.link
         if self.px4:
             link.hold()
-        elif t - self.failsafe_at < BRAKE_S:
+        elif not self.braked and not brake_done(link, t - self.failsafe_at):
             brake(link)                  # against the dead-reckoned velocity, in GUIDED
         else:
             if not self.braked:
-                self.log(f"braked for {BRAKE_S:g} s: holding in {link.safe_hold()} with neutral sticks")
+                self.log(f"braked for {t - self.failsafe_at:.1f} s: holding in {link.safe_hold()} with neutral sticks")
                 self.braked = True
             link.send_neutral()
 

@@ -192,13 +192,13 @@ class MissionRunner:
             self.link.hold()
             held = "holding at zero velocity"
         else:
-            from ..control.mavlink_loop import BRAKE_S, brake
+            from ..control.mavlink_loop import brake, brake_done
 
-            end = time.monotonic() + BRAKE_S
-            while time.monotonic() < end and self.link.autopilot_alive:
+            t0 = time.monotonic()
+            while not brake_done(self.link, time.monotonic() - t0) and self.link.autopilot_alive:
                 brake(self.link)
                 time.sleep(0.1)
-            held = f"braked for {BRAKE_S:g} s, holding in {self.link.safe_hold()}"
+            held = f"braked for {time.monotonic() - t0:.1f} s, holding in {self.link.safe_hold()}"
         raise HippolocError(f"{what}: the position source stopped (no {got[1]} for {age:.1f} s, the "
                             f"autopilot would go on on its dead reckoning): {held}")
 
