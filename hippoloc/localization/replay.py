@@ -20,7 +20,7 @@ from ..errors import HippolocError
 from ..estimation.depth import DepthModel
 from .localizer import Counters, Estimate, Localizer
 from .em_referee import EM_ALONE_Q_M2_PER_S
-from .sources import AcousticSource, DepthSource, EmSource, on_plane
+from .sources import AcousticSource, DepthSource, EmSource
 
 WARMUP_S = 1.0  # estimates before this time after the first one are left out of the error figures
 
@@ -73,8 +73,8 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
     vehicle may move to where it can be told, longer). ``on_measurement(kind, t_s, info)``: each
     RSS reading ("rss": rss_db, snr_db per beacon) and TDOA ("tdoa": pair, flag, sigma_us) as
     it is used (the live view). ``q_m2_per_s``: default_process_noise. ``plane_of(t_s)``: the
-    receiver's depth, which a 2-D estimate's plane follows (sources.on_plane), or None while it
-    is not known (the dataset's plane); default: the dataset's depth sensor where it has one
+    receiver's depth, which a 2-D estimate's EM model follows (sources.on_plane), or None while
+    it is not known (the dataset's plane); default: the dataset's depth sensor where it has one
     (live, the autopilot's depth is given).
 
     The parts: sources (localization/sources.py) make measurements, run_sources fuses them into
@@ -99,15 +99,18 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
     em = (EmSource(ds, cal, cal_path, dims, plane, progress if ds.audio is None else None, fused=ds.audio is not None,
                    plane_of=plane_of)
           if has_em else None)
+    # The TDOAs keep the dataset's plane: their sub-centimetre precision is finer than what a
+    # depth sensor's 1 cm noise adds (up to ~3 mm a TDOA), so following it needs that noise in
+    # the TDOAs' variance first (not done: a 450 ppm recording's error changed on 1 cm of it)
     acoustic = (AcousticSource(ds, loc, cal, dims, plane, depth, tdoa_settings or TdoaSettings(),
-                               surface_echo, start_near, first_beacon_search_s, progress, plane_of)
+                               surface_echo, start_near, first_beacon_search_s, progress)
                 if ds.audio is not None else None)
     sources = [src for src in (em, acoustic) if src is not None]
     if depth is not None and dims == 3 and depth_model is not None:
         sources.append(DepthSource(depth))
     estimates, segments = run_sources(loc, sources, merge, pace, on_estimate, on_measurement,
                                       feedback=acoustic,
-                                      positions=lambda t, x: on_plane((em or acoustic).model, plane_of, t).positions(x))
+                                      positions=(acoustic.model.positions if acoustic is not None else None))
     acoustic_summary = acoustic.summary() if acoustic is not None else None
     if loc.counters.readings == 0:
         src = ds.iq.path if ds.iq else (ds.rss_path or ds.audio.path)
@@ -190,7 +193,7 @@ def run_sources(loc: Localizer, sources: list, merge=None, pace=None, on_estimat
             # seconds 1-10 of 1.1 down to 0.1 cm against acoustic alone's 0.03-0.07); while
             # the acoustic is excluded, the EM-led estimates are what the chain can find the
             # direct paths again by (held at its own wrong last estimate it did not)
-            feedback.observe(est.t_s, positions(est.t_s, est.x))
+            feedback.observe(est.t_s, positions(est.x))
     return estimates, segments
 
 
