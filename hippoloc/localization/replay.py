@@ -20,7 +20,7 @@ from ..errors import HippolocError
 from ..estimation.depth import DepthModel
 from .localizer import Counters, Estimate, Localizer
 from .em_referee import EM_ALONE_Q_M2_PER_S
-from .sources import AcousticSource, DepthSource, EmSource
+from .sources import AcousticSource, DepthSource, EmSource, on_plane
 
 WARMUP_S = 1.0  # estimates before this time after the first one are left out of the error figures
 
@@ -73,9 +73,9 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
     vehicle may move to where it can be told, longer). ``on_measurement(kind, t_s, info)``: each
     RSS reading ("rss": rss_db, snr_db per beacon) and TDOA ("tdoa": pair, flag, sigma_us) as
     it is used (the live view). ``q_m2_per_s``: default_process_noise. ``plane_of(t_s)``: the
-    receiver's depth, which a 2-D estimate's EM model follows (sources.on_plane), or None while
-    it is not known (the dataset's plane); default: the dataset's depth sensor where it has one
-    (live, the autopilot's depth is given).
+    receiver's depth, which a 2-D estimate's models follow (sources.on_plane), or None while it
+    is not known (the dataset's plane); live, the autopilot's depth. Without it the EM model
+    follows the dataset's depth sensor where it has one, and the TDOAs keep the plane.
 
     The parts: sources (localization/sources.py) make measurements, run_sources fuses them into
     the Localizer in time order, and the callbacks are the consumers."""
@@ -94,23 +94,28 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
     if cal is not None and has_em and ds.recording_gain_db() is not None:
         cal = cal.at_gain(ds.recording_gain_db(), cal_path)
     depth = ds.depth()          # read (and so checked) even when a 2-D replay does not use it
+    # The EM model follows a recording's depth sensor; the TDOAs only a depth given (live, the
+    # autopilot's, filtered by its EKF): a depth file's 1 cm noise is coarser than their
+    # precision (a 450 ppm recording's outcome changed on it, tests/test_acoustic_evidence.py),
+    # while a plane 0.1 m off biases them as it does the EM readings (the live rehearsal: the
+    # EM readings at the depth and the TDOAs on the fixed plane disagreed, and a sound acoustic
+    # was excluded in half the runs)
+    tdoa_plane_of = plane_of
     if plane_of is None and depth is not None and dims == 2:
         plane_of = depth_at(depth)
     em = (EmSource(ds, cal, cal_path, dims, plane, progress if ds.audio is None else None, fused=ds.audio is not None,
                    plane_of=plane_of)
           if has_em else None)
-    # The TDOAs keep the dataset's plane: their sub-centimetre precision is finer than what a
-    # depth sensor's 1 cm noise adds (up to ~3 mm a TDOA), so following it needs that noise in
-    # the TDOAs' variance first (not done: a 450 ppm recording's error changed on 1 cm of it)
     acoustic = (AcousticSource(ds, loc, cal, dims, plane, depth, tdoa_settings or TdoaSettings(),
-                               surface_echo, start_near, first_beacon_search_s, progress)
+                               surface_echo, start_near, first_beacon_search_s, progress, tdoa_plane_of)
                 if ds.audio is not None else None)
     sources = [src for src in (em, acoustic) if src is not None]
     if depth is not None and dims == 3 and depth_model is not None:
         sources.append(DepthSource(depth))
     estimates, segments = run_sources(loc, sources, merge, pace, on_estimate, on_measurement,
                                       feedback=acoustic,
-                                      positions=(acoustic.model.positions if acoustic is not None else None))
+                                      positions=(None if acoustic is None else
+                                                 lambda t, x: on_plane(acoustic.model, tdoa_plane_of, t).positions(x)))
     acoustic_summary = acoustic.summary() if acoustic is not None else None
     if loc.counters.readings == 0:
         src = ds.iq.path if ds.iq else (ds.rss_path or ds.audio.path)
@@ -193,7 +198,7 @@ def run_sources(loc: Localizer, sources: list, merge=None, pace=None, on_estimat
             # seconds 1-10 of 1.1 down to 0.1 cm against acoustic alone's 0.03-0.07); while
             # the acoustic is excluded, the EM-led estimates are what the chain can find the
             # direct paths again by (held at its own wrong last estimate it did not)
-            feedback.observe(est.t_s, positions(est.x))
+            feedback.observe(est.t_s, positions(est.t_s, est.x))
     return estimates, segments
 
 

@@ -24,7 +24,7 @@ from .em_referee import EmReferee
 from .motion import recent_motion, recent_velocity
 
 def on_plane(model, plane_of, t_s: float):
-    """``model`` (an RssModel) with its 2-D plane at the receiver's depth at t_s:
+    """``model`` (an RssModel or TdoaModel) with its 2-D plane at the receiver's depth at t_s:
     ``plane_of(t_s)`` gives it (a recording's depth sensor; live, the autopilot's depth now) or
     None (not known yet: the fixed plane). A path that changes depth leaves a fixed plane by
     tenths of a metre, and near a beacon that is a range error of the same order: on ArduSub SITL the EM estimate of
@@ -75,7 +75,9 @@ class EmSource:
         z = np.asarray(z, float)
         model = on_plane(self.model, self.plane_of, t_s)
         now = loc.estimate(t_s, assess=False) if loc.started else None
-        if self.referee is not None and EmReferee.acoustic_holds(loc, t_s):
+        if self.referee is not None:
+            self.referee.reading_arrives(loc, t_s)
+        if self.referee is not None and self.referee.acoustic_holds(loc, t_s):
             # the acoustic leads: the reading is judged (its noise, the clock check, the EM
             # solution's separation) but not fused
             self._observe_only(loc, model, t_s, z, now)
@@ -160,7 +162,7 @@ class AcousticSource:
 
     def __init__(self, ds, loc, cal, dims: int, plane, depth: dict | None, settings,
                  surface_echo: str = "auto", start_near=None, first_beacon_search_s: float | None = None,
-                 progress=None):
+                 progress=None, plane_of=None):
         from ..acoustic import chain
         from ..acoustic.model import TdoaModel
 
@@ -170,6 +172,7 @@ class AcousticSource:
         self.beacons = np.array([b.position_m for b in ds.tank.acoustic.beacons])
         self.model = TdoaModel(self.beacons, self.c, dims, plane, tuple(b.id for b in ds.tank.acoustic.beacons))
         self._dims, self._depth = dims, depth
+        self.plane_of = plane_of                # a 2-D plane that follows the depth (on_plane)
         max_cycles = (int(first_beacon_search_s / (ds.tank.acoustic.schedule.slot_s * len(self.order)))
                       if first_beacon_search_s else None)
         shift = None if ds.audio.first_beacon else chain.find_shift(ds, settings, self.c, self.model,
@@ -191,7 +194,7 @@ class AcousticSource:
     def _position_of(self, t_s):
         if not self.loc.started:
             return None
-        p = self.model.positions(self.loc.estimate(t_s).x)
+        p = on_plane(self.model, self.plane_of, t_s).positions(self.loc.estimate(t_s).x)
         if self._dims == 2 or self._depth is None:
             return p
         return np.array([p[0], p[1], np.interp(t_s, self._depth["t_s"], self._depth["depth_m"])])
@@ -271,7 +274,7 @@ class AcousticSource:
         self.pairs_seen.add((i, j))
         z = m.tau_s + self._skew(m)
         sigma = self.noise.sigma(m.sigma_s)
-        pair = self.model.pair(i, j, sigma)
+        pair = on_plane(self.model, self.plane_of, t_s).pair(i, j, sigma)
         if loc.started and "acoustic" not in loc.excluded:
             # against the position at the TDOA's own time (live, it may come after newer EM
             # readings: Localizer.retrodicted), as the filter stands before predicting to it:
