@@ -63,7 +63,7 @@ class LiveLocalization:
             localize_live(self.tank, self.iq, self.audio, self.calibration_path, self.plane, "ekf",
                           on_estimate=self._on_estimate, q_m2_per_s=self.q, process=self.process,
                           start_near=self.start_near,
-                          plane_of=lambda t_s: self._depth_of())   # the depth now: readings are fresh
+                          plane_of=self._plane_of())
         except BaseException as exc:  # noqa: BLE001 - reported by the loop's failsafe and the log
             self.log(f"live localization stopped: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}")
 
@@ -71,6 +71,20 @@ class LiveLocalization:
         with self._lock:
             self.last = e
             self.estimates += 1
+
+    def _plane_of(self):
+        """The depth the 2-D models are evaluated at (localization/sources.on_plane): the
+        autopilot's now (measurements are fresh) for one sensor; fused, the fixed plane for
+        both. On ArduSub SITL the EM estimate on the fixed plane stood still at a corner of
+        tank-loop (legs 0.1 m off it), "ok" for up to 1.05 s; at the depth, done on 6 of 6.
+        Fused at the depth, the EM readings' own solution lay 0.33-0.36 m from the acoustic's
+        as the vehicle set off, a sound acoustic was excluded and not readmitted while it moved,
+        in 6 of 11 vehicle-sim rehearsals (fused 0.037-0.068 m against acoustic 0.018-0.024);
+        on the fixed plane none (0.025-0.031 m). Why the better EM model makes the referee
+        disagree there is not found (issue 30)."""
+        if self.iq is not None and self.audio is not None:
+            return None
+        return lambda t_s: self._depth_of()
 
     def depth_of(self) -> float:
         d = self._depth_of()
