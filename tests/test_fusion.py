@@ -241,39 +241,6 @@ def test_the_em_variance_growth_takes_the_correlation_at_every_lag():
     assert ReadingNoiseScale().variance_growth(a) == pytest.approx(1.0)     # nothing seen: independent
 
 
-def test_the_em_readings_wait_for_tdoas_that_come_behind_them():
-    """Live, TDOAs come after newer EM readings (their extraction's latency): the readings are
-    held back for EM_AIDS_AFTER_S past the last TDOA plus how far behind the TDOAs come (the
-    most of the last 16 readings), at most ACOUSTIC_LAG_MAX_S; merged in time order (replay) the
-    lag is zero and the rule is EM_AIDS_AFTER_S alone. Both sides of each."""
-    from types import SimpleNamespace
-
-    from hippoloc.localization.em_referee import EmReferee
-
-    aids, cap = EmReferee.EM_AIDS_AFTER_S, EmReferee.ACOUSTIC_LAG_MAX_S
-
-    def run(tdoa_behind_s):
-        ref, loc = EmReferee(4), SimpleNamespace(last_used_t={})
-        for k in range(40):                       # readings at 20 Hz, a TDOA with every other
-            t = 1.0 + 0.05 * k
-            if k % 2 == 0:
-                loc.last_used_t["acoustic"] = t - 0.05 - tdoa_behind_s   # fused before this reading
-            ref.reading_arrives(loc, t)
-        return ref, loc, t
-
-    ref, loc, t = run(0.0)                        # time order: no lag
-    assert ref.acoustic_lag_s() == pytest.approx(0.0, abs=1e-9)
-    last = loc.last_used_t["acoustic"]
-    assert ref.acoustic_holds(loc, last + aids - 0.01) and not ref.acoustic_holds(loc, last + aids + 0.01)
-    ref, loc, t = run(0.1)                        # TDOAs 0.1 s behind the readings
-    lag = ref.acoustic_lag_s()
-    assert 0.1 <= lag <= 0.15, lag
-    last = loc.last_used_t["acoustic"]
-    assert ref.acoustic_holds(loc, last + aids + lag - 0.01) and not ref.acoustic_holds(loc, last + aids + lag + 0.01)
-    ref, _, _ = run(0.6)                          # far behind: the lag is capped
-    assert ref.acoustic_lag_s() == cap
-
-
 def test_a_tdoa_model_takes_the_plane_it_is_given():
     from hippoloc.acoustic.model import TdoaModel
     from hippoloc.localization.sources import on_plane

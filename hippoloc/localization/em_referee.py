@@ -19,8 +19,6 @@ they are the acoustic's referee:
 
 from __future__ import annotations
 
-from collections import deque
-
 import numpy as np
 
 from ..estimation.clock_offset import ClockOffsetCheck
@@ -42,13 +40,6 @@ class EmReferee:
     # --synthesize, docs/control.md). They start the filter, take over when the TDOAs stop
     # (0.3 s: inside the loop's 0.5 s lost-position failsafe) and referee the acoustic all along.
     EM_AIDS_AFTER_S = 0.3
-    # ... counted from where the TDOAs are now, not from the newest reading: live, a TDOA comes
-    # after newer EM readings (its extraction's latency, more on a loaded machine), and an EM
-    # reading fused in that gap pulled the estimate (ArduSub rehearsal beside two CPU burners:
-    # fused 0.041-0.053 m against acoustic 0.024). The lag is the most the TDOAs of the last 16
-    # readings came behind them, at most ACOUSTIC_LAG_MAX_S: held back longer, the newest
-    # estimate would be older than the loop's 0.5 s lost-position failsafe allows.
-    ACOUSTIC_LAG_MAX_S = 0.2
 
     def __init__(self, n_beacons: int):
         self.n_beacons = n_beacons
@@ -58,28 +49,12 @@ class EmReferee:
         self.separation = SensorSeparation()
         self._alone: Localizer | None = None    # the EM readings' own filter, from the first reading
         self.alone_noise = ReadingNoiseScale()
-        self._prev_reading_t = None   # the previous EM reading's time
-        self._acoustic_seen = None    # the last fused TDOA's time at the previous reading
-        self._lags: deque = deque(maxlen=16)
 
-    def reading_arrives(self, loc, t_s: float) -> None:
-        """An EM reading at t_s arrives: the TDOAs fused since the previous one, measured before
-        it, came that much behind it (none in a replay, merged in time order)."""
+    @classmethod
+    def acoustic_holds(cls, loc, t_s: float) -> bool:
+        """A TDOA was fused in the last EM_AIDS_AFTER_S: the EM readings are judged, not fused."""
         last = loc.last_used_t.get("acoustic")
-        if last is not None and last != self._acoustic_seen:
-            if self._prev_reading_t is not None:
-                self._lags.append(max(self._prev_reading_t - last, 0.0))
-            self._acoustic_seen = last
-        self._prev_reading_t = t_s
-
-    def acoustic_lag_s(self) -> float:
-        return min(max(self._lags, default=0.0), self.ACOUSTIC_LAG_MAX_S)
-
-    def acoustic_holds(self, loc, t_s: float) -> bool:
-        """A TDOA was fused in the last EM_AIDS_AFTER_S (and the TDOAs' lag behind the
-        readings): the EM readings are judged, not fused."""
-        last = loc.last_used_t.get("acoustic")
-        return last is not None and t_s - last < self.EM_AIDS_AFTER_S + self.acoustic_lag_s()
+        return last is not None and t_s - last < cls.EM_AIDS_AFTER_S
 
     def check_clock(self, loc, t_s, x, residual, H, variance) -> None:
         """One reading's residuals against the rate the levels change at along the acoustic-led

@@ -75,9 +75,7 @@ class EmSource:
         z = np.asarray(z, float)
         model = on_plane(self.model, self.plane_of, t_s)
         now = loc.estimate(t_s, assess=False) if loc.started else None
-        if self.referee is not None:
-            self.referee.reading_arrives(loc, t_s)
-        if self.referee is not None and self.referee.acoustic_holds(loc, t_s):
+        if self.referee is not None and EmReferee.acoustic_holds(loc, t_s):
             # the acoustic leads: the reading is judged (its noise, the clock check, the EM
             # solution's separation) but not fused
             self._observe_only(loc, model, t_s, z, now)
