@@ -80,8 +80,8 @@ class LiveLocalization:
         Fused at the depth, the EM readings' own solution lay 0.33-0.36 m from the acoustic's
         as the vehicle set off, a sound acoustic was excluded and not readmitted while it moved,
         in 6 of 11 vehicle-sim rehearsals (fused 0.037-0.068 m against acoustic 0.018-0.024);
-        on the fixed plane none (0.025-0.031 m). Why the better EM model makes the referee
-        disagree there is not found (issue 30)."""
+        on the fixed plane in 1 of 9 (0.143 m; the others 0.023-0.029 m). Why the better EM
+        model makes the referee disagree there is not found (issue 30)."""
         if self.iq is not None and self.audio is not None:
             return None
         return lambda t_s: self._depth_of()

@@ -112,14 +112,19 @@ TRUTH = "the simulator's truth (SIM_STATE)"
 TRUTH_MAX_AGE_S = 0.2
 
 
+def _fresh_velocity(link) -> np.ndarray | None:
+    """The EKF's velocity as the link last read it, if under 0.5 s old."""
+    v = link.velocity
+    return np.asarray(v[1], float) if v is not None and time.monotonic() - v[0] < 0.5 else None
+
+
 def brake_done(link, braked_s: float) -> bool:
     """The brake is over: BRAKE_S passed, or the EKF's fresh horizontal speed is below
     BRAKE_DONE_M_S (nothing left to take off: braking on longer only flies its drift)."""
     if braked_s >= BRAKE_S:
         return True
-    v = link.velocity
-    return (v is not None and time.monotonic() - v[0] < 0.5
-            and float(np.hypot(*np.asarray(v[1], float)[:2])) < BRAKE_DONE_M_S)
+    v = _fresh_velocity(link)
+    return v is not None and float(np.hypot(v[0], v[1])) < BRAKE_DONE_M_S
 
 
 def brake(link) -> np.ndarray:
@@ -127,8 +132,9 @@ def brake(link) -> np.ndarray:
     (dead-reckoned) velocity, BRAKE_GAIN times it, at most BRAKE_MAX_M_S; zero without a
     fresh velocity. Returns what was sent."""
     v = np.zeros(3)
-    if link.velocity is not None and time.monotonic() - link.velocity[0] < 0.5:
-        v[:2] = -BRAKE_GAIN * np.asarray(link.velocity[1], float)[:2]
+    seen = _fresh_velocity(link)
+    if seen is not None:
+        v[:2] = -BRAKE_GAIN * seen[:2]
         n = np.hypot(v[0], v[1])
         if n > BRAKE_MAX_M_S:
             v[:2] *= BRAKE_MAX_M_S / n

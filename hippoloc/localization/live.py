@@ -343,8 +343,8 @@ def localize_live(tank, iq=None, audio=None, calibration_path=None, plane_depth_
     (hippoloc.localization.live_inputs), merged in arrival order; estimates go to ``on_estimate`` as they
     come. TDOAs are extracted in batches of ``tdoa_batch`` slots, not replay's 32, since a
     TDOA waits for its batch: with one, an acoustic estimate is 53 ms old when it comes out
-    (median at 117 kHz, bench/bench_live_acoustic.py; 195 ms with batches of 4). ``plane_of()``:
-    the receiver's depth now (the autopilot's), which the 2-D estimate's plane follows where it
+    (median at 117 kHz, bench/bench_live_acoustic.py; 195 ms with batches of 4). ``plane_of(t_s)``:
+    the receiver's depth (the autopilot's, now), which the 2-D models' plane follows where it
     is known (replay's). Returns the ReplayResult."""
     from ..acoustic.tdoa import TdoaSettings
     from .live_inputs import arrival_order, live_dataset

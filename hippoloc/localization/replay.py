@@ -97,9 +97,7 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
     # The EM model follows a recording's depth sensor; the TDOAs only a depth given (live, the
     # autopilot's, filtered by its EKF): a depth file's 1 cm noise is coarser than their
     # precision (a 450 ppm recording's outcome changed on it, tests/test_acoustic_evidence.py),
-    # while a plane 0.1 m off biases them as it does the EM readings (the live rehearsal: the
-    # EM readings at the depth and the TDOAs on the fixed plane disagreed, and a sound acoustic
-    # was excluded in half the runs)
+    # while a plane 0.1 m off biases them as it does the EM readings
     tdoa_plane_of = plane_of
     if plane_of is None and depth is not None and dims == 2:
         plane_of = depth_at(depth)

@@ -27,9 +27,10 @@ def on_plane(model, plane_of, t_s: float):
     """``model`` (an RssModel or TdoaModel) with its 2-D plane at the receiver's depth at t_s:
     ``plane_of(t_s)`` gives it (a recording's depth sensor; live, the autopilot's depth now) or
     None (not known yet: the fixed plane). A path that changes depth leaves a fixed plane by
-    tenths of a metre, and near a beacon that is a range error of the same order: on ArduSub SITL the EM estimate of
-    tank-loop's 0.5 and 0.7 m legs on the 0.6 m plane stood still at a corner, "ok", for up to
-    1.05 s (issue 31; on a one-depth copy of the path at the plane, 0.10-0.15 s)."""
+    tenths of a metre, and near a beacon that is a range error of the same order: on ArduSub
+    SITL the EM estimate of tank-loop's 0.5 and 0.7 m legs on the 0.6 m plane stood still at a
+    corner, "ok", for up to 1.05 s (issue 31; on a one-depth copy of the path at the plane,
+    0.10-0.15 s)."""
     if plane_of is None or model.dims != 2:
         return model
     d = plane_of(t_s)

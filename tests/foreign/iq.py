@@ -138,12 +138,12 @@ def moving_receiver_dataset(d, seconds: float = 20.0, seed: int = 0, depth_m: fl
     extra = 'calibration = "cal.toml"'
     if depth_m is not None:
         extra += '\n[depth]\npath = "depth.csv"\nsigma_m = 0.01\n'
-        td = np.arange(0, seconds, 0.1)
-        dd = depth + 0.01 * rng.standard_normal(td.size)
-        (d / "depth.csv").parent.mkdir(parents=True, exist_ok=True)
-        (d / "depth.csv").write_text("t_s,depth_m\n" + "".join(f"{t:.3f},{z:.4f}\n" for t, z in zip(td, dd)))
     make_capture(d, seconds, [b.frequency_hz for b in tank.em.beacons], [level] * 4, noise_dbfs=-70,
                  seed=seed, extra_manifest=extra)
+    if depth_m is not None:
+        td = np.arange(0, seconds, 0.1)
+        dd = depth + 0.01 * rng.standard_normal(td.size)
+        (d / "depth.csv").write_text("t_s,depth_m\n" + "".join(f"{t:.3f},{z:.4f}\n" for t, z in zip(td, dd)))
     shutil.copy(bundled / "tank.toml", d / "tank.toml")
     write_calibration(d / "cal.toml", cal)
     tt = np.arange(0, seconds, 0.05)
