@@ -20,6 +20,9 @@ from ..errors import HippolocError
 
 GCS_SYSTEM_ID = 255     # ArduSub only takes pilot input and GCS contact from sysid 255
 GCS_COMPONENT_ID = 190  # MAV_COMP_ID_MISSIONPLANNER
+# What only the autopilot says: taken from its system and component alone (MavlinkLink._read)
+AUTOPILOT_STATE = frozenset({"HEARTBEAT", "COMMAND_ACK", "LOCAL_POSITION_NED", "ATTITUDE_QUATERNION",
+                             "SIM_STATE", "PARAM_VALUE", "NAMED_VALUE_FLOAT", "STATUSTEXT"})
 
 
 def _mavutil():
@@ -260,6 +263,10 @@ class MavlinkLink:
         self._stream_clock = StreamClock()   # the times above are when the autopilot sent them
         self.attitude = None          # (monotonic time, q_wxyz, body rates) of ATTITUDE_QUATERNION
         self.target_system = 1        # the autopilot's system id, once its heartbeat came
+        # and its component: a router forwards every system it sees over one peer (and a
+        # companion computer shares the autopilot's system id), so what the autopilot says is
+        # told by both (issue 32: an ACCEPTED arm from system 7 let a mission go on disarmed)
+        self.target_component = 1
         self._box = None              # setpoints must lie in it (set_box)
         self._last_target = None      # the last position setpoint sent
         self._reader = self._ka = None
@@ -290,11 +297,12 @@ class MavlinkLink:
             msg = self.conn.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
             if msg is None or msg.get_srcSystem() == GCS_SYSTEM_ID:
                 continue
-            if msg.type == mavutil.mavlink.MAV_TYPE_GCS:
-                continue
+            if msg.type == mavutil.mavlink.MAV_TYPE_GCS or msg.autopilot == mavutil.mavlink.MAV_AUTOPILOT_INVALID:
+                continue          # a ground station, a companion computer, a camera: no autopilot
             self.autopilot = {mavutil.mavlink.MAV_AUTOPILOT_PX4: "px4",
                               mavutil.mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot"}.get(msg.autopilot, "other")
             self.target_system = msg.get_srcSystem()
+            self.target_component = msg.get_srcComponent()
             self._last_heartbeat = time.monotonic()
             from .mavlink_peer import pin
 
@@ -413,7 +421,9 @@ class MavlinkLink:
             if msg is None:
                 continue
             kind = msg.get_type()
-            if kind == "HEARTBEAT" and msg.get_srcSystem() == self.target_system:
+            if kind in AUTOPILOT_STATE and not self._from_autopilot(msg):
+                continue                          # another system or component: not the autopilot's
+            if kind == "HEARTBEAT":
                 if not self.autopilot_alive:
                     self._origin_due = True       # back after a loss: maybe a reboot
                 self._last_heartbeat = time.monotonic()
@@ -421,17 +431,17 @@ class MavlinkLink:
                 self.custom_mode = int(msg.custom_mode)
             elif kind in ("VISION_POSITION_ESTIMATE", "GPS_INPUT") and msg.get_srcSystem() != self.target_system:
                 self.position_source = (time.monotonic(), kind, msg.get_srcSystem())
-            elif kind == "LOCAL_POSITION_NED" and msg.get_srcSystem() == self.target_system:
+            elif kind == "LOCAL_POSITION_NED":
                 now = self._stream_clock.sent_at(time.monotonic(), msg.time_boot_ms)
                 self.position = (now, np.array([msg.x, msg.y, msg.z]))
                 self.velocity = (now, np.array([msg.vx, msg.vy, msg.vz]))
                 self._count_arrival(kind, now)
-            elif kind == "ATTITUDE_QUATERNION" and msg.get_srcSystem() == self.target_system:
+            elif kind == "ATTITUDE_QUATERNION":
                 now = self._stream_clock.sent_at(time.monotonic(), msg.time_boot_ms)
                 self.attitude = (now, np.array([msg.q1, msg.q2, msg.q3, msg.q4]),
                                  np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed]))
                 self._count_arrival(kind, now)
-            elif kind == "SIM_STATE" and msg.get_srcSystem() == self.target_system and not self.ignore_truth:
+            elif kind == "SIM_STATE" and not self.ignore_truth:
                 # SITL's truth: lat_int/lon_int in degE7 (its float lat/lon carry degE7 too,
                 # libraries/SITL/SITL.cpp), so the integers are read. It has no time of its own:
                 # it was sent when the stream's last stamped message was, or later
@@ -439,20 +449,25 @@ class MavlinkLink:
                 self.sim_truth = (now, msg.lat_int / 1e7, msg.lon_int / 1e7, float(msg.alt),
                                   np.array([msg.vn, msg.ve, msg.vd]))
                 self._count_arrival(kind, now)
-            elif kind == "COMMAND_ACK":
+            elif kind == "COMMAND_ACK" and getattr(msg, "target_system", 0) in (0, self.conn.mav.srcSystem):
+                # addressed to us (ArduPilot and PX4 address an ACK to the command's sender,
+                # GCS_Common.cpp handle_command_long; 0: a MAVLink 1 ACK without the field)
                 self._acks.put(msg)
-            elif kind == "PARAM_VALUE" and msg.get_srcSystem() == self.target_system:
+            elif kind == "PARAM_VALUE":
                 self._params.put((mavlink_text(msg.param_id), float(msg.param_value)))
-            elif kind == "NAMED_VALUE_FLOAT" and msg.get_srcSystem() == self.target_system:
+            elif kind == "NAMED_VALUE_FLOAT":
                 where = None if self.position is None else self.position[1].copy()
                 self.named_values[mavlink_text(msg.name)] = (time.monotonic(), float(msg.value), where)
-            elif kind == "STATUSTEXT" and msg.get_srcSystem() == self.target_system:
+            elif kind == "STATUSTEXT":
                 self.statustexts = (self.statustexts + [str(msg.text)])[-20:]
 
     @property
     def last_heartbeat(self) -> float:
         """time.monotonic() of the autopilot's last heartbeat (-inf before the first)."""
         return self._last_heartbeat
+
+    def _from_autopilot(self, msg) -> bool:
+        return msg.get_srcSystem() == self.target_system and msg.get_srcComponent() == self.target_component
 
     @property
     def autopilot_alive(self) -> bool:
@@ -704,12 +719,21 @@ class MavlinkLink:
         return result == mavutil.mavlink.MAV_RESULT_ACCEPTED
 
     def arm(self, arm: bool = True, timeout_s: float = 3.0) -> bool:
-        """MAV_CMD_COMPONENT_ARM_DISARM; True when the autopilot acknowledges it as accepted.
-        Refused, with one line, over a network link without signing unless allowed."""
+        """MAV_CMD_COMPONENT_ARM_DISARM; True when the autopilot accepted it and its heartbeat
+        then says so (MAV_MODE_FLAG_SAFETY_ARMED), within ``timeout_s``. The acknowledgement
+        alone is not the state: an autopilot may disarm again at once (ArduSub's pre-arm and
+        pilot-input checks), and ArduSub sends no heartbeat on arming (only on a mode change,
+        ArduSub/mode.cpp), so the confirmation takes up to its 1 Hz period. Refused, with one
+        line, over a network link without signing unless allowed."""
         mavutil = _mavutil()
         self._check_command()
+        deadline = time.monotonic() + timeout_s
         result = self._command(mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1.0 if arm else 0.0], timeout_s)
-        return result == mavutil.mavlink.MAV_RESULT_ACCEPTED
+        if result != mavutil.mavlink.MAV_RESULT_ACCEPTED:
+            return False
+        while self.armed != arm and time.monotonic() < deadline and not self._stop.is_set():
+            time.sleep(0.02)
+        return self.armed == arm
 
     def arm_or_fail(self, who: str = "") -> None:
         """Arm, or one clear error saying what the autopilot said (its last STATUSTEXT, e.g.

@@ -423,7 +423,11 @@ class VehicleSim:
 
     def _failsafe(self, now: float) -> None:
         if self._ap == "px4":
-            if self.mode == "OFFBOARD" and self._setpoint_times and now - self._setpoint_times[-1] > self.offboard_loss_s:
+            # PX4's failsafe selects no action while disarmed (commander/failsafe/framework.cpp,
+            # FailsafeBase::getSelectedAction: "if (!state.armed) ... Action::None"): a stream
+            # that stops after disarming is no offboard loss
+            if (self.armed and self.mode == "OFFBOARD" and self._setpoint_times
+                    and now - self._setpoint_times[-1] > self.offboard_loss_s):
                 self.mode = "AUTO.LOITER"
                 self.failsafes.append((now, "offboard loss"))
             return

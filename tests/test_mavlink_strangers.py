@@ -1,0 +1,151 @@
+"""Issue 32: a second system on the same link (a MAVLink router forwards every system it sees
+over one UDP peer, so the peer pinning of drivers/mavlink_peer.py cannot tell them apart).
+Only the autopilot (the system and component whose heartbeat was accepted) is heard: its
+COMMAND_ACKs for the command sent, its heartbeat's armed flag, its STATUSTEXTs. Arming is
+judged by the heartbeat, not by the acknowledgement alone.
+
+The far end here is a scripted router: a UDP socket that speaks for the autopilot (system 1,
+component 1), a stranger (system 7) and a companion computer on the autopilot's system
+(system 1, component 191)."""
+
+import os
+import socket
+import threading
+import time
+
+import pytest
+
+pytest.importorskip("pymavlink", reason="pymavlink is part of the test extras")
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink.dialects.v20 import ardupilotmega as mav  # noqa: E402
+
+from hippoloc.drivers.mavlink_link import MavlinkLink  # noqa: E402
+from hippoloc.errors import HippolocError  # noqa: E402
+
+ARM = mav.MAV_CMD_COMPONENT_ARM_DISARM
+SET_MODE = mav.MAV_CMD_DO_SET_MODE
+ACCEPTED, DENIED = mav.MAV_RESULT_ACCEPTED, mav.MAV_RESULT_DENIED
+
+
+class Router:
+    """The far end of the link. ``answer(command) -> [(speaker, result)]`` scripts who
+    acknowledges a COMMAND_LONG and how; ``arms_on`` the heartbeat's armed flag after an ARM
+    command (the autopilot's own decision, whatever anybody acknowledged)."""
+
+    def __init__(self, answer, arms_on: bool = True):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.05)
+        self.port = self.sock.getsockname()[1]
+        self.speakers = {"autopilot": mav.MAVLink(None, srcSystem=1, srcComponent=1),
+                         "stranger": mav.MAVLink(None, srcSystem=7, srcComponent=1),
+                         "companion": mav.MAVLink(None, srcSystem=1, srcComponent=191)}
+        self.parser = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+        self.answer, self.arms_on = answer, arms_on
+        self.armed = False
+        self.peer = None
+        self.extra = []               # (speaker, frame-maker) sent with every heartbeat
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def send(self, who, msg):
+        if self.peer is not None:
+            self.sock.sendto(msg.pack(self.speakers[who]), self.peer)
+
+    def _heartbeat(self, who, armed):
+        return mav.MAVLink_heartbeat_message(mav.MAV_TYPE_SUBMARINE, mav.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                             (128 if armed else 0) | mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                             19, mav.MAV_STATE_STANDBY, 3)
+
+    def _run(self):
+        next_beat = 0.0
+        while not self._stop.is_set():
+            try:
+                data, addr = self.sock.recvfrom(4096)
+                self.peer = addr
+                for m in self.parser.parse_buffer(data) or []:
+                    if m.get_type() == "COMMAND_LONG":
+                        if m.command == ARM and self.arms_on:
+                            self.armed = m.param1 == 1.0
+                        for who, result in self.answer(m.command):
+                            self.send(who, mav.MAVLink_command_ack_message(m.command, result, 0, 0, 255, 190))
+            except (socket.timeout, BlockingIOError):
+                pass
+            if time.monotonic() >= next_beat:
+                next_beat = time.monotonic() + 0.2           # 5 Hz: keeps the tests short
+                self.send("autopilot", self._heartbeat("autopilot", self.armed))
+                for who, make in self.extra:
+                    self.send(who, make())
+
+    def close(self):
+        self._stop.set()
+        self._thread.join(timeout=2)
+        self.sock.close()
+
+
+@pytest.fixture
+def linked():
+    made = []
+
+    def make(answer, arms_on=True):
+        router = Router(answer, arms_on)
+        link = MavlinkLink(f"udpout:127.0.0.1:{router.port}")
+        made.append((router, link))
+        assert link.wait_autopilot(5.0) == "ardupilot"
+        return router, link
+
+    yield make
+    for router, link in made:
+        link.close()
+        router.close()
+
+
+def test_an_accepted_arm_from_a_stranger_does_not_arm(linked):
+    router, link = linked(lambda cmd: [("stranger", ACCEPTED)], arms_on=False)
+    assert link.arm(True, timeout_s=1.0) is False
+    assert not link.armed
+
+
+def test_an_accepted_arm_is_judged_by_the_heartbeat(linked):
+    """The autopilot acknowledges the arming but its heartbeat stays disarmed (it disarmed at
+    once, or the ACK was not for this request): not armed."""
+    router, link = linked(lambda cmd: [("autopilot", ACCEPTED)], arms_on=False)
+    assert link.arm(True, timeout_s=1.0) is False
+
+
+def test_the_autopilots_accepted_arm_arms(linked):
+    """The other side of both: the autopilot's own ACK and an armed heartbeat."""
+    router, link = linked(lambda cmd: [("stranger", DENIED), ("autopilot", ACCEPTED)])
+    assert link.arm(True, timeout_s=2.0) is True
+    assert link.armed
+
+
+def test_a_strangers_denial_does_not_abort_a_mode_change(linked):
+    """DENIED acknowledgements from another system (for the command sent, or for one never
+    sent) aborted missions, blamed on the autopilot."""
+    router, link = linked(lambda cmd: [("stranger", DENIED), ("companion", DENIED), ("autopilot", ACCEPTED)])
+    assert link.set_mode("GUIDED", timeout_s=2.0) == "GUIDED"
+
+
+def test_the_autopilots_denial_still_aborts(linked):
+    router, link = linked(lambda cmd: [("autopilot", DENIED)])
+    with pytest.raises(HippolocError, match="denied"):
+        link.set_mode("GUIDED", timeout_s=2.0)
+
+
+def test_a_companions_heartbeat_and_texts_are_not_the_autopilots(linked):
+    """A companion computer on the autopilot's system id (component 191) sends an armed
+    heartbeat and a STATUSTEXT: neither is taken as the autopilot's; the autopilot's text is."""
+    router, link = linked(lambda cmd: [])
+    router.extra = [("companion", lambda: router._heartbeat("companion", True)),
+                    ("companion", lambda: mav.MAVLink_statustext_message(4, b"companion says hi")),
+                    ("stranger", lambda: mav.MAVLink_statustext_message(4, b"stranger says hi")),
+                    ("autopilot", lambda: mav.MAVLink_statustext_message(4, b"PreArm: autopilot"))]
+    deadline = time.monotonic() + 3.0
+    while time.monotonic() < deadline and not link.statustexts:
+        time.sleep(0.05)
+    time.sleep(0.5)
+    assert link.statustexts and set(link.statustexts) == {"PreArm: autopilot"}, link.statustexts
+    assert not link.armed
