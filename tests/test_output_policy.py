@@ -250,3 +250,29 @@ def test_no_output_replaces_a_sigmf_recordings_samples(tmp_path, capsys):
         assert main(["replay", str(ds), "--out", str(link), "--no-progress"]) == 2
         _one_line(capsys, "a file of the dataset itself")
         assert link.is_symlink()
+
+
+@pytest.mark.parametrize("fake, name", [("--fake-sdr", "em.sigmf-data"), ("--fake-sdr", "dataset.toml"),
+                                        ("--fake-mic", "audio.wav")])
+def test_live_will_not_overwrite_the_dataset_its_fake_input_plays(tmp_path, capsys, fake, name):
+    """`--fake-sdr ds --out ds/em.sigmf-data` replaced the recording it played (issue 32): the
+    fake input's dataset files are inputs like any other; refused before anything runs."""
+    src = REPO / "datasets" / ("em-rectangle-inside" if fake == "--fake-sdr" else "acoustic-reverb-water")
+    ds = tmp_path / "ds"
+    shutil.copytree(src, ds)
+    target = ds / name
+    assert target.exists()
+    before = target.read_bytes()
+    assert main(["localize", "--live", "--tank", str(ds / "tank.toml"), fake, str(ds), "--duration", "1",
+                 "--out", str(target)]) == 2
+    _one_line(capsys, f"a file of the {fake} dataset")
+    assert target.read_bytes() == before
+
+
+def test_live_writes_beside_the_dataset_its_fake_input_plays(tmp_path, capsys):
+    """The other side of the check: a new file in the played dataset's folder is no file of it."""
+    ds = tmp_path / "ds"
+    shutil.copytree(REPO / "datasets" / "em-rectangle-inside", ds)
+    assert main(["localize", "--live", "--tank", str(ds / "tank.toml"), "--fake-sdr", str(ds), "--duration", "0.5",
+                 "--out", str(ds / "live.csv")]) in (0, 3)
+    assert (ds / "live.csv").read_text().startswith("t_s,")

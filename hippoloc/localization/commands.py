@@ -421,6 +421,7 @@ def live_preflight(args):
     # the receiver's plane inside the tank (inf, nan or 1e300 failed later: a traceback)
     in_range(args.depth, "--depth", 0.0, float(tank.tank.size_m[2]), "m")
     check_start_near(args, tank)
+    check_fake_inputs(args)
     failsafe_options(args)
     key = signing_key(args)
     if args.web is not None:
@@ -434,6 +435,26 @@ def live_preflight(args):
                          " (localize sends a neutral hold when localization is lost)")
     geodetic(args, tank)
     return tank, use_em, use_ac, key
+
+
+def check_fake_inputs(args) -> None:
+    """--fake-sdr / --fake-mic play a dataset: its files are inputs of the run, which --out
+    may not replace (`--fake-sdr ds --out ds/em.sigmf-data` replaced the recording it played:
+    the whole file is read before the run, so nothing stopped it, issue 32). A --record into
+    the dataset's own folder is refused by record_directory (a recording is there)."""
+    from ..commandline import dataset_files, same_file
+    from ..dataset import load_dataset
+
+    out = getattr(args, "out", None)
+    if out is None or str(out) == "-":
+        return
+    for flag, folder in (("--fake-sdr", args.fake_sdr), ("--fake-mic", args.fake_mic)):
+        if folder is None:
+            continue
+        files = [Path(f) for f in dataset_files(load_dataset(folder)) if f is not None]
+        hit = next((f for f in files if same_file(Path(out), f)), None)
+        if hit is not None:
+            raise HippolocError(f"--out: would overwrite {hit.name}, a file of the {flag} dataset this run plays", out)
 
 
 def _localize_live(args) -> int:
