@@ -339,3 +339,18 @@ def test_an_error_quoting_a_huge_or_multiline_value_is_still_one_short_line(tmp_
         err = capsys.readouterr().err
         assert len(err.splitlines()) == 1 and len(err) < ERROR_MAX_CHARS + 100, err[:300]
         assert "step[3].action" in err
+
+
+@pytest.mark.parametrize("speed, ok", [(343.0, False), (1480.0, True)])
+def test_crlb_checks_the_calibrations_sound_speed_against_water(tmp_path, capsys, example_tank, speed, ok):
+    """`crlb --sensor acoustic` took a water calibration's 343 m/s (air) and reported a bound 4x
+    too good; replay refused the same file (issue 32). The bound is for the tank's water: the
+    calibration's speed is checked as replay checks it, and a water speed still passes."""
+    cal = tmp_path / "cal.toml"
+    cal.write_text(f"format_version = 1\n\n[acoustic]\nsound_speed_m_per_s = {speed}\n")
+    args = ["crlb", example_tank, "--sensor", "acoustic", "--calibration", cal, "--resolution", "0.1"]
+    if ok:
+        assert main([str(a) for a in args]) == 0
+        assert "sqrt(trace CRLB)" in capsys.readouterr().out
+    else:
+        _expect_error(args, "cal.toml", capsys)

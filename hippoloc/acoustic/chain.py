@@ -19,18 +19,25 @@ BURST_BAND_HZ = {"thesis": (4e3, 25e3), "wideband": (5e3, 40e3)}
 def sound_speed(ds, calibration=None) -> float:
     """The calibrated speed of sound when the calibration has one, else the formula for the
     dataset's medium at the tank's temperature and salinity."""
-    if calibration is not None and getattr(calibration, "sound_speed_m_per_s", None):
-        from ..errors import HippolocError
-        from ..plausible import check
-        from ..tomlcheck import ConfigValueError
+    c = calibrated_sound_speed(calibration, ds.audio.medium)
+    return c if c is not None else sound_speed_for(ds.tank, ds.audio.medium)
 
-        c = float(calibration.sound_speed_m_per_s)
-        try:
-            check(c, f"sound_speed_{ds.audio.medium}", "acoustic.sound_speed_m_per_s")
-        except ConfigValueError as exc:
-            raise HippolocError(f"the calibration's {exc} (the dataset's medium is {ds.audio.medium})") from None
-        return c
-    return sound_speed_for(ds.tank, ds.audio.medium)
+
+def calibrated_sound_speed(calibration, medium: str, path=None) -> float | None:
+    """The calibration's speed of sound (None when it has none), checked against ``medium``
+    (water, air): every reader of a calibration checks it (`crlb --sensor acoustic` took a
+    water calibration's 343 m/s and reported a bound 4x too good, issue 32)."""
+    if calibration is None or not getattr(calibration, "sound_speed_m_per_s", None):
+        return None
+    from ..plausible import check
+    from ..tomlcheck import ConfigValueError
+
+    c = float(calibration.sound_speed_m_per_s)
+    try:
+        check(c, f"sound_speed_{medium}", "acoustic.sound_speed_m_per_s")
+    except ConfigValueError as exc:
+        raise HippolocError(f"the calibration's {exc} (the medium is {medium})", path) from None
+    return c
 
 
 def schedule_order(ds) -> list[int]:

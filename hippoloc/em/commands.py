@@ -69,6 +69,7 @@ def _crlb(args) -> int:
                             "tank; give 1 mm or more per 2 m of tank")
     cal = load_calibration(args.calibration) if args.calibration else None
     if args.sensor == "acoustic":
+        from ..acoustic.chain import calibrated_sound_speed
         from ..acoustic.model import TdoaModel
         from ..acoustic.simulate import sound_speed_for
         from ..estimation.crlb import root_trace
@@ -78,7 +79,9 @@ def _crlb(args) -> int:
         ids = [b.id for b in tank.acoustic.beacons]
         beacons = np.array([b.position_m for b in tank.acoustic.beacons])
         z = args.depth if args.depth is not None else float(beacons[:, 2].mean()) + 0.2
-        c = cal.sound_speed_m_per_s if (cal and cal.sound_speed_m_per_s) else sound_speed_for(tank, "water", z)
+        c = calibrated_sound_speed(cal, "water", args.calibration)          # the tank's medium: the bound is for water
+        if c is None:
+            c = sound_speed_for(tank, "water", z)
         model = TdoaModel(beacons, c, 2, z)
         order = [ids.index(b) for b in tank.acoustic.schedule.order]
         pairs = list(zip(order, order[1:] + order[:1]))
