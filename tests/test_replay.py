@@ -137,6 +137,10 @@ def test_a_2d_estimate_takes_its_plane_from_the_depth_sensor(tmp_path):
     follows = summarize(replay(ds), ds.truth())
     fixed = summarize(replay(ds, plane_of=lambda t_s: None), ds.truth())
     assert follows["rmse_m"] < 0.09 < 0.15 < fixed["rmse_m"], (follows["rmse_m"], fixed["rmse_m"])
+    # per sensor: the EM readings' plane alone, the one given (the TDOAs', here none, ignored)
+    em_fixed = summarize(replay(ds, plane_of={"rss": None, "tdoa": lambda t_s: 1.0}), ds.truth())
+    em_deep = summarize(replay(ds, plane_of={"rss": lambda t_s: 1.0}), ds.truth())
+    assert em_fixed["rmse_m"] == fixed["rmse_m"] and em_deep["rmse_m"] < 0.09, (em_fixed, em_deep)
 
 
 def test_the_loops_live_localization_puts_its_plane_at_the_autopilots_depth(monkeypatch, example_tank):
@@ -155,3 +159,18 @@ def test_the_loops_live_localization_puts_its_plane_at_the_autopilots_depth(monk
     assert seen["p"](3.0) is None                 # not known yet: the model's plane (0.6 m)
     depth[0] = 0.72
     assert seen["p"](3.1) == 0.72 and live.depth_of() == 0.72
+
+
+def test_fused_the_loops_live_localization_moves_the_tdoas_plane_alone(monkeypatch, example_tank):
+    """follow --live with both sensors: the TDOAs' plane follows the autopilot's depth, the EM
+    readings keep the fixed plane (LiveLocalization._plane_of says why)."""
+    import hippoloc.localization.live as live_module
+    from hippoloc.config import load_tank_config
+    from hippoloc.control.live_localization import LiveLocalization
+
+    seen = {}
+    monkeypatch.setattr(live_module, "localize_live", lambda *a, plane_of=None, **kw: seen.setdefault("p", plane_of))
+    live = LiveLocalization(load_tank_config(example_tank), link=None, iq=object(), audio=object(),
+                            plane_depth_m=0.6, depth_of=lambda: 0.72)
+    live._run()
+    assert seen["p"]["rss"] is None and seen["p"]["tdoa"](3.0) == 0.72

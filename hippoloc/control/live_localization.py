@@ -74,17 +74,24 @@ class LiveLocalization:
 
     def _plane_of(self):
         """The depth the 2-D models are evaluated at (localization/sources.on_plane): the
-        autopilot's now (measurements are fresh) for one sensor; fused, the fixed plane for
-        both. On ArduSub SITL the EM estimate on the fixed plane stood still at a corner of
-        tank-loop (legs 0.1 m off it), "ok" for up to 1.05 s; at the depth, done on 6 of 6.
-        Fused at the depth, the EM readings' own solution lay 0.33-0.36 m from the acoustic's
-        as the vehicle set off, a sound acoustic was excluded and not readmitted while it moved,
-        in 6 of 11 vehicle-sim rehearsals (fused 0.037-0.068 m against acoustic 0.018-0.024);
-        on the fixed plane in 1 of 9 (0.143 m; the others 0.023-0.029 m). Why the better EM
-        model makes the referee disagree there is not found (issue 30)."""
+        autopilot's now (measurements are fresh). Fused, the TDOAs' alone; the EM readings keep
+        the fixed plane.
+
+        - One sensor: on ArduSub SITL the EM estimate on the fixed plane stood still at a
+          corner of tank-loop (legs 0.1 m off it), "ok" for up to 1.05 s; at the depth, done on
+          6 of 6.
+        - Fused, the TDOAs at the depth: vehicle-sim rehearsals, seeds 1-3, both autopilots,
+          localization 0.018-0.025 m against 0.024-0.028 on the fixed plane (acoustic alone
+          0.017-0.024), no acoustic excluded (docs/control.md).
+        - Fused, the EM readings too at the depth: the EM readings' own solution lay 0.33-0.36
+          m from the acoustic's as the vehicle set off, and a sound acoustic was excluded (and
+          not readmitted while it moved) in 6 of 11 rehearsals (0.037-0.068 m); on the fixed
+          plane in 1 of 9. Why the better EM model makes the referee disagree there is not
+          found (issue 30); where the acoustic leads, the EM readings are not fused anyway."""
+        depth = lambda t_s: self._depth_of()  # noqa: E731
         if self.iq is not None and self.audio is not None:
-            return None
-        return lambda t_s: self._depth_of()
+            return {"rss": None, "tdoa": depth}
+        return depth
 
     def depth_of(self) -> float:
         d = self._depth_of()

@@ -74,8 +74,9 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
     RSS reading ("rss": rss_db, snr_db per beacon) and TDOA ("tdoa": pair, flag, sigma_us) as
     it is used (the live view). ``q_m2_per_s``: default_process_noise. ``plane_of(t_s)``: the
     receiver's depth, which a 2-D estimate's models follow (sources.on_plane), or None while it
-    is not known (the dataset's plane); live, the autopilot's depth. Without it the EM model
-    follows the dataset's depth sensor where it has one, and the TDOAs keep the plane.
+    is not known (the dataset's plane); live, the autopilot's depth; or a dict of one per
+    sensor ({"rss": ..., "tdoa": ...}, a missing or None one keeps the plane). Without it the
+    EM model follows the dataset's depth sensor where it has one, and the TDOAs keep the plane.
 
     The parts: sources (localization/sources.py) make measurements, run_sources fuses them into
     the Localizer in time order, and the callbacks are the consumers."""
@@ -98,11 +99,14 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
     # autopilot's, filtered by its EKF): a depth file's 1 cm noise is coarser than their
     # precision (a 450 ppm recording's outcome changed on it, tests/test_acoustic_evidence.py),
     # while a plane 0.1 m off biases them as it does the EM readings
-    tdoa_plane_of = plane_of
-    if plane_of is None and depth is not None and dims == 2:
-        plane_of = depth_at(depth)
+    if isinstance(plane_of, dict):            # per sensor (live fused: the TDOAs' alone)
+        em_plane_of, tdoa_plane_of = plane_of.get("rss"), plane_of.get("tdoa")
+    else:
+        em_plane_of = tdoa_plane_of = plane_of
+        if plane_of is None and depth is not None and dims == 2:
+            em_plane_of = depth_at(depth)
     em = (EmSource(ds, cal, cal_path, dims, plane, progress if ds.audio is None else None, fused=ds.audio is not None,
-                   plane_of=plane_of)
+                   plane_of=em_plane_of)
           if has_em else None)
     acoustic = (AcousticSource(ds, loc, cal, dims, plane, depth, tdoa_settings or TdoaSettings(),
                                surface_echo, start_near, first_beacon_search_s, progress, tdoa_plane_of)
