@@ -88,6 +88,19 @@ def load_sweep_plan(path: str | Path) -> SweepPlan:
         pts = np.array([(x, y) for j, y in enumerate(ys) for x in (xs if j % 2 == 0 else xs[::-1])])
     g.finish()
     top.finish()
+    # a dwell shorter than one RSS reading records nothing (1e-12 s was taken, issue 32)
+    from ..em.rss import RssExtractor
+
+    rate = tank.em.receiver.sample_rate_hz
+    reading_s = RssExtractor(tank.em).block_samples(rate) / rate
+    if dwell < reading_s:
+        raise HippolocError(f"dwell_s: {dwell:g} s is shorter than one RSS reading ({reading_s:g} s at "
+                            f"{rate:g} S/s): nothing would be recorded", path)
+    _, first, counts = np.unique(np.round(pts, 6), axis=0, return_index=True, return_counts=True)
+    if counts.max() > 1:
+        k = int(first[np.argmax(counts)])
+        raise HippolocError(f"grid point {k} at {pts[k].round(3).tolist()} is given {counts.max()} times: "
+                            "each point is recorded once (give dwell_s for longer)", path)
     bad = np.flatnonzero(np.any((pts < 0) | (pts > size), axis=1))
     if bad.size:
         raise HippolocError(f"grid point {bad[0]} at {pts[bad[0]].round(3).tolist()} is outside the "
@@ -204,9 +217,8 @@ def _write_manifest(out: Path, plan: SweepPlan, channel: str, receiver_name: str
 def run_sweep(plan: SweepPlan, gantry, receiver, out: str | Path, channel: str = "",
               record_iq: bool = False, log=print) -> dict:
     """Run (or resume) a sweep into ``out``; returns counts. Every failure is a HippolocError
-    that leaves the completed points in place."""
-    from ..iq.writer import SigmfWriter
-
+    that leaves the completed points in place. One sweep at a time writes ``out``
+    (ops/writer_lock.py)."""
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise HippolocError("--out: a file is there; a sweep writes a dataset directory", out)
@@ -216,6 +228,15 @@ def run_sweep(plan: SweepPlan, gantry, receiver, out: str | Path, channel: str =
         raise HippolocError("--out: the directory holds files but no sweep.csv: not a sweep to "
                             "resume; give a new or empty directory", out)
     out.mkdir(parents=True, exist_ok=True)
+    from ..ops.writer_lock import one_writer
+
+    with one_writer(out, "a sweep"):      # a second sweep into it at once: refused, not doubled
+        return _run_sweep(plan, gantry, receiver, out, channel, record_iq, log)
+
+
+def _run_sweep(plan: SweepPlan, gantry, receiver, out: Path, channel: str, record_iq: bool, log) -> dict:
+    from ..iq.writer import SigmfWriter
+
     ids = plan.tank.em.ids
     rss_cols = rss_header(ids, with_point=True)
     truth_cols = ["t_s", "x_m", "y_m", "z_m", "point"]

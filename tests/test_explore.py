@@ -324,6 +324,35 @@ def test_a_campaign_killed_for_real_resumes_with_only_the_missing_runs(tmp_path)
     assert again == fresh
 
 
+def test_a_second_campaign_into_the_same_folder_is_refused_while_the_first_runs(tmp_path):
+    """Two real processes on one runs.jsonl would compute and record each run twice (issue
+    32): the second is refused at once naming the first's pid, and the first's file holds
+    every run once."""
+    import json
+    import subprocess
+    import sys
+    import time
+
+    scenario = _short_scenario(tmp_path)
+    out = tmp_path / "c"
+    runs = out / "runs.jsonl"
+    cmd = [sys.executable, "-m", "hippoloc", "explore", "campaign", str(scenario), "--runs", "10",
+           "--controllers", "pi", "--out", str(out), "--serial"]
+    first = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not runs.exists() and first.poll() is None:
+        time.sleep(0.02)
+    second = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    still_running = first.poll() is None
+    assert first.wait(timeout=300) == 0, first.stderr.read().decode()
+    assert still_running
+    assert second.returncode == 2, second.stderr
+    err = second.stderr.strip().splitlines()
+    assert len(err) == 1 and f"a campaign is being written here by pid {first.pid}" in err[0], err
+    seeds = [json.loads(line)["seed"] for line in runs.read_text().splitlines()]
+    assert seeds == list(range(10))
+
+
 def test_sequential_rollout_gains_sum_to_the_paths_exact_reduction():
     """unicycle_sequential_rollouts scores each step given the rollout's earlier samples: the
     gains of a rollout sum to the drop in total inner variance after all of its samples

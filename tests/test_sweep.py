@@ -146,6 +146,32 @@ def test_killed_sweep_resumes_with_every_point_exactly_once(grid, tmp_path):
     assert np.all(np.diff([float(row["t_s"]) for row in rss_rows]) > 0)
 
 
+def test_a_second_sweep_into_the_same_folder_is_refused_while_the_first_runs(grid, tmp_path):
+    """Two real processes (issue 32: a sweep restarted while the first still ran recorded every
+    point twice, both exited 0, and the dataset was refused by replay). The second is refused
+    at once, naming the first's pid; the first ends with each point once; once it has ended (or
+    been killed: the kernel drops the lock, test above) a sweep may resume there."""
+    grid_path = grid(step=0.7, dwell=0.4)
+    out = tmp_path / "out"
+    first = subprocess.Popen(_sweep_cmd(grid_path, out), cwd="/", stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 60
+    while _done(out) < 1 and time.monotonic() < deadline and first.poll() is None:
+        time.sleep(0.05)
+    assert first.poll() is None, first.stderr.read().decode()
+    second = subprocess.run(_sweep_cmd(grid_path, out), cwd="/", capture_output=True, text=True, timeout=60)
+    still_running = first.poll() is None
+    assert first.wait(timeout=120) == 0, first.stderr.read().decode()
+    assert still_running
+    assert second.returncode == 2, second.stderr
+    err = second.stderr.strip().splitlines()
+    assert len(err) == 1 and f"a sweep is being written here by pid {first.pid}" in err[0], err
+    points = [int(row[0]) for row in list(csv.reader(open(out / "sweep.csv")))[1:]]
+    assert sorted(points) == list(range(15))
+    assert load_dataset(out).rss_path is not None
+    again = subprocess.run(_sweep_cmd(grid_path, out), cwd="/", capture_output=True, text=True, timeout=60)
+    assert again.returncode == 0 and "sweep complete" in again.stdout.lower() + again.stderr.lower(), again
+
+
 def test_sweep_bad_inputs(grid, tmp_path, capsys):
     from hippoloc.cli import main
 

@@ -112,6 +112,15 @@ def explore_campaign(scenario_path, controllers, runs: int, out_dir, scheduler: 
     """All (controller, seed < runs) records of the campaign, the missing ones computed now."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    from ..ops.writer_lock import one_writer
+
+    # two campaigns appending to one runs.jsonl would compute and record each run twice
+    with one_writer(out_dir, "a campaign"):
+        return _explore_campaign(scenario_path, controllers, runs, out_dir, scheduler, serial, workers, progress)
+
+
+def _explore_campaign(scenario_path, controllers, runs: int, out_dir: Path, scheduler, serial: bool,
+                      workers, progress) -> list[dict]:
     runs_file = out_dir / "runs.jsonl"
     existing = _done(runs_file)
     records = [r for r in existing if r["controller"] in controllers and r["seed"] < runs]

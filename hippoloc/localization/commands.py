@@ -366,8 +366,14 @@ def start_recorders(record: Path | None, tank_path, tank, iq, audio, plane: floa
         from ..recording.sigmf import SigmfRecorder
         from ..recording.wav import WavRecorder
 
+        from ..ops.writer_lock import WriterLock
+
+        lock = None
         try:
             record.mkdir(parents=True, exist_ok=True)
+            # held until the recorders have closed (it is the last of them): a second run
+            # recording here at the same time is refused
+            lock = WriterLock(record, "a live recording")
             if iq is not None:
                 iq.recorder = SigmfRecorder(record / "em", tank.em.receiver.sample_rate_hz)
                 recorders.append(iq.recorder)
@@ -386,10 +392,15 @@ def start_recorders(record: Path | None, tank_path, tank, iq, audio, plane: floa
                                             audio_start_s=t_audio - t_iq)
 
                 iq.on_first_block = audio.on_first_block = with_audio_start
-        except OSError as exc:
+        except BaseException as exc:       # an OSError, or the folder held by another run
+            if lock is not None:
+                lock.close()
             if on_fail is not None:
                 on_fail()
+            if not isinstance(exc, OSError):
+                raise
             raise HippolocError(f"cannot record there: {exc.strerror or exc}", record) from None
+        recorders.append(lock)
     return recorders
 
 
