@@ -307,6 +307,10 @@ class AcousticConfig:
                                    f"acoustic.receiver.channels is {self.receiver.channels}")
 
 
+SETTLE_TIMEOUT_MAX_S = 3600.0   # a sweep point's dwell and settle are capped at an hour too
+RESPONSE_TIMEOUT_MAX_S = 60.0
+
+
 @dataclass(frozen=True)
 class GantryConfig:
     """A two-axis (x, y) gantry on a CAN bus, carrying the receiver at ``mount_depth_m``.
@@ -340,6 +344,21 @@ class GantryConfig:
         for key in ("settle_tolerance_m", "settle_timeout_s", "response_timeout_s"):
             if getattr(self, key) <= 0:
                 raise ConfigValueError(f"gantry.{key}", "must be > 0")
+        # Upper bounds from what the values are for (issue 32: 1e12 s was taken): a move
+        # across any tank settles within minutes, and a gantry that answers at all answers
+        # within seconds; a scale coarser than the settle tolerance cannot put a target
+        # within it (a count is the finest step the gantry is told or reports)
+        for key, hi in (("settle_timeout_s", SETTLE_TIMEOUT_MAX_S), ("response_timeout_s", RESPONSE_TIMEOUT_MAX_S)):
+            if getattr(self, key) > hi:
+                raise ConfigValueError(f"gantry.{key}", f"{getattr(self, key):g} s: at most {hi:g} s")
+        if self.position_scale_m > self.settle_tolerance_m:
+            raise ConfigValueError("gantry.position_scale_m",
+                                   f"{self.position_scale_m:g} m per count is coarser than settle_tolerance_m "
+                                   f"({self.settle_tolerance_m:g} m): no target could be reached within it")
+
+    def counts_span_m(self) -> float:
+        """The largest position a signed 32-bit count reaches at this scale."""
+        return self.position_scale_m * (2 ** 31 - 1)
 
 
 @dataclass(frozen=True)
@@ -497,6 +516,11 @@ def _build(top: TableReader, path: Path) -> TankConfig:
         raise HippolocError("neither an [em] nor an [acoustic] section: nothing to localize with", path)
     if gantry is not None and not tank.contains([0, 0, gantry.mount_depth_m]):
         raise HippolocError("gantry.mount_depth_m: outside the tank depth", path)
+    if gantry is not None and gantry.counts_span_m() < max(tank.size_m[:2]):
+        # 1e-300 m per count was taken: every target then overflows the frame's 32-bit count
+        raise HippolocError(f"gantry.position_scale_m: {gantry.position_scale_m:g} m per count reaches only "
+                            f"{gantry.counts_span_m():.3g} m in a signed 32-bit count, the tank is "
+                            f"{max(tank.size_m[:2]):g} m", path)
     return TankConfig(tank=tank, water=water, em=em, acoustic=acoustic, gantry=gantry,
                       geodetic=geodetic, path=path)
 

@@ -26,13 +26,49 @@ class ConfigValueError(ValueError):
         super().__init__(f"{key}: {message}")
 
 
+# Bounds checked before the TOML reader runs (issue 32: a key of 100,000 dotted parts took
+# over 90 s; the reader is quadratic in them). hippoloc's largest files are sweep plans and
+# missions of some hundred kilobytes; its deepest keys have four parts.
+TOML_MAX_BYTES = 16 * 2 ** 20
+TOML_MAX_KEY_PARTS = 32
+
+
+def _key_parts_problem(text: str) -> str | None:
+    """The first line whose key (before its '=', or a [table] header) has more than
+    TOML_MAX_KEY_PARTS dotted parts; lines inside a multi-line string are skipped. A scan of
+    the lines, not a parse: a quoted key with dots in it counts each dot (no hippoloc file
+    has one)."""
+    inside = None                         # the quotes of a multi-line string being read
+    for n, line in enumerate(text.splitlines(), 1):
+        if inside is not None:
+            if inside in line:
+                inside = None
+            continue
+        s = line.lstrip()
+        if not s or s.startswith("#"):
+            continue
+        head, _, rest = s.partition("=") if not s.startswith("[") else (s.split("]", 1)[0], "", "")
+        if head.count(".") >= TOML_MAX_KEY_PARTS:
+            return f"line {n}: a key of {head.count('.') + 1} dotted parts (at most {TOML_MAX_KEY_PARTS})"
+        for quotes in ('"""', "'''"):
+            if rest.count(quotes) % 2 == 1:
+                inside = quotes
+    return None
+
+
 def load_toml(path: str | Path, what: str = "file") -> dict:
     path = Path(path)
     if not path.is_file():
         raise HippolocError(f"{what} not found", path)
     try:
         with open(path, "rb") as f:
-            return tomllib.load(f)
+            data = f.read(TOML_MAX_BYTES + 1)
+        if len(data) > TOML_MAX_BYTES:
+            raise HippolocError(f"not a {what} hippoloc reads: larger than {TOML_MAX_BYTES:,} bytes", path)
+        problem = _key_parts_problem(data.decode("utf-8"))
+        if problem is not None:
+            raise HippolocError(f"not a {what} hippoloc reads: {problem}", path)
+        return tomllib.loads(data.decode("utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise HippolocError(f"not valid TOML: {exc}", path) from None
     except UnicodeDecodeError:

@@ -52,12 +52,17 @@ class ExploreScenario:
                        belief=self.belief, start_z_m=self.start_z_m)
 
 
-def _positive(t: TableReader, key: str, default=None, hi: float = 1e6) -> float:
-    """A number > 0 and <= ``hi`` (every figure of a scenario has a physical ceiling far below
-    what a typo gives: 1e300 conductivities, 2^62 m domains)."""
+MEASUREMENT_VAR_MIN = 1e-9
+
+
+def _positive(t: TableReader, key: str, default=None, hi: float = 1e6, lo: float = 0.0) -> float:
+    """A number > 0 (at least ``lo`` where given) and <= ``hi`` (every figure of a scenario has
+    a physical ceiling far below what a typo gives: 1e300 conductivities, 2^62 m domains)."""
     v = t.get(key, "float", default) if default is not None else t.get(key, "float")
     if v <= 0 or v > hi:
         raise t.error(key, f"{v:g} must be > 0 and <= {hi:g}")
+    if v < lo:
+        raise t.error(key, f"{v:g} must be >= {lo:g}")
     return v
 
 
@@ -98,6 +103,13 @@ def load_scenario(path: str | Path) -> ExploreScenario:
         border = g.get("border", "int", 1)
         if border < 0:
             raise g.error("border", "must be >= 0")
+        # the belief's cost is in all its vertices, the border's rings (x and y) included:
+        # border = 1000 passed the check on the inside alone and failed in every worker,
+        # leaving a campaign's folder with an empty runs.jsonl (issue 32)
+        total = int(np.prod([v + 2 * border if k < 2 else v for k, v in enumerate(verts)]))
+        if total > limit:
+            raise g.error("border", f"{border}: the lattice would have {total} vertices with its border, at most "
+                                    f"{limit} with the {belief} belief (docs/explore.md)")
         forgetting = g.get("forgetting", "float", 1.0)
         if not 0 < forgetting <= 1:
             raise g.error("forgetting", f"{forgetting}: expected the AR(1) factor phi in (0, 1]")
@@ -134,8 +146,10 @@ def load_scenario(path: str | Path) -> ExploreScenario:
             vertical = _positive(v, "vertical_speed_m_s", 0.2, hi=5.0)
         v.finish()
         me = top.table("measurement")
-        cvar = _positive(me, "concentration_var", 0.3)
-        fvar = _positive(me, "flow_var", 0.05)
+        # a variance so small that its information (1/var) swamps any prior's in float64 makes
+        # the belief's update singular (1e-300 was taken without a word, issue 32)
+        cvar = _positive(me, "concentration_var", 0.3, lo=MEASUREMENT_VAR_MIN)
+        fvar = _positive(me, "flow_var", 0.05, lo=MEASUREMENT_VAR_MIN)
         me.finish()
         pt = top.table("pi", required=False) or TableReader({}, path, "pi")
         # a control step costs horizon x rollouts x updates: beyond these it would take hours
