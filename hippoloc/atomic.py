@@ -44,6 +44,39 @@ def check_special_output(final: str | Path) -> str | None:
     return kind
 
 
+FIFO_READER_WAIT_S = 10.0
+
+
+def open_in_place(final: str | Path, mode: str = "wb", reader_wait_s: float | None = None, **kwargs):
+    """A device or FIFO output opened to be written in place. A FIFO that nobody reads made
+    the run hang forever at its write (issue 32): it is opened without blocking, which fails
+    (ENXIO) while no reader has it open; tried again for ``reader_wait_s`` (default
+    FIFO_READER_WAIT_S: a reader started beside the run, `cat fifo &`, has opened it long
+    before), then one error line. With a reader it is written as a FIFO is (blocking writes,
+    nothing dropped)."""
+    import errno
+    import time
+
+    if special_kind(final) != "FIFO":
+        return open(final, mode, **kwargs)
+    deadline = time.monotonic() + (FIFO_READER_WAIT_S if reader_wait_s is None else reader_wait_s)
+    while True:
+        try:
+            fd = os.open(final, os.O_WRONLY | os.O_NONBLOCK)
+            break
+        except OSError as exc:
+            if exc.errno != errno.ENXIO:
+                raise
+            if time.monotonic() >= deadline:
+                from .errors import HippolocError
+
+                raise HippolocError("is a FIFO that nobody reads: start its reader first, or give a file name",
+                                    final) from None
+            time.sleep(0.05)
+    os.set_blocking(fd, True)
+    return os.fdopen(fd, mode, **kwargs)
+
+
 @contextlib.contextmanager
 def atomic_path(final: str | Path) -> Iterator[Path]:
     """Yield a temporary path next to ``final``; rename it to ``final`` on success.
@@ -62,7 +95,7 @@ def atomic_path(final: str | Path) -> Iterator[Path]:
     sweep_stale(final)
     # the writer's PID in the name: a run killed outright (kill -9, a power cut) cannot remove
     # its temporary, the next write of the same output does (sweep_stale)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{final.name}.{os.getpid()}.", suffix=".tmp", dir=final.parent)
+    fd, tmp_name = tempfile.mkstemp(prefix=f"{_temporary_prefix(final)}{os.getpid()}.", suffix=".tmp", dir=final.parent)
     os.close(fd)
     tmp = Path(tmp_name)
     tmp.unlink()
@@ -74,12 +107,23 @@ def atomic_path(final: str | Path) -> Iterator[Path]:
 
             raise HippolocError("is a directory, give a file name", final)
         os.replace(tmp, final) if not final.is_dir() else _replace_dir(tmp, final)
-    except BaseException:
+    except BaseException as exc:
         if tmp.is_dir():
             shutil.rmtree(tmp, ignore_errors=True)
         elif tmp.exists():
             tmp.unlink()
+        if isinstance(exc, OSError) and _about_the_temporary(exc, tmp):
+            # the system's refusal (a full disk, a quota) named the temporary or no file at all:
+            # the user gave the output's name (issue 32: 12 of 16 full-disk errors named none)
+            from .errors import HippolocError
+
+            raise HippolocError(f"cannot be written: {exc.strerror or exc}; it is as it was", final) from None
         raise
+
+
+def _about_the_temporary(exc: OSError, tmp: Path) -> bool:
+    names = {exc.filename, getattr(exc, "filename2", None)} - {None}
+    return not names or any(str(n).startswith(str(tmp)) for n in names)
 
 
 @contextlib.contextmanager
@@ -92,10 +136,38 @@ def _through_temporary(final: Path) -> Iterator[Path]:
             from .errors import HippolocError
 
             raise HippolocError(f"is a {special_kind(final)}: a directory output cannot be written there", final)
-        with open(tmp, "rb") as src, open(final, "wb") as dst:     # in place: no rename
+        with open(tmp, "rb") as src, open_in_place(final, "wb") as dst:     # in place: no rename
             shutil.copyfileobj(src, dst)
     finally:
         shutil.rmtree(d, ignore_errors=True)
+
+
+# A temporary's name is ".<output's name>.<pid>.<8 random>.tmp": 22 bytes beside the name at
+# most (a 7-digit pid), which a name of 234-255 bytes (legal) pushed past NAME_MAX (issue 32)
+NAME_MAX_BYTES = 255
+TEMPORARY_EXTRA_BYTES = 24
+
+
+def _temporary_prefix(final: Path) -> str:
+    """".<name>." for the temporaries of ``final``; for a name too long to carry the rest, its
+    first bytes and a digest of the whole, so that the temporary of each output stays its own."""
+    name = final.name
+    if len(f".{name}.".encode()) + TEMPORARY_EXTRA_BYTES <= NAME_MAX_BYTES:
+        return f".{name}."
+    import hashlib
+
+    digest = hashlib.sha1(name.encode()).hexdigest()[:12]
+    keep = name.encode()[: NAME_MAX_BYTES - TEMPORARY_EXTRA_BYTES - len(digest) - 4].decode(errors="ignore")
+    return f".{keep}~{digest}."
+
+
+def partial_path(final: Path) -> Path:
+    """Where a streamed output grows until its run ends normally: "<name>.partial" beside it,
+    or, for a name too long for that, its first bytes and a digest of the whole."""
+    final = Path(final)
+    if len(final.name.encode()) + len(".partial") <= NAME_MAX_BYTES:
+        return final.with_name(final.name + ".partial")
+    return final.with_name(_temporary_prefix(final)[1:-1] + ".partial")
 
 
 def _pid_alive(pid: int) -> bool:
@@ -114,7 +186,7 @@ def sweep_stale(final: str | Path) -> list[Path]:
     import glob
 
     final = Path(final)
-    prefix = f".{final.name}."
+    prefix = _temporary_prefix(final)
     removed = []
     for p in final.parent.glob(glob.escape(prefix) + "*.tmp"):
         pid_text = p.name[len(prefix):].split(".", 1)[0]

@@ -104,10 +104,24 @@ def _small_filesystem(path):
     return path if r.returncode == 0 else None
 
 
+def _nearly_full(d):
+    """``d``, a small filesystem (a mount), left with 8 kB free: less than the bundled EM
+    replay's 18 kB estimates CSV. The filler is removed again before the listing is checked."""
+    import shutil
+
+    if os.path.ismount(d) and not (d / ".filler").exists():
+        free = shutil.disk_usage(d).free
+        (d / ".filler").write_bytes(b"\0" * max(free - 8192, 0))
+    return d
+
+
 @pytest.mark.parametrize("argv_of, said", [
     (lambda d: ["burst", "--write", str(d / "b.wav"), "--duration", "2"], "cannot write the WAV: no space left"),
     (lambda d: ["simulate", "acoustic", str(d / "ac"), "--duration", "5"], "cannot write the WAV: no space left"),
-    (lambda d: ["simulate", "em", str(d / "em")], "em: cannot write the dataset: No space left on device"),
+    (lambda d: ["simulate", "em", str(d / "em")], "em: cannot be written: No space left on device"),
+    # issue 32: an output written through atomic_path named the temporary, or no file at all
+    (lambda d: ["replay", str(REPO / "datasets" / "em-rectangle-inside"), "--out", str(_nearly_full(d) / "e.csv"),
+                "--no-progress"], "e.csv: cannot be written: No space left on device; it is as it was"),
 ])
 def test_a_full_disk_is_one_line_naming_the_output_and_leaves_nothing(tmp_path, capsys, monkeypatch, argv_of, said):
     """libsndfile's "System error." on a full disk was a traceback (burst --write, simulate
@@ -118,7 +132,7 @@ def test_a_full_disk_is_one_line_naming_the_output_and_leaves_nothing(tmp_path, 
     small = _small_filesystem(tmp_path / "small")
     try:
         if small is None:            # no mount here: the disk made full the way libsndfile reports it
-            if argv_of(tmp_path)[0] == "simulate" and argv_of(tmp_path)[1] == "em":
+            if argv_of(tmp_path)[:2] == ["simulate", "em"] or argv_of(tmp_path)[0] == "replay":
                 pytest.skip("a full disk for numpy's writes needs a small filesystem (mount refused here)")
             import shutil
 
@@ -133,6 +147,72 @@ def test_a_full_disk_is_one_line_naming_the_output_and_leaves_nothing(tmp_path, 
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and said in err[0], err
         assert str(small) in err[0] and ".tmp" not in err[0]
+        (small / ".filler").unlink(missing_ok=True)
         assert list(small.iterdir()) == []
     finally:
         subprocess.run(["umount", str(tmp_path / "small")], capture_output=True)
+
+
+def test_a_fifo_nobody_reads_is_one_line_not_a_hang(tmp_path, capsys, monkeypatch):
+    """A FIFO planted at an output's name blocked the run forever at its final write (issue
+    32): without a reader it is one line after the wait for one (shortened here), and nothing
+    else is left; the FIFO stays a FIFO. With a reader it is written (tests above)."""
+    import hippoloc.atomic as atomic
+
+    monkeypatch.setattr(atomic, "FIFO_READER_WAIT_S", 0.3)
+    fifo = tmp_path / "s.json"
+    os.mkfifo(fifo)
+    code = main(["replay", str(REPO / "datasets" / "em-rectangle-inside"), "--summary-json", str(fifo),
+                 "--no-progress"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "is a FIFO that nobody reads" in err[0] and "s.json" in err[0], err
+    assert stat.S_ISFIFO(os.stat(fifo).st_mode) and list(tmp_path.iterdir()) == [fifo]
+
+
+def test_a_fifo_whose_reader_comes_late_is_written(tmp_path):
+    """The other side of the wait: a reader that opens the FIFO 0.2 s after the write begins."""
+    import time
+
+    from hippoloc.atomic import open_in_place
+
+    fifo = tmp_path / "late"
+    os.mkfifo(fifo)
+    got = []
+
+    def read():
+        time.sleep(0.2)
+        with open(fifo, "rb") as f:
+            got.append(f.read())
+
+    reader = threading.Thread(target=read)
+    reader.start()
+    with open_in_place(fifo, "wb", reader_wait_s=5.0) as f:
+        f.write(b"estimates\n")
+    reader.join(timeout=10)
+    assert got == [b"estimates\n"]
+
+
+@pytest.mark.parametrize("length", [200, 236, 255])
+def test_an_output_name_up_to_name_max_is_written(tmp_path, length):
+    """An output name of 236-255 bytes (legal) failed: the temporary's name beside it was longer
+    than 255 bytes (issue 32). The temporary's prefix is cut and made unique by a digest."""
+    from hippoloc.atomic import partial_path, sweep_stale
+
+    name = ("e" * (length - 4)) + ".csv"
+    out = tmp_path / name
+    assert main(["replay", str(REPO / "datasets" / "em-rectangle-inside"), "--out", str(out), "--no-progress"]) == 0
+    assert out.read_text().startswith("t_s,") and [p.name for p in tmp_path.iterdir()] == [name]
+    assert len(partial_path(out).name.encode()) <= 255
+    assert sweep_stale(out) == []
+
+
+def test_two_long_names_keep_their_own_temporaries(tmp_path):
+    """The other side of the cut: two names that share their first 220 bytes get different
+    temporaries (a stale one of one is never taken for the other's)."""
+    from hippoloc.atomic import _temporary_prefix
+
+    a, b = tmp_path / ("x" * 240 + "a.csv"), tmp_path / ("x" * 240 + "b.csv")
+    assert _temporary_prefix(a) != _temporary_prefix(b)
+    assert len(_temporary_prefix(a).encode()) + 24 <= 255
+    short = tmp_path / "e.csv"
+    assert _temporary_prefix(short) == ".e.csv."
