@@ -61,7 +61,22 @@ def one_line(message: str) -> str:
     return f"{message[:head]} ...[{len(message) - head - tail} characters]... {message[-tail:]}"
 
 
+# A module an extra installs -> the extra (pyproject.toml): one line naming what to install
+# where a command reaches a library that is not there (python-can and dask were tracebacks)
+EXTRAS = {"can": ("python-can", "can"), "dask": ("dask", "campaign"), "distributed": ("dask", "campaign"),
+          "pymavlink": ("pymavlink", "mavlink"), "rtlsdr": ("pyrtlsdr", "sdr"), "sounddevice": ("sounddevice", "audio"),
+          "aiohttp": ("aiohttp", "web"), "serial": ("pyserial", "sensors"), "smbus2": ("smbus2", "sensors")}
+
+
 def main(argv: list[str] | None = None) -> int:
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:         # while the commands' modules import, or parse
+        print("hippoloc: interrupted", file=sys.stderr)
+        return 130
+
+
+def _main(argv: list[str] | None) -> int:
     from .localization.live import sigterm_as_interrupt
 
     args = parser().parse_args(argv)
@@ -82,6 +97,15 @@ def main(argv: list[str] | None = None) -> int:
         # permission, a directory where a file belongs, a name too long
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"hippoloc: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return 2
+    except ModuleNotFoundError as exc:
+        top = (exc.name or "").split(".")[0]
+        if top not in EXTRAS:
+            raise                          # not an extra: a fault of hippoloc's own, shown whole
+        package, extra = EXTRAS[top]
+        words = [args.command] + [v for k, v in vars(args).items() if k.endswith("_command") and isinstance(v, str)]
+        print(f"hippoloc: error: {' '.join(words)} needs {package}, which is not installed: "
+              f"pip install 'hippoloc[{extra}]'", file=sys.stderr)
         return 2
     except MemoryError:
         print("hippoloc: error: out of memory (a request far larger than this machine holds)",

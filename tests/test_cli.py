@@ -354,3 +354,59 @@ def test_crlb_checks_the_calibrations_sound_speed_against_water(tmp_path, capsys
         assert "sqrt(trace CRLB)" in capsys.readouterr().out
     else:
         _expect_error(args, "cal.toml", capsys)
+
+
+def test_a_missing_extra_is_one_line_naming_it(tmp_path, monkeypatch, capsys, tank_text):
+    """python-can or dask not installed: `calibrate --sweep --gantry sim` and `explore campaign`
+    were tracebacks (issue 32); now one line with the extra to install, and nothing made."""
+    import sys as _sys
+
+    (tmp_path / "tank.toml").write_text(tank_text)
+    (tmp_path / "grid.toml").write_text('format_version = 1\ntank = "tank.toml"\ndwell_s = 0.4\n\n'
+                                        '[grid]\npoints_m = [[1.0, 1.0], [2.0, 1.0]]\n')
+    monkeypatch.setitem(_sys.modules, "can", None)          # import can -> ModuleNotFoundError
+    out = tmp_path / "swc"
+    _expect_error(["calibrate", "--sweep", tmp_path / "grid.toml", "--gantry", "sim", "--simulate-rf", "--out", out],
+                  "pip install 'hippoloc[can]'", capsys)
+    assert not out.exists()
+    for name in ("dask", "dask.distributed", "distributed"):
+        monkeypatch.setitem(_sys.modules, name, None)
+    camp = tmp_path / "camp"
+    scenario = Path(__file__).resolve().parents[1] / "hippoloc" / "examples" / "scenarios" / "thesis-table-4.1.toml"
+    _expect_error(["explore", "campaign", scenario, "--runs", "2", "--out", camp],
+                  "campaign needs dask, which is not installed: pip install 'hippoloc[campaign]'", capsys)
+    assert not camp.exists()
+
+
+def test_a_missing_module_that_is_no_extra_is_not_hidden(monkeypatch):
+    """The other side: a module no extra provides is a fault of hippoloc's own and keeps its
+    traceback (not dressed up as an install hint)."""
+    import hippoloc.cli as cli
+
+    def broken(args):
+        raise ModuleNotFoundError("No module named 'hippoloc_internal_x'", name="hippoloc_internal_x")
+
+    monkeypatch.setattr(cli, "parser", lambda: type("P", (), {"parse_args": lambda self, a: type(
+        "A", (), {"func": staticmethod(broken), "command": "x", "_path_options": ((), ())})()})())
+    with pytest.raises(ModuleNotFoundError):
+        cli.main(["x"])
+
+
+def test_ctrl_c_while_the_modules_import_is_one_line():
+    """Ctrl-C in the first seconds (the commands' modules importing) printed a traceback: the
+    entry guards the import itself (hippoloc/launch.py). The SIGINT comes as hippoloc.cli
+    starts to import."""
+    code = """
+import builtins, os, signal, sys
+real = builtins.__import__
+def hook(name, globals=None, locals=None, fromlist=(), level=0):
+    if name == "cli" and level == 1:
+        os.kill(os.getpid(), signal.SIGINT)
+    return real(name, globals, locals, fromlist, level)
+builtins.__import__ = hook
+from hippoloc.launch import main
+sys.exit(main())
+"""
+    r = subprocess.run([sys.executable, "-c", code, "--help"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 130, (r.returncode, r.stderr)
+    assert r.stderr.strip() == "hippoloc: interrupted", r.stderr

@@ -21,7 +21,8 @@ DEPLOY = REPO / "deploy"
 
 def _exec_start(unit: str) -> list[str]:
     line = next(ln for ln in unit.splitlines() if ln.startswith("ExecStart="))
-    return shlex.split(line[len("ExecStart="):].replace("%%", "%"))
+    # systemd's own reading: specifiers (%%) and variables ($$) undone, then shell-like words
+    return shlex.split(line[len("ExecStart="):].replace("%%", "%").replace("$$", "$"))
 
 
 def _verify(path: Path) -> None:
@@ -200,3 +201,21 @@ def test_install_service_follow_writes_the_loop_with_its_arming_gate_and_it_star
     assert sim.armed and sim.mode == "ALT_HOLD", (sim.armed, sim.mode)     # the operator's, held
     runs = list(rec.iterdir())
     assert len(runs) == 1 and (runs[0] / "dataset.toml").exists() and (runs[0] / "em.sigmf-data").stat().st_size > 0
+
+
+def test_a_dollar_in_the_units_command_stays_a_dollar(tmp_path, sim_inside):
+    """systemd expands $VAR and ${VAR} in ExecStart (quoted or not): an --out of
+    "est$HOME-${USER}.csv" would have gone elsewhere (issue 32). Each $ is written $$ (and % as
+    %%); read back as systemd reads it, every argument is what was given."""
+    from hippoloc.ops.service import ServiceOptions, build_unit
+
+    odd = tmp_path / "run$HOME ${USER} 100%"
+    odd.mkdir()
+    out = odd / "est$HOME.csv"
+    unit = build_unit(ServiceOptions(tank=sim_inside / "tank.toml", user="root", record_root=odd, out=out,
+                                     name="t", extra=["--fake-sdr", str(sim_inside)]))
+    line = next(ln for ln in unit.splitlines() if ln.startswith("ExecStart="))
+    assert "$HOME" not in line.replace("$$HOME", "") and "${USER}" not in line.replace("$${USER}", "")
+    cmd = _exec_start(unit)
+    assert cmd[cmd.index("--out") + 1] == str(out)
+    assert cmd[cmd.index("--record-root") + 1 if "--record-root" in cmd else cmd.index("--record") + 1].startswith(str(odd))

@@ -145,6 +145,10 @@ def run_campaign_command(args, log=print) -> int:
     runs = TABLE["campaign_runs"]
     if not runs.lo <= args.runs <= runs.hi:
         raise HippolocError(f"--runs {args.runs}: expected {runs.lo:g}-{runs.hi:g} ({runs.why})")
+    if not args.serial:
+        from importlib import import_module
+
+        import_module("dask.distributed")      # not installed: one line naming the extra, before the folder is made
     bar = Progress(f"campaign {sc.name}", args.progress)
     records = explore_campaign(args.scenario, controllers, args.runs, args.out, scheduler=args.dask,
                                serial=args.serial, workers=args.workers, progress=bar)

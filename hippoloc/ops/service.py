@@ -95,8 +95,11 @@ def check_unit_argument(arg: str) -> None:
 
 
 def _systemd_quote(arg: str) -> str:
-    """One ExecStart argument: shell-like quoting, and % doubled (systemd's specifier)."""
-    return shlex.quote(arg).replace("%", "%%")
+    """One ExecStart argument: shell-like quoting, % doubled (systemd's specifier) and $
+    doubled: systemd expands $VAR and ${VAR} in ExecStart's arguments itself, quoted or not,
+    and "$$" is a literal dollar (systemd.service(5), "Command lines"); a folder named
+    "run$HOME" was started as "run/root" (issue 32). WorkingDirectory= expands no variables."""
+    return shlex.quote(arg).replace("%", "%%").replace("$", "$$")
 
 
 def build_unit(o: ServiceOptions) -> str:
