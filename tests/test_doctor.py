@@ -154,3 +154,25 @@ def test_the_machine_probes_read_sysfs_and_proc(tmp_path):
     assert p.usb_devices() == [("0bda", "2838", "RTL2838UHIDIR")]
     assert p.kernel_modules() == {"dvb_usb_rtl28xxu", "snd"}
     assert p.disk_free(tmp_path / "not" / "yet") > 0
+
+
+def test_an_autopilot_on_another_machine_is_not_probed_unsigned(monkeypatch, example_tank, capsys):
+    """doctor opened unsigned unicast links to other machines (issue 32; broadcast was already
+    refused): without a key or --allow-unsigned the autopilot part fails, naming both, and the
+    probe is never called; with --allow-unsigned, or over loopback, it runs."""
+    calls = []
+
+    class Counting(FakeProbes):
+        def autopilot(self, url, *a):
+            calls.append(url)
+            return super().autopilot(url, *a)
+
+    monkeypatch.setattr(probe_module, "MachineProbes", lambda: Counting())
+    base = ["doctor", "--tank", str(example_tank), "--gantry", "can0", "--cpu-seconds", "0.1"]
+    assert main(base + ["--mavlink", "udpout:192.0.2.7:14550"]) != 0
+    out = capsys.readouterr().out
+    assert "refusing to talk unsigned MAVLink to another machine" in out and "--allow-unsigned" in out
+    assert calls == []
+    assert main(base + ["--mavlink", "udpout:192.0.2.7:14550", "--allow-unsigned"]) == 0
+    assert main(base + ["--mavlink", "udpout:127.0.0.1:14550"]) == 0
+    assert calls == ["udpout:192.0.2.7:14550", "udpout:127.0.0.1:14550"]

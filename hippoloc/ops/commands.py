@@ -104,6 +104,8 @@ def add_doctor_parser(sub, fmt) -> None:
     dr.add_argument("--route", choices=("vision", "gps"), default="vision",
                     help="how positions go to the autopilot (default vision)")
     dr.add_argument("--signing-key", type=Path, help="MAVLink 2 signing key file")
+    dr.add_argument("--allow-unsigned", action="store_true",
+                    help="check an autopilot on another machine without signing (loopback and serial need no key)")
     dr.add_argument("--gantry", metavar="CAN_CHANNEL", help="the gantry's CAN channel to check")
     dr.add_argument("--record", type=Path, metavar="DIR", help="where recordings go (free disk)")
     dr.add_argument("--wait", type=float, default=5.0, help="seconds to wait for the autopilot (default 5)")
@@ -190,5 +192,6 @@ def _doctor(args) -> int:
     tank = load_tank_config(args.tank) if args.tank else None
     findings = examine(tank, MachineProbes(), mavlink=args.mavlink, gantry=args.gantry,
                        record_dir=args.record, wait_s=args.wait, signing_key=signing_key(args),
-                       autopilot_route=args.route, cpu_seconds=args.cpu_seconds)
+                       autopilot_route=args.route, cpu_seconds=args.cpu_seconds,
+                       allow_unsigned=args.allow_unsigned)
     return report(findings)

@@ -44,7 +44,8 @@ def _check(part: str, fn) -> Finding:
 
 def examine(tank, probes, mavlink: str | None = None, gantry: str | None = None,
             record_dir: Path | None = None, wait_s: float = 5.0, signing_key=None,
-            autopilot_route: str = "vision", cpu_seconds: float = 1.0) -> list[Finding]:
+            autopilot_route: str = "vision", cpu_seconds: float = 1.0,
+            allow_unsigned: bool = False) -> list[Finding]:
     out: list[Finding] = []
     if tank is None or tank.em is None:
         out.append(Finding("rtl-sdr", "skip", "no [em] in the configuration"))
@@ -65,7 +66,8 @@ def examine(tank, probes, mavlink: str | None = None, gantry: str | None = None,
         else:
             out.append(Finding("can gantry", "skip", "give --gantry CHANNEL to check the bus"))
     if mavlink:
-        out.append(_check("autopilot", lambda: _autopilot(probes, mavlink, wait_s, signing_key, autopilot_route)))
+        out.append(_check("autopilot", lambda: _autopilot(probes, mavlink, wait_s, signing_key, autopilot_route,
+                                                          allow_unsigned)))
     else:
         out.append(Finding("autopilot", "skip", "give --mavlink URL to check it"))
     if tank is not None:
@@ -115,9 +117,16 @@ def _tuner(receiver, probes) -> str:
             f"{receiver.center_frequency_hz / 1e6:.3f} MHz at {receiver.sample_rate_hz / 1e6:g} MS/s set and read back")
 
 
-def _autopilot(probes, url, wait_s, key, route) -> str:
+def _autopilot(probes, url, wait_s, key, route, allow_unsigned: bool = False) -> str:
     from .autopilot_setup import AUTOPILOTS
     from ..drivers.autopilot_params import requirements
+    from ..drivers.mavlink_link import commanding_allowed
+
+    if not commanding_allowed(url, key is not None, allow_unsigned):
+        # the check sends heartbeats and parameter requests; to another machine, unsigned, any
+        # host on the path can answer as the autopilot (the rule the commands follow)
+        raise HippolocError(f"refusing to talk unsigned MAVLink to another machine over {url!r}: give "
+                            "--signing-key, or --allow-unsigned; nothing was sent")
 
     wanted = {ap: requirements(ap, route if not (ap == "px4" and route == "gps") else "vision")
               for ap in set(AUTOPILOTS.values())}
