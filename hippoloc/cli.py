@@ -108,6 +108,28 @@ def _main(argv: list[str] | None) -> int:
               f"pip install 'hippoloc[{extra}]'", file=sys.stderr)
         return 2
     except MemoryError:
-        print("hippoloc: error: out of memory (a request far larger than this machine holds)",
-              file=sys.stderr)
+        print(f"hippoloc: error: out of memory ({memory_limit_said()})", file=sys.stderr)
         return 2
+
+
+def memory_limit_said() -> str:
+    """Why memory ran out, as far as this process can tell: its own address-space limit
+    (ulimit -v, RLIMIT_AS) or its control group's (a service's MemoryMax=, a container's), when
+    one is set, else the machine (issue 32: a limit of the process was blamed on the machine)."""
+    import resource
+
+    soft, _ = resource.getrlimit(resource.RLIMIT_AS)
+    if soft != resource.RLIM_INFINITY:
+        return f"this process may use {soft / 2 ** 20:.0f} MiB of address space (ulimit -v); raise the limit"
+    try:
+        with open("/proc/self/cgroup") as f:
+            group = next((ln.strip().split(":", 2)[2] for ln in f if ln.startswith("0::")), None)
+        if group is not None:
+            with open(f"/sys/fs/cgroup{group}/memory.max") as f:
+                limit = f.read().strip()
+            if limit != "max":
+                return (f"this process's control group may use {int(limit) / 2 ** 20:.0f} MiB "
+                        "(a service's MemoryMax=, a container's limit); raise the limit")
+    except (OSError, ValueError, IndexError):
+        pass
+    return "a request far larger than this machine holds"

@@ -410,3 +410,33 @@ sys.exit(main())
     r = subprocess.run([sys.executable, "-c", code, "--help"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 130, (r.returncode, r.stderr)
     assert r.stderr.strip() == "hippoloc: interrupted", r.stderr
+
+
+def test_out_of_memory_names_the_processs_limit_when_there_is_one(monkeypatch, capsys):
+    """Under a memory limit the message blamed the machine (issue 32): with an address-space
+    limit set it names that limit; without any limit, the machine."""
+    import resource
+
+    import hippoloc.cli as cli
+
+    def hungry(args):
+        raise MemoryError
+
+    fake_args = type("A", (), {"func": staticmethod(hungry), "command": "x", "_path_options": ((), ())})()
+    monkeypatch.setattr(cli, "parser", lambda: type("P", (), {"parse_args": lambda self, a: fake_args})())
+    monkeypatch.setattr(resource, "getrlimit", lambda what: (512 * 2 ** 20, resource.RLIM_INFINITY))
+    assert cli.main(["x"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == "hippoloc: error: out of memory (this process may use 512 MiB of address space (ulimit -v); raise the limit)"
+    monkeypatch.setattr(resource, "getrlimit", lambda what: (resource.RLIM_INFINITY, resource.RLIM_INFINITY))
+    real_open = open
+
+    def no_cgroup_limit(path, *a, **k):
+        if str(path).endswith("memory.max"):
+            import io
+            return io.StringIO("max\n")
+        return real_open(path, *a, **k)
+
+    monkeypatch.setattr("builtins.open", no_cgroup_limit)
+    assert cli.main(["x"]) == 2
+    assert "far larger than this machine holds" in capsys.readouterr().err
