@@ -216,3 +216,28 @@ def test_two_long_names_keep_their_own_temporaries(tmp_path):
     assert len(_temporary_prefix(a).encode()) + 24 <= 255
     short = tmp_path / "e.csv"
     assert _temporary_prefix(short) == ".e.csv."
+
+
+def test_a_live_record_refused_on_a_full_disk_leaves_nothing(tmp_path, capsys):
+    """`localize --live --record` refused at its start on a full disk left rec/ with empty
+    recording files (a 0-byte audio.wav, issue 32): one line naming the folder, and what the
+    start made is gone."""
+    import subprocess
+
+    small = _small_filesystem(tmp_path / "small")
+    if small is None:
+        pytest.skip("a full disk needs a small filesystem (mount refused here)")
+    try:
+        import shutil
+
+        (small / ".filler").write_bytes(b"\0" * max(shutil.disk_usage(small).free - 512, 0))
+        ds = REPO / "datasets" / "acoustic-reverb-water"
+        rec = small / "rec" / "run1"
+        code = main(["localize", "--live", "--tank", str(ds / "tank.toml"), "--fake-mic", str(ds),
+                     "--duration", "1", "--record", str(rec)])
+        err = capsys.readouterr().err.strip().splitlines()
+        errors = [ln for ln in err if ln.startswith("hippoloc: error:")]    # (an info line on the rate before)
+        assert code == 2 and len(errors) == 1 and "cannot record there" in errors[0] and str(rec) in errors[0], err
+        assert sorted(p.name for p in small.iterdir()) == [".filler"]
+    finally:
+        subprocess.run(["umount", str(tmp_path / "small")], capture_output=True)

@@ -369,6 +369,7 @@ def start_recorders(record: Path | None, tank_path, tank, iq, audio, plane: floa
         from ..ops.writer_lock import WriterLock
 
         lock = None
+        made = _missing_dirs(record)
         try:
             record.mkdir(parents=True, exist_ok=True)
             # held until the recorders have closed (it is the last of them): a second run
@@ -393,6 +394,15 @@ def start_recorders(record: Path | None, tank_path, tank, iq, audio, plane: floa
 
                 iq.on_first_block = audio.on_first_block = with_audio_start
         except BaseException as exc:       # an OSError, or the folder held by another run
+            if not (isinstance(exc, HippolocError) and lock is None):
+                # what this start made goes again (a full disk left rec/ with a 0-byte
+                # audio.wav, issue 32); a folder another run holds is not touched
+                for r in recorders:
+                    try:
+                        r.close()
+                    except OSError:
+                        pass
+                discard_empty_recording(record, made)
             if lock is not None:
                 lock.close()
             if on_fail is not None:
