@@ -206,10 +206,12 @@ def test_a_flood_of_connections_cannot_take_the_pipelines_descriptors():
             s = socket.create_connection(("127.0.0.1", view.port), timeout=5)
             flood.append(s)
         deadline = time.monotonic() + 10
-        while view.connections.refused < 2 * MAX_CONNECTIONS - 5 and time.monotonic() < deadline:
+        c = view.connections
+        # beyond the bound each newcomer either takes an idle one's place (evicted) or is refused
+        while c.refused + c.evicted < 2 * MAX_CONNECTIONS - 5 and time.monotonic() < deadline:
             time.sleep(0.05)
-        assert view.connections.active <= MAX_CONNECTIONS, view.connections.active
-        assert view.connections.refused >= 2 * MAX_CONNECTIONS - 5, view.connections.refused
+        assert c.active <= MAX_CONNECTIONS, c.active
+        assert c.refused + c.evicted >= 2 * MAX_CONNECTIONS - 5, (c.refused, c.evicted)
         for s in flood:
             s.close()
         flood.clear()
@@ -221,3 +223,93 @@ def test_a_flood_of_connections_cannot_take_the_pipelines_descriptors():
         for s in flood:
             s.close()
         view.close()
+
+
+def _view():
+    from hippoloc.config import load_tank_config
+
+    said = []
+    view = LiveView("127.0.0.1:0", load_tank_config(ARTEFACTS.parent / "hippoloc" / "examples" / "tank.toml"),
+                    log=said.append).start()
+    return view, said
+
+
+def test_idle_connections_cannot_lock_the_operators_browser_out():
+    """64 connections that sent nothing locked every browser out (issue 32): at the bound, the
+    oldest connection that has not sent a request makes room, so a browser is served however
+    many idle sockets are held; the bound itself holds."""
+    import socket
+    import urllib.request
+
+    pytest.importorskip("aiohttp")
+    from hippoloc.ops.webview import MAX_CONNECTIONS
+
+    view, _ = _view()
+    idle = []
+    try:
+        for _ in range(MAX_CONNECTIONS + 6):
+            idle.append(socket.create_connection(("127.0.0.1", view.port), timeout=5))
+        deadline = time.monotonic() + 10
+        while view.connections.evicted < 6 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        for _ in range(3):                      # the operator's browser, again and again
+            with urllib.request.urlopen(f"http://127.0.0.1:{view.port}/state", timeout=5) as r:
+                assert r.status == 200 and b"snapshot" in r.read()
+        assert view.connections.active <= MAX_CONNECTIONS and view.connections.evicted >= 6
+    finally:
+        for s in idle:
+            s.close()
+        view.close()
+
+
+def test_a_connection_without_a_request_is_closed_after_the_header_timeout(monkeypatch):
+    """A connection that sends nothing (or a request head too slowly) is closed after
+    HEADER_TIMEOUT_S (shortened here); one that sent its request head in time is served on
+    and kept (an event stream stays open past the timeout)."""
+    import socket
+
+    pytest.importorskip("aiohttp")
+    import hippoloc.ops.webview as webview
+
+    monkeypatch.setattr(webview, "HEADER_TIMEOUT_S", 0.3)
+    view, _ = _view()
+    try:
+        silent = socket.create_connection(("127.0.0.1", view.port), timeout=5)
+        slow = socket.create_connection(("127.0.0.1", view.port), timeout=5)
+        slow.sendall(b"GET /state HTTP/1.1\r\nHost: x\r\n")          # the head never ends
+        stream = socket.create_connection(("127.0.0.1", view.port), timeout=5)
+        stream.sendall(b"GET /events HTTP/1.1\r\nHost: x\r\n\r\n")
+        assert silent.recv(100) == b""                                 # closed by the server
+        assert slow.recv(100) == b""
+        time.sleep(0.6)                                                # twice the timeout
+        got = b""
+        while b"snapshot" not in got:
+            part = stream.recv(65536)
+            assert part, got                  # not closed: it sent its request in time
+            got += part
+        assert got.startswith(b"HTTP/1.1 200")
+        assert view.connections.timed_out >= 2
+    finally:
+        for s in (silent, slow, stream):
+            s.close()
+        view.close()
+
+
+def test_an_over_long_request_line_is_one_line_in_the_log(capfd):
+    """A request line over 8190 bytes printed aiohttp's traceback into the run's log (issue
+    32): the client gets aiohttp's 400, the log one line, said once however often it comes."""
+    import socket
+
+    pytest.importorskip("aiohttp")
+    view, said = _view()
+    try:
+        for _ in range(3):
+            s = socket.create_connection(("127.0.0.1", view.port), timeout=5)
+            s.sendall(b"GET /" + b"a" * 20000 + b" HTTP/1.1\r\nHost: x\r\n\r\n")
+            assert s.recv(100).startswith(b"HTTP/1.0 400")
+            s.close()
+    finally:
+        view.close()
+    bad = [line for line in said if "bad request" in line]
+    assert len(bad) == 1 and "LineTooLong" in bad[0], said
+    assert "Traceback" not in capfd.readouterr().err

@@ -42,6 +42,15 @@ MAX_CONNECTIONS = 64
 ACCEPT_BACKLOG = 16
 # descriptors kept for the pipeline whatever a browser does: its files, the dongle, the link
 PIPELINE_RESERVE = 64
+# A connection that has not sent a whole request head this long after it opened is closed
+# (64 connections that sent nothing locked every browser out, issue 32). A browser sends its
+# request the moment it connects; nginx's client_header_timeout is 60 s by default, for the
+# whole Internet; on a tank's network 10 s is far beyond any browser.
+HEADER_TIMEOUT_S = 10.0
+# Between requests on a kept-alive connection: nginx's keepalive_timeout default (aiohttp's
+# own, 3630 s, let idle browsers hold their places for an hour)
+KEEPALIVE_TIMEOUT_S = 75.0
+HEAD_END = b"\r\n\r\n"
 
 
 def connection_limit(max_connections: int = MAX_CONNECTIONS) -> int:
@@ -71,23 +80,75 @@ class _BoundedConnections:
     """The HTTP server's protocol factory, counting the connections it lets in from the
     moment it makes their handler to their connection_lost: asyncio makes handlers for a
     burst of accepts before any of them is connected, so aiohttp's own list of connections
-    (filled in connection_made) let a flood overshoot the bound under load (65 of 64)."""
+    (filled in connection_made) let a flood overshoot the bound under load (65 of 64).
 
-    def __init__(self, server, limit: int):
+    A connection that has not sent its request head within HEADER_TIMEOUT_S is closed; and
+    when the bound is reached, the oldest such connection makes room for the newcomer (a
+    browser sends its request at once, so the sockets that sent nothing are the ones to go:
+    the operator's browser gets in however many idle connections are held). Only when every
+    held connection has sent a request is a newcomer refused."""
+
+    def __init__(self, server, limit: int, header_timeout_s: float | None = None):
         from aiohttp.web_protocol import RequestHandler
 
         bound = self
+        timeout = HEADER_TIMEOUT_S if header_timeout_s is None else header_timeout_s
 
         class CountedHandler(RequestHandler):
+            def connection_made(self, transport):
+                self._head = b""
+                self.head_done = False
+                self._hippoloc_transport = transport
+                bound.waiting[self] = None            # insertion order: oldest first
+                self._head_timer = server._loop.call_later(timeout, self._head_timed_out)
+                return super().connection_made(transport)
+
+            def data_received(self, data):
+                if not self.head_done:
+                    self._head = (self._head + data)[-(64 * 1024):]
+                    if HEAD_END in self._head:
+                        self._head_arrived()
+                return super().data_received(data)
+
+            def _head_arrived(self):
+                self.head_done = True
+                self._head = b""
+                bound.waiting.pop(self, None)
+                self._head_timer.cancel()
+
+            def _head_timed_out(self):
+                if not self.head_done:
+                    bound.timed_out += 1
+                    self._hippoloc_transport.abort()
+
             def connection_lost(self, exc):
-                bound.active -= 1
+                bound.release(self)
+                if getattr(self, "_head_timer", None) is not None:
+                    self._head_timer.cancel()
                 return super().connection_lost(exc)
 
         # what aiohttp's Server.__call__ makes (aiohttp 3.x: the server, its loop, its kwargs)
         self.make = lambda: CountedHandler(server, loop=server._loop, **server._kwargs)
-        self.limit, self.active, self.refused = limit, 0, 0
+        self.limit, self.active, self.refused, self.evicted, self.timed_out = limit, 0, 0, 0, 0
+        self.waiting: dict = {}           # handlers that have not sent a request head yet
+        self._released: set = set()       # handlers whose place is given back already
+
+    def release(self, handler) -> None:
+        """``handler``'s place given back, once (an eviction gives it back before its
+        connection_lost comes)."""
+        if id(handler) in self._released:
+            self._released.discard(id(handler))
+            return
+        self.active -= 1
+        self.waiting.pop(handler, None)
 
     def __call__(self):
+        if self.active >= self.limit and self.waiting:
+            oldest = next(iter(self.waiting))
+            self.release(oldest)              # its place now: the newcomer takes it
+            self._released.add(id(oldest))    # ... and its connection_lost counts nothing
+            self.evicted += 1
+            oldest._hippoloc_transport.abort()
         if self.active >= self.limit:
             self.refused += 1
             return _Refused()
@@ -247,7 +308,8 @@ class LiveView:
         app.add_routes([web.get("/", self._page), web.get("/state", self._state), web.get("/events", self._events)])
         # at the run's end, event streams still open are given half a second (aiohttp waits
         # 60 s by default: a browser kept open held the run's exit for close()'s 5 s)
-        runner = web.AppRunner(app, handle_signals=False, shutdown_timeout=0.5)
+        runner = web.AppRunner(app, handle_signals=False, shutdown_timeout=0.5,
+                               keepalive_timeout=KEEPALIVE_TIMEOUT_S, logger=self._http_logger())
         try:
             loop.run_until_complete(runner.setup())
             # aiohttp's own server (its TCPSite) under a bound on the connections it holds
@@ -276,6 +338,28 @@ class LiveView:
                 task.cancel()
             loop.run_until_complete(asyncio.gather(*pending, return_exceptions=True))
             loop.close()
+
+    def _http_logger(self):
+        """aiohttp's server log as one line per kind of trouble, said once (a request line over
+        8190 bytes printed aiohttp's traceback into the run's log, issue 32); the client gets
+        aiohttp's own 400 all the same."""
+        import logging
+
+        view = self
+
+        class OneLine(logging.Handler):
+            def emit(self, record):
+                exc = record.exc_info[1] if record.exc_info else None
+                what = " ".join(str(exc).split())[:120] if exc is not None else ""
+                kind = f"{type(exc).__name__}: {what}" if exc is not None else record.getMessage()
+                view.loop_errors[kind] = view.loop_errors.get(kind, 0) + 1
+                if view.loop_errors[kind] == 1:
+                    view.log(f"live view: a bad request ({kind}); the run goes on; said once")
+
+        logger = logging.getLogger(f"hippoloc.webview.{id(self)}")
+        logger.propagate = False
+        logger.handlers[:] = [OneLine()]
+        return logger
 
     def _loop_exception(self, loop, context) -> None:
         """asyncio's errors, as one line each kind, once: out of descriptors, asyncio stops
