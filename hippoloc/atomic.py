@@ -93,32 +93,54 @@ def atomic_path(final: str | Path) -> Iterator[Path]:
         return
     final.parent.mkdir(parents=True, exist_ok=True)
     sweep_stale(final)
-    # the writer's PID in the name: a run killed outright (kill -9, a power cut) cannot remove
-    # its temporary, the next write of the same output does (sweep_stale)
-    fd, tmp_name = tempfile.mkstemp(prefix=f"{_temporary_prefix(final)}{os.getpid()}.", suffix=".tmp", dir=final.parent)
-    os.close(fd)
-    tmp = Path(tmp_name)
-    tmp.unlink()
+    with _pinned_directory(final.parent) as folder:
+        here = folder / final.name          # the output, in the folder as it was when opened
+        # the writer's PID in the name: a run killed outright (kill -9, a power cut) cannot
+        # remove its temporary, the next write of the same output does (sweep_stale)
+        fd, tmp_name = tempfile.mkstemp(prefix=f"{_temporary_prefix(final)}{os.getpid()}.", suffix=".tmp",
+                                        dir=folder)
+        os.close(fd)
+        tmp = Path(tmp_name)
+        tmp.unlink()
+        try:
+            yield tmp
+            if here.is_dir() and not tmp.is_dir():
+                # os.replace would not, but an empty directory must never silently become a file
+                from .errors import HippolocError
+
+                raise HippolocError("is a directory, give a file name", final)
+            os.replace(tmp, here) if not here.is_dir() else _replace_dir(tmp, here)
+        except BaseException as exc:
+            if tmp.is_dir():
+                shutil.rmtree(tmp, ignore_errors=True)
+            elif tmp.exists():
+                tmp.unlink()
+            if isinstance(exc, OSError) and _about_the_temporary(exc, tmp):
+                # the system's refusal (a full disk, a quota) named the temporary or no file at
+                # all: the user gave the output's name (issue 32: 12 of 16 full-disk errors
+                # named none)
+                from .errors import HippolocError
+
+                raise HippolocError(f"cannot be written: {exc.strerror or exc}; it is as it was", final) from None
+            raise
+
+
+@contextlib.contextmanager
+def _pinned_directory(folder: Path) -> Iterator[Path]:
+    """``folder`` as opened now, for the whole write: on Linux its descriptor's /proc/self/fd
+    path, which stays that directory when a symbolic link on the way to it is swapped (a
+    link race on an output's folder made the temporary in one directory and looked for it in
+    another, leaving a .tmp inside a dataset once in 28 runs, issue 32); elsewhere the path."""
     try:
-        yield tmp
-        if final.is_dir() and not tmp.is_dir():
-            # os.replace would not, but an empty directory must never silently become a file
-            from .errors import HippolocError
-
-            raise HippolocError("is a directory, give a file name", final)
-        os.replace(tmp, final) if not final.is_dir() else _replace_dir(tmp, final)
-    except BaseException as exc:
-        if tmp.is_dir():
-            shutil.rmtree(tmp, ignore_errors=True)
-        elif tmp.exists():
-            tmp.unlink()
-        if isinstance(exc, OSError) and _about_the_temporary(exc, tmp):
-            # the system's refusal (a full disk, a quota) named the temporary or no file at all:
-            # the user gave the output's name (issue 32: 12 of 16 full-disk errors named none)
-            from .errors import HippolocError
-
-            raise HippolocError(f"cannot be written: {exc.strerror or exc}; it is as it was", final) from None
-        raise
+        fd = os.open(folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    except OSError:
+        yield folder
+        return
+    try:
+        pinned = Path(f"/proc/self/fd/{fd}")
+        yield pinned if pinned.is_dir() else folder
+    finally:
+        os.close(fd)
 
 
 def _about_the_temporary(exc: OSError, tmp: Path) -> bool:

@@ -1074,8 +1074,9 @@ def make_service_case(base: Path, case_dir: Path, seed: int) -> tuple:
 
 def judge_service(case: Case, value: str, out: Outcome) -> str | None:
     """None when the string was refused in one line with nothing written, or written as one
-    argument of ExecStart= (the directives a clean unit has, no more; the string back, quotes
-    and %% undone, from the ExecStart line)."""
+    argument of ExecStart= (the directives a clean unit has, no more; the string back, quotes,
+    %% and $$ undone as systemd undoes them, from the ExecStart line: systemd.service(5)
+    expands $VAR there, so a bare $ is not the string given)."""
     import shlex
 
     units = list(case.unit_dir.iterdir())
@@ -1092,7 +1093,9 @@ def judge_service(case: Case, value: str, out: Outcome) -> str | None:
     if keys != clean:
         return f"directives not of a clean unit: {sorted(keys - clean)}"
     exec_start = next(ln for ln in lines if ln.startswith("ExecStart="))[len("ExecStart="):]
-    args = [a.replace("%%", "%") for a in shlex.split(exec_start)]
+    args = [a.replace("%%", "%").replace("$$", "$") for a in shlex.split(exec_start)]
+    if any("$" in a.replace("$$", "") for a in shlex.split(exec_start)):
+        return f"a $ systemd would expand: {exec_start[:300]}"
     if not any(a == value or a.startswith(value + "/") for a in args):
         return f"the string is not one argument of ExecStart: {exec_start[:300]}"
     return None

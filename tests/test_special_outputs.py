@@ -241,3 +241,30 @@ def test_a_live_record_refused_on_a_full_disk_leaves_nothing(tmp_path, capsys):
         assert sorted(p.name for p in small.iterdir()) == [".filler"]
     finally:
         subprocess.run(["umount", str(tmp_path / "small")], capture_output=True)
+
+
+@pytest.mark.parametrize("fails", [False, True])
+def test_a_folder_link_swapped_mid_write_leaves_no_temporary(tmp_path, fails):
+    """A symbolic link on the way to an output, swapped to a dataset while the output is
+    written, left a .tmp inside the dataset (issue 32, once in 28 fuzzed runs). The folder is
+    pinned when the write starts: the output lands where the link pointed then, or, when the
+    write fails, nothing is left anywhere; the dataset the link points to now is untouched."""
+    from hippoloc.atomic import atomic_path
+
+    first, dataset = tmp_path / "first", tmp_path / "dataset"
+    first.mkdir()
+    dataset.mkdir()
+    (dataset / "dataset.toml").write_text("x")
+    link = tmp_path / "out"
+    link.symlink_to(first)
+    try:
+        with atomic_path(link / "est.csv") as tmp:
+            tmp.write_text("t_s\n")
+            link.unlink()
+            link.symlink_to(dataset)               # the race, at its worst moment
+            if fails:
+                raise RuntimeError("the run failed")
+    except RuntimeError:
+        assert fails
+    assert sorted(p.name for p in dataset.iterdir()) == ["dataset.toml"]
+    assert sorted(p.name for p in first.iterdir()) == ([] if fails else ["est.csv"])
