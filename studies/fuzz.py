@@ -1,8 +1,10 @@
 """The long fuzzing run of issue 12: every input kind x N seeds through tests/fuzzing.py's
 mutator and judge, in this process (the alarm needs the main thread), then the edge cases made
 from the plausibility table (hippoloc/plausible.py), outputs aliased to inputs and special
-files, every numeric option at the float extremes, floods of the live view and hostile
-strings in install-service's unit. Prints the count of cases per kind and
+files, every numeric option at the float extremes, floods of the live view, hostile
+strings in install-service's unit, and issue 32's classes (fake inputs' datasets as outputs,
+long output names, absent extras, Ctrl-C while importing, acknowledgements from strangers,
+two writers of one folder). Prints the count of cases per kind and
 outcome, then every finding (kind, seed, mutation, what happened).
 
 Run:  python studies/fuzz.py [--seeds 40] [--kinds tank,wav,...] [--timeout 60] [--first-seed 0]
@@ -94,7 +96,32 @@ def main(argv=None) -> int:
             counts[("absurd", "finding" if problem else "refused")] += 1
             if problem:
                 edge_problems.append(f"absurd {case.mutation}: {problem}")
-        kinds = kinds + ["edges", "aliases", "extremes", "floods", "services", "absurd"]
+        # issue 32's classes, each over its seeds
+        def judged(kind, problem, what):
+            counts[(kind, "finding" if problem else "held")] += 1
+            if problem:
+                edge_problems.append(f"{kind} {what}: {problem}")
+
+        for seed in range(2 * args.seeds):
+            out = fuzzing.run_case(fuzzing.make_fake_alias_case(base, Path(tmp) / "fake", seed), args.timeout)
+            judged("fake_alias", None if out.result == "error" else f"{out.result}: {out.detail[:200]}",
+                   out.case.mutation)
+        for seed in range(56):                    # every length from 200 to 255 bytes
+            out = fuzzing.run_case(fuzzing.make_long_name_case(base, Path(tmp) / "long", seed), args.timeout)
+            judged("long_name", fuzzing.judge_long_name(out), out.case.mutation)
+        for k in range(len(fuzzing.ABSENT_EXTRAS)):
+            case, modules, extra = fuzzing.make_absent_extra_case(base, Path(tmp) / "absent", k)
+            judged("absent", fuzzing.run_absent_extra_case(case, modules, extra, args.timeout)[1], case.mutation)
+        for seed in range(len(fuzzing.IMPORT_POINTS)):
+            where, problem = fuzzing.run_import_signal_case(seed, timeout_s=args.timeout)
+            judged("import_sig", problem, f"SIGINT importing {where}")
+        for seed in range(args.seeds):
+            judged("acks", fuzzing.run_stranger_ack_case(seed), f"seed {seed}")
+        for seed in range(min(args.seeds, 10)):
+            judged("writers", fuzzing.run_concurrent_campaigns_case(base / "files" / "scenario.toml",
+                                                                     Path(tmp) / "writers", seed), f"seed {seed}")
+        kinds = kinds + ["edges", "aliases", "extremes", "floods", "services", "absurd",
+                         "fake_alias", "long_name", "absent", "import_sig", "acks", "writers"]
     total = sum(counts.values())
     print(f"\n{total} cases in {time.perf_counter() - t0:.0f} s "
           f"(seeds {args.first_seed}-{args.first_seed + args.seeds - 1})")

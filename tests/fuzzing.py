@@ -1201,3 +1201,233 @@ def put_back(monkeypatch, module: str, function: str, old: str, new: str) -> Non
     for other in list(sys.modules.values()):
         if other is not None and other is not owner and getattr(other, name, None) is original:
             monkeypatch.setattr(other, name, scope[name])
+
+
+# -- issue 32's classes -------------------------------------------------------------------------
+# Each class below is generated from a seed, judged by what must hold, and has a mutation test
+# in tests/test_fuzz.py that puts the defect back and checks the class finds it.
+
+def _fresh(case_dir: Path) -> Path:
+    shutil.rmtree(case_dir, ignore_errors=True)
+    case_dir.mkdir(parents=True)
+    return case_dir
+
+
+def make_fake_alias_case(base: Path, case_dir: Path, seed: int) -> Case:
+    """`localize --live --fake-sdr DS` / `--fake-mic DS` with --out one of DS's own files (the
+    one the fake input plays, its manifest, its tank...): run_case's judge wants it refused
+    with the dataset untouched ("touched" when the recording was replaced)."""
+    rng = np.random.default_rng(seed)
+    flag, sub = (("--fake-sdr", "em"), ("--fake-mic", "ac"))[seed % 2]
+    ds = _fresh(case_dir) / "ds"
+    shutil.copytree(base / sub, ds)
+    names = sorted(p.name for p in ds.iterdir() if p.is_file())
+    name = names[int(rng.integers(len(names)))]
+    argv = ["localize", "--live", "--tank", str(ds / "tank.toml"), flag, str(ds), "--duration", "0.5",
+            "--out", str(ds / name)]
+    return Case("fake_alias", seed, f"{flag} DS --out DS/{name}", argv, inputs=ds)
+
+
+def make_long_name_case(base: Path, case_dir: Path, seed: int) -> Case:
+    """replay --out NAME with a legal name of 200-255 bytes (it failed from 234 on: the
+    temporary's name was longer than NAME_MAX). Judged by judge_long_name: it must succeed."""
+    length = 200 + (seed * 13) % 56
+    root = _fresh(case_dir)
+    shutil.copytree(base / "em", root / "em")
+    name = "e" * (length - 4) + ".csv"
+    out = root / "out" / name
+    return Case("long_name", seed, f"--out of {length} bytes", ["replay", str(root / "em"), "--out", str(out),
+                                                                  "--no-progress"], [out], root / "em")
+
+
+def judge_long_name(out: Outcome) -> str | None:
+    return None if out.result == "ok" else f"{out.result}: {out.detail.splitlines()[0][:200] if out.detail else ''}"
+
+
+# (the command, the modules an extra provides that are made absent, the extra the line names)
+ABSENT_EXTRAS = [
+    (["calibrate", "--sweep", "{grid}", "--gantry", "sim", "--simulate-rf", "--out", "{out}/swc"], ("can",), "can"),
+    (["explore", "campaign", "{scenario}", "--runs", "2", "--out", "{out}/camp"],
+     ("dask", "dask.distributed", "distributed"), "campaign"),
+    (["localize", "--source", "{em}", "--mavlink", "udpout:127.0.0.1:9", "--wait", "0.2"], ("pymavlink",), "mavlink"),
+]
+
+
+@contextlib.contextmanager
+def modules_absent(names):
+    """While inside, ``import NAME`` fails as for a package that is not installed
+    (ModuleNotFoundError: None in sys.modules)."""
+    saved = {n: sys.modules.get(n, _ABSENT) for n in names}
+    for n in names:
+        sys.modules[n] = None
+    try:
+        yield
+    finally:
+        for n, m in saved.items():
+            if m is _ABSENT:
+                sys.modules.pop(n, None)
+            else:
+                sys.modules[n] = m
+
+
+_ABSENT = object()
+
+
+def make_absent_extra_case(base: Path, case_dir: Path, k: int) -> tuple:
+    """ABSENT_EXTRAS[k] as a case: (case, the modules to make absent, the extra)."""
+    argv_t, modules, extra = ABSENT_EXTRAS[k % len(ABSENT_EXTRAS)]
+    root = _fresh(case_dir)
+    shutil.copytree(base / "em", root / "em")
+    shutil.copytree(base / "files", root / "files")
+    out = root / "out"
+    fill = {"{grid}": str(root / "files" / "grid.toml"), "{scenario}": str(root / "files" / "scenario.toml"),
+            "{em}": str(root / "em"), "{out}": str(out)}
+    def filled(a: str) -> str:
+        for key, value in fill.items():
+            a = a.replace(key, value)
+        return a
+
+    argv = [filled(a) for a in argv_t]
+    outputs = [Path(a) for a in argv if a.startswith(str(out))]
+    return Case("absent_extra", k, f"{argv[0]} without {modules[0]}", argv, outputs, root), modules, extra
+
+
+def run_absent_extra_case(case: Case, modules, extra: str, timeout_s: float = 60.0) -> tuple:
+    """(outcome, problem): one error line naming the extra to install, nothing made."""
+    with modules_absent(modules):
+        out = run_case(case, timeout_s)
+    if out.finding:
+        return out, f"{out.result}: {out.detail.splitlines()[0][:200] if out.detail else ''}"
+    if out.result != "error" or f"pip install 'hippoloc[{extra}]'" not in out.detail:
+        return out, f"{out.result}, not the extra named: {out.detail[:200]}"
+    made = [str(p) for p in case.outputs if p.exists()] + ([str(p) for p in (case.inputs / "out").iterdir()]
+                                                           if (case.inputs / "out").exists() else [])
+    return out, (f"made {made}" if made else None)
+
+
+# SIGINT while these are imported (the program's first seconds): hippoloc.cli is the entry's own
+# import; the others come in as it and the commands' modules load
+IMPORT_POINTS = ["hippoloc.cli", "hippoloc.commandline", "numpy", "hippoloc.localization.commands", "hippoloc.em.commands",
+                 "hippoloc.control.commands", "hippoloc.explore.commands"]
+IMPORT_SIGNAL_SCRIPT = r"""
+import os, signal, sys
+target, entry = sys.argv[1], sys.argv[2]
+sent = []
+class Trap:                # sees every import, importlib's included, as it is looked for
+    def find_spec(self, name, path=None, target_=None):
+        if name == target and not sent:
+            sent.append(1)
+            os.kill(os.getpid(), signal.SIGINT)
+        return None
+sys.meta_path.insert(0, Trap())
+sys.argv = ["hippoloc", "--help"]
+if entry == "launch":
+    from hippoloc.launch import main
+else:                      # what the `hippoloc` script ran before (a mutation test's defect)
+    from hippoloc.cli import main
+sys.exit(main())
+"""
+
+
+def run_import_signal_case(seed: int, entry: str = "launch", timeout_s: float = 60.0) -> tuple:
+    """(where the signal came, problem): exit 130 and the one line "hippoloc: interrupted"."""
+    import subprocess
+
+    target = IMPORT_POINTS[seed % len(IMPORT_POINTS)]
+    r = subprocess.run([sys.executable, "-c", IMPORT_SIGNAL_SCRIPT, target, entry], capture_output=True,
+                       text=True, timeout=timeout_s, cwd=REPO, env=dict(os.environ, PYTHONPATH=str(REPO)))
+    if r.returncode == 130 and r.stderr.strip() == "hippoloc: interrupted":
+        return target, None
+    if r.returncode == 0 and "usage:" in r.stdout:
+        return target, "no signal was sent: the point is not imported on the way (the class tests nothing)"
+    return target, f"exit {r.returncode}: {r.stderr.strip().splitlines()[-1][:200] if r.stderr.strip() else ''}"
+
+
+def run_stranger_ack_case(seed: int) -> str | None:
+    """A link whose far end (tests/mavlink_router.py) has strangers acknowledge the commands
+    (seeded: who, how, in which order; whether the autopilot answers and really arms). Must
+    hold: arm() is True exactly when the autopilot accepted and its heartbeat says armed;
+    set_mode() succeeds exactly when the autopilot accepted it. None, or what went wrong."""
+    from mavlink_router import ACCEPTED, DENIED, Router
+
+    from hippoloc.drivers.mavlink_link import MavlinkLink
+    from hippoloc.errors import HippolocError
+
+    rng = np.random.default_rng(seed)
+    others = [(str(rng.choice(["stranger", "companion"])), int(rng.choice([ACCEPTED, DENIED])))
+              for _ in range(int(rng.integers(1, 3)))]
+    own = [] if rng.random() < 0.25 else [("autopilot", int(rng.choice([ACCEPTED, DENIED])))]
+    answers = others + own if rng.random() < 0.5 else own + others
+    arms_on = bool(rng.random() < 0.7)
+    router = Router(lambda cmd: answers, arms_on=arms_on)
+    link = MavlinkLink(f"udpout:127.0.0.1:{router.port}")
+    try:
+        link.wait_autopilot(5.0)
+        accepted = bool(own) and own[0][1] == ACCEPTED
+        got = link.arm(True, timeout_s=1.5)
+        if got != (accepted and arms_on):
+            return f"answers {answers}, arms {arms_on}: arm() said {got}"
+        try:
+            link.set_mode("GUIDED", timeout_s=1.0)
+            moded = True
+        except HippolocError:
+            moded = False
+        if moded != accepted:
+            return f"answers {answers}: set_mode {'went on' if moded else 'failed'}"
+        return None
+    finally:
+        link.close()
+        router.close()
+
+
+def run_concurrent_campaigns_case(scenario: Path, case_dir: Path, seed: int) -> str | None:
+    """Two campaigns into one folder at once (threads of this process: flock treats each open
+    as its own, as two processes). Must hold: the two do not write at once (one is refused
+    naming the folder being written, or they ran one after the other), and runs.jsonl holds
+    each run once. (Two real processes: tests/test_explore.py.)"""
+    import json as _json
+
+    from hippoloc.errors import HippolocError
+    from hippoloc.explore.campaigns import explore_campaign
+
+    root = _fresh(case_dir)
+    short = root / "s.toml"          # the scenario cut to 20 s: the class is the writers, not the runs
+    short.write_text(re.sub(r"(?m)^duration_s = .*$", "duration_s = 20.0", Path(scenario).read_text(), count=1))
+    scenario, out = short, root / "camp"
+    runs = 8 + seed % 3
+    results: list = []
+
+    spans: list = []
+
+    def one():
+        t0 = time.monotonic()
+        try:
+            explore_campaign(scenario, ["random"], runs, out, serial=True)
+            results.append("ok")
+        except HippolocError as exc:
+            results.append(str(exc))
+        spans.append((t0, time.monotonic()))
+
+    # the second starts once the first has recorded a run, so that the two overlap whatever
+    # the machine's speed (the first has most of its runs still to do)
+    threads = [threading.Thread(target=one) for _ in range(2)]
+    threads[0].start()
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and threads[0].is_alive() and not (
+            (out / "runs.jsonl").exists() and (out / "runs.jsonl").read_text().count("\n") >= 1):
+        time.sleep(0.002)
+    threads[1].start()
+    for t in threads:
+        t.join(timeout=300)
+    seeds = [_json.loads(line)["seed"] for line in (out / "runs.jsonl").read_text().splitlines()]
+    if sorted(seeds) != list(range(runs)):
+        return f"runs.jsonl holds seeds {seeds} for {runs} runs ({results})"
+    if results.count("ok") == 2:
+        # both wrote; at once, one's rewrite of runs.jsonl hid the other's appends (runs lost
+        # or computed twice, the file looking whole): overlapping spans are the defect
+        (a0, a1), (b0, b1) = spans
+        return None if a1 <= b0 or b1 <= a0 else f"two campaigns wrote the folder at once ({seeds})"
+    refused = [r for r in results if r != "ok"]
+    if len(refused) != 1 or "is being written here by" not in refused[0]:
+        return f"not one refusal naming the writer: {results}"
+    return None

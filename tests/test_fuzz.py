@@ -343,3 +343,91 @@ def test_the_fuzzer_finds_each_absurd_input_defect_when_it_is_put_back(base, tmp
     case, said = fuzzing.make_absurd_case(base, tmp_path / "absurd", k)
     out = fuzzing.run_case(case, timeout_s=10)
     assert fuzzing.judge_absurd(said, out) is not None, (name, out.result, out.detail[:300])
+
+
+# -- issue 32's classes: each seeded round finds nothing, each mutation test finds its defect ------
+def test_fake_inputs_datasets_are_not_outputs(base, tmp_path):
+    for seed in (0, 1):                           # --fake-sdr, --fake-mic
+        out = fuzzing.run_case(fuzzing.make_fake_alias_case(base, tmp_path / "c", seed))
+        assert out.result == "error" and "a file of the --fake" in out.detail, (seed, out.result, out.detail)
+
+
+def test_the_fuzzer_finds_a_fake_inputs_dataset_replaced_when_the_check_is_taken_out(base, tmp_path, monkeypatch):
+    import hippoloc.localization.commands as commands
+
+    monkeypatch.setattr(commands, "check_fake_inputs", lambda args: None)
+    out = fuzzing.run_case(fuzzing.make_fake_alias_case(base, tmp_path / "c", 0))
+    assert out.finding and out.result == "touched", (out.result, out.detail)
+
+
+def test_legal_long_output_names_are_written(base, tmp_path):
+    for seed in (0, 34, 42):                      # 200, 250 and 255 bytes
+        out = fuzzing.run_case(fuzzing.make_long_name_case(base, tmp_path / "c", seed))
+        assert fuzzing.judge_long_name(out) is None, (seed, out.result, out.detail)
+
+
+def test_the_fuzzer_finds_long_names_failing_when_the_temporarys_cut_is_taken_out(base, tmp_path, monkeypatch):
+    import hippoloc.atomic as atomic
+
+    monkeypatch.setattr(atomic, "_temporary_prefix", lambda final: f".{final.name}.")
+    out = fuzzing.run_case(fuzzing.make_long_name_case(base, tmp_path / "c", 34))
+    assert fuzzing.judge_long_name(out) is not None, (out.result, out.detail)
+
+
+@pytest.mark.parametrize("k", range(len(fuzzing.ABSENT_EXTRAS)))
+def test_an_absent_extra_is_one_line_naming_it(base, tmp_path, k):
+    case, modules, extra = fuzzing.make_absent_extra_case(base, tmp_path / "c", k)
+    out, problem = fuzzing.run_absent_extra_case(case, modules, extra)
+    assert problem is None, problem
+
+
+@pytest.mark.parametrize("k", [0, 1])             # python-can, dask (pymavlink's driver says it itself)
+def test_the_fuzzer_finds_an_absent_extras_traceback_when_the_mapping_is_taken_out(base, tmp_path, monkeypatch, k):
+    import hippoloc.cli as cli
+
+    monkeypatch.setattr(cli, "EXTRAS", {})
+    case, modules, extra = fuzzing.make_absent_extra_case(base, tmp_path / "c", k)
+    out, problem = fuzzing.run_absent_extra_case(case, modules, extra)
+    assert problem is not None and out.result == "traceback", (out.result, problem)
+
+
+@pytest.mark.parametrize("seed", [0, 3])          # hippoloc.cli itself; a command's module
+def test_ctrl_c_while_importing_is_one_line(seed):
+    where, problem = fuzzing.run_import_signal_case(seed)
+    assert problem is None, (where, problem)
+
+
+def test_the_fuzzer_finds_the_import_traceback_with_the_old_entry():
+    """The defect: the `hippoloc` script running hippoloc.cli:main, which imports its modules
+    before any guard (the entry before hippoloc/launch.py)."""
+    where, problem = fuzzing.run_import_signal_case(1, entry="cli")
+    assert problem is not None and "KeyboardInterrupt" in problem, (where, problem)
+
+
+def test_acknowledgements_from_strangers_are_not_the_autopilots():
+    pytest.importorskip("pymavlink")
+    for seed in (2, 3):
+        assert fuzzing.run_stranger_ack_case(seed) is None, seed
+
+
+def test_the_fuzzer_finds_a_strangers_acknowledgement_taken_when_the_filter_is_taken_out(monkeypatch):
+    pytest.importorskip("pymavlink")
+    fuzzing.put_back(monkeypatch, "hippoloc.drivers.mavlink_link", "MavlinkLink._read",
+                     'if kind in AUTOPILOT_STATE and not self._from_autopilot(msg):',
+                     'if kind in AUTOPILOT_STATE - {"COMMAND_ACK"} and not self._from_autopilot(msg):')
+    found = [fuzzing.run_stranger_ack_case(seed) for seed in (2, 3)]
+    assert all(found), found
+
+
+def test_two_campaigns_into_one_folder(base, tmp_path):
+    assert fuzzing.run_concurrent_campaigns_case(base / "files" / "scenario.toml", tmp_path / "c", 0) is None
+
+
+def test_the_fuzzer_finds_runs_recorded_twice_when_the_lock_is_taken_out(base, tmp_path, monkeypatch):
+    import contextlib
+
+    import hippoloc.ops.writer_lock as writer_lock
+
+    monkeypatch.setattr(writer_lock, "one_writer", lambda folder, what: contextlib.nullcontext())
+    problem = fuzzing.run_concurrent_campaigns_case(base / "files" / "scenario.toml", tmp_path / "c", 0)
+    assert problem is not None and ("runs.jsonl holds seeds" in problem or "at once" in problem), problem
