@@ -592,3 +592,27 @@ def test_rollouts_with_the_vehicles_first_order_response_predict_its_6dof_flight
     unicycle, lagged = np.array(errors).T
     assert np.all(lagged < unicycle), errors
     assert unicycle.mean() > 1.25 * lagged.mean(), errors       # measured: 1.61x (12 sequences: 1.54x)
+
+
+def test_a_campaign_that_fails_before_its_first_run_leaves_nothing(tmp_path, monkeypatch):
+    """A scenario that failed in every run left camp/ with an empty runs.jsonl (issue 32):
+    what the failed campaign made goes; a folder with earlier runs keeps them."""
+    import hippoloc.explore.campaigns as campaigns
+    from hippoloc.errors import HippolocError
+
+    def failing(task):
+        raise HippolocError("the run failed")
+
+    scenario = _short_scenario(tmp_path)
+    monkeypatch.setattr(campaigns, "explore_run", failing)
+    out = tmp_path / "camp"
+    with pytest.raises(HippolocError):
+        campaigns.explore_campaign(scenario, ["random"], 2, out, serial=True)
+    assert not out.exists()
+    monkeypatch.undo()
+    campaigns.explore_campaign(scenario, ["random"], 1, out, serial=True)
+    before = (out / "runs.jsonl").read_text()
+    monkeypatch.setattr(campaigns, "explore_run", failing)
+    with pytest.raises(HippolocError):
+        campaigns.explore_campaign(scenario, ["random"], 2, out, serial=True)
+    assert (out / "runs.jsonl").read_text() == before

@@ -111,12 +111,23 @@ def explore_campaign(scenario_path, controllers, runs: int, out_dir, scheduler: 
                      serial: bool = False, workers: int | None = None, progress=None) -> list[dict]:
     """All (controller, seed < runs) records of the campaign, the missing ones computed now."""
     out_dir = Path(out_dir)
+    made_dir, made_file = not out_dir.exists(), not (out_dir / "runs.jsonl").exists()
     out_dir.mkdir(parents=True, exist_ok=True)
     from ..ops.writer_lock import one_writer
 
     # two campaigns appending to one runs.jsonl would compute and record each run twice
     with one_writer(out_dir, "a campaign"):
-        return _explore_campaign(scenario_path, controllers, runs, out_dir, scheduler, serial, workers, progress)
+        try:
+            return _explore_campaign(scenario_path, controllers, runs, out_dir, scheduler, serial, workers, progress)
+        except BaseException:
+            # a campaign that failed before its first run ended leaves nothing it made: an empty
+            # runs.jsonl (and folder) was all a failing scenario left (issue 32)
+            runs_file = out_dir / "runs.jsonl"
+            if made_file and runs_file.exists() and runs_file.stat().st_size == 0:
+                runs_file.unlink()
+            if made_dir and not any(out_dir.iterdir()):
+                out_dir.rmdir()
+            raise
 
 
 def _explore_campaign(scenario_path, controllers, runs: int, out_dir: Path, scheduler, serial: bool,

@@ -347,7 +347,10 @@ def discard_empty_recording(record: Path | None, made_dirs: list) -> None:
     if record is None:
         return
     for name in RECORDING_FILES:
-        (record / name).unlink(missing_ok=True)
+        try:
+            (record / name).unlink(missing_ok=True)
+        except OSError:
+            pass                      # not there to remove (a file where a folder was asked for)
     for d in made_dirs:
         try:
             d.rmdir()                 # only if empty: nothing of anybody else's goes

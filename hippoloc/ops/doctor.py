@@ -122,9 +122,12 @@ def _autopilot(probes, url, wait_s, key, route, allow_unsigned: bool = False) ->
     from ..drivers.autopilot_params import requirements
     from ..drivers.mavlink_link import commanding_allowed
 
-    if not commanding_allowed(url, key is not None, allow_unsigned):
+    from ..drivers.mavlink_url import parse_mavlink_url
+
+    if not parse_mavlink_url(url).broadcast and not commanding_allowed(url, key is not None, allow_unsigned):
         # the check sends heartbeats and parameter requests; to another machine, unsigned, any
-        # host on the path can answer as the autopilot (the rule the commands follow)
+        # host on the path can answer as the autopilot (the rule the commands follow; a
+        # broadcast is refused by the link itself, in its own words)
         raise HippolocError(f"refusing to talk unsigned MAVLink to another machine over {url!r}: give "
                             "--signing-key, or --allow-unsigned; nothing was sent")
 
