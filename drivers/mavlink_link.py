@@ -20,6 +20,9 @@ from ..errors import HippolocError
 
 GCS_SYSTEM_ID = 255     # ArduSub only takes pilot input and GCS contact from sysid 255
 GCS_COMPONENT_ID = 190  # MAV_COMP_ID_MISSIONPLANNER
+# An accepted arming is confirmed by the heartbeat within this: ArduSub's 1 Hz heartbeat (it
+# sends none on arming itself, ArduSub/mode.cpp sends one on a mode change), and its latency
+ARM_CONFIRM_S = 2.5
 # What only the autopilot says: taken from its system and component alone (MavlinkLink._read)
 AUTOPILOT_STATE = frozenset({"HEARTBEAT", "COMMAND_ACK", "LOCAL_POSITION_NED", "ATTITUDE_QUATERNION",
                              "SIM_STATE", "PARAM_VALUE", "NAMED_VALUE_FLOAT", "STATUSTEXT"})
@@ -718,27 +721,32 @@ class MavlinkLink:
         result = self._command(mavutil.mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, [1.0], timeout_s)
         return result == mavutil.mavlink.MAV_RESULT_ACCEPTED
 
-    def arm(self, arm: bool = True, timeout_s: float = 3.0) -> bool:
+    def arm(self, arm: bool = True, timeout_s: float = 3.0, confirm: bool = True) -> bool:
         """MAV_CMD_COMPONENT_ARM_DISARM; True when the autopilot accepted it and its heartbeat
         then says so (MAV_MODE_FLAG_SAFETY_ARMED), within ``timeout_s``. The acknowledgement
         alone is not the state: an autopilot may disarm again at once (ArduSub's pre-arm and
         pilot-input checks), and ArduSub sends no heartbeat on arming (only on a mode change,
-        ArduSub/mode.cpp), so the confirmation takes up to its 1 Hz period. Refused, with one
-        line, over a network link without signing unless allowed."""
+        ArduSub/mode.cpp), so the confirmation takes up to its 1 Hz period. ``confirm``
+        False: the acknowledgement's word only, for a caller that cannot wait that second
+        (the control loop, whose positions must keep going out) and checks ``armed`` itself
+        (ARM_CONFIRM_S). Refused, with one line, over a network link without signing unless
+        allowed."""
         mavutil = _mavutil()
         self._check_command()
         deadline = time.monotonic() + timeout_s
         result = self._command(mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1.0 if arm else 0.0], timeout_s)
         if result != mavutil.mavlink.MAV_RESULT_ACCEPTED:
             return False
+        if not confirm:
+            return True
         while self.armed != arm and time.monotonic() < deadline and not self._stop.is_set():
             time.sleep(0.02)
         return self.armed == arm
 
-    def arm_or_fail(self, who: str = "") -> None:
+    def arm_or_fail(self, who: str = "", confirm: bool = True) -> None:
         """Arm, or one clear error saying what the autopilot said (its last STATUSTEXT, e.g.
-        ArduPilot's "Arm: Internal errors")."""
-        if not self.arm(True):
+        ArduPilot's "Arm: Internal errors"); ``confirm`` as for arm()."""
+        if not self.arm(True, confirm=confirm):
             said = f" (it said: {self.statustexts[-1]})" if self.statustexts else ""
             raise HippolocError(f"{who}the autopilot did not accept arming{said}")
 

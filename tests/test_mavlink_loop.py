@@ -767,3 +767,30 @@ def test_follow_on_the_autopilots_position_is_scored_against_a_simulators_truth(
     assert code == 0, err
     s = json.loads((tmp_path / "s.json").read_text())
     assert s["localization"] == "autopilot" and s["errors_against"] == "the simulator's truth (SIM_STATE)", s
+
+
+def test_the_loop_ends_when_its_arming_is_not_confirmed_or_undone():
+    """The loop arms on the acknowledgement's word (it cannot wait out ArduSub's 1 Hz heartbeat
+    with no positions going out) and then judges by the heartbeat: not armed within
+    ARM_CONFIRM_S of the accepted arming, or disarmed after it said armed, ends the run
+    (issue 32: an ACCEPTED ack let a mission go on with a disarmed vehicle). Both sides of the
+    confirmation's time, with a link whose heartbeat state the test sets."""
+    from types import SimpleNamespace
+
+    from hippoloc.control.mavlink_loop import OuterLoop
+    from hippoloc.drivers.mavlink_link import ARM_CONFIRM_S
+
+    loop = OuterLoop.__new__(OuterLoop)
+    loop.link = SimpleNamespace(armed=False, autopilot_alive=True)
+    loop.armed_at, loop.arm_confirmed = 100.0, False
+    assert loop._armed_problem(100.0 + ARM_CONFIRM_S - 0.01) is None            # still waiting for it
+    assert "did not say armed" in loop._armed_problem(100.0 + ARM_CONFIRM_S + 0.01)
+    loop.link.armed = True
+    assert loop._armed_problem(100.0 + ARM_CONFIRM_S + 0.01) is None and loop.arm_confirmed
+    loop.link.armed = False
+    assert "the vehicle disarmed" in loop._armed_problem(200.0)
+    loop.link.autopilot_alive = False                  # a silent autopilot is the silence failsafe's
+    assert loop._armed_problem(200.0) is None
+    loop.armed_at = None                               # the operator armed it (wait_armed): not this check
+    loop.link.autopilot_alive = True
+    assert loop._armed_problem(200.0) is None

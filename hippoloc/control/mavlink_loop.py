@@ -269,6 +269,8 @@ class OuterLoop:
         self.hold_reason = None
         self.failsafe_at, self.braked = None, False
         self.started = False                      # the setpoint mode set: following began
+        self.armed_at = None                      # when this loop's arming was accepted
+        self.arm_confirmed = False                # ... and its heartbeat since said armed
         self.t_loc0 = time.monotonic()            # the localization's clock
         self.approach = Approach(*approach) if approach is not None else None
 
@@ -322,8 +324,12 @@ class OuterLoop:
                 link.set_mode("setpoints")
                 self.started = True
                 if self.arm:
-                    link.arm_or_fail()
+                    # the acknowledgement's word now, the heartbeat's within ARM_CONFIRM_S
+                    # (_armed_problem): waiting here for ArduSub's 1 Hz heartbeat left the
+                    # autopilot without positions for up to a second as the task began
+                    link.arm_or_fail(confirm=False)
                     armed_here = True
+                    self.armed_at = time.monotonic()
             self._ticks()
         finally:
             try:
@@ -502,6 +508,23 @@ class OuterLoop:
             age = max(age, now - link.position_source[0])
         return est_x, est_sigma, age
 
+    def _armed_problem(self, now: float) -> str | None:
+        """The vehicle this loop armed is not armed by its heartbeat: not within ARM_CONFIRM_S
+        of the accepted arming (an acknowledgement is not the state, issue 32), or no longer
+        (an autopilot's own failsafe disarmed it)."""
+        from ..drivers.mavlink_link import ARM_CONFIRM_S
+
+        if self.armed_at is None or not self.link.autopilot_alive:
+            return None
+        if self.link.armed:
+            self.arm_confirmed = True
+            return None
+        if self.arm_confirmed:
+            return "the vehicle disarmed (by its own failsafe or checks)"
+        if now - self.armed_at > ARM_CONFIRM_S:
+            return f"arming accepted, but the heartbeat did not say armed within {ARM_CONFIRM_S:g} s"
+        return None
+
     def _tick(self, t: float) -> bool:
         """One tick of following: the failsafes, or one step. True when the task is done or
         the operator disarmed."""
@@ -516,6 +539,11 @@ class OuterLoop:
         if self.wait_armed and not link.armed and link.autopilot_alive:
             self.log("disarmed by the operator: following ended")
             run.ended_by = "disarmed by the operator"
+            return True
+        problem = self._armed_problem(now)
+        if problem is not None:
+            self.log(f"{problem}: following ended")
+            run.ended_by = problem
             return True
         if not link.autopilot_alive:
             self.hold("the autopilot is silent", t)
