@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import shutil
 import tempfile
 from pathlib import Path
@@ -144,8 +145,10 @@ def _pinned_directory(folder: Path) -> Iterator[Path]:
 
 
 def _about_the_temporary(exc: OSError, tmp: Path) -> bool:
-    names = {exc.filename, getattr(exc, "filename2", None)} - {None}
-    return not names or any(str(n).startswith(str(tmp)) for n in names)
+    """The error names the temporary, the pinned folder (as /proc/self/fd/N or /proc/PID/fd/N:
+    a library that resolves the path reports it so), or no file at all."""
+    names = {str(n) for n in (exc.filename, getattr(exc, "filename2", None)) if n is not None}
+    return not names or any(n.startswith(str(tmp)) or re.match(r"/proc/(self|\d+)/fd/\d+", n) for n in names)
 
 
 @contextlib.contextmanager

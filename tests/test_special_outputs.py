@@ -268,3 +268,30 @@ def test_a_folder_link_swapped_mid_write_leaves_no_temporary(tmp_path, fails):
         assert fails
     assert sorted(p.name for p in dataset.iterdir()) == ["dataset.toml"]
     assert sorted(p.name for p in first.iterdir()) == ([] if fails else ["est.csv"])
+
+
+def test_a_working_directory_deeper_than_path_max(tmp_path):
+    """A working directory deeper than PATH_MAX (issue 32): relative outputs are written there
+    (replay, localize); where a library needs the absolute path (SigMF's numpy.memmap resolves
+    it: simulate em), one line naming the output, never the /proc path of the pinned folder."""
+    import subprocess
+    import sys
+
+    script = f"""
+import os, sys
+os.chdir({str(tmp_path)!r})
+for _ in range(24):                       # 24 x 201 bytes: beyond PATH_MAX (4096)
+    os.makedirs("d" * 200, exist_ok=True)
+    os.chdir("d" * 200)
+from hippoloc.cli import main
+ds = {str(REPO / "datasets" / "em-rectangle-inside")!r}
+codes = [main(["replay", ds, "--out", "e.csv", "--no-progress"]), main(["localize", "--source", ds, "--out", "l.csv"]),
+         main(["simulate", "em", "simds", "--scenario", "static", "--rate-hz", "1"])]
+print("CODES", codes, os.path.getsize("e.csv") > 100, os.path.getsize("l.csv") > 100, os.path.exists("simds"))
+"""
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300,
+                       env=dict(os.environ, PYTHONPATH=str(REPO)))
+    assert "CODES [0, 0, 2] True True False" in r.stdout, (r.stdout, r.stderr[-2000:])
+    errors = [ln for ln in r.stderr.splitlines() if ln.startswith("hippoloc: error:")]
+    assert len(errors) == 1 and errors[0].startswith("hippoloc: error: simds: cannot be written"), errors
+    assert "/proc/" not in r.stderr
