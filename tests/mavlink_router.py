@@ -35,6 +35,7 @@ class Router:
         self.armed = False
         self.peer = None
         self.extra = []               # (speaker, frame-maker) sent with every heartbeat
+        self.flood = None             # (speaker, frame-maker): sent on every turn of the loop
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
@@ -62,6 +63,10 @@ class Router:
                             self.send(who, mav.MAVLink_command_ack_message(m.command, result, 0, 0, 255, 190))
             except (socket.timeout, BlockingIOError):
                 pass
+            if self.flood is not None:
+                who, make = self.flood
+                for _ in range(50):
+                    self.send(who, make())
             if time.monotonic() >= next_beat:
                 next_beat = time.monotonic() + 0.2           # 5 Hz: keeps the tests short
                 self.send("autopilot", self._heartbeat("autopilot", self.armed))

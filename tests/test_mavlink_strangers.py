@@ -88,3 +88,19 @@ def test_a_companions_heartbeat_and_texts_are_not_the_autopilots(linked):
     time.sleep(0.5)
     assert link.statustexts and set(link.statustexts) == {"PreArm: autopilot"}, link.statustexts
     assert not link.armed
+
+
+@pytest.mark.parametrize("who", ["stranger", "companion"])
+def test_a_statustext_flood_from_another_system_neither_blocks_arming_nor_speaks_for_the_autopilot(linked, who):
+    """Issue 32: a STATUSTEXT flood from another system blocked arming and was quoted as the
+    autopilot's words. Tens of thousands a second through the router (the peer pinning cannot
+    drop them: they come from the autopilot's address), from system 7 or from a companion on
+    the autopilot's own system: the autopilot's arming goes through and only its own text is
+    kept."""
+    router, link = linked(lambda cmd: [("autopilot", ACCEPTED)])
+    router.sock.settimeout(0.001)
+    router.extra = [("autopilot", lambda: mav.MAVLink_statustext_message(6, b"ArduSub ready"))]
+    router.flood = (who, lambda: mav.MAVLink_statustext_message(2, b"PreArm: flood"))
+    time.sleep(1.0)                                  # the flood under way
+    assert link.arm(True, timeout_s=3.0) is True
+    assert link.statustexts and set(link.statustexts) == {"ArduSub ready"}, link.statustexts[-3:]
