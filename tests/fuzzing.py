@@ -1311,6 +1311,9 @@ IMPORT_POINTS = ["hippoloc.cli", "hippoloc.commandline", "numpy", "hippoloc.loca
                  "hippoloc.control.commands", "hippoloc.explore.commands"]
 IMPORT_SIGNAL_SCRIPT = r"""
 import os, signal, sys
+# Ctrl-C as a terminal delivers it: a process started in the background by a non-interactive
+# shell (a CI runner's) inherits SIGINT ignored, and Python then installs no handler for it
+signal.signal(signal.SIGINT, signal.default_int_handler)
 target, entry = sys.argv[1], sys.argv[2]
 sent = []
 class Trap:                # sees every import, importlib's included, as it is looked for

@@ -398,6 +398,7 @@ def test_ctrl_c_while_the_modules_import_is_one_line():
     starts to import."""
     code = """
 import builtins, os, signal, sys
+signal.signal(signal.SIGINT, signal.default_int_handler)   # as a terminal's (a background job ignores it)
 real = builtins.__import__
 def hook(name, globals=None, locals=None, fromlist=(), level=0):
     if name == "cli" and level == 1:
