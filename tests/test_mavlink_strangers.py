@@ -93,7 +93,7 @@ def test_a_companions_heartbeat_and_texts_are_not_the_autopilots(linked):
 @pytest.mark.parametrize("who", ["stranger", "companion"])
 def test_a_statustext_flood_from_another_system_neither_blocks_arming_nor_speaks_for_the_autopilot(linked, who):
     """Issue 32: a STATUSTEXT flood from another system blocked arming and was quoted as the
-    autopilot's words. Tens of thousands a second through the router (the peer pinning cannot
+    autopilot's words. 50 a turn of the router's loop (whose read waits 1 ms; the peer pinning cannot
     drop them: they come from the autopilot's address), from system 7 or from a companion on
     the autopilot's own system: the autopilot's arming goes through and only its own text is
     kept."""
