@@ -432,13 +432,15 @@ def run_rehearsal(args, log) -> dict:
 
 
 def _recorded_live(args, tank, path, log, estimates: list):
-    """follow --live --synthesize's localization (EM I/Q made from SIM_STATE), each estimate
+    """follow --live --synthesize's localization (EM I/Q and/or audio made from SIM_STATE:
+    ``--live-sensors``), each estimate
     recorded as (monotonic time of its measurement, x, y, largest sigma as sent, integrity state)."""
     from hippoloc.control.commands import live_inputs
     from hippoloc.estimation.integrity import inflated_covariance
 
-    ns = argparse.Namespace(em=True, acoustic=False, synthesize=True, calibration=None, process_noise=None,
-                            seed=args.seed, mavlink="SITL", record=None)
+    sensors = args.live_sensors
+    ns = argparse.Namespace(em=sensors in ("em", "fused"), acoustic=sensors in ("acoustic", "fused"), synthesize=True,
+                            calibration=None, process_noise=None, seed=args.seed, mavlink="SITL", record=None)
     p0 = np.asarray(path.waypoints_m[0], float)
     build = live_inputs(ns, tank, log, float(np.mean(np.asarray(path.waypoints_m)[:, 2])), tuple(p0[:2]))
 
@@ -451,6 +453,7 @@ def _recorded_live(args, tank, path, log, estimates: list):
             sigma = float(np.sqrt(max(np.linalg.eigvalsh(P[:2, :2]).max(), 0.0))) if P is not None else np.inf
             estimates.append((live.origin + e.t_s, float(e.x[0]), float(e.x[1]), sigma,
                               e.integrity.state if e.integrity is not None else "?"))
+
             on_estimate(e)
         live._on_estimate = recorded
         return live
@@ -605,6 +608,8 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--localization", choices=("em", "acoustic", "fused"), default="em",
                     help="hippoloc's localization made from SIM_STATE during the loops (default em)")
+    ap.add_argument("--live-sensors", choices=("em", "acoustic", "fused"), default="em",
+                    help="live: the synthesized inputs of follow --live (default em)")
     ap.add_argument("--revolutions", type=float, default=2.0,
                     help="track: the circle's revolutions (default 2, `track circle`'s; before 2026-12-25 the study flew 1)")
     ap.add_argument("--circle", choices=("default", "slow", "eight"), default="default",
