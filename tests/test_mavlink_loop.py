@@ -616,6 +616,10 @@ def test_follow_live_on_a_synthesized_dongle_and_the_dongle_unplugged():
     s = run.summary
     assert s["localization"] == "live" and s["errors_against"].startswith("the simulator's truth"), s
     assert live.estimates > 50                        # the live chain made the positions
+    # how far they could be trusted, beside the errors: every estimate counted by its state
+    assert sum(s["estimates_by_integrity"].values()) == live.estimates, s
+    assert 0.0 < s["estimates_ok_share"] <= 1.0 and s["estimates_ok_share"] == (
+        s["estimates_by_integrity"].get("ok", 0) / live.estimates), s
     assert s["localization_rms_m"] < 0.2 and s["cross_track_rms_m"] < 0.15, s
     assert s["ended_by"].startswith("no position"), s
     held = [t for t, m in logs if m.startswith("failsafe: no position")]
@@ -794,3 +798,13 @@ def test_the_loop_ends_when_its_arming_is_not_confirmed_or_undone():
     loop.armed_at = None                               # the operator armed it (wait_armed): not this check
     loop.link.autopilot_alive = True
     assert loop._armed_problem(200.0) is None
+
+
+def test_the_summary_says_how_many_live_estimates_were_trusted():
+    """A live localization's estimates by state and the share ok in the summary; nothing of
+    the kind for a position the loop did not make (the autopilot's, a simulated feed)."""
+    from hippoloc.control.mavlink_loop import LinkRun, integrity_summary
+
+    assert integrity_summary(LinkRun()) == {}
+    s = integrity_summary(LinkRun(integrity={"ok": 30, "degraded": 9, "lost": 1}))
+    assert s == {"estimates_by_integrity": {"ok": 30, "degraded": 9, "lost": 1}, "estimates_ok_share": 0.75}

@@ -47,6 +47,7 @@ class LiveLocalization:
         self._lock = threading.Lock()
         self.last = None                 # the latest estimate
         self.estimates = 0
+        self.states: dict = {}           # estimates by integrity state (ok / degraded / lost)
         self._sent_t_s = None
         self._thread = threading.Thread(target=self._run, name="live-localization", daemon=True)
 
@@ -71,6 +72,8 @@ class LiveLocalization:
         with self._lock:
             self.last = e
             self.estimates += 1
+            state = e.integrity.state if e.integrity is not None else "unassessed"
+            self.states[state] = self.states.get(state, 0) + 1
 
     def _plane_of(self):
         """The depth the 2-D models are evaluated at (localization/sources.on_plane): the

@@ -80,6 +80,7 @@ class LinkRun:
     against: str = "the autopilot's estimate (LOCAL_POSITION_NED)"   # what true_m is
     ended_by: str | None = None                      # the failsafe that ended the run, if one did
     approach_s: float | None = None                  # how long the way to the start took (Approach)
+    integrity: dict = field(default_factory=dict)    # live localization: estimates by integrity state
 
 
 # After a position failsafe the loop holds this long before it ends and disarms. ArduSub first
@@ -344,6 +345,7 @@ class OuterLoop:
                 pass
             if self.live is not None and self.loc is not None:
                 self.loc.stop()                  # the live inputs and their thread
+                self.run_.integrity = dict(getattr(self.loc, "states", {}))
         return self.run_
 
     def _localized(self) -> None:
@@ -649,17 +651,30 @@ def follow_over_mavlink(path: WaypointPath, model, link, controller: str = "rhsc
                        "controller": controller, "autopilot": link.autopilot, "localization": localization,
                        "errors_against": run.against, "ended_by": run.ended_by or "done",
                        # the way from where the vehicle was to the path's start (0: it was there)
-                       "approach_s": run.approach_s}
+                       "approach_s": run.approach_s, **integrity_summary(run)}
     else:
         run.summary = _empty_summary(run, link, localization, controller=controller)
     return run
+
+
+def integrity_summary(run) -> dict:
+    """A live localization's estimates by integrity state and the share "ok" (empty for the
+    autopilot's or a simulated position): how far the run's positions could be trusted, in the
+    summary beside the errors (fused live on ArduSub SITL: 23-39 % ok while its error was
+    1.5-1.8 cm, the separation check's static fix lagging a vehicle at 0.3 m/s; issue 30)."""
+    states = run.integrity
+    total = sum(states.values())
+    if not total:
+        return {}
+    return {"estimates_by_integrity": dict(states), "estimates_ok_share": states.get("ok", 0) / total}
 
 
 def _empty_summary(run, link, localization, **more) -> dict:
     """The summary of a run that never scored a sample (a failsafe before the first one):
     how it ended, never ``{}``."""
     return {"samples": 0, "holds": len(run.holds), **more, "autopilot": link.autopilot,
-            "localization": localization, "errors_against": run.against, "ended_by": run.ended_by or "done"}
+            "localization": localization, "errors_against": run.against, "ended_by": run.ended_by or "done",
+            **integrity_summary(run)}
 
 
 # ArduSub turns its heading at 60 deg/s (AUTO_YAW_SLEW_RATE) and a HippoCampus pushes only
@@ -864,7 +879,7 @@ def track_over_mavlink(traj, model, link, domain_m, localization: str = "autopil
                        "aligned_after_s": float(clock["t0"] - (run.approach_s or 0.0)),
                        "approach_s": run.approach_s,
                        "holds": len(run.holds), "autopilot": link.autopilot, "localization": localization,
-                       "errors_against": run.against, "ended_by": run.ended_by or "done"}
+                       "errors_against": run.against, "ended_by": run.ended_by or "done", **integrity_summary(run)}
     else:
         run.summary = _empty_summary(run, link, localization)
     return run
