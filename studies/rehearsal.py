@@ -1,7 +1,7 @@
 """The rehearsal as a user runs it: `hippoloc follow tank-loop --live --synthesize` against
 `hippoloc vehicle-sim`, each in its own process, per autopilot, sensors (acoustic, EM, both)
-and seed: cross-track RMS / max, the localization's RMS against the vehicle's truth, how it
-ended, the exit status.
+and seed: cross-track RMS / max, the localization's RMS against the vehicle's truth, the share
+of its estimates whose integrity was ok, how it ended, the exit status.
 
 The runs are real-time loops whose timing is part of the figures, so they run one after the
 other on an otherwise idle machine (not on Dask: two rehearsals side by side load each other's
@@ -62,8 +62,8 @@ def main():
     ap.add_argument("--autopilots", default="px4,ardusub")
     ap.add_argument("--sensors", default="acoustic,em,fused")
     a = ap.parse_args()
-    print("| autopilot | sensors | seed | cross-track RMS / max m | localization RMS m | ended | exit |")
-    print("|---|---|---|---|---|---|---|")
+    print("| autopilot | sensors | seed | cross-track RMS / max m | localization RMS m | estimates ok | ended | exit |")
+    print("|---|---|---|---|---|---|---|---|")
     with tempfile.TemporaryDirectory() as tmp:
         for autopilot in a.autopilots.split(","):
             for sensors in a.sensors.split(","):
@@ -72,6 +72,7 @@ def main():
                     f = lambda k: s.get(k, float("nan"))  # noqa: E731
                     print(f"| {autopilot} | {sensors} | {seed} | {f('cross_track_rms_m'):.3f} / "
                           f"{f('cross_track_max_m'):.2f} | {f('localization_rms_m'):.3f} | "
+                          f"{f('estimates_ok_share'):.2f} | "
                           f"{s.get('ended_by', '-')} | {s['exit']} |", flush=True)
                     if s["exit"]:
                         print(f"|   {s['stderr'][:200]} |", flush=True)
