@@ -10,6 +10,7 @@ import sys
 from . import __version__
 from .commandline import OneLineParser, check_declared_outputs, classify_path_options, numeric_warnings_held
 from .errors import HippolocError
+from .launch import interrupted
 
 # the packages whose commands these are, in the order `hippoloc --help` lists them
 ORDER = [("simulate", "simulation"), ("burst", "acoustic"), ("replay", "localization"), ("crlb", "em"),
@@ -71,9 +72,8 @@ EXTRAS = {"can": ("python-can", "can"), "dask": ("dask", "campaign"), "distribut
 def main(argv: list[str] | None = None) -> int:
     try:
         return _main(argv)
-    except KeyboardInterrupt:         # while the commands' modules import, or parse
-        print("hippoloc: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt:         # in the command, or while its modules import or it parses
+        return interrupted()
 
 
 def _main(argv: list[str] | None) -> int:
@@ -89,9 +89,6 @@ def _main(argv: list[str] | None) -> int:
     except HippolocError as exc:
         print(f"hippoloc: error: {one_line(str(exc))}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("hippoloc: interrupted", file=sys.stderr)
-        return 130
     except OSError as exc:
         # what the system refused wherever it was not caught nearer: a full disk (ENOSPC), a
         # permission, a directory where a file belongs, a name too long

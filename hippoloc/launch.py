@@ -5,10 +5,15 @@ printed a KeyboardInterrupt traceback (issue 32). Here nothing is imported befor
 import sys
 
 
+def interrupted() -> int:
+    """Ctrl-C (or SIGTERM, as hippoloc.cli takes it) anywhere in a run: one line, status 130."""
+    print("hippoloc: interrupted", file=sys.stderr)
+    return 130
+
+
 def main() -> int:
     try:
         from .cli import main as run
     except KeyboardInterrupt:
-        print("hippoloc: interrupted", file=sys.stderr)
-        return 130
+        return interrupted()
     return run()

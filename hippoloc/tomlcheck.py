@@ -65,10 +65,11 @@ def load_toml(path: str | Path, what: str = "file") -> dict:
             data = f.read(TOML_MAX_BYTES + 1)
         if len(data) > TOML_MAX_BYTES:
             raise HippolocError(f"not a {what} hippoloc reads: larger than {TOML_MAX_BYTES:,} bytes", path)
-        problem = _key_parts_problem(data.decode("utf-8"))
+        text = data.decode("utf-8")
+        problem = _key_parts_problem(text)
         if problem is not None:
             raise HippolocError(f"not a {what} hippoloc reads: {problem}", path)
-        return tomllib.loads(data.decode("utf-8"))
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise HippolocError(f"not valid TOML: {exc}", path) from None
     except UnicodeDecodeError:

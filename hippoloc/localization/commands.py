@@ -397,7 +397,8 @@ def start_recorders(record: Path | None, tank_path, tank, iq, audio, plane: floa
 
                 iq.on_first_block = audio.on_first_block = with_audio_start
         except BaseException as exc:       # an OSError, or the folder held by another run
-            if not (isinstance(exc, HippolocError) and lock is None):
+            held_elsewhere = isinstance(exc, HippolocError) and lock is None
+            if not held_elsewhere:
                 # what this start made goes again (a full disk left rec/ with a 0-byte
                 # audio.wav, issue 32); a folder another run holds is not touched
                 for r in recorders:

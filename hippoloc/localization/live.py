@@ -207,7 +207,7 @@ class Sinks:
         # end, --duration, Ctrl-C, SIGTERM): a run that fails leaves an existing file as it was,
         # and a killed one its rows under a name that says they are partial.
         self.out = None if out in (None, "-") else Path(out)
-        from ..atomic import check_special_output, open_in_place
+        from ..atomic import check_special_output, open_in_place, partial_path
 
         if self.out is not None and check_special_output(self.out):
             # a device or FIFO is streamed into in place: never a ".partial" beside a device,
@@ -215,8 +215,6 @@ class Sinks:
             self.partial = None
             self.stream = open_in_place(self.out, "w", buffering=1)
         else:
-            from ..atomic import partial_path
-
             self.partial = None if self.out is None else partial_path(self.out)
             self.stream = sys.stdout if self.out is None else open(self.partial, "w", buffering=1)
         self.stream.write(",".join(ESTIMATE_COLUMNS) + "\n")

@@ -20,7 +20,7 @@ from ..errors import HippolocError
 from ..estimation.depth import DepthModel
 from .localizer import Counters, Estimate, Localizer
 from .em_referee import EM_ALONE_Q_M2_PER_S
-from .sources import AcousticSource, DepthSource, EmSource, on_plane
+from .sources import AcousticSource, DepthSource, EmSource
 
 WARMUP_S = 1.0  # estimates before this time after the first one are left out of the error figures
 
@@ -116,8 +116,7 @@ def replay(ds: Dataset, method: str = "ekf", dims: int | None = None, calibratio
         sources.append(DepthSource(depth))
     estimates, segments = run_sources(loc, sources, merge, pace, on_estimate, on_measurement,
                                       feedback=acoustic,
-                                      positions=(None if acoustic is None else
-                                                 lambda t, x: on_plane(acoustic.model, tdoa_plane_of, t).positions(x)))
+                                      positions=acoustic.positions if acoustic is not None else None)
     acoustic_summary = acoustic.summary() if acoustic is not None else None
     if loc.counters.readings == 0:
         src = ds.iq.path if ds.iq else (ds.rss_path or ds.audio.path)

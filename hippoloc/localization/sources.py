@@ -190,10 +190,14 @@ class AcousticSource:
         self.sigmas: list = []
 
     # -- the feedback the chain takes from the estimates -----------------------------------
+    def positions(self, t_s: float, x) -> np.ndarray:
+        """The receiver at state ``x`` as the model at t_s places it (on its plane then)."""
+        return on_plane(self.model, self.plane_of, t_s).positions(x)
+
     def _position_of(self, t_s):
         if not self.loc.started:
             return None
-        p = on_plane(self.model, self.plane_of, t_s).positions(self.loc.estimate(t_s).x)
+        p = self.positions(t_s, self.loc.estimate(t_s).x)
         if self._dims == 2 or self._depth is None:
             return p
         return np.array([p[0], p[1], np.interp(t_s, self._depth["t_s"], self._depth["depth_m"])])

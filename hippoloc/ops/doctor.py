@@ -121,7 +121,6 @@ def _autopilot(probes, url, wait_s, key, route, allow_unsigned: bool = False) ->
     from .autopilot_setup import AUTOPILOTS
     from ..drivers.autopilot_params import requirements
     from ..drivers.mavlink_link import commanding_allowed
-
     from ..drivers.mavlink_url import parse_mavlink_url
 
     if not parse_mavlink_url(url).broadcast and not commanding_allowed(url, key is not None, allow_unsigned):

@@ -88,31 +88,32 @@ class _BoundedConnections:
     the operator's browser gets in however many idle connections are held). Only when every
     held connection has sent a request is a newcomer refused."""
 
-    def __init__(self, server, limit: int, header_timeout_s: float | None = None):
+    def __init__(self, server, limit: int):
         from aiohttp.web_protocol import RequestHandler
 
         bound = self
-        timeout = HEADER_TIMEOUT_S if header_timeout_s is None else header_timeout_s
 
         class CountedHandler(RequestHandler):
+            counted = False                           # its place is one of bound.active's
+
             def connection_made(self, transport):
-                self._head = b""
+                self._tail = b""                      # the last bytes before this read's
                 self.head_done = False
                 self._hippoloc_transport = transport
                 bound.waiting[self] = None            # insertion order: oldest first
-                self._head_timer = server._loop.call_later(timeout, self._head_timed_out)
+                self._head_timer = server._loop.call_later(HEADER_TIMEOUT_S, self._head_timed_out)
                 return super().connection_made(transport)
 
             def data_received(self, data):
                 if not self.head_done:
-                    self._head = (self._head + data)[-(64 * 1024):]
-                    if HEAD_END in self._head:
+                    seen = self._tail + data          # a head's end split across reads, too
+                    self._tail = seen[-(len(HEAD_END) - 1):]
+                    if HEAD_END in seen:
                         self._head_arrived()
                 return super().data_received(data)
 
             def _head_arrived(self):
                 self.head_done = True
-                self._head = b""
                 bound.waiting.pop(self, None)
                 self._head_timer.cancel()
 
@@ -131,29 +132,28 @@ class _BoundedConnections:
         self.make = lambda: CountedHandler(server, loop=server._loop, **server._kwargs)
         self.limit, self.active, self.refused, self.evicted, self.timed_out = limit, 0, 0, 0, 0
         self.waiting: dict = {}           # handlers that have not sent a request head yet
-        self._released: set = set()       # handlers whose place is given back already
 
     def release(self, handler) -> None:
         """``handler``'s place given back, once (an eviction gives it back before its
         connection_lost comes)."""
-        if id(handler) in self._released:
-            self._released.discard(id(handler))
-            return
-        self.active -= 1
         self.waiting.pop(handler, None)
+        if handler.counted:
+            handler.counted = False
+            self.active -= 1
 
     def __call__(self):
         if self.active >= self.limit and self.waiting:
             oldest = next(iter(self.waiting))
             self.release(oldest)              # its place now: the newcomer takes it
-            self._released.add(id(oldest))    # ... and its connection_lost counts nothing
             self.evicted += 1
             oldest._hippoloc_transport.abort()
         if self.active >= self.limit:
             self.refused += 1
             return _Refused()
         self.active += 1
-        return self.make()
+        handler = self.make()
+        handler.counted = True
+        return handler
 
 
 def parse_web_address(text: str, allow_remote: bool = False) -> tuple[str, int]:
