@@ -2,8 +2,8 @@
 
 The monitor's thresholds are each tested with data on both sides; the replay's verdict on
 recordings made by pyroomacoustics (tests/foreign/room.py), which shares no signal code with
-hippoloc: one whose TDOAs go wrong as a whole (walls 0.95, seed 2: 82 cm off) and one that holds
-(seed 1).
+hippoloc: two that hold (walls 0.95, seeds 1 and 2) and one that goes wrong (seed 1 with a beacon
+0.3 m off in the tank file).
 """
 
 from __future__ import annotations
@@ -170,15 +170,27 @@ def _thesis_room(path, seed: int, seconds: float = 12.0):
 
 @pytest.fixture(scope="module")
 def harsh_rooms(tmp_path_factory):
-    """The thesis design at walls 0.95 on pyroomacoustics: seed 2 goes wrong, seed 1 holds."""
+    """The thesis design at walls 0.95 on pyroomacoustics, seeds 1 and 2 (seed 2's tracking gate
+    sits on a reflection for beacons whose direct path comes earlier: it went 82 cm off before
+    the extractor took a steady earlier path), and seed 1 with a tank file whose beacon A2 is
+    0.3 m from where the recording has it (a user's measuring error): that one goes wrong."""
+    import shutil
+
     root = tmp_path_factory.mktemp("rooms")
-    return {seed: _thesis_room(root / f"seed{seed}", seed=seed) for seed in (1, 2)}
+    rooms = {seed: _thesis_room(root / f"seed{seed}", seed=seed) for seed in (1, 2)}
+    moved = root / "moved"
+    shutil.copytree(rooms[1], moved)
+    tank = (moved / "tank.toml").read_text()
+    assert "position_m = [3.52, 0.36, 0.45]" in tank
+    (moved / "tank.toml").write_text(tank.replace("position_m = [3.52, 0.36, 0.45]", "position_m = [3.82, 0.36, 0.45]"))
+    rooms["moved"] = moved
+    return rooms
 
 
 def test_replay_that_goes_wrong_exits_3_with_one_line_and_writes_its_states(harsh_rooms, tmp_path, capsys):
     from hippoloc.cli import main
 
-    d = harsh_rooms[2]
+    d = harsh_rooms["moved"]
     out = tmp_path / "est.csv"
     code = main(["replay", str(d), "--start-near", "1.2", "0.9", "--out", str(out), "--no-progress",
                  "--summary-json", str(tmp_path / "s.json")])
@@ -190,26 +202,33 @@ def test_replay_that_goes_wrong_exits_3_with_one_line_and_writes_its_states(hars
     import json
 
     s = json.loads((tmp_path / "s.json").read_text())
-    assert s["rmse_m"] > 0.3 and s["integrity"] == "not held" and s["integrity_ok"] < 0.9
+    assert s["rmse_m"] > 0.1 and s["integrity"] == "not held" and s["integrity_ok"] < 0.9
     rows = out.read_text().splitlines()
     assert rows[0].endswith(",hpl_m,integrity")
-    assert {r.rsplit(",", 1)[1] for r in rows[1:]} >= {"ok", "degraded"}
+    assert "degraded" in {r.rsplit(",", 1)[1] for r in rows[1:]}
 
 
-def test_replay_that_holds_exits_0(harsh_rooms, tmp_path, capsys):
+@pytest.mark.parametrize("seed", [1, 2])
+def test_replay_that_holds_exits_0(harsh_rooms, tmp_path, capsys, seed):
     from hippoloc.cli import main
 
-    d = harsh_rooms[1]
+    d = harsh_rooms[seed]
     code = main(["replay", str(d), "--start-near", "1.2", "0.9", "--no-progress",
                  "--summary-json", str(tmp_path / "s.json")])
     import json
 
     s = json.loads((tmp_path / "s.json").read_text())
     assert code == 0 and s["integrity"] == "held", capsys.readouterr().err
-    assert s["rmse_m"] < 0.02 and s["outside_protection_while_ok"] <= 0.01
+    assert s["outside_protection_while_ok"] <= 0.01
+    if seed == 1:
+        assert s["rmse_m"] < 0.02
+    else:
+        # the first second's transient (flagged: no ok estimate outside its level) weighs on
+        # 12 s (RMSE 7.7 cm; 3.2 cm on 60 s): the median is the direct path's
+        assert s["median_m"] < 0.01 and s["arrivals_before_gate"] > 0
 
 
-@pytest.mark.parametrize("seed, code", [(2, 3), (1, 0)])
+@pytest.mark.parametrize("seed, code", [("moved", 3), (1, 0)])
 def test_localize_from_a_dataset_gives_the_same_verdict(harsh_rooms, tmp_path, capsys, seed, code):
     """`localize --source` writes every estimate (with its state) and then exits 3 with
     replay's one line when integrity did not hold, 0 when it held."""
@@ -334,3 +353,44 @@ def test_an_excluded_sensor_degrades_every_estimate_until_readmitted(consistent_
     assert a.state == "degraded" and a.reason.startswith("acoustic excluded")
     mon.excluded("acoustic", 4.0, None)
     assert "excluded" not in mon.assess(4.0, P).reason
+
+
+# -- TDOAs scattered beyond one arrival (acoustic/resolution.py) -----------------------------
+
+def test_one_arrival_scatter_is_half_a_carrier_wavelength_plus_the_motion():
+    from hippoloc.acoustic.resolution import motion_scatter_m, one_arrival_scatter_m, resolved
+
+    c, f = 1482.0, 11760.0                               # the thesis burst's carrier
+    half = 0.5 * c / f
+    assert one_arrival_scatter_m(f, c) == pytest.approx(0.063, abs=1e-3)
+    assert resolved(0.9 * half / c, f, c, 0.0, 1.0, 1.0, 2.4)
+    assert not resolved(1.1 * half / c, f, c, 0.0, 1.0, 1.0, 2.4)
+    # a parabola of the motion's curvature about its line: the robust scatter the extractor
+    # computes (1.4826 x the median absolute residual, small-sample corrected) of a densely
+    # sampled one against the formula
+    speed, ri, rj, span = 0.3, 0.5, 0.8, 2.4
+    a = speed ** 2 * (1 / ri + 1 / rj)
+    t = np.linspace(-span / 2, span / 2, 2001)
+    y = 0.5 * a * t ** 2
+    res = y - np.polyval(np.polyfit(t, y, 1), t)
+    robust = 1.4826 * np.median(np.abs(res)) * np.sqrt(9 / 7)
+    assert motion_scatter_m(speed, ri, rj, span) == pytest.approx(robust, rel=0.05)
+    # the allowance makes a moving receiver's scatter one arrival's, not a still one's
+    sigma = (half + 0.5 * motion_scatter_m(speed, ri, rj, span)) / c
+    assert resolved(sigma, f, c, speed, ri, rj, span) and not resolved(sigma, f, c, 0.0, ri, rj, span)
+
+
+@pytest.mark.parametrize("unresolved_share,state", [(0.4, "ok"), (0.6, "degraded")])
+def test_a_window_scattered_beyond_one_arrival_on_both_sides_of_half(consistent_monitor, unresolved_share, state):
+    """Half or more of the acoustic window's TDOAs scattered beyond one arrival degrades the
+    estimate, and puts the sensor in doubt (what the EM referee asks); less does not."""
+    mon = consistent_monitor
+    rng = np.random.default_rng(4)
+    t = 0.0
+    while t < 5.0:
+        mon.observe_resolution(t, "acoustic", rng.random() >= unresolved_share, 0.063)
+        t += 1 / 13
+    a = mon.assess(4.9, np.eye(2) * 1e-4)
+    assert a.state == state, a.reason
+    assert ("scattered beyond one arrival" in a.reason) == (state == "degraded")
+    assert ("beyond one arrival" in (mon.in_doubt("acoustic", 4.9) or "")) == (state == "degraded")

@@ -114,6 +114,7 @@ class ExtractorStats:
     closures: int = 0              # cycle closures the slot-period tracker took
     closures_implausible: int = 0  # ... refused: a drift far beyond what two crystals have
     closures_at_bound: int = 0     # ... that left the period at the bound (MAX_DRIFT_PPM)
+    earlier_paths: int = 0         # arrivals taken before the tracking gate (_first_arrival)
 
 
 # The beacons' and the receiver's clocks are crystals, each within +-100 ppm of nominal: their
@@ -398,6 +399,7 @@ class TdoaExtractor:
         self._hist: dict[tuple[int, int], deque] = {}
         self._pending: dict[tuple[int, int], list] = {}
         self._offsets: deque = deque(maxlen=4 * n_beacons)   # emission offsets for the gate
+        self._leads: dict = {}             # beacon -> whether its last slots had a path before the gate
         self._recent: deque = deque(maxlen=n_beacons)   # consecutive TDOAs for the cycle closure
         self._closures_used = 0
         self.period_closures: list[float] = []      # each accepted closure's own period estimate
@@ -554,7 +556,7 @@ class TdoaExtractor:
         gate = self._gate(k, t_window, valid)
         cleaned = self.narrowband and self.s.clean and self.s.direct_path
         if cleaned:
-            best = self._clean_arrival(z, valid, gate)
+            best = self._clean_arrival(z, valid, gate, self.beacon_of(k))
         else:
             best = self._envelope_arrival(z, valid, gate) if self.narrowband else self._peak(z, *(gate or (0, valid - 1)))
         if best is not None:
@@ -639,7 +641,7 @@ class TdoaExtractor:
                     return t, float(env[pick])
         return t_env, float(env[pick])
 
-    def _clean_arrival(self, z: np.ndarray, valid: int, gate=None) -> tuple[float, float] | None:
+    def _clean_arrival(self, z: np.ndarray, valid: int, gate=None, beacon: int | None = None) -> tuple[float, float] | None:
         """The direct path of an analytic matched-filter output ``z`` by CLEAN (see
         CLEAN_MAX_PATHS): (arrival in samples into the window, its path's peak height)."""
         env = np.abs(z[:valid])
@@ -691,6 +693,8 @@ class TdoaExtractor:
         if not inside:
             return None
         ref = max(abs(g) for _, g in inside)
+        if gate is not None and beacon is not None:
+            inside = self._first_arrival(paths, inside, region, ref, beacon)
         pos, g = min((p for p in inside if abs(p[1]) >= CLEAN_FRACTION * ref), key=lambda p: p[0])
         # the fine time: the carrier peak nearest to it of the output with the other paths
         # taken out (what is left plus this path alone)
@@ -712,6 +716,26 @@ class TdoaExtractor:
         if t_win <= 0 or t_win >= valid - 1:
             return None
         return float(t_win), float(abs(g))
+
+    def _first_arrival(self, paths, inside, region, ref: float, beacon: int):
+        """The paths the direct path is chosen from, given a tracking gate: the gate's own, or,
+        where a path before the gate is as strong as the direct-path rule asks of one
+        (CLEAN_FRACTION of the gate's strongest) in this slot and in one of this beacon's two
+        slots before, every path up to the gate's end. The direct path is the first to
+        arrive: a gate with such a path before it, slot after slot, sits on a reflection
+        (the estimate it was placed from is off, and the filter fed the reflection's TDOAs
+        stays there). One such slot alone (a noise peak, the last slot's tail) leaves the
+        gate's choice alone: taken at every slot, it moved image-source walls-0.95
+        recordings from 1.2-2.2 cm to 29-104 cm. (Asking the lead to repeat to half a carrier
+        period as well lost a pyroomacoustics walls-0.95 recording entirely, exit 2.)"""
+        earlier = any(p[0] < region[0] and abs(p[1]) >= CLEAN_FRACTION * ref for p in paths)
+        seen = self._leads.setdefault(beacon, deque(maxlen=2))
+        steady = earlier and any(seen)
+        seen.append(earlier)
+        if not steady:
+            return inside
+        self.stats.earlier_paths += 1
+        return [p for p in paths if p[0] <= region[1]]
 
     @staticmethod
     def _parabola(y0: float, y1: float, y2: float) -> float:
@@ -1037,16 +1061,23 @@ class TdoaExtractor:
         hist = self._hist.setdefault(key, deque(maxlen=s.history))
         pending = self._pending.setdefault(key, [])
         if len(hist) >= 5:
-            # least-squares line through the history, in plain Python: nine points, and numpy's
-            # per-call overhead would be most of this function's cost
+            # a robust line through the history (Theil-Sen: the median of the pairwise slopes,
+            # the median intercept), in plain Python: nine points, and numpy's per-call
+            # overhead would be most of this function's cost. The scatter about it is a
+            # robust one (the median absolute residual); about a least-squares line one wrong
+            # TDOA of a reflection 1.9 m off among five right ones tilted the line so that the
+            # right ones scattered by 35-270 cm, and that was the noise the filter was told for
+            # the next seconds (pyroomacoustics walls 0.95, seed 3, 2.5-5 s: the filter right
+            # to 2-6 mm, its protection level a metre)
             t_last = hist[-1][0]
             n = len(hist)
             ts = [h[0] - t_last for h in hist]
             vs = [h[1] for h in hist]
-            mt, mv = sum(ts) / n, sum(vs) / n
-            stt = sum((a - mt) ** 2 for a in ts)
-            slope = sum((a - mt) * (b - mv) for a, b in zip(ts, vs)) / stt if stt > 0 else 0.0
-            icpt = mv - slope * mt
+            slopes = sorted((vs[b] - vs[a]) / (ts[b] - ts[a]) for a in range(n) for b in range(a + 1, n)
+                            if ts[b] != ts[a])
+            slope = slopes[len(slopes) // 2] if slopes else 0.0
+            icpts = sorted(b - slope * a for a, b in zip(ts, vs))
+            icpt = icpts[n // 2]
             res = sorted(abs(b - icpt - slope * a) for a, b in zip(ts, vs))
             sigma = max(1.4826 * res[n // 2] * (n / (n - 2)) ** 0.5, self.sigma_floor_s)
             m.sigma_s = sigma

@@ -30,7 +30,9 @@ States, with their reason:
 - ``lost``: no estimate yet, or no measurement used for ``lost_after_s``; the protection level
   is infinite.
 - ``degraded``: a sensor's lambda beyond what its window's sampling allows
-  (``lambda_bound``), half or more of a sensor's window rejected, a fix from the recent
+  (``lambda_bound``), half or more of a sensor's window rejected, half or more of a sensor's
+  window scattered beyond one arrival (acoustic/resolution.py: TDOAs of a detector that takes
+  now one path, now another), a fix from the recent
   measurements alone disagreeing with the filter (solution separation), fused, the EM readings'
   own solution disagreeing with the fused one (estimation/sensor_separation.py), the audio's and
   the I/Q's clocks found to disagree (estimation/clock_offset.py; the level grows by the offset
@@ -113,6 +115,9 @@ class IntegrityMonitor:
     # wrong: the level then covers the one that may have passed the gate (undetected_shift)
     FAULTY_SHARE = 0.01
     MIN_SAMPLES = 12           # fewer components in a window tell nothing yet
+    # half a window's components scattered beyond one arrival: the majority no longer follows
+    # the direct path (the median's breakdown point again; acoustic/resolution.py)
+    UNRESOLVED_MAX = 0.5
 
     def __init__(self, risk: float = 1e-3, window_s: float = 5.0, lost_after_s: float = 2.0,
                  alert_limit_m: float | None = None):
@@ -132,6 +137,7 @@ class IntegrityMonitor:
         self._undetected: deque = deque(maxlen=self.FAST)   # (t, shift) of the last updates
         self._last_update: tuple | None = None    # (t, move, prediction sigma) of the last update
         self._excluded: dict = {}                 # sensor -> (since, why): not fused (Localizer.exclude)
+        self._resolution: dict[str, deque] = {}   # sensor -> (t, resolved) of its components
         # a fix from the recent data alone disagrees with the filter beyond this chi-square(2)
         # point of their joint covariance (the risk's)
         self.separation_gate = float(chi2.ppf(1.0 - risk, 2))
@@ -151,6 +157,25 @@ class IntegrityMonitor:
         """A component the extractor refused before the filter saw it (a TDOA flagged poor or
         outlier): rejected, with no innovation."""
         self.observe(t_s, sensor, [np.nan], [False])
+
+    def observe_resolution(self, t_s: float, sensor: str, resolved: bool, limit_m: float) -> None:
+        """Whether a component's stated scatter is that of one arrival (``limit_m`` the largest
+        such scatter, for the reason's text): acoustic/resolution.py."""
+        w = self._resolution.setdefault(sensor, deque())
+        w.append((t_s, bool(resolved), float(limit_m)))
+        while w and w[0][0] < t_s - self.window_s:
+            w.popleft()
+
+    def _unresolved_reason(self, name: str, t_s: float) -> str | None:
+        """Half or more of the sensor's window scattered beyond one arrival, or None."""
+        rows = [(ok, lim) for tt, ok, lim in self._resolution.get(name, ()) if tt >= t_s - self.window_s]
+        if len(rows) < self.MIN_SAMPLES:
+            return None
+        share = 1 - sum(ok for ok, _ in rows) / len(rows)
+        if share < self.UNRESOLVED_MAX:
+            return None
+        return (f"{name}: {100 * share:.0f} % of the last {self.window_s:g} s scattered beyond one arrival "
+                f"(more than {100 * min(lim for _, lim in rows):.1f} cm: reflections as strong as the direct path)")
 
     def restarted(self, t_s: float) -> None:
         self._last_restart_t = t_s
@@ -221,6 +246,10 @@ class IntegrityMonitor:
         reasons = []
         if fig is not None and fig[0] >= self.MIN_SAMPLES:
             reasons = self._own_reasons(sensor, *fig[:3])
+        unresolved = self._unresolved_reason(sensor, t_s)
+        if unresolved is not None:
+            reasons.append(unresolved)
+        if fig is not None and fig[0] >= self.MIN_SAMPLES:
             if not reasons and fig[2] >= self.FAULTY_SHARE:
                 reasons.append(f"{100 * fig[2]:.0f} % of its last {self.window_s:g} s refused")
         sep = self._recent_separation(t_s)
@@ -259,6 +288,10 @@ class IntegrityMonitor:
             # turn the motion model did not expect shows in a few innovations at once)
             worst = max(worst, lam, fast)
             reasons += self._own_reasons(name, n, lam, rejected)
+        for name in sorted(self._resolution):
+            unresolved = None if name in self._excluded else self._unresolved_reason(name, t_s)
+            if unresolved is not None:
+                reasons.append(unresolved)
         h = P[:2, :2] if P.shape[0] >= 2 else P
         if not np.all(np.isfinite(h)):
             return Integrity(np.inf, "lost", "covariance not finite", worst, self.risk)

@@ -373,6 +373,7 @@ def _reason_kind(reason: str) -> str:
              ("a fix from", "disagrees with a fix from the last measurements"),
              ("restarted", "filter restarted"), ("alert limit", "protection level above the alert limit"),
              ("time stamps run", "audio and I/Q clocks disagree"),
+             ("beyond one arrival", "scattered beyond one arrival"),
              ("own solution lies", "EM and fused solutions disagree"),
              ("no measurement", "no measurement used"), ("not finite", "covariance not finite"))
     first = reason.split(" ")[0].rstrip(":")

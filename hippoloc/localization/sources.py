@@ -17,6 +17,7 @@ import dataclasses
 
 import numpy as np
 
+from ..acoustic import resolution
 from ..em.model import RssModel
 from ..errors import HippolocError
 from ..estimation.noise_scale import NoiseScale, ReadingNoiseScale
@@ -288,8 +289,25 @@ class AcousticSource:
             seen = loc.retrodicted(pair, t_s)
             h, H, _ = seen.linearize(now.x)
             self.noise.observe(float(z - h[0]), float((H @ now.P @ H.T).ravel()[0]), m.sigma_s)
+            self._judge_resolution(loc, t_s, m, i, j)
         self.sigmas.append(sigma)
         return loc.add_tdoa(t_s, pair, z)
+
+    def _judge_resolution(self, loc, t_s: float, m, i: int, j: int) -> None:
+        """Whether this TDOA's stated scatter is that of one arrival, with the motion allowed
+        at the receiver's speed and distances from the two beacons over its pair's history
+        span (acoustic/resolution.py), for the integrity monitor. Needs a carrier (the
+        known-burst mode) and a last second of estimates."""
+        carrier = getattr(self.extractor, "carrier_hz", None)
+        v = self._velocity()
+        if carrier is None or v is None:
+            return
+        p = self.history[-1][1]
+        span = (self.settings.history - 1) * len(self.order) * self.extractor.period
+        motion = resolution.motion_scatter_m(float(np.linalg.norm(v)), float(np.linalg.norm(p - self.beacons[i])),
+                                             float(np.linalg.norm(p - self.beacons[j])), span)
+        limit = resolution.one_arrival_scatter_m(carrier, self.c, motion)
+        loc.integrity.observe_resolution(t_s, "acoustic", m.sigma_s * self.c <= limit, limit)
 
     # -- after the run ----------------------------------------------------------------------
     def summary(self) -> dict:
@@ -328,6 +346,9 @@ class AcousticSource:
                # beyond MAX_DRIFT_PPM (biased TDOAs, not a clock)
                "clock_closures": st.closures, "clock_closures_implausible": st.closures_implausible,
                "clock_closures_at_bound": st.closures_at_bound,
+               # arrivals taken before the tracking gate: a path there slot after slot
+               # (acoustic/tdoa.py: TdoaExtractor._first_arrival)
+               "arrivals_before_gate": st.earlier_paths,
                "sound_speed_m_per_s": self.c}
         if np.isfinite(drift[1]):            # two batches of closures at least
             out["clock_drift_sigma_ppm"] = drift[1]
