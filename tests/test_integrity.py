@@ -363,8 +363,10 @@ def test_one_arrival_scatter_is_half_a_carrier_wavelength_plus_the_motion():
     c, f = 1482.0, 11760.0                               # the thesis burst's carrier
     half = 0.5 * c / f
     assert one_arrival_scatter_m(f, c) == pytest.approx(0.063, abs=1e-3)
-    assert resolved(0.9 * half / c, f, c, 0.0, 1.0, 1.0, 2.4)
-    assert not resolved(1.1 * half / c, f, c, 0.0, 1.0, 1.0, 2.4)
+    still = one_arrival_scatter_m(f, c, motion_scatter_m(0.0, 1.0, 1.0, 2.4))
+    assert resolved(0.9 * half / c, c, still)
+    assert not resolved(1.1 * half / c, c, still)
+    assert not resolved(float("nan"), c, still)
     # a parabola of the motion's curvature about its line: the robust scatter the extractor
     # computes (1.4826 x the median absolute residual, small-sample corrected) of a densely
     # sampled one against the formula
@@ -377,7 +379,8 @@ def test_one_arrival_scatter_is_half_a_carrier_wavelength_plus_the_motion():
     assert motion_scatter_m(speed, ri, rj, span) == pytest.approx(robust, rel=0.05)
     # the allowance makes a moving receiver's scatter one arrival's, not a still one's
     sigma = (half + 0.5 * motion_scatter_m(speed, ri, rj, span)) / c
-    assert resolved(sigma, f, c, speed, ri, rj, span) and not resolved(sigma, f, c, 0.0, ri, rj, span)
+    moving = one_arrival_scatter_m(f, c, motion_scatter_m(speed, ri, rj, span))
+    assert resolved(sigma, c, moving) and not resolved(sigma, c, still)
 
 
 @pytest.mark.parametrize("unresolved_share,state", [(0.4, "ok"), (0.6, "degraded")])

@@ -42,8 +42,7 @@ def one_arrival_scatter_m(carrier_hz: float, c_m_s: float, motion_m: float = 0.0
     return 0.5 * c_m_s / max(carrier_hz, 1.0) + motion_m
 
 
-def resolved(sigma_s: float, carrier_hz: float, c_m_s: float, speed_m_s: float, r_i_m: float,
-             r_j_m: float, span_s: float) -> bool:
-    """True when a TDOA's stated scatter ``sigma_s`` is that of one arrival."""
-    limit = one_arrival_scatter_m(carrier_hz, c_m_s, motion_scatter_m(speed_m_s, r_i_m, r_j_m, span_s))
-    return bool(np.isfinite(sigma_s)) and sigma_s * c_m_s <= limit
+def resolved(sigma_s: float, c_m_s: float, limit_m: float) -> bool:
+    """True when a TDOA's stated scatter ``sigma_s`` is that of one arrival: within ``limit_m``
+    (one_arrival_scatter_m) as path length."""
+    return bool(np.isfinite(sigma_s)) and sigma_s * c_m_s <= limit_m

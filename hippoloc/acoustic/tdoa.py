@@ -114,7 +114,7 @@ class ExtractorStats:
     closures: int = 0              # cycle closures the slot-period tracker took
     closures_implausible: int = 0  # ... refused: a drift far beyond what two crystals have
     closures_at_bound: int = 0     # ... that left the period at the bound (MAX_DRIFT_PPM)
-    earlier_paths: int = 0         # arrivals taken before the tracking gate (_first_arrival)
+    arrivals_before_gate: int = 0  # direct paths taken before the tracking gate (_first_arrival)
 
 
 # The beacons' and the receiver's clocks are crystals, each within +-100 ppm of nominal: their
@@ -734,7 +734,7 @@ class TdoaExtractor:
         seen.append(earlier)
         if not steady:
             return inside
-        self.stats.earlier_paths += 1
+        self.stats.arrivals_before_gate += 1
         return [p for p in paths if p[0] <= region[1]]
 
     @staticmethod

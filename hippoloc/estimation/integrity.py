@@ -150,6 +150,10 @@ class IntegrityMonitor:
             w.append((t_s, a, b))
         if used.any():
             self._last_used_t = t_s
+        self._trim(w, t_s)
+
+    def _trim(self, w: deque, t_s: float) -> None:
+        """Drop a window's rows older than ``window_s`` before t_s."""
         while w and w[0][0] < t_s - self.window_s:
             w.popleft()
 
@@ -163,8 +167,7 @@ class IntegrityMonitor:
         such scatter, for the reason's text): acoustic/resolution.py."""
         w = self._resolution.setdefault(sensor, deque())
         w.append((t_s, bool(resolved), float(limit_m)))
-        while w and w[0][0] < t_s - self.window_s:
-            w.popleft()
+        self._trim(w, t_s)
 
     def _unresolved_reason(self, name: str, t_s: float) -> str | None:
         """Half or more of the sensor's window scattered beyond one arrival, or None."""
@@ -238,19 +241,17 @@ class IntegrityMonitor:
     def in_doubt(self, sensor: str, t_s: float) -> str | None:
         """Why the filter, led by ``sensor``, may be wrong by its own data now, or None: what
         tells which of two disagreeing sensors is wrong. Its window's consistency or rejected
-        share failing, a fix from its recent measurements alone disagreeing, or its components
-        going wrong at all (FAULTY_SHARE of its window refused: the reflections that let an
+        share failing, half its window scattered beyond one arrival, a fix from its recent
+        measurements alone disagreeing, or its components going wrong at all (FAULTY_SHARE of its window refused: the reflections that let an
         acoustic filter lock onto a consistent wrong solution, which no check of its own then
         sees; an anechoic tank refuses none)."""
         fig = self.sensor_figures(t_s).get(sensor)
-        reasons = []
-        if fig is not None and fig[0] >= self.MIN_SAMPLES:
-            reasons = self._own_reasons(sensor, *fig[:3])
+        enough = fig is not None and fig[0] >= self.MIN_SAMPLES
+        reasons = self._own_reasons(sensor, *fig[:3]) if enough else []
         unresolved = self._unresolved_reason(sensor, t_s)
         if unresolved is not None:
             reasons.append(unresolved)
-        if fig is not None and fig[0] >= self.MIN_SAMPLES:
-            if not reasons and fig[2] >= self.FAULTY_SHARE:
+        if enough and not reasons and fig[2] >= self.FAULTY_SHARE:
                 reasons.append(f"{100 * fig[2]:.0f} % of its last {self.window_s:g} s refused")
         sep = self._recent_separation(t_s)
         if sep is not None:

@@ -237,11 +237,10 @@ class AcousticSource:
         """The receiver's velocity over the last second of estimates (least squares)."""
         return recent_velocity(self.history)
 
-    def _skew(self, m) -> float:
-        """A TDOA compares arrivals one or more slots apart, while the receiver moves: the
-        earlier beacon's range is brought forward to the later arrival's time, so that the
-        model's single position applies (a correction the thesis does not make)."""
-        v = self._velocity()
+    def _skew(self, m, v) -> float:
+        """A TDOA compares arrivals one or more slots apart, while the receiver moves (at ``v``,
+        _velocity): the earlier beacon's range is brought forward to the later arrival's time,
+        so that the model's single position applies (a correction the thesis does not make)."""
         if v is None:
             return 0.0
         p = self.history[-1][1]
@@ -276,7 +275,8 @@ class AcousticSource:
             return None
         i, j = self.order[m.i], self.order[m.j]
         self.pairs_seen.add((i, j))
-        z = m.tau_s + self._skew(m)
+        v = self._velocity()                  # the history changes only after the estimate
+        z = m.tau_s + self._skew(m, v)
         sigma = self.noise.sigma(m.sigma_s)
         pair = on_plane(self.model, self.plane_of, t_s).pair(i, j, sigma)
         if loc.started and "acoustic" not in loc.excluded:
@@ -289,17 +289,16 @@ class AcousticSource:
             seen = loc.retrodicted(pair, t_s)
             h, H, _ = seen.linearize(now.x)
             self.noise.observe(float(z - h[0]), float((H @ now.P @ H.T).ravel()[0]), m.sigma_s)
-            self._judge_resolution(loc, t_s, m, i, j)
+            self._judge_resolution(loc, t_s, m, i, j, v)
         self.sigmas.append(sigma)
         return loc.add_tdoa(t_s, pair, z)
 
-    def _judge_resolution(self, loc, t_s: float, m, i: int, j: int) -> None:
+    def _judge_resolution(self, loc, t_s: float, m, i: int, j: int, v) -> None:
         """Whether this TDOA's stated scatter is that of one arrival, with the motion allowed
         at the receiver's speed and distances from the two beacons over its pair's history
         span (acoustic/resolution.py), for the integrity monitor. Needs a carrier (the
         known-burst mode) and a last second of estimates."""
         carrier = getattr(self.extractor, "carrier_hz", None)
-        v = self._velocity()
         if carrier is None or v is None:
             return
         p = self.history[-1][1]
@@ -307,7 +306,7 @@ class AcousticSource:
         motion = resolution.motion_scatter_m(float(np.linalg.norm(v)), float(np.linalg.norm(p - self.beacons[i])),
                                              float(np.linalg.norm(p - self.beacons[j])), span)
         limit = resolution.one_arrival_scatter_m(carrier, self.c, motion)
-        loc.integrity.observe_resolution(t_s, "acoustic", m.sigma_s * self.c <= limit, limit)
+        loc.integrity.observe_resolution(t_s, "acoustic", resolution.resolved(m.sigma_s, self.c, limit), limit)
 
     # -- after the run ----------------------------------------------------------------------
     def summary(self) -> dict:
@@ -348,7 +347,7 @@ class AcousticSource:
                "clock_closures_at_bound": st.closures_at_bound,
                # arrivals taken before the tracking gate: a path there slot after slot
                # (acoustic/tdoa.py: TdoaExtractor._first_arrival)
-               "arrivals_before_gate": st.earlier_paths,
+               "arrivals_before_gate": st.arrivals_before_gate,
                "sound_speed_m_per_s": self.c}
         if np.isfinite(drift[1]):            # two batches of closures at least
             out["clock_drift_sigma_ppm"] = drift[1]
