@@ -397,3 +397,29 @@ def test_a_window_scattered_beyond_one_arrival_on_both_sides_of_half(consistent_
     assert a.state == state, a.reason
     assert ("scattered beyond one arrival" in a.reason) == (state == "degraded")
     assert ("beyond one arrival" in (mon.in_doubt("acoustic", 4.9) or "")) == (state == "degraded")
+
+
+@pytest.mark.parametrize("history, taken", [((False, False), False), ((True, False), True), ((False, True), True),
+                                            ((True, True), True)])
+def test_a_path_before_the_gate_is_taken_only_when_it_was_there_in_one_of_the_two_slots_before(history, taken):
+    """The first-arrival rule on both sides: a path before the tracking gate as strong as the
+    direct-path rule asks is taken when this beacon's slot before or the one before that had
+    one too; seen in this slot alone, or not in this slot, the gate's own paths are kept."""
+    from types import SimpleNamespace
+
+    from hippoloc.acoustic.tdoa import CLEAN_FRACTION, ExtractorStats, TdoaExtractor
+
+    region = (100.0, 140.0)                                   # the gate, samples into the window
+    early = (70.0, 0.5 + CLEAN_FRACTION)                      # strong enough, before the gate
+    inside = [(110.0, 1.0), (125.0, 0.6)]
+    faint = (70.0, 0.5 * CLEAN_FRACTION)                      # before the gate, too weak
+    ex = SimpleNamespace(_leads={}, stats=ExtractorStats())
+    for had in history:                                       # this beacon's two slots before
+        TdoaExtractor._first_arrival(ex, [early if had else faint] + inside, inside, region, 1.0, 2)
+    before = ex.stats.arrivals_before_gate
+    got = TdoaExtractor._first_arrival(ex, [early] + inside, inside, region, 1.0, 2)
+    assert (early in got) == taken and ex.stats.arrivals_before_gate - before == int(taken)
+    # another beacon's slots are its own
+    assert TdoaExtractor._first_arrival(ex, [early] + inside, inside, region, 1.0, 3) == inside
+    # a weak path before the gate never counts, whatever came before
+    assert TdoaExtractor._first_arrival(ex, [faint] + inside, inside, region, 1.0, 2) == inside
