@@ -13,6 +13,7 @@ from hippoloc.acoustic.sound_speed import air_sound_speed, estimate_sound_speed,
 from hippoloc.acoustic.tdoa import TdoaSettings
 from hippoloc.cli import main
 from hippoloc.dataset import load_dataset
+from hippoloc.errors import HippolocError
 from hippoloc.localization.replay import replay, summarize
 
 
@@ -129,11 +130,18 @@ def test_schedule_found_without_the_controller_log(tmp_path, capsys):
     # the receiver through the centre): a clear error, not a mirrored track ...
     (d / "dataset.toml").write_text("\n".join(l for l in lines if not l.startswith("first_beacon")) + "\n")
     _err(["replay", d], "cannot tell from the recording which beacon sends first", capsys)
-    # ... unless a rough start position tells the two apart
+    # ... unless a start position tells the two apart: this receiver starts 0.17 m from the
+    # tank's centre, where the assignments' positions lie within 0.35 m of each other, so a
+    # start given to 5 cm decides, one given to 0.36 m is a clear error (not a coin toss: the
+    # nearest was 0.41 m away against 0.41 m, and the pick was luck)
     truth = ds.truth()
-    near = (truth["x_m"][0] - 0.3, truth["y_m"][0] + 0.2)
+    near = (truth["x_m"][0] + 0.04, truth["y_m"][0] - 0.03)
     s = summarize(replay(load_dataset(d), start_near=near), truth)
     assert s["rmse_m"] < 0.01, s
+    rough = (truth["x_m"][0] - 0.3, truth["y_m"][0] + 0.2)
+    with pytest.raises(HippolocError, match="the start position given does not decide it") as e:
+        replay(load_dataset(d), start_near=rough)
+    assert "--start-near" not in str(e.value)
 
 
 def test_a_beacon_that_never_sends(tmp_path):

@@ -23,6 +23,7 @@ from hippoloc.acoustic.tdoa import (RAW_SIDE_PEAK_MARGIN, ExtractorStats, TdoaSe
                                     fft_size, side_peak_ratio)
 from hippoloc.cli import main  # noqa: E402
 from hippoloc.dataset import load_dataset  # noqa: E402
+from hippoloc.errors import HippolocError  # noqa: E402
 from hippoloc.localization.replay import replay, summarize  # noqa: E402
 
 FS = 117000
@@ -73,13 +74,22 @@ def test_xcorr_takes_the_highest_peak_in_a_reverberant_room(tmp_path):
     the direct pair. The old default (earliest) is kept as an option and is far worse here."""
     room = Room(size_m=(3.0, 2.5, 1.5), walls=0.5, surface=-0.9)
     burst = burst_family("jonswap", FS, 0.075, np.random.default_rng(2), width=0.5)
-    make_room_recording(tmp_path, room, burst, duration_s=4.0, seed=2)
+    info = make_room_recording(tmp_path, room, burst, duration_s=4.0, seed=2)
     ds = load_dataset(tmp_path)
     start = (0.9, 0.75)
     highest = summarize(replay(ds, start_near=start, tdoa_settings=TdoaSettings(mode="xcorr")), ds.truth())
-    earliest = summarize(replay(ds, start_near=start, tdoa_settings=TdoaSettings(mode="xcorr", xcorr_direct_path=True)),
+    assert highest["rmse_m"] < 0.05, highest
+    # the earliest peak's TDOAs are so far off that no assignment's position is near the start
+    # (0.81 m and 1.03 m from it): the schedule cannot be told, one clear error (before the
+    # schedule fit was robust, a run 2x worse than the highest peak's)
+    with pytest.raises(HippolocError, match="the start position given does not decide it"):
+        replay(ds, start_near=start, tdoa_settings=TdoaSettings(mode="xcorr", xcorr_direct_path=True))
+    # told who sends first, it runs, and far worse
+    manifest = tmp_path / "dataset.toml"
+    manifest.write_text(manifest.read_text().replace("[audio]\n", f'[audio]\nfirst_beacon = "{info["first_beacon"]}"\n'))
+    earliest = summarize(replay(load_dataset(tmp_path), tdoa_settings=TdoaSettings(mode="xcorr", xcorr_direct_path=True)),
                          ds.truth())
-    assert highest["rmse_m"] < 0.05 and earliest["rmse_m"] > 2 * highest["rmse_m"], (highest, earliest)
+    assert earliest["rmse_m"] > 2 * highest["rmse_m"], (highest, earliest)
 
 
 @pytest.mark.parametrize("drift_ppm,beyond", [(150.0, False), (-150.0, False), (450.0, True)])

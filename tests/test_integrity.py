@@ -187,6 +187,43 @@ def harsh_rooms(tmp_path_factory):
     return rooms
 
 
+@pytest.fixture(scope="module")
+def mirrored_start_room(tmp_path_factory):
+    """Walls 0.95, seed 5, the first 4 s: the first eight cycles (before any tracking gate)
+    hold reflections metres off for every assignment of the schedule."""
+    sys.path.insert(0, str(Path(__file__).parent))
+    from foreign.acoustic import sinusoid_burst
+    from foreign.room import Room, make_room_recording
+
+    path = tmp_path_factory.mktemp("mirror") / "seed5"
+    room = Room(size_m=(4.0, 3.0, 1.5), walls=0.95, surface=-0.95)
+    burst = sinusoid_burst(117000, 0.075, np.random.default_rng(5))
+    make_room_recording(path, room, burst, duration_s=4.0, snr_db=20, drift_ppm=20, speed=0.1, seed=5)
+    return path
+
+
+@pytest.mark.parametrize("near, decides", [((1.2, 0.9), True), ((2.0, 1.5), False)])
+def test_the_schedule_fit_ignores_reflections_and_the_start_decides_only_beyond_doubt(mirrored_start_room, near, decides):
+    """Seed 5 went 1.6 m wrong with every check passing: a plain least-squares fit put all four
+    assignments' positions among the reflections (about 0.9 m from the start) and the nearest
+    was the half-turn's. Fitted robustly, the right one lies at the start (1.2, 0.9) and the
+    mirrored one 1.5 m away; from the tank's centre (2.0, 1.5) the two are equally far, and
+    that is one clear error naming what to give, never --start-near, which it had."""
+    from hippoloc.dataset import load_dataset
+    from hippoloc.errors import HippolocError
+    from hippoloc.localization.replay import replay, summarize
+
+    ds = load_dataset(mirrored_start_room)
+    assert ds.audio.first_beacon is None
+    if decides:
+        s = summarize(replay(ds, start_near=near), ds.truth())
+        assert s["median_m"] < 0.01 and s["rmse_m"] < 0.05, s      # mirrored: 1.6 m
+        return
+    with pytest.raises(HippolocError, match="the start position given does not decide it") as e:
+        replay(ds, start_near=near)
+    assert "--start-near" not in str(e.value) and "audio.first_beacon" in str(e.value)
+
+
 def test_replay_that_goes_wrong_exits_3_with_one_line_and_writes_its_states(harsh_rooms, tmp_path, capsys):
     from hippoloc.cli import main
 

@@ -18,6 +18,10 @@ from hippoloc.localization.live_inputs import arrival_order
 from conftest import REPO
 
 BUNDLED = REPO / "datasets" / "acoustic-reverb-water"
+# where the bundled recording's receiver starts (its truth.csv): near the tank's centre, where the
+# rectangle's assignments crowd within 0.35 m of each other, a start given to 0.7 m cannot tell
+# them apart (chain.find_shift)
+BUNDLED_START = (1.85, 1.11)
 
 
 def _collect(src):
@@ -130,7 +134,7 @@ def test_live_acoustic_localizes_and_records_the_bundled_dataset(tmp_path):
                            stream_factory=lambda cb, n: FakeInputStream(x, 117000.0, cb, n, speed=1))
     rec = LiveAudioRecording(src, WavRecorder(tmp_path / "audio.wav", 117000))
     estimates = []
-    localize_live(tank, audio=rec, plane_depth_m=0.5, on_estimate=estimates.append, start_near=(1.2, 0.9))
+    localize_live(tank, audio=rec, plane_depth_m=0.5, on_estimate=estimates.append, start_near=BUNDLED_START)
     rec.recorder.close()
     truth = ds.truth()
     t = np.array([e.t_s for e in estimates]) - src.t0_s          # back to the recording's time
@@ -212,7 +216,7 @@ def test_a_killed_live_audio_recording_is_a_readable_dataset(tmp_path):
     rec = tmp_path / "rec"
     proc = subprocess.Popen([sys.executable, "-m", "hippoloc", "localize", "--live", "--tank",
                              str(BUNDLED / "tank.toml"), "--fake-mic", str(BUNDLED), "--record", str(rec),
-                             "--start-near", "1.2", "0.9", "--out", str(tmp_path / "e.csv")],
+                             "--start-near", "1.85", "1.11", "--out", str(tmp_path / "e.csv")],
                             cwd="/", stderr=subprocess.PIPE)
     wav = rec / "audio.wav"
     deadline = time.monotonic() + 30
@@ -301,7 +305,7 @@ def test_sigterm_finalises_the_recording_and_leaves_the_vehicle_neutral(tmp_path
     try:
         proc = subprocess.Popen([sys.executable, "-m", "hippoloc", "localize", "--live", "--tank",
                                  str(BUNDLED / "tank.toml"), "--fake-mic", str(BUNDLED), "--record", str(rec),
-                                 "--start-near", "1.2", "0.9", "--depth", "0.5",
+                                 "--start-near", "1.85", "1.11", "--depth", "0.5",
                                  "--mavlink", f"udpout:127.0.0.1:{port}", "--out", str(tmp_path / "e.csv")],
                                 cwd="/", stderr=subprocess.PIPE, text=True)
         deadline = time.monotonic() + 30
@@ -340,7 +344,7 @@ def test_live_acoustic_through_lost_audio():
                            stream_factory=lambda cb, n: FakeInputStream(x, 117000.0, cb, n, speed=4, drop_every=20))
     est = []
     localize_live(ds.tank, audio=LiveAudioRecording(src), plane_depth_m=0.5, on_estimate=est.append,
-                  start_near=(1.2, 0.9))
+                  start_near=BUNDLED_START)
     truth = ds.truth()
     t = np.array([e.t_s for e in est]) - src.t0_s
     p = np.array([e.x for e in est])
@@ -360,7 +364,7 @@ def test_a_killed_fused_recording_knows_where_its_audio_starts(sim_inside, tmp_p
     rec = tmp_path / "rec"
     proc = subprocess.Popen([sys.executable, "-m", "hippoloc", "localize", "--live", "--em", "--acoustic",
                              "--tank", str(BUNDLED / "tank.toml"), "--fake-sdr", str(sim_inside),
-                             "--fake-mic", str(BUNDLED), "--record", str(rec), "--start-near", "1.2", "0.9",
+                             "--fake-mic", str(BUNDLED), "--record", str(rec), "--start-near", "1.85", "1.11",
                              "--out", str(tmp_path / "e.csv")], cwd="/", stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 40
@@ -391,5 +395,5 @@ def test_a_microphone_that_goes_silent_ends_the_live_run_with_one_error():
     t0 = time.monotonic()
     with pytest.raises(HippolocError, match="audio input delivered nothing for 0.5 s"):
         localize_live(ds.tank, audio=LiveAudioRecording(src), plane_depth_m=0.5, on_estimate=est.append,
-                      start_near=(1.2, 0.9))
+                      start_near=BUNDLED_START)
     assert len(est) > 50 and time.monotonic() - t0 < 10    # it localized, then stopped on the stall

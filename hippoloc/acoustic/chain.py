@@ -65,17 +65,37 @@ def make_extractor(ds, settings: TdoaSettings, c: float, shift: int | None = Non
                          range_of=range_of, learn_burst=learn)
 
 
+# Each TDOA's squared residual in a schedule fit is capped at this many sigmas squared: in a
+# reverberant room the first cycles, before any tracking gate, hold reflections metres off
+# (pyroomacoustics walls 0.95, seed 5: a median residual of 40 sigma), and a plain least-squares
+# cost then placed every assignment's position among them (all four about 0.9 m from the
+# start; the half-cycle-off one was taken and the run went 1.6 m wrong with every check
+# passing). Capped, the direct paths decide the position (as the EKF's robust start, 2-3);
+# the assignments are then compared on the plain cost, so that reflections make them tie
+# (and ``near`` decide) rather than make one of them look right.
+SCHEDULE_FIT_ROBUST_SIGMAS = 3.0
+# find_shift's ``near`` decides only where every other candidate position is this many times
+# as far from it as the nearest
+NEAR_RATIO = 2.0
+
+
 def find_shift(ds, settings: TdoaSettings, c: float, model: TdoaModel, cycles: int = 8,
                max_cycles: int | None = None, near=None) -> int:
     """Which beacon sent in slot 0, when the manifest does not say: the assignment of the
-    schedule under which the TDOAs of ``cycles`` schedule cycles fit one position best.
+    schedule under which the TDOAs of ``cycles`` schedule cycles fit one position best (a
+    robust fit: SCHEDULE_FIT_ROBUST_SIGMAS).
 
     Where two assignments fit about equally well from where the receiver is, the next
     ``cycles`` are tried, up to ``max_cycles`` (default: only the first ``cycles``; live, the
     vehicle may move to where the assignments differ). A layout symmetric under a half-turn
     (the rectangle) is ambiguous everywhere: the half-cycle shift fits the mirrored position
-    equally well. Then ``near`` (where the receiver roughly is, x and y) picks the assignment whose position is
-    nearest to it."""
+    equally well. Then ``near`` (where the receiver roughly starts, x and y) picks the
+    assignment whose position is nearest to it, but only where that is beyond doubt: every
+    other candidate at least NEAR_RATIO times as far. Near the tank's centre the candidates
+    crowd together (the mirrored position of a start 0.2 m from the centre is 0.4 m from it),
+    and a start given to 0.4 m then cannot tell them apart: a clear error, not a coin toss.
+    With the ratio 2, a wrong pick needs the start given off by more than two thirds of the
+    distance between the candidates."""
     from ..localization.localizer import grid_initial_guess
 
     order = schedule_order(ds)
@@ -83,15 +103,19 @@ def find_shift(ds, settings: TdoaSettings, c: float, model: TdoaModel, cycles: i
     max_cycles = max_cycles or cycles
     size = np.asarray(ds.tank.tank.size_m)
     low, high = np.zeros(model.dims), size[: model.dims]
+    cap = SCHEDULE_FIT_ROBUST_SIGMAS
+    undecided = []                 # why near did not decide, per chunk (for the error)
 
-    def decide(raw):
+    def decide(raw, t_mid):
         """The shift, or None when two assignments fit about equally well."""
         costs, xs = [], []
         for s in range(n):
             pairs = [(model.pair(order[(m.prev_slot + s) % n], order[(m.slot + s) % n],
                                  max(m.sigma_s, 2e-5)), np.array([m.tau_s])) for m in raw]
-            x = grid_initial_guess(pairs, low, high, step_m=0.05)
+            x = grid_initial_guess(pairs, low, high, step_m=0.05, robust=cap)
             xs.append(x)
+            # the comparison is not capped: an assignment that leaves TDOAs far off has not
+            # fitted them (capped, a rotated one fitted the simulated tank as well as the true)
             costs.append(sum(float(np.sum(((z - p.h(x)) / p.sigma_s) ** 2)) for p, z in pairs))
         ranked = np.argsort(costs)
         # e.g. a rectangle of beacons: shifting the schedule by half a cycle is the same as
@@ -100,16 +124,22 @@ def find_shift(ds, settings: TdoaSettings, c: float, model: TdoaModel, cycles: i
         if len(tied) == 1:
             return tied[0]
         if near is not None:
-            return min(tied, key=lambda k: float(np.linalg.norm(xs[k][:2] - np.asarray(near, float)[:2])))
+            d = {k: float(np.linalg.norm(xs[k][:2] - np.asarray(near, float)[:2])) for k in tied}
+            best = min(tied, key=d.get)
+            other = min(d[k] for k in tied if k != best)
+            if other >= NEAR_RATIO * d[best]:
+                return best
+            undecided.append((t_mid, d[best], other))
         return None
 
     ex = make_extractor(ds, settings, c, shift=0)
+    slot_s = ds.tank.acoustic.schedule.slot_s      # a slot index times it: the time into the schedule
     raw, chunk_end, too_few = [], cycles * n, True
     for m in ex.run():
         if m.slot >= chunk_end:
             if len(raw) >= 2 * n:
                 too_few = False
-                shift = decide(raw)
+                shift = decide(raw, (chunk_end - cycles * n / 2) * slot_s)
                 if shift is not None:
                     return shift
             raw, chunk_end = [], chunk_end + cycles * n
@@ -120,7 +150,7 @@ def find_shift(ds, settings: TdoaSettings, c: float, model: TdoaModel, cycles: i
     else:                           # the recording ended inside a chunk: decide on what there is
         if len(raw) >= 2 * n:
             too_few = False
-            shift = decide(raw)
+            shift = decide(raw, (chunk_end - cycles * n / 2) * slot_s)
             if shift is not None:
                 return shift
     if too_few:
@@ -133,10 +163,19 @@ def find_shift(ds, settings: TdoaSettings, c: float, model: TdoaModel, cycles: i
                                " (a wrong schedule, or a recording without the bursts?)")
                             + "; or give audio.first_beacon in the manifest"
                             + ("" if near is not None else " or --start-near X Y"), ds.audio.path)
+    if near is not None and undecided:
+        t_mid, d_best, d_other = undecided[0]
+        raise HippolocError(
+            "cannot tell from the recording which beacon sends first: the start position given "
+            f"does not decide it (in the first {2 * t_mid:.1f} s the nearest assignment puts the "
+            f"receiver {d_best:.2f} m from it, the next {d_other:.2f} m; a layout looks alike "
+            "from near its centre); give audio.first_beacon in the manifest, or a start "
+            "position measured more closely", ds.audio.path)
     raise HippolocError("cannot tell from the recording which beacon sends first (the beacon "
                         "layout looks the same from the receiver under another assignment); "
-                        "give audio.first_beacon in the manifest, or where the receiver starts "
-                        "with --start-near X Y", ds.audio.path)
+                        "give audio.first_beacon in the manifest"
+                        + ("" if near is not None else ", or where the receiver starts with --start-near X Y"),
+                        ds.audio.path)
 
 
 def burst_hint(ds, settings: TdoaSettings, stats, match: float | None = None) -> str:
