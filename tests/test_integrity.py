@@ -460,3 +460,32 @@ def test_a_path_before_the_gate_is_taken_only_when_it_was_there_in_one_of_the_tw
     assert TdoaExtractor._first_arrival(ex, [early] + inside, inside, region, 1.0, 3) == inside
     # a weak path before the gate never counts, whatever came before
     assert TdoaExtractor._first_arrival(ex, [faint] + inside, inside, region, 1.0, 2) == inside
+
+
+@pytest.mark.parametrize("poor_slots, released", [(2, False), (3, True)])
+def test_a_gate_with_no_arrival_in_it_is_released_and_taken_again_once_it_holds_one(poor_slots, released):
+    """The tracking gate's release on both sides of gate_release_slots (3): a beacon whose
+    arrivals were poor inside its gate in 2 slots in a row stays gated, in 3 it is searched
+    ungated (counted); a good arrival between poor ones starts the count again; released, it is
+    gated again once its ungated arrival falls inside the predicted gate, not before."""
+    from types import SimpleNamespace
+
+    from hippoloc.acoustic.tdoa import ExtractorStats, TdoaExtractor, TdoaSettings
+
+    settings = TdoaSettings()
+    assert settings.gate_release_slots == 3
+    gate, poor, good = (100, 140), (120.0, 0.5 * settings.min_quality_known), (120.0, 1.0)
+    ex = SimpleNamespace(s=settings, _poor_in_gate={}, _released=set(), stats=ExtractorStats())
+    for _ in range(2):
+        TdoaExtractor._release_gate(ex, 1, gate, poor)
+    TdoaExtractor._release_gate(ex, 1, gate, good)            # the count starts again
+    for _ in range(poor_slots):
+        TdoaExtractor._release_gate(ex, 1, gate, None if _ else poor)
+    assert (1 in ex._released) == released and ex.stats.gates_released == int(released)
+    TdoaExtractor._release_gate(ex, 2, gate, good)            # another beacon's slots are its own
+    assert 2 not in ex._released
+    if released:
+        TdoaExtractor._release_gate(ex, 1, gate, (300.0, 1.0))   # found ungated, outside the gate
+        assert 1 in ex._released
+        TdoaExtractor._release_gate(ex, 1, gate, (130.0, 1.0))   # the estimate has come back
+        assert 1 not in ex._released

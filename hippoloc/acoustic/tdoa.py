@@ -74,6 +74,7 @@ class TdoaSettings:
     clip_fraction: float = 1e-3           # share of samples at full scale that marks a slot clipped
     track_arrivals: bool = True           # known mode: gate the direct path by the prediction
     gate_s: float = 1.5e-4                # half width of that gate (22 cm of path in water)
+    gate_release_slots: int = 3           # poor slots in the gate in a row before it is released
     drift_gain: float = 0.03              # per-cycle gain of the slot-period tracker (slow: the
                                           # closure also carries the receiver's motion, which averages out)
     batch_windows: int = BATCH            # windows per batched FFT: fewer when live, since a
@@ -115,6 +116,7 @@ class ExtractorStats:
     closures_implausible: int = 0  # ... refused: a drift far beyond what two crystals have
     closures_at_bound: int = 0     # ... that left the period at the bound (MAX_DRIFT_PPM)
     arrivals_before_gate: int = 0  # direct paths taken before the tracking gate (_first_arrival)
+    gates_released: int = 0        # beacons searched ungated again after poor slots in the gate
 
 
 # The beacons' and the receiver's clocks are crystals, each within +-100 ppm of nominal: their
@@ -400,6 +402,8 @@ class TdoaExtractor:
         self._pending: dict[tuple[int, int], list] = {}
         self._offsets: deque = deque(maxlen=4 * n_beacons)   # emission offsets for the gate
         self._leads: dict = {}             # beacon -> whether its last slots had a path before the gate
+        self._poor_in_gate: dict = {}      # beacon -> its consecutive slots with no arrival in the gate
+        self._released: set = set()        # beacons searched ungated until they meet the gate again
         self._recent: deque = deque(maxlen=n_beacons)   # consecutive TDOAs for the cycle closure
         self._closures_used = 0
         self.period_closures: list[float] = []      # each accepted closure's own period estimate
@@ -553,7 +557,9 @@ class TdoaExtractor:
         else:
             z = scipy.fft.irfft(product, self.win, workers=1)
         valid = max(self.win - int(round(self.burst_s * self.fs)) + 1, 3)  # lags where the burst fits
-        gate = self._gate(k, t_window, valid)
+        beacon = self.beacon_of(k)
+        predicted = self._gate(k, t_window, valid)
+        gate = None if beacon in self._released else predicted
         cleaned = self.narrowband and self.s.clean and self.s.direct_path
         if cleaned:
             best = self._clean_arrival(z, valid, gate, self.beacon_of(k))
@@ -561,6 +567,7 @@ class TdoaExtractor:
             best = self._envelope_arrival(z, valid, gate) if self.narrowband else self._peak(z, *(gate or (0, valid - 1)))
         if best is not None:
             best = (best[0], best[1] / self.burst_norm)
+        self._release_gate(beacon, predicted, best)
         if self.echo_model is not None and not cleaned:
             delay_s, gain = self.echo_model(self.beacon_of(k), t_window)
             # an echo further behind than a few correlation widths cannot move the direct peak
@@ -582,6 +589,29 @@ class TdoaExtractor:
                 # where this slot's emission sat in the window: tracked for the gate
                 self._offsets.append(best[0] / self.fs - self.margin - r / self.c)
         return best
+
+    def _release_gate(self, beacon: int, gate, best) -> None:
+        """A tracking gate put where the estimate is wrong holds no direct path: the beacon's
+        arrivals are poor there, no TDOA of it reaches the localizer, and nothing corrects the
+        estimate (walls 0.95, seed 8: from the fourth second two beacons' slots poor for the
+        rest of the run, the estimate 0.9 m off along the one pair left). After
+        ``gate_release_slots`` such slots in a row the beacon is searched ungated, as before
+        the estimate existed, until its arrival falls inside the predicted gate again."""
+        if gate is None or not self.s.gate_release_slots:
+            self._released.discard(beacon)
+            return
+        if beacon in self._released:
+            if best is not None and gate[0] <= best[0] <= gate[1]:
+                self._released.discard(beacon)
+                self._poor_in_gate[beacon] = 0
+            return
+        floor = self.s.min_quality_known
+        poor = best is None or best[1] < floor
+        n = self._poor_in_gate.get(beacon, 0) + 1 if poor else 0
+        self._poor_in_gate[beacon] = n
+        if n >= self.s.gate_release_slots:
+            self._released.add(beacon)
+            self.stats.gates_released += 1
 
     def _gate(self, k: int, t_window: float, valid: int):
         """Once the localizer has a position, the direct path of slot k is expected at the

@@ -348,6 +348,7 @@ class AcousticSource:
                # arrivals taken before the tracking gate: a path there slot after slot
                # (acoustic/tdoa.py: TdoaExtractor._first_arrival)
                "arrivals_before_gate": st.arrivals_before_gate,
+               "gates_released": st.gates_released,
                "sound_speed_m_per_s": self.c}
         if np.isfinite(drift[1]):            # two batches of closures at least
             out["clock_drift_sigma_ppm"] = drift[1]
