@@ -489,3 +489,54 @@ def test_a_gate_with_no_arrival_in_it_is_released_and_taken_again_once_it_holds_
         assert 1 in ex._released
         TdoaExtractor._release_gate(ex, 1, gate, (130.0, 1.0))   # the estimate has come back
         assert 1 not in ex._released
+
+
+@pytest.mark.parametrize("present, offset_m, held", [(True, 0.0, True), (False, 0.0, False), (True, 0.5, False)])
+def test_solution_separation_compares_the_present_position(present, offset_m, held):
+    """The separation check's fix from the last 2 s of measurements, on a receiver moving at
+    0.3 m/s (a constant-velocity EKF on a 2-D linear position sensor): taken as they are, the
+    fix lies where the receiver was a second ago, 0.3 m behind, and every check disagrees;
+    seen from the filter's velocity at their times (``present``) it is the present position's
+    and the estimates hold; a fix that is really elsewhere (the start set's measurements 0.5 m
+    off: what the sensors show is not what the filter follows) still disagrees."""
+    from hippoloc.localization.localizer import Localizer
+
+    class Linear:
+        sensor = "linear"
+        dims = 2
+
+        def linearize(self, x):
+            return np.asarray(x, float)[:2].copy(), np.eye(2), np.array([0.02, 0.02])
+
+        def h(self, X):
+            return np.asarray(X)[..., :2]
+
+        def sigma(self, X):
+            return np.full(np.shape(X)[:-1] + (2,), 0.02)
+
+    rng = np.random.default_rng(4)
+    model = Linear()
+    loc = Localizer(2, np.zeros(2), np.full(2, 10.0), q_m2_per_s=0.01, process="constant_velocity")
+    recent, states = [], []
+    for k in range(200):
+        t = 0.05 * k
+        p = np.array([1.0 + 0.3 * t, 5.0])
+        z = p + 0.02 * rng.standard_normal(2)
+        recent = [(tt, zz) for tt, zz in recent if t - tt < 2.0] + [(t, z)]
+
+        if present:
+            def start_set(present=False, t=t, recent=tuple(recent)):
+                from hippoloc.localization.localizer import Retrodicted
+                v = loc._filter.velocity if present and loc._filter is not None else None
+                return [(model if v is None else Retrodicted(model, v * (t - tt)), zz + offset_m) for tt, zz in recent]
+        else:
+            def start_set(t=t, recent=tuple(recent)):
+                return [(model, zz + offset_m) for tt, zz in recent]
+        e = loc.update(t, model, z, start_set=start_set if k >= 40 else (lambda z=z: [(model, z)]))
+        if k >= 60:
+            states.append((e.state, e.integrity.reason))
+    separated = [r for s, r in states if "fix from the last measurements" in r]
+    if held:
+        assert not separated and all(s == "ok" for s, _ in states), states[:3]
+    else:
+        assert len(separated) > 0.5 * len(states), states[:3]

@@ -108,6 +108,22 @@ class Retrodicted:
     def linearize(self, x):
         return self.model.linearize(np.asarray(x, float) - self.shift)
 
+    def h(self, x):
+        return self.model.h(np.asarray(x, float) - self.shift)
+
+    def sigma(self, x):
+        return self.model.sigma(np.asarray(x, float) - self.shift)
+
+
+def _takes_present(start_set) -> bool:
+    """Whether a start set callable takes ``present`` (Localizer.update)."""
+    import inspect
+
+    try:
+        return "present" in inspect.signature(start_set).parameters
+    except (TypeError, ValueError):
+        return False
+
 
 def grid_initial_guess(pairs, low, high, step_m: float = 0.05, robust: float | None = None) -> np.ndarray:
     """The grid point of highest likelihood for a set of (model, z) measurements: a global
@@ -225,8 +241,11 @@ class Localizer:
         """Fuse one measurement ``z`` (NaN = missing components) with ``model``.
 
         ``start_set()``: the (model, z) pairs an EKF would start or restart from, or None when
-        they cannot fix a position yet (the EKF then waits); called only when a start or a
-        restart is due, so that building it costs nothing on the usual update.
+        they cannot fix a position yet (the EKF then waits); called only when a start, a
+        restart or a solution-separation check is due, so that building it costs nothing on
+        the usual update. Where it takes ``present`` (the separation check passes True), the
+        measurements older than t_s may come Retrodicted by the filter's velocity, so that
+        their fix is the present position's.
         """
         c = self.counters
         z = np.asarray(z, float)
@@ -384,22 +403,36 @@ class Localizer:
         if last is not None and t_s - last < self.SEPARATION_EVERY_S:
             return
         self._last_separation_t = t_s
-        pairs = start_set()
+        # the fix is the present position's: each measurement seen from where the filter's
+        # velocity puts the receiver at its time (a fix of the last 2 s of TDOAs as they are
+        # lies where the vehicle was about a second ago: 14-16 cm behind at 0.1 m/s, six
+        # false disagreements on an image-source walls-0.95 recording, 12 % degraded, exit 3)
+        pairs = start_set(present=True) if _takes_present(start_set) else start_set()
         if pairs is None:
             return
         step = self.START_GRID_STEP_M if self.dims == 2 else 2 * self.START_GRID_STEP_M
-        test, d, P_fix = self._fix_against_filter(t_s, pairs, robust_start, step, (step / 2) ** 2)
+        extra = None
+        lags = [float(np.linalg.norm(m.shift)) for m, _ in pairs if isinstance(m, Retrodicted)]
+        f = self._filter
+        if lags and isinstance(f, PositionEKF) and f.velocity is not None:
+            # ... and what the velocity's own uncertainty makes of that, over the mean lag
+            speed = max(float(np.linalg.norm(f.velocity)), 1e-9)
+            lag_s = float(np.mean(lags)) / speed
+            extra = f.P[f.dims:, f.dims:] * lag_s ** 2
+        test, d, P_fix = self._fix_against_filter(t_s, pairs, robust_start, step, (step / 2) ** 2, extra)
         disagree = test > self.integrity.separation_gate
         self.integrity.separation(t_s, float(np.linalg.norm(d)) if disagree else 0.0,
                                   float(np.sqrt(np.linalg.eigvalsh(P_fix[:2, :2])[-1])))
 
-    def _fix_against_filter(self, t_s, pairs, robust_start, step_m: float, grid_var: float):
+    def _fix_against_filter(self, t_s, pairs, robust_start, step_m: float, grid_var: float, extra=None):
         """A fix from ``pairs`` alone (a grid search of ``step_m``, robust as at a start) against
         the filter at t_s: the chi-square(2) of their horizontal distance in their joint
         covariance, that distance (vector) and the fix's covariance (its start covariance plus
         ``grid_var`` for the grid)."""
         x_fix = grid_initial_guess(pairs, self.low, self.high, step_m=step_m, robust=robust_start)
         P_fix = self._start_covariance(x_fix, pairs) + np.eye(self.dims) * grid_var
+        if extra is not None:
+            P_fix = P_fix + extra
         e = self.estimate(t_s, assess=False)
         d = (e.x - x_fix)[:2]
         return float(d @ np.linalg.solve((e.P + P_fix)[:2, :2], d)), d, P_fix
@@ -478,17 +511,22 @@ class Localizer:
         # calibration) place the filter where that beacon fits and another does not, and the
         # gate then excludes the right one for the rest of the run.
         return self.update(t_s, model, rss_db,
-                           lambda: self._with_depth([(model, rss_db)], t_s) if enough else None,
+                           lambda present=False: self._with_depth([(model, rss_db)], t_s) if enough else None,
                            robust_start=self.ROBUST_RSS_START)
 
     def add_tdoa(self, t_s: float, pair_model, tau_s: float) -> Estimate | None:
         z = np.array([tau_s])
         self._recent.append((pair_model, z, t_s))
 
-        def start_set():
+        def start_set(present: bool = False):
             # The TDOAs of the last two seconds with a robust cost: in a reverberant tank some
             # of them are reflections, and the start must follow the consensus of the rest.
-            recent = [(m.pair_with_sigma(max(m.sigma_s, 3e-5)), zz)
+            # ``present``: each seen from the filter's state at its time (Retrodicted), so
+            # that the fix is where the receiver is now, not where it was on average.
+            f = self._filter
+            v = f.velocity if present and isinstance(f, PositionEKF) else None
+            recent = [(m.pair_with_sigma(max(m.sigma_s, 3e-5)) if v is None
+                       else Retrodicted(m.pair_with_sigma(max(m.sigma_s, 3e-5)), v * (t_s - tt)), zz)
                       for m, zz, tt in self._recent if t_s - tt < self.TDOA_START_SPAN_S]
             distinct = {(m.i, m.j) for m, _ in recent}
             enough = len(distinct) >= self.dims + 1 and len(recent) >= 3 * (self.dims + 1)
