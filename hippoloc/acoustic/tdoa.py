@@ -42,6 +42,7 @@ import numpy as np
 import scipy.fft
 
 from .audio import AudioRecording
+from .drift import EmissionLog
 
 MODES = ("xcorr", "known")
 BATCH = 32   # windows per batched FFT
@@ -405,6 +406,7 @@ class TdoaExtractor:
         self._poor_in_gate: dict = {}      # beacon -> its consecutive slots with no arrival in the gate
         self._released: set = set()        # beacons searched ungated until they meet the gate again
         self._recent: deque = deque(maxlen=n_beacons)   # consecutive TDOAs for the cycle closure
+        self.emissions = EmissionLog()     # the usable arrivals, for the run's drift (drift.py)
         self._closures_used = 0
         self.period_closures: list[float] = []      # each accepted closure's own period estimate
 
@@ -860,13 +862,24 @@ class TdoaExtractor:
                 k, start, _ = batch[r]
                 a = self._arrival(specs[i], k, self.t_origin + start / self.fs)
                 out[r] = None if a is None else (a[0], a[1] / np.sqrt(energy[r]))
+            self._log_emissions(batch, out)
             return out
         M = scipy.fft.irfft(specs * self.burst_spec, self.win, axis=1, workers=1)[:, :valid]
         picks, heights = self._peaks_rows(M)
         for i, r in enumerate(rows):
             if picks[i] is not None:
                 out[r] = (picks[i], heights[i] / (self.burst_norm * np.sqrt(energy[r])))
+        self._log_emissions(batch, out)
         return out
+
+    def _log_emissions(self, batch, arrivals: dict) -> None:
+        """Every arrival good enough for a TDOA, on the recording's clock, for the run's drift
+        from the emission times (acoustic/drift.py)."""
+        floor = self.s.min_quality_known
+        for r, a in arrivals.items():
+            if a is not None and a[1] >= floor:
+                k, start, _ = batch[r]
+                self.emissions.append(k, self.t_origin + (start + a[0]) / self.fs, self.beacon_of(k))
 
     def _peaks_rows(self, V: np.ndarray, allowed: np.ndarray | None = None, earliest: bool | None = None):
         """Row-wise ``_peak``: sub-sample position and height of the chosen peak of each row

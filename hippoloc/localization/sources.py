@@ -18,6 +18,7 @@ import dataclasses
 import numpy as np
 
 from ..acoustic import resolution
+from ..acoustic.drift import PositionLog, emission_drift
 from ..em.model import RssModel
 from ..errors import HippolocError
 from ..estimation.noise_scale import NoiseScale, ReadingNoiseScale
@@ -178,6 +179,7 @@ class AcousticSource:
         shift = None if ds.audio.first_beacon else chain.find_shift(ds, settings, self.c, self.model,
                                                                      max_cycles=max_cycles, near=start_near)
         self.history: list = []   # (t, position) of past estimates, for the slot-period tracker
+        self.positions_log = PositionLog()      # every estimate, for the drift (acoustic/drift.py)
         use_echo = surface_echo == "on" or (surface_echo == "auto" and ds.audio.medium == "water")
         echo = (chain.surface_echo(self.beacons[self.order], self.c, self._position_of)
                 if use_echo and settings.mode == "known" else None)
@@ -251,6 +253,7 @@ class AcousticSource:
 
     def observe(self, t_s: float, position) -> None:
         self.history.append((t_s, position))
+        self.positions_log.append(t_s, position)
         if len(self.history) > self.HISTORY:
             del self.history[: self.HISTORY // 2]
 
@@ -325,9 +328,14 @@ class AcousticSource:
         if hint:
             raise HippolocError("no usable TDOAs" + hint, ds.audio.path)
         sched = ds.tank.acoustic.schedule
-        drift = ex.drift_estimate()
-        if not np.isfinite(drift[0]):
-            drift = ((ex.period / sched.slot_s - 1) * 1e6, float("nan"))
+        closures = ex.drift_estimate()
+        if not np.isfinite(closures[0]):
+            closures = ((ex.period / sched.slot_s - 1) * 1e6, float("nan"))
+        # the run's drift from the emission times where the arrivals have them (known-burst
+        # mode), else from the cycle closures (acoustic/drift.py)
+        fit = emission_drift(ex.emissions, self.positions_log, self.beacons[self.order], self.c,
+                             sched.slot_s)
+        drift = fit[:2] if fit is not None else closures
         # The schedule as found (or as the manifest gave it): slot 0 begins at
         # schedule_start_s on the recording's clock, sent by first_beacon; the slot period is
         # measured in the receiver's clock, so clock_drift_ppm > 0 means the beacons' slots are
@@ -341,6 +349,8 @@ class AcousticSource:
                # run's drift from every cycle closure (acoustic/tdoa.py: drift_estimate)
                "slot_period_s": ex.period,
                "clock_drift_ppm": drift[0],
+               "clock_drift_from": "emissions" if fit is not None else "closures",
+               "clock_drift_closures_ppm": closures[0],
                # cycle closures the drift tracker took, and those it refused as a drift
                # beyond MAX_DRIFT_PPM (biased TDOAs, not a clock)
                "clock_closures": st.closures, "clock_closures_implausible": st.closures_implausible,
@@ -350,7 +360,9 @@ class AcousticSource:
                "arrivals_before_gate": st.arrivals_before_gate,
                "gates_released": st.gates_released,
                "sound_speed_m_per_s": self.c}
-        if np.isfinite(drift[1]):            # two batches of closures at least
+        if fit is not None:
+            out["clock_drift_arrivals_kept"] = fit[2]
+        if np.isfinite(drift[1]):            # from the fit, or two batches of closures at least
             out["clock_drift_sigma_ppm"] = drift[1]
         if ex.burst_match is not None:
             out["burst_match"] = ex.burst_match
