@@ -807,4 +807,42 @@ def test_the_summary_says_how_many_live_estimates_were_trusted():
 
     assert integrity_summary(LinkRun()) == {}
     s = integrity_summary(LinkRun(integrity={"ok": 30, "degraded": 9, "lost": 1}))
-    assert s == {"estimates_by_integrity": {"ok": 30, "degraded": 9, "lost": 1}, "estimates_ok_share": 0.75}
+    assert s == {"estimates_by_integrity": {"ok": 30, "degraded": 9, "lost": 1}, "estimates_ok_share": 0.75,
+                 "integrity": "not held"}
+
+
+@pytest.mark.parametrize("ok, degraded, code", [(91, 9, 0), (89, 11, 3)])
+def test_a_completed_path_on_positions_whose_integrity_did_not_hold_exits_3(monkeypatch, tmp_path, ok, degraded, code):
+    """follow/track over MAVLink: a completed path exits 0 only when the live localization's
+    integrity held (at most replay's 10 % of the estimates degraded or lost: 9 % holds, 11 %
+    does not); else INTEGRITY_EXIT (3) with one line saying how much and why, the summary
+    written with its verdict (the boot service does not take it for success, test_service)."""
+    import json
+    from types import SimpleNamespace
+
+    from hippoloc.control import commands
+    from hippoloc.control.mavlink_loop import LinkRun, integrity_summary
+
+    run = LinkRun()
+    run.integrity = {"ok": ok, "degraded": degraded}
+    run.integrity_reasons = {"disagrees with a fix from the last measurements": degraded}
+    run.summary = {"ended_by": "done", **integrity_summary(run)}
+    assert run.summary["integrity"] == ("held" if code == 0 else "not held")
+
+    class Link:
+        def wait_autopilot(self, wait):
+            return "px4"
+
+        def close(self):
+            pass
+
+    monkeypatch.setattr(commands, "_connect", lambda args, log: Link())
+    lines = []
+    args = SimpleNamespace(wait=1.0, mavlink="udpout:127.0.0.1:1", summary_json=str(tmp_path / "s.json"))
+    got = commands._over_link(args, lines.append, "follow p", lambda link: run)
+    assert got == code
+    verdict = [ln for ln in lines if ln.startswith("hippoloc: integrity not held")]
+    assert len(verdict) == (code == 3)
+    if verdict:
+        assert "11 % of the live estimates" in verdict[0] and "disagrees with a fix" in verdict[0]
+    assert json.loads((tmp_path / "s.json").read_text())["integrity"] == run.summary["integrity"]

@@ -164,7 +164,7 @@ def test_install_service_follow_writes_the_loop_with_its_arming_gate_and_it_star
     unit = units / "hippoloc-follow.service"
     text = unit.read_text()
     # a follow ended by a failsafe (exit 4) is reported failed, not restarted into the tank
-    assert "RestartPreventExitStatus=4\nKillSignal=SIGTERM" in text
+    assert "RestartPreventExitStatus=3 4\nKillSignal=SIGTERM" in text
     # the loop ahead of ordinary work on a loaded computer, its children ordinary (issue 31)
     assert "Nice=-5\nCPUSchedulingPolicy=rr\nCPUSchedulingPriority=10\nCPUSchedulingResetOnFork=true\n" in text
     if shutil.which("systemd-analyze"):

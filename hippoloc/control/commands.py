@@ -113,12 +113,29 @@ def _over_link(args, log, title: str, run_on) -> int:
     if run.summary.get("ended_by", "done") not in ("done", OPERATOR_DISARM):
         log(f"hippoloc: ended by a failsafe: {run.summary['ended_by']}; the path was not completed")
         return FAILSAFE_EXIT
+    if run.summary.get("integrity") == "not held":
+        log("hippoloc: " + live_integrity_verdict(run.summary))
+        return INTEGRITY_EXIT
     return 0
+
+
+def live_integrity_verdict(summary: dict) -> str:
+    """One line for a run whose live localization's integrity did not hold: the path was
+    followed on positions the run could not vouch for (how much of it, why)."""
+    from ..localization.replay import MAX_DEGRADED
+
+    why = ", ".join(f"{k} ({v})" for k, v in list(summary.get("integrity_reasons", {}).items())[:3]) or "unknown"
+    return (f"integrity not held: {100 * (1 - summary['estimates_ok_share']):.0f} % of the live estimates "
+            f"degraded or lost (at most {100 * MAX_DEGRADED:.0f} % allowed); why (estimates): {why}; the "
+            "path was followed on positions the run could not vouch for; the summary has each state's count")
 
 
 # A run the failsafe ended is not a path completed: a distinct status, which the boot service
 # does not restart on (ops/service.py: RestartPreventExitStatus) and reports as failed.
 FAILSAFE_EXIT = 4
+# A run that ended but whose live localization's integrity did not hold (as replay's and
+# localize's verdict: localization/commands.py INTEGRITY_EXIT): also a failure to report.
+INTEGRITY_EXIT = 3
 OPERATOR_DISARM = "disarmed by the operator"
 
 

@@ -19,6 +19,8 @@ import time
 
 import numpy as np
 
+from ..localization.replay import reason_kind
+
 
 class LiveLocalization:
     def __init__(self, tank, link, iq=None, calibration_path=None, plane_depth_m: float | None = None,
@@ -48,6 +50,7 @@ class LiveLocalization:
         self.last = None                 # the latest estimate
         self.estimates = 0
         self.states: dict = {}           # estimates by integrity state (ok / degraded / lost)
+        self.reasons: dict = {}          # ... and why the others were not ok, by kind
         self._sent_t_s = None
         self._thread = threading.Thread(target=self._run, name="live-localization", daemon=True)
 
@@ -74,6 +77,10 @@ class LiveLocalization:
             self.estimates += 1
             state = e.integrity.state if e.integrity is not None else "unassessed"
             self.states[state] = self.states.get(state, 0) + 1
+            if e.integrity is not None and state != "ok":
+                for part in e.integrity.reason.split("; "):
+                    kind = reason_kind(part)
+                    self.reasons[kind] = self.reasons.get(kind, 0) + 1
 
     def _plane_of(self):
         """The depth the 2-D models are evaluated at (localization/sources.on_plane): the

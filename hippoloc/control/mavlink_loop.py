@@ -81,6 +81,7 @@ class LinkRun:
     ended_by: str | None = None                      # the failsafe that ended the run, if one did
     approach_s: float | None = None                  # how long the way to the start took (Approach)
     integrity: dict = field(default_factory=dict)    # live localization: estimates by integrity state
+    integrity_reasons: dict = field(default_factory=dict)   # ... and why those not ok were not, by kind
 
 
 # After a position failsafe the loop holds this long before it ends and disarms. ArduSub first
@@ -346,6 +347,7 @@ class OuterLoop:
             if self.live is not None and self.loc is not None:
                 self.loc.stop()                  # the live inputs and their thread
                 self.run_.integrity = dict(getattr(self.loc, "states", {}))
+                self.run_.integrity_reasons = dict(getattr(self.loc, "reasons", {}))
         return self.run_
 
     def _localized(self) -> None:
@@ -662,11 +664,20 @@ def integrity_summary(run) -> dict:
     autopilot's or a simulated position): how far the run's positions could be trusted, in the
     summary beside the errors (fused live on ArduSub SITL: 23-39 % ok while its error was
     1.5-1.8 cm, the separation check's static fix lagging a vehicle at 0.3 m/s; issue 30)."""
+    from ..localization.replay import MAX_DEGRADED
+
     states = run.integrity
     total = sum(states.values())
     if not total:
         return {}
-    return {"estimates_by_integrity": dict(states), "estimates_ok_share": states.get("ok", 0) / total}
+    ok = states.get("ok", 0) / total
+    out = {"estimates_by_integrity": dict(states), "estimates_ok_share": ok,
+           # as replay's verdict: held while at most MAX_DEGRADED of the estimates were not ok
+           "integrity": "held" if 1 - ok <= MAX_DEGRADED else "not held"}
+    reasons = run.integrity_reasons
+    if reasons:
+        out["integrity_reasons"] = dict(sorted(reasons.items(), key=lambda kv: -kv[1]))
+    return out
 
 
 def _empty_summary(run, link, localization, **more) -> dict:

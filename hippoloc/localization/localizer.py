@@ -181,6 +181,7 @@ class Localizer:
         self._t = None
         self._rejected_in_row = 0
         self._recent: deque = deque(maxlen=32)  # (model, z, t) for a grid start from TDOAs
+        self._recent_rss: deque = deque(maxlen=64)   # (model, z, t): the EM readings of the last second
         self._depth_before_start = None         # (t, depth) seen before the filter started
         self._last_separation_t = None          # the last solution-separation check
         self.last_used_t: dict = {}              # sensor -> when a measurement of it was last fused
@@ -411,15 +412,19 @@ class Localizer:
         if pairs is None:
             return
         step = self.START_GRID_STEP_M if self.dims == 2 else 2 * self.START_GRID_STEP_M
-        extra = None
+        f, extra = self._filter, None
         lags = [float(np.linalg.norm(m.shift)) for m, _ in pairs if isinstance(m, Retrodicted)]
-        f = self._filter
-        if lags and isinstance(f, PositionEKF) and f.velocity is not None:
-            # ... and what the velocity's own uncertainty makes of that, over the mean lag
-            speed = max(float(np.linalg.norm(f.velocity)), 1e-9)
-            lag_s = float(np.mean(lags)) / speed
+        if lags and float(np.linalg.norm(f.velocity)) > 0:
+            # ... and the test takes what the velocity's own uncertainty makes of that over the
+            # mean lag; the protection level does not (it is the fix's position, not the
+            # comparison's): a velocity still unknown (a fused loop's first second) made the
+            # fix's sigma half a metre, the level 2 m and the loop's failsafe end 3 of 4
+            # ArduSub rehearsals at 1.2 s
+            lag_s = float(np.mean(lags)) / float(np.linalg.norm(f.velocity))
             extra = f.P[f.dims:, f.dims:] * lag_s ** 2
         test, d, P_fix = self._fix_against_filter(t_s, pairs, robust_start, step, (step / 2) ** 2, extra)
+        if extra is not None:
+            P_fix = P_fix - extra
         disagree = test > self.integrity.separation_gate
         self.integrity.separation(t_s, float(np.linalg.norm(d)) if disagree else 0.0,
                                   float(np.sqrt(np.linalg.eigvalsh(P_fix[:2, :2])[-1])))
@@ -501,6 +506,7 @@ class Localizer:
         return pairs + [(self.depth_model, np.array([d[1]]))]
 
     ROBUST_RSS_START = 3.0
+    RSS_SEPARATION_SPAN_S = 1.0    # the EM readings of the separation check's fix
 
     def add_rss(self, t_s: float, model, rss_db) -> Estimate | None:
         rss_db = np.asarray(rss_db, float)
@@ -510,9 +516,25 @@ class Localizer:
         # sigmas): a least-squares start lets one beacon that is far off (a reflector, a wrong
         # calibration) place the filter where that beacon fits and another does not, and the
         # gate then excludes the right one for the rest of the run.
-        return self.update(t_s, model, rss_db,
-                           lambda present=False: self._with_depth([(model, rss_db)], t_s) if enough else None,
-                           robust_start=self.ROBUST_RSS_START)
+        self._recent_rss.append((model, rss_db, t_s))
+
+        def start_set(present: bool = False):
+            if not enough:
+                return None
+            if not present:
+                return self._with_depth([(model, rss_db)], t_s)
+            # the separation check's fix: the readings of the last second, each seen from the
+            # filter's velocity at its time, with the start's robust cost. On one reading the
+            # check was a test of that reading: a fading null put its fix 0.37-0.50 m from a
+            # filter right to centimetres (4-5 of its sigma) in 2 of 5 live EM loops on
+            # vehicle-sim, and degraded a second of estimates each time
+            f = self._filter
+            v = f.velocity if isinstance(f, PositionEKF) else None
+            recent = [(m if v is None else Retrodicted(m, v * (t_s - tt)), zz)
+                      for m, zz, tt in self._recent_rss if t_s - tt < self.RSS_SEPARATION_SPAN_S]
+            return self._with_depth(recent, t_s)
+
+        return self.update(t_s, model, rss_db, start_set, robust_start=self.ROBUST_RSS_START)
 
     def add_tdoa(self, t_s: float, pair_model, tau_s: float) -> Estimate | None:
         z = np.array([tau_s])

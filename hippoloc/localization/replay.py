@@ -350,7 +350,7 @@ def integrity_summary(result: ReplayResult, max_degraded: float = MAX_DEGRADED) 
         for e in kept:
             if e.state != "ok" and e.integrity is not None:
                 for r in e.integrity.reason.split("; "):
-                    key = _reason_kind(r)
+                    key = reason_kind(r)
                     reasons[key] = reasons.get(key, 0) + 1
         out["integrity_reasons"] = dict(sorted(reasons.items(), key=lambda kv: -kv[1]))
     out["integrity"] = "held" if float(np.mean(bad)) <= max_degraded else "not held"
@@ -366,7 +366,7 @@ def integrity_summary(result: ReplayResult, max_degraded: float = MAX_DEGRADED) 
     return out
 
 
-def _reason_kind(reason: str) -> str:
+def reason_kind(reason: str) -> str:
     """A reason without its numbers, for counting (\"acoustic: 68 % of the last 5 s rejected\"
     -> \"acoustic: rejected\")."""
     kinds = (("excluded", "excluded"), ("rejected", "rejected"), ("predicted spread", "innovations beyond their spread"),

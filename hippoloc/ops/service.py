@@ -11,8 +11,9 @@ watching, so the command always carries ``--wait-armed``: it localizes and sends
 from boot, and follows only once the operator has armed the vehicle (from the ground
 station); a disarm ends it. A path completed exits 0 and is not restarted; a failure (the
 autopilot not up yet) restarts and waits for the operator again; a run ended by a failsafe
-exits 4, which the unit neither restarts nor takes for success (``RestartPreventExitStatus``:
-the unit shows failed, the journal says which failsafe).
+exits 4, and one that completed its path on a live localization whose integrity did not hold
+exits 3: the unit neither restarts on these nor takes them for success
+(``RestartPreventExitStatus``: the unit shows failed, the journal says why).
 
 Why these settings: ``Restart=on-failure`` with ``RestartSec=5`` (a dongle replugged or an
 autopilot rebooting is back within seconds; systemd's start limit stops a loop that fails at
@@ -162,7 +163,8 @@ def build_unit(o: ServiceOptions) -> str:
              ) + f" ({o.tank.name})"
     # a follow ended by a failsafe (control/commands.py FAILSAFE_EXIT) is a failure to report,
     # not one to restart from: the vehicle waits, holding, for the operator
-    prevent = "RestartPreventExitStatus=4\n" if o.follow is not None else ""
+    # (4), and so is one whose live localization's integrity did not hold (3)
+    prevent = "RestartPreventExitStatus=3 4\n" if o.follow is not None else ""
     # the loop on the vehicle: round-robin real-time scheduling ahead of every ordinary process
     # (priority 10 of 99: above nothing the kernel needs; the kernel's RT throttling keeps 5 % of
     # each second for the rest should it spin), children not inheriting it; its live view
