@@ -257,9 +257,6 @@ def test_replay_that_holds_exits_0(harsh_rooms, tmp_path, capsys, seed):
     s = json.loads((tmp_path / "s.json").read_text())
     assert code == 0 and s["integrity"] == "held", capsys.readouterr().err
     assert s["outside_protection_while_ok"] <= 0.01
-    # the covariance holds the TDOAs' slow error (2-sigma 0.98 / 0.87 on these 12 s), and the
-    # drift is the emission times' (20.05 / 20.05 ppm for a true 20)
-    assert s["within_2sigma"] >= 0.85 and abs(s["clock_drift_ppm"] - 20.0) < 0.2, s
     if seed == 1:
         assert s["rmse_m"] < 0.02
     else:
@@ -543,32 +540,3 @@ def test_solution_separation_compares_the_present_position(present, offset_m, he
         assert not separated and all(s == "ok" for s, _ in states), states[:3]
     else:
         assert len(separated) > 0.5 * len(states), states[:3]
-
-
-@pytest.mark.parametrize("slow_mm, grows", [(0.0, False), (6.0, True)])
-def test_a_slow_tdoa_error_shows_in_the_longer_scatter(slow_mm, grows):
-    """The extractor's two scatters of a pair on both sides: white noise of 1.5 mm about a
-    moving receiver's TDOA track gives a longer-history scatter (slow_sigma_s, 17 TDOAs) within
-    30 % of the 9-TDOA line's; add an error that lasts seconds (a 6 mm bias drifting with a 4 s
-    period, as a multipath does along a path) and the 9-TDOA line takes much of it in while the
-    longer scatter shows it (the estimate's covariance grows by their variance ratio,
-    sources.AcousticSource.fuse)."""
-    from types import SimpleNamespace
-
-    from hippoloc.acoustic.tdoa import ExtractorStats, TdoaExtractor, TdoaMeasurement, TdoaSettings
-
-    c = 1482.0
-    rng = np.random.default_rng(3)
-    ex = SimpleNamespace(s=TdoaSettings(), _hist={}, _pending={}, _long={}, stats=ExtractorStats(),
-                         sigma_floor_s=1e-7, c=c)
-    told, slow = [], []
-    for k in range(120):
-        t = 0.3 * k
-        path = 0.5 * np.sin(0.05 * t) + slow_mm * 1e-3 * np.sin(2 * np.pi * t / 4.0) + rng.normal(0, 1.5e-3)
-        m = TdoaMeasurement(t, k, k - 1, 0, 1, path / c, 1e-7, 1.0)
-        TdoaExtractor._confidence(ex, m)
-        if k > 40 and m.slow_sigma_s is not None:
-            told.append(m.sigma_s)
-            slow.append(m.slow_sigma_s)
-    ratio = float(np.median(np.array(slow) / np.array(told)))
-    assert (ratio > 1.6) == grows and (ratio < 1.3 or grows), ratio

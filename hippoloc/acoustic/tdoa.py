@@ -68,7 +68,6 @@ class TdoaSettings:
     sigma_floor_m: float = 8e-4           # ... and as path length (motion and skew errors scale
                                           # with 1 / c, so in air this floor is the larger)
     history: int = 9                      # TDOAs per pair in the confidence interval
-    noise_history: int = 17               # ... and in the slower scatter (TdoaMeasurement.slow_sigma_s)
     reject_sigmas: float = 5.0
     max_speed_m_per_s: float = 0.25       # receiver speed allowed for in the interval
     peak_fraction: float = 0.5            # direct path: earliest peak above this share of the highest
@@ -98,7 +97,6 @@ class TdoaMeasurement:
     sigma_s: float
     quality: float
     flag: str = "ok"    # ok, poor, outlier, clipped, silent
-    slow_sigma_s: float | None = None   # the scatter over the pair's longer history (>= sigma_s)
 
 
 @dataclass
@@ -323,25 +321,6 @@ def learned_burst(x: np.ndarray, fs: float, slot_s: float, burst_s: float, gaple
 MATCH_SECONDS = 2.0     # the burst check's share of the recording (bursts.burst_match)
 
 
-NOISE_HISTORY_MIN = 9       # TDOAs of a pair's longer history before its scatter counts
-
-
-def robust_line(points, t_ref: float) -> tuple[float, float, float]:
-    """Theil-Sen line through (t, v) points (the median of the pairwise slopes, the median
-    intercept, time from ``t_ref``) and the robust scatter about it (the median absolute
-    residual as a sigma, for the line's two parameters). In plain Python: 9-17 points, where
-    numpy's per-call overhead would be most of the cost."""
-    n = len(points)
-    ts = [p[0] - t_ref for p in points]
-    vs = [p[1] for p in points]
-    slopes = sorted((vs[b] - vs[a]) / (ts[b] - ts[a]) for a in range(n) for b in range(a + 1, n)
-                    if ts[b] != ts[a])
-    slope = slopes[len(slopes) // 2] if slopes else 0.0
-    icpt = sorted(b - slope * a for a, b in zip(ts, vs))[n // 2]
-    res = sorted(abs(b - icpt - slope * a) for a, b in zip(ts, vs))
-    return icpt, slope, 1.4826 * res[n // 2] * (n / (n - 2)) ** 0.5
-
-
 class TdoaExtractor:
     """Streams TDOAs out of an audio recording (see the module docstring)."""
 
@@ -422,7 +401,6 @@ class TdoaExtractor:
         self.band = ((f >= lo) & (f <= hi)).astype(np.float32)
         self._hist: dict[tuple[int, int], deque] = {}
         self._pending: dict[tuple[int, int], list] = {}
-        self._long: dict[tuple[int, int], deque] = {}   # each pair's longer history (the noise told)
         self._offsets: deque = deque(maxlen=4 * n_beacons)   # emission offsets for the gate
         self._leads: dict = {}             # beacon -> whether its last slots had a path before the gate
         self._poor_in_gate: dict = {}      # beacon -> its consecutive slots with no arrival in the gate
@@ -1135,18 +1113,20 @@ class TdoaExtractor:
             # the next seconds (pyroomacoustics walls 0.95, seed 3, 2.5-5 s: the filter right
             # to 2-6 mm, its protection level a metre)
             t_last = hist[-1][0]
-            icpt, slope, scatter = robust_line(hist, t_last)
-            sigma = max(scatter, self.sigma_floor_s)
-            # the scatter over the pair's longer history, where that is larger: an error that
-            # lasts seconds (a multipath's bias moving with the receiver) is a trend within
-            # nine TDOAs, which the line takes in (the estimate's covariance accounts for it:
-            # sources.AcousticSource.fuse)
-            longer = self._long.get(key)
+            n = len(hist)
+            ts = [h[0] - t_last for h in hist]
+            vs = [h[1] for h in hist]
+            slopes = sorted((vs[b] - vs[a]) / (ts[b] - ts[a]) for a in range(n) for b in range(a + 1, n)
+                            if ts[b] != ts[a])
+            slope = slopes[len(slopes) // 2] if slopes else 0.0
+            icpts = sorted(b - slope * a for a, b in zip(ts, vs))
+            icpt = icpts[n // 2]
+            res = sorted(abs(b - icpt - slope * a) for a, b in zip(ts, vs))
+            sigma = max(1.4826 * res[n // 2] * (n / (n - 2)) ** 0.5, self.sigma_floor_s)
             m.sigma_s = sigma
-            if longer is not None and len(longer) >= NOISE_HISTORY_MIN:
-                m.slow_sigma_s = max(sigma, robust_line(longer, t_last)[2])
+            t = [t_last]
             coef = (icpt, slope)
-            horizon = m.t_s - t_last
+            horizon = m.t_s - t[-1]
             tol = s.reject_sigmas * sigma + 4 * s.max_speed_m_per_s * horizon / self.c
             if abs(m.tau_s - (coef[0] + coef[1] * horizon)) > tol:
                 m.flag = "outlier"
@@ -1158,9 +1138,7 @@ class TdoaExtractor:
                     if abs(vb - (va + (vc - va) * (tb - ta) / max(tc - ta, 1e-9))) < step:
                         hist.clear()
                         hist.extend(pending[-3:])
-                        self._long.pop(key, None)
                         pending.clear()
                 return
         pending.clear()
         hist.append((m.t_s, m.tau_s))
-        self._long.setdefault(key, deque(maxlen=s.noise_history)).append((m.t_s, m.tau_s))

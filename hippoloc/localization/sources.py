@@ -14,7 +14,6 @@ nothing of what each one is; a source knows nothing of who listens to the estima
 from __future__ import annotations
 
 import dataclasses
-from collections import deque
 
 import numpy as np
 
@@ -190,7 +189,6 @@ class AcousticSource:
         n_slots = int(rec.duration_s / ds.tank.acoustic.schedule.slot_s)
         self.measurements = self._tdoas(progress, n_slots)
         self.noise = NoiseScale()
-        self._slow: deque = deque(maxlen=len(self.order))   # the last cycle's slow-to-told variance ratios
         self.pairs_seen: set = set()
         self.sigmas: list = []
 
@@ -296,21 +294,7 @@ class AcousticSource:
             self.noise.observe(float(z - h[0]), float((H @ now.P @ H.T).ravel()[0]), m.sigma_s)
             self._judge_resolution(loc, t_s, m, i, j, v)
         self.sigmas.append(sigma)
-        self._slow.append(max(1.0, (m.slow_sigma_s / m.sigma_s) ** 2) if m.slow_sigma_s else 1.0)
-        est = loc.add_tdoa(t_s, pair, z)
-        if est is not None:
-            # The filter keeps the gain of the TDOAs' short scatter, but its covariance is what
-            # their slower error makes of it: the recent TDOAs' variance ratio of the pair's
-            # longer scatter to the told one (TdoaExtractor._confidence), as EM alone grows its
-            # own by the readings' correlation. On the foreign families the TDOAs' true errors
-            # were 1.7-4x their told sigma, correlated over seconds, and the 2-sigma coverage
-            # 0.72-0.81 in the milder rooms; giving the filter the larger noise instead made
-            # two image-source walls-0.95 runs go 22 and 46 cm wrong on bursts of reflections.
-            g = float(np.mean(self._slow))
-            if g > 1.0:
-                est.P = est.P * g
-                est.integrity = loc.integrity.assess(t_s, est.P)
-        return est
+        return loc.add_tdoa(t_s, pair, z)
 
     def _judge_resolution(self, loc, t_s: float, m, i: int, j: int, v) -> None:
         """Whether this TDOA's stated scatter is that of one arrival, with the motion allowed
