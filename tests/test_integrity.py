@@ -115,6 +115,21 @@ def test_a_restart_degrades_for_one_window():
     assert mon.assess(t + 1.5, np.eye(2) * 1e-4).state == "ok"
 
 
+class LinearSensor:
+    """A 2-D linear position sensor of 2 cm noise, independent of hippoloc's sensor models."""
+    sensor = "linear"
+    dims = 2
+
+    def linearize(self, x):
+        return np.asarray(x, float)[:2].copy(), np.eye(2), np.array([0.02, 0.02])
+
+    def h(self, X):
+        return np.asarray(X)[..., :2]
+
+    def sigma(self, X):
+        return np.full(np.shape(X)[:-1] + (2,), 0.02)
+
+
 def test_consistent_filter_stays_inside_its_level():
     """A small seeded version of the coverage study: a random-walk EKF on a 2-D linear
     position sensor (independent of hippoloc's sensor models), the truth drawn from the same
@@ -122,24 +137,11 @@ def test_consistent_filter_stays_inside_its_level():
     order (1e-3 of 3000, a few), and every estimate is ok."""
     from hippoloc.localization.localizer import Localizer
 
-    class Linear:
-        sensor = "linear"
-        dims = 2
-
-        def linearize(self, x):
-            return np.asarray(x, float)[:2].copy(), np.eye(2), np.array([0.02, 0.02])
-
-        def h(self, X):
-            return np.asarray(X)[..., :2]
-
-        def sigma(self, X):
-            return np.full(np.shape(X)[:-1] + (2,), 0.02)
-
     rng = np.random.default_rng(9)
     q, dt = 1e-3, 0.1
     loc = Localizer(2, np.zeros(2), np.full(2, 10.0), q_m2_per_s=q)
     p = np.array([5.0, 5.0])
-    model = Linear()
+    model = LinearSensor()
     out, states = 0, []
     for k in range(3000):
         p = p + np.sqrt(q * dt) * rng.standard_normal(2)
@@ -501,21 +503,8 @@ def test_solution_separation_compares_the_present_position(present, offset_m, he
     off: what the sensors show is not what the filter follows) still disagrees."""
     from hippoloc.localization.localizer import Localizer
 
-    class Linear:
-        sensor = "linear"
-        dims = 2
-
-        def linearize(self, x):
-            return np.asarray(x, float)[:2].copy(), np.eye(2), np.array([0.02, 0.02])
-
-        def h(self, X):
-            return np.asarray(X)[..., :2]
-
-        def sigma(self, X):
-            return np.full(np.shape(X)[:-1] + (2,), 0.02)
-
     rng = np.random.default_rng(4)
-    model = Linear()
+    model = LinearSensor()
     loc = Localizer(2, np.zeros(2), np.full(2, 10.0), q_m2_per_s=0.01, process="constant_velocity")
     recent, states = [], []
     for k in range(200):
