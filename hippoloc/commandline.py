@@ -53,7 +53,7 @@ EXAMPLES = {
                  "  hippoloc localize --source datasets/em-rectangle-inside --realtime "
                  "--mavlink udpout:127.0.0.1:14550 --out estimates.csv\n"
                  "  hippoloc localize --live --tank datasets/acoustic-reverb-water/tank.toml "
-                 "--fake-mic datasets/acoustic-reverb-water --start-near 1.2 0.9 --depth 0.5 --record rec"),
+                 "--fake-mic datasets/acoustic-reverb-water --start-near 1.85 1.11 --depth 0.5 --record rec"),
     "vehicle-sim": "example:\n  hippoloc vehicle-sim --listen udpin:127.0.0.1:14550 --autopilot ardusub",
     "command": ("example:\n  hippoloc vehicle-sim --listen udpin:127.0.0.1:14550 --nav builtin &\n"
                 "  hippoloc command hippoloc/examples/mission.toml --mavlink udpout:127.0.0.1:14550"),

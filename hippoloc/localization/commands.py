@@ -46,8 +46,9 @@ def add_replay_parser(sub, fmt) -> None:
                     help="acoustic known mode: fit the surface echo jointly; auto (default): in "
                          "water, where it measured better in three of four cases (docs/acoustic.md)")
     rp.add_argument("--start-near", type=float, nargs=2, metavar=("X", "Y"),
-                    help="acoustic without audio.first_beacon: roughly where the receiver starts (m), "
-                         "to tell which beacon sends first when the layout is symmetric")
+                    help="acoustic without audio.first_beacon: where the receiver starts (m), to tell "
+                         "which beacon sends first when the layout is symmetric; it decides only where "
+                         "the other assignments put the receiver at least twice as far from it")
     rp.add_argument("--sensors", choices=("all", "em", "acoustic"), default="all",
                     help="which of the dataset's sensors to localize from (default all: fused); "
                          "em or acoustic alone, to compare a fused run with each sensor's own")
@@ -115,8 +116,9 @@ def add_localize_parser(sub, fmt) -> None:
     lo.add_argument("--fake-mic", type=Path, metavar="DATASET",
                     help="--live: play this dataset's audio through a fake input stream at real-time pace")
     lo.add_argument("--start-near", type=float, nargs=2, metavar=("X", "Y"),
-                    help="acoustic without a known first beacon: roughly where the receiver starts (m), "
-                         "to tell which beacon sends first when the layout is symmetric (a rectangle)")
+                    help="acoustic without a known first beacon: where the receiver starts (m), to tell "
+                         "which beacon sends first when the layout is symmetric (a rectangle); it decides "
+                         "only where the other assignments put the receiver at least twice as far from it")
     lo.add_argument("--depth", type=float, metavar="M",
                     help="--live: the receiver's depth for 2-D estimation (default: the beacons' mean depth)")
     lo.add_argument("--duration", type=float, help="--live: stop after this many seconds")
