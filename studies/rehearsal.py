@@ -7,7 +7,7 @@ The runs are real-time loops whose timing is part of the figures, so they run on
 other on an otherwise idle machine (not on Dask: two rehearsals side by side load each other's
 loop; see docs/control.md on a loaded run).
 
-Run:  python studies/rehearsal.py [--seeds 1,2,3] [--autopilots px4,ardusub] [--sensors acoustic,em,fused]
+Run:  python studies/rehearsal.py [--seeds 1,2,3] [--autopilots px4,ardusub] [--sensors acoustic,em,fused] [--keep DIR]
 """
 
 from __future__ import annotations
@@ -61,6 +61,9 @@ def main():
     ap.add_argument("--seeds", default="1,2,3")
     ap.add_argument("--autopilots", default="px4,ardusub")
     ap.add_argument("--sensors", default="acoustic,em,fused")
+    ap.add_argument("--keep", type=Path, metavar="DIR",
+                    help="keep each run's summary JSON there (AUTOPILOT-SENSORS-SEED.json, with its exit "
+                         "status and last stderr line), e.g. to see why one ended by a failsafe")
     a = ap.parse_args()
     print("| autopilot | sensors | seed | cross-track RMS / max m | localization RMS m | estimates ok | ended | exit |")
     print("|---|---|---|---|---|---|---|---|")
@@ -69,6 +72,9 @@ def main():
             for sensors in a.sensors.split(","):
                 for seed in map(int, a.seeds.split(",")):
                     s = one(autopilot, sensors, seed, Path(tmp))
+                    if a.keep is not None:
+                        a.keep.mkdir(parents=True, exist_ok=True)
+                        (a.keep / f"{autopilot}-{sensors}-{seed}.json").write_text(json.dumps(s, indent=1))
                     f = lambda k: s.get(k, float("nan"))  # noqa: E731
                     print(f"| {autopilot} | {sensors} | {seed} | {f('cross_track_rms_m'):.3f} / "
                           f"{f('cross_track_max_m'):.2f} | {f('localization_rms_m'):.3f} | "
