@@ -259,6 +259,8 @@ def test_replay_that_holds_exits_0(harsh_rooms, tmp_path, capsys, seed):
     s = json.loads((tmp_path / "s.json").read_text())
     assert code == 0 and s["integrity"] == "held", capsys.readouterr().err
     assert s["outside_protection_while_ok"] <= 0.01
+    # the drift from the emission times (acoustic/drift.py): 20.05 on both 12 s, a true 20
+    assert s["clock_drift_from"] == "emissions" and abs(s["clock_drift_ppm"] - 20.0) < 0.2, s
     if seed == 1:
         assert s["rmse_m"] < 0.02
     else:
@@ -506,7 +508,7 @@ def test_solution_separation_compares_the_present_position(present, offset_m, he
     rng = np.random.default_rng(4)
     model = LinearSensor()
     loc = Localizer(2, np.zeros(2), np.full(2, 10.0), q_m2_per_s=0.01, process="constant_velocity")
-    recent, states = [], []
+    recent, states, levels_m = [], [], []
     for k in range(200):
         t = 0.05 * k
         p = np.array([1.0 + 0.3 * t, 5.0])
@@ -524,8 +526,14 @@ def test_solution_separation_compares_the_present_position(present, offset_m, he
         e = loc.update(t, model, z, start_set=start_set if k >= 40 else (lambda z=z: [(model, z)]))
         if k >= 60:
             states.append((e.state, e.integrity.reason))
+            levels_m.append(e.hpl_m)
     separated = [r for s, r in states if "fix from the last measurements" in r]
     if held:
         assert not separated and all(s == "ok" for s, _ in states), states[:3]
     else:
         assert len(separated) > 0.5 * len(states), states[:3]
+    # a disagreement's level is the separation plus k times the fix's own sigma (a few cm here),
+    # not the comparison's: the velocity's uncertainty over the lag is the test's, and in a
+    # loop's first second it made the level 2 m
+    levels = [h for (s, r), h in zip(states, levels_m) if "fix from the last measurements" in r]
+    assert all(h < offset_m + 0.4 for h in levels) if offset_m else True, max(levels, default=0)
