@@ -537,3 +537,42 @@ def test_solution_separation_compares_the_present_position(present, offset_m, he
     # loop's first second it made the level 2 m
     levels = [h for (s, r), h in zip(states, levels_m) if "fix from the last measurements" in r]
     assert all(h < offset_m + 0.4 for h in levels) if offset_m else True, max(levels, default=0)
+
+
+def test_an_em_separation_fix_takes_the_last_second_not_one_reading():
+    """EM alone (add_rss): the separation check's fix is from the readings of the last second
+    with the start's robust cost. A receiver moving at 0.2 m/s read 20 times a second by a
+    3-component linear sensor (2 cm noise), every reading at a check 0.4 m off (a fading null):
+    from that one reading the fix disagrees with the filter beyond the gate; from the last
+    second the outlier is outvoted and no estimate is degraded by a separation."""
+    from hippoloc.localization.localizer import Localizer
+
+    class Sum3(LinearSensor):
+        def linearize(self, x):
+            x = np.asarray(x, float)[:2]
+            return np.array([x[0], x[1], x[0] + x[1]]), np.array([[1.0, 0], [0, 1.0], [1.0, 1.0]]), np.full(3, 0.02)
+
+        def h(self, X):
+            X = np.asarray(X)[..., :2]
+            return np.stack([X[..., 0], X[..., 1], X[..., 0] + X[..., 1]], axis=-1)
+
+        def sigma(self, X):
+            return np.full(np.shape(X)[:-1] + (3,), 0.02)
+
+    rng = np.random.default_rng(6)
+    model = Sum3()
+    loc = Localizer(2, np.zeros(2), np.full(2, 10.0), q_m2_per_s=0.01, process="constant_velocity")
+    single, states = [], []
+    for k in range(200):
+        t = 0.05 * k
+        p = np.array([1.0 + 0.2 * t, 5.0])
+        z = model.h(p) + 0.02 * rng.standard_normal(3)
+        due = loc._last_separation_t is not None and t - loc._last_separation_t >= loc.SEPARATION_EVERY_S
+        if due and k > 40:
+            z = z + 0.4 / np.sqrt(2) * np.array([1.0, 1.0, 2.0])          # this reading 0.4 m off
+            single.append(loc._fix_against_filter(t, [(model, z)], loc.ROBUST_RSS_START, 0.05, 0.025 ** 2)[0])
+        est = loc.add_rss(t, model, z)
+        if k > 40:
+            states.append(est.integrity.reason)
+    assert len(single) >= 5 and min(single) > loc.integrity.separation_gate, single
+    assert not [r for r in states if "fix from the last measurements" in r], states
