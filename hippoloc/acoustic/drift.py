@@ -55,7 +55,7 @@ class PositionLog:
     def append(self, t_s: float, position) -> None:
         p = np.asarray(position, float)
         self.t_s.append(t_s)
-        self.xyz.extend((float(p[0]), float(p[1]), float(p[2]) if p.size > 2 else float("nan")))
+        self.xyz.extend((float(p[0]), float(p[1]), float(p[2])))
 
     def __len__(self) -> int:
         return len(self.t_s)
@@ -64,15 +64,14 @@ class PositionLog:
         """Positions at ``t_s`` (linear between estimates); NaN outside the estimates' span."""
         t = np.frombuffer(self.t_s, float)
         xyz = np.frombuffer(self.xyz, float).reshape(-1, 3)
-        out = np.stack([np.interp(t_s, t, xyz[:, a], left=np.nan, right=np.nan) for a in range(3)], axis=1)
-        return out
+        return np.stack([np.interp(t_s, t, xyz[:, a], left=np.nan, right=np.nan) for a in range(3)], axis=1)
 
 
 def emission_drift(emissions: EmissionLog, positions: PositionLog, beacons_m: np.ndarray, c: float,
-                   slot_s: float, depth_m: float | None = None):
+                   slot_s: float):
     """(drift ppm, its standard error ppm, share of arrivals the fit kept) from the emission
     times, or None where there is too little to fit. ``beacons_m``: the beacons in schedule
-    order; ``depth_m``: the receiver's depth where the positions are 2-D (their z NaN).
+    order; ``positions`` 3-D (a 2-D estimate's on its plane: AcousticSource.positions).
 
     The standard error is the weighted fit's, grown by what the residuals' correlation from
     slot to slot costs (an AR(1) factor: a position error lasts seconds)."""
@@ -82,8 +81,6 @@ def emission_drift(emissions: EmissionLog, positions: PositionLog, beacons_m: np
     t = np.frombuffer(emissions.t_s, float)
     b = np.frombuffer(emissions.beacon, float).astype(int)
     p = positions.at(t)
-    if depth_m is not None:
-        p[:, 2] = np.where(np.isnan(p[:, 2]), depth_m, p[:, 2])
     ok = np.all(np.isfinite(p), axis=1)
     k, t, b, p = k[ok], t[ok], b[ok], p[ok]
     if k.size < MIN_ARRIVALS or (k.max() - k.min()) * slot_s < MIN_SPAN_S or np.unique(b).size < 2:
@@ -94,8 +91,6 @@ def emission_drift(emissions: EmissionLog, positions: PositionLog, beacons_m: np
     k0 = k - k.mean()
     X = np.column_stack([k0] + [(b == j).astype(float) for j in used])
     w = np.ones(k.size)
-    beta = np.zeros(X.shape[1])
-    scale = 0.0
     for _ in range(ITERATIONS):
         sw = np.sqrt(w)
         beta, *_ = np.linalg.lstsq(X * sw[:, None], e * sw, rcond=None)
@@ -113,7 +108,6 @@ def emission_drift(emissions: EmissionLog, positions: PositionLog, beacons_m: np
     kept = w > 0
     if kept.sum() < MIN_ARRIVALS:
         return None
-    res = e - X @ beta
     A = (X[kept] * w[kept, None]).T @ X[kept]
     sigma_slope = scale * float(np.sqrt(np.linalg.pinv(A)[0, 0]))
     r = res[kept]

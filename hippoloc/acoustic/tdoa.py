@@ -564,14 +564,14 @@ class TdoaExtractor:
         gate = None if beacon in self._released else predicted
         cleaned = self.narrowband and self.s.clean and self.s.direct_path
         if cleaned:
-            best = self._clean_arrival(z, valid, gate, self.beacon_of(k))
+            best = self._clean_arrival(z, valid, gate, beacon)
         else:
             best = self._envelope_arrival(z, valid, gate) if self.narrowband else self._peak(z, *(gate or (0, valid - 1)))
         if best is not None:
             best = (best[0], best[1] / self.burst_norm)
         self._release_gate(beacon, predicted, best)
         if self.echo_model is not None and not cleaned:
-            delay_s, gain = self.echo_model(self.beacon_of(k), t_window)
+            delay_s, gain = self.echo_model(beacon, t_window)
             # an echo further behind than a few correlation widths cannot move the direct peak
             if 0 < delay_s < 1.5 / self.bandwidth_hz and gain != 0:
                 shift = delay_s * self.fs

@@ -114,6 +114,8 @@ def _over_link(args, log, title: str, run_on) -> int:
         log(f"hippoloc: ended by a failsafe: {run.summary['ended_by']}; the path was not completed")
         return FAILSAFE_EXIT
     if run.summary.get("integrity") == "not held":
+        from ..localization.commands import INTEGRITY_EXIT   # replay's and localize's status
+
         log("hippoloc: " + live_integrity_verdict(run.summary))
         return INTEGRITY_EXIT
     return 0
@@ -131,11 +133,10 @@ def live_integrity_verdict(summary: dict) -> str:
 
 
 # A run the failsafe ended is not a path completed: a distinct status, which the boot service
-# does not restart on (ops/service.py: RestartPreventExitStatus) and reports as failed.
+# does not restart on (ops/service.py: RestartPreventExitStatus) and reports as failed; so is
+# a completed run whose live localization's integrity did not hold (localization/commands.py
+# INTEGRITY_EXIT, replay's and localize's verdict).
 FAILSAFE_EXIT = 4
-# A run that ended but whose live localization's integrity did not hold (as replay's and
-# localize's verdict: localization/commands.py INTEGRITY_EXIT): also a failure to report.
-INTEGRITY_EXIT = 3
 OPERATOR_DISARM = "disarmed by the operator"
 
 

@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 
-from ..localization.replay import reason_kind
+from ..localization.replay import count_reasons
 
 
 class LiveLocalization:
@@ -77,10 +77,8 @@ class LiveLocalization:
             self.estimates += 1
             state = e.integrity.state if e.integrity is not None else "unassessed"
             self.states[state] = self.states.get(state, 0) + 1
-            if e.integrity is not None and state != "ok":
-                for part in e.integrity.reason.split("; "):
-                    kind = reason_kind(part)
-                    self.reasons[kind] = self.reasons.get(kind, 0) + 1
+            if state != "ok":
+                count_reasons(self.reasons, e.integrity)
 
     def _plane_of(self):
         """The depth the 2-D models are evaluated at (localization/sources.on_plane): the

@@ -242,9 +242,9 @@ class IntegrityMonitor:
         """Why the filter, led by ``sensor``, may be wrong by its own data now, or None: what
         tells which of two disagreeing sensors is wrong. Its window's consistency or rejected
         share failing, half its window scattered beyond one arrival, a fix from its recent
-        measurements alone disagreeing, or its components going wrong at all (FAULTY_SHARE of its window refused: the reflections that let an
-        acoustic filter lock onto a consistent wrong solution, which no check of its own then
-        sees; an anechoic tank refuses none)."""
+        measurements alone disagreeing, or its components going wrong at all (FAULTY_SHARE of
+        its window refused: the reflections that let an acoustic filter lock onto a consistent
+        wrong solution, which no check of its own then sees; an anechoic tank refuses none)."""
         fig = self.sensor_figures(t_s).get(sensor)
         enough = fig is not None and fig[0] >= self.MIN_SAMPLES
         reasons = self._own_reasons(sensor, *fig[:3]) if enough else []
@@ -252,7 +252,7 @@ class IntegrityMonitor:
         if unresolved is not None:
             reasons.append(unresolved)
         if enough and not reasons and fig[2] >= self.FAULTY_SHARE:
-                reasons.append(f"{100 * fig[2]:.0f} % of its last {self.window_s:g} s refused")
+            reasons.append(f"{100 * fig[2]:.0f} % of its last {self.window_s:g} s refused")
         sep = self._recent_separation(t_s)
         if sep is not None:
             reasons.append(f"a fix from its last measurements alone lies {sep[1]:.2f} m from the filter")

@@ -423,8 +423,6 @@ class Localizer:
             lag_s = float(np.mean(lags)) / float(np.linalg.norm(f.velocity))
             extra = f.P[f.dims:, f.dims:] * lag_s ** 2
         test, d, P_fix = self._fix_against_filter(t_s, pairs, robust_start, step, (step / 2) ** 2, extra)
-        if extra is not None:
-            P_fix = P_fix - extra
         disagree = test > self.integrity.separation_gate
         self.integrity.separation(t_s, float(np.linalg.norm(d)) if disagree else 0.0,
                                   float(np.sqrt(np.linalg.eigvalsh(P_fix[:2, :2])[-1])))
@@ -432,15 +430,14 @@ class Localizer:
     def _fix_against_filter(self, t_s, pairs, robust_start, step_m: float, grid_var: float, extra=None):
         """A fix from ``pairs`` alone (a grid search of ``step_m``, robust as at a start) against
         the filter at t_s: the chi-square(2) of their horizontal distance in their joint
-        covariance, that distance (vector) and the fix's covariance (its start covariance plus
-        ``grid_var`` for the grid)."""
+        covariance (plus ``extra``, what the comparison itself adds), that distance (vector)
+        and the fix's own covariance (its start covariance plus ``grid_var`` for the grid)."""
         x_fix = grid_initial_guess(pairs, self.low, self.high, step_m=step_m, robust=robust_start)
         P_fix = self._start_covariance(x_fix, pairs) + np.eye(self.dims) * grid_var
-        if extra is not None:
-            P_fix = P_fix + extra
         e = self.estimate(t_s, assess=False)
         d = (e.x - x_fix)[:2]
-        return float(d @ np.linalg.solve((e.P + P_fix)[:2, :2], d)), d, P_fix
+        joint = e.P + P_fix if extra is None else e.P + P_fix + extra
+        return float(d @ np.linalg.solve(joint[:2, :2], d)), d, P_fix
 
     def _restart(self, t_s, pairs, model, z, robust_start) -> None:
         """A new EKF from a grid search over ``pairs``, updated with the measurement at hand."""
@@ -528,13 +525,22 @@ class Localizer:
             # check was a test of that reading: a fading null put its fix 0.37-0.50 m from a
             # filter right to centimetres (4-5 of its sigma) in 2 of 5 live EM loops on
             # vehicle-sim, and degraded a second of estimates each time
-            f = self._filter
-            v = f.velocity if isinstance(f, PositionEKF) else None
-            recent = [(m if v is None else Retrodicted(m, v * (t_s - tt)), zz)
-                      for m, zz, tt in self._recent_rss if t_s - tt < self.RSS_SEPARATION_SPAN_S]
-            return self._with_depth(recent, t_s)
+            return self._with_depth(self._seen_now(self._recent_rss, t_s, self.RSS_SEPARATION_SPAN_S, True), t_s)
 
         return self.update(t_s, model, rss_db, start_set, robust_start=self.ROBUST_RSS_START)
+
+    def _seen_now(self, recent, t_s: float, span_s: float, present: bool, prepare=None) -> list:
+        """The (model, z) of the ``recent`` (model, z, t) within ``span_s`` before t_s, each model
+        through ``prepare``, and with ``present`` seen from the filter's velocity at its time
+        (Retrodicted), so that their fix is the present position's."""
+        f = self._filter
+        v = f.velocity if present and isinstance(f, PositionEKF) else None
+        out = []
+        for m, z, t in recent:
+            if t_s - t < span_s:
+                m = m if prepare is None else prepare(m)
+                out.append((m if v is None else Retrodicted(m, v * (t_s - t)), z))
+        return out
 
     def add_tdoa(self, t_s: float, pair_model, tau_s: float) -> Estimate | None:
         z = np.array([tau_s])
@@ -545,11 +551,8 @@ class Localizer:
             # of them are reflections, and the start must follow the consensus of the rest.
             # ``present``: each seen from the filter's state at its time (Retrodicted), so
             # that the fix is where the receiver is now, not where it was on average.
-            f = self._filter
-            v = f.velocity if present and isinstance(f, PositionEKF) else None
-            recent = [(m.pair_with_sigma(max(m.sigma_s, 3e-5)) if v is None
-                       else Retrodicted(m.pair_with_sigma(max(m.sigma_s, 3e-5)), v * (t_s - tt)), zz)
-                      for m, zz, tt in self._recent if t_s - tt < self.TDOA_START_SPAN_S]
+            recent = self._seen_now(self._recent, t_s, self.TDOA_START_SPAN_S, present,
+                                    lambda m: m.pair_with_sigma(max(m.sigma_s, 3e-5)))
             distinct = {(m.i, m.j) for m, _ in recent}
             enough = len(distinct) >= self.dims + 1 and len(recent) >= 3 * (self.dims + 1)
             return self._with_depth(recent, t_s) if enough else None

@@ -348,10 +348,8 @@ def integrity_summary(result: ReplayResult, max_degraded: float = MAX_DEGRADED) 
         out["integrity_first_failed_s"] = float(first.t_s)
         reasons: dict = {}
         for e in kept:
-            if e.state != "ok" and e.integrity is not None:
-                for r in e.integrity.reason.split("; "):
-                    key = reason_kind(r)
-                    reasons[key] = reasons.get(key, 0) + 1
+            if e.state != "ok":
+                count_reasons(reasons, e.integrity)
         out["integrity_reasons"] = dict(sorted(reasons.items(), key=lambda kv: -kv[1]))
     out["integrity"] = "held" if float(np.mean(bad)) <= max_degraded else "not held"
     clock = result.clock_offset
@@ -364,6 +362,16 @@ def integrity_summary(result: ReplayResult, max_degraded: float = MAX_DEGRADED) 
         if clock.significant:
             out["integrity"] = "not held"
     return out
+
+
+def count_reasons(counts: dict, integrity) -> None:
+    """Add an estimate's reasons (an Integrity's "; "-joined reason, None: none) to ``counts``
+    by kind (reason_kind)."""
+    if integrity is None:
+        return
+    for part in integrity.reason.split("; "):
+        kind = reason_kind(part)
+        counts[kind] = counts.get(kind, 0) + 1
 
 
 def reason_kind(reason: str) -> str:
